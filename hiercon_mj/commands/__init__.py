@@ -1,0 +1,1 @@
+"""Subcommands of the ``hiercon`` CLI; each module exposes ``register(subparsers)``."""

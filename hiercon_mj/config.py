@@ -1,0 +1,147 @@
+"""Frozen-dataclass configuration and strict loading from TOML-like dictionaries.
+
+Every config object in the package is a frozen dataclass whose fields carry their units in the field's
+``metadata["doc"]``. :func:`from_mapping` builds one from a plain dictionary (as read by :mod:`tomllib`),
+checking that every key is a known field and that every value has the declared type; errors name the full
+dotted key (``mpc.horizon``) and the bad value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar, get_args, get_origin, get_type_hints
+
+from hiercon_mj.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def field(default: Any = dataclasses.MISSING, *, doc: str, default_factory: Any = dataclasses.MISSING) -> Any:
+    """A dataclass field with documentation (units!) kept in its metadata."""
+    if default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata={"doc": doc})
+    return dataclasses.field(default=default, metadata={"doc": doc})
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp)
+
+
+def _convert(value: Any, tp: Any, key: str) -> Any:
+    """Check (and lightly convert: int → float, list → tuple) ``value`` against type ``tp``."""
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for arm in get_args(tp):
+            if arm is type(None):
+                if value is None:
+                    return None
+                continue
+            try:
+                return _convert(value, arm, key)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(f"`{key}` has an invalid value {value!r} (expected {tp})")
+    if origin is typing.Literal:
+        if value not in get_args(tp):
+            raise ConfigError(f"`{key}` must be one of {list(get_args(tp))}, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"`{key}` must be a table, got {value!r}")
+        return from_mapping(tp, value, prefix=key)
+    if origin in (tuple,):
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"`{key}` must be an array, got {value!r}")
+        args = get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if args and len(args) != len(value):
+            raise ConfigError(f"`{key}` must have {len(args)} entries, got {len(value)}: {value!r}")
+        return tuple(_convert(v, a, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+    if origin in (list,):
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"`{key}` must be an array, got {value!r}")
+        (arg,) = get_args(tp) or (Any,)
+        return [_convert(v, arg, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin in (dict, Mapping) or tp is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"`{key}` must be a table, got {value!r}")
+        args = get_args(tp) or (str, Any)
+        return {str(k): _convert(v, args[1], f"{key}.{k}") for k, v in value.items()}
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"`{key}` must be a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"`{key}` must be an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"`{key}` must be true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"`{key}` must be a string, got {value!r}")
+        return value
+    if isinstance(tp, type) and not isinstance(value, tp):
+        raise ConfigError(f"`{key}` must be of type {_type_name(tp)}, got {value!r}")
+    return value
+
+
+def from_mapping(cls: type[T], data: Mapping[str, Any], *, prefix: str = "") -> T:
+    """Build the frozen dataclass ``cls`` from ``data``, strictly.
+
+    Raises:
+        ConfigError: an unknown key (named with its dotted path), a missing required key, or a value of
+            the wrong type. Errors from the dataclass's own ``__post_init__`` validation are re-raised as
+            :class:`ConfigError` with the section named.
+    """
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"`cls` must be a dataclass, got {cls!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    dot = f"{prefix}." if prefix else ""
+    unknown = [k for k in data if k not in fields]
+    if unknown:
+        raise ConfigError(
+            f"unknown key `{dot}{unknown[0]}` (known keys{' of `' + prefix + '`' if prefix else ''}: "
+            f"{', '.join(sorted(fields))})"
+        )
+    kwargs = {}
+    for name, f in fields.items():
+        if name in data:
+            kwargs[name] = _convert(data[name], hints[name], f"{dot}{name}")
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"missing required key `{dot}{name}`")
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as exc:
+        where = f"`{prefix}`" if prefix else cls.__name__
+        raise ConfigError(f"invalid {where}: {exc}") from exc
+
+
+def to_mapping(obj: Any) -> Any:
+    """Plain (TOML/JSON-friendly) form of a config dataclass: tuples become lists, None is dropped."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {}
+        for f in dataclasses.fields(obj):
+            v = to_mapping(getattr(obj, f.name))
+            if v is not None:
+                out[f.name] = v
+        return out
+    if isinstance(obj, list | tuple):
+        return [to_mapping(v) for v in obj]
+    if isinstance(obj, Mapping):
+        return {str(k): to_mapping(v) for k, v in obj.items()}
+    return obj

@@ -1,0 +1,35 @@
+"""Exception types shared by every layer.
+
+Errors raised at user-facing boundaries name the offending thing and its value. Solver and planner
+*failures* are not exceptions: they are result objects (``success=False`` plus a reason).
+"""
+
+from __future__ import annotations
+
+
+class HierconError(Exception):
+    """Base class of every error raised by hiercon_mj."""
+
+
+class ConfigError(HierconError, ValueError):
+    """An experiment file or config object is malformed (unknown key, wrong type, bad value)."""
+
+
+class SpecError(HierconError, ValueError):
+    """An LTL formula could not be parsed or used (syntax error, unknown proposition, ...)."""
+
+
+class WorkspaceError(HierconError, ValueError):
+    """A workspace partition is invalid (overlapping cells, gaps, unknown labels, ...)."""
+
+
+class PlanningError(HierconError):
+    """No accepting run exists for the request; the message says why."""
+
+
+class RateError(HierconError, ValueError):
+    """Loop periods are not whole multiples of each other."""
+
+
+class DriverError(HierconError, RuntimeError):
+    """A driver could not perform a request (device missing, robot not answering, ...)."""

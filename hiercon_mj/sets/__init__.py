@@ -1,0 +1,1 @@
+"""hiercon_mj.sets."""
