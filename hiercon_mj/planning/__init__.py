@@ -1,1 +1,36 @@
-"""hiercon_mj.planning."""
+"""Top layer: workspaces, the transition system S3, team products and optimal accepting runs.
+
+Public API::
+
+    Workspace, Cell, make_cell, grid_workspace, workspace_from_config(WorkspaceConfig)
+    build_s3(workspace, *, transition_filter=None) -> nx.DiGraph
+    TeamSystem (robot-indexed propositions: b_i = robot i in a b cell; b = some robot in a b cell)
+    Planner(workspace, robot_names, spec, *, config, ...) with .plan(start_cells, automaton_states=None),
+        .valuation(team_cells), .automaton (BuchiAutomaton: .step(states, valuation))
+    plan_experiment(exp, *, transition_filter=None) -> Plan
+    Plan (.robots[name].prefix/.suffix, .team_prefix/.team_suffix, .automaton_prefix/.automaton_suffix,
+        .word.prefix/.word.cycle, .cost, .formula, .stats), RobotPlan, Word
+"""
+
+from hiercon_mj.planning.plan import Plan, RobotPlan, Word
+from hiercon_mj.planning.planner import Planner, plan_experiment
+from hiercon_mj.planning.s3 import TransitionFilter, build_s3
+from hiercon_mj.planning.team import TeamSystem, robot_ap
+from hiercon_mj.planning.workspace import Cell, Workspace, grid_workspace, make_cell, workspace_from_config
+
+__all__ = [
+    "Cell",
+    "Plan",
+    "Planner",
+    "RobotPlan",
+    "TeamSystem",
+    "TransitionFilter",
+    "Word",
+    "Workspace",
+    "build_s3",
+    "grid_workspace",
+    "make_cell",
+    "plan_experiment",
+    "robot_ap",
+    "workspace_from_config",
+]

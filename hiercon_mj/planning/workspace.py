@@ -9,6 +9,7 @@ column ``j`` (along x), both from 1, so ``c11`` has its outer corner at the orig
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 
@@ -18,6 +19,7 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
 from hiercon_mj.errors import WorkspaceError
+from hiercon_mj.planning.config import WorkspaceConfig
 
 #: Geometric tolerance [m] for overlap, coverage and touching tests.
 GEOM_TOL = 1e-9
@@ -212,3 +214,54 @@ def grid_workspace(
         bad = sorted(labels)[0]
         raise WorkspaceError(f"label for unknown cell {bad!r} (grid is {rows} x {cols}: c11 .. c{rows}{sep}{cols})")
     return Workspace(cells)
+
+
+def workspace_from_config(config: WorkspaceConfig) -> Workspace:
+    """The workspace described by a ``[workspace]`` section.
+
+    ``type = "grid"`` builds :func:`grid_workspace` from ``rows``, ``cols``, ``cell_size``, ``origin`` and
+    ``labels`` (cell name → proposition); ``type = "cells"`` builds the explicit convex cells of
+    ``[[workspace.cells]]`` (vertices in any order; their convex hull is the cell).
+
+    Raises:
+        WorkspaceError: a label for an unknown cell, a label that is not a valid proposition name, grid
+            keys mixed with explicit cells, overlapping cells or gaps (the cells are named).
+    """
+    if config.type == "grid":
+        if config.cells:
+            raise WorkspaceError("`workspace.cells` is only read when `workspace.type` is 'cells', not 'grid'")
+        for cell, lab in config.labels.items():
+            _check_label(lab, f"`workspace.labels.{cell}`")
+        return grid_workspace(
+            config.rows, config.cols, cell_size=config.cell_size, origin=config.origin, labels=config.labels
+        )
+    if not config.cells:
+        raise WorkspaceError("`workspace.type` is 'cells' but `workspace.cells` lists no cells")
+    if config.labels:
+        names = {c.name for c in config.cells}
+        bad = sorted(set(config.labels) - names)
+        if bad:
+            raise WorkspaceError(f"`workspace.labels` names unknown cell {bad[0]!r}; cells: {', '.join(sorted(names))}")
+    cells = []
+    for i, cc in enumerate(config.cells):
+        label = cc.label if cc.label is not None else config.labels.get(cc.name)
+        if cc.label is not None and cc.name in config.labels and config.labels[cc.name] != cc.label:
+            raise WorkspaceError(
+                f"cell {cc.name!r} has two labels: {cc.label!r} (cells[{i}]) and {config.labels[cc.name]!r} (labels)"
+            )
+        if label is not None:
+            _check_label(label, f"`workspace.cells[{i}].label`")
+        cells.append(make_cell(cc.name, cc.vertices, label))
+    return Workspace(cells)
+
+
+_LABEL = re.compile(r"^[a-z][a-z0-9]*$")
+
+
+def _check_label(label: str, where: str) -> None:
+    """Labels are lower-case identifiers without '_' so that ``b_1`` (robot-indexed) stays unambiguous."""
+    if not isinstance(label, str) or not _LABEL.match(label):
+        raise WorkspaceError(
+            f"{where} = {label!r} is not a valid proposition name (lower-case letters and digits, starting"
+            " with a letter; '_' is reserved for robot indices like b_1)"
+        )

@@ -1,17 +1,25 @@
-"""Config section ``[sim]``: the sim-to-real knobs of the MuJoCo Elisa-3 (all seeded)."""
+"""Config section ``[sim]``: the MuJoCo driver's rates and the robots' default preset."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from hiercon_mj.config import field
 
 
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
-    """Simulation settings. Robot-level knobs come from a named preset, overridable per field."""
+    """Simulation settings. Robot-level knobs come from a named preset (see :mod:`hiercon_mj.sim.knobs`)."""
 
-    timestep: float = field(0.001, doc="physics timestep [s]")
-    observation_period: float = field(0.01, doc="pose-source (mocap) period [s]")
-    command_period: float = field(0.01, doc="command (radio) period [s]")
-    preset: str = field("nominal", doc="robot preset: 'nominal', 'worn', or a preset TOML file")
+    timestep: float = field(0.001, doc="physics timestep [s] (overrides the MJCF option)")
+    observation_period: float = field(0.01, doc="pose-source (mocap) period [s]; a multiple of timestep")
+    command_period: float = field(0.01, doc="command (radio) period [s]; a multiple of timestep")
+    preset: str = field("nominal", doc="robot preset: 'nominal', 'webots', 'lab', 'worn', or a preset TOML file")
+    model_path: str | None = field(None, doc="robot MJCF file; None = the packaged models/elisa3.xml")
+
+    def __post_init__(self) -> None:
+        for name in ("timestep", "observation_period", "command_period"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"`{name}` must be a positive number of seconds, got {v!r}")

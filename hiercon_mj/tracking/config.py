@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Literal
 
 from hiercon_mj.config import field
@@ -10,20 +11,52 @@ from hiercon_mj.config import field
 
 @dataclasses.dataclass(frozen=True)
 class TrackingConfig:
-    """Bottom-layer mode, rate and gains."""
+    """Bottom-layer mode, rate and gains.
+
+    ``alpha`` defaults to the thesis's 1: the widest window gives the smallest reference accelerations
+    (peak ``5|Δv|/(αT)``), and the deviation from the linear interpolator stays ``≤ 0.0272 α T |Δv|``
+    (see :mod:`hiercon_mj.tracking.interpolator`), below the thesis's 3/32 bound for any α.
+    """
 
     mode: Literal["thesis", "hardware"] = field(
         "thesis", doc="'thesis': interpolator + feedback linearization; 'hardware': go-to-point P-controller"
     )
     period: float = field(0.05, doc="tracker period [s] (thesis: 20 Hz)")
-    alpha: float = field(0.5, doc="interpolator blend window as a fraction of T (0 < alpha <= 1)")
+    alpha: float = field(1.0, doc="interpolator blend window as a fraction of T (0 < alpha <= 1; thesis: 1)")
     kp: float = field(17.0, doc="feedback linearization position gain [1/s^2]")
     kd: float = field(1.6, doc="feedback linearization velocity gain [1/s]")
     sigma: float = field(17.0, doc="backstepping gain on the heading-rate error [1/s]")
-    v_min: float = field(0.01, doc="|v| floor for the 1/v singularity [m/s] (thesis starts at 0.01)")
+    v_min: float = field(
+        0.01, doc="|v| floor for the 1/v singularity [m/s] (thesis starts at 0.01); v -> sign(v) v_min below it"
+    )
+    velocity_source: Literal["internal", "measured"] = field(
+        "internal",
+        doc="(v, omega) the law uses: 'internal' = the tracker's own integrators of (a, alpha) (dynamic "
+        "extension; state.v/omega only seed them at reset); 'measured' = state.v/state.omega every step",
+    )
     wheel_base: float = field(0.041, doc="wheel distance L for (v, omega) <-> wheels [m]")
     wheel_speed_max: float = field(0.6, doc="wheel speed limit [m/s]; saturation keeps the curvature")
-    goto_k_v: float = field(2.0, doc="go-to-point linear gain [1/s]")
-    goto_k_omega: float = field(6.0, doc="go-to-point heading gain [1/s]")
-    goto_rotate_threshold: float = field(0.6, doc="turn in place above this heading error [rad]")
-    goto_tolerance: float = field(0.005, doc="distance at which the goal counts as reached [m]")
+    goto_k_v: float = field(2.0, doc="go-to-point linear gain: v = k_v * distance * cos(heading error) [1/s]")
+    goto_k_omega: float = field(6.0, doc="go-to-point heading gain: omega = k_omega * heading error [1/s]")
+    goto_rotate_threshold: float = field(0.6, doc="turn in place (v = 0) above this heading error [rad]")
+    goto_tolerance: float = field(0.005, doc="distance at which the goal counts as reached (v = omega = 0) [m]")
+    goto_v_max: float = field(0.3, doc="go-to-point forward speed cap [m/s]")
+    goto_omega_max: float = field(10.0, doc="go-to-point turn rate cap [rad/s]")
+
+    def __post_init__(self) -> None:
+        positive = ("period", "kp", "kd", "sigma", "v_min", "wheel_base", "wheel_speed_max", "goto_k_v",
+                    "goto_k_omega", "goto_v_max", "goto_omega_max")
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"`{name}` must be a positive number, got {value!r}")
+        if not (0.0 < self.alpha <= 1.0):
+            raise ValueError(f"`alpha` must be in (0, 1], got {self.alpha!r}")
+        if not (0.0 < self.goto_rotate_threshold <= math.pi):
+            raise ValueError(f"`goto_rotate_threshold` must be in (0, pi] rad, got {self.goto_rotate_threshold!r}")
+        if not (math.isfinite(self.goto_tolerance) and self.goto_tolerance >= 0.0):
+            raise ValueError(f"`goto_tolerance` must be a non-negative distance, got {self.goto_tolerance!r}")
+        if self.mode not in ("thesis", "hardware"):
+            raise ValueError(f"`mode` must be 'thesis' or 'hardware', got {self.mode!r}")
+        if self.velocity_source not in ("internal", "measured"):
+            raise ValueError(f"`velocity_source` must be 'internal' or 'measured', got {self.velocity_source!r}")

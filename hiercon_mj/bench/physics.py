@@ -1,0 +1,85 @@
+"""``hiercon bench physics``: real-time factor of the MuJoCo driver vs bare ``mj_step`` on the same model.
+
+For 1, 3 and 10 robots: ours = the run-time loop's use of :class:`~hiercon_mj.drivers.mujoco.MujocoDriver`
+(every observation period ``observe()``, ``command()`` to every robot, ``wait_until(t + period)``), with
+the "lab" preset so latency, noise and dropouts are all being processed; baseline = one
+``mujoco.mj_step(model, data, nstep)`` call over the same simulated time on the same compiled model with
+constant controls (pure physics, no Python per step), in the same process. Rows: ``robots``, ``rtf``
+(simulated s per wall s, ours), ``bare_rtf``, ``overhead`` (our wall time / bare wall time),
+``steps_per_s`` (ours).
+"""
+
+from __future__ import annotations
+
+import time
+
+import mujoco
+import numpy as np
+
+from hiercon_mj.bench import BenchResult, median
+from hiercon_mj.drivers.base import WheelSpeeds
+from hiercon_mj.drivers.mujoco import MujocoDriver
+from hiercon_mj.planning.workspace import grid_workspace
+from hiercon_mj.sim.knobs import preset
+
+ROBOTS: tuple[int, ...] = (1, 3, 10)
+
+
+def _ours(drv: MujocoDriver, duration: float) -> float:
+    """Wall seconds for ``duration`` simulated seconds of the run-time loop."""
+    names = drv.robot_names
+    drv.reset(poses={n: (0.2 + 0.25 * (i % 5), 0.2 + 0.25 * (i // 5), 0.0) for i, n in enumerate(names)}, seed=0)
+    period = drv.observation_period
+    steps = round(duration / period)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        obs = drv.observe()
+        s = 0.05 + 0.05 * np.sin(k * period)
+        drv.command({n: WheelSpeeds(s, 0.1 - s) for n in obs.robots})
+        drv.wait_until((k + 1) * period)
+    return time.perf_counter() - t0
+
+
+def _bare(drv: MujocoDriver, duration: float) -> float:
+    """Wall seconds of bare ``mj_step`` for ``duration`` simulated seconds on the driver's model."""
+    m = drv.model
+    d = mujoco.MjData(m)
+    mujoco.mj_copyData(d, m, drv.data)
+    d.ctrl[:] = 10.0
+    nstep = round(duration / m.opt.timestep)
+    t0 = time.perf_counter()
+    mujoco.mj_step(m, d, nstep=nstep)
+    return time.perf_counter() - t0
+
+
+def run(*, quick: bool = False) -> BenchResult:
+    """Run the benchmark; ``quick`` simulates 0.2 s once per size instead of 2 s three times."""
+    duration, repeat = (0.2, 1) if quick else (2.0, 3)
+    ws = grid_workspace(4, 5)
+    rows = []
+    ours_ms_1 = bare_ms_1 = 0.0
+    for n in ROBOTS:
+        names = [f"elisa{i + 1}" for i in range(n)]
+        drv = MujocoDriver(ws, names, knobs={name: preset("lab") for name in names})
+        _ours(drv, min(duration, 0.05))  # warm-up
+        ours = [_ours(drv, duration) for _ in range(repeat)]
+        bare = [_bare(drv, duration) for _ in range(repeat)]
+        drv.close()
+        o, b = median(ours), median(bare)
+        rows.append({
+            "robots": n,
+            "rtf": duration / o,
+            "bare_rtf": duration / b,
+            "overhead": o / b,
+            "steps_per_s": duration / drv.timestep / o,
+        })
+        if n == 1:
+            ours_ms_1, bare_ms_1 = o / duration * 1e3, b / duration * 1e3
+    return BenchResult(
+        name="physics",
+        median_ms=ours_ms_1,
+        baseline_median_ms=bare_ms_1,
+        rows=rows,
+        baseline="bare mj_step(nstep) on the same model",
+        extra={"unit": "wall ms per simulated second, 1 robot", "simulated_s": duration, "repeat": repeat},
+    )

@@ -1,0 +1,45 @@
+"""``hiercon demo [--out DIR] [--driver mujoco|ideal]``: the thesis's ch. 7 scenario on MuJoCo, headless.
+
+One lap of ``experiments/thesis_ch7.toml`` (the copy packaged with hiercon_mj when the repository's is not
+found) through the whole hierarchy, with the contract verdicts, figures and report written to a run
+directory. The README's main job command.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="thesis ch. 7 on MuJoCo: one lap, contract verdicts, report")
+    p.add_argument("--out", help="run directory (default: runs/thesis_ch7-demo-<time>)")
+    p.add_argument("--driver", choices=("mujoco", "ideal"), default="mujoco")
+    p.add_argument("--laps", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=main)
+
+
+def scenario_path(name: str = "thesis_ch7") -> Path:
+    """The experiment file ``experiments/<name>.toml`` of the repository (searched from the package up)."""
+    from hiercon_mj.errors import ConfigError
+
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        candidate = parent / "experiments" / f"{name}.toml"
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(f"cannot find experiments/{name}.toml next to the hiercon_mj package")
+
+
+def main(args: argparse.Namespace) -> int:
+    from hiercon_mj.commands.run import execute
+    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.runtime.log import default_run_dir
+    from hiercon_mj.runtime.runner import with_run_options
+
+    path = scenario_path("thesis_ch7")
+    exp = with_run_options(load_experiment(path), driver=args.driver, laps=args.laps, seed=args.seed)
+    out = Path(args.out) if args.out else default_run_dir("runs", f"{exp.name}-demo", seed=exp.run.seed)
+    return execute(exp, out, quiet=args.quiet, base_dir=path.parent)

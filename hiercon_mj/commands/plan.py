@@ -1,0 +1,63 @@
+"""``hiercon plan FILE [--json]``: the optimal accepting run of an experiment, per robot."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.planning.planner import Planner
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plan", help="plan the optimal accepting run of an experiment (top layer only)")
+    p.add_argument("file", help="experiment TOML file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--no-check-transitions",
+        action="store_true",
+        help="skip the middle layer's N-step reachability filter (planning.check_transitions = false)",
+    )
+    p.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    exp = load_experiment(args.file)
+    if args.no_check_transitions:
+        exp = exp.replace(planning=dataclasses.replace(exp.planning, check_transitions=False))
+    t0 = time.perf_counter()
+    planner = Planner.from_experiment(exp)
+    t_setup = (time.perf_counter() - t0) * 1e3
+    start = planner.experiment_start(exp)
+    plan = planner.plan(start)
+    removed = list(getattr(planner.transition_filter, "removed", []) or [])
+    if args.json:
+        out = plan.to_json()
+        out["setup_ms"] = t_setup
+        out["removed_transitions"] = [list(r) for r in removed]
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"experiment {exp.name}: formula {plan.formula}")
+    if exp.planning.check_transitions:
+        print(f"transitions removed by the middle layer's reachability check: {len(removed)}")
+        for ci, cj, reason in removed:
+            print(f"  {ci} -> {cj}: {reason}")
+    else:
+        print("transition check: off (planning.check_transitions = false)")
+    print(
+        f"automaton: {plan.stats['automaton_states']} states; product: {plan.stats['product_states']} states"
+        f" explored ({plan.stats['engine']} engine); plan in {plan.stats['time_ms']:.3g} ms"
+        f" (setup incl. S3 and sets {t_setup:.3g} ms)"
+    )
+    print(
+        f"cost {plan.cost:g} = prefix {plan.prefix_cost:g} + {plan.beta:g} * suffix {plan.suffix_cost:g}"
+        f" ({plan.cost_kind})"
+    )
+    for name, r in plan.robots.items():
+        print(f"  {name}: prefix {r.prefix}")
+        print(f"  {' ' * len(name)}  suffix {r.suffix}  (repeated)")
+    print(f"word: prefix {[sorted(x) for x in plan.word.prefix]}")
+    print(f"      cycle  {[sorted(x) for x in plan.word.cycle]}")
+    return 0

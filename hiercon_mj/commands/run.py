@@ -1,0 +1,85 @@
+"""``hiercon run FILE [--driver ideal|mujoco] [--out DIR] [--laps K | --duration S] [--seed N]``.
+
+Runs one experiment file through the whole hierarchy and writes a run directory (config.toml, log.mcap,
+summary.json, report.md, figures/; see :mod:`hiercon_mj.runtime.log`). Prints a status line every few
+wall seconds; Ctrl-C ends the run cleanly (log closed, summary says ``"interrupted": true``). Exit status:
+0 when the run completed with the specification satisfied, 3 when it ran but the specification was not
+satisfied (or it was interrupted / stopped early), 1 on an error in the input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hiercon_mj.errors import ConfigError
+from hiercon_mj.experiments.config import Experiment
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run an experiment file through the hierarchy and write a run directory")
+    p.add_argument("file", help="experiment TOML file")
+    p.add_argument("--driver", choices=("ideal", "mujoco"), help="driver (default: the file's run.driver)")
+    p.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--laps", type=int, help="stop after K completed suffix cycles")
+    g.add_argument("--duration", type=float, help="stop after S seconds of driver time")
+    p.add_argument("--seed", type=int, help="seed of every random process (default: the file's run.seed)")
+    p.add_argument("--no-figures", action="store_true", help="skip the matplotlib figures")
+    p.add_argument("--quiet", action="store_true", help="no status lines")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.runtime.log import default_run_dir
+    from hiercon_mj.runtime.runner import with_run_options
+
+    if args.laps is not None and args.laps < 0:
+        raise ConfigError(f"`--laps` must be >= 0, got {args.laps!r}")
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"`--duration` must be positive, got {args.duration!r}")
+    path = Path(args.file)
+    exp = load_experiment(path)
+    exp = with_run_options(exp, driver=args.driver, laps=args.laps, duration=args.duration, seed=args.seed)
+    out = Path(args.out) if args.out else default_run_dir("runs", exp.name, seed=exp.run.seed)
+    return execute(exp, out, figures=not args.no_figures, quiet=args.quiet, base_dir=path.parent)
+
+
+def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = False,
+            base_dir: Path | None = None) -> int:
+    """Run and print the outcome; shared by ``run`` and ``demo``."""
+    from hiercon_mj.runtime.runner import run_experiment
+
+    def status(line: str) -> None:
+        if not quiet:
+            print(line, file=sys.stderr, flush=True)
+
+    print(f"hiercon run: {exp.name} on {exp.run.driver} ({exp.tracking.mode} mode) -> {out}", file=sys.stderr)
+    try:
+        res = run_experiment(exp, out_dir=out, status=status, figures=figures, base_dir=base_dir)
+    except KeyboardInterrupt:  # a second Ctrl-C while writing the summary
+        print(f"hiercon run: interrupted; partial results in {out}", file=sys.stderr)
+        return 130
+    s = res.summary
+    c = s["contracts"]
+    m = s["metrics"]
+
+    def fmt(v: dict) -> str:
+        margin = v["margin"]
+        mm = "n/a" if margin is None else f"{margin * 1e3:+.2f} mm"
+        return f"{'holds' if v['holds'] else 'VIOLATED'} (margin {mm})"
+
+    print(f"verdict: {s['verdict']} - {s['message']}")
+    print(f"spec satisfied: {s['spec_satisfied']}  laps: {s['laps_completed']}  replans: {len(s['replans'])}")
+    print(f"P1 {fmt(c['P1'])}  P2 {fmt(c['P2'])}  P3 {fmt(c['P3'])}")
+    if c["blame"]:
+        print(f"blame: {c['blame']['contract']} (layer {c['blame']['layer']}) at t = {c['blame']['t']}")
+    rms = m["tracking_rms_m"]
+    print(f"tracking RMS {rms * 1e3 if rms is not None else float('nan'):.2f} mm, "
+          f"MPC median {m['mpc_solve_ms']['median'] or 0:.2f} ms, rtf {m['rtf'] or 0:.0f}x, wall {m['wall_s']:.1f} s")
+    print(f"run directory: {res.run_dir}")
+    if s["verdict"] == "interrupted":
+        return 130
+    return 0 if s["spec_satisfied"] else 3

@@ -1,0 +1,515 @@
+"""The real robots behind the :class:`~hiercon_mj.drivers.base.Driver` interface: radio + mocap + safety.
+
+:class:`LabDriver` composes
+
+* a :class:`~hiercon_mj.drivers.radio.RadioLink` (transfer thread, ≥ 4 ms cadence, latched speed
+  set-points, decoded sensor packets, link statistics) over a USB base station or an emulated one;
+* a pose source (:class:`~hiercon_mj.drivers.natnet.NatNetClient`) mapping rigid bodies to robots;
+* an estimator (:mod:`hiercon_mj.drivers.estimator`, ``LabConfig.estimator``) used by the watchdog's
+  workspace check, so a robot leaving the workspace during a mocap dropout is still caught;
+* a :class:`~hiercon_mj.drivers.safety.Watchdog` that stops every robot on a stalled loop, lost mocap,
+  a silent radio, a robot outside the workspace or a fatal contract breach.
+
+Time is wall-clock seconds since :meth:`LabDriver.reset`. Observations carry the raw pose-source sample
+(``None`` while mocap does not see the robot) and on-board odometry expressed in the workspace frame
+(the robot's odometry at reset is anchored at the reset pose), the same signals the MuJoCo driver gives,
+so the run-time's estimator treats both alike.
+"""
+
+from __future__ import annotations
+
+import atexit
+import collections
+import contextlib
+import dataclasses
+import logging
+import math
+import threading
+import time
+import weakref
+from collections.abc import Callable, Mapping, Sequence
+from typing import Literal
+
+import numpy as np
+
+from hiercon_mj.config import field
+from hiercon_mj.drivers.base import Driver, Observation, RobotObservation, WheelSpeeds, check_rates, wrap_angle
+from hiercon_mj.drivers.estimator import EkfConfig, Estimator, compose_increment, make_estimator, odometry_increment
+from hiercon_mj.drivers.natnet import MocapConfig, PoseSource, make_pose_source
+from hiercon_mj.drivers.radio import (
+    PRODUCT_ID,
+    VENDOR_ID,
+    LinkStats,
+    RadioLink,
+    RobotState,
+    Transport,
+    find_base_station,
+)
+from hiercon_mj.drivers.safety import RobotProbe, SafetyConfig, SafetyEvent, SafetyProbe, SafetyStopError, Watchdog
+from hiercon_mj.errors import DriverError
+
+__all__ = ["LabConfig", "LabDriver", "LabRobotConfig", "RadioConfig"]
+
+log = logging.getLogger("hiercon_mj.lab")
+
+Pose = tuple[float, float, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class LabRobotConfig:
+    """One real robot: its name in the experiment, radio address, mocap rigid-body id."""
+
+    name: str = field(doc="robot name (as in [[robots]])")
+    address: int = field(doc="radio address: the 4-digit number printed on the robot")
+    rigid_body: int = field(doc="mocap rigid-body (streaming) id")
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
+            raise ValueError(f"robot {self.name!r}: `address` must be in 1..65535, got {self.address!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RadioConfig:
+    """The USB base station and the transfer thread."""
+
+    period: float = field(0.004, doc="seconds between packets (≥ 0.004, the base station's cadence)")
+    usb_timeout_ms: int = field(20, doc="USB read/write timeout [ms]")
+    vendor_id: int = field(VENDOR_ID, doc="USB vendor id of the base station")
+    product_id: int = field(PRODUCT_ID, doc="USB product id of the base station")
+    device_index: int = field(0, doc="which base station, when several are plugged in")
+    wheel_speed_max: float = field(0.6, doc="commands are saturated to ± this rim speed [m/s]")
+    speed_window: float = field(0.1, doc="window over which wheel speeds are differentiated from odometry [s]")
+
+
+@dataclasses.dataclass(frozen=True)
+class LabConfig:
+    """Config of the lab driver (the experiment's ``[lab]`` section)."""
+
+    robots: tuple[LabRobotConfig, ...] = field((), doc="the real robots (name, radio address, rigid body)")
+    radio: RadioConfig = field(default_factory=RadioConfig, doc="base station and transfer thread")
+    mocap: MocapConfig = field(
+        default_factory=MocapConfig, doc="motion capture (its rigid_bodies map is filled from robots)"
+    )
+    safety: SafetyConfig = field(default_factory=SafetyConfig, doc="watchdog limits")
+    estimator: Literal["passthrough", "ekf"] = field("ekf", doc="estimator behind the watchdog's workspace check")
+    ekf: EkfConfig = field(default_factory=EkfConfig, doc="EKF noise model (estimator = 'ekf')")
+    observation_period: float = field(0.01, doc="mocap period the controller may rely on [s]")
+    command_period: float = field(0.01, doc="command period [s] (the radio repeats the latched command)")
+    pose_timeout: float = field(0.05, doc="a pose sample older than this is reported as missing (None) [s]")
+    startup_timeout: float = field(3.0, doc="how long reset() waits for radio answers and mocap [s]")
+    battery_min: float = field(0.15, doc="refuse to start / flag health below this state of charge [0..1]")
+    pose_tolerance: float = field(0.05, doc="reset(): max distance between mocap and the expected start [m]")
+    heading_tolerance: float = field(0.35, doc="reset(): max heading error at the start [rad]")
+
+    def __post_init__(self) -> None:
+        names = [r.name for r in self.robots]
+        if len(set(names)) != len(names):
+            raise ValueError(f"lab robot names must be unique, got {names}")
+        for what in ("address", "rigid_body"):
+            vals = [getattr(r, what) for r in self.robots]
+            if len(set(vals)) != len(vals):
+                raise ValueError(f"lab robot `{what}` values must be unique, got {vals}")
+        if not 0.0 <= self.battery_min < 1.0:
+            raise ValueError(f"`battery_min` must be in [0, 1), got {self.battery_min!r}")
+        check_rates(observation=self.observation_period, command=self.command_period)
+
+    def robot(self, name: str) -> LabRobotConfig:
+        """The entry of robot ``name``. Raises ``KeyError`` naming the known robots."""
+        for r in self.robots:
+            if r.name == name:
+                return r
+        raise KeyError(f"robot {name!r} is not in the lab config (known: {[r.name for r in self.robots]})")
+
+
+_LIVE: weakref.WeakSet[LabDriver] = weakref.WeakSet()
+
+
+@atexit.register
+def _stop_all_at_exit() -> None:  # last line of defence: an interpreter exiting with robots driving
+    for drv in list(_LIVE):
+        with contextlib.suppress(Exception):  # best effort at exit
+            drv.close()
+
+
+class LabDriver(Driver):
+    """Elisa-3 robots over the radio, seen by motion capture, guarded by a watchdog.
+
+    Args:
+        config: :class:`LabConfig` (robots, radio, mocap, safety).
+        robot_names: robot names in experiment order; each must be in ``config.robots``.
+        transport: base-station transport; ``None`` = find the USB dongle (:func:`find_base_station`).
+        pose_source: mocap client; ``None`` = from ``config.mocap``.
+        workspace: for the watchdog's workspace check (``None`` = no check).
+        place_robots: who puts the robots at the start poses on :meth:`reset` (a person in the lab: ``None``;
+            the emulators' plant in tests), called as ``place_robots(poses, seed)``.
+        clock: monotonic clock [s].
+
+    Raises:
+        DriverError: no base station (with the udev fix), or sockets that cannot be opened.
+    """
+
+    def __init__(
+        self,
+        config: LabConfig,
+        robot_names: Sequence[str] | None = None,
+        *,
+        transport: Transport | None = None,
+        pose_source: PoseSource | None = None,
+        workspace: object | None = None,
+        place_robots: Callable[[Mapping[str, Pose], int | None], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        names = tuple(robot_names) if robot_names is not None else tuple(r.name for r in config.robots)
+        if not names:
+            raise DriverError("the lab driver needs at least one robot in [lab].robots")
+        self.robots = {n: config.robot(n) for n in names}
+        self.config = config
+        self.robot_names = names
+        self.observation_period = config.observation_period
+        self.command_period = config.command_period
+        check_rates(observation=self.observation_period, command=self.command_period)
+        self.clock = clock
+        self.workspace = workspace
+        self.place_robots = place_robots
+        self._addr = {n: self.robots[n].address for n in names}
+        self._own_transport = transport is None
+        self.transport = transport if transport is not None else find_base_station(
+            vendor_id=config.radio.vendor_id, product_id=config.radio.product_id, index=config.radio.device_index
+        )
+        self.radio = RadioLink(
+            self.transport, [self._addr[n] for n in names], period=config.radio.period,
+            usb_timeout_ms=config.radio.usb_timeout_ms, clock=clock,
+        )  # fmt: skip
+        mocap_cfg = dataclasses.replace(config.mocap, rigid_bodies={n: self.robots[n].rigid_body for n in names})
+        self.mocap = pose_source if pose_source is not None else make_pose_source(mocap_cfg, clock=clock)
+        self.estimator: Estimator = make_estimator(
+            config.estimator, config=config.ekf if config.estimator == "ekf" else None
+        )
+        self._t0: float | None = None
+        self._last_call = clock()
+        self._lock = threading.Lock()
+        self._reset_pose: dict[str, np.ndarray] = {}
+        self._odom_origin: dict[str, np.ndarray] = {}
+        self._last_valid_pose_time: dict[str, float | None] = dict.fromkeys(names)
+        self._speed_hist: dict[str, collections.deque[tuple[float, int, int]]] = {
+            n: collections.deque(maxlen=256) for n in names
+        }
+        self._last_odom_time: dict[str, float | None] = dict.fromkeys(names)
+        self._estimate: dict[str, np.ndarray] = {}
+        self.watchdog = Watchdog(
+            config.safety, probe=self._probe, stop=self._safety_stop,
+            outside=self._outside if workspace is not None else None, clock=clock,
+        )  # fmt: skip
+        self._closed = False
+        self._started = False
+        self._close_callbacks: list[Callable[[], None]] = []
+        _LIVE.add(self)
+
+    def add_close_callback(self, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` at the end of :meth:`close` (the emulators shut down this way)."""
+        self._close_callbacks.append(fn)
+
+    # ------------------------------------------------------------------ helpers
+    def _label(self, name: str) -> str:
+        r = self.robots[name]
+        return f"{name} (address {r.address}, rigid body {r.rigid_body})"
+
+    def _outside(self, xy: tuple[float, float], margin: float) -> bool:
+        return self.workspace.cell_at(xy, tol=margin) is None  # type: ignore[attr-defined]
+
+    def _heartbeat(self) -> None:
+        self._last_call = self.clock()
+
+    def _start_threads(self) -> None:
+        if not self._started:
+            self.mocap.start()
+            self.radio.start()
+            self._started = True
+
+    def _raise_if_tripped(self) -> None:
+        ev = self.watchdog.tripped
+        if ev is not None:
+            raise SafetyStopError(ev)
+
+    def _safety_stop(self, event: SafetyEvent) -> None:
+        # Runs in the watchdog thread: latch zero speeds; the transfer thread repeats them every period.
+        self.radio.set_speeds({a: (0.0, 0.0) for a in self._addr.values()})
+
+    @property
+    def safety_events(self) -> list[SafetyEvent]:
+        """Every safety event so far (the first one stopped the robots)."""
+        return list(self.watchdog.events)
+
+    def link_stats(self, name: str) -> LinkStats:
+        """Radio link statistics of robot ``name``."""
+        return self.radio.stats(self._addr[name])
+
+    def robot_state(self, name: str) -> RobotState:
+        """Latest decoded sensors of robot ``name`` (proximity, ground, accelerometer, battery, odometry)."""
+        return self.radio.state(self._addr[name])
+
+    def estimate(self, name: str) -> np.ndarray | None:
+        """The watchdog-side estimator's latest ``(3,)`` pose of robot ``name`` (after reset)."""
+        with self._lock:
+            e = self._estimate.get(name)
+            return None if e is None else e.copy()
+
+    # ----------------------------------------------------------------- startup
+    def _wait(self, what: Callable[[], list[str]], timeout: float) -> list[str]:
+        deadline = self.clock() + timeout
+        missing = what()
+        while missing and self.clock() < deadline:
+            time.sleep(0.01)
+            missing = what()
+        return missing
+
+    def reset(self, *, poses: Mapping[str, Pose], seed: int | None = None) -> Observation:
+        """Check that every robot answers, has battery, is seen by mocap at ``poses``; time restarts at 0.
+
+        ``seed`` is passed to ``place_robots`` (the lab itself has no random process).
+
+        Raises:
+            DriverError: a robot not answering (names its address), low battery, mocap not seeing a robot
+                (names its rigid body), a robot away from its expected start pose, or a tripped watchdog.
+        """
+        if self._closed:
+            raise DriverError("the lab driver is closed")
+        self._raise_if_tripped()
+        missing = [n for n in self.robot_names if n not in poses]
+        if missing:
+            raise DriverError(f"reset(): no start pose for robot(s) {missing}")
+        self.radio.set_speeds({a: (0.0, 0.0) for a in self._addr.values()})
+        if self.place_robots is not None:
+            self.place_robots({n: tuple(poses[n]) for n in self.robot_names}, seed)
+        self._start_threads()
+        cfg = self.config
+        t_start = self.clock()
+
+        def unanswered() -> list[str]:
+            return [n for n in self.robot_names if (self.robot_state(n).last_ack_time or -math.inf) < t_start]
+
+        silent = self._wait(unanswered, cfg.startup_timeout)
+        if silent:
+            detail = ", ".join(
+                f"{self._label(n)}: {self.link_stats(n).sent} packets sent, 0 acknowledged" for n in silent
+            )
+            raise DriverError(
+                f"robot not answering the radio within {cfg.startup_timeout:g} s: {detail}. Is it switched on, "
+                "charged, and is the address the number printed on it?"
+            )
+
+        def no_sensors() -> list[str]:
+            return [
+                n for n in self.robot_names
+                if self.robot_state(n).battery_adc is None or self.robot_state(n).odometry is None
+            ]  # fmt: skip
+
+        incomplete = self._wait(no_sensors, cfg.startup_timeout)
+        if incomplete:
+            raise DriverError(
+                f"robot(s) {[self._label(n) for n in incomplete]} acknowledge but sent no battery/odometry packet "
+                f"within {cfg.startup_timeout:g} s (firmware without the advanced odometry packet?)"
+            )
+        low = [(n, self.robot_state(n)) for n in self.robot_names]
+        low = [(n, s) for n, s in low if s.battery is not None and s.battery < cfg.battery_min]
+        if low:
+            detail = ", ".join(f"{self._label(n)}: {s.battery:.0%} (ADC {s.battery_adc})" for n, s in low)
+            raise DriverError(f"battery low (minimum {cfg.battery_min:.0%}): {detail}; charge the robot(s)")
+
+        def unseen() -> list[str]:
+            out = []
+            for n in self.robot_names:
+                s = self.mocap.latest(n)
+                if s is None or not s.valid or s.time < t_start:
+                    out.append(n)
+            return out
+
+        invisible = self._wait(unseen, cfg.startup_timeout)
+        if invisible:
+            raise DriverError(
+                f"mocap does not see robot(s) {[self._label(n) for n in invisible]} within "
+                f"{cfg.startup_timeout:g} s (rigid body defined and tracked? streaming on?)"
+            )
+        for n in self.robot_names:
+            s = self.mocap.latest(n)
+            want = np.asarray(poses[n], dtype=float)
+            dist = float(np.hypot(*(s.pose[:2] - want[:2])))
+            dth = abs(float(wrap_angle(s.pose[2] - want[2])))
+            if dist > cfg.pose_tolerance or dth > cfg.heading_tolerance:
+                raise DriverError(
+                    f"robot {self._label(n)} is at ({s.pose[0]:.3f}, {s.pose[1]:.3f}, {s.pose[2]:.2f} rad) but the "
+                    f"experiment starts it at ({want[0]:.3f}, {want[1]:.3f}, {want[2]:.2f} rad): move it "
+                    f"(tolerance {cfg.pose_tolerance:g} m, {cfg.heading_tolerance:g} rad)"
+                )
+        with self._lock:
+            self._t0 = self.clock()
+            for n in self.robot_names:
+                self._reset_pose[n] = np.asarray(poses[n], dtype=float).copy()
+                self._odom_origin[n] = np.array(self.robot_state(n).odometry.pose)
+                self._speed_hist[n].clear()
+                self._last_valid_pose_time[n] = self.mocap.latest(n).time
+        self._heartbeat()
+        obs = self._observe()
+        self.estimator.reset(obs)
+        self.watchdog.start()
+        return obs
+
+    # ------------------------------------------------------------- observation
+    def _odometry(self, name: str, st: RobotState) -> tuple[np.ndarray, np.ndarray]:
+        if st.odometry is None or name not in self._odom_origin:
+            return self._reset_pose.get(name, np.zeros(3)).copy(), np.zeros(2)
+        inc = odometry_increment(self._odom_origin[name], np.array(st.odometry.pose))
+        odom = compose_increment(self._reset_pose[name], inc)
+        hist = self._speed_hist[name]
+        t_o = st.odometry_time
+        if t_o is not None and (not hist or hist[-1][0] != t_o):
+            hist.append((t_o, st.odometry.left_mm, st.odometry.right_mm))
+        speeds = np.zeros(2)
+        if len(hist) >= 2:
+            t1, l1, r1 = hist[-1]
+            window = self.config.radio.speed_window
+            old = next((h for h in hist if t1 - h[0] <= window), hist[0])
+            if old[0] == t1:
+                old = hist[-2]
+            dt = t1 - old[0]
+            if dt > 0:
+                speeds = np.array([(l1 - old[1]) / 1000.0 / dt, (r1 - old[2]) / 1000.0 / dt])
+        return odom, speeds
+
+    def _observe(self) -> Observation:
+        t0 = self._t0 if self._t0 is not None else self.clock()
+        now = self.clock()
+        robots = {}
+        tripped = self.watchdog.tripped is not None
+        for n in self.robot_names:
+            st = self.robot_state(n)
+            sample = self.mocap.latest(n)
+            pose = None
+            pose_time = 0.0
+            if sample is not None:
+                pose_time = sample.time - t0
+                if sample.valid:
+                    self._last_valid_pose_time[n] = max(self._last_valid_pose_time[n] or -math.inf, sample.time)
+                    if now - sample.time <= self.config.pose_timeout:
+                        pose = sample.pose.copy()
+            odom, speeds = self._odometry(n, st)
+            link_ok = st.last_ack_time is not None and now - st.last_ack_time <= self.config.safety.link_timeout
+            battery = st.battery
+            health = {
+                "link": link_ok,
+                "pose": pose is not None,
+                "battery": battery is None or battery >= self.config.battery_min,
+                "safety": not tripped,
+            }
+            robots[n] = RobotObservation(pose, pose_time, odom, speeds, health, battery)
+        return Observation(now - t0, robots)
+
+    def observe(self) -> Observation:
+        """Latest pose (``None`` if mocap lost it), odometry, measured wheel speeds, health; never blocks."""
+        self._heartbeat()
+        obs = self._observe()
+        if self._t0 is not None:
+            est = self.estimator.update(obs)
+            with self._lock:
+                self._estimate = {k: np.asarray(v).copy() for k, v in est.items()}
+        return obs
+
+    def _probe(self) -> SafetyProbe:
+        robots = {}
+        for n in self.robot_names:
+            st = self.robot_state(n)
+            sample = self.mocap.latest(n)
+            if sample is not None and sample.valid:
+                self._last_valid_pose_time[n] = max(self._last_valid_pose_time[n] or -math.inf, sample.time)
+            pos = None
+            if sample is not None and sample.valid and self.clock() - sample.time <= self.config.pose_timeout:
+                pos = (float(sample.pose[0]), float(sample.pose[1]))
+            else:
+                est = self.estimate(n)
+                if est is not None:
+                    pos = (float(est[0]), float(est[1]))
+            robots[n] = RobotProbe(self._label(n), self._last_valid_pose_time[n], st.last_ack_time, pos)
+        return SafetyProbe(self._last_call, robots, self._t0 if self._t0 is not None else self.clock())
+
+    # ---------------------------------------------------------------- commands
+    def command(self, wheel_speeds: Mapping[str, WheelSpeeds]) -> None:
+        """Latch (left, right) set-points [m/s], saturated to ± ``radio.wheel_speed_max``.
+
+        Raises:
+            KeyError: an unknown robot name.
+            SafetyStopError: the watchdog has stopped the robots (the message says why).
+        """
+        self._heartbeat()
+        for n in wheel_speeds:
+            if n not in self._addr:
+                raise KeyError(f"unknown robot {n!r} (known: {list(self.robot_names)})")
+        self._raise_if_tripped()
+        vmax = self.config.radio.wheel_speed_max
+        speeds = {}
+        for n, ws in wheel_speeds.items():
+            left, right = float(ws.left), float(ws.right)
+            if not (math.isfinite(left) and math.isfinite(right)):
+                raise ValueError(f"wheel speeds of robot {n!r} must be finite, got {ws!r}")
+            speeds[self._addr[n]] = (min(vmax, max(-vmax, left)), min(vmax, max(-vmax, right)))
+        self.radio.set_speeds(speeds)
+        if self.watchdog.tripped is not None:  # tripped meanwhile: make sure zero wins
+            self._safety_stop(self.watchdog.tripped)
+            self._raise_if_tripped()
+
+    def wait_until(self, t: float) -> None:
+        """Sleep until driver time ``t`` [s] (a no-op if already past); raises :class:`SafetyStopError` if tripped."""
+        self._heartbeat()
+        if self._t0 is None:
+            raise DriverError("wait_until() before reset()")
+        while True:
+            self._raise_if_tripped()
+            remaining = t - (self.clock() - self._t0)
+            if remaining <= 0:
+                break
+            time.sleep(min(remaining, 0.005))
+            self._heartbeat()
+
+    @property
+    def time(self) -> float:
+        """Seconds since :meth:`reset` (0 before)."""
+        return 0.0 if self._t0 is None else self.clock() - self._t0
+
+    def stop(self) -> None:
+        """Zero speeds for every robot, and wait (≤ 0.5 s) until each was sent ``safety.stop_repeats`` times."""
+        self.radio.set_speeds({a: (0.0, 0.0) for a in self._addr.values()})
+        self.radio.mark()
+        repeats = self.config.safety.stop_repeats
+        deadline = self.clock() + max(0.5, 2 * repeats * self.radio.period * self.radio.groups)
+        while self.clock() < deadline:
+            if all(self.radio.sent_since_mark(a) >= repeats for a in self._addr.values()):
+                return
+            if not self.radio.running:  # closed or never started: send them ourselves
+                with contextlib.suppress(DriverError):
+                    self.radio.exchange()
+            time.sleep(self.radio.period)
+        short = [n for n, a in self._addr.items() if self.radio.sent_since_mark(a) < repeats]
+        if short:
+            log.warning("stop(): zero speed sent fewer than %d times to %s", repeats, short)
+
+    def close(self) -> None:
+        """Stop the robots (repeated zero speeds), then the watchdog, radio and mocap. Idempotent."""
+        if self._closed:
+            return
+        try:
+            self.stop()
+        finally:
+            self._closed = True
+            self.watchdog.close()
+            self.radio.stop()
+            self.mocap.close()
+            if self._own_transport and hasattr(self.transport, "close"):
+                self.transport.close()
+            _LIVE.discard(self)
+            for fn in self._close_callbacks:
+                fn()
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc is not None and self.watchdog.tripped is None:
+            kind = "interrupt" if isinstance(exc, KeyboardInterrupt) else "exception"
+            self.watchdog.trip(SafetyEvent(kind, f"stopped by {type(exc).__name__}: {exc}", self.clock()))
+        self.close()

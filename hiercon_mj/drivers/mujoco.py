@@ -1,0 +1,516 @@
+"""MuJoCo face of the :class:`~hiercon_mj.drivers.base.Driver`: N Elisa-3 robots in one arena.
+
+The command path mirrors the real robot (see :mod:`hiercon_mj.sim.knobs` for every knob)::
+
+    command(v) → radio byte (5 mm/s, ±127; sent on the next command tick) → command_latency →
+    firmware deadband → ω_set = v / r_nominal → motor gain, noise, top speed → ctrl of the speed loop
+    (a MuJoCo velocity actuator per wheel, see models/elisa3.xml) → wheels on the floor
+
+Observations: the pose source (the arena's ``framepos``/``framequat`` sensors, like mocap) is sampled
+every ``observation_period`` with noise, dropouts and latency; MuJoCo evaluates sensors at the start of a
+step, so a sample is one physics step old on top of ``pose_latency`` (``pose_time`` says so exactly); odometry is integrated on each sample
+the way the firmware does it, from the measured wheel increments; measured wheel speeds are the
+back-EMF view of the wheel joints.
+
+Speed: all processing (radio, latency, noise, odometry, pose samples) happens on command and
+observation ticks only, vectorized over robots; between ticks the physics runs in one
+``mujoco.mj_step(model, data, nstep)`` call. ``hiercon bench physics`` measures the overhead.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Mapping, Sequence
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from hiercon_mj.drivers.base import Driver, Observation, RobotObservation, WheelSpeeds, check_rates
+from hiercon_mj.errors import ConfigError, DriverError, RateError
+from hiercon_mj.planning.workspace import Workspace
+from hiercon_mj.sim.arena import build_arena, check_robot_names, default_poses
+from hiercon_mj.sim.config import SimConfig
+from hiercon_mj.sim.knobs import RobotKnobs, resolve_preset
+from hiercon_mj.sim.radio import quantize_speed
+
+__all__ = ["MujocoDriver"]
+
+_OBJ = mujoco.mjtObj
+
+
+def _whole_steps(value: float, step: float, what: str) -> int:
+    """``value / step`` as a whole number, or RateError naming ``what``."""
+    if value == 0:
+        return 0
+    k = round(value / step)
+    if abs(k * step - value) > 1e-9 * max(1.0, value / step) * step:
+        raise RateError(f"{what} = {value!r} s is not a whole multiple of {step!r} s")
+    return int(k)
+
+
+class MujocoDriver(Driver):
+    """N simulated Elisa-3 robots on a workspace's floor.
+
+    Args:
+        workspace: the cell partition drawn on the floor (any planning-layer workspace).
+        robot_names: unique robot names (MJCF namescopes).
+        sim: timestep, observation and command periods, default preset, robot model file.
+        knobs: per-robot knobs; robots not in it get ``sim.preset``. Unknown names raise ``KeyError``.
+
+    Raises:
+        RateError: observation/command periods or latencies are not whole multiples of their base period.
+        ConfigError: bad robot names, unknown preset, missing model file.
+
+    The driver is reset (robots at the arena's default poses, seed 0) on construction; call
+    :meth:`reset` to choose poses and seed.
+    """
+
+    def __init__(
+        self,
+        workspace: Workspace,
+        robot_names: Sequence[str],
+        *,
+        sim: SimConfig = SimConfig(),
+        knobs: Mapping[str, RobotKnobs] | None = None,
+    ) -> None:
+        names = check_robot_names(robot_names)
+        self.robot_names = names
+        self.workspace = workspace
+        self.sim = sim
+        self._index = {n: i for i, n in enumerate(names)}
+        knobs = dict(knobs or {})
+        unknown = sorted(set(knobs) - set(names))
+        if unknown:
+            raise KeyError(f"knobs given for unknown robot {unknown[0]!r}; robots: {', '.join(names)}")
+        default = resolve_preset(sim.preset)
+        self.knobs: dict[str, RobotKnobs] = {n: knobs.get(n, default) for n in names}
+        for n, k in self.knobs.items():
+            if not isinstance(k, RobotKnobs):
+                raise ConfigError(f"knobs for robot {n!r} must be RobotKnobs, got {k!r}")
+
+        self.observation_period = float(sim.observation_period)
+        self.command_period = float(sim.command_period)
+        self._dt = float(sim.timestep)
+        self._k_obs = check_rates(physics=self._dt, observation=self.observation_period)["observation"]
+        self._k_cmd = check_rates(physics=self._dt, command=self.command_period)["command"]
+
+        self._default_poses = default_poses(workspace, names)
+        self._arena = build_arena(workspace, names, model_path=sim.model_path, poses=self._default_poses,
+                                  timestep=self._dt)
+        self._physics = mjcf.Physics.from_mjcf_model(self._arena)
+        self._m: mujoco.MjModel = self._physics.model.ptr
+        self._d: mujoco.MjData = self._physics.data.ptr
+        self._lookup_indices()
+        self._apply_knobs()
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self._closed = False
+        self.reset(poses=self._default_poses, seed=0)
+
+    # ------------------------------------------------------------------------------------ model lookup
+    def _id(self, kind: mujoco.mjtObj, name: str) -> int:
+        i = mujoco.mj_name2id(self._m, kind, name)
+        if i < 0:
+            raise ConfigError(f"robot model has no {kind.name[6:].lower()} {name!r} (is it an Elisa-3 model?)")
+        return i
+
+    def _lookup_indices(self) -> None:
+        m = self._m
+        N = len(self.robot_names)
+        self._free_qpos = np.zeros(N, int)
+        self._free_qvel = np.zeros(N, int)
+        self._wheel_qpos = np.zeros((N, 2), int)
+        self._wheel_qvel = np.zeros((N, 2), int)
+        self._wheel_geom = np.zeros((N, 2), int)
+        self._wheel_visual = np.zeros((N, 2), int)
+        self._wheel_body = np.zeros((N, 2), int)
+        self._act_p = np.zeros((N, 2), int)
+        self._sens_pos = np.zeros(N, int)
+        self._sens_quat = np.zeros(N, int)
+        self._odo_base_model = np.zeros(N)
+        for r, name in enumerate(self.robot_names):
+            chassis = self._id(_OBJ.mjOBJ_BODY, f"{name}/chassis")
+            frame = m.body_parentid[chassis]
+            jnt = m.body_jntadr[frame]
+            if jnt < 0 or m.jnt_type[jnt] != mujoco.mjtJoint.mjJNT_FREE:
+                raise ConfigError(f"robot {name!r} has no free joint")
+            self._free_qpos[r] = m.jnt_qposadr[jnt]
+            self._free_qvel[r] = m.jnt_dofadr[jnt]
+            for w, side in enumerate(("left", "right")):
+                j = self._id(_OBJ.mjOBJ_JOINT, f"{name}/wheel_{side}")
+                self._wheel_qpos[r, w] = m.jnt_qposadr[j]
+                self._wheel_qvel[r, w] = m.jnt_dofadr[j]
+                self._wheel_geom[r, w] = self._id(_OBJ.mjOBJ_GEOM, f"{name}/wheel_{side}_contact")
+                self._wheel_visual[r, w] = mujoco.mj_name2id(m, _OBJ.mjOBJ_GEOM, f"{name}/wheel_{side}_visual")
+                self._wheel_body[r, w] = self._id(_OBJ.mjOBJ_BODY, f"{name}/wheel_{side}")
+                self._act_p[r, w] = self._id(_OBJ.mjOBJ_ACTUATOR, f"{name}/{side}_p")
+            self._sens_pos[r] = m.sensor_adr[self._id(_OBJ.mjOBJ_SENSOR, f"{name}/pose_pos")]
+            self._sens_quat[r] = m.sensor_adr[self._id(_OBJ.mjOBJ_SENSOR, f"{name}/pose_quat")]
+            num = self._id(_OBJ.mjOBJ_NUMERIC, f"{name}/firmware_wheel_distance")
+            self._odo_base_model[r] = m.numeric_data[m.numeric_adr[num]]
+        # Nominal constants, read from the compiled model before any knob changes it.
+        self._r_nom = m.geom_size[self._wheel_geom, 0].copy()  # (N, 2) [m]
+        yl = m.body_pos[self._wheel_body[:, 0], 1]
+        yr = m.body_pos[self._wheel_body[:, 1], 1]
+        self._wheel_base = yl - yr  # (N,) [m]
+        self._wmax_model = m.actuator_ctrlrange[self._act_p, 1].copy()  # (N, 2) [rad/s]
+        self._flat_wheel_qpos = self._wheel_qpos.ravel()
+        self._flat_wheel_qvel = self._wheel_qvel.ravel()
+        self._sx, self._sy = self._sens_pos, self._sens_pos + 1
+        self._sqw, self._sqx, self._sqy, self._sqz = (self._sens_quat + k for k in range(4))
+        self._flat_act_p = self._act_p.ravel()
+
+    def _apply_knobs(self) -> None:
+        m = self._m
+        ks = [self.knobs[n] for n in self.robot_names]
+        self._gain = np.array([k.wheel_gain for k in ks], float)
+        scale = np.array([k.radius_scale for k in ks], float)
+        r_true = self._r_nom * scale
+        m.geom_size[self._wheel_geom, 0] = r_true
+        # The collision bounds must grow with the sphere, or the broad phase skips its floor contact.
+        m.geom_rbound[self._wheel_geom] = r_true
+        m.geom_aabb[self._wheel_geom, 3:6] = r_true[..., None]
+        m.body_pos[self._wheel_body, 2] = r_true  # axle height follows the radius: contact plane unchanged
+        vis = self._wheel_visual >= 0
+        m.geom_size[self._wheel_visual[vis], 0] = r_true[vis]
+        self._wmax = np.array(
+            [k.wheel_speed_max if k.wheel_speed_max is not None else self._wmax_model[i] for i, k in enumerate(ks)],
+            float,
+        )
+        m.actuator_ctrlrange[self._act_p, 0] = -self._wmax
+        m.actuator_ctrlrange[self._act_p, 1] = self._wmax
+        self._deadband = np.array([k.deadband for k in ks], float)
+        self._lat = np.array(
+            [_whole_steps(k.command_latency, self._dt, f"`command_latency` of robot {n!r}")
+             for n, k in zip(self.robot_names, ks, strict=True)], int)
+        self._lat_groups = [(int(L), np.flatnonzero(self._lat == L)) for L in np.unique(self._lat)]
+        self._motor_noise = np.array([k.motor_noise for k in ks], float)
+        self._pose_noise = np.array([k.pose_noise for k in ks], float)
+        self._heading_noise = np.array([k.pose_heading_noise for k in ks], float)
+        self._dropout = np.array([k.pose_dropout for k in ks], float)
+        self._pose_lag = np.array(
+            [_whole_steps(k.pose_latency, self.observation_period, f"`pose_latency` of robot {n!r}")
+             for n, k in zip(self.robot_names, ks, strict=True)], int)
+        self._odo_base = np.array(
+            [k.odometry_wheel_base if k.odometry_wheel_base is not None else self._odo_base_model[i]
+             for i, k in enumerate(ks)], float)
+        self._odo_noise = np.array([k.odometry_noise for k in ks], float)
+        self._speed_noise = np.array([k.speed_noise for k in ks], float)
+        self._any_motor_noise = bool(self._motor_noise.any())
+        self._any_pose_noise = bool(self._pose_noise.any() or self._heading_noise.any())
+        self._any_dropout = bool(self._dropout.any())
+        self._any_odo_noise = bool(self._odo_noise.any())
+        self._any_speed_noise = bool(self._speed_noise.any())
+        self._any_sensor_noise = self._any_pose_noise or self._any_odo_noise or self._any_speed_noise
+        # Flat per-wheel factors and per-axis stds, precomputed for the tick-rate code.
+        self._odo_scale = (self._r_nom / self._gain).ravel()  # measured rim increment per true wheel radian
+        self._odo_noise_2 = np.repeat(self._odo_noise, 2)
+        self._speed_noise_2 = np.repeat(self._speed_noise, 2)
+        self._pose_noise_3 = np.column_stack([self._pose_noise, self._pose_noise, self._heading_noise])
+
+    # ----------------------------------------------------------------------------------- public extras
+    @property
+    def physics(self) -> mjcf.Physics:
+        """The dm_control physics (named access: ``physics.named.data.qpos['elisa1/wheel_left']``)."""
+        return self._physics
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The compiled MuJoCo model (knobs applied)."""
+        return self._m
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The MuJoCo data."""
+        return self._d
+
+    @property
+    def arena(self) -> mjcf.RootElement:
+        """The MJCF arena this driver compiled."""
+        return self._arena
+
+    @property
+    def timestep(self) -> float:
+        """Physics timestep [s]."""
+        return self._dt
+
+    @property
+    def wheel_base(self) -> float:
+        """Distance between the wheel contact points [m], from the model (first robot)."""
+        return float(self._wheel_base[0])
+
+    @property
+    def wheel_radius(self) -> float:
+        """Nominal wheel radius [m], from the model (first robot)."""
+        return float(self._r_nom[0, 0])
+
+    def wheel_speed_max(self, name: str) -> tuple[float, float]:
+        """Top rim speed (left, right) [m/s] of robot ``name`` (true radius × top wheel speed)."""
+        i = self._robot(name)
+        return tuple(float(v) for v in self._wmax[i] * self._r_nom[i] * np.array(self.knobs[name].radius_scale))
+
+    def true_pose(self, name: str) -> np.ndarray:
+        """``(3,)`` ground-truth (x, y, θ) of robot ``name`` now (no noise, no latency)."""
+        i = self._robot(name)
+        q = self._d.qpos[self._free_qpos[i]: self._free_qpos[i] + 7]
+        return np.array([q[0], q[1], _yaw(q[3:7][None, :])[0]])
+
+    def true_wheel_speeds(self, name: str) -> np.ndarray:
+        """``(2,)`` true (left, right) rim speeds [m/s] of robot ``name`` (joint speed × true radius)."""
+        i = self._robot(name)
+        return self._d.qvel[self._wheel_qvel[i]] * self._m.geom_size[self._wheel_geom[i], 0]
+
+    def set_pose(self, name: str, pose: tuple[float, float, float]) -> None:
+        """Teleport robot ``name`` to (x [m], y [m], θ [rad]) at rest (forced-deviation tests).
+
+        The pose source sees the new pose at once (a fresh sample is taken, with noise); the odometry
+        does not (the robot cannot feel being picked up). Raises ``KeyError`` for an unknown name.
+        """
+        self._check_open()
+        i = self._robot(name)
+        x, y, th = _pose3(pose, name)
+        a, v = self._free_qpos[i], self._free_qvel[i]
+        self._d.qpos[a: a + 7] = (x, y, 0.0, math.cos(th / 2), 0.0, 0.0, math.sin(th / 2))
+        self._d.qvel[v: v + 6] = 0.0
+        mujoco.mj_forward(self._m, self._d)
+        self._sensor_step = self._n
+        self._sample_poses()
+
+    def render(self, width: int = 640, height: int = 480, *, camera: str | int | None = None) -> np.ndarray:
+        """An offscreen frame, ``(height, width, 3)`` uint8 RGB.
+
+        ``camera``: ``"overview"`` (default, top-down over the workspace), ``"perspective"``, any camera
+        name or id of the model, or -1 for the free camera. Needs an OpenGL context (``MUJOCO_GL=egl`` or
+        ``osmesa`` headless); errors from the GL layer propagate.
+        """
+        self._check_open()
+        if not (isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0):
+            raise ValueError(f"`width` and `height` must be positive integers, got {width!r} x {height!r}")
+        cam = "overview" if camera is None else camera
+        if isinstance(cam, str) and mujoco.mj_name2id(self._m, _OBJ.mjOBJ_CAMERA, cam) < 0:
+            cams = [mujoco.mj_id2name(self._m, _OBJ.mjOBJ_CAMERA, k) for k in range(self._m.ncam)]
+            raise ValueError(f"unknown camera {cam!r}; cameras: {', '.join(cams)}")
+        key = (width, height)
+        if key not in self._renderers:
+            self._renderers[key] = mujoco.Renderer(self._m, height=height, width=width)
+        r = self._renderers[key]
+        r.update_scene(self._d, camera=cam)
+        return r.render().copy()
+
+    # ------------------------------------------------------------------------------------ Driver API
+    def reset(
+        self, *, poses: Mapping[str, tuple[float, float, float]] | None = None, seed: int | None = None
+    ) -> Observation:
+        """Robots at ``poses`` (robots left out: the arena's default poses) at rest; time 0; reseed.
+
+        ``seed`` seeds three independent streams: motor noise, sensor noise (pose, odometry, measured
+        speeds) and pose dropouts;
+        ``None`` draws fresh entropy. Raises ``KeyError`` for a pose of an unknown robot.
+        """
+        self._check_open()
+        poses = dict(poses or {})
+        for name in poses:
+            self._robot(name)
+        m, d = self._m, self._d
+        mujoco.mj_resetData(m, d)
+        N = len(self.robot_names)
+        start = np.zeros((N, 3))
+        for i, name in enumerate(self.robot_names):
+            x, y, th = _pose3(poses.get(name, self._default_poses[name]), name)
+            start[i] = (x, y, th)
+            a = self._free_qpos[i]
+            d.qpos[a: a + 7] = (x, y, 0.0, math.cos(th / 2), 0.0, 0.0, math.sin(th / 2))
+        mujoco.mj_forward(m, d)
+        self._sensor_step = 0
+        motor, sensor, dropout = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+        self._rng_motor, self._rng_sensor, self._rng_dropout = motor, sensor, dropout
+        self._n = 0
+        self._requested = np.zeros((N, 2))  # firmware set-points after radio + deadband [rad/s]
+        self._target = np.zeros((N, 2))  # set-points in effect (after latency) [rad/s]
+        self._noise = np.zeros((N, 2))
+        self._pending: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        self._seq = 0
+        self._last_cmd_tick = -1
+        self._ctrl_dirty = True
+        self._odom = start.copy()
+        self._wheel_prev = d.qpos[self._flat_wheel_qpos].copy()
+        self._speeds = np.zeros((N, 2))
+        K = int(self._pose_lag.max()) + 1
+        self._buf_pose = np.repeat(start[None], K, axis=0)
+        self._buf_valid = np.ones((K, N), bool)
+        self._buf_time = np.zeros(K)
+        self._head = K - 1
+        self._sample_poses()
+        # Fill the history with the first sample, so a lagged pose source starts at the start pose.
+        self._buf_pose[:] = self._buf_pose[self._head]
+        self._buf_valid[:] = self._buf_valid[self._head]
+        return self.observe()
+
+    def observe(self) -> Observation:
+        """Latest pose samples (with their lag), odometry and measured wheel speeds; never advances time."""
+        self._check_open()
+        K = len(self._buf_time)
+        robots = {}
+        for i, name in enumerate(self.robot_names):
+            j = (self._head - int(self._pose_lag[i])) % K
+            valid = bool(self._buf_valid[j, i])
+            robots[name] = RobotObservation(
+                pose=self._buf_pose[j, i].copy() if valid else None,
+                pose_time=float(self._buf_time[j]),
+                odometry=self._odom[i].copy(),
+                wheel_speeds=self._speeds[i].copy(),
+                health={"link": True, "pose": valid},
+                battery=None,
+            )
+        return Observation(t=self.time, robots=robots)
+
+    def command(self, wheel_speeds: Mapping[str, WheelSpeeds]) -> None:
+        """Set wheel set-points [m/s] (quantized to the radio byte; sent on the next command tick).
+
+        Raises ``KeyError`` for an unknown robot, ``ValueError`` for a non-finite speed.
+        """
+        self._check_open()
+        if not wheel_speeds:
+            return
+        idx = np.empty(len(wheel_speeds), int)
+        v = np.empty((len(wheel_speeds), 2))
+        for k, (name, ws) in enumerate(wheel_speeds.items()):
+            idx[k] = self._robot(name)
+            v[k] = (ws.left, ws.right)
+        if not np.isfinite(v).all():
+            bad = [n for n, ws in wheel_speeds.items() if not (math.isfinite(ws.left) and math.isfinite(ws.right))]
+            raise ValueError(f"wheel speeds of robot {bad[0]!r} must be finite, got {wheel_speeds[bad[0]]!r}")
+        vq = quantize_speed(v)
+        vq[np.abs(vq) < self._deadband[idx, None]] = 0.0
+        self._requested[idx] = vq / self._r_nom[idx]
+
+    def wait_until(self, t: float) -> None:
+        """Step physics to the first physics step at or after ``t`` [s] (a no-op for ``t`` <= time)."""
+        self._check_open()
+        target = math.ceil(t / self._dt - 1e-9)
+        n = self._n
+        if target <= n:
+            return
+        m, d = self._m, self._d
+        k_obs, k_cmd = self._k_obs, self._k_cmd
+        pending = self._pending
+        while n < target:
+            if n % k_cmd == 0 and n != self._last_cmd_tick:
+                self._radio_tick(n)
+            while pending and pending[0][0] <= n:
+                _, _, idx, val = heapq.heappop(pending)
+                self._target[idx] = val
+                self._ctrl_dirty = True
+            if self._ctrl_dirty:
+                self._write_ctrl()
+            nxt = min(target, (n // k_obs + 1) * k_obs, (n // k_cmd + 1) * k_cmd)
+            if pending and pending[0][0] < nxt:
+                nxt = pending[0][0]
+            mujoco.mj_step(m, d, nstep=nxt - n)
+            n = self._n = nxt
+            self._sensor_step = n - 1  # mj_step evaluates sensors before its last integration
+            if n % k_obs == 0:
+                self._sample_poses()
+
+    @property
+    def time(self) -> float:
+        """Simulated time [s] = physics steps × timestep (exact, no accumulated rounding)."""
+        return self._n * self._dt
+
+    def close(self) -> None:
+        """Stop the robots and free the renderers. Idempotent; later calls raise DriverError."""
+        if self._closed:
+            return
+        self.stop()
+        for r in self._renderers.values():
+            r.close()
+        self._renderers.clear()
+        self._closed = True
+
+    # --------------------------------------------------------------------------------------- internals
+    def _robot(self, name: str) -> int:
+        try:
+            return self._index[name]
+        except (KeyError, TypeError):
+            raise KeyError(f"unknown robot {name!r}; robots: {', '.join(self.robot_names)}") from None
+
+    def _check_open(self) -> None:
+        if getattr(self, "_closed", False):
+            raise DriverError("the MuJoCo driver is closed")
+
+    def _radio_tick(self, n: int) -> None:
+        """Send the latest set-points (one radio exchange) and redraw the motor noise."""
+        self._last_cmd_tick = n
+        for lat, idx in self._lat_groups:
+            self._seq += 1
+            heapq.heappush(self._pending, (n + lat, self._seq, idx, self._requested[idx].copy()))
+        if self._any_motor_noise:
+            self._noise = self._rng_motor.standard_normal(self._noise.shape) * self._motor_noise[:, None]
+        self._ctrl_dirty = True
+
+    def _write_ctrl(self) -> None:
+        omega = np.clip(self._gain * self._target * (1.0 + self._noise), -self._wmax, self._wmax).ravel()
+        self._d.ctrl[self._flat_act_p] = omega
+        self._ctrl_dirty = False
+
+    def _sample_poses(self) -> None:
+        """One pose-source sample (noise, dropout) and one firmware odometry update, at the current time."""
+        d = self._d
+        N = len(self.robot_names)
+        sd = d.sensordata
+        x, y = sd[self._sx], sd[self._sy]
+        qw, qx, qy, qz = sd[self._sqw], sd[self._sqx], sd[self._sqy], sd[self._sqz]
+        yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        K = len(self._buf_time)
+        self._head = h = (self._head + 1) % K
+        pose = self._buf_pose[h]
+        pose[:, 0] = x
+        pose[:, 1] = y
+        pose[:, 2] = yaw
+        # One draw per tick for all sensor noise (pose, odometry, speeds): fewer calls, same stream.
+        z = self._rng_sensor.standard_normal(7 * N) if self._any_sensor_noise else None
+        if self._any_pose_noise:
+            pose += z[: 3 * N].reshape(N, 3) * self._pose_noise_3
+            pose[:, 2] = np.pi - np.mod(np.pi - pose[:, 2], 2.0 * np.pi)
+        if self._any_dropout:
+            self._buf_valid[h] = self._rng_dropout.random(N) >= self._dropout
+        else:
+            self._buf_valid[h] = True
+        self._buf_time[h] = self._sensor_step * self._dt
+
+        # Firmware odometry: measured increments = true increments / gain (back-EMF), times r_nominal.
+        q = d.qpos[self._flat_wheel_qpos]
+        ds = (q - self._wheel_prev) * self._odo_scale
+        self._wheel_prev = q
+        if self._any_odo_noise:
+            ds *= 1.0 + z[3 * N: 5 * N] * self._odo_noise_2
+        dsl, dsr = ds[0::2], ds[1::2]
+        dc = 0.5 * (dsl + dsr)
+        dth = (dsr - dsl) / self._odo_base
+        odom = self._odom
+        mid = odom[:, 2] + 0.5 * dth
+        odom[:, 0] += dc * np.cos(mid)
+        odom[:, 1] += dc * np.sin(mid)
+        th = odom[:, 2] + dth
+        odom[:, 2] = np.pi - np.mod(np.pi - th, 2.0 * np.pi)
+        speeds = d.qvel[self._flat_wheel_qvel] * self._odo_scale
+        if self._any_speed_noise:
+            speeds += z[5 * N:] * self._speed_noise_2
+        self._speeds = speeds.reshape(N, 2)
+
+
+def _yaw(quat: np.ndarray) -> np.ndarray:
+    """Heading [rad] of ``(N, 4)`` unit quaternions (w, x, y, z) about +z."""
+    w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _pose3(pose: Sequence[float], name: str) -> tuple[float, float, float]:
+    try:
+        x, y, th = (float(v) for v in pose)
+    except (TypeError, ValueError):
+        raise ValueError(f"pose of robot {name!r} must be (x, y, theta), got {pose!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, th)):
+        raise ValueError(f"pose of robot {name!r} must be finite, got {pose!r}")
+    return x, y, th

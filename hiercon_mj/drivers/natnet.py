@@ -1,0 +1,647 @@
+"""OptiTrack NatNet client: frames of rigid bodies over UDP, written from the protocol.
+
+Wire format (little-endian). Every message: ``uint16 message id, uint16 payload size, payload``.
+A frame of data (message 7) is, for NatNet 3.0 … 4.x (4.1+ inserts an ``int32`` byte count after every
+section count, which this parser uses to skip what it does not need)::
+
+    int32 frame number
+    marker sets:     int32 n, then n × (name\\0, int32 k, k × 3 float32)
+    legacy markers:  int32 n, n × 3 float32
+    rigid bodies:    int32 n, n × (int32 id, 3 float32 position, 4 float32 quaternion qx qy qz qw,
+                                   float32 mean marker error, int16 params: bit0 = tracking valid)
+    skeletons:       int32 n, n × (int32 id, int32 k, k × rigid body)
+    assets (4.1+):   int32 n, ...
+    labeled markers: int32 n, n × (int32 id, 3 float32, float32 size, int16 params, float32 residual)
+    force plates:    int32 n, n × (int32 id, int32 channels, channels × (int32 frames, frames × float32))
+    devices:         same layout as force plates
+    suffix:          uint32 timecode, uint32 subframe, float64 timestamp [s], uint64 mid-exposure,
+                     uint64 data-received, uint64 transmit stamps [high-resolution clock ticks],
+                     (4.1+: uint32 precision seconds, uint32 fraction), int16 params, (int32 end of data)
+
+The NatNet version is not in the frame: it comes from the server-info reply (message 1) to a connect
+request (message 0), or from the configuration. Positions are metres in the mocap frame; the
+:class:`MocapTransform` maps them (Y-up as Motive streams by default, or Z-up) to the planar workspace
+frame, and a rigid-body-id → robot-name map picks the robots.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import select
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Literal, Protocol
+
+import numpy as np
+
+from hiercon_mj.config import field
+from hiercon_mj.drivers.base import wrap_angle
+from hiercon_mj.errors import DriverError
+
+__all__ = [
+    "NAT_CONNECT",
+    "NAT_FRAMEOFDATA",
+    "NAT_KEEPALIVE",
+    "NAT_SERVERINFO",
+    "MocapConfig",
+    "MocapFrame",
+    "MocapTransform",
+    "NatNetClient",
+    "PoseSample",
+    "PoseSource",
+    "RigidBody",
+    "ServerInfo",
+    "build_connect_request",
+    "build_frame",
+    "build_message",
+    "build_server_info",
+    "parse_frame",
+    "parse_message",
+    "parse_server_info",
+]
+
+NAT_CONNECT = 0
+NAT_SERVERINFO = 1
+NAT_REQUEST = 2
+NAT_RESPONSE = 3
+NAT_REQUEST_MODELDEF = 4
+NAT_MODELDEF = 5
+NAT_REQUEST_FRAMEOFDATA = 6
+NAT_FRAMEOFDATA = 7
+NAT_MESSAGESTRING = 8
+NAT_DISCONNECT = 9
+NAT_KEEPALIVE = 10
+NAT_UNRECOGNIZED_REQUEST = 100
+
+MULTICAST_GROUP = "239.255.42.99"
+COMMAND_PORT = 1510
+DATA_PORT = 1511
+
+_RB = struct.Struct("<i3f4ffh")  # NatNet ≥ 3 rigid body in a frame: 38 bytes
+
+
+@dataclasses.dataclass(frozen=True)
+class RigidBody:
+    """One rigid body of a frame, in the mocap frame: position [m] (3,), quaternion (qx, qy, qz, qw)."""
+
+    id: int
+    position: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]
+    error: float = 0.0
+    tracking_valid: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class MocapFrame:
+    """A parsed frame of data. ``latency`` [s] = transmit − mid-exposure when the clock rate is known."""
+
+    frame_number: int
+    rigid_bodies: tuple[RigidBody, ...]
+    timestamp: float | None = None
+    stamp_mid_exposure: int = 0
+    stamp_data_received: int = 0
+    stamp_transmit: int = 0
+    params: int = 0
+
+    def latency(self, clock_frequency: int | None) -> float | None:
+        """Seconds from camera mid-exposure to transmission, or ``None`` if unknown."""
+        if not clock_frequency or not self.stamp_transmit or not self.stamp_mid_exposure:
+            return None
+        return max(0.0, (self.stamp_transmit - self.stamp_mid_exposure) / clock_frequency)
+
+
+@dataclasses.dataclass(frozen=True)
+class ServerInfo:
+    """Server-info reply: application name and version, NatNet version, clock rate, data port."""
+
+    name: str
+    app_version: tuple[int, int, int, int]
+    natnet_version: tuple[int, int, int, int]
+    clock_frequency: int | None = None
+    data_port: int | None = None
+    multicast: bool | None = None
+    multicast_group: str | None = None
+
+
+# --------------------------------------------------------------------------------------------- parsing
+class _Reader:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        self.offset = 0
+
+    def take(self, n: int) -> bytes:
+        if self.offset + n > len(self.data):
+            raise ValueError(f"NatNet frame truncated: needs {n} bytes at offset {self.offset}, has {len(self.data)}")
+        out = self.data[self.offset : self.offset + n]
+        self.offset += n
+        return out
+
+    def unpack(self, fmt: str | struct.Struct) -> tuple:
+        s = fmt if isinstance(fmt, struct.Struct) else struct.Struct(fmt)
+        return s.unpack(self.take(s.size))
+
+    def i32(self) -> int:
+        return self.unpack("<i")[0]
+
+    def cstring(self) -> str:
+        end = self.data.find(b"\0", self.offset)
+        if end < 0:
+            raise ValueError(f"NatNet frame: unterminated string at offset {self.offset}")
+        s = self.data[self.offset : end].decode("utf-8", "replace")
+        self.offset = end + 1
+        return s
+
+    @property
+    def remaining(self) -> int:
+        return len(self.data) - self.offset
+
+
+def _has_sizes(version: tuple[int, int]) -> bool:
+    major, minor = version
+    return (major == 4 and minor >= 1) or major > 4
+
+
+def _count(r: _Reader, version: tuple[int, int], what: str) -> tuple[int, int | None]:
+    n = r.i32()
+    if n < 0 or n > 100_000:
+        raise ValueError(f"NatNet frame: implausible {what} count {n}")
+    size = r.i32() if _has_sizes(version) else None
+    if size is not None and (size < 0 or size > r.remaining):
+        raise ValueError(f"NatNet frame: {what} byte count {size} exceeds the {r.remaining} bytes left")
+    return n, size
+
+
+def _rigid_body(r: _Reader) -> RigidBody:
+    rb_id, x, y, z, qx, qy, qz, qw, err, params = r.unpack(_RB)
+    return RigidBody(rb_id, (x, y, z), (qx, qy, qz, qw), err, bool(params & 0x01))
+
+
+def _skip_channels(r: _Reader) -> None:
+    for _ in range(r.i32()):  # items
+        r.i32()  # id
+        for _ in range(r.i32()):  # channels
+            r.take(4 * r.i32())  # frames × float32
+
+
+def parse_frame(payload: bytes, version: tuple[int, int]) -> MocapFrame:
+    """Parse the payload (header removed) of a frame-of-data message, NatNet ``version`` = (major, minor).
+
+    Supports NatNet 3.0 and later. Raises ``ValueError`` for a truncated or malformed frame or an
+    unsupported version.
+    """
+    if version[0] < 3:
+        raise ValueError(f"NatNet {version[0]}.{version[1]} frames are not supported (need ≥ 3.0)")
+    sized = _has_sizes(version)
+    r = _Reader(bytes(payload))
+    frame_number = r.i32()
+    # marker sets
+    n, size = _count(r, version, "marker set")
+    if size is not None:
+        r.take(size)
+    else:
+        for _ in range(n):
+            r.cstring()
+            r.take(12 * r.i32())
+    # legacy (unlabelled) markers
+    n, size = _count(r, version, "legacy marker")
+    r.take(size if size is not None else 12 * n)
+    # rigid bodies
+    n, size = _count(r, version, "rigid body")
+    start = r.offset
+    bodies = tuple(_rigid_body(r) for _ in range(n))
+    if size is not None and r.offset - start != size:
+        raise ValueError(f"NatNet frame: rigid body byte count {size} does not match {n} bodies")
+    if sized:
+        # skeletons, assets, labelled markers, force plates, devices: skip by byte count
+        for what in ("skeleton", "asset", "labeled marker", "force plate", "device"):
+            _, size = _count(r, version, what)
+            r.take(size or 0)
+    else:
+        for _ in range(_count(r, version, "skeleton")[0]):
+            r.i32()
+            for _ in range(r.i32()):
+                _rigid_body(r)
+        r.take(26 * _count(r, version, "labeled marker")[0])
+        _skip_channels(r)  # force plates
+        _skip_channels(r)  # devices
+    # suffix
+    timestamp = None
+    stamps = (0, 0, 0)
+    params = 0
+    if r.remaining >= 8:
+        r.unpack("<II")  # timecode, subframe
+    if r.remaining >= 8:
+        (timestamp,) = r.unpack("<d")
+    if r.remaining >= 24:
+        stamps = r.unpack("<QQQ")
+    if r.remaining >= 10:  # precision timestamp present (4.1+): 2 × uint32, then params
+        r.unpack("<II")
+    if r.remaining >= 2:
+        (params,) = r.unpack("<h")
+    return MocapFrame(frame_number, bodies, timestamp, stamps[0], stamps[1], stamps[2], params)
+
+
+def parse_server_info(payload: bytes) -> ServerInfo:
+    """Parse a server-info payload (message 1). Raises ``ValueError`` if it is too short."""
+    if len(payload) < 264:
+        raise ValueError(f"NatNet server info too short: {len(payload)} bytes (need ≥ 264)")
+    name = payload[:256].split(b"\0", 1)[0].decode("utf-8", "replace")
+    app = tuple(payload[256:260])
+    nat = tuple(payload[260:264])
+    freq = port = mcast = group = None
+    if len(payload) >= 264 + 15:
+        freq, port, mcast_b = struct.unpack_from("<QHB", payload, 264)
+        mcast = bool(mcast_b)
+        group = ".".join(str(b) for b in payload[275:279])
+    return ServerInfo(name, app, nat, freq, port, mcast, group)  # type: ignore[arg-type]
+
+
+def parse_message(data: bytes, version: tuple[int, int] | None) -> tuple[int, MocapFrame | ServerInfo | bytes | None]:
+    """Split a datagram into (message id, parsed body): frames need ``version`` (else body ``None``).
+
+    Raises ``ValueError`` for a datagram shorter than its header says.
+    """
+    if len(data) < 4:
+        raise ValueError(f"NatNet datagram too short: {len(data)} bytes")
+    message_id, size = struct.unpack_from("<HH", data, 0)
+    payload = data[4 : 4 + size]
+    if len(payload) < size:
+        raise ValueError(f"NatNet datagram truncated: header says {size} bytes, has {len(payload)}")
+    if message_id == NAT_FRAMEOFDATA:
+        return message_id, (parse_frame(payload, version) if version is not None else None)
+    if message_id == NAT_SERVERINFO:
+        return message_id, parse_server_info(payload)
+    return message_id, payload
+
+
+# -------------------------------------------------------------------------------------------- building
+def build_message(message_id: int, payload: bytes) -> bytes:
+    """Header + payload."""
+    return struct.pack("<HH", message_id, len(payload)) + payload
+
+
+def build_frame(
+    frame_number: int,
+    rigid_bodies: Sequence[RigidBody],
+    *,
+    version: tuple[int, int] = (4, 1),
+    timestamp: float = 0.0,
+    stamps: tuple[int, int, int] = (0, 0, 0),
+    params: int = 0,
+) -> bytes:
+    """A complete frame-of-data *message* (header included) with the given rigid bodies.
+
+    Empty marker-set, skeleton, asset, marker, force-plate and device sections (Motive streams them
+    even when empty). ``stamps`` = (mid-exposure, data received, transmit) in clock ticks.
+    """
+    sized = _has_sizes(version)
+
+    def section(count: int, body: bytes) -> bytes:
+        return struct.pack("<i", count) + (struct.pack("<i", len(body)) if sized else b"") + body
+
+    out = struct.pack("<i", frame_number)
+    out += section(0, b"")  # marker sets
+    out += section(0, b"")  # legacy markers
+    rbs = b"".join(
+        _RB.pack(b.id, *b.position, *b.quaternion, b.error, 0x01 if b.tracking_valid else 0x00) for b in rigid_bodies
+    )
+    out += section(len(rigid_bodies), rbs)
+    out += section(0, b"")  # skeletons
+    if sized:
+        out += section(0, b"")  # assets
+    out += section(0, b"")  # labelled markers
+    out += section(0, b"")  # force plates
+    out += section(0, b"")  # devices
+    out += struct.pack("<IId", 0, 0, timestamp) + struct.pack("<QQQ", *stamps)
+    if sized:
+        secs = int(timestamp)
+        out += struct.pack("<II", secs, int((timestamp - secs) * 2**32) & 0xFFFFFFFF)
+    out += struct.pack("<hi", params, 0)
+    return build_message(NAT_FRAMEOFDATA, out)
+
+
+def build_server_info(
+    *,
+    name: str = "hiercon NatNet emulator",
+    app_version: tuple[int, int, int, int] = (3, 1, 0, 0),
+    natnet_version: tuple[int, int, int, int] = (4, 1, 0, 0),
+    clock_frequency: int = 10_000_000,
+    data_port: int = DATA_PORT,
+    multicast: bool = False,
+    multicast_group: str = MULTICAST_GROUP,
+) -> bytes:
+    """A server-info *message* (header included)."""
+    body = name.encode()[:255].ljust(256, b"\0") + bytes(app_version) + bytes(natnet_version)
+    body += struct.pack("<QHB", clock_frequency, data_port, int(multicast))
+    body += bytes(int(p) for p in multicast_group.split("."))
+    return build_message(NAT_SERVERINFO, body)
+
+
+def build_connect_request(version: tuple[int, int, int, int] = (4, 1, 0, 0)) -> bytes:
+    """A connect request (message 0): ``"Ping"`` padded to 264 bytes, then the client's NatNet version."""
+    body = b"Ping".ljust(264, b"\0") + bytes(version) + b"\0\0"
+    return build_message(NAT_CONNECT, body)
+
+
+# ------------------------------------------------------------------------------------------- transform
+@dataclasses.dataclass(frozen=True)
+class MocapTransform:
+    """Mocap frame → planar workspace frame.
+
+    The mocap position is first rotated to Z-up (``up_axis="y"``: (x, y, z)_zup = (x, −z, y)_yup, as
+    Motive streams by default; ``"z"``: unchanged), then the planar part is rotated by ``yaw`` and shifted
+    by ``translation``. The heading is the yaw of the rigid body's forward axis (its x axis in Z-up
+    terms) plus ``yaw`` plus ``heading_offset``.
+    """
+
+    up_axis: Literal["y", "z"] = field("y", doc="vertical axis of the mocap frame ('y' = Motive default)")
+    yaw: float = field(0.0, doc="rotation of the mocap ground axes into the workspace axes [rad]")
+    translation: tuple[float, float] = field((0.0, 0.0), doc="workspace position of the mocap origin [m]")
+    heading_offset: float = field(0.0, doc="robot heading minus rigid-body heading [rad]")
+
+    def __post_init__(self) -> None:
+        if self.up_axis not in ("y", "z"):
+            raise ValueError(f"`up_axis` must be 'y' or 'z', got {self.up_axis!r}")
+
+    def apply(self, position: Sequence[float], quaternion: Sequence[float]) -> np.ndarray:
+        """``(3,)`` workspace pose (x [m], y [m], θ [rad]) of a rigid body."""
+        qx, qy, qz, qw = quaternion
+        # body x axis in mocap coordinates: first column of the rotation matrix
+        fx = 1.0 - 2.0 * (qy * qy + qz * qz)
+        fy = 2.0 * (qx * qy + qw * qz)
+        fz = 2.0 * (qx * qz - qw * qy)
+        px, py, pz = position
+        if self.up_axis == "y":
+            gx, gy = px, -pz
+            hx, hy = fx, -fz
+        else:
+            gx, gy = px, py
+            hx, hy = fx, fy
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        x = c * gx - s * gy + self.translation[0]
+        y = s * gx + c * gy + self.translation[1]
+        theta = math.atan2(hy, hx) + self.yaw + self.heading_offset
+        return np.array([x, y, wrap_angle(theta)])
+
+    def inverse(
+        self, pose: Sequence[float], *, height: float = 0.0
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+        """Mocap (position, quaternion) of a planar workspace pose: the emulator's direction."""
+        x, y, theta = pose
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        dx, dy = x - self.translation[0], y - self.translation[1]
+        gx, gy = c * dx + s * dy, -s * dx + c * dy
+        yaw_body = theta - self.yaw - self.heading_offset
+        h = 0.5 * yaw_body
+        if self.up_axis == "y":  # rotation about the mocap +y axis (= workspace +z)
+            return (gx, height, -gy), (0.0, math.sin(h), 0.0, math.cos(h))
+        return (gx, gy, height), (0.0, 0.0, math.sin(h), math.cos(h))
+
+
+# ----------------------------------------------------------------------------------------------- client
+@dataclasses.dataclass(frozen=True)
+class PoseSample:
+    """One robot's latest pose-source sample: workspace pose (3,), time [s, client clock], validity."""
+
+    pose: np.ndarray
+    time: float
+    valid: bool
+    frame_number: int
+
+
+class PoseSource(Protocol):
+    """What the lab driver needs from a motion-capture client."""
+
+    def start(self) -> None: ...
+
+    def latest(self, name: str) -> PoseSample | None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class MocapConfig:
+    """Motion-capture connection and frame transform."""
+
+    backend: Literal["natnet", "qualisys"] = field("natnet", doc="'natnet' (OptiTrack) or 'qualisys' (qtm-rt)")
+    server_address: str = field("127.0.0.1", doc="mocap server IP (commands; Qualisys host)")
+    local_address: str = field("0.0.0.0", doc="local interface IP to bind / join multicast on")
+    multicast: bool = field(False, doc="receive frames on the multicast group (else unicast)")
+    multicast_group: str = field(MULTICAST_GROUP, doc="NatNet multicast group")
+    command_port: int = field(COMMAND_PORT, doc="server command port")
+    data_port: int = field(DATA_PORT, doc="data port to listen on (0 = only the command socket, unicast)")
+    natnet_version: str = field("auto", doc="'auto' (ask the server) or 'major.minor', e.g. '4.1'")
+    rigid_bodies: dict[str, int] = field(default_factory=dict, doc="robot name → rigid-body id")
+    transform: MocapTransform = field(default_factory=MocapTransform, doc="mocap → workspace frame")
+    extra_latency: float = field(0.0, doc="latency added to the server-reported one [s]")
+    keepalive_period: float = field(1.0, doc="unicast keep-alive / reconnect period [s]")
+
+    def __post_init__(self) -> None:
+        if self.natnet_version != "auto":
+            try:
+                major, _minor = (int(p) for p in self.natnet_version.split("."))
+            except ValueError:
+                raise ValueError(
+                    f"`natnet_version` must be 'auto' or 'major.minor', got {self.natnet_version!r}"
+                ) from None
+            if major < 3:
+                raise ValueError(f"`natnet_version` {self.natnet_version!r} is not supported (need ≥ 3.0)")
+        ids = list(self.rigid_bodies.values())
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"rigid-body ids must be unique, got {self.rigid_bodies}")
+
+
+class NatNetClient:
+    """Receives NatNet frames in a thread and keeps the latest sample of each mapped rigid body.
+
+    Args:
+        config: connection, version, transform and the robot → rigid-body map.
+        clock: monotonic clock [s] used to stamp samples (the lab driver's clock).
+    """
+
+    def __init__(self, config: MocapConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self.clock = clock
+        self._by_id = {rb: name for name, rb in config.rigid_bodies.items()}
+        self._latest: dict[str, PoseSample] = {}
+        self._lock = threading.Lock()
+        self._version: tuple[int, int] | None = None
+        if config.natnet_version != "auto":
+            major, minor = (int(p) for p in config.natnet_version.split("."))
+            self._version = (major, minor)
+        self.server_info: ServerInfo | None = None
+        self.frames = 0
+        self.parse_errors = 0
+        self.last_error: str | None = None
+        self.last_frame_time: float | None = None
+        self.seen_ids: set[int] = set()
+        self._running = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._sockets: list[socket.socket] = []
+        self._command: socket.socket | None = None
+        self._last_ping = -math.inf
+
+    # ----------------------------------------------------------------- sockets
+    def _open(self) -> None:
+        c = self.config
+        try:
+            cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            cmd.bind((c.local_address if not c.multicast else "", 0))
+            self._command = cmd
+            self._sockets.append(cmd)
+            if c.multicast or c.data_port:
+                data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                data.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+                if c.multicast:
+                    data.bind(("", c.data_port))
+                    mreq = socket.inet_aton(c.multicast_group) + socket.inet_aton(c.local_address)
+                    data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+                else:
+                    data.bind((c.local_address, c.data_port))
+                self._sockets.append(data)
+        except OSError as exc:
+            self._close_sockets()
+            raise DriverError(
+                f"cannot open the NatNet sockets (local {c.local_address}, data port {c.data_port}, "
+                f"multicast {c.multicast}): {exc}"
+            ) from exc
+
+    def _send_connect(self) -> None:
+        if self._command is None:
+            return
+        try:
+            self._command.sendto(build_connect_request(), (self.config.server_address, self.config.command_port))
+        except OSError as exc:
+            self.last_error = f"connect request to {self.config.server_address}:{self.config.command_port}: {exc}"
+
+    def _send_keepalive(self) -> None:
+        if self._command is None:
+            return
+        try:
+            server = (self.config.server_address, self.config.command_port)
+            self._command.sendto(build_message(NAT_KEEPALIVE, b""), server)
+        except OSError as exc:
+            self.last_error = str(exc)
+
+    def _close_sockets(self) -> None:
+        for s in self._sockets:
+            with contextlib.suppress(OSError):
+                s.close()
+        self._sockets.clear()
+        self._command = None
+
+    # ------------------------------------------------------------------ thread
+    def start(self, *, thread: bool = True) -> None:
+        """Open the sockets, send the connect request, start the receive thread (idempotent).
+
+        ``thread=False`` (lock-step emulation): no thread; the owner calls :meth:`poll`.
+        """
+        if self._sockets:
+            return
+        self._open()
+        self._send_connect()
+        self._last_ping = self.clock()
+        if thread:
+            self._running.set()
+            self._thread = threading.Thread(target=self._run, name="natnet-client", daemon=True)
+            self._thread.start()
+
+    def poll(self, timeout: float = 0.0) -> int:
+        """Receive and handle every datagram already waiting (waiting up to ``timeout`` [s] for the first);
+        sends the keep-alive / connect retry when due. Returns the number of datagrams handled."""
+        n = 0
+        while self._sockets:
+            try:
+                ready, _, _ = select.select(self._sockets, [], [], timeout if n == 0 else 0.0)
+            except (OSError, ValueError):
+                break
+            if not ready:
+                break
+            for s in ready:
+                try:
+                    data = s.recv(65536)
+                except OSError:
+                    continue
+                self.handle_datagram(data)
+                n += 1
+        now = self.clock()
+        if now - self._last_ping >= self.config.keepalive_period:
+            self._last_ping = now
+            if self.server_info is None:
+                self._send_connect()
+            elif not self.config.multicast:
+                self._send_keepalive()
+        return n
+
+    def _run(self) -> None:
+        while self._running.is_set():
+            self.poll(0.05)
+
+    def handle_datagram(self, data: bytes, *, receive_time: float | None = None) -> None:
+        """Parse one datagram and update the latest samples (the receive thread calls this)."""
+        t_rx = self.clock() if receive_time is None else receive_time
+        try:
+            message_id, body = parse_message(data, self._version)
+        except ValueError as exc:
+            self.parse_errors += 1
+            self.last_error = str(exc)
+            return
+        if message_id == NAT_SERVERINFO and isinstance(body, ServerInfo):
+            self.server_info = body
+            if self.config.natnet_version == "auto":
+                self._version = (body.natnet_version[0], body.natnet_version[1])
+            return
+        if message_id != NAT_FRAMEOFDATA or not isinstance(body, MocapFrame):
+            return
+        freq = self.server_info.clock_frequency if self.server_info else None
+        latency = (body.latency(freq) or 0.0) + self.config.extra_latency
+        t_sample = t_rx - latency
+        with self._lock:
+            self.frames += 1
+            self.last_frame_time = t_rx
+            for rb in body.rigid_bodies:
+                self.seen_ids.add(rb.id)
+                name = self._by_id.get(rb.id)
+                if name is None:
+                    continue
+                pose = self.config.transform.apply(rb.position, rb.quaternion)
+                finite = all(math.isfinite(v) for v in (*rb.position, *rb.quaternion))
+                self._latest[name] = PoseSample(pose, t_sample, rb.tracking_valid and finite, body.frame_number)
+
+    def latest(self, name: str) -> PoseSample | None:
+        """Latest sample of robot ``name`` (valid or not), ``None`` before its first frame."""
+        with self._lock:
+            return self._latest.get(name)
+
+    @property
+    def version(self) -> tuple[int, int] | None:
+        """NatNet version in use ((major, minor)), ``None`` until the server said it."""
+        return self._version
+
+    def close(self) -> None:
+        """Stop the thread and close the sockets. Idempotent."""
+        self._running.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        self._close_sockets()
+
+
+def make_pose_source(config: MocapConfig, *, clock: Callable[[], float] = time.monotonic) -> PoseSource:
+    """The client for ``config.backend`` ('natnet', or 'qualisys' when ``qtm-rt`` is installed).
+
+    Raises:
+        DriverError: 'qualisys' requested but ``qtm-rt`` is not installed.
+    """
+    if config.backend == "natnet":
+        return NatNetClient(config, clock=clock)
+    from hiercon_mj.drivers.qualisys import QualisysClient
+
+    return QualisysClient(config, clock=clock)
+

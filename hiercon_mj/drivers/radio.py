@@ -1,0 +1,757 @@
+"""Elisa-3 radio: the USB base station's packets, the transport, and the transfer thread.
+
+Byte layout (GCtronic remote library and firmware; see the lab reference notes):
+
+* PC → base station, 61 bytes: byte 0 = command (``0x27`` change robot state), then 4 robot blocks of 15
+  bytes; block ``k`` starts at ``1 + 15 k``: ``+0..+2`` LED red, blue, green (0..100), ``+3`` flags0,
+  ``+4`` right speed, ``+5`` left speed, ``+6`` 8 green LEDs (bit i = LED i), ``+7`` flags1, ``+8``
+  rolling payload id (0..255; identical payloads are not delivered twice), ``+9..+12`` unused,
+  ``+13, +14`` robot address high byte, low byte. An unused slot is all zeros (address 0).
+* Speed byte: sign-magnitude, bit 7 set = forward, magnitude 0..127 in units of 5 mm/s; zero is sent as
+  ``0x80`` (as the GCtronic library does).
+* Base station → PC, 64 bytes = 4 blocks of 16, block ``k`` answers command block ``k``. Byte 0 is the
+  status: 0 sent but no ack, 1 ack without payload, 2 transfer failed, ≥ 3 the id of the sensor packet
+  in bytes 1..15 (little-endian). The robot rotates ids 3..7 (see :data:`SENSOR_PACKETS`).
+
+:class:`RadioLink` runs the exchange in a thread, one packet every ``period`` (≥ 4 ms), cycling groups of
+four robots when there are more than four, and keeps the latest sensor state and link statistics of
+every robot; readers take a snapshot under a short lock and never wait for the radio.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import struct
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Protocol
+
+from hiercon_mj.errors import DriverError
+
+__all__ = [
+    "BLOCK_SIZE",
+    "CMD_CHANGE_STATE",
+    "ENDPOINT_IN",
+    "ENDPOINT_OUT",
+    "PACKET_SIZE",
+    "PRODUCT_ID",
+    "REPLY_SIZE",
+    "SENSOR_PACKETS",
+    "SPEED_MAX_COUNT",
+    "SPEED_UNIT",
+    "UDEV_RULE",
+    "VENDOR_ID",
+    "AmbientGroundPacket",
+    "AmbientPacket",
+    "CommandBlock",
+    "GroundPacket",
+    "LinkStats",
+    "OdometryPacket",
+    "ProximityPacket",
+    "RadioLink",
+    "ReplyBlock",
+    "RobotCommand",
+    "RobotState",
+    "Transport",
+    "UsbTransport",
+    "battery_fraction",
+    "decode_packet",
+    "decode_reply",
+    "decode_speed",
+    "encode_packet",
+    "encode_reply",
+    "encode_speed",
+    "find_base_station",
+]
+
+VENDOR_ID = 0x1915
+PRODUCT_ID = 0x0101
+ENDPOINT_OUT = 0x01
+ENDPOINT_IN = 0x81
+CMD_CHANGE_STATE = 0x27
+CMD_BOOTLOADER = 0x28
+BLOCK_SIZE = 15
+ROBOTS_PER_PACKET = 4
+PACKET_SIZE = 1 + ROBOTS_PER_PACKET * BLOCK_SIZE  # 61
+REPLY_BLOCK_SIZE = 16
+REPLY_SIZE = ROBOTS_PER_PACKET * REPLY_BLOCK_SIZE  # 64
+#: Speed byte unit [m/s per count].
+SPEED_UNIT = 0.005
+SPEED_MAX_COUNT = 127
+
+# flags0 bits
+FLAG_BACK_IR = 0x01
+FLAG_FRONT_IR = 0x02
+FLAG_TV_REMOTE = 0x04
+FLAG_SLEEP = 0x08
+FLAG_CALIBRATE = 0x10
+FLAG_OBSTACLE_AVOIDANCE = 0x40
+FLAG_CLIFF_AVOIDANCE = 0x80
+# flags1 bits
+FLAG1_ODOMETRY_CALIBRATION = 0x01
+
+STATUS_NO_ACK = 0
+STATUS_ACK = 1
+STATUS_FAILED = 2
+
+#: Battery ADC counts of a full and an empty battery (GCtronic library).
+BATTERY_ADC_FULL = 934
+BATTERY_ADC_EMPTY = 780
+
+#: udev rule giving non-root users access to the base station (installed as package data too).
+UDEV_RULE = 'SUBSYSTEM=="usb", ATTRS{idVendor}=="1915", ATTRS{idProduct}=="0101", MODE="0666", TAG+="uaccess"'
+
+
+# ----------------------------------------------------------------------------------------------- speeds
+def encode_speed(speed: float, *, unit: float = SPEED_UNIT) -> int:
+    """Sign-magnitude speed byte for a wheel rim speed [m/s]: bit 7 = forward, 7-bit magnitude in ``unit``.
+
+    The magnitude is rounded half away from zero and saturated at 127 counts (0.635 m/s at 5 mm/s).
+    Zero is ``0x80``. Raises ``ValueError`` for a non-finite speed.
+    """
+    if not math.isfinite(speed):
+        raise ValueError(f"`speed` must be finite, got {speed!r}")
+    magnitude = min(SPEED_MAX_COUNT, math.floor(abs(speed) / unit + 0.5))
+    return (0x00 if speed < 0 and magnitude else 0x80) | magnitude
+
+
+def decode_speed(byte: int, *, unit: float = SPEED_UNIT) -> float:
+    """Wheel rim speed [m/s] of a sign-magnitude speed byte (inverse of :func:`encode_speed`)."""
+    magnitude = byte & 0x7F
+    return (magnitude if byte & 0x80 else -magnitude) * unit
+
+
+def battery_fraction(adc: int) -> float:
+    """State of charge in [0, 1] from the battery ADC (linear between 780 empty and 934 full)."""
+    return min(1.0, max(0.0, (adc - BATTERY_ADC_EMPTY) / (BATTERY_ADC_FULL - BATTERY_ADC_EMPTY)))
+
+
+# ---------------------------------------------------------------------------------------------- commands
+@dataclasses.dataclass(frozen=True)
+class RobotCommand:
+    """What one robot is told in one block. Speeds in m/s, LEDs 0..100, ``green_leds`` a bit mask."""
+
+    address: int
+    left: float = 0.0
+    right: float = 0.0
+    red: int = 0
+    green: int = 0
+    blue: int = 0
+    green_leds: int = 0
+    flags0: int = 0
+    flags1: int = 0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
+            raise ValueError(f"robot `address` must be an integer in 1..65535, got {self.address!r}")
+        for name in ("red", "green", "blue"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 0 <= v <= 100):
+                raise ValueError(f"LED `{name}` must be an integer in 0..100, got {v!r}")
+        for name in ("green_leds", "flags0", "flags1"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 0 <= v <= 0xFF):
+                raise ValueError(f"`{name}` must be a byte 0..255, got {v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class CommandBlock:
+    """One decoded 15-byte command block (what the base station forwards to one robot)."""
+
+    address: int
+    red: int
+    blue: int
+    green: int
+    flags0: int
+    right_byte: int
+    left_byte: int
+    green_leds: int
+    flags1: int
+    payload_id: int
+    raw: bytes
+
+    @property
+    def left(self) -> float:
+        """Left rim speed [m/s]."""
+        return decode_speed(self.left_byte)
+
+    @property
+    def right(self) -> float:
+        """Right rim speed [m/s]."""
+        return decode_speed(self.right_byte)
+
+
+def _encode_block(cmd: RobotCommand, payload_id: int, unit: float) -> bytes:
+    block = bytearray(BLOCK_SIZE)
+    block[0], block[1], block[2] = cmd.red, cmd.blue, cmd.green
+    block[3] = cmd.flags0
+    block[4] = encode_speed(cmd.right, unit=unit)
+    block[5] = encode_speed(cmd.left, unit=unit)
+    block[6] = cmd.green_leds
+    block[7] = cmd.flags1
+    block[8] = payload_id
+    block[13] = (cmd.address >> 8) & 0xFF
+    block[14] = cmd.address & 0xFF
+    return bytes(block)
+
+
+def encode_packet(
+    commands: Sequence[RobotCommand | None], payload_id: int, *, unit: float = SPEED_UNIT
+) -> bytes:
+    """The 61-byte PC → base station packet for up to 4 robots (``None`` = unused slot, all zeros).
+
+    Raises ``ValueError`` for more than 4 commands or a payload id outside 0..255.
+    """
+    if len(commands) > ROBOTS_PER_PACKET:
+        raise ValueError(f"a packet carries at most 4 robots, got {len(commands)}")
+    if not (isinstance(payload_id, int) and 0 <= payload_id <= 255):
+        raise ValueError(f"`payload_id` must be in 0..255, got {payload_id!r}")
+    out = bytearray([CMD_CHANGE_STATE])
+    for k in range(ROBOTS_PER_PACKET):
+        cmd = commands[k] if k < len(commands) else None
+        out += _encode_block(cmd, payload_id, unit) if cmd is not None else bytes(BLOCK_SIZE)
+    return bytes(out)
+
+
+def decode_packet(packet: bytes | bytearray | Sequence[int]) -> tuple[CommandBlock | None, ...]:
+    """Decode a 61-byte command packet into 4 blocks (``None`` for an unused slot, address 0).
+
+    Raises ``ValueError`` for a wrong length or command byte.
+    """
+    data = bytes(packet)
+    if len(data) != PACKET_SIZE:
+        raise ValueError(f"a command packet has {PACKET_SIZE} bytes, got {len(data)}")
+    if data[0] != CMD_CHANGE_STATE:
+        raise ValueError(f"unsupported command byte 0x{data[0]:02x} (expected 0x27)")
+    blocks: list[CommandBlock | None] = []
+    for k in range(ROBOTS_PER_PACKET):
+        b = data[1 + BLOCK_SIZE * k : 1 + BLOCK_SIZE * (k + 1)]
+        address = (b[13] << 8) | b[14]
+        if address == 0:
+            blocks.append(None)
+            continue
+        blocks.append(CommandBlock(address, b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8], bytes(b)))
+    return tuple(blocks)
+
+
+# ----------------------------------------------------------------------------------------------- replies
+@dataclasses.dataclass(frozen=True)
+class ProximityPacket:
+    """Sensor packet 3: proximity 0, 1, 2, 3, 5, 6, 7 (raw counts) and the flag byte."""
+
+    ID = 3
+    FORMAT = "<7HB"
+    proximity: tuple[int, int, int, int, int, int, int]
+    flags: int  # bit0 charging, bit1 button, bit2 charged
+
+    def pack(self) -> bytes:
+        return struct.pack(self.FORMAT, *self.proximity, self.flags)
+
+    @classmethod
+    def unpack(cls, data: bytes) -> ProximityPacket:
+        v = struct.unpack(cls.FORMAT, data)
+        return cls(tuple(v[:7]), v[7])  # type: ignore[arg-type]
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundPacket:
+    """Sensor packet 4: proximity 4, ground 0..3, accelerometer x, y (1 g = 64), TV-remote command."""
+
+    ID = 4
+    FORMAT = "<5H2hB"
+    proximity4: int
+    ground: tuple[int, int, int, int]
+    acc_x: int
+    acc_y: int
+    tv_remote: int
+
+    def pack(self) -> bytes:
+        return struct.pack(self.FORMAT, self.proximity4, *self.ground, self.acc_x, self.acc_y, self.tv_remote)
+
+    @classmethod
+    def unpack(cls, data: bytes) -> GroundPacket:
+        v = struct.unpack(cls.FORMAT, data)
+        return cls(v[0], tuple(v[1:5]), v[5], v[6], v[7])  # type: ignore[arg-type]
+
+
+@dataclasses.dataclass(frozen=True)
+class AmbientPacket:
+    """Sensor packet 5: ambient proximity 0, 1, 2, 3, 5, 6, 7 and the selector position."""
+
+    ID = 5
+    FORMAT = "<7HB"
+    ambient: tuple[int, int, int, int, int, int, int]
+    selector: int
+
+    def pack(self) -> bytes:
+        return struct.pack(self.FORMAT, *self.ambient, self.selector)
+
+    @classmethod
+    def unpack(cls, data: bytes) -> AmbientPacket:
+        v = struct.unpack(cls.FORMAT, data)
+        return cls(tuple(v[:7]), v[7])  # type: ignore[arg-type]
+
+
+@dataclasses.dataclass(frozen=True)
+class AmbientGroundPacket:
+    """Sensor packet 6: ambient proximity 4, ambient ground 0..3, accelerometer z, battery ADC."""
+
+    ID = 6
+    FORMAT = "<5HhHB"
+    ambient4: int
+    ambient_ground: tuple[int, int, int, int]
+    acc_z: int
+    battery_adc: int
+    spare: int = 0
+
+    def pack(self) -> bytes:
+        return struct.pack(
+            self.FORMAT, self.ambient4, *self.ambient_ground, self.acc_z, self.battery_adc, self.spare
+        )
+
+    @classmethod
+    def unpack(cls, data: bytes) -> AmbientGroundPacket:
+        v = struct.unpack(cls.FORMAT, data)
+        return cls(v[0], tuple(v[1:5]), v[5], v[6], v[7])  # type: ignore[arg-type]
+
+
+@dataclasses.dataclass(frozen=True)
+class OdometryPacket:
+    """Sensor packet 7: integrated wheel distances (int32 mm), θ (int16, 1/10 degree), x, y (int16 mm)."""
+
+    ID = 7
+    FORMAT = "<iihhhb"
+    left_mm: int
+    right_mm: int
+    theta_decideg: int
+    x_mm: int
+    y_mm: int
+    spare: int = 0
+
+    def pack(self) -> bytes:
+        return struct.pack(
+            self.FORMAT, self.left_mm, self.right_mm, self.theta_decideg, self.x_mm, self.y_mm, self.spare
+        )
+
+    @classmethod
+    def unpack(cls, data: bytes) -> OdometryPacket:
+        return cls(*struct.unpack(cls.FORMAT, data))
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """On-board odometry pose (x [m], y [m], θ [rad]) in the robot's own odometry frame."""
+        return self.x_mm / 1000.0, self.y_mm / 1000.0, math.radians(self.theta_decideg / 10.0)
+
+
+SensorPacket = ProximityPacket | GroundPacket | AmbientPacket | AmbientGroundPacket | OdometryPacket
+#: Sensor packet classes by id (the robot rotates through them, one per acknowledged exchange).
+SENSOR_PACKETS: Mapping[int, type] = {
+    3: ProximityPacket,
+    4: GroundPacket,
+    5: AmbientPacket,
+    6: AmbientGroundPacket,
+    7: OdometryPacket,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplyBlock:
+    """One 16-byte reply block: ``status`` (0 no ack, 1 ack, 2 failed, ≥ 3 packet id) and its packet."""
+
+    status: int
+    packet: SensorPacket | None = None
+
+    @property
+    def acked(self) -> bool:
+        """The robot answered (ack, with or without a sensor packet)."""
+        return self.status == STATUS_ACK or self.status >= 3
+
+
+def encode_reply(blocks: Sequence[ReplyBlock | SensorPacket | int]) -> bytes:
+    """The 64-byte reply for 4 blocks: a status int, a :class:`ReplyBlock`, or a sensor packet each."""
+    if len(blocks) != ROBOTS_PER_PACKET:
+        raise ValueError(f"a reply has 4 blocks, got {len(blocks)}")
+    out = bytearray()
+    for b in blocks:
+        if isinstance(b, int):
+            b = ReplyBlock(b)
+        elif not isinstance(b, ReplyBlock):
+            b = ReplyBlock(b.ID, b)
+        if b.packet is not None:
+            out += bytes([b.packet.ID]) + b.packet.pack()
+        else:
+            out += bytes([b.status]) + bytes(REPLY_BLOCK_SIZE - 1)
+    return bytes(out)
+
+
+def decode_reply(reply: bytes | bytearray | Sequence[int]) -> tuple[ReplyBlock, ...]:
+    """Decode a 64-byte reply into 4 :class:`ReplyBlock` (unknown packet ids keep ``packet=None``).
+
+    Raises ``ValueError`` for a wrong length.
+    """
+    data = bytes(reply)
+    if len(data) != REPLY_SIZE:
+        raise ValueError(f"a reply has {REPLY_SIZE} bytes, got {len(data)}")
+    out = []
+    for k in range(ROBOTS_PER_PACKET):
+        b = data[REPLY_BLOCK_SIZE * k : REPLY_BLOCK_SIZE * (k + 1)]
+        cls = SENSOR_PACKETS.get(b[0])
+        out.append(ReplyBlock(b[0], cls.unpack(b[1:]) if cls is not None else None))
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------------------------- transport
+class Transport(Protocol):
+    """The two calls of a pyusb device the radio uses (an emulator implements the same)."""
+
+    def write(self, endpoint: int, data: bytes, timeout: int | None = None) -> int: ...
+
+    def read(self, endpoint: int, size_or_buffer: int, timeout: int | None = None) -> Sequence[int]: ...
+
+
+_PERMISSION_HELP = (
+    "Give your user access to the Elisa-3 base station (USB 1915:0101) with a udev rule: copy "
+    "`hiercon_mj/drivers/udev/99-elisa3.rules` to /etc/udev/rules.d/, run "
+    "`sudo udevadm control --reload-rules && sudo udevadm trigger`, then unplug and replug the dongle. "
+    f"The rule is: {UDEV_RULE}"
+)
+
+
+class UsbTransport:
+    """The real base station through pyusb (bundled libusb from ``libusb-package`` when available)."""
+
+    def __init__(self, device: object) -> None:
+        self.device = device
+
+    def write(self, endpoint: int, data: bytes, timeout: int | None = None) -> int:
+        return self.device.write(endpoint, data, timeout)  # type: ignore[attr-defined]
+
+    def read(self, endpoint: int, size_or_buffer: int, timeout: int | None = None) -> Sequence[int]:
+        return self.device.read(endpoint, size_or_buffer, timeout)  # type: ignore[attr-defined]
+
+    def close(self) -> None:
+        import usb.util
+
+        usb.util.dispose_resources(self.device)
+
+
+def find_base_station(
+    *, vendor_id: int = VENDOR_ID, product_id: int = PRODUCT_ID, index: int = 0
+) -> UsbTransport:
+    """Open the ``index``-th Elisa-3 base station.
+
+    Raises:
+        DriverError: pyusb or libusb missing, no dongle plugged in, or no permission to open it (the
+            message says how to install the udev rule).
+    """
+    try:
+        import usb.core
+    except ImportError as exc:  # pragma: no cover - pyusb is a dependency of the lab extra
+        raise DriverError("the lab driver needs pyusb: pip install 'hiercon_mj[lab]'") from exc
+    backend = None
+    try:
+        import libusb_package
+
+        backend = libusb_package.get_libusb1_backend()
+    except ImportError:
+        pass
+    try:
+        devices = list(usb.core.find(idVendor=vendor_id, idProduct=product_id, find_all=True, backend=backend))
+    except usb.core.NoBackendError as exc:
+        raise DriverError(
+            "no libusb backend found for pyusb: install libusb-1.0 or `pip install libusb-package`"
+        ) from exc
+    if not devices:
+        raise DriverError(
+            f"no Elisa-3 base station found (USB {vendor_id:04x}:{product_id:04x}): plug in the radio dongle "
+            f"(`lsusb` should list {vendor_id:04x}:{product_id:04x}). If it is listed, it may be a "
+            f"permission problem. {_PERMISSION_HELP}"
+        )
+    if index >= len(devices):
+        raise DriverError(f"base station index {index} requested but only {len(devices)} found")
+    device = devices[index]
+    try:
+        try:
+            device.set_configuration()
+        except usb.core.USBError as exc:
+            if getattr(exc, "errno", None) != 16:  # 16 = busy: already configured, claim below
+                raise
+        usb.util.claim_interface(device, 0)  # type: ignore[attr-defined]
+    except usb.core.USBError as exc:
+        if getattr(exc, "errno", None) == 13:
+            raise DriverError(f"permission denied opening the base station: {exc}. {_PERMISSION_HELP}") from exc
+        raise DriverError(f"cannot open the base station: {exc}") from exc
+    return UsbTransport(device)
+
+
+# ------------------------------------------------------------------------------------------ link + state
+@dataclasses.dataclass(frozen=True)
+class LinkStats:
+    """Link statistics of one robot (counts since start; ``ack_ratio`` over the last ``window`` sends)."""
+
+    address: int
+    sent: int
+    acked: int
+    no_ack: int
+    failed: int
+    consecutive_failures: int
+    last_ack_time: float | None
+    ack_ratio: float
+    packets: Mapping[int, int]
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotState:
+    """Latest decoded data of one robot with receive times [s, link clock] (``None`` = never received)."""
+
+    address: int
+    proximity: tuple[int, ...] | None = None  # 8 values, index = sensor number
+    ground: tuple[int, int, int, int] | None = None
+    ambient: tuple[int, ...] | None = None
+    ambient_ground: tuple[int, int, int, int] | None = None
+    acceleration: tuple[int, int, int] | None = None  # raw counts, 1 g = 64
+    battery_adc: int | None = None
+    selector: int | None = None
+    flags: int | None = None
+    odometry: OdometryPacket | None = None
+    odometry_time: float | None = None
+    battery_time: float | None = None
+    last_ack_time: float | None = None
+
+    @property
+    def battery(self) -> float | None:
+        """State of charge in [0, 1], or ``None`` before packet 6 arrived."""
+        return None if self.battery_adc is None else battery_fraction(self.battery_adc)
+
+
+class _Slot:
+    """Mutable per-robot record inside :class:`RadioLink` (guarded by the link's lock)."""
+
+    def __init__(self, address: int, window: int) -> None:
+        self.command = RobotCommand(address)
+        self.sent = self.acked = self.no_ack = self.failed = self.consecutive_failures = 0
+        self.sent_since_mark = 0
+        self.history: collections.deque[bool] = collections.deque(maxlen=window)
+        self.packets: dict[int, int] = {}
+        self.prox = [0] * 8
+        self.ambient = [0] * 8
+        self.state = RobotState(address)
+
+
+class RadioLink:
+    """The transfer thread: one 61-byte packet every ``period`` seconds, groups of 4 robots cycled.
+
+    Args:
+        transport: a pyusb device or anything with the same ``write``/``read`` (:class:`Transport`).
+        addresses: robot addresses in order; robot ``i`` goes in group ``i // 4``, slot ``i % 4``.
+        period: seconds between exchanges (≥ 0.004 s, the base station's cadence).
+        usb_timeout_ms: timeout of each USB read/write [ms].
+        window: sends over which :attr:`LinkStats.ack_ratio` is computed.
+        clock: monotonic clock [s] (injected for tests).
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        addresses: Sequence[int],
+        *,
+        period: float = 0.004,
+        usb_timeout_ms: int = 20,
+        window: int = 50,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not addresses:
+            raise ValueError("`addresses` must list at least one robot")
+        if len(set(addresses)) != len(addresses):
+            raise ValueError(f"robot addresses must be unique, got {list(addresses)}")
+        if not (isinstance(period, int | float) and period >= 0.004):
+            raise ValueError(f"radio `period` must be ≥ 0.004 s (base-station cadence), got {period!r}")
+        self.transport = transport
+        self.addresses = tuple(int(a) for a in addresses)
+        self.period = float(period)
+        self.usb_timeout_ms = usb_timeout_ms
+        self.clock = clock
+        self._slots = {a: _Slot(a, window) for a in self.addresses}
+        for a in self.addresses:
+            RobotCommand(a)  # validates the address range
+        self._lock = threading.Lock()
+        self._payload_id = 0
+        self._group = 0
+        self._thread: threading.Thread | None = None
+        self._running = threading.Event()
+        self.exchanges = 0
+        self.errors: collections.deque[str] = collections.deque(maxlen=20)
+        self.late = 0  # exchanges that started more than one period late
+        #: clock time of the last writes (for cadence checks)
+        self.write_times: collections.deque[float] = collections.deque([-math.inf], maxlen=1000)
+
+    # ---------------------------------------------------------------- commands
+    @property
+    def groups(self) -> int:
+        """Number of packets in one full cycle: ``ceil(N / 4)``."""
+        return -(-len(self.addresses) // ROBOTS_PER_PACKET)
+
+    def set_command(self, address: int, **fields: object) -> None:
+        """Update fields of the latched command of robot ``address`` (``left``, ``right`` [m/s], LEDs...)."""
+        with self._lock:
+            slot = self._slot(address)
+            slot.command = dataclasses.replace(slot.command, **fields)  # type: ignore[arg-type]
+
+    def set_speeds(self, speeds: Mapping[int, tuple[float, float]]) -> None:
+        """Set (left, right) [m/s] of several robots at once (atomically for the transfer thread)."""
+        with self._lock:
+            for address, (left, right) in speeds.items():
+                slot = self._slot(address)
+                slot.command = dataclasses.replace(slot.command, left=float(left), right=float(right))
+
+    def command(self, address: int) -> RobotCommand:
+        """The latched command of robot ``address``."""
+        with self._lock:
+            return self._slot(address).command
+
+    def mark(self) -> None:
+        """Reset every robot's 'sent since mark' counter (see :meth:`sent_since_mark`)."""
+        with self._lock:
+            for slot in self._slots.values():
+                slot.sent_since_mark = 0
+
+    def sent_since_mark(self, address: int) -> int:
+        """Packets carrying robot ``address`` sent since the last :meth:`mark`."""
+        with self._lock:
+            return self._slot(address).sent_since_mark
+
+    # ------------------------------------------------------------------- state
+    def state(self, address: int) -> RobotState:
+        """Latest decoded sensor state of robot ``address`` (never blocks on the radio)."""
+        with self._lock:
+            return self._slot(address).state
+
+    def stats(self, address: int) -> LinkStats:
+        """Link statistics of robot ``address``."""
+        with self._lock:
+            s = self._slot(address)
+            ratio = sum(s.history) / len(s.history) if s.history else 0.0
+            return LinkStats(
+                address, s.sent, s.acked, s.no_ack, s.failed, s.consecutive_failures,
+                s.state.last_ack_time, ratio, dict(s.packets),
+            )  # fmt: skip
+
+    def _slot(self, address: int) -> _Slot:
+        try:
+            return self._slots[address]
+        except KeyError:
+            raise KeyError(f"robot address {address} is not on this link (known: {list(self.addresses)})") from None
+
+    # ---------------------------------------------------------------- exchange
+    def exchange(self) -> tuple[ReplyBlock, ...]:
+        """One write/read with the base station for the current group; advances group and payload id.
+
+        Raises ``DriverError`` if the transport fails (the thread records it and keeps going).
+        """
+        with self._lock:
+            group_addresses = self.addresses[self._group * 4 : self._group * 4 + 4]
+            commands = [self._slots[a].command for a in group_addresses]
+            packet = encode_packet(commands, self._payload_id)
+            self._payload_id = (self._payload_id + 1) & 0xFF
+            self._group = (self._group + 1) % self.groups
+        try:
+            self.write_times.append(self.clock())
+            written = self.transport.write(ENDPOINT_OUT, packet, self.usb_timeout_ms)
+            if written is not None and written != len(packet):
+                raise DriverError(f"short USB write to the base station: {written} of {len(packet)} bytes")
+            raw = self.transport.read(ENDPOINT_IN, REPLY_SIZE, self.usb_timeout_ms)
+        except DriverError:
+            raise
+        except Exception as exc:  # usb.core.USBError and friends
+            raise DriverError(f"USB transfer with the base station failed: {exc}") from exc
+        replies = decode_reply(bytes(raw))
+        now = self.clock()
+        with self._lock:
+            self.exchanges += 1
+            for k, address in enumerate(group_addresses):
+                self._apply(self._slots[address], replies[k], now)
+        return replies
+
+    def _apply(self, slot: _Slot, reply: ReplyBlock, now: float) -> None:
+        slot.sent += 1
+        slot.sent_since_mark += 1
+        ok = reply.acked
+        slot.history.append(ok)
+        if not ok:
+            slot.consecutive_failures += 1
+            if reply.status == STATUS_FAILED:
+                slot.failed += 1
+            else:
+                slot.no_ack += 1
+            return
+        slot.acked += 1
+        slot.consecutive_failures = 0
+        st = dataclasses.replace(slot.state, last_ack_time=now)
+        p = reply.packet
+        if p is not None:
+            slot.packets[p.ID] = slot.packets.get(p.ID, 0) + 1
+        if isinstance(p, ProximityPacket):
+            for idx, v in zip((0, 1, 2, 3, 5, 6, 7), p.proximity, strict=True):
+                slot.prox[idx] = v
+            st = dataclasses.replace(st, proximity=tuple(slot.prox), flags=p.flags)
+        elif isinstance(p, GroundPacket):
+            slot.prox[4] = p.proximity4
+            acc = st.acceleration or (0, 0, 0)
+            st = dataclasses.replace(
+                st, proximity=tuple(slot.prox), ground=p.ground, acceleration=(p.acc_x, p.acc_y, acc[2])
+            )
+        elif isinstance(p, AmbientPacket):
+            for idx, v in zip((0, 1, 2, 3, 5, 6, 7), p.ambient, strict=True):
+                slot.ambient[idx] = v
+            st = dataclasses.replace(st, ambient=tuple(slot.ambient), selector=p.selector)
+        elif isinstance(p, AmbientGroundPacket):
+            slot.ambient[4] = p.ambient4
+            acc = st.acceleration or (0, 0, 0)
+            st = dataclasses.replace(
+                st, ambient=tuple(slot.ambient), ambient_ground=p.ambient_ground,
+                acceleration=(acc[0], acc[1], p.acc_z), battery_adc=p.battery_adc, battery_time=now,
+            )  # fmt: skip
+        elif isinstance(p, OdometryPacket):
+            st = dataclasses.replace(st, odometry=p, odometry_time=now)
+        slot.state = st
+
+    # ------------------------------------------------------------------ thread
+    def start(self) -> None:
+        """Start the transfer thread (idempotent)."""
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._running.set()
+        self._thread = threading.Thread(target=self._run, name="elisa3-radio", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_t = self.clock()
+        while self._running.is_set():
+            now = self.clock()
+            if now - next_t > self.period:
+                self.late += 1
+                next_t = now  # don't burst to catch up: the base station needs ≥ 4 ms between packets
+            try:
+                self.exchange()
+            except DriverError as exc:
+                self.errors.append(str(exc))
+            # ≥ one period between two packets even when this one started late
+            next_t = max(next_t + self.period, self.write_times[-1] + self.period)
+            delay = next_t - self.clock()
+            if delay > 0:
+                time.sleep(delay)
+
+    def stop(self) -> None:
+        """Stop the transfer thread (after its current exchange)."""
+        self._running.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+
+    @property
+    def running(self) -> bool:
+        """Whether the transfer thread is alive."""
+        return self._thread is not None and self._thread.is_alive()

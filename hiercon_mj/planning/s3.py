@@ -1,0 +1,42 @@
+"""The top-layer transition system S3 of one robot: cells, transitions between touching cells, self-loops."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import networkx as nx
+import numpy as np
+
+from hiercon_mj.planning.workspace import Workspace
+
+#: ``(ci, cj) -> keep?``: the middle layer's veto on a transition (True = keep).
+TransitionFilter = Callable[[str, str], bool]
+
+
+def build_s3(workspace: Workspace, *, transition_filter: TransitionFilter | None = None) -> nx.DiGraph:
+    """S3 as a ``networkx.DiGraph``.
+
+    Nodes are cell names with attributes ``label`` (str or None) and ``center`` ((2,) m). Edges
+    ``(ci, cj)`` exist when the closures of the cells touch (corners count) and for every self-loop
+    ``(ci, ci)`` (staying); each edge has ``distance`` = metres between the cells' centres. When
+    ``transition_filter`` is given, every edge (self-loops included) it returns False for is left out.
+    """
+    g = nx.DiGraph()
+    for c in workspace.cells:
+        g.add_node(c.name, label=c.label, center=c.center)
+    names = workspace.names
+    lo = {c.name: c.vertices.min(axis=0) for c in workspace.cells}
+    hi = {c.name: c.vertices.max(axis=0) for c in workspace.cells}
+    for i, a in enumerate(names):
+        for b in names[i:]:
+            if a != b:
+                # bounding boxes apart: cannot touch (skips the LP for most pairs)
+                if np.any(lo[a] > hi[b] + 1e-9) or np.any(lo[b] > hi[a] + 1e-9):
+                    continue
+                if not workspace.touching(a, b):
+                    continue
+            d = float(np.linalg.norm(workspace.cell(a).center - workspace.cell(b).center))
+            for u, v in ((a, b), (b, a)) if a != b else ((a, a),):
+                if transition_filter is None or transition_filter(u, v):
+                    g.add_edge(u, v, distance=d)
+    return g

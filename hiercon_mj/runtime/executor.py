@@ -1,0 +1,95 @@
+"""Event-time execution of a team plan: which transition each robot is commanded, and when to advance.
+
+The plan is a lasso of team configurations ``prefix · suffix^ω`` (``Plan.team_prefix`` starts with the
+team's start cells). The executor holds the index ``k`` of the configuration the team is at; the command of
+robot r is ``(seq[k][r], seq[next(k)][r])`` (equal cells: a stay). The team advances to ``next(k)`` only when
+every robot has completed its transition (event time, thesis section 5-2-1); one *lap* is one pass through
+the suffix, counted when the team arrives at the suffix's last configuration.
+
+The completion test itself (mid-level state in C_pj and plant deep enough in p_j) lives in the hierarchy;
+this class is pure bookkeeping and has no notion of time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+
+class PlanExecutor:
+    """Walks the lasso of team configurations of one plan.
+
+    Args:
+        team_prefix: ``[(cell of robot 1, cell of robot 2, ...), ...]``, starting at the start cells.
+        team_suffix: the cycle (non-empty); after its last configuration the team goes to its first.
+        robots: robot names, in the order of the tuples.
+
+    Raises:
+        ValueError: an empty suffix, or a configuration whose length differs from ``len(robots)``.
+    """
+
+    def __init__(self, team_prefix: Sequence[Sequence[str]], team_suffix: Sequence[Sequence[str]],
+                 robots: Sequence[str]) -> None:
+        self.robots = tuple(robots)
+        self.prefix = [tuple(c) for c in team_prefix]
+        self.suffix = [tuple(c) for c in team_suffix]
+        if not self.suffix:
+            raise ValueError("a plan needs a non-empty suffix (the cycle)")
+        for c in self.prefix + self.suffix:
+            if len(c) != len(self.robots):
+                raise ValueError(f"team configuration {c!r} has {len(c)} cells for {len(self.robots)} robots")
+        self.seq = self.prefix + self.suffix
+        self.index = 0
+        self.laps = 0
+        self.steps_taken = 0
+
+    @classmethod
+    def from_plan(cls, plan: Any, robots: Sequence[str], start: Sequence[str] | None = None) -> PlanExecutor:
+        """From a :class:`hiercon_mj.planning.Plan`; prepends ``start`` if the prefix does not begin there."""
+        prefix = [tuple(c) for c in plan.team_prefix]
+        suffix = [tuple(c) for c in plan.team_suffix]
+        if start is not None:
+            st = tuple(start)
+            first = prefix[0] if prefix else suffix[0]
+            if first != st:
+                prefix = [st, *prefix]
+        return cls(prefix, suffix, robots)
+
+    def next_index(self, k: int | None = None) -> int:
+        """Index after ``k`` (default: the current one); from the suffix's end back to its start."""
+        k = self.index if k is None else k
+        return k + 1 if k + 1 < len(self.seq) else len(self.prefix)
+
+    @property
+    def current(self) -> tuple[str, ...]:
+        """The configuration the team is at (the source cells of the current commands)."""
+        return self.seq[self.index]
+
+    @property
+    def target(self) -> tuple[str, ...]:
+        """The configuration the team is moving to."""
+        return self.seq[self.next_index()]
+
+    def commands(self) -> dict[str, tuple[str, str]]:
+        """robot → (source cell, target cell) of the current step."""
+        return {r: (a, b) for r, a, b in zip(self.robots, self.current, self.target, strict=True)}
+
+    @property
+    def phase(self) -> str:
+        """``"prefix"`` or ``"suffix"`` (where the current configuration lies)."""
+        return "prefix" if self.index < len(self.prefix) else "suffix"
+
+    def advance(self) -> bool:
+        """Move to the next configuration; returns ``True`` when this arrival completes a lap."""
+        self.index = self.next_index()
+        self.steps_taken += 1
+        if self.index == len(self.seq) - 1:
+            self.laps += 1
+            return True
+        return False
+
+    def remaining_cycle(self) -> list[tuple[str, ...]]:
+        """Configurations still to come before the suffix restarts (excluding the current one)."""
+        if self.index == len(self.seq) - 1:
+            return []
+        return self.seq[self.index + 1:]

@@ -1,0 +1,103 @@
+"""In-memory signal buffers of one run (what the contract monitors, metrics and figures read).
+
+The run log (:mod:`hiercon_mj.runtime.log`) is the durable record; these buffers hold the same signals as
+numpy-friendly lists so the end-of-run verdicts need no second pass over the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from hiercon_mj.contracts.monitors import Command, TransitionEpisode
+
+
+@dataclasses.dataclass
+class EpisodeBuilder:
+    """The mid-level states realised under one command (becomes a :class:`TransitionEpisode`)."""
+
+    robot: str
+    source: str
+    target: str
+    t: list[float] = dataclasses.field(default_factory=list)
+    states: list[np.ndarray] = dataclasses.field(default_factory=list)
+    failures: list[tuple[float, str]] = dataclasses.field(default_factory=list)
+    end: str = "open"
+
+    def build(self) -> TransitionEpisode:
+        states = np.asarray(self.states, dtype=float).reshape(-1, 4)
+        return TransitionEpisode(self.robot, self.source, self.target, np.asarray(self.t, dtype=float), states,
+                                 self.end, tuple(self.failures))  # type: ignore[arg-type]
+
+
+@dataclasses.dataclass
+class RobotRecord:
+    """Signals of one robot (lists of floats; see :meth:`arrays`)."""
+
+    name: str
+    # plant samples at every estimator tick: truth (or the estimate when the driver has no truth)
+    plant_t: list[float] = dataclasses.field(default_factory=list)
+    plant_xy: list[tuple[float, float]] = dataclasses.field(default_factory=list)
+    est_xy: list[tuple[float, float]] = dataclasses.field(default_factory=list)
+    # tracker ticks
+    trk_t: list[float] = dataclasses.field(default_factory=list)
+    ref_p: list[tuple[float, float]] = dataclasses.field(default_factory=list)
+    ref_dp: list[tuple[float, float]] = dataclasses.field(default_factory=list)
+    trk_plant: list[tuple[float, float]] = dataclasses.field(default_factory=list)
+    cmd_v: list[float] = dataclasses.field(default_factory=list)
+    cmd_w: list[float] = dataclasses.field(default_factory=list)
+    singular: int = 0
+    # mid-level samples (P1) and episodes (P2)
+    mid_t: list[float] = dataclasses.field(default_factory=list)
+    mid_state: list[np.ndarray] = dataclasses.field(default_factory=list)
+    mid_piece: list[int] = dataclasses.field(default_factory=list)
+    episodes: list[EpisodeBuilder] = dataclasses.field(default_factory=list)
+    commands: list[Command] = dataclasses.field(default_factory=list)
+    # MPC
+    solve_t: list[float] = dataclasses.field(default_factory=list)
+    solve_s: list[float] = dataclasses.field(default_factory=list)
+    solve_ok: list[bool] = dataclasses.field(default_factory=list)
+    # realised cells (truth) and their change times
+    cells: list[tuple[float, str | None]] = dataclasses.field(default_factory=list)
+    pose_invalid: int = 0
+    pose_samples: int = 0
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        def xy(v: list[Any]) -> np.ndarray:
+            return np.asarray(v, dtype=float).reshape(-1, 2)
+
+        return {
+            "plant_t": np.asarray(self.plant_t, dtype=float),
+            "plant_xy": xy(self.plant_xy),
+            "est_xy": xy(self.est_xy),
+            "trk_t": np.asarray(self.trk_t, dtype=float),
+            "ref_p": xy(self.ref_p),
+            "ref_dp": xy(self.ref_dp),
+            "trk_plant": xy(self.trk_plant),
+            "cmd_v": np.asarray(self.cmd_v, dtype=float),
+            "cmd_w": np.asarray(self.cmd_w, dtype=float),
+            "mid_t": np.asarray(self.mid_t, dtype=float),
+            "mid_state": np.asarray(self.mid_state, dtype=float).reshape(-1, 4),
+            "mid_piece": np.asarray(self.mid_piece, dtype=int),
+            "solve_s": np.asarray(self.solve_s, dtype=float),
+        }
+
+
+@dataclasses.dataclass
+class RunRecord:
+    """Signals of a whole run: per robot, plus team-level events."""
+
+    robots: dict[str, RobotRecord]
+    team_cells: list[tuple[float, tuple[str | None, ...]]] = dataclasses.field(default_factory=list)
+    plans: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    steps: list[tuple[float, int, str]] = dataclasses.field(default_factory=list)
+    lap_times: list[float] = dataclasses.field(default_factory=list)
+    replans: list[tuple[float, str]] = dataclasses.field(default_factory=list)
+    holds: int = 0
+    deadlocks_released: int = 0
+
+    @classmethod
+    def for_robots(cls, names: list[str] | tuple[str, ...]) -> RunRecord:
+        return cls({n: RobotRecord(n) for n in names})

@@ -1,0 +1,217 @@
+"""End-of-run verdicts and metrics: ``summary.json`` (and the data behind ``report.md`` and the figures).
+
+``summary.json`` keys::
+
+    experiment, driver, mode, seed, verdict ("completed", "duration", "interrupted", "timeout", "stalled",
+    "no_plan", "unrecoverable", "error"), message, interrupted (bool),
+    spec_satisfied      the realised team word u (truth, eventified) continued by the rest of the current
+                        lap and the plan's cycle v, u·v^ω, satisfies φ by hiercon_mj.spec.evaluate, AND at
+                        least one lap (one full pass of v) was realised
+    spec_lasso_satisfied   the first half alone (the word check, without the lap requirement)
+    laps_completed, steps_completed, replans [{t, reason}],
+    contracts: {P1, P2, P3: {holds, margin [m], first_violation_s, layer, detail, ...},
+                assumptions: {A1.reference, A1.actuation, A2.transitions: {...}},
+                blame: {contract, layer, t} | null}         # the guarantee that broke first
+    metrics: {tracking_rms_m, tracking_max_m   L∞ distance plant ↔ T_T(x_m) (the P1 signal) [m]
+              reference_rms_m, reference_max_m Euclidean distance plant ↔ the tracker's reference [m]
+              mpc_solve_ms {median, p95, max, count}, mpc_failures,
+              wall_s, sim_s, rtf (sim_s / wall_s), build_s {...}, pose_dropouts, singular_steps,
+              holds, deadlocks_released, monitor_source ("truth" | "estimate")}
+    plan: the initial plan (robots' prefix/suffix, cost), plans_used
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from hiercon_mj.contracts.monitors import (
+    Verdict,
+    blame,
+    check_bound,
+    check_p1,
+    check_p2,
+    check_p3,
+    check_transitions,
+    combine,
+)
+from hiercon_mj.contracts.signals import eventify
+from hiercon_mj.runtime.hierarchy import Outcome
+from hiercon_mj.runtime.setup import Components
+
+
+def contract_verdicts(outcome: Outcome, components: Components) -> dict[str, Verdict]:
+    """Every contract and assumption verdict of a finished run (see :mod:`hiercon_mj.contracts.monitors`)."""
+    exp = components.experiment
+    ws = components.workspace
+    delta = float(exp.mpc.delta)
+    eps = exp.run.p1_epsilon
+    N = exp.mpc.horizon
+    rec = outcome.record
+    sample_tol = 0.25 * outcome.rates.estimator
+    p1s, eps_list, cmds, tracks = [], [], {}, {}
+    ref_speed_t, ref_speed, act_t, act = [], [], [], []
+    half_l = 0.5 * exp.tracking.wheel_base
+    for name, r in rec.robots.items():
+        a = r.arrays()
+        res = check_p1(a["plant_t"], a["plant_xy"], a["mid_t"], a["mid_state"][:, :2], a["mid_piece"],
+                       delta=delta, epsilon=eps, sample_tol=sample_tol)
+        p1s.append(_named(res.verdict, f"{name}: "))
+        eps_list.extend(ep.build() for ep in r.episodes)
+        cmds[name] = r.commands
+        tracks[name] = (a["plant_t"], a["plant_xy"])
+        ref_speed_t.append(a["trk_t"])
+        ref_speed.append(np.linalg.norm(a["ref_dp"], axis=1) if len(a["ref_dp"]) else np.zeros(0))
+        act_t.append(a["trk_t"])
+        act.append(np.abs(a["cmd_v"]) + np.abs(a["cmd_w"]) * half_l)
+    inv = components.sets
+
+    def in_inv(cell: str, x: np.ndarray) -> bool:
+        A, b = inv.invariant_hrep(cell)
+        return bool(np.all(A @ x <= b + 1e-7))
+
+    p2 = check_p2(eps_list, ws, delta=delta, horizon=N, in_target_invariant=in_inv)
+    plan_checks = [(p["t"], bool(p["satisfies"]), exp.spec.formula or "the automaton")
+                   for p in outcome.record.plans if p.get("satisfies") is not None]
+    p3 = check_p3(tracks, cmds, ws, plan_checks=plan_checks,
+                  exclusive_cells=exp.planning.forbid_collisions and len(rec.robots) > 1)
+    speed_limit = float(exp.tracking.wheel_speed_max)
+    a1r = check_bound("A1.reference", "middle", np.concatenate(ref_speed_t), np.concatenate(ref_speed),
+                      speed_limit, unit="m/s", what="reference speed |dp/dt|")
+    a1a = check_bound("A1.actuation", "plant", np.concatenate(act_t), np.concatenate(act), speed_limit,
+                      unit="m/s", what="wheel speed demanded |v| + |omega| L/2")
+    allowed = components.transition_filter or (lambda ci, cj: ws.touching(ci, cj))
+    a2 = check_transitions(cmds, allowed)
+    return {"P1": combine("P1", p1s, layer="bottom"), "P2": p2, "P3": p3,
+            "A1.reference": a1r, "A1.actuation": a1a, "A2.transitions": a2}
+
+
+def _named(v: Verdict, prefix: str) -> Verdict:
+    import dataclasses
+
+    return dataclasses.replace(v, detail=prefix + v.detail)
+
+
+def realised_word(outcome: Outcome) -> list[tuple[str | None, ...]]:
+    """The eventified team configurations the plant went through (truth where the driver has it)."""
+    return eventify([cells for _, cells in outcome.record.team_cells])
+
+
+def spec_check(outcome: Outcome, components: Components) -> tuple[bool | None, str]:
+    """(u·v^ω satisfies φ, explanation) for the realised word u continued by the plan (see module doc)."""
+    from hiercon_mj.spec import evaluate
+
+    exp = components.experiment
+    formula = exp.spec.formula
+    if not formula:
+        return None, "no formula text (HOA input): the realised word is not evaluated"
+    word = realised_word(outcome)
+    if not word or any(c is None for cfg in word for c in cfg):
+        return False, "the plant left every cell"
+    ex = outcome.executor
+    if ex is None:
+        return False, "no plan"
+    cont = eventify([*word, *ex.remaining_cycle()])
+    cycle = list(ex.suffix)
+    planner = components.planner
+    try:
+        u = [planner.valuation(c) for c in cont]
+        v = [planner.valuation(c) for c in cycle]
+    except Exception as exc:  # a configuration the team system forbids (two robots in a cell)
+        return False, f"realised configuration not representable: {exc}"
+    ok = bool(evaluate(formula, u, v))
+    return ok, (f"realised word of {len(word)} configurations + {len(cont) - len(word)} planned + cycle of "
+                f"{len(cycle)}: {'satisfies' if ok else 'violates'} φ")
+
+
+def _solve_stats(outcome: Outcome) -> dict[str, Any]:
+    s = np.concatenate([np.asarray(r.solve_s, dtype=float) for r in outcome.record.robots.values()] or [[]])
+    ok = [x for r in outcome.record.robots.values() for x in r.solve_ok]
+    if len(s) == 0:
+        return {"median": None, "p95": None, "max": None, "count": 0}
+    return {"median": float(np.median(s) * 1e3), "p95": float(np.percentile(s, 95) * 1e3),
+            "max": float(s.max() * 1e3), "count": int(len(s)), "failures": int(len(ok) - sum(ok))}
+
+
+def tracking_errors(outcome: Outcome, components: Components) -> dict[str, np.ndarray]:
+    """Per robot ``(t, L∞ distance to T_T(x_m), Euclidean distance to the tracker reference)`` arrays."""
+    out = {}
+    delta = float(components.experiment.mpc.delta)
+    for name, r in outcome.record.robots.items():
+        a = r.arrays()
+        p1 = check_p1(a["plant_t"], a["plant_xy"], a["mid_t"], a["mid_state"][:, :2], a["mid_piece"],
+                      delta=delta)
+        ref_err = np.linalg.norm(a["trk_plant"] - a["ref_p"], axis=1) if len(a["trk_t"]) else np.zeros(0)
+        out[name] = {"t": a["plant_t"], "deviation": p1.deviation, "trk_t": a["trk_t"], "ref_error": ref_err}
+    return out
+
+
+def build_summary(outcome: Outcome, components: Components, *, driver_name: str, wall_total_s: float,
+                  extra: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Verdict]]:
+    """The ``summary.json`` object (see the module docstring) and the verdict objects."""
+    exp = components.experiment
+    verdicts = contract_verdicts(outcome, components)
+    spec_ok, spec_detail = spec_check(outcome, components)
+    errs = tracking_errors(outcome, components)
+    dev = np.concatenate([e["deviation"][~np.isnan(e["deviation"])] for e in errs.values()] or [[]])
+    ref = np.concatenate([e["ref_error"] for e in errs.values()] or [[]])
+    first = blame([verdicts[k] for k in verdicts])
+    contracts: dict[str, Any] = {k: verdicts[k].to_json() for k in ("P1", "P2", "P3")}
+    contracts["assumptions"] = {k: v.to_json() for k, v in verdicts.items() if k.startswith("A")}
+    contracts["blame"] = (None if first is None else
+                          {"contract": first.name, "layer": first.layer, "t": first.first_violation_s,
+                           "detail": first.detail})
+    rec = outcome.record
+    plan0 = components.plan
+    laps = outcome.laps
+    summary = {
+        "experiment": exp.name,
+        "driver": driver_name,
+        "mode": exp.tracking.mode,
+        "seed": exp.run.seed,
+        "verdict": outcome.verdict,
+        "message": outcome.message,
+        "interrupted": outcome.verdict == "interrupted",
+        "spec_satisfied": bool(spec_ok) and laps >= 1 and outcome.verdict in ("completed", "duration"),
+        "spec_lasso_satisfied": spec_ok,
+        "spec_detail": spec_detail,
+        "laps_completed": laps,
+        "steps_completed": outcome.steps,
+        "replans": [{"t": t, "reason": why} for t, why in rec.replans],
+        "contracts": contracts,
+        "metrics": {
+            "tracking_rms_m": _f(np.sqrt(np.mean(dev**2))) if len(dev) else None,
+            "tracking_max_m": _f(dev.max()) if len(dev) else None,
+            "reference_rms_m": _f(np.sqrt(np.mean(ref**2))) if len(ref) else None,
+            "reference_max_m": _f(ref.max()) if len(ref) else None,
+            "mpc_solve_ms": _solve_stats(outcome),
+            "wall_s": outcome.wall_s,
+            "wall_total_s": wall_total_s,
+            "sim_s": outcome.t_end,
+            "rtf": outcome.t_end / outcome.wall_s if outcome.wall_s > 0 else None,
+            "build_s": dict(components.build_time_s),
+            "pose_dropouts": sum(r.pose_invalid for r in rec.robots.values()),
+            "pose_samples": sum(r.pose_samples for r in rec.robots.values()),
+            "singular_steps": sum(r.singular for r in rec.robots.values()),
+            "holds": rec.holds,
+            "deadlocks_released": rec.deadlocks_released,
+            "lap_times_s": rec.lap_times,
+            "monitor_source": "truth" if outcome.truth else "estimate",
+        },
+        "rates": outcome.rates.to_json(),
+        "plan": {
+            "robots": {n: {"prefix": rp.prefix, "suffix": rp.suffix} for n, rp in plan0.robots.items()},
+            "cost": plan0.cost,
+            "formula": plan0.formula,
+        },
+        "plans_used": len(rec.plans),
+        **(extra or {}),
+    }
+    return summary, verdicts
+
+
+def _f(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None

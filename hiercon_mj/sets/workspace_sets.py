@@ -1,0 +1,394 @@
+"""All middle-layer sets of one workspace, the S3 transition filter, and their disk cache.
+
+:func:`compute_sets` gives, for every cell ``p``: the eroded cell ``p ⊖ B_δ`` (2-D), the maximal control
+invariant set ``C_p`` (4-D); and for every pair of touching cells (and every stay ``(p, p)``) whether the
+middle layer can perform the transition, with the reason when it cannot:
+
+* the union ``p_i ∪ p_j`` is not convex (diagonal neighbours): the MPC's tube ``(p_i ∪ p_j) ⊖ B_δ`` is not
+  a polytope, so the transition is removed;
+* otherwise ``C_pi ⊆ R_N(C_pj)`` is checked exactly (one LP per vertex of ``C_pi``,
+  :func:`hiercon_mj.sets.reach.check_inclusion`);
+* a stay ``(p, p)`` is feasible because ``C_p`` is control invariant (tested separately).
+
+Dynamics and constraints are invariant under translating positions, so each check is computed once per
+translation class (all cells of a uniform grid share one invariant set, and the pairs share one check
+per direction); results are exact either way.
+
+The result is cached on disk under a key hashing everything it depends on: cell names and vertices,
+T, N, v_max, dv_max, δ and the source of this package. The cache folder is ``cache_dir``, else
+``$HIERCON_CACHE``, else ``~/.cache/hiercon_mj``; writes are atomic and an unreadable file is recomputed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polytope as pc
+
+from hiercon_mj.errors import WorkspaceError
+from hiercon_mj.mpc.config import MpcConfig
+from hiercon_mj.planning.workspace import Workspace
+from hiercon_mj.sets.hpoly import HPoly, erode_linf, hull_2d, minimal, to_polytope
+from hiercon_mj.sets.invariant import maximal_invariant
+from hiercon_mj.sets.reach import check_inclusion
+
+#: Bump when the cached format changes (the source hash covers algorithm changes).
+CACHE_FORMAT = 1
+
+_SOURCES = ("hpoly.py", "invariant.py", "reach.py", "dynamics.py", "workspace_sets.py")
+
+
+def default_cache_dir() -> Path:
+    """``$HIERCON_CACHE`` if set, else ``~/.cache/hiercon_mj``."""
+    env = os.environ.get("HIERCON_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "hiercon_mj"
+
+
+def _source_hash() -> str:
+    h = hashlib.sha256()
+    here = Path(__file__).parent
+    for name in _SOURCES:
+        h.update((here / name).read_bytes())
+    return h.hexdigest()
+
+
+def cache_key(workspace: Workspace, config: MpcConfig) -> str:
+    """Hex digest of everything the sets depend on (changing any of it gives a new key)."""
+    payload = {
+        "format": CACHE_FORMAT,
+        "source": _source_hash(),
+        "cells": [[c.name, np.round(c.vertices, 12).tolist()] for c in workspace.cells],
+        "period": config.period,
+        "horizon": config.horizon,
+        "v_max": config.v_max,
+        "dv_max": config.dv_max,
+        "delta": config.delta,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class TransitionInfo:
+    """Whether ``(ci, cj)`` is feasible for the middle layer, and why not (empty when feasible)."""
+
+    feasible: bool
+    reason: str
+
+
+class WorkspaceSets:
+    """The middle layer's sets of one workspace for one :class:`MpcConfig` (built by :func:`compute_sets`).
+
+    Attributes:
+        eroded: ``{cell: p ⊖ B_δ}`` 2-D :class:`polytope.Polytope` [m].
+        invariant: ``{cell: C_p}`` 4-D :class:`polytope.Polytope` over ``(px, py, vx, vy)``.
+        methods: ``{cell: how C_p was computed}``.
+        transitions: ``{(ci, cj): TransitionInfo}`` for touching pairs and stays.
+        compute_time_s: wall time [s] of the computation that produced these sets (also when loaded
+            from the cache); ``from_cache`` says whether this object was loaded.
+    """
+
+    def __init__(self, workspace: Workspace, config: MpcConfig, eroded: dict[str, HPoly],
+                 invariant: dict[str, HPoly], methods: dict[str, str],
+                 transitions: dict[tuple[str, str], TransitionInfo], *, compute_time_s: float,
+                 from_cache: bool = False, key: str = "") -> None:
+        self.workspace = workspace
+        self.config = config
+        self._eroded = eroded
+        self._invariant = invariant
+        self.methods = methods
+        self.transitions = transitions
+        self.compute_time_s = compute_time_s
+        self.from_cache = from_cache
+        self.key = key
+        self.eroded = {n: to_polytope(*eroded[n]) for n in workspace.names}
+        self.invariant = {n: to_polytope(*invariant[n]) for n in workspace.names}
+        self._tubes: dict[tuple[str, str], HPoly] = {}
+
+    # -- raw H-representations --------------------------------------------------------------------
+    def eroded_hrep(self, cell: str) -> HPoly:
+        """``(A (m, 2), b (m,))`` of ``cell ⊖ B_δ``."""
+        self.workspace.cell(cell)
+        return self._eroded[cell]
+
+    def invariant_hrep(self, cell: str) -> HPoly:
+        """``(A (m, 4), b (m,))`` of ``C_cell`` (minimal)."""
+        self.workspace.cell(cell)
+        return self._invariant[cell]
+
+    def tube_hrep(self, ci: str, cj: str) -> HPoly:
+        """``(A, b)`` of ``(p_i ∪ p_j) ⊖ B_δ``.
+
+        Raises:
+            WorkspaceError: the cells do not touch or their union is not convex (both named).
+        """
+        key = (ci, cj)
+        if key not in self._tubes:
+            self._tubes[key] = _tube(self.workspace, ci, cj, self.config.delta)
+        return self._tubes[key]
+
+    def tube(self, ci: str, cj: str) -> pc.Polytope:
+        """``(p_i ∪ p_j) ⊖ B_δ`` as a 2-D polytope (see :meth:`tube_hrep` for errors)."""
+        return to_polytope(*self.tube_hrep(ci, cj))
+
+    def target(self, cell: str) -> np.ndarray:
+        """``(4,)`` MPC target for ``cell``: centre of ``cell ⊖ B_δ`` with zero velocity.
+
+        The position projection of ``C_p`` is ``p ⊖ B_δ`` (every position there is invariant at rest), so
+        this is the centre of ``C_p`` the thesis names.
+        """
+        A, b = self.eroded_hrep(cell)
+        verts = pc.extreme(pc.Polytope(A, b))
+        c = _polygon_centroid(verts)
+        return np.array([c[0], c[1], 0.0, 0.0])
+
+    # -- transitions ------------------------------------------------------------------------------
+    def info(self, ci: str, cj: str) -> TransitionInfo:
+        """Feasibility and reason for ``(ci, cj)``; pairs that do not touch are infeasible."""
+        self.workspace.cell(ci)
+        self.workspace.cell(cj)
+        if (ci, cj) in self.transitions:
+            return self.transitions[(ci, cj)]
+        return TransitionInfo(False, f"cells {ci!r} and {cj!r} do not touch (not adjacent)")
+
+    def feasible(self, ci: str, cj: str) -> bool:
+        """Whether the middle layer can perform ``ci → cj`` from anywhere in ``C_ci`` within N steps."""
+        return self.info(ci, cj).feasible
+
+    def reason(self, ci: str, cj: str) -> str:
+        """Why ``(ci, cj)`` is infeasible (empty string when it is feasible)."""
+        return self.info(ci, cj).reason
+
+    @property
+    def removed(self) -> list[tuple[str, str, str]]:
+        """``[(ci, cj, reason)]`` of every touching pair the middle layer cannot perform (sorted)."""
+        return sorted((a, b, t.reason) for (a, b), t in self.transitions.items() if not t.feasible)
+
+    def __repr__(self) -> str:
+        n_ok = sum(t.feasible for t in self.transitions.values())
+        return (f"WorkspaceSets({len(self.workspace.cells)} cells, {n_ok}/{len(self.transitions)} transitions "
+                f"feasible, from_cache={self.from_cache})")
+
+
+class TransitionFilter:
+    """S3 transition filter: ``filter(ci, cj) -> bool`` (True = keep); ``.removed`` lists the others."""
+
+    def __init__(self, sets: WorkspaceSets) -> None:
+        self.sets = sets
+        self.removed: list[tuple[str, str, str]] = sets.removed
+
+    def __call__(self, ci: str, cj: str) -> bool:
+        return self.sets.feasible(ci, cj)
+
+    def __repr__(self) -> str:
+        return f"TransitionFilter({len(self.removed)} removed)"
+
+
+def transition_filter_for(workspace: Workspace, mpc_config: MpcConfig, *,
+                          cache_dir: str | Path | None = None) -> TransitionFilter:
+    """The S3 transition filter of ``workspace`` for ``mpc_config`` (sets from :func:`compute_sets`)."""
+    return TransitionFilter(compute_sets(workspace, mpc_config, cache_dir=cache_dir))
+
+
+def compute_sets(workspace: Workspace, mpc_config: MpcConfig, *, cache_dir: str | Path | None = None,
+                 use_cache: bool = True) -> WorkspaceSets:
+    """Every cell's eroded and invariant set and every transition's feasibility, cached on disk.
+
+    Args:
+        workspace: the partition.
+        mpc_config: T, N, v_max, dv_max, δ are used (weights do not affect the sets).
+        cache_dir: cache folder (default :func:`default_cache_dir`).
+        use_cache: False to neither read nor write the cache.
+
+    Raises:
+        WorkspaceError: a cell vanishes under erosion by δ (named, with its size).
+    """
+    key = cache_key(workspace, mpc_config)
+    path = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    file = path / f"sets-{key[:32]}.npz"
+    if use_cache:
+        loaded = _load(file, workspace, mpc_config, key)
+        if loaded is not None:
+            return loaded
+    t0 = time.perf_counter()
+    eroded, invariant, methods = _cell_sets(workspace, mpc_config)
+    transitions = _transitions(workspace, mpc_config, eroded, invariant)
+    sets = WorkspaceSets(workspace, mpc_config, eroded, invariant, methods, transitions,
+                         compute_time_s=time.perf_counter() - t0, key=key)
+    if use_cache:
+        _save(file, sets)
+    return sets
+
+
+# -- computation ------------------------------------------------------------------------------------
+def _polygon_centroid(verts: np.ndarray) -> np.ndarray:
+    c = verts.mean(axis=0)
+    order = np.argsort(np.arctan2(verts[:, 1] - c[1], verts[:, 0] - c[0]))
+    v = verts[order]
+    x, y = v[:, 0], v[:, 1]
+    xs, ys = np.roll(x, -1), np.roll(y, -1)
+    cross = x * ys - xs * y
+    area = cross.sum() / 2.0
+    return np.array([((x + xs) * cross).sum(), ((y + ys) * cross).sum()]) / (6.0 * area)
+
+
+def _shift(P: HPoly, d: np.ndarray) -> HPoly:
+    """``P + (d, 0)``: translate the position coordinates of a 2-D or 4-D polytope by ``d`` (2,)."""
+    A, b = P
+    return A, b + A[:, :2] @ d
+
+
+def _class_key(*polys: HPoly) -> bytes:
+    h = hashlib.sha256()
+    for A, b in polys:
+        # rows in canonical order (qhull orders facets differently for translated copies); +0.0 folds -0.0
+        M = np.round(np.hstack([A, b[:, None]]), 8) + 0.0
+        h.update(M[np.lexsort(M.T[::-1])].tobytes())
+        h.update(b"|")
+    return h.digest()
+
+
+def _cell_sets(workspace: Workspace, cfg: MpcConfig) -> tuple[dict[str, HPoly], dict[str, HPoly], dict[str, str]]:
+    eroded: dict[str, HPoly] = {}
+    invariant: dict[str, HPoly] = {}
+    methods: dict[str, str] = {}
+    memo: dict[bytes, tuple[HPoly, str]] = {}
+    for cell in workspace.cells:
+        K = minimal(*erode_linf(*hull_2d(cell.vertices), cfg.delta)) if _nonempty_erosion(cell, cfg) else None
+        if K is None:
+            raise WorkspaceError(f"cell {cell.name!r} vanishes when eroded by delta = {cfg.delta} m "
+                                 f"(area {cell.area:.4g} m²); use a smaller `mpc.delta`")
+        eroded[cell.name] = K
+        c = cell.center
+        local = _shift(K, -c)
+        k = _class_key(local)
+        if k not in memo:
+            memo[k] = maximal_invariant(local, period=cfg.period, v_max=cfg.v_max, dv_max=cfg.dv_max)
+        C_local, method = memo[k]
+        invariant[cell.name] = _shift(C_local, c)
+        methods[cell.name] = method
+    return eroded, invariant, methods
+
+
+def _nonempty_erosion(cell: Any, cfg: MpcConfig) -> bool:
+    from hiercon_mj.sets.hpoly import chebyshev_center
+
+    A, b = erode_linf(*hull_2d(cell.vertices), cfg.delta)
+    try:
+        _, r = chebyshev_center(A, b)
+    except ValueError:
+        return False
+    return r > 1e-9
+
+
+def _bbox_touch(workspace: Workspace, ci: str, cj: str, tol: float = 1e-9) -> bool:
+    a, b = workspace.cell(ci).vertices, workspace.cell(cj).vertices
+    return bool(np.all(a.min(axis=0) <= b.max(axis=0) + tol) and np.all(b.min(axis=0) <= a.max(axis=0) + tol))
+
+
+def _union_convex(workspace: Workspace, ci: str, cj: str) -> bool:
+    a, b = workspace.cell(ci), workspace.cell(cj)
+    hull = pc.qhull(np.vstack([a.vertices, b.vertices]))
+    return abs(pc.volume(hull) - a.area - b.area) <= 1e-9 * max(1.0, a.area + b.area)
+
+
+def _tube(workspace: Workspace, ci: str, cj: str, delta: float) -> HPoly:
+    a, b = workspace.cell(ci), workspace.cell(cj)
+    if ci == cj:
+        return minimal(*erode_linf(*hull_2d(a.vertices), delta))
+    if not workspace.touching(ci, cj):
+        raise WorkspaceError(f"cells {ci!r} and {cj!r} do not touch: no tube (p_i ∪ p_j) ⊖ B_δ")
+    if not _union_convex(workspace, ci, cj):
+        raise WorkspaceError(f"the union of cells {ci!r} and {cj!r} is not convex (diagonal neighbours): "
+                             "(p_i ∪ p_j) ⊖ B_δ is not a polytope")
+    return minimal(*erode_linf(*hull_2d(np.vstack([a.vertices, b.vertices])), delta))
+
+
+def _transitions(workspace: Workspace, cfg: MpcConfig, eroded: dict[str, HPoly],
+                 invariant: dict[str, HPoly]) -> dict[tuple[str, str], TransitionInfo]:
+    out: dict[tuple[str, str], TransitionInfo] = {}
+    memo: dict[bytes, tuple[bool, np.ndarray | None, int]] = {}
+    names = workspace.names
+    for ci in names:
+        out[(ci, ci)] = TransitionInfo(True, "")
+        for cj in names:
+            if cj == ci or not _bbox_touch(workspace, ci, cj) or not workspace.touching(ci, cj):
+                continue
+            if not _union_convex(workspace, ci, cj):
+                out[(ci, cj)] = TransitionInfo(
+                    False, f"union of {ci} and {cj} is not convex (diagonal neighbours): the tube "
+                           "(p_i ∪ p_j) ⊖ B_δ is not a polytope")
+                continue
+            tube = _tube(workspace, ci, cj, cfg.delta)
+            c = workspace.cell(ci).center
+            local = (_shift(invariant[ci], -c), _shift(tube, -c), _shift(invariant[cj], -c))
+            k = _class_key(*local)
+            if k not in memo:
+                r = check_inclusion(*local, period=cfg.period, horizon=cfg.horizon, v_max=cfg.v_max,
+                                    dv_max=cfg.dv_max)
+                memo[k] = (r.ok, r.failing_vertex, r.num_vertices)
+            ok, vertex, nv = memo[k]
+            if ok:
+                out[(ci, cj)] = TransitionInfo(True, "")
+            else:
+                x = vertex.copy()
+                x[:2] += c
+                out[(ci, cj)] = TransitionInfo(
+                    False, f"C_{ci} ⊄ R_{cfg.horizon}(C_{cj}): from vertex "
+                           f"({', '.join(f'{v:.4g}' for v in x)}) of C_{ci} ({nv} vertices) no input "
+                           f"with |u| <= {cfg.dv_max} reaches C_{cj} in {cfg.horizon} steps inside "
+                           f"({ci} ∪ {cj}) ⊖ B_δ")
+    return out
+
+
+# -- cache ------------------------------------------------------------------------------------------
+def _save(file: Path, sets: WorkspaceSets) -> None:
+    """Atomic write (temp file in the same folder, then rename); failures to write are not fatal."""
+    arrays: dict[str, np.ndarray] = {}
+    for n in sets.workspace.names:
+        arrays[f"eA:{n}"], arrays[f"eb:{n}"] = sets._eroded[n]
+        arrays[f"iA:{n}"], arrays[f"ib:{n}"] = sets._invariant[n]
+    meta = {
+        "key": sets.key,
+        "methods": sets.methods,
+        "transitions": [[a, b, t.feasible, t.reason] for (a, b), t in sets.transitions.items()],
+        "compute_time_s": sets.compute_time_s,
+    }
+    arrays["meta"] = np.array(json.dumps(meta))
+    try:
+        file.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=file.name, suffix=".tmp", dir=file.parent)
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, file)
+    except OSError:
+        return
+
+
+def _load(file: Path, workspace: Workspace, cfg: MpcConfig, key: str) -> WorkspaceSets | None:
+    """The cached sets, or ``None`` when the file is missing, unreadable, or for another key."""
+    if not file.is_file():
+        return None
+    try:
+        with np.load(file, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            if meta["key"] != key:
+                return None
+            eroded = {n: (data[f"eA:{n}"], data[f"eb:{n}"]) for n in workspace.names}
+            invariant = {n: (data[f"iA:{n}"], data[f"ib:{n}"]) for n in workspace.names}
+        transitions = {(a, b): TransitionInfo(bool(ok), str(r)) for a, b, ok, r in meta["transitions"]}
+        methods = {str(k): str(v) for k, v in meta["methods"].items()}
+        if set(methods) != set(workspace.names):
+            return None
+        return WorkspaceSets(workspace, cfg, eroded, invariant, methods, transitions,
+                             compute_time_s=float(meta["compute_time_s"]), from_cache=True, key=key)
+    except Exception:  # any corrupt/truncated file: recompute (and overwrite)
+        return None
+

@@ -1,0 +1,94 @@
+<!--
+  GCtronic Elisa-3, differential drive, for MuJoCo (>= 3.1).
+
+  Frame: x forward, y left, z up; the model's origin is the midpoint between the wheel contact points on
+  the floor. Sources (see ../shared/reference/elisa3.md in the project notes): GCtronic URDF and the
+  Webots PROTO for geometry, mass and inertia; the firmware for the speed loop and odometry constants.
+  Every physical constant the Python side needs is read from the compiled model, never duplicated:
+    wheel radius        geom_size of `wheel_left_contact` / `wheel_right_contact`
+    wheel positions     body_pos of `wheel_left` / `wheel_right` (y = +-20 mm)
+    wheel speed limit   actuator_ctrlrange of `left_p` / `right_p` [rad/s] (133.33 rad/s = 0.6 m/s)
+    firmware constants  custom numerics (`firmware_wheel_distance`)
+
+  Speed loop: the firmware runs a PID (P=15, I=2, D=3, in ADC/PWM units) on the back-EMF speed. Its
+  gains do not carry over unit for unit, so the loop is a MuJoCo `velocity` actuator per wheel (a
+  proportional speed servo, evaluated inside mj_step at every physics step) whose gain sets the same
+  kind of response: with the wheel's reflected inertia J ~ 9e-7 kg m^2 (armature 5e-7 for the geared
+  rotor, plus the wheel's share of the robot's mass) kv = 9e-5 N m s/rad gives a 10 ms speed time
+  constant. The torque limit (joint actuatorfrcrange, 5e-4 N m, the motor's stall torque at the
+  gearbox) bounds the acceleration to ~2.5 m/s^2, below the wheels' friction limit. The firmware's I
+  term removes the steady-state error under load; here the only load is the sliders' drag (they carry
+  ~1 % of the weight), so the P-only error is < 0.1 % of the set-point (tested), and a P servo cannot
+  wind up when a robot is blocked. The D term is left out: on an ADC speed it mostly amplifies noise.
+
+  Contacts: wheels are spheres (one contact point each, exactly at y = +-20 mm) with rubber-like friction
+  1.0 and stiff contacts (solref time constant 4 ms: with MuJoCo's default 20 ms the wheels sink
+  0.25 mm into the floor and roll on a 3 % smaller effective radius; at 4 ms the rolling speed is within
+  0.2 % of omega * r). Two sliders (front and back) are small low-friction spheres 0.1 mm above the
+  wheel contact plane with soft, damped contacts, so the robot rests on its wheels and tips onto a slider
+  by well under 1 degree under drive torque instead of lifting (priority 1 makes the robot's friction
+  values win over the floor's). Elliptic friction cones: fewer micro-bounces on hard stops.
+-->
+<mujoco model="elisa3">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="0.001" integrator="implicitfast" cone="elliptic"/>
+
+  <custom>
+    <!-- wheel distance the firmware's odometry uses [m] (WHEEL_DIST; the ROS node and thesis use 41 mm) -->
+    <numeric name="firmware_wheel_distance" data="0.0395"/>
+  </custom>
+
+  <default>
+    <default class="elisa3">
+      <geom contype="1" conaffinity="1" condim="3"/>
+      <default class="visual">
+        <geom contype="0" conaffinity="0" group="1" mass="0"/>
+      </default>
+      <default class="wheel">
+        <geom type="sphere" size="0.0045" friction="1.0 0.005 0.0001" priority="1" mass="0.001" solref="0.004 1" group="3"
+              rgba="0.1 0.1 0.1 1"/>
+        <joint type="hinge" axis="0 1 0" armature="5e-7" actuatorfrcrange="-5e-4 5e-4"/>
+      </default>
+      <default class="slider">
+        <geom type="sphere" size="0.002" friction="0.1 0.005 0.0001" priority="1" mass="0" solref="0.02 1" rgba="0.8 0.8 0.8 1"/>
+      </default>
+    </default>
+  </default>
+
+  <worldbody>
+    <body name="chassis" childclass="elisa3">
+      <!-- 37 g chassis + 2 x 1 g wheels = 39 g; COM 15 mm up; Webots inertia remapped from Y-up -->
+      <inertial pos="0 0 0.015" mass="0.037" diaginertia="4.37e-5 4.32e-5 4.89e-5"/>
+      <geom name="body" type="cylinder" size="0.025 0.015" pos="0 0 0.017" mass="0" rgba="0.85 0.85 0.9 1"/>
+      <geom name="top" class="visual" type="cylinder" size="0.024 0.0005" pos="0 0 0.0325" rgba="0.2 0.5 0.9 1"/>
+      <geom name="nose" class="visual" type="box" size="0.004 0.002 0.0006" pos="0.019 0 0.0332" rgba="0.9 0.2 0.2 1"/>
+      <geom name="slider_front" class="slider" pos="0.018 0 0.0021"/>
+      <geom name="slider_back" class="slider" pos="-0.018 0 0.0021"/>
+      <site name="pose" pos="0 0 0" size="0.002" group="4"/>
+      <site name="marker" pos="0 0 0.033" size="0.003" group="4"/>
+      <body name="wheel_left" pos="0 0.020 0.0045">
+        <joint name="wheel_left" class="wheel"/>
+        <geom name="wheel_left_contact" class="wheel"/>
+        <geom name="wheel_left_visual" class="visual" type="cylinder" size="0.0045 0.0015" zaxis="0 1 0"
+              rgba="0.15 0.15 0.15 1"/>
+      </body>
+      <body name="wheel_right" pos="0 -0.020 0.0045">
+        <joint name="wheel_right" class="wheel"/>
+        <geom name="wheel_right_contact" class="wheel"/>
+        <geom name="wheel_right_visual" class="visual" type="cylinder" size="0.0045 0.0015" zaxis="0 1 0"
+              rgba="0.15 0.15 0.15 1"/>
+      </body>
+    </body>
+  </worldbody>
+
+  <actuator>
+    <!-- set-point = wheel angular speed [rad/s]; ctrlrange = the motor's top speed (0.6 m/s at the rim) -->
+    <velocity name="left_p" joint="wheel_left" kv="9e-5" ctrlrange="-133.33 133.33"/>
+    <velocity name="right_p" joint="wheel_right" kv="9e-5" ctrlrange="-133.33 133.33"/>
+  </actuator>
+
+  <sensor>
+    <framepos name="pose_pos" objtype="site" objname="pose"/>
+    <framequat name="pose_quat" objtype="site" objname="pose"/>
+  </sensor>
+</mujoco>

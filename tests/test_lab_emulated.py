@@ -1,0 +1,203 @@
+"""LabDriver end to end over the emulated base station and the loopback NatNet server, MuJoCo behind.
+
+Real code paths: command packets encoded, written through pyusb's call signature, decoded by the
+emulator into the simulated robots' set-points; reply packets built from the simulated state and decoded
+by the transfer thread; NatNet frames over UDP on 127.0.0.1 parsed by the client.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+
+import numpy as np
+import pytest
+
+from hiercon_mj.drivers.base import WheelSpeeds
+from hiercon_mj.drivers.emulators import EmulatedLab, emulated_lab
+from hiercon_mj.drivers.lab import LabConfig
+from hiercon_mj.drivers.mujoco import MujocoDriver
+from hiercon_mj.drivers.safety import SafetyConfig, SafetyStopError
+from hiercon_mj.errors import DriverError
+from hiercon_mj.planning.workspace import grid_workspace
+
+WS = grid_workspace(2, 2)  # 0.5 m × 0.5 m
+START = {"r1": (0.1, 0.1, 0.0), "r2": (0.375, 0.375, np.pi / 2)}
+
+
+def make_lab(**kw: object) -> EmulatedLab:
+    safety = kw.pop("safety", SafetyConfig(loop_timeout=1.0, mocap_timeout=0.3, link_timeout=0.3))
+    cfg = LabConfig(safety=safety, startup_timeout=kw.pop("startup_timeout", 3.0))
+    return emulated_lab(MujocoDriver(WS, ["r1", "r2"]), workspace=WS, config=cfg, **kw)
+
+
+def run_loop(lab: EmulatedLab, duration: float, speeds: dict[str, WheelSpeeds], dt: float = 0.02) -> None:
+    d = lab.driver
+    t = d.time
+    while d.time < t + duration:
+        d.observe()
+        d.command(speeds)
+        d.wait_until(d.time + dt)
+
+
+def test_robots_move_as_commanded_and_everything_decodes() -> None:
+    lab = make_lab()
+    d = lab.driver
+    with d:
+        obs = d.reset(poses=START, seed=0)
+        assert obs.robots["r1"].pose == pytest.approx(START["r1"], abs=1e-3)
+        assert obs.robots["r2"].odometry == pytest.approx(START["r2"], abs=1e-9)  # anchored at the start
+        run_loop(lab, 1.0, {"r1": WheelSpeeds(0.1, 0.1), "r2": WheelSpeeds(-0.05, 0.05)})
+        time.sleep(0.05)
+        obs = d.observe()
+        r1, r2 = obs.robots["r1"], obs.robots["r2"]
+        truth = lab.plant.true_pose("r1")
+        assert 0.07 < truth[0] - 0.1 < 0.11  # ~0.1 m/s for ~1 s
+        assert r1.pose == pytest.approx(truth, abs=0.01)  # mocap over UDP ≈ simulation (10 ms old)
+        assert r1.odometry == pytest.approx(truth, abs=0.01)  # odometry packet 7 decoded + anchored
+        assert r1.wheel_speeds == pytest.approx([0.1, 0.1], abs=0.02)  # from packet 7's wheel distances
+        assert r2.pose[:2] == pytest.approx(START["r2"][:2], abs=0.01)  # turning on the spot
+        assert abs(r2.odometry[2] - lab.plant.true_pose("r2")[2]) < 0.05
+        assert r1.health == {"link": True, "pose": True, "battery": True, "safety": True}
+        assert r1.battery == pytest.approx((900 - 780) / 154)
+        stats = d.link_stats("r1")
+        assert stats.ack_ratio == 1.0 and set(stats.packets) == {3, 4, 5, 6, 7}
+        assert lab.plant.last_command("r1") == WheelSpeeds(0.1, 0.1)  # decoded from the packet bytes
+        writes = list(d.radio.write_times)[1:]
+        gaps = np.diff(writes)
+        assert gaps.min() >= 0.004 - 1e-9 and len(writes) > 150  # the ≥ 4 ms cadence, ~250 Hz
+        assert lab.base_station.duplicates == 0  # the rolling payload id made every packet new
+    assert lab.plant.last_command("r1") == WheelSpeeds(0.0, 0.0)  # close() stopped them
+    assert d.safety_events == []
+
+
+def _expect_stop(lab: EmulatedLab, kind: str, speeds: dict[str, WheelSpeeds], timeout: float = 3.0) -> str:
+    with pytest.raises(SafetyStopError) as info:
+        run_loop(lab, timeout, speeds)
+    ev = lab.driver.watchdog.tripped
+    assert ev is not None and ev.kind == kind and str(info.value) == f"safety stop: {ev.message}"
+    time.sleep(0.3)  # robots decelerate
+    for n in ("r1", "r2"):
+        assert lab.plant.last_command(n) == WheelSpeeds(0.0, 0.0)
+        assert np.abs(lab.plant.driver.true_wheel_speeds(n)).max() < 0.01
+    return ev.message
+
+
+def test_mocap_silence_stops_the_robots(caplog: pytest.LogCaptureFixture) -> None:
+    lab = make_lab()
+    with lab.driver as d, caplog.at_level(logging.ERROR, logger="hiercon_mj.lab"):
+        d.reset(poses=START)
+        run_loop(lab, 0.2, {"r1": WheelSpeeds(0.1, 0.1)})
+        lab.natnet.pause()
+        msg = _expect_stop(lab, "mocap", {"r1": WheelSpeeds(0.1, 0.1)})
+        assert "mocap lost robot r1 (address 3001, rigid body 1)" in msg
+        assert any("safety stop (mocap)" in r.getMessage() for r in caplog.records)  # the log says why
+
+
+def test_robot_hidden_from_mocap_is_reported_then_stopped() -> None:
+    lab = make_lab()
+    with lab.driver as d:
+        d.reset(poses=START)
+        lab.natnet.hidden.add("r2")  # tracking-valid flag cleared in the frames
+        time.sleep(0.1)
+        assert d.observe().robots["r2"].pose is None and d.observe().robots["r1"].pose is not None
+        assert "robot r2" in _expect_stop(lab, "mocap", {})
+
+
+def test_radio_without_acks_stops_the_robots() -> None:
+    lab = make_lab()
+    with lab.driver as d:
+        d.reset(poses=START)
+        run_loop(lab, 0.2, {"r1": WheelSpeeds(0.1, 0.1)})
+        lab.base_station.ack_loss.add(3002)
+        msg = _expect_stop(lab, "radio", {"r1": WheelSpeeds(0.1, 0.1)})
+        assert "robot r2 (address 3002, rigid body 2) not answering the radio" in msg
+        assert d.link_stats("r2").no_ack > 0
+
+
+def test_stalled_loop_stops_the_robots() -> None:
+    lab = make_lab(safety=SafetyConfig(loop_timeout=0.3, mocap_timeout=0.5, link_timeout=0.5))
+    with lab.driver as d:
+        d.reset(poses=START)
+        d.command({"r1": WheelSpeeds(0.2, 0.2)})
+        x0 = lab.plant.true_pose("r1")[0]
+        time.sleep(1.0)  # the control loop hangs (a long solve, a debugger...)
+        ev = d.watchdog.tripped
+        assert ev is not None and ev.kind == "loop" and "control loop stalled" in ev.message
+        assert lab.plant.last_command("r1") == WheelSpeeds(0.0, 0.0)
+        assert lab.plant.true_pose("r1")[0] - x0 < 0.2 * 0.5  # stopped well before the second was over
+        with pytest.raises(SafetyStopError, match="stalled"):
+            d.command({"r1": WheelSpeeds(0.2, 0.2)})
+
+
+def test_leaving_the_workspace_stops_the_robots() -> None:
+    lab = make_lab()
+    with lab.driver as d:
+        d.reset(poses={"r1": (0.45, 0.1, 0.0), "r2": START["r2"]})
+        msg = _expect_stop(lab, "workspace", {"r1": WheelSpeeds(0.3, 0.3)})
+        assert "robot r1" in msg and "left the workspace" in msg
+
+
+def test_fatal_contract_breach_stops_the_robots() -> None:
+    lab = make_lab(safety=SafetyConfig(loop_timeout=1.0, fatal_contracts=("P1",)))
+    with lab.driver as d:
+        d.reset(poses=START)
+        run_loop(lab, 0.1, {"r1": WheelSpeeds(0.1, 0.1)})
+        d.watchdog.report_breach("P1", "tracking error 4 cm > δ")
+        assert "contract 'P1' breached" in _expect_stop(lab, "contract", {"r1": WheelSpeeds(0.1, 0.1)})
+
+
+def test_exception_in_the_loop_stops_the_robots_first() -> None:
+    lab = make_lab()
+    with pytest.raises(RuntimeError, match="planner blew up"), lab.driver as d:
+        d.reset(poses=START)
+        run_loop(lab, 0.1, {"r1": WheelSpeeds(0.1, 0.1)})
+        raise RuntimeError("planner blew up")
+    ev = lab.driver.safety_events[0]
+    assert ev.kind == "exception" and "planner blew up" in ev.message
+    assert lab.plant.last_command("r1") == WheelSpeeds(0.0, 0.0)
+
+
+def test_reset_names_the_robot_that_does_not_answer() -> None:
+    lab = make_lab(startup_timeout=0.3)
+    lab.base_station.unreachable.add(3002)
+    with lab.driver as d, pytest.raises(DriverError, match=r"not answering.*r2 \(address 3002"):
+        d.reset(poses=START)
+
+
+def test_reset_refuses_low_battery() -> None:
+    lab = make_lab(battery_adc={"r1": 790})
+    with lab.driver as d, pytest.raises(DriverError, match=r"battery low.*r1 \(address 3001.*6%"):
+        d.reset(poses=START)
+
+
+def test_reset_checks_the_start_pose() -> None:
+    lab = make_lab()
+    with lab.driver as d:
+        d.reset(poses=START)
+        d.place_robots = None  # nobody moves the robots now, as in the lab
+        with pytest.raises(DriverError, match=r"robot r1 .* is at \(0\.100, 0\.100"):
+            d.reset(poses={"r1": (0.3, 0.1, 0.0), "r2": START["r2"]})
+
+
+@pytest.mark.parametrize("version", [(3, 0), (4, 0)])
+def test_older_natnet_versions(version: tuple[int, int]) -> None:
+    lab = make_lab(natnet_version=version)
+    with lab.driver as d:
+        obs = d.reset(poses=START)
+        assert d.mocap.version == version
+        assert obs.robots["r2"].pose == pytest.approx(START["r2"], abs=1e-3)
+
+
+def test_unknown_robot_and_saturation() -> None:
+    lab = make_lab()
+    with lab.driver as d:
+        d.reset(poses=START)
+        with pytest.raises(KeyError, match="unknown robot 'r9'"):
+            d.command({"r9": WheelSpeeds(0.0, 0.0)})
+        d.command({"r1": WheelSpeeds(2.0, -2.0)})
+        time.sleep(0.05)
+        cmd = lab.plant.last_command("r1")
+        assert cmd.left == pytest.approx(0.6) and cmd.right == pytest.approx(-0.6)  # radio.wheel_speed_max
+        assert dataclasses.asdict(d.radio.command(3001))["left"] == 0.6

@@ -1,0 +1,74 @@
+"""RobotKnobs: validation, presets, TOML presets that round-trip."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from hiercon_mj.errors import ConfigError
+from hiercon_mj.sim import PRESETS, RobotKnobs, load_preset, preset, resolve_preset, save_preset
+
+
+def test_nominal_is_ideal() -> None:
+    k = preset("nominal")
+    assert k == RobotKnobs()
+    assert k.wheel_gain == (1.0, 1.0) and k.radius_scale == (1.0, 1.0)
+    assert k.command_latency == k.motor_noise == k.pose_noise == k.pose_dropout == k.odometry_noise == 0.0
+
+
+def test_presets_exist_and_worn_is_asymmetric() -> None:
+    assert {"nominal", "webots", "lab", "worn"} <= set(PRESETS)
+    worn = preset("worn")
+    assert worn.wheel_gain[0] != worn.wheel_gain[1]
+    assert worn.command_latency > 0 and worn.pose_dropout > 0
+    assert preset("webots").wheel_speed_max == (133.33, 140.0)
+    with pytest.raises(ConfigError, match="unknown robot preset 'shiny'.*nominal"):
+        preset("shiny")
+
+
+def test_frozen() -> None:
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        RobotKnobs().deadband = 1.0  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"wheel_gain": (1.0, 0.0)}, "wheel_gain"),
+        ({"radius_scale": (1.0,)}, "radius_scale"),
+        ({"deadband": -0.1}, "deadband"),
+        ({"pose_dropout": 1.0}, "pose_dropout"),
+        ({"odometry_wheel_base": 0.0}, "odometry_wheel_base"),
+        ({"wheel_speed_max": (100.0, float("inf"))}, "wheel_speed_max"),
+    ],
+)
+def test_bad_values_name_the_field(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        RobotKnobs(**kwargs)
+
+
+def test_toml_round_trip(tmp_path: Path) -> None:
+    k = preset("worn").replace(wheel_gain=(0.97, 1.01), odometry_wheel_base=0.041)
+    path = tmp_path / "robot7.toml"
+    save_preset(k, path, comment="calibrated robot 7")
+    assert load_preset(path) == k
+    assert resolve_preset(str(path)) == k
+
+
+def test_toml_base_and_errors(tmp_path: Path) -> None:
+    p = tmp_path / "p.toml"
+    p.write_text('base = "worn"\ncommand_latency = 0.05\n')
+    assert load_preset(p) == preset("worn").replace(command_latency=0.05)
+    p.write_text("wheel_gian = [1.0, 1.0]\n")
+    with pytest.raises(ConfigError, match="wheel_gian"):
+        load_preset(p)
+    p.write_text("deadband = 'x'\n")
+    with pytest.raises(ConfigError, match="deadband"):
+        load_preset(p)
+    p.write_text("deadband = \n")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_preset(p)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_preset(tmp_path / "missing.toml")
