@@ -56,9 +56,18 @@ def _mujoco(names: Sequence[str]) -> Driver:
     return MujocoDriver(grid_workspace(4, 5), names)
 
 
+def _lab_emulated(names: Sequence[str]) -> Driver:
+    from hiercon_mj.drivers.emulators import emulated_lab
+    from hiercon_mj.drivers.mujoco import MujocoDriver
+
+    ws = grid_workspace(4, 5)
+    return emulated_lab(MujocoDriver(ws, names), workspace=ws, robot_names=names, lockstep=True).driver
+
+
 CASES: list[DriverCase] = [
     DriverCase("ideal", _ideal),
     DriverCase("mujoco", _mujoco, settle=0.25, rel_tol=0.05, pose_tol=1e-3),
+    DriverCase("lab-emulated", _lab_emulated, settle=0.3, rel_tol=0.05, pose_tol=1e-3),
 ]
 
 

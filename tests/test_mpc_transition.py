@@ -168,3 +168,23 @@ def test_warm_start_and_other_solvers_give_the_same_optimum(setup):
 def test_highs_is_refused():
     with pytest.raises(ValueError, match="highs"):
         MpcConfig(solver="highs")
+
+
+@pytest.mark.parametrize("cj", ["c24", "c22", "c33", "c13"])
+def test_recursive_feasibility_from_anywhere_in_the_invariant_set(setup, cj):
+    """The guarantee behind the shrinking window: from any start in C_ci (vertices included), applying
+    u[0] and calling again with n + 1 never fails and enters C_cj within N steps."""
+    _, cfg, sets, mpc = setup
+    rng = np.random.default_rng(11)
+    V = vertices(*sets.invariant_hrep("c23"))
+    starts = list(V[rng.choice(len(V), 6, replace=False)]) + list(_sample(sets, "c23", rng, 4))
+    for x in starts:
+        x0 = x
+        for n in range(cfg.horizon + 1):
+            r = mpc.step(x, ("c23", cj), n)
+            assert_satisfies_constraints(sets, cfg, r, x)
+            x = r.states[1]
+            if sets.in_invariant(cj, x, tol=TOL):
+                break
+        else:
+            pytest.fail(f"from {x0} c23 → {cj} did not complete within N = {cfg.horizon} steps")

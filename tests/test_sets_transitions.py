@@ -73,6 +73,25 @@ def test_sets_attributes(grid, grid_sets):
     assert np.allclose(grid_sets.target("c45"), [1.125, 0.875, 0.0, 0.0])
 
 
+def test_translated_invariant_sets_are_control_invariant(grid_sets):
+    """The memo shares C_p between cells by translation: check invariance of a far cell's own copy."""
+    from scipy.optimize import linprog
+
+    from hiercon_mj.sets.dynamics import double_integrator
+
+    cfg = grid_sets.config
+    A, B = double_integrator(cfg.period)
+    for cell in ("c45", "c11"):
+        H, h = grid_sets.invariant_hrep(cell)
+        V = vertices(H, h)
+        assert grid_sets.in_invariant(cell, grid_sets.target(cell))
+        assert all(grid_sets.workspace.cell(cell).contains(v[:2]) for v in V)
+        for v in V:
+            res = linprog(np.zeros(2), A_ub=H @ B, b_ub=h - H @ A @ v + 1e-8,
+                          bounds=[(-cfg.dv_max, cfg.dv_max)] * 2, method="highs")
+            assert res.status == 0, f"vertex {v} of C_{cell} has no invariance input"
+
+
 def test_translation_memo_matches_a_direct_check(grid_sets):
     """The per-direction memo is exact: recheck one pair (c34 → c44) from scratch."""
     cfg = grid_sets.config
@@ -168,3 +187,18 @@ def test_a_cell_too_small_for_delta_is_an_error(tmp_path):
     ws = grid_workspace(1, 1, cell_size=0.015)
     with pytest.raises(WorkspaceError, match="c11"):
         compute_sets(ws, MpcConfig(), cache_dir=tmp_path)
+
+
+@pytest.mark.parametrize(("dv_max", "feasible"), [(0.0085, False), (0.009, True), (0.05, True)])
+def test_dv_max_threshold_claimed_in_the_config_docs(dv_max, feasible):
+    """DV_MAX_REASON: adjacent 0.25 m cells at T = 1 s, N = 15 need dv_max >= 0.009; the default also keeps
+    the interpolator's deviation 3/32·α·T·dv_max (α = 1) inside B_δ."""
+    from hiercon_mj.mpc.config import DV_MAX_REASON
+
+    cfg = MpcConfig(dv_max=dv_max)
+    sets = compute_sets(grid_workspace(1, 2), cfg, use_cache=False)
+    assert sets.feasible("c11", "c12") is feasible
+    assert sets.feasible("c12", "c11") is feasible
+    assert "0.0085" in DV_MAX_REASON and "0.009" in DV_MAX_REASON
+    default = MpcConfig()
+    assert 3 / 32 * 1.0 * default.period * default.dv_max <= default.delta / 2

@@ -24,7 +24,7 @@ def test_presets_exist_and_worn_is_asymmetric() -> None:
     assert worn.wheel_gain[0] != worn.wheel_gain[1]
     assert worn.command_latency > 0 and worn.pose_dropout > 0
     assert preset("webots").wheel_speed_max == (133.33, 140.0)
-    with pytest.raises(ConfigError, match="unknown robot preset 'shiny'.*nominal"):
+    with pytest.raises(ConfigError, match=r"unknown robot preset 'shiny'.*nominal"):
         preset("shiny")
 
 

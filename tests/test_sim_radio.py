@@ -7,13 +7,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from hiercon_mj.drivers.mujoco import _quantize
 from hiercon_mj.drivers.radio import decode_speed, encode_speed
 from hiercon_mj.sim.radio import SPEED_UNIT, quantize_speed, speed_units
 
 
 @given(st.floats(min_value=-2.0, max_value=2.0, allow_nan=False))
 def test_quantize_equals_byte_round_trip(v: float) -> None:
-    assert float(quantize_speed(v)) == decode_speed(encode_speed(v))
+    assert float(quantize_speed(v)) == decode_speed(encode_speed(v)) == _quantize(v)  # the driver's scalar path
 
 
 def test_steps_rounding_and_saturation() -> None:

@@ -53,8 +53,8 @@ def _bare(drv: MujocoDriver, duration: float) -> float:
 
 
 def run(*, quick: bool = False) -> BenchResult:
-    """Run the benchmark; ``quick`` simulates 0.2 s once per size instead of 2 s three times."""
-    duration, repeat = (0.2, 1) if quick else (2.0, 3)
+    """Run the benchmark; ``quick`` simulates 0.2 s once per size instead of 2 s five times."""
+    duration, repeat = (0.2, 1) if quick else (2.0, 5)
     ws = grid_workspace(4, 5)
     rows = []
     ours_ms_1 = bare_ms_1 = 0.0
@@ -62,8 +62,10 @@ def run(*, quick: bool = False) -> BenchResult:
         names = [f"elisa{i + 1}" for i in range(n)]
         drv = MujocoDriver(ws, names, knobs={name: preset("lab") for name in names})
         _ours(drv, min(duration, 0.05))  # warm-up
-        ours = [_ours(drv, duration) for _ in range(repeat)]
-        bare = [_bare(drv, duration) for _ in range(repeat)]
+        ours, bare = [], []
+        for _ in range(repeat):  # interleaved, so load changes on a shared machine hit both alike
+            ours.append(_ours(drv, duration))
+            bare.append(_bare(drv, duration))
         drv.close()
         o, b = median(ours), median(bare)
         rows.append({

@@ -86,12 +86,28 @@ class Verdict:
 
 
 def combine(name: str, verdicts: Sequence[Verdict], *, layer: str | None = None) -> Verdict:
-    """One verdict from per-robot verdicts: holds = all, margin = min, first violation = earliest."""
+    """One verdict from per-robot verdicts: holds = all, margin = min, first violation = earliest.
+
+    Numeric ``extra`` entries are merged: ``max_*`` by max, ``violations`` by sum, others by min.
+    """
     if not verdicts:
         return Verdict(name, layer or "runtime", True, None, None, samples=0, detail="nothing to check")
     margins = [v.margin for v in verdicts if v.margin is not None]
     firsts = [v.first_violation_s for v in verdicts if v.first_violation_s is not None]
-    details = [v.detail for v in verdicts if not v.holds] or [verdicts[0].detail]
+    details = [v.detail for v in verdicts if not v.holds] or [v.detail for v in verdicts]
+    extra: dict[str, Any] = {}
+    for v in verdicts:
+        for k, x in v.extra.items():
+            if not isinstance(x, int | float) or x is None:
+                continue
+            if k not in extra:
+                extra[k] = x
+            elif k.startswith("max_"):
+                extra[k] = max(extra[k], x)
+            elif k == "violations":
+                extra[k] += x
+            else:
+                extra[k] = min(extra[k], x)
     return Verdict(
         name=name,
         layer=layer or verdicts[0].layer,
@@ -101,6 +117,7 @@ def combine(name: str, verdicts: Sequence[Verdict], *, layer: str | None = None)
         unit=verdicts[0].unit,
         samples=sum(v.samples for v in verdicts),
         detail="; ".join(d for d in details if d),
+        extra=extra,
     )
 
 

@@ -19,7 +19,6 @@ so the run-time's estimator treats both alike.
 from __future__ import annotations
 
 import atexit
-import collections
 import contextlib
 import dataclasses
 import logging
@@ -48,7 +47,7 @@ from hiercon_mj.drivers.radio import (
 from hiercon_mj.drivers.safety import RobotProbe, SafetyConfig, SafetyEvent, SafetyProbe, SafetyStopError, Watchdog
 from hiercon_mj.errors import DriverError
 
-__all__ = ["LabConfig", "LabDriver", "LabRobotConfig", "RadioConfig"]
+__all__ = ["LabConfig", "LabDriver", "LabRobotConfig", "RadioConfig", "make_lab_driver"]
 
 log = logging.getLogger("hiercon_mj.lab")
 
@@ -143,6 +142,9 @@ class LabDriver(Driver):
         place_robots: who puts the robots at the start poses on :meth:`reset` (a person in the lab: ``None``;
             the emulators' plant in tests), called as ``place_robots(poses, seed)``.
         clock: monotonic clock [s].
+        stepper: lock-step emulation only: ``stepper(t)`` moves the emulated world (and ``clock``) to time
+            ``t``. The driver then runs radio exchanges, mocap polling and watchdog checks in the caller's
+            thread at their own instants, deterministically, instead of in threads on the wall clock.
 
     Raises:
         DriverError: no base station (with the udev fix), or sockets that cannot be opened.
@@ -158,6 +160,7 @@ class LabDriver(Driver):
         workspace: object | None = None,
         place_robots: Callable[[Mapping[str, Pose], int | None], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        stepper: Callable[[float], None] | None = None,
     ) -> None:
         names = tuple(robot_names) if robot_names is not None else tuple(r.name for r in config.robots)
         if not names:
@@ -169,6 +172,9 @@ class LabDriver(Driver):
         self.command_period = config.command_period
         check_rates(observation=self.observation_period, command=self.command_period)
         self.clock = clock
+        self.stepper = stepper
+        self._next_exchange = -math.inf
+        self._armed = False
         self.workspace = workspace
         self.place_robots = place_robots
         self._addr = {n: self.robots[n].address for n in names}
@@ -191,9 +197,6 @@ class LabDriver(Driver):
         self._reset_pose: dict[str, np.ndarray] = {}
         self._odom_origin: dict[str, np.ndarray] = {}
         self._last_valid_pose_time: dict[str, float | None] = dict.fromkeys(names)
-        self._speed_hist: dict[str, collections.deque[tuple[float, int, int]]] = {
-            n: collections.deque(maxlen=256) for n in names
-        }
         self._last_odom_time: dict[str, float | None] = dict.fromkeys(names)
         self._estimate: dict[str, np.ndarray] = {}
         self.watchdog = Watchdog(
@@ -221,10 +224,57 @@ class LabDriver(Driver):
         self._last_call = self.clock()
 
     def _start_threads(self) -> None:
-        if not self._started:
+        if self._started:
+            return
+        if self.stepper is not None:
+            self.mocap.start(thread=False)  # type: ignore[call-arg]
+        else:
             self.mocap.start()
             self.radio.start()
-            self._started = True
+        self._started = True
+
+    def start(self) -> None:
+        """Start talking to the robots and mocap without resetting (``hiercon lab check`` uses this)."""
+        if self._closed:
+            raise DriverError("the lab driver is closed")
+        self._start_threads()
+
+    def pause(self, dt: float) -> None:
+        """Let ``dt`` seconds pass (sleeps; in lock-step emulation steps the world) — for checks and tools."""
+        self._pause(dt)
+
+    def _step_to(self, t_abs: float) -> None:
+        """Lock-step: advance the world to clock time ``t_abs``, exchanging radio packets on their ticks."""
+        assert self.stepper is not None
+        period = self.radio.period
+        while True:
+            now = self.clock()
+            due = self._next_exchange
+            if due > t_abs + 1e-12:
+                if t_abs > now:
+                    self.stepper(t_abs)
+                self.mocap.poll()  # type: ignore[attr-defined]
+                self._last_call = self.clock()
+                if self._armed:
+                    self.watchdog.check()
+                return
+            if due > now:
+                self.stepper(due)
+            try:
+                self.radio.exchange()
+            except DriverError as exc:
+                self.radio.errors.append(str(exc))
+            self._next_exchange = max(due, now) + period
+            self.mocap.poll()  # type: ignore[attr-defined]
+            self._last_call = self.clock()
+            if self._armed:
+                self.watchdog.check()
+
+    def _pause(self, dt: float) -> None:
+        if self.stepper is not None:
+            self._step_to(self.clock() + dt)
+        else:
+            time.sleep(dt)
 
     def _raise_if_tripped(self) -> None:
         ev = self.watchdog.tripped
@@ -259,7 +309,7 @@ class LabDriver(Driver):
         deadline = self.clock() + timeout
         missing = what()
         while missing and self.clock() < deadline:
-            time.sleep(0.01)
+            self._pause(0.01)
             missing = what()
         return missing
 
@@ -346,12 +396,13 @@ class LabDriver(Driver):
             for n in self.robot_names:
                 self._reset_pose[n] = np.asarray(poses[n], dtype=float).copy()
                 self._odom_origin[n] = np.array(self.robot_state(n).odometry.pose)
-                self._speed_hist[n].clear()
                 self._last_valid_pose_time[n] = self.mocap.latest(n).time
         self._heartbeat()
         obs = self._observe()
         self.estimator.reset(obs)
-        self.watchdog.start()
+        if self.stepper is None:
+            self.watchdog.start()
+        self._armed = True
         return obs
 
     # ------------------------------------------------------------- observation
@@ -360,20 +411,17 @@ class LabDriver(Driver):
             return self._reset_pose.get(name, np.zeros(3)).copy(), np.zeros(2)
         inc = odometry_increment(self._odom_origin[name], np.array(st.odometry.pose))
         odom = compose_increment(self._reset_pose[name], inc)
-        hist = self._speed_hist[name]
-        t_o = st.odometry_time
-        if t_o is not None and (not hist or hist[-1][0] != t_o):
-            hist.append((t_o, st.odometry.left_mm, st.odometry.right_mm))
         speeds = np.zeros(2)
+        hist = self.radio.odometry_history(self._addr[name])
         if len(hist) >= 2:
-            t1, l1, r1 = hist[-1]
-            window = self.config.radio.speed_window
-            old = next((h for h in hist if t1 - h[0] <= window), hist[0])
-            if old[0] == t1:
-                old = hist[-2]
-            dt = t1 - old[0]
-            if dt > 0:
-                speeds = np.array([(l1 - old[1]) / 1000.0 / dt, (r1 - old[2]) / 1000.0 / dt])
+            # least-squares slope of the (mm-quantized) wheel distances over the last `speed_window` s
+            t_last = hist[-1][0]
+            recent = [h for h in hist if t_last - h[0] <= self.config.radio.speed_window]
+            pts = np.array(recent if len(recent) >= 2 else hist[-2:], dtype=float)
+            tc = pts[:, 0] - pts[:, 0].mean()
+            denom = float(tc @ tc)
+            if denom > 0:
+                speeds = (tc @ (pts[:, 1:] - pts[:, 1:].mean(axis=0))) / denom / 1000.0
         return odom, speeds
 
     def _observe(self) -> Observation:
@@ -461,6 +509,10 @@ class LabDriver(Driver):
         self._heartbeat()
         if self._t0 is None:
             raise DriverError("wait_until() before reset()")
+        if self.stepper is not None:
+            self._step_to(self._t0 + t)
+            self._raise_if_tripped()
+            return
         while True:
             self._raise_if_tripped()
             remaining = t - (self.clock() - self._t0)
@@ -483,6 +535,9 @@ class LabDriver(Driver):
         while self.clock() < deadline:
             if all(self.radio.sent_since_mark(a) >= repeats for a in self._addr.values()):
                 return
+            if self.stepper is not None:
+                self._step_to(self.clock() + self.radio.period)
+                continue
             if not self.radio.running:  # closed or never started: send them ourselves
                 with contextlib.suppress(DriverError):
                     self.radio.exchange()
@@ -513,3 +568,48 @@ class LabDriver(Driver):
             kind = "interrupt" if isinstance(exc, KeyboardInterrupt) else "exception"
             self.watchdog.trip(SafetyEvent(kind, f"stopped by {type(exc).__name__}: {exc}", self.clock()))
         self.close()
+
+
+def make_lab_driver(
+    exp: object,
+    workspace: object,
+    *,
+    lab: LabConfig | None = None,
+    emulate: bool = False,
+    lockstep: bool = True,
+) -> LabDriver:
+    """The lab driver for an experiment's robots (``hiercon run FILE --driver lab``).
+
+    ``lab``: the lab section (default ``exp.lab`` when the experiment has one, else ``LabConfig()``).
+    ``emulate=True``: the emulated base station and NatNet server in front of the experiment's MuJoCo
+    robots (``exp.sim``, per-robot presets), robots at addresses 3001, 3002, ... unless ``lab`` lists them;
+    ``lockstep`` picks deterministic lock-step emulation (default) or real-time threads.
+
+    Raises:
+        ConfigError: real robots requested but ``lab.robots`` does not list every experiment robot.
+        DriverError: no base station / mocap sockets (real robots).
+    """
+    from hiercon_mj.errors import ConfigError
+
+    names = [r.name for r in exp.robots]  # type: ignore[attr-defined]
+    cfg = lab if lab is not None else getattr(exp, "lab", None) or LabConfig()
+    known = {r.name for r in cfg.robots}
+    missing = [n for n in names if n not in known]
+    if not emulate:
+        if missing:
+            raise ConfigError(
+                f"[lab] robots must give the radio address and rigid-body id of every robot; missing {missing} "
+                "(e.g. robots = [{ name = \"elisa1\", address = 3656, rigid_body = 1 }])"
+            )
+        return LabDriver(cfg, names, workspace=workspace)
+    from hiercon_mj.drivers.emulators import emulated_lab
+    from hiercon_mj.runtime.setup import make_driver
+
+    sim = make_driver(exp, workspace, "mujoco")  # type: ignore[arg-type]
+    if missing:
+        addr = max([3000, *(r.address for r in cfg.robots)])
+        rb = max([0, *(r.rigid_body for r in cfg.robots)])
+        extra = tuple(LabRobotConfig(n, addr + 1 + k, rb + 1 + k) for k, n in enumerate(missing))
+        cfg = dataclasses.replace(cfg, robots=cfg.robots + extra)
+    cfg = dataclasses.replace(cfg, observation_period=sim.observation_period, command_period=sim.command_period)
+    return emulated_lab(sim, workspace=workspace, config=cfg, robot_names=names, lockstep=lockstep).driver

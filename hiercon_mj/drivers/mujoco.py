@@ -8,9 +8,9 @@ The command path mirrors the real robot (see :mod:`hiercon_mj.sim.knobs` for eve
 
 Observations: the pose source (the arena's ``framepos``/``framequat`` sensors, like mocap) is sampled
 every ``observation_period`` with noise, dropouts and latency; MuJoCo evaluates sensors at the start of a
-step, so a sample is one physics step old on top of ``pose_latency`` (``pose_time`` says so exactly); odometry is integrated on each sample
-the way the firmware does it, from the measured wheel increments; measured wheel speeds are the
-back-EMF view of the wheel joints.
+step, so a sample is one physics step old on top of ``pose_latency`` (``pose_time`` says so exactly).
+Odometry is integrated on each sample the way the firmware does it, from the measured wheel
+increments; measured wheel speeds are the back-EMF view of the wheel joints.
 
 Speed: all processing (radio, latency, noise, odometry, pose samples) happens on command and
 observation ticks only, vectorized over robots; between ticks the physics runs in one
@@ -33,11 +33,12 @@ from hiercon_mj.planning.workspace import Workspace
 from hiercon_mj.sim.arena import build_arena, check_robot_names, default_poses
 from hiercon_mj.sim.config import SimConfig
 from hiercon_mj.sim.knobs import RobotKnobs, resolve_preset
-from hiercon_mj.sim.radio import quantize_speed
+from hiercon_mj.sim.radio import SPEED_MAX_COUNT, SPEED_UNIT
 
 __all__ = ["MujocoDriver"]
 
 _OBJ = mujoco.mjtObj
+_DEFAULT_SIM = SimConfig()
 
 
 def _whole_steps(value: float, step: float, what: str) -> int:
@@ -72,7 +73,7 @@ class MujocoDriver(Driver):
         workspace: Workspace,
         robot_names: Sequence[str],
         *,
-        sim: SimConfig = SimConfig(),
+        sim: SimConfig = _DEFAULT_SIM,
         knobs: Mapping[str, RobotKnobs] | None = None,
     ) -> None:
         names = check_robot_names(robot_names)
@@ -156,9 +157,6 @@ class MujocoDriver(Driver):
         self._wheel_base = yl - yr  # (N,) [m]
         self._wmax_model = m.actuator_ctrlrange[self._act_p, 1].copy()  # (N, 2) [rad/s]
         self._flat_wheel_qpos = self._wheel_qpos.ravel()
-        self._flat_wheel_qvel = self._wheel_qvel.ravel()
-        self._sx, self._sy = self._sens_pos, self._sens_pos + 1
-        self._sqw, self._sqx, self._sqy, self._sqz = (self._sens_quat + k for k in range(4))
         self._flat_act_p = self._act_p.ravel()
 
     def _apply_knobs(self) -> None:
@@ -203,11 +201,19 @@ class MujocoDriver(Driver):
         self._any_odo_noise = bool(self._odo_noise.any())
         self._any_speed_noise = bool(self._speed_noise.any())
         self._any_sensor_noise = self._any_pose_noise or self._any_odo_noise or self._any_speed_noise
-        # Flat per-wheel factors and per-axis stds, precomputed for the tick-rate code.
-        self._odo_scale = (self._r_nom / self._gain).ravel()  # measured rim increment per true wheel radian
-        self._odo_noise_2 = np.repeat(self._odo_noise, 2)
-        self._speed_noise_2 = np.repeat(self._speed_noise, 2)
-        self._pose_noise_3 = np.column_stack([self._pose_noise, self._pose_noise, self._heading_noise])
+        # Per-robot constants as Python scalars, for the tick-rate code.
+        self._N = len(self.robot_names)
+        scale = (self._r_nom / self._gain).tolist()  # measured rim increment per true wheel radian [m/rad]
+        self._consts = [
+            (int(self._sens_pos[i]), int(self._sens_quat[i]), int(self._wheel_qpos[i, 0]), int(self._wheel_qpos[i, 1]),
+             int(self._wheel_qvel[i, 0]), int(self._wheel_qvel[i, 1]), scale[i][0], scale[i][1],
+             1.0 / float(self._odo_base[i]))
+            for i in range(self._N)
+        ]
+        self._pose_sigma = [(float(a), float(b)) for a, b in zip(self._pose_noise, self._heading_noise, strict=True)]
+        self._odo_sigma = [(float(a), float(b)) for a, b in zip(self._odo_noise, self._speed_noise, strict=True)]
+        self._deadband_list = self._deadband.tolist()
+        self._inv_r_nom = (1.0 / self._r_nom).tolist()
 
     # ----------------------------------------------------------------------------------- public extras
     @property
@@ -333,9 +339,9 @@ class MujocoDriver(Driver):
         self._seq = 0
         self._last_cmd_tick = -1
         self._ctrl_dirty = True
-        self._odom = start.copy()
-        self._wheel_prev = d.qpos[self._flat_wheel_qpos].copy()
-        self._speeds = np.zeros((N, 2))
+        self._odom = start.tolist()  # firmware odometry (x, y, θ) per robot
+        self._wheel_prev = [tuple(q) for q in d.qpos[self._wheel_qpos].tolist()]
+        self._speeds = [(0.0, 0.0)] * N  # measured rim speeds (left, right) [m/s]
         K = int(self._pose_lag.max()) + 1
         self._buf_pose = np.repeat(start[None], K, axis=0)
         self._buf_valid = np.ones((K, N), bool)
@@ -358,8 +364,8 @@ class MujocoDriver(Driver):
             robots[name] = RobotObservation(
                 pose=self._buf_pose[j, i].copy() if valid else None,
                 pose_time=float(self._buf_time[j]),
-                odometry=self._odom[i].copy(),
-                wheel_speeds=self._speeds[i].copy(),
+                odometry=np.array(self._odom[i]),
+                wheel_speeds=np.array(self._speeds[i]),
                 health={"link": True, "pose": valid},
                 battery=None,
             )
@@ -371,19 +377,17 @@ class MujocoDriver(Driver):
         Raises ``KeyError`` for an unknown robot, ``ValueError`` for a non-finite speed.
         """
         self._check_open()
-        if not wheel_speeds:
-            return
-        idx = np.empty(len(wheel_speeds), int)
-        v = np.empty((len(wheel_speeds), 2))
-        for k, (name, ws) in enumerate(wheel_speeds.items()):
-            idx[k] = self._robot(name)
-            v[k] = (ws.left, ws.right)
-        if not np.isfinite(v).all():
-            bad = [n for n, ws in wheel_speeds.items() if not (math.isfinite(ws.left) and math.isfinite(ws.right))]
-            raise ValueError(f"wheel speeds of robot {bad[0]!r} must be finite, got {wheel_speeds[bad[0]]!r}")
-        vq = quantize_speed(v)
-        vq[np.abs(vq) < self._deadband[idx, None]] = 0.0
-        self._requested[idx] = vq / self._r_nom[idx]
+        req = self._requested
+        for name, ws in wheel_speeds.items():
+            i = self._robot(name)
+            left, right = float(ws.left), float(ws.right)
+            if not (math.isfinite(left) and math.isfinite(right)):
+                raise ValueError(f"wheel speeds of robot {name!r} must be finite, got {ws!r}")
+            db = self._deadband_list[i]
+            inv_r = self._inv_r_nom[i]
+            ql, qr = _quantize(left), _quantize(right)
+            req[i, 0] = 0.0 if abs(ql) < db else ql * inv_r[0]
+            req[i, 1] = 0.0 if abs(qr) < db else qr * inv_r[1]
 
     def wait_until(self, t: float) -> None:
         """Step physics to the first physics step at or after ``t`` [s] (a no-op for ``t`` <= time)."""
@@ -455,49 +459,67 @@ class MujocoDriver(Driver):
         self._ctrl_dirty = False
 
     def _sample_poses(self) -> None:
-        """One pose-source sample (noise, dropout) and one firmware odometry update, at the current time."""
+        """One pose-source sample (noise, dropout) and one firmware odometry update, at the current time.
+
+        Per-robot scalar arithmetic: for the team sizes of interest (1..10) it is several times faster than
+        a dozen NumPy calls on arrays of a few elements, and this runs every observation period.
+        """
         d = self._d
-        N = len(self.robot_names)
-        sd = d.sensordata
-        x, y = sd[self._sx], sd[self._sy]
-        qw, qx, qy, qz = sd[self._sqw], sd[self._sqx], sd[self._sqy], sd[self._sqz]
-        yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        N = self._N
+        sd = d.sensordata.tolist()
+        qpos = d.qpos.tolist()
+        qvel = d.qvel.tolist()
+        # One draw per tick for all sensor noise (pose, odometry, speeds): fewer calls, same stream.
+        z = self._rng_sensor.standard_normal(7 * N).tolist() if self._any_sensor_noise else None
         K = len(self._buf_time)
         self._head = h = (self._head + 1) % K
-        pose = self._buf_pose[h]
-        pose[:, 0] = x
-        pose[:, 1] = y
-        pose[:, 2] = yaw
-        # One draw per tick for all sensor noise (pose, odometry, speeds): fewer calls, same stream.
-        z = self._rng_sensor.standard_normal(7 * N) if self._any_sensor_noise else None
-        if self._any_pose_noise:
-            pose += z[: 3 * N].reshape(N, 3) * self._pose_noise_3
-            pose[:, 2] = np.pi - np.mod(np.pi - pose[:, 2], 2.0 * np.pi)
         if self._any_dropout:
             self._buf_valid[h] = self._rng_dropout.random(N) >= self._dropout
         else:
             self._buf_valid[h] = True
         self._buf_time[h] = self._sensor_step * self._dt
+        rows = []
+        prev = self._wheel_prev
+        two_pi = 2.0 * math.pi
+        for i in range(N):
+            c = self._consts[i]  # (pos adr, quat adr, qpos l, qpos r, qvel l, qvel r, scale l, scale r, 1/base)
+            p, qa = c[0], c[1]
+            x, y = sd[p], sd[p + 1]
+            w, qx, qy, qz = sd[qa], sd[qa + 1], sd[qa + 2], sd[qa + 3]
+            yaw = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            if z is not None:
+                sp, sh = self._pose_sigma[i]
+                x += z[7 * i] * sp
+                y += z[7 * i + 1] * sp
+                yaw = math.pi - ((math.pi - (yaw + z[7 * i + 2] * sh)) % two_pi)
+            rows.append((x, y, yaw))
+            # Firmware odometry: measured increments = true increments / gain (back-EMF), times r_nominal.
+            ql, qr = qpos[c[2]], qpos[c[3]]
+            dl = (ql - prev[i][0]) * c[6]
+            dr = (qr - prev[i][1]) * c[7]
+            prev[i] = (ql, qr)
+            vl, vr = qvel[c[4]] * c[6], qvel[c[5]] * c[7]
+            if z is not None:
+                so, sv = self._odo_sigma[i]
+                dl *= 1.0 + z[7 * i + 3] * so
+                dr *= 1.0 + z[7 * i + 4] * so
+                vl += z[7 * i + 5] * sv
+                vr += z[7 * i + 6] * sv
+            o = self._odom[i]
+            dth = (dr - dl) * c[8]
+            mid = o[2] + 0.5 * dth
+            dc = 0.5 * (dl + dr)
+            o[0] += dc * math.cos(mid)
+            o[1] += dc * math.sin(mid)
+            o[2] = math.pi - ((math.pi - (o[2] + dth)) % two_pi)
+            self._speeds[i] = (vl, vr)
+        self._buf_pose[h] = rows
 
-        # Firmware odometry: measured increments = true increments / gain (back-EMF), times r_nominal.
-        q = d.qpos[self._flat_wheel_qpos]
-        ds = (q - self._wheel_prev) * self._odo_scale
-        self._wheel_prev = q
-        if self._any_odo_noise:
-            ds *= 1.0 + z[3 * N: 5 * N] * self._odo_noise_2
-        dsl, dsr = ds[0::2], ds[1::2]
-        dc = 0.5 * (dsl + dsr)
-        dth = (dsr - dsl) / self._odo_base
-        odom = self._odom
-        mid = odom[:, 2] + 0.5 * dth
-        odom[:, 0] += dc * np.cos(mid)
-        odom[:, 1] += dc * np.sin(mid)
-        th = odom[:, 2] + dth
-        odom[:, 2] = np.pi - np.mod(np.pi - th, 2.0 * np.pi)
-        speeds = d.qvel[self._flat_wheel_qvel] * self._odo_scale
-        if self._any_speed_noise:
-            speeds += z[5 * N:] * self._speed_noise_2
-        self._speeds = speeds.reshape(N, 2)
+
+def _quantize(v: float) -> float:
+    """Scalar twin of :func:`hiercon_mj.sim.radio.quantize_speed` (tested equal): the radio byte's speed."""
+    units = min(math.floor(abs(v) / SPEED_UNIT + 0.5), SPEED_MAX_COUNT)
+    return math.copysign(units * SPEED_UNIT, v) if units else 0.0
 
 
 def _yaw(quat: np.ndarray) -> np.ndarray:

@@ -536,6 +536,7 @@ class _Slot:
         self.sent_since_mark = 0
         self.history: collections.deque[bool] = collections.deque(maxlen=window)
         self.packets: dict[int, int] = {}
+        self.odometry_history: collections.deque[tuple[float, int, int]] = collections.deque(maxlen=128)
         self.prox = [0] * 8
         self.ambient = [0] * 8
         self.state = RobotState(address)
@@ -629,6 +630,11 @@ class RadioLink:
         with self._lock:
             return self._slot(address).state
 
+    def odometry_history(self, address: int) -> list[tuple[float, int, int]]:
+        """Recent packet-7 samples of robot ``address``: (receive time [s], left, right wheel distance [mm])."""
+        with self._lock:
+            return list(self._slot(address).odometry_history)
+
     def stats(self, address: int) -> LinkStats:
         """Link statistics of robot ``address``."""
         with self._lock:
@@ -716,6 +722,7 @@ class RadioLink:
             )  # fmt: skip
         elif isinstance(p, OdometryPacket):
             st = dataclasses.replace(st, odometry=p, odometry_time=now)
+            slot.odometry_history.append((now, p.left_mm, p.right_mm))
         slot.state = st
 
     # ------------------------------------------------------------------ thread

@@ -198,7 +198,9 @@ class TransitionMpc:
 
         Returns a failed :class:`MpcResult` (never raises) for: an unknown or non-adjacent pair, a union
         that is not convex, ``n > N``, a start state violating the constraints on ``x[0]`` (or outside
-        ``C_ci`` at ``n = 0``), an infeasible QP, or a solver answer violating the constraints.
+        ``C_ci`` at ``n = 0``), an infeasible QP, or a solver answer violating the constraints. A pair
+        that the reachability check removed is still attempted (it may be feasible from this state).
+        Not thread-safe: one object per robot / thread (the solver buffers are reused).
 
         Raises:
             ValueError: ``state`` is not 4 finite numbers, or ``n`` is negative (caller bugs).
@@ -251,8 +253,9 @@ class TransitionMpc:
         U = solver.x.copy()
         if not ok or not np.all(np.isfinite(U)):
             self._warm.pop((ci, cj), None)
+            note = "" if self.sets.feasible(ci, cj) else f" (the transition was removed: {self.sets.reason(ci, cj)})"
             return fail(f"transition {ci} → {cj} at n = {n}: QP infeasible or unsolved ({status}): no input "
-                        f"sequence reaches C_{cj} within {N - n} steps inside ({ci} ∪ {cj}) ⊖ B_δ", status)
+                        f"sequence reaches C_{cj} within {N - n} steps inside ({ci} ∪ {cj}) ⊖ B_δ{note}", status)
         # warm start for the next call: the solution shifted by one step (primal and bound multipliers)
         lam_x = solver.lam_x
         self._warm[(ci, cj)] = (np.concatenate([U[2:], np.zeros(2)]), np.concatenate([lam_x[2:], np.zeros(2)]))

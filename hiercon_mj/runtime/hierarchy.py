@@ -28,8 +28,9 @@ Decisions (the thesis leaves them open; each is documented where it acts):
 * **Teams.** With ``run.exclusive_cells`` a robot whose next cell is still occupied (by the estimate of
   another robot) holds in its cell (MPC stay transition) until the occupant has left; a cycle of robots all
   waiting on each other is released at once (counted in the summary).
-* **Recovery.** A robot whose estimate is in a cell other than its command's c_i, c_j, or an infeasible
-  MPC, triggers a replan from the team's actual (estimated) cells and the Büchi states consistent with the
+* **Recovery.** A robot whose estimate enters a cell other than its command's c_i, c_j (detected at every
+  estimator tick, latched, acted on at the next period boundary — the top layer runs on the middle layer's
+  grid, and the bottom layer keeps tracking meanwhile), or an infeasible MPC, triggers a replan from the team's actual (estimated) cells and the Büchi states consistent with the
   history (the automaton is run on every change of the estimated team configuration). No plan → the robots
   stop and the run ends with verdict ``"no_plan"``.
 """
@@ -89,7 +90,7 @@ class _Robot:
     cell_true: str | None = None
     piece: int = 0
     episode: EpisodeBuilder | None = None
-    step_started: float = 0.0
+    stray: str | None = None  # first uncommanded cell the estimate entered since the last period
 
 
 @dataclasses.dataclass
@@ -361,6 +362,10 @@ class Hierarchy:
             cell_est = self._cell_of(e[:2], (rob.cell_est, *rob.command))
             if cell_est != rob.cell_est:
                 rob.cell_est = cell_est
+                if cell_est not in rob.command and rob.stray is None:
+                    # latched until the next period boundary, where the top layer replans
+                    rob.stray = (f"{name} entered {cell_est or 'no cell'} at t = {t:.2f} s "
+                                 f"(commanded {rob.command[0]}->{rob.command[1]})")
             if log_pose:
                 if self.truth_fn is not None:
                     self._log_robot(name, "pose_true", t, {"x": truth[0], "y": truth[1], "theta": truth[2]})
@@ -407,8 +412,11 @@ class Hierarchy:
             if exp.run.mid_state == "measured":
                 rob.mid = np.array([rob.est[0], rob.est[1], rob.mid[2], rob.mid[3]])
         # 2. top layer, event time: deviations → replan
-        strays = [f"{r.name} is in {r.cell_est or 'no cell'} (commanded {r.command[0]}->{r.command[1]})"
-                  for r in self.robots.values() if r.cell_est not in r.command]
+        strays = [r.stray for r in self.robots.values() if r.stray is not None]
+        strays += [f"{r.name} is in {r.cell_est or 'no cell'} (commanded {r.command[0]}->{r.command[1]})"
+                   for r in self.robots.values() if r.stray is None and r.cell_est not in r.command]
+        for r in self.robots.values():
+            r.stray = None
         if strays:
             self._replan(t, "; ".join(strays))
         # 3. completions → advance (event time)

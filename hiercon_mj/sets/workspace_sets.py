@@ -28,15 +28,14 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import polytope as pc
 
 from hiercon_mj.errors import WorkspaceError
 from hiercon_mj.mpc.config import MpcConfig
-from hiercon_mj.planning.workspace import Workspace
-from hiercon_mj.sets.hpoly import HPoly, erode_linf, hull_2d, minimal, to_polytope
+from hiercon_mj.planning.workspace import Cell, Workspace
+from hiercon_mj.sets.hpoly import HPoly, chebyshev_center, erode_linf, hull_2d, minimal, to_polytope
 from hiercon_mj.sets.invariant import maximal_invariant
 from hiercon_mj.sets.reach import check_inclusion
 
@@ -148,6 +147,11 @@ class WorkspaceSets:
         verts = pc.extreme(pc.Polytope(A, b))
         c = _polygon_centroid(verts)
         return np.array([c[0], c[1], 0.0, 0.0])
+
+    def in_invariant(self, cell: str, state: np.ndarray, *, tol: float = 1e-6) -> bool:
+        """Whether ``state`` (4,) = (px, py, vx, vy) lies in ``C_cell`` within ``tol`` [m, m/s]."""
+        A, b = self.invariant_hrep(cell)
+        return bool(np.max(A @ np.asarray(state, dtype=float) - b) <= tol)
 
     # -- transitions ------------------------------------------------------------------------------
     def info(self, ci: str, cj: str) -> TransitionInfo:
@@ -261,25 +265,26 @@ def _cell_sets(workspace: Workspace, cfg: MpcConfig) -> tuple[dict[str, HPoly], 
     methods: dict[str, str] = {}
     memo: dict[bytes, tuple[HPoly, str]] = {}
     for cell in workspace.cells:
-        K = minimal(*erode_linf(*hull_2d(cell.vertices), cfg.delta)) if _nonempty_erosion(cell, cfg) else None
-        if K is None:
+        if not _nonempty_erosion(cell, cfg):
             raise WorkspaceError(f"cell {cell.name!r} vanishes when eroded by delta = {cfg.delta} m "
                                  f"(area {cell.area:.4g} m²); use a smaller `mpc.delta`")
+        K = minimal(*erode_linf(*hull_2d(cell.vertices), cfg.delta))
         eroded[cell.name] = K
         c = cell.center
         local = _shift(K, -c)
         k = _class_key(local)
         if k not in memo:
-            memo[k] = maximal_invariant(local, period=cfg.period, v_max=cfg.v_max, dv_max=cfg.dv_max)
+            try:
+                memo[k] = maximal_invariant(local, period=cfg.period, v_max=cfg.v_max, dv_max=cfg.dv_max)
+            except ValueError as exc:
+                raise WorkspaceError(f"cell {cell.name!r}: no control invariant set ({exc})") from exc
         C_local, method = memo[k]
         invariant[cell.name] = _shift(C_local, c)
         methods[cell.name] = method
     return eroded, invariant, methods
 
 
-def _nonempty_erosion(cell: Any, cfg: MpcConfig) -> bool:
-    from hiercon_mj.sets.hpoly import chebyshev_center
-
+def _nonempty_erosion(cell: Cell, cfg: MpcConfig) -> bool:
     A, b = erode_linf(*hull_2d(cell.vertices), cfg.delta)
     try:
         _, r = chebyshev_center(A, b)

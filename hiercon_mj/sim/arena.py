@@ -70,7 +70,7 @@ def check_robot_names(robot_names: Sequence[str]) -> tuple[str, ...]:
 def default_poses(workspace: Workspace, robot_names: Sequence[str]) -> dict[str, tuple[float, float, float]]:
     """Non-overlapping start poses: robot k at the centre of cell k; extra robots in a row beside the region."""
     poses = {}
-    xmin, ymin, xmax, _ = workspace.bounds
+    xmin, ymin, _, _ = workspace.bounds
     for k, name in enumerate(robot_names):
         if k < len(workspace.cells):
             c = workspace.cells[k].center
@@ -129,8 +129,9 @@ def build_arena(
     arena = mjcf.RootElement(model="arena")
     robot_proto = mjcf.from_path(str(path))
     arena.compiler.angle = "radian"
-    arena.visual.headlight.ambient = (0.5, 0.5, 0.5)
-    arena.visual.headlight.diffuse = (0.5, 0.5, 0.5)
+    arena.visual.headlight.ambient = (0.35, 0.35, 0.35)
+    arena.visual.headlight.diffuse = (0.25, 0.25, 0.25)
+    arena.visual.headlight.specular = (0.0, 0.0, 0.0)
     getattr(arena.visual, "global").offwidth = 1920
     getattr(arena.visual, "global").offheight = 1080
 
@@ -140,7 +141,7 @@ def build_arena(
     arena.worldbody.add("geom", name="floor", type="plane", pos=(cx, cy, 0), size=(half, half, 0.05),
                         rgba=(0.55, 0.55, 0.58, 1), friction=(0.8, 0.005, 0.0001))
     arena.worldbody.add("light", name="sun", pos=(cx, cy, 3.0), dir=(0, 0, -1), directional=True,
-                        diffuse=(0.6, 0.6, 0.6))
+                        diffuse=(0.4, 0.4, 0.4), specular=(0.05, 0.05, 0.05))
     colours = label_colours(workspace)
     for cell in workspace.cells:
         mesh = arena.asset.add("mesh", name=f"cell_{cell.name}", vertex=_cell_prism(cell.vertices).ravel())

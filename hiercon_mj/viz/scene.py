@@ -225,14 +225,21 @@ def polygon_mesh(vertices: np.ndarray, z: float) -> mg.TriangularMeshGeometry:
     return mg.TriangularMeshGeometry(v, faces)
 
 
-def polyline(points: np.ndarray, z: float = OVERLAY_Z) -> mg.PointsGeometry:
-    """``PointsGeometry`` of an ``(n, 2)`` or ``(n, 3)`` point list (z filled in for 2-D)."""
+def polyline(points: np.ndarray, z: float = OVERLAY_Z, *, colour: int | None = None) -> mg.PointsGeometry:
+    """``PointsGeometry`` of an ``(n, 2)`` or ``(n, 3)`` point list (z filled in for 2-D), optionally coloured.
+
+    ``colour`` (0xRRGGBB) adds a per-vertex colour attribute (meshcat's ``PointsMaterial`` reads one).
+    """
     p = np.asarray(points, dtype=float)
     if p.ndim != 2 or p.shape[1] not in (2, 3):
         raise ValueError(f"`points` must be (n, 2) or (n, 3), got shape {p.shape}")
     if p.shape[1] == 2:
         p = np.column_stack([p, np.full(len(p), z)])
-    return mg.PointsGeometry(p.T.astype(np.float32))
+    col = None
+    if colour is not None:
+        rgb = np.array([(colour >> 16) & 255, (colour >> 8) & 255, colour & 255], dtype=np.float32) / 255
+        col = np.tile(rgb[:, None], (1, len(p)))
+    return mg.PointsGeometry(p.T.astype(np.float32), color=col)
 
 
 def segment_box(a: Sequence[float], b: Sequence[float], *, width: float, z: float) -> tuple[mg.Box, np.ndarray]:
@@ -277,7 +284,7 @@ class SceneBuilder:
         v["/Axes"].set_property("visible", False)
         self.root.set_transform(pose_matrix(-self.centre[0], -self.centre[1], 0.0))
         # Camera in meshcat's y-up "rotated" frame: (x, z_world, -y_world) of a point above and south.
-        v["/Cameras/default/rotated/<object>"].set_property("position", [0.0, 1.1 * self.span, 0.45 * self.span])
+        v["/Cameras/default/rotated/<object>"].set_property("position", [0.0, 0.85 * self.span, 0.4 * self.span])
         xmin, ymin, xmax, ymax = self.workspace.bounds
         margin = 0.05 * self.span
         floor_rgba = (0.55, 0.55, 0.58, 1.0)
@@ -325,7 +332,7 @@ class SceneBuilder:
     def draw_horizon(self, robot: str, points: np.ndarray) -> None:
         """The MPC prediction ``points`` (``(N + 1, 2)`` [m]) of ``robot`` as a line with point markers."""
         node = self.root[f"mpc/{robot}"]
-        geom = polyline(points)
-        node["line"].set_object(mg.Line(geom, mg.LineBasicMaterial(color=self.colour(robot))))
-        node["points"].set_object(mg.Points(geom, mg.PointsMaterial(size=0.012 * max(self.span, 0.1),
-                                                                    color=self.colour(robot))))
+        colour = self.colour(robot)
+        node["line"].set_object(mg.Line(polyline(points), mg.LineBasicMaterial(color=colour)))
+        node["points"].set_object(mg.Points(polyline(points, colour=colour),
+                                            mg.PointsMaterial(size=0.012 * max(self.span, 0.1), color=colour)))

@@ -1,0 +1,166 @@
+"""``hiercon lab check [FILE] [--emulate]`` and ``hiercon lab run FILE [--emulate]``.
+
+``check`` finds the base station, pings every configured robot (acks, link quality, battery), and
+checks that mocap sees every robot's rigid body; it prints one line per check and exits 0 when all pass,
+1 otherwise. ``run`` runs an experiment through the hierarchy on the lab driver and prints the verdict.
+
+The robots come from the file's ``[lab]`` table (``robots = [{ name, address, rigid_body }, ...]``, and
+the ``radio``, ``mocap``, ``safety`` sub-tables of :class:`~hiercon_mj.drivers.lab.LabConfig`). With
+``--emulate`` the emulated base station and NatNet server stand in for the hardware (MuJoCo robots
+behind them), so the whole path can be tried without a lab.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from hiercon_mj.config import from_mapping
+from hiercon_mj.errors import ConfigError, DriverError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("lab", help="the real robots: check the radio and mocap, run an experiment")
+    lab_sub = p.add_subparsers(dest="lab_command", metavar="ACTION")
+    c = lab_sub.add_parser("check", help="find the dongle, ping the robots, check that mocap sees them")
+    c.add_argument("file", nargs="?", help="experiment or lab TOML file with a [lab] table")
+    c.add_argument("--emulate", action="store_true", help="check against the emulated base station and mocap")
+    c.add_argument("--wait", type=float, default=1.0, help="seconds to listen to radio and mocap (default 1)")
+    c.set_defaults(func=check_main)
+    r = lab_sub.add_parser("run", help="run an experiment on the lab driver")
+    r.add_argument("file", help="experiment TOML file (with a [lab] table for real robots)")
+    r.add_argument("--emulate", action="store_true", help="emulated base station + mocap in front of MuJoCo")
+    r.add_argument("--realtime", action="store_true", help="emulate in real time with threads (not lock-step)")
+    r.set_defaults(func=run_main)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def udev_rule_path() -> str:
+    """Where the packaged udev rule lives (to copy into /etc/udev/rules.d/)."""
+    return str(resources.files("hiercon_mj.drivers") / "udev" / "99-elisa3.rules")
+
+
+def load_lab_config(path: str | None) -> tuple[Any, list[str]]:
+    """``(LabConfig, robot names)`` from a TOML file's ``[lab]`` table (names from ``[[robots]]`` too).
+
+    Raises:
+        ConfigError: unreadable file, bad TOML, or a bad ``[lab]`` table (the dotted key is named).
+    """
+    from hiercon_mj.drivers.lab import LabConfig
+
+    if path is None:
+        return LabConfig(), []
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"no such file: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    cfg = from_mapping(LabConfig, data.get("lab", {}), prefix="lab")
+    names = [str(r.get("name")) for r in data.get("robots", []) if isinstance(r, dict)]
+    return cfg, names
+
+
+def _line(ok: bool, text: str) -> bool:
+    print(f"[{'ok' if ok else 'FAIL'}] {text}")
+    return ok
+
+
+def check_main(args: argparse.Namespace) -> int:
+    from hiercon_mj.drivers.lab import LabDriver, LabRobotConfig
+
+    cfg, names = load_lab_config(args.file)
+    names = [r.name for r in cfg.robots] or names
+    if not args.emulate and not cfg.robots:
+        raise ConfigError("no robots to check: give a file whose [lab] table lists robots (name, address, rigid_body)")
+    emulated = None
+    if args.emulate:
+        import dataclasses
+
+        from hiercon_mj.drivers.emulators import emulated_lab
+        from hiercon_mj.drivers.mujoco import MujocoDriver
+        from hiercon_mj.planning.workspace import grid_workspace
+
+        names = names or ["elisa1"]
+        if not cfg.robots:
+            cfg = dataclasses.replace(
+                cfg, robots=tuple(LabRobotConfig(n, 3001 + i, 1 + i) for i, n in enumerate(names))
+            )
+        ws = grid_workspace(3, 3)
+        emulated = emulated_lab(MujocoDriver(ws, names), workspace=ws, config=cfg, robot_names=names)
+        driver = emulated.driver
+        print("(emulated base station and NatNet server on 127.0.0.1)")
+    else:
+        try:
+            driver = LabDriver(cfg, names)
+        except DriverError as exc:
+            _line(False, f"base station: {exc}")
+            print(f"udev rule file: {udev_rule_path()}")
+            return 1
+    ok = _line(True, "base station found (USB 1915:0101)" if not args.emulate else "emulated base station")
+    with driver:
+        try:
+            driver.start()
+        except DriverError as exc:
+            _line(False, str(exc))
+            return 1
+        driver.pause(max(0.1, args.wait))
+        for n in names:
+            r = cfg.robot(n)
+            st, ls = driver.robot_state(n), driver.link_stats(n)
+            answered = ls.acked > 0
+            bat = "battery unknown" if st.battery is None else f"battery {st.battery:.0%} (ADC {st.battery_adc})"
+            low = st.battery is not None and st.battery < cfg.battery_min
+            ok &= _line(
+                answered and not low,
+                f"robot {n} (address {r.address}): {ls.acked}/{ls.sent} packets acknowledged "
+                f"({ls.ack_ratio:.0%} over the last {min(ls.sent, 50)}), {bat}"
+                + (f" — below the {cfg.battery_min:.0%} minimum, charge it" if low else "")
+                + ("" if answered else " — not answering: switched on? address = the number on the robot?"),
+            )
+        mocap = driver.mocap
+        info = getattr(mocap, "server_info", None)
+        version = getattr(mocap, "version", None)
+        ok &= _line(
+            info is not None or version is not None,
+            f"mocap server: {info.name if info else 'no server info'}"
+            + (f", NatNet {version[0]}.{version[1]}" if version else "")
+            + f", {getattr(mocap, 'frames', 0)} frames",
+        )
+        for n in names:
+            r = cfg.robot(n)
+            s = mocap.latest(n)
+            seen = s is not None and s.valid
+            where = f"at ({s.pose[0]:.3f}, {s.pose[1]:.3f}) m, {s.pose[2]:.2f} rad" if seen else (
+                "tracking lost" if s is not None else "never seen"
+            )
+            ok &= _line(seen, f"mocap sees robot {n} (rigid body {r.rigid_body}): {where}")
+    return 0 if ok else 1
+
+
+def run_main(args: argparse.Namespace) -> int:
+    import time
+
+    from hiercon_mj.drivers.lab import make_lab_driver
+    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.runtime.hierarchy import Hierarchy
+    from hiercon_mj.runtime.setup import build_components
+    from hiercon_mj.runtime.summary import build_summary
+
+    exp = load_experiment(args.file)
+    lab_cfg, _ = load_lab_config(args.file) if getattr(exp, "lab", None) is None else (exp.lab, [])
+    comps = build_components(exp, base_dir=Path(args.file).parent)
+    driver = make_lab_driver(exp, comps.workspace, lab=lab_cfg, emulate=args.emulate, lockstep=not args.realtime)
+    wall0 = time.perf_counter()
+    with driver:
+        outcome = Hierarchy(exp, comps, driver, status=lambda line: print(line, file=sys.stderr)).run()
+    summary, _ = build_summary(outcome, comps, driver_name="lab", wall_total_s=time.perf_counter() - wall0)
+    for ev in driver.safety_events:
+        print(f"safety: {ev.kind}: {ev.message}")
+    print(f"verdict: {summary['verdict']} - {summary['message']}")
+    print(f"spec satisfied: {summary['spec_satisfied']}  laps: {summary['laps_completed']}")
+    return 0 if summary["spec_satisfied"] else 3

@@ -1,0 +1,47 @@
+"""``hiercon sweep FILE [--out DIR] [--workers N | --scheduler ADDRESS] [--retry-failed]``.
+
+Runs a sweep file (grid or random search over dotted experiment keys and robot knobs; format in
+:mod:`hiercon_mj.experiments.sweep`) headless, on a local process pool (default) or a Dask distributed
+cluster, and writes ``results.csv``, ``best.json``, ``report.md`` and ``figures/``. Running it again with
+the same ``--out`` resumes: finished points are kept, the rest run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sweep", help="grid/random search over experiment parameters (resumable, local or Dask)")
+    p.add_argument("file", help="sweep TOML file")
+    p.add_argument("--out", help="output directory (default: runs/sweep-<name>); reuse it to resume")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="local processes (default: CPU count; 0 = in this process)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="Dask distributed scheduler address (tcp://host:8786)")
+    p.add_argument("--retry-failed", action="store_true", help="run again the points that ended in an error")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from hiercon_mj.errors import ConfigError
+    from hiercon_mj.experiments.sweep import load_sweep, run_sweep
+
+    if args.workers is not None and args.workers < 0:
+        raise ConfigError(f"`--workers` must be >= 0, got {args.workers!r}")
+    defn = load_sweep(args.file)
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{defn.name}"
+    res = run_sweep(defn, out, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress,
+                    retry_failed=args.retry_failed)
+    errors = sum(r.get("status") != "ok" for r in res.rows)
+    print(f"hiercon sweep: {len(res.ran)} run, {len(res.skipped)} resumed, {errors} failed, "
+          f"{res.wall_s:.1f} s -> {res.table}", file=sys.stderr)
+    for i, b in enumerate(res.best[:3], 1):
+        print(f"  best {i}: {b['params']}  {defn.objective} = {b['objective']}  "
+              f"(spec satisfied {b['spec_satisfied']}, P1-P3 hold {b['contracts_hold']})")
+    if res.interrupted:
+        print("hiercon sweep: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    return 0 if errors == 0 else 3

@@ -1,0 +1,285 @@
+"""Replaying a recorded run's wheel commands in MuJoCo (the core of calibration and comparison).
+
+A recorded run (a run directory or its ``log.mcap``, :mod:`hiercon_mj.runtime.log`) holds, per robot,
+the wheel commands sent (``/robot/{r}/wheels``) and what the pose source saw
+(``/robot/{r}/pose_observed``). :func:`load_replay_data` extracts them; :class:`Replayer` sends the same
+commands, at the same driver times, to a noise-free :class:`~hiercon_mj.drivers.mujoco.MujocoDriver`
+with candidate knobs and returns the simulated poses at the observation times.
+
+Multiple shooting: the log is cut into segments of ``segment_s`` seconds. The first starts from the
+logged start pose at rest (as the run did); each later one re-anchors the simulated robot at the
+observed pose (a 5-sample average, which is unbiased on straight motion) keeping its velocities, so an
+open-loop drift (motor noise, a wrong guess) does not accumulate over the whole run and the segments are
+(nearly) independent — which the bootstrap in :mod:`hiercon_mj.experiments.calibrate` relies on.
+
+A team run is replayed one robot at a time (each alone in the arena; contacts between robots are not
+reproduced).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from hiercon_mj.drivers.base import WheelSpeeds, wrap_angle
+from hiercon_mj.errors import ConfigError
+from hiercon_mj.runtime.log import RunLog, read_run
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayData:
+    """One robot's commands and observations from a recorded run.
+
+    Attributes:
+        robot: robot name.
+        t_cmd: ``(K,)`` command times [s]; ``cmd``: ``(K, 2)`` wheel set-points (left, right) [m/s].
+        t_obs: ``(M,)`` observation times [s]; ``obs``: ``(M, 3)`` observed (x, y, θ) [m, m, rad]
+            (NaN where invalid); ``valid``: ``(M,)`` bool.
+        speeds: ``(M, 2)`` measured wheel speeds reported with each observation [m/s] (NaN if absent).
+        truth: ``(M, 3)`` ground-truth poses when the log has them (simulated runs), else None.
+        start: ``(3,)`` start pose (x, y, θ).
+        sim: the run's :class:`~hiercon_mj.sim.SimConfig` (timestep, observation and command periods).
+        workspace: the run's workspace.
+        run: the :class:`~hiercon_mj.runtime.log.RunLog` it came from.
+    """
+
+    robot: str
+    t_cmd: np.ndarray
+    cmd: np.ndarray
+    t_obs: np.ndarray
+    obs: np.ndarray
+    valid: np.ndarray
+    speeds: np.ndarray
+    truth: np.ndarray | None
+    start: np.ndarray
+    sim: Any
+    workspace: Any
+    run: RunLog
+
+    @property
+    def duration(self) -> float:
+        return float(max(self.t_cmd[-1] if len(self.t_cmd) else 0.0, self.t_obs[-1] if len(self.t_obs) else 0.0))
+
+
+def run_sim_config(run: RunLog) -> Any:
+    """The :class:`~hiercon_mj.sim.SimConfig` of a recorded run (its ``config.toml``; defaults if absent)."""
+    from hiercon_mj.config import from_mapping
+    from hiercon_mj.sim import SimConfig
+
+    data = dict((run.config or {}).get("sim") or {})
+    return from_mapping(SimConfig, data, prefix="sim") if data else SimConfig()
+
+
+def run_workspace(run: RunLog) -> Any:
+    """The workspace of a recorded run (from ``config.toml``, else the cells in ``/run/info``)."""
+    from hiercon_mj.planning.workspace import Workspace, make_cell
+
+    cells = run.info.get("cells")
+    if cells:
+        return Workspace([make_cell(c["name"], np.asarray(c["vertices"], float), label=c.get("label"))
+                          for c in cells])
+    if run.config and "workspace" in run.config:
+        from hiercon_mj.config import from_mapping
+        from hiercon_mj.planning.config import WorkspaceConfig
+        from hiercon_mj.planning.workspace import workspace_from_config
+
+        return workspace_from_config(from_mapping(WorkspaceConfig, run.config["workspace"], prefix="workspace"))
+    raise ConfigError(f"run {str(run.path)!r} has neither cells in /run/info nor a [workspace] in config.toml")
+
+
+def load_replay_data(source: str | Path | RunLog, robot: str | None = None) -> ReplayData:
+    """Commands and observations of ``robot`` (default: the first robot) from a run directory or log.
+
+    Raises:
+        ConfigError: unknown robot, or a log without wheel commands or observations (named).
+        FileNotFoundError: no log there.
+    """
+    run = source if isinstance(source, RunLog) else read_run(source)
+    robots = run.robots
+    if not robots:
+        raise ConfigError(f"run {str(run.path)!r} has no robots in its log")
+    name = robot or robots[0]
+    if name not in robots:
+        raise ConfigError(f"robot {name!r} is not in run {str(run.path)!r}; robots: {', '.join(robots)}")
+    wheels = run.robot(name, "wheels")
+    po = run.robot(name, "pose_observed")
+    if len(wheels) == 0:
+        raise ConfigError(f"run {str(run.path)!r} has no wheel commands for robot {name!r} (/robot/{name}/wheels)")
+    if len(po) == 0:
+        raise ConfigError(f"run {str(run.path)!r} has no observed poses for robot {name!r}")
+    t_cmd = np.asarray(wheels.t, float)
+    cmd = wheels.stack("left", "right")
+    t_obs = np.asarray(po.t, float)
+    obs = po.stack("x", "y", "theta")
+    valid = np.asarray(po["valid"], bool) & np.all(np.isfinite(obs), axis=1)
+    obs[~valid] = np.nan
+    speeds = po.stack("wheel_left", "wheel_right") if "wheel_left" in po.fields else np.full((len(po), 2), np.nan)
+    pt = run.robot(name, "pose_true")
+    truth = None
+    if len(pt) == len(po) and len(pt):
+        truth = pt.stack("x", "y", "theta")
+    starts = run.info.get("start_poses") or {}
+    if name in starts:
+        start = np.asarray(starts[name], float)
+    elif truth is not None:
+        start = truth[0].copy()
+    else:
+        start = obs[np.flatnonzero(valid)[0]].copy()
+    return ReplayData(name, t_cmd, cmd, t_obs, obs, valid, speeds, truth, start, run_sim_config(run),
+                      run_workspace(run), run)
+
+
+def segments(data: ReplayData, segment_s: float) -> list[tuple[int, int]]:
+    """Observation index ranges ``[i0, i1)`` of consecutive segments of about ``segment_s`` seconds.
+
+    Raises:
+        ValueError: ``segment_s`` not positive.
+    """
+    if not (isinstance(segment_s, int | float) and segment_s > 0):
+        raise ValueError(f"`segment_s` must be a positive duration [s], got {segment_s!r}")
+    t = data.t_obs
+    edges = np.arange(0.0, t[-1] + segment_s, segment_s)
+    idx = np.searchsorted(t, edges - 1e-9)
+    out = []
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        if b - a >= 5:
+            out.append((int(a), int(b)))
+    if out and out[-1][1] < len(t):
+        out[-1] = (out[-1][0], len(t))
+    return out
+
+
+def _anchor(data: ReplayData, i: int) -> np.ndarray | None:
+    """Pose at observation ``i`` from the valid samples i-2..i+2 (mean; circular mean for θ)."""
+    lo, hi = max(0, i - 2), min(len(data.t_obs), i + 3)
+    sel = np.arange(lo, hi)
+    sel = sel[data.valid[sel]]
+    if len(sel) == 0:
+        return None
+    if len(sel) % 2 == 0 and len(sel) > 1:  # keep it centred on i
+        sel = sel[np.abs(sel - i) < np.abs(sel - i).max()] if np.abs(sel - i).max() > 0 else sel
+    p = data.obs[sel]
+    th = math.atan2(np.sin(p[:, 2]).mean(), np.cos(p[:, 2]).mean())
+    return np.array([p[:, 0].mean(), p[:, 1].mean(), th])
+
+
+@dataclasses.dataclass
+class ReplayResult:
+    """Simulated signals at the observation times: ``pose (M, 3)``, ``speeds (M, 2)`` (measured view)."""
+
+    pose: np.ndarray
+    speeds: np.ndarray
+
+
+class Replayer:
+    """Replays one robot's logged commands in MuJoCo under candidate knobs.
+
+    Args:
+        data: from :func:`load_replay_data`.
+        segment_s: multiple-shooting segment length [s] (``math.inf``: one open-loop replay from the start).
+        anchor_source: ``"observed"`` (the pose source, what a real log has) or ``"truth"``.
+    """
+
+    def __init__(self, data: ReplayData, *, segment_s: float = 2.0, anchor_source: str = "observed") -> None:
+        if anchor_source not in ("observed", "truth"):
+            raise ValueError(f"`anchor_source` must be 'observed' or 'truth', got {anchor_source!r}")
+        if anchor_source == "truth" and data.truth is None:
+            raise ConfigError("the log has no ground-truth poses to anchor on")
+        self.data = data
+        self.segment_s = float(segment_s)
+        self.segs = segments(data, segment_s) if math.isfinite(segment_s) else [(0, len(data.t_obs))]
+        self.anchor_source = anchor_source
+        self.n_evals = 0
+        self._anchors: dict[int, np.ndarray | None] = {}
+        for k, (i0, _) in enumerate(self.segs):
+            if k == 0:
+                continue
+            self._anchors[i0] = (data.truth[i0].copy() if anchor_source == "truth" else _anchor(data, i0))
+
+    def segment_of(self) -> np.ndarray:
+        """``(M,)`` segment index of every observation (-1: outside all segments)."""
+        out = np.full(len(self.data.t_obs), -1)
+        for k, (a, b) in enumerate(self.segs):
+            out[a:b] = k
+        return out
+
+    def run(self, knobs: Any, *, seed: int = 0) -> ReplayResult:
+        """Replay under ``knobs`` (a :class:`~hiercon_mj.sim.RobotKnobs`); noise knobs act with ``seed``."""
+        from hiercon_mj.drivers.mujoco import MujocoDriver
+
+        d = self.data
+        self.n_evals += 1
+        drv = MujocoDriver(d.workspace, [d.robot], sim=d.sim, knobs={d.robot: knobs})
+        try:
+            drv.reset(poses={d.robot: tuple(d.start)}, seed=seed)
+            free_q, free_v = _free_joint(drv, d.robot)
+            M = len(d.t_obs)
+            pose = np.full((M, 3), np.nan)
+            speeds = np.full((M, 2), np.nan)
+            anchors = self._anchors
+            k = 0
+            K = len(d.t_cmd)
+            t_cmd, cmd = d.t_cmd, d.cmd
+            name = d.robot
+            for j in range(M):
+                tj = d.t_obs[j]
+                # commands strictly before this observation time are sent first; at equal times the
+                # runtime observes first, then commands (so they act after this sample)
+                while k < K and t_cmd[k] < tj - 1e-9:
+                    drv.wait_until(t_cmd[k])
+                    drv.command({name: WheelSpeeds(float(cmd[k, 0]), float(cmd[k, 1]))})
+                    k += 1
+                drv.wait_until(tj)
+                if j in anchors and anchors[j] is not None:
+                    _teleport(drv, free_q, free_v, anchors[j])
+                pose[j] = drv.true_pose(name)
+                speeds[j] = drv.observe().robots[name].wheel_speeds
+        finally:
+            drv.close()
+        return ReplayResult(pose, speeds)
+
+
+def _free_joint(drv: Any, robot: str) -> tuple[int, int]:
+    m = drv.model
+    body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{robot}/chassis")
+    while body > 0:
+        j = m.body_jntadr[body]
+        if j >= 0 and m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            return int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])
+        body = m.body_parentid[body]
+    raise ConfigError(f"robot {robot!r} has no free joint in the replay model")
+
+
+def _teleport(drv: Any, qa: int, va: int, pose: np.ndarray) -> None:
+    """Move the robot to ``pose`` keeping its speed in its own frame (wheel speeds untouched)."""
+    m, d = drv.model, drv.data
+    q = d.qpos[qa: qa + 7]
+    w, z = q[3], q[6]
+    th_old = 2.0 * math.atan2(z, w)
+    dth = float(pose[2]) - th_old
+    c, s = math.cos(dth), math.sin(dth)
+    v = d.qvel[va: va + 3].copy()
+    d.qpos[qa: qa + 2] = pose[:2]
+    d.qpos[qa + 3: qa + 7] = (math.cos(pose[2] / 2), 0.0, 0.0, math.sin(pose[2] / 2))
+    d.qvel[va] = c * v[0] - s * v[1]
+    d.qvel[va + 1] = s * v[0] + c * v[1]
+    mujoco.mj_forward(m, d)
+
+
+def pose_residuals(data: ReplayData, sim: ReplayResult, *, heading_scale: float = 0.05,
+                   skip_first: Sequence[int] = ()) -> np.ndarray:
+    """``(M, 3)`` residuals observed − simulated: x, y [m] and heading [rad] × ``heading_scale`` [m/rad]
+    (NaN where the observation is invalid or outside a segment)."""
+    r = np.full((len(data.t_obs), 3), np.nan)
+    r[:, :2] = data.obs[:, :2] - sim.pose[:, :2]
+    r[:, 2] = heading_scale * wrap_angle(data.obs[:, 2] - sim.pose[:, 2])
+    r[~data.valid] = np.nan
+    for i in skip_first:
+        r[i] = np.nan
+    return r

@@ -1,0 +1,130 @@
+"""Contract monitors on synthetic signals with known answers (margins, first violations, blame)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hiercon_mj.contracts.monitors import (
+    Command,
+    TransitionEpisode,
+    Verdict,
+    blame,
+    check_bound,
+    check_p1,
+    check_p2,
+    check_p3,
+    check_transitions,
+    combine,
+    first_word_break,
+)
+from hiercon_mj.planning.workspace import grid_workspace
+
+WS = grid_workspace(2, 3, cell_size=0.25)  # c11 c12 c13 / c21 c22 c23
+DELTA = 0.01
+
+
+def _mid(t_end: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+    tm = np.arange(0.0, t_end + 1e-9, 1.0)
+    xm = np.column_stack([0.125 + 0.05 * tm, np.full_like(tm, 0.125)])
+    return tm, xm
+
+
+def test_p1_constant_offset_gives_exact_margin() -> None:
+    tm, xm = _mid()
+    tp = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    plant = np.column_stack([0.125 + 0.05 * tp + 0.003, np.full_like(tp, 0.125 - 0.002)])
+    res = check_p1(tp, plant, tm, xm, delta=DELTA, epsilon=0.005)
+    v = res.verdict
+    assert v.holds and v.first_violation_s is None
+    # margin = min(delta - 3 mm, epsilon - 3 mm) = 2 mm
+    assert v.margin == pytest.approx(0.002, abs=1e-12)
+    np.testing.assert_allclose(res.deviation, 0.003, atol=1e-12)
+
+
+def test_p1_first_violation_time_and_pieces() -> None:
+    tm, xm = _mid()
+    tp = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    plant = np.column_stack([0.125 + 0.05 * tp, np.full_like(tp, 0.125)])
+    plant[tp >= 2.505, 1] += 0.02  # a 2 cm jump at t = 2.51
+    v = check_p1(tp, plant, tm, xm, delta=DELTA).verdict
+    assert not v.holds
+    assert v.first_violation_s == pytest.approx(2.51)
+    assert v.margin == pytest.approx(DELTA - 0.02)
+    # a second piece that starts where the plant went makes the tail consistent again
+    tm2 = np.concatenate([tm[:3], [3.0, 3.0, 4.0]])
+    xm2 = np.vstack([xm[:3], xm[3] + [0, 0], xm[3] + [0, 0.02], xm[4] + [0, 0.02]])
+    piece = np.array([0, 0, 0, 0, 1, 1])
+    v2 = check_p1(tp, plant, tm2, xm2, piece, delta=DELTA).verdict
+    assert v2.first_violation_s == pytest.approx(2.51)  # the old piece still sees the jump before t = 3
+
+
+def _episode(points: list[tuple[float, float]], source: str = "c11", target: str = "c12",
+             end: str = "completed") -> TransitionEpisode:
+    pts = np.asarray(points, dtype=float)
+    states = np.column_stack([pts, np.zeros_like(pts)])
+    return TransitionEpisode("r", source, target, np.arange(len(pts), dtype=float), states, end)  # type: ignore[arg-type]
+
+
+def test_p2_straight_transition_holds_with_the_tube_margin() -> None:
+    ep = _episode([(0.125, 0.125), (0.2, 0.125), (0.3, 0.125), (0.375, 0.125)])
+    v = check_p2([ep], WS, delta=DELTA, horizon=15)
+    assert v.holds
+    # deepest constraint: y = 0.125 is 0.125 from the union's top/bottom edges; x = 0.125 is 0.125 from x = 0
+    assert v.margin == pytest.approx(0.125 - DELTA)
+    assert v.extra["step_margin"] == 15 - 2  # in c12 ⊖ B_δ from k = 2 (x = 0.3)
+
+
+def test_p2_violations_tube_horizon_and_word() -> None:
+    out = check_p2([_episode([(0.125, 0.125), (0.125, 0.245)])], WS, delta=DELTA, horizon=15)
+    assert not out.holds and out.first_violation_s == 1.0 and out.margin == pytest.approx(0.005 - DELTA)
+    slow = _episode([(0.125 + 0.001 * k, 0.125) for k in range(5)])
+    out = check_p2([slow], WS, delta=DELTA, horizon=3)
+    assert not out.holds and out.first_violation_s == 3.0
+    back = _episode([(0.125, 0.125), (0.3, 0.125), (0.2, 0.125), (0.3, 0.125)])
+    out = check_p2([back], WS, delta=DELTA, horizon=15)
+    assert not out.holds and out.first_violation_s == 2.0 and "not the commanded transition" in out.detail
+    # an aborted episode that did not arrive within fewer than N periods is not a violation
+    assert check_p2([_episode([(0.125, 0.125), (0.13, 0.125)], end="aborted")], WS, delta=DELTA, horizon=15).holds
+
+
+def test_p3_commanded_cells_word_and_exclusion() -> None:
+    t = np.arange(0.0, 3.0, 0.5)
+    xy = np.array([[0.1, 0.1], [0.2, 0.1], [0.3, 0.1], [0.4, 0.1], [0.4, 0.3], [0.4, 0.3]])
+    cmds = [Command(0.0, "c11", "c12"), Command(1.5, "c12", "c13")]
+    v = check_p3({"r": (t, xy)}, {"r": cmds}, WS, plan_checks=[(0.0, True, "phi")])
+    # at t = 2.0 the robot is in c22, neither c12 nor c13
+    assert not v.holds and v.first_violation_s == 2.0
+    ok = check_p3({"r": (t[:4], xy[:4])}, {"r": cmds}, WS)
+    # every sample is 0.1 m from the bottom edge y = 0 of its commanded union, and farther from the others
+    assert ok.holds and ok.margin == pytest.approx(0.1)
+    bad_plan = check_p3({"r": (t[:4], xy[:4])}, {"r": cmds}, WS, plan_checks=[(0.0, False, "phi")])
+    assert not bad_plan.holds and bad_plan.first_violation_s == 0.0
+    two = {"a": (t[:2], xy[:2]), "b": (t[:2], xy[:2] + [0.0, 0.001])}
+    both = {"a": [Command(0.0, "c11", "c12")], "b": [Command(0.0, "c11", "c12")]}
+    assert not check_p3(two, both, WS, exclusive_cells=True).holds
+    assert check_p3(two, both, WS, exclusive_cells=False).holds
+
+
+def test_first_word_break() -> None:
+    assert first_word_break(["a", "a", "b", "b"], ["a", "b"]) is None
+    assert first_word_break(["a", "b", "a"], ["a", "b"]) == 2
+    assert first_word_break(["b"], ["a", "b"]) == 0
+
+
+def test_bounds_transitions_combine_and_blame() -> None:
+    t = np.arange(5.0)
+    v = check_bound("A", "plant", t, np.array([0.1, 0.2, 0.7, 0.3, 0.8]), 0.6, unit="m/s", what="speed")
+    assert not v.holds and v.first_violation_s == 2.0 and v.margin == pytest.approx(-0.2)
+    a2 = check_transitions({"r": [Command(0.0, "c11", "c12"), Command(1.0, "c12", "c23")]},
+                           lambda a, b: WS.touching(a, b) and (a, b) != ("c12", "c23"))
+    assert not a2.holds and a2.first_violation_s == 1.0
+    p1 = Verdict("P1", "bottom", False, -0.01, 3.0)
+    p2 = Verdict("P2", "middle", False, -0.01, 3.0)
+    p3 = Verdict("P3", "top", False, -0.01, 1.0)
+    assert blame([p1, p2, p3]).name == "P3"
+    assert blame([p1, p2]).name == "P1"  # tie → the lower layer
+    assert blame([Verdict("P1", "bottom", True, 0.1, None)]) is None
+    c = combine("P1", [Verdict("P1", "bottom", True, 0.004, None, samples=2),
+                       Verdict("P1", "bottom", False, -0.002, 7.0, samples=3)])
+    assert not c.holds and c.margin == -0.002 and c.first_violation_s == 7.0 and c.samples == 5

@@ -1,0 +1,69 @@
+"""``hiercon lab check`` / ``hiercon lab run`` and the [lab] config table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hiercon_mj.cli import main
+from hiercon_mj.commands.lab import load_lab_config, udev_rule_path
+from hiercon_mj.drivers.radio import UDEV_RULE
+from hiercon_mj.errors import ConfigError
+
+EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
+
+
+def test_check_against_the_emulators(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["lab", "check", "--emulate", "--wait", "0.3"]) == 0
+    out = capsys.readouterr().out
+    assert "[ok] robot elisa1 (address 3001):" in out and "battery 78% (ADC 900)" in out
+    assert "NatNet 4.1" in out
+    assert "[ok] mocap sees robot elisa1 (rigid body 1): at (" in out
+
+
+def test_check_without_a_dongle_says_how_to_fix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "lab.toml"
+    f.write_text('[lab]\nrobots = [{ name = "elisa1", address = 3656, rigid_body = 1 }]\n', encoding="utf-8")
+    assert main(["lab", "check", str(f)]) == 1
+    out = capsys.readouterr().out
+    assert "[FAIL] base station" in out and "udev" in out and "1915:0101" in out
+
+
+def test_udev_rule_is_package_data() -> None:
+    text = Path(udev_rule_path()).read_text(encoding="utf-8")
+    assert UDEV_RULE in text
+
+
+def test_lab_table_is_strict(tmp_path: Path) -> None:
+    f = tmp_path / "lab.toml"
+    f.write_text(
+        '[[robots]]\nname = "a"\n[lab]\nrobots = [{ name = "a", address = 3656, rigid_body = 4 }]\n'
+        '[lab.mocap]\nnatnet_version = "3.1"\ntransform = { up_axis = "z", yaw = 0.5 }\n'
+        "[lab.safety]\nfatal_contracts = [\"P1\"]\n",
+        encoding="utf-8",
+    )
+    cfg, names = load_lab_config(str(f))
+    assert names == ["a"] and cfg.robot("a").rigid_body == 4
+    assert cfg.mocap.transform.yaw == 0.5 and cfg.safety.fatal_contracts == ("P1",)
+    f.write_text("[lab.safety]\nbogus = 1\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"lab\.safety\.bogus"):
+        load_lab_config(str(f))
+    f.write_text('[lab]\nrobots = [{ name = "a", address = 0, rigid_body = 1 }]\n', encoding="utf-8")
+    with pytest.raises(ConfigError, match="address"):
+        load_lab_config(str(f))
+    f.write_text(
+        '[lab]\nrobots = [{ name = "a", address = 1, rigid_body = 1 }, { name = "b", address = 1, rigid_body = 2 }]\n',
+        encoding="utf-8",
+    )
+    with pytest.raises(ConfigError, match="unique"):
+        load_lab_config(str(f))
+
+
+@pytest.mark.slow
+def test_lab_case1_through_the_lab_driver(capsys: pytest.CaptureFixture[str]) -> None:
+    """The issue's end-to-end case: lab_case1 on LabDriver over both emulators satisfies its spec."""
+    rc = main(["lab", "run", str(EXPERIMENTS / "lab_case1.toml"), "--emulate"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "spec satisfied: True" in out and "safety:" not in out

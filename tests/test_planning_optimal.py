@@ -1,0 +1,245 @@
+"""Optimality and soundness of the lasso search.
+
+* brute force: on tiny instances, enumerate every simple path from the initial states to an accepting
+  product state and every simple cycle through it (networkx enumerations on a product built here, with
+  guards evaluated by the independent evaluator), and compare the minimum with every engine;
+* property tests (hypothesis + Spot's randltl): every returned plan satisfies the formula (independent
+  evaluator); when no plan is returned, Spot's emptiness check on the product of the automaton with the
+  team transition system agrees.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import networkx as nx
+import numpy as np
+import pytest
+import spot
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hiercon_mj.errors import PlanningError
+from hiercon_mj.planning import Planner, build_s3, grid_workspace
+from hiercon_mj.planning.config import PlanningConfig
+from hiercon_mj.spec import evaluate
+
+ENGINES = ("dense", "explicit", "tensor")
+
+
+def _product_here(planner: Planner, start):
+    """Product graph built independently: itertools moves, guards through the evaluator on the letter."""
+    s3, aut = planner.s3, planner.automaton
+    R = len(start)
+    cfg = planner.config
+    d = aut.aut.get_dict()
+    guards = {q: [(spot.bdd_to_formula(e.cond, d), e.dst) for e in aut.aut.out(q)] for q in range(aut.num_states)}
+
+    def val(cells):
+        props = set()
+        for i, c in enumerate(cells):
+            lab = s3.nodes[c]["label"]
+            if lab:
+                props |= {lab, f"{lab}_{i + 1}"}
+        return frozenset(props)
+
+    def succ_q(q, letter):
+        return sorted({dst for g, dst in guards[q] if evaluate(g, [], [letter])})
+
+    def moves(cells):
+        for dst in itertools.product(*(list(s3.successors(c)) for c in cells)):
+            if R > 1 and cfg.forbid_collisions and len(set(dst)) < R:
+                continue
+            if R > 1 and cfg.forbid_swaps and any(
+                cells[i] == dst[j] and cells[j] == dst[i] and cells[i] != cells[j]
+                for i, j in itertools.combinations(range(R), 2)
+            ):
+                continue
+            yield dst
+
+    def cost(a, b):
+        if cfg.cost == "moves":
+            return 1.0
+        return sum(float(np.linalg.norm(s3.nodes[x]["center"] - s3.nodes[y]["center"])) for x, y in zip(a, b))
+
+    g = nx.DiGraph()
+    init = [(tuple(start), q) for q in succ_q(aut.initial, val(start))]
+    todo = list(init)
+    seen = set(init)
+    g.add_nodes_from(init)
+    while todo:
+        cells, q = todo.pop()
+        for dst in moves(cells):
+            for q2 in succ_q(q, val(dst)):
+                node = (dst, q2)
+                g.add_edge((cells, q), node, w=cost(cells, dst))
+                if node not in seen:
+                    seen.add(node)
+                    todo.append(node)
+    return g, init
+
+
+def brute_force_cost(planner: Planner, start) -> float:
+    """min over accepting a, simple paths init → a and simple cycles through a of prefix + β·cycle."""
+    g, init = _product_here(planner, start)
+    beta = planner.config.beta
+    acc = [n for n in g if planner.automaton.accepting(n[1])]
+
+    def wsum(path):
+        return sum(g.edges[u, v]["w"] for u, v in itertools.pairwise(path))
+
+    best = np.inf
+    cycles_through: dict = {a: [] for a in acc}
+    for cyc in nx.simple_cycles(g):
+        c = sum(g.edges[u, v]["w"] for u, v in zip(cyc, [*cyc[1:], cyc[0]]))
+        for n in cyc:
+            if n in cycles_through:
+                cycles_through[n].append(c)
+    for a in acc:
+        if not cycles_through[a]:
+            continue
+        cyc = min(cycles_through[a])
+        for s in init:
+            paths = [[s]] if s == a else nx.all_simple_paths(g, s, a)
+            for p in paths:
+                best = min(best, wsum(p) + beta * cyc)
+    return best
+
+
+def _check_plan(planner: Planner, plan, formula: str) -> None:
+    assert evaluate(formula, plan.word.prefix, plan.word.cycle), (formula, plan.team_prefix, plan.team_suffix)
+    # the run only uses S3 transitions, the word is the run's valuations, automaton states follow the run
+    run = [*plan.team_prefix, *plan.team_suffix, plan.team_suffix[0]]
+    for a, b in itertools.pairwise(run):
+        for x, y in zip(a, b, strict=True):
+            assert planner.s3.has_edge(x, y)
+    assert [planner.valuation(c) for c in plan.team_suffix] == plan.word.cycle
+    assert planner.automaton.accepting(plan.automaton_suffix[0])
+    qs = [*plan.automaton_prefix, *plan.automaton_suffix, plan.automaton_suffix[0]]
+    for k, (c, q) in enumerate(zip(run[1:], qs[1:], strict=True)):
+        assert q in planner.automaton.successors(qs[k], planner.valuation(c))
+
+
+TINY = [
+    (1, 3, {"c11": "a", "c13": "b"}),
+    (2, 2, {"c11": "a", "c22": "b"}),
+    (2, 3, {"c11": "a", "c23": "b", "c12": "c"}),
+]
+FORMULAS_1 = ["G F a & G F b", "G F a & G(a -> X(!a U b))", "F G b", "G(a -> X !a) & G F a", "a U b & G F a"]
+FORMULAS_2 = ["G F (a_1 & b_2) & G F (b_1 & a_2)", "G F a_1 & G F b_2 & G !(a_1 & b_2)", "G F b & F G !a_2"]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize(("rows", "cols", "labels"), TINY)
+@pytest.mark.parametrize("formula", FORMULAS_1)
+@pytest.mark.parametrize(("beta", "cost"), [(1.0, "moves"), (2.5, "moves"), (0.5, "distance")])
+def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, formula, beta, cost):
+    if engine == "tensor" and cost != "moves":
+        pytest.skip("tensor engine is unit moves only")
+    ws = grid_workspace(rows, cols, labels=labels)
+    planner = Planner(ws, ["r"], formula, config=PlanningConfig(beta=beta, cost=cost), engine=engine)
+    start = ("c11",) if rows * cols > 1 else ("c11",)
+    expected = brute_force_cost(planner, start)
+    if not np.isfinite(expected):
+        with pytest.raises(PlanningError):
+            planner.plan(start)
+        return
+    plan = planner.plan(start)
+    _check_plan(planner, plan, formula)
+    assert plan.cost == pytest.approx(expected, abs=1e-6)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("formula", FORMULAS_2)
+@pytest.mark.parametrize("swaps", [True, False])
+def test_two_robots_optimal_against_brute_force(engine, formula, swaps):
+    ws = grid_workspace(2, 2, labels={"c11": "a", "c22": "b"})
+    cfg = PlanningConfig(forbid_swaps=swaps, check_transitions=False)
+    planner = Planner(ws, ["r1", "r2"], formula, config=cfg, engine=engine)
+    start = ("c12", "c21")
+    expected = brute_force_cost(planner, start)
+    if not np.isfinite(expected):
+        with pytest.raises(PlanningError):
+            planner.plan(start)
+        return
+    plan = planner.plan(start)
+    _check_plan(planner, plan, formula)
+    assert plan.cost == pytest.approx(expected)
+
+
+def _spot_product_empty(planner: Planner, start) -> bool:
+    """Spot's emptiness check on (Büchi automaton) × (team transition system as an automaton)."""
+    aut = planner.automaton
+    team = planner.team
+    ts = spot.make_twa_graph(aut.aut.get_dict())
+    for ap in aut.aps:
+        ts.register_ap(ap)
+    valid = [int(t) for t in np.flatnonzero(team.valid)]
+    idx = {t: k + 1 for k, t in enumerate(valid)}
+    ts.new_states(len(valid) + 1)
+    ts.set_init_state(0)
+
+    def cube(t):
+        return aut.cube(team.valuations[team.valuation_ids[t]])
+
+    t0 = team.encode(start)
+    ts.new_edge(0, idx[t0], cube(t0))
+    for t in valid:
+        for t2 in team.moves_from(t):
+            ts.new_edge(idx[t], idx[t2], cube(t2))
+    ts.set_acceptance(0, spot.acc_code("t"))
+    return bool(spot.product(aut.aut, ts).is_empty())
+
+
+@st.composite
+def _instance(draw):
+    rows = draw(st.integers(1, 3))
+    cols = draw(st.integers(2, 3))
+    names = [f"c{i}{j}" for i in range(1, rows + 1) for j in range(1, cols + 1)]
+    robots = draw(st.integers(1, 2))
+    labels = {}
+    for lab in ("a", "b"):
+        labels.update({c: lab for c in draw(st.lists(st.sampled_from(names), min_size=1, max_size=2, unique=True))
+                       if c not in labels})
+    starts = draw(st.lists(st.sampled_from(names), min_size=robots, max_size=robots, unique=True))
+    seed = draw(st.integers(0, 10_000))
+    return rows, cols, labels, robots, tuple(starts), seed
+
+
+def _random_formula(aps, seed):
+    return str(next(iter(spot.randltl(aps, 1, seed=seed, tree_size=10, ltl_priorities="M=0,W=0"))))
+
+
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_instance())
+def test_random_formulas_plans_satisfy_or_spot_agrees_empty(inst):
+    rows, cols, labels, robots, starts, seed = inst
+    ws = grid_workspace(rows, cols, labels=labels)
+    present = sorted(set(labels.values()))
+    aps = present if robots == 1 else [f"{lab}_{i}" for lab in present for i in range(1, robots + 1)]
+    formula = _random_formula(aps, seed)
+    planner = Planner(ws, [f"r{i}" for i in range(robots)], formula, config=PlanningConfig(check_transitions=False))
+    try:
+        plan = planner.plan(starts)
+    except PlanningError:
+        assert _spot_product_empty(planner, starts), formula
+        return
+    assert not _spot_product_empty(planner, starts)
+    _check_plan(planner, plan, formula)
+    # every engine finds the same optimum
+    for engine in ENGINES:
+        other = Planner(ws, [f"r{i}" for i in range(robots)], formula, s3=planner.s3, engine=engine)
+        assert other.plan(starts).cost == pytest.approx(plan.cost)
+
+
+def test_engines_agree_on_three_robots_with_swaps_and_edge_counts():
+    labels = {"c11": "b", "c12": "b", "c21": "b", "c33": "g", "c32": "g", "c23": "g"}
+    ws = grid_workspace(3, 3, labels=labels)
+    s3 = build_s3(ws)
+    f = "G F (b_1 & b_2 & b_3) & G F (g_1 & g_2 & g_3)"
+    plans = {e: Planner(ws, ["x", "y", "z"], f, s3=s3, engine=e).plan(("c13", "c22", "c31")) for e in ENGINES[1:]}
+    assert plans["explicit"].cost == plans["tensor"].cost
+    assert plans["explicit"].stats["product_states"] == plans["tensor"].stats["product_states"]
+    assert plans["explicit"].stats["product_edges"] == plans["tensor"].stats["product_edges"]
+    for p in plans.values():
+        _check_plan(Planner(ws, ["x", "y", "z"], f, s3=s3), p, f)

@@ -1,0 +1,95 @@
+"""The run log: MCAP round trip, NaN handling, truncated files, run directories, the TOML writer."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from hiercon_mj.experiments.config import experiment_from_dict, load_experiment
+from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, default_run_dir, read_run, robot_topic, toml_dumps
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_round_trip_arrays_and_standard_reader(tmp_path: Path) -> None:
+    with RunLogWriter(tmp_path / "log.mcap") as log:
+        log.write("/run/info", 0.0, {"experiment": "x", "robots": ["a", "b"]})
+        for k in range(200):
+            t = 0.01 * k
+            log.write_robot("a", "pose_true", t, {"x": np.float64(t), "y": float("nan") if k == 3 else 1.0,
+                                                  "theta": 0.5})
+        log.write_robot("b", "mpc", 0.0, {"success": True, "states": np.ones((16, 4)), "transition": ("c1", "c2"),
+                                           "n": 0, "reason": ""})
+    run = read_run(tmp_path)
+    assert not run.truncated and run.robots == ["a", "b"] and run.info["experiment"] == "x"
+    pose = run.robot("a", "pose_true")
+    assert len(pose) == 200
+    np.testing.assert_allclose(pose.t, 0.01 * np.arange(200))
+    assert np.isnan(pose["y"][3]) and pose["y"][4] == 1.0
+    assert run.robot("b", "mpc")["states"].shape == (1, 16, 4)
+    assert run.robot("a", "wheels").messages == []  # never written: empty, not an error
+    with pytest.raises(KeyError, match="no field"):
+        pose["nope"]
+    # any MCAP reader opens it: JSON messages with JSON schemas
+    with open(tmp_path / "log.mcap", "rb") as f:
+        reader = make_reader(f)
+        seen = {ch.topic: (ch.message_encoding, sch.encoding) for sch, ch, _ in reader.iter_messages()}
+        msgs = [json.loads(m.data) for _, ch, m in make_reader(open(tmp_path / "log.mcap", "rb")).iter_messages(
+            topics=[robot_topic("a", "pose_true")])]
+    assert seen[robot_topic("a", "pose_true")] == ("json", "jsonschema")
+    assert msgs[3]["y"] is None  # NaN is written as JSON null
+
+
+def test_unknown_topic_and_closed_writer(tmp_path: Path) -> None:
+    log = RunLogWriter(tmp_path / "log.mcap")
+    with pytest.raises(ValueError, match="unknown log topic"):
+        log.write("/nope", 0.0, {})
+    with pytest.raises(ValueError, match="unknown robot topic kind"):
+        log.write_robot("a", "nope", 0.0, {})
+    log.close()
+    log.close()  # idempotent
+    with pytest.raises(ValueError, match="closed"):
+        log.write("/status", 0.0, {"event": "x"})
+
+
+def test_truncated_log_keeps_every_flushed_chunk(tmp_path: Path) -> None:
+    path = tmp_path / "log.mcap"
+    log = RunLogWriter(path, chunk_size=2048)
+    for k in range(3000):
+        log.write_robot("a", "wheels", 0.01 * k, {"left": 0.1, "right": 0.2})
+    log._file.flush()  # the process "dies" here: no summary section, no footer
+    data = path.read_bytes()
+    cut = tmp_path / "cut" / "log.mcap"
+    cut.parent.mkdir()
+    cut.write_bytes(data[: len(data) - 100])  # and the last chunk is cut in the middle
+    run = read_run(cut.parent)
+    assert run.truncated and run.summary is None
+    n = len(run.robot("a", "wheels"))
+    assert 2500 < n < 3000
+    np.testing.assert_allclose(run.robot("a", "wheels").t, 0.01 * np.arange(n))
+    log.close()
+    assert not read_run(path).truncated and len(read_run(path).robot("a", "wheels")) == 3000
+
+
+def test_run_directory_and_default_names(tmp_path: Path) -> None:
+    rd = RunDirectory(tmp_path / "r").create()
+    assert rd.figures.is_dir()
+    rd.log.write_bytes(b"x")
+    with pytest.raises(FileExistsError, match="already holds a log"):
+        RunDirectory(tmp_path / "r").create()
+    a = default_run_dir(tmp_path, "exp", seed=3, stamp="20260101-000000")
+    assert a.name == "exp-20260101-000000-s3"
+    a.mkdir()
+    assert default_run_dir(tmp_path, "exp", seed=3, stamp="20260101-000000").name == "exp-20260101-000000-s3-2"
+
+
+@pytest.mark.parametrize("name", ["thesis_ch7", "lab_case1", "team3"])
+def test_toml_writer_round_trips_experiments(name: str) -> None:
+    exp = load_experiment(ROOT / "experiments" / f"{name}.toml")
+    text = toml_dumps(exp.to_dict())
+    assert experiment_from_dict(tomllib.loads(text)) == exp
