@@ -2,7 +2,7 @@
   GCtronic Elisa-3, differential drive, for MuJoCo (>= 3.1).
 
   Frame: x forward, y left, z up; the model's origin is the midpoint between the wheel contact points on
-  the floor. Sources (see ../shared/reference/elisa3.md in the project notes): GCtronic URDF and the
+  the floor. Sources (the project's Elisa-3 reference notes): GCtronic URDF and the
   Webots PROTO for geometry, mass and inertia; the firmware for the speed loop and odometry constants.
   Every physical constant the Python side needs is read from the compiled model, never duplicated:
     wheel radius        geom_size of `wheel_left_contact` / `wheel_right_contact`

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -61,9 +62,36 @@ def test_lab_table_is_strict(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_lab_case1_through_the_lab_driver(capsys: pytest.CaptureFixture[str]) -> None:
+def test_lab_case1_through_the_lab_driver(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The issue's end-to-end case: lab_case1 on LabDriver over both emulators satisfies its spec."""
-    rc = main(["lab", "run", str(EXPERIMENTS / "lab_case1.toml"), "--emulate"])
+    out_dir = tmp_path / "run"
+    rc = main(["lab", "run", str(EXPERIMENTS / "lab_case1.toml"), "--emulate", "--out", str(out_dir),
+               "--no-figures", "--quiet"])
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "spec satisfied: True" in out and "safety:" not in out
+    summary = json.loads((out_dir / "summary.json").read_text(encoding="utf-8"))
+    assert summary["spec_satisfied"] is True and (out_dir / "log.mcap").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_fault_during_a_run_ends_in_a_summary_that_says_why(tmp_path: Path) -> None:
+    """Mocap goes silent 2 s into lab_case1: robots stopped, the run's summary names the cause."""
+    from hiercon_mj.drivers.emulators import emulated_lab
+    from hiercon_mj.drivers.lab import LabConfig
+    from hiercon_mj.drivers.safety import SafetyStopError
+    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.runtime.runner import run_experiment, with_run_options
+    from hiercon_mj.runtime.setup import build_components, make_driver
+
+    exp = with_run_options(load_experiment(EXPERIMENTS / "lab_case1.toml"), driver="lab")
+    comps = build_components(exp)
+    lab = emulated_lab(make_driver(exp, comps.workspace, "mujoco"), workspace=comps.workspace,
+                       config=LabConfig(), lockstep=True)
+    out_dir = tmp_path / "run"
+    with pytest.raises(SafetyStopError, match="mocap lost robot elisa1"):
+        run_experiment(exp, out_dir=out_dir, components=comps, driver=lab.driver, figures=False,
+                       events=[(2.0, lambda h: lab.natnet.pause())])
+    summary = json.loads((out_dir / "summary.json").read_text(encoding="utf-8"))
+    assert summary["verdict"] == "error" and "mocap lost robot elisa1" in summary["message"]
+    assert lab.plant.last_command("elisa1").left == 0.0 and lab.plant.last_command("elisa1").right == 0.0

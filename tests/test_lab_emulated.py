@@ -27,9 +27,14 @@ START = {"r1": (0.1, 0.1, 0.0), "r2": (0.375, 0.375, np.pi / 2)}
 
 
 def make_lab(**kw: object) -> EmulatedLab:
+    """Lock-step emulation unless ``lockstep=False`` (threads on the wall clock, as in the lab)."""
     safety = kw.pop("safety", SafetyConfig(loop_timeout=1.0, mocap_timeout=0.3, link_timeout=0.3))
     cfg = LabConfig(safety=safety, startup_timeout=kw.pop("startup_timeout", 3.0))
+    kw.setdefault("lockstep", True)
     return emulated_lab(MujocoDriver(WS, ["r1", "r2"]), workspace=WS, config=cfg, **kw)
+
+
+MODES = [pytest.param(True, id="lockstep"), pytest.param(False, id="threaded")]
 
 
 def run_loop(lab: EmulatedLab, duration: float, speeds: dict[str, WheelSpeeds], dt: float = 0.02) -> None:
@@ -41,15 +46,16 @@ def run_loop(lab: EmulatedLab, duration: float, speeds: dict[str, WheelSpeeds], 
         d.wait_until(d.time + dt)
 
 
-def test_robots_move_as_commanded_and_everything_decodes() -> None:
-    lab = make_lab()
+@pytest.mark.parametrize("lockstep", MODES)
+def test_robots_move_as_commanded_and_everything_decodes(lockstep: bool) -> None:
+    lab = make_lab(lockstep=lockstep)
     d = lab.driver
     with d:
         obs = d.reset(poses=START, seed=0)
         assert obs.robots["r1"].pose == pytest.approx(START["r1"], abs=1e-3)
         assert obs.robots["r2"].odometry == pytest.approx(START["r2"], abs=1e-9)  # anchored at the start
         run_loop(lab, 1.0, {"r1": WheelSpeeds(0.1, 0.1), "r2": WheelSpeeds(-0.05, 0.05)})
-        time.sleep(0.05)
+        d.pause(0.05)
         obs = d.observe()
         r1, r2 = obs.robots["r1"], obs.robots["r2"]
         truth = lab.plant.true_pose("r1")
@@ -77,15 +83,16 @@ def _expect_stop(lab: EmulatedLab, kind: str, speeds: dict[str, WheelSpeeds], ti
         run_loop(lab, timeout, speeds)
     ev = lab.driver.watchdog.tripped
     assert ev is not None and ev.kind == kind and str(info.value) == f"safety stop: {ev.message}"
-    time.sleep(0.3)  # robots decelerate
+    lab.driver.pause(0.3)  # robots decelerate
     for n in ("r1", "r2"):
         assert lab.plant.last_command(n) == WheelSpeeds(0.0, 0.0)
         assert np.abs(lab.plant.driver.true_wheel_speeds(n)).max() < 0.01
     return ev.message
 
 
-def test_mocap_silence_stops_the_robots(caplog: pytest.LogCaptureFixture) -> None:
-    lab = make_lab()
+@pytest.mark.parametrize("lockstep", MODES)
+def test_mocap_silence_stops_the_robots(lockstep: bool, caplog: pytest.LogCaptureFixture) -> None:
+    lab = make_lab(lockstep=lockstep)
     with lab.driver as d, caplog.at_level(logging.ERROR, logger="hiercon_mj.lab"):
         d.reset(poses=START)
         run_loop(lab, 0.2, {"r1": WheelSpeeds(0.1, 0.1)})
@@ -100,13 +107,14 @@ def test_robot_hidden_from_mocap_is_reported_then_stopped() -> None:
     with lab.driver as d:
         d.reset(poses=START)
         lab.natnet.hidden.add("r2")  # tracking-valid flag cleared in the frames
-        time.sleep(0.1)
+        d.pause(0.1)
         assert d.observe().robots["r2"].pose is None and d.observe().robots["r1"].pose is not None
         assert "robot r2" in _expect_stop(lab, "mocap", {})
 
 
-def test_radio_without_acks_stops_the_robots() -> None:
-    lab = make_lab()
+@pytest.mark.parametrize("lockstep", MODES)
+def test_radio_without_acks_stops_the_robots(lockstep: bool) -> None:
+    lab = make_lab(lockstep=lockstep)
     with lab.driver as d:
         d.reset(poses=START)
         run_loop(lab, 0.2, {"r1": WheelSpeeds(0.1, 0.1)})
@@ -117,7 +125,7 @@ def test_radio_without_acks_stops_the_robots() -> None:
 
 
 def test_stalled_loop_stops_the_robots() -> None:
-    lab = make_lab(safety=SafetyConfig(loop_timeout=0.3, mocap_timeout=0.5, link_timeout=0.5))
+    lab = make_lab(safety=SafetyConfig(loop_timeout=0.3, mocap_timeout=0.5, link_timeout=0.5), lockstep=False)
     with lab.driver as d:
         d.reset(poses=START)
         d.command({"r1": WheelSpeeds(0.2, 0.2)})
@@ -197,7 +205,7 @@ def test_unknown_robot_and_saturation() -> None:
         with pytest.raises(KeyError, match="unknown robot 'r9'"):
             d.command({"r9": WheelSpeeds(0.0, 0.0)})
         d.command({"r1": WheelSpeeds(2.0, -2.0)})
-        time.sleep(0.05)
+        d.pause(0.05)
         cmd = lab.plant.last_command("r1")
         assert cmd.left == pytest.approx(0.6) and cmd.right == pytest.approx(-0.6)  # radio.wheel_speed_max
         assert dataclasses.asdict(d.radio.command(3001))["left"] == 0.6

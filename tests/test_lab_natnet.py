@@ -165,3 +165,35 @@ def test_config_validation() -> None:
         MocapConfig(rigid_bodies={"a": 1, "b": 1})
     with pytest.raises(ValueError, match="up_axis"):
         MocapTransform(up_axis="x")  # type: ignore[arg-type]
+
+
+def test_qualisys_backend_behind_an_import_check(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+    import types
+    from collections import namedtuple
+
+    from hiercon_mj.drivers.natnet import QualisysClient, make_pose_source
+    from hiercon_mj.errors import DriverError
+
+    cfg = MocapConfig(backend="qualisys", rigid_bodies={"r1": 2}, transform=MocapTransform(up_axis="z"))
+    monkeypatch.setitem(sys.modules, "qtm_rt", None)  # not installed
+    with pytest.raises(DriverError, match="qtm-rt"):
+        make_pose_source(cfg)
+    monkeypatch.setitem(sys.modules, "qtm_rt", types.ModuleType("qtm_rt"))
+    client = make_pose_source(cfg)
+    assert isinstance(client, QualisysClient)
+    Pos = namedtuple("Pos", "x y z")
+    Rot = namedtuple("Rot", "matrix")
+    c, s = math.cos(0.4), math.sin(0.4)
+    rz = (c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0)  # column-wise: first column = body x axis
+
+    class Packet:
+        framenumber = 5
+
+        def get_6d(self) -> tuple[object, list[tuple[Pos, Rot]]]:
+            nan = float("nan")
+            return None, [(Pos(nan, nan, nan), Rot((nan,) * 9)), (Pos(250.0, -100.0, 15.0), Rot(rz))]
+
+    client._on_packet(Packet())
+    sample = client.latest("r1")
+    assert sample.valid and sample.pose == pytest.approx((0.25, -0.1, 0.4))

@@ -10,7 +10,7 @@ import pytest
 
 from hiercon_mj.drivers.base import WheelSpeeds
 from hiercon_mj.drivers.mujoco import MujocoDriver
-from hiercon_mj.errors import RateError
+from hiercon_mj.errors import DriverError, RateError
 from hiercon_mj.planning.workspace import grid_workspace
 from hiercon_mj.sim import RobotKnobs, SimConfig, preset
 
@@ -55,7 +55,10 @@ def test_equal_commands_drive_straight() -> None:
 
 @pytest.mark.parametrize("eps", [0.02, 0.05])
 def test_gain_mismatch_circles_with_closed_form_radius(eps: float) -> None:
-    """Right wheel gain 1 + ε: R = (L/2)(2 + ε)/ε, L = the model's wheel distance; within 1 %, and a circle."""
+    """Right wheel gain 1 + ε: R = (L/2)(2 + ε)/ε, L = the model's wheel distance; within 0.5 %, and a circle.
+
+    (Measured: within 0.08 % for ε in [0.01, 0.1] and v up to 0.4 m/s; the residual is lateral creep.)
+    """
     drv = _driver(RobotKnobs(wheel_gain=(1.0, 1.0 + eps)))
     drv.reset(poses={"a": START}, seed=0)
     v = 0.2
@@ -66,8 +69,8 @@ def test_gain_mismatch_circles_with_closed_form_radius(eps: float) -> None:
     L = drv.wheel_base
     r_pred = L / 2 * (2 + eps) / eps
     assert pytest.approx(0.040) == L
-    assert r == pytest.approx(r_pred, rel=0.01)
-    assert resid < 1e-3
+    assert r == pytest.approx(r_pred, rel=0.005)
+    assert resid < 1e-4
     omega = np.diff(np.unwrap(steady[:, 3])) / np.diff(steady[:, 0])
     assert np.median(omega) == pytest.approx(v * eps / L, rel=0.01)  # CCW: the right wheel is faster
     assert centre[1] > START[1]
@@ -79,7 +82,7 @@ def test_radius_mismatch_circles() -> None:
     drv.command({"a": WheelSpeeds(0.2, 0.2)})
     tr = _trace(drv, 6.0)
     _, r, resid = _fit_circle(tr[tr[:, 0] >= 1.0][:, 1:3])
-    assert r == pytest.approx(0.040 / 2 * 2.05 / 0.05, rel=0.02) and resid < 1e-3
+    assert r == pytest.approx(0.040 / 2 * 2.05 / 0.05, rel=0.005) and resid < 1e-4
 
 
 def _steady_wheels(drv: MujocoDriver, left: float, right: float, *, t: float = 0.6) -> np.ndarray:
@@ -299,3 +302,45 @@ def test_many_robots_run_and_collide_physically() -> None:
     assert gap > 0.049  # bodies (r = 25 mm) do not pass through each other
     for n in names[2:]:
         np.testing.assert_allclose(drv.true_pose(n)[:2], poses[n][:2], atol=1e-3)
+
+
+def test_motor_noise_level() -> None:
+    """Relative noise σ redrawn each 10 ms command period, through the ~10 ms speed loop.
+
+    A first-order lag τ sampled every T passes std ratio sqrt((1 - a) / (1 + a)), a = exp(-T/τ): 0.68 for
+    τ = T; the loop plus the robot's inertia is a little slower, so the ratio must lie in [0.4, 0.8].
+    """
+    drv = _driver(RobotKnobs(motor_noise=0.05))
+    drv.reset(poses={"a": (0.3, 0.5, 0.0)}, seed=3)
+    drv.command({"a": WheelSpeeds(0.2, 0.2)})
+    drv.wait_until(0.5)
+    v = []
+    for k in range(1, 401):
+        drv.wait_until(0.5 + k * 0.01)
+        v.append(drv.true_wheel_speeds("a"))
+    v = np.array(v)
+    ratio = v.std(axis=0) / (0.05 * 0.2)
+    assert np.all((ratio > 0.4) & (ratio < 0.8)), ratio
+    np.testing.assert_allclose(v.mean(axis=0), 0.2, rtol=0.01)
+    assert abs(np.corrcoef(v[:, 0], v[:, 1])[0, 1]) < 0.35  # independent per wheel (coupled only by the body)
+
+
+def test_reset_starts_a_new_identical_episode_and_bad_calls() -> None:
+    drv = _driver(preset("worn"))
+
+    def episode() -> np.ndarray:
+        drv.reset(poses={"a": START}, seed=4)
+        drv.command({"a": WheelSpeeds(0.2, 0.1)})
+        drv.wait_until(0.7)
+        return np.concatenate([drv.data.qpos, drv.observe().robots["a"].odometry])
+
+    assert np.array_equal(episode(), episode())
+    assert drv.time == pytest.approx(0.7)
+    with pytest.raises(ValueError, match="finite"):
+        drv.wait_until(float("inf"))
+    with pytest.raises(ValueError, match="pose of robot 'a'"):
+        drv.reset(poses={"a": (0.0, 0.0)}, seed=0)
+    drv.close()
+    with pytest.raises(DriverError, match="closed"):
+        drv.command({"a": WheelSpeeds(0.0, 0.0)})
+    drv.close()  # idempotent

@@ -61,7 +61,8 @@ def run(*, quick: bool = False) -> BenchResult:
     for n in ROBOTS:
         names = [f"elisa{i + 1}" for i in range(n)]
         drv = MujocoDriver(ws, names, knobs={name: preset("lab") for name in names})
-        _ours(drv, min(duration, 0.05))  # warm-up
+        _ours(drv, min(duration, 0.05))  # warm-ups
+        _bare(drv, min(duration, 0.05))
         ours, bare = [], []
         for _ in range(repeat):  # interleaved, so load changes on a shared machine hit both alike
             ours.append(_ours(drv, duration))

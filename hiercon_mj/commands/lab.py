@@ -4,7 +4,8 @@
 checks that mocap sees every robot's rigid body; it prints one line per check and exits 0 when all pass,
 1 otherwise. ``run`` runs an experiment through the hierarchy on the lab driver and prints the verdict.
 
-The robots come from the file's ``[lab]`` table (``robots = [{ name, address, rigid_body }, ...]``, and
+The robots come from a ``[lab]`` table (``check FILE``; ``run FILE --lab LAB.toml``, or the experiment's
+own ``[lab]`` section once experiments carry one) (``robots = [{ name, address, rigid_body }, ...]``, and
 the ``radio``, ``mocap``, ``safety`` sub-tables of :class:`~hiercon_mj.drivers.lab.LabConfig`). With
 ``--emulate`` the emulated base station and NatNet server stand in for the hardware (MuJoCo robots
 behind them), so the whole path can be tried without a lab.
@@ -33,8 +34,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=check_main)
     r = lab_sub.add_parser("run", help="run an experiment on the lab driver")
     r.add_argument("file", help="experiment TOML file (with a [lab] table for real robots)")
+    r.add_argument("--lab", help="TOML file with the [lab] table (default: the experiment's own [lab])")
     r.add_argument("--emulate", action="store_true", help="emulated base station + mocap in front of MuJoCo")
     r.add_argument("--realtime", action="store_true", help="emulate in real time with threads (not lock-step)")
+    r.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>)")
+    r.add_argument("--seed", type=int, help="seed (emulation: the simulated robots' noise)")
+    r.add_argument("--no-figures", action="store_true", help="skip the matplotlib figures")
+    r.add_argument("--quiet", action="store_true", help="no status lines")
     r.set_defaults(func=run_main)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -143,24 +149,35 @@ def check_main(args: argparse.Namespace) -> int:
 
 
 def run_main(args: argparse.Namespace) -> int:
-    import time
-
     from hiercon_mj.drivers.lab import make_lab_driver
     from hiercon_mj.experiments.config import load_experiment
-    from hiercon_mj.runtime.hierarchy import Hierarchy
+    from hiercon_mj.runtime.log import default_run_dir
+    from hiercon_mj.runtime.runner import run_experiment, with_run_options
     from hiercon_mj.runtime.setup import build_components
-    from hiercon_mj.runtime.summary import build_summary
 
-    exp = load_experiment(args.file)
-    lab_cfg, _ = load_lab_config(args.file) if getattr(exp, "lab", None) is None else (exp.lab, [])
-    comps = build_components(exp, base_dir=Path(args.file).parent)
+    path = Path(args.file)
+    exp = with_run_options(load_experiment(path), driver="lab", seed=args.seed)
+    if args.lab:
+        lab_cfg, _ = load_lab_config(args.lab)
+    elif getattr(exp, "lab", None) is not None:
+        lab_cfg = exp.lab
+    else:
+        lab_cfg, _ = load_lab_config(None)
+    comps = build_components(exp, base_dir=path.parent)
     driver = make_lab_driver(exp, comps.workspace, lab=lab_cfg, emulate=args.emulate, lockstep=not args.realtime)
-    wall0 = time.perf_counter()
-    with driver:
-        outcome = Hierarchy(exp, comps, driver, status=lambda line: print(line, file=sys.stderr)).run()
-    summary, _ = build_summary(outcome, comps, driver_name="lab", wall_total_s=time.perf_counter() - wall0)
-    for ev in driver.safety_events:
-        print(f"safety: {ev.kind}: {ev.message}")
-    print(f"verdict: {summary['verdict']} - {summary['message']}")
-    print(f"spec satisfied: {summary['spec_satisfied']}  laps: {summary['laps_completed']}")
-    return 0 if summary["spec_satisfied"] else 3
+    out = Path(args.out) if args.out else default_run_dir("runs", exp.name, seed=exp.run.seed)
+    print(f"hiercon lab run: {exp.name} on the lab driver{' (emulated)' if args.emulate else ''} -> {out}",
+          file=sys.stderr)
+    try:
+        res = run_experiment(
+            exp, out_dir=out, components=comps, driver=driver, figures=not args.no_figures, base_dir=path.parent,
+            status=None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True)),
+        )  # fmt: skip
+    finally:
+        for ev in driver.safety_events:
+            print(f"safety: {ev.kind}: {ev.message}")
+    s = res.summary
+    print(f"verdict: {s['verdict']} - {s['message']}")
+    print(f"spec satisfied: {s['spec_satisfied']}  laps: {s['laps_completed']}")
+    print(f"run directory: {res.run_dir}")
+    return 0 if s["spec_satisfied"] else 3

@@ -20,7 +20,7 @@ from hiercon_mj.experiments.config import Experiment
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run an experiment file through the hierarchy and write a run directory")
     p.add_argument("file", help="experiment TOML file")
-    p.add_argument("--driver", choices=("ideal", "mujoco"), help="driver (default: the file's run.driver)")
+    p.add_argument("--driver", choices=("ideal", "mujoco", "lab"), help="driver (default: the file's run.driver)")
     p.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--laps", type=int, help="stop after K completed suffix cycles")

@@ -45,7 +45,7 @@ from hiercon_mj.drivers.radio import (
     find_base_station,
 )
 from hiercon_mj.drivers.safety import RobotProbe, SafetyConfig, SafetyEvent, SafetyProbe, SafetyStopError, Watchdog
-from hiercon_mj.errors import DriverError
+from hiercon_mj.errors import ConfigError, DriverError
 
 __all__ = ["LabConfig", "LabDriver", "LabRobotConfig", "RadioConfig", "make_lab_driver"]
 
@@ -165,7 +165,10 @@ class LabDriver(Driver):
         names = tuple(robot_names) if robot_names is not None else tuple(r.name for r in config.robots)
         if not names:
             raise DriverError("the lab driver needs at least one robot in [lab].robots")
-        self.robots = {n: config.robot(n) for n in names}
+        try:
+            self.robots = {n: config.robot(n) for n in names}
+        except KeyError as exc:
+            raise ConfigError(str(exc.args[0])) from None
         self.config = config
         self.robot_names = names
         self.observation_period = config.observation_period
@@ -174,7 +177,6 @@ class LabDriver(Driver):
         self.clock = clock
         self.stepper = stepper
         self._next_exchange = -math.inf
-        self._armed = False
         self.workspace = workspace
         self.place_robots = place_robots
         self._addr = {n: self.robots[n].address for n in names}
@@ -197,12 +199,13 @@ class LabDriver(Driver):
         self._reset_pose: dict[str, np.ndarray] = {}
         self._odom_origin: dict[str, np.ndarray] = {}
         self._last_valid_pose_time: dict[str, float | None] = dict.fromkeys(names)
-        self._last_odom_time: dict[str, float | None] = dict.fromkeys(names)
         self._estimate: dict[str, np.ndarray] = {}
+        self._battery_warned: set[str] = set()
         self.watchdog = Watchdog(
             config.safety, probe=self._probe, stop=self._safety_stop,
             outside=self._outside if workspace is not None else None, clock=clock,
         )  # fmt: skip
+        self.watchdog.armed = False  # armed by reset()
         self._closed = False
         self._started = False
         self._close_callbacks: list[Callable[[], None]] = []
@@ -245,7 +248,8 @@ class LabDriver(Driver):
 
     def _step_to(self, t_abs: float) -> None:
         """Lock-step: advance the world to clock time ``t_abs``, exchanging radio packets on their ticks."""
-        assert self.stepper is not None
+        if self.stepper is None:
+            raise DriverError("_step_to() is for lock-step emulation only")
         period = self.radio.period
         while True:
             now = self.clock()
@@ -255,8 +259,7 @@ class LabDriver(Driver):
                     self.stepper(t_abs)
                 self.mocap.poll()  # type: ignore[attr-defined]
                 self._last_call = self.clock()
-                if self._armed:
-                    self.watchdog.check()
+                self.watchdog.check()
                 return
             if due > now:
                 self.stepper(due)
@@ -267,8 +270,7 @@ class LabDriver(Driver):
             self._next_exchange = max(due, now) + period
             self.mocap.poll()  # type: ignore[attr-defined]
             self._last_call = self.clock()
-            if self._armed:
-                self.watchdog.check()
+            self.watchdog.check()
 
     def _pause(self, dt: float) -> None:
         if self.stepper is not None:
@@ -328,6 +330,7 @@ class LabDriver(Driver):
         missing = [n for n in self.robot_names if n not in poses]
         if missing:
             raise DriverError(f"reset(): no start pose for robot(s) {missing}")
+        self.watchdog.armed = False  # placing and checking the robots is not a fault
         self.radio.set_speeds({a: (0.0, 0.0) for a in self._addr.values()})
         if self.place_robots is not None:
             self.place_robots({n: tuple(poses[n]) for n in self.robot_names}, seed)
@@ -400,9 +403,9 @@ class LabDriver(Driver):
         self._heartbeat()
         obs = self._observe()
         self.estimator.reset(obs)
+        self.watchdog.armed = True
         if self.stepper is None:
             self.watchdog.start()
-        self._armed = True
         return obs
 
     # ------------------------------------------------------------- observation
@@ -449,6 +452,12 @@ class LabDriver(Driver):
                 "battery": battery is None or battery >= self.config.battery_min,
                 "safety": not tripped,
             }
+            if not health["battery"] and n not in self._battery_warned:
+                self._battery_warned.add(n)
+                log.warning("robot %s battery low: %.0f%% (ADC %s) < %.0f%%: charge it after this run",
+                            self._label(n), 100 * battery, st.battery_adc, 100 * self.config.battery_min)
+            # a sample that arrived while this observation was being assembled is stamped with its time
+            pose_time = min(pose_time, now - t0)
             robots[n] = RobotObservation(pose, pose_time, odom, speeds, health, battery)
         return Observation(now - t0, robots)
 
@@ -589,8 +598,6 @@ def make_lab_driver(
         ConfigError: real robots requested but ``lab.robots`` does not list every experiment robot.
         DriverError: no base station / mocap sockets (real robots).
     """
-    from hiercon_mj.errors import ConfigError
-
     names = [r.name for r in exp.robots]  # type: ignore[attr-defined]
     cfg = lab if lab is not None else getattr(exp, "lab", None) or LabConfig()
     known = {r.name for r in cfg.robots}

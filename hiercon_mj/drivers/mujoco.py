@@ -311,8 +311,8 @@ class MujocoDriver(Driver):
         """Robots at ``poses`` (robots left out: the arena's default poses) at rest; time 0; reseed.
 
         ``seed`` seeds three independent streams: motor noise, sensor noise (pose, odometry, measured
-        speeds) and pose dropouts;
-        ``None`` draws fresh entropy. Raises ``KeyError`` for a pose of an unknown robot.
+        speeds) and pose dropouts; ``None`` draws fresh entropy. The odometry restarts at the given
+        poses. Raises ``KeyError`` for a pose of an unknown robot, ``ValueError`` for a malformed pose.
         """
         self._check_open()
         poses = dict(poses or {})
@@ -324,6 +324,7 @@ class MujocoDriver(Driver):
         start = np.zeros((N, 3))
         for i, name in enumerate(self.robot_names):
             x, y, th = _pose3(poses.get(name, self._default_poses[name]), name)
+            th = math.pi - ((math.pi - th) % (2.0 * math.pi))  # into (-π, π]
             start[i] = (x, y, th)
             a = self._free_qpos[i]
             d.qpos[a: a + 7] = (x, y, 0.0, math.cos(th / 2), 0.0, 0.0, math.sin(th / 2))
@@ -390,8 +391,18 @@ class MujocoDriver(Driver):
             req[i, 1] = 0.0 if abs(qr) < db else qr * inv_r[1]
 
     def wait_until(self, t: float) -> None:
-        """Step physics to the first physics step at or after ``t`` [s] (a no-op for ``t`` <= time)."""
+        """Step physics to the first physics step at or after ``t`` [s] (a no-op for ``t`` <= time).
+
+        Between command/observation ticks the physics runs in one ``mj_step(nstep)`` call. Raises
+        ``ValueError`` for a non-finite ``t``.
+        """
         self._check_open()
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            raise ValueError(f"`t` must be a time [s], got {t!r}") from None
+        if not math.isfinite(t):
+            raise ValueError(f"`t` must be a finite time [s], got {t!r}")
         target = math.ceil(t / self._dt - 1e-9)
         n = self._n
         if target <= n:

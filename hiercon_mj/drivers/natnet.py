@@ -54,6 +54,7 @@ __all__ = [
     "NatNetClient",
     "PoseSample",
     "PoseSource",
+    "QualisysClient",
     "RigidBody",
     "ServerInfo",
     "build_connect_request",
@@ -369,12 +370,15 @@ class MocapTransform:
             raise ValueError(f"`up_axis` must be 'y' or 'z', got {self.up_axis!r}")
 
     def apply(self, position: Sequence[float], quaternion: Sequence[float]) -> np.ndarray:
-        """``(3,)`` workspace pose (x [m], y [m], θ [rad]) of a rigid body."""
+        """``(3,)`` workspace pose (x [m], y [m], θ [rad]) of a rigid body (position [m], (qx, qy, qz, qw))."""
         qx, qy, qz, qw = quaternion
         # body x axis in mocap coordinates: first column of the rotation matrix
-        fx = 1.0 - 2.0 * (qy * qy + qz * qz)
-        fy = 2.0 * (qx * qy + qw * qz)
-        fz = 2.0 * (qx * qz - qw * qy)
+        forward = (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz), 2.0 * (qx * qz - qw * qy))
+        return self.apply_axis(position, forward)
+
+    def apply_axis(self, position: Sequence[float], forward: Sequence[float]) -> np.ndarray:
+        """Same as :meth:`apply`, from the body's forward (x) axis in mocap coordinates (3,)."""
+        fx, fy, fz = forward
         px, py, pz = position
         if self.up_axis == "y":
             gx, gy = px, -pz
@@ -633,15 +637,100 @@ class NatNetClient:
         self._close_sockets()
 
 
+class QualisysClient:
+    """Qualisys Track Manager through ``qtm-rt`` (optional): 6DOF bodies streamed over the RT protocol.
+
+    ``config.rigid_bodies`` maps robots to 1-based indices in QTM's 6DOF body list; positions arrive in
+    mm (converted to m), the rotation matrix column-wise (its first three numbers are the body x axis);
+    a body QTM does not see has NaN values and is reported as not valid. Use ``transform.up_axis = "z"``
+    (QTM's default). Not exercised against a QTM server here (no emulator): treat as untested.
+
+    Raises:
+        DriverError: ``qtm-rt`` is not installed.
+    """
+
+    def __init__(self, config: MocapConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
+        try:
+            import qtm_rt
+        except ImportError as exc:
+            raise DriverError("mocap backend 'qualisys' needs the qtm-rt package: pip install qtm-rt") from exc
+        self._qtm = qtm_rt
+        self.config = config
+        self.clock = clock
+        self._by_index = {idx: name for name, idx in config.rigid_bodies.items()}
+        self._latest: dict[str, PoseSample] = {}
+        self._lock = threading.Lock()
+        self._running = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.frames = 0
+        self.last_error: str | None = None
+        self.server_info = None
+        self.version = None
+
+    def _on_packet(self, packet: object) -> None:
+        t = self.clock()
+        _, bodies = packet.get_6d()  # type: ignore[attr-defined]
+        with self._lock:
+            self.frames += 1
+            for idx, (pos, rot) in enumerate(bodies, start=1):
+                name = self._by_index.get(idx)
+                if name is None:
+                    continue
+                p = (pos.x / 1000.0, pos.y / 1000.0, pos.z / 1000.0)
+                m = rot.matrix
+                valid = all(math.isfinite(v) for v in (*p, *m))
+                pose = self.config.transform.apply_axis(p, m[0:3]) if valid else np.full(3, np.nan)
+                self._latest[name] = PoseSample(pose, t, valid, getattr(packet, "framenumber", 0))
+
+    def _run(self) -> None:
+        import asyncio
+
+        async def main() -> None:
+            conn = await self._qtm.connect(self.config.server_address)
+            if conn is None:
+                self.last_error = f"cannot connect to QTM at {self.config.server_address}"
+                return
+            await conn.stream_frames(components=["6d"], on_packet=self._on_packet)
+            while self._running.is_set():
+                await asyncio.sleep(0.05)
+            await conn.stream_frames_stop()
+            conn.disconnect()
+
+        asyncio.run(main())
+
+    def start(self, *, thread: bool = True) -> None:
+        """Connect and stream in a background thread (``thread=False`` is not supported for QTM)."""
+        if not thread:
+            raise DriverError("the Qualisys client has no lock-step mode")
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._running.set()
+        self._thread = threading.Thread(target=self._run, name="qtm-client", daemon=True)
+        self._thread.start()
+
+    def poll(self, timeout: float = 0.0) -> int:
+        """Nothing to poll (the asyncio thread receives); returns 0."""
+        return 0
+
+    def latest(self, name: str) -> PoseSample | None:
+        """Latest sample of robot ``name``."""
+        with self._lock:
+            return self._latest.get(name)
+
+    def close(self) -> None:
+        """Stop streaming. Idempotent."""
+        self._running.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+
 def make_pose_source(config: MocapConfig, *, clock: Callable[[], float] = time.monotonic) -> PoseSource:
-    """The client for ``config.backend`` ('natnet', or 'qualisys' when ``qtm-rt`` is installed).
+    """The client for ``config.backend``: 'natnet', or 'qualisys' (needs ``qtm-rt``).
 
     Raises:
         DriverError: 'qualisys' requested but ``qtm-rt`` is not installed.
     """
     if config.backend == "natnet":
         return NatNetClient(config, clock=clock)
-    from hiercon_mj.drivers.qualisys import QualisysClient
-
     return QualisysClient(config, clock=clock)
-

@@ -449,6 +449,7 @@ def find_base_station(
     """
     try:
         import usb.core
+        import usb.util
     except ImportError as exc:  # pragma: no cover - pyusb is a dependency of the lab extra
         raise DriverError("the lab driver needs pyusb: pip install 'hiercon_mj[lab]'") from exc
     backend = None
@@ -479,7 +480,7 @@ def find_base_station(
         except usb.core.USBError as exc:
             if getattr(exc, "errno", None) != 16:  # 16 = busy: already configured, claim below
                 raise
-        usb.util.claim_interface(device, 0)  # type: ignore[attr-defined]
+        usb.util.claim_interface(device, 0)
     except usb.core.USBError as exc:
         if getattr(exc, "errno", None) == 13:
             raise DriverError(f"permission denied opening the base station: {exc}. {_PERMISSION_HELP}") from exc

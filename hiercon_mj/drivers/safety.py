@@ -127,6 +127,7 @@ class Watchdog:
         self._breach: SafetyEvent | None = None
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
+        self.armed = True  # checks run only while armed (the lab driver disarms it during reset)
 
     @property
     def tripped(self) -> SafetyEvent | None:
@@ -146,6 +147,8 @@ class Watchdog:
         """Evaluate every condition once; trips and returns the event on the first violation."""
         if self._tripped is not None:
             return self._tripped
+        if not self.armed:
+            return None
         c = self.config
         p = self.probe()
         now = self.clock()

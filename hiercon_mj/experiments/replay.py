@@ -209,8 +209,11 @@ class Replayer:
             out[a:b] = k
         return out
 
-    def run(self, knobs: Any, *, seed: int = 0) -> ReplayResult:
-        """Replay under ``knobs`` (a :class:`~hiercon_mj.sim.RobotKnobs`); noise knobs act with ``seed``."""
+    def run(self, knobs: Any, *, seed: int = 0, speeds: bool = False) -> ReplayResult:
+        """Replay under ``knobs`` (a :class:`~hiercon_mj.sim.RobotKnobs`); noise knobs act with ``seed``.
+
+        ``speeds``: also record the measured wheel speeds (else they are NaN).
+        """
         from hiercon_mj.drivers.mujoco import MujocoDriver
 
         d = self.data
@@ -221,7 +224,7 @@ class Replayer:
             free_q, free_v = _free_joint(drv, d.robot)
             M = len(d.t_obs)
             pose = np.full((M, 3), np.nan)
-            speeds = np.full((M, 2), np.nan)
+            out_speeds = np.full((M, 2), np.nan)
             anchors = self._anchors
             k = 0
             K = len(d.t_cmd)
@@ -239,10 +242,11 @@ class Replayer:
                 if j in anchors and anchors[j] is not None:
                     _teleport(drv, free_q, free_v, anchors[j])
                 pose[j] = drv.true_pose(name)
-                speeds[j] = drv.observe().robots[name].wheel_speeds
+                if speeds:
+                    out_speeds[j] = drv.observe().robots[name].wheel_speeds
         finally:
             drv.close()
-        return ReplayResult(pose, speeds)
+        return ReplayResult(pose, out_speeds)
 
 
 def _free_joint(drv: Any, robot: str) -> tuple[int, int]:

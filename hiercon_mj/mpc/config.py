@@ -11,10 +11,11 @@ DV_MAX_REASON = (
     "Lower bound: the exact check C_pi ⊆ R_15(C_pj) for two adjacent 0.25 m cells (T = 1 s, v_max = 0.5, "
     "δ = 0.01) fails for dv_max <= 0.0085 (worst start: a vertex of C_pi moving away from p_j, which must "
     "brake, turn and cross within 15 steps) and holds from 0.009 on. Upper bound: the interpolator's "
-    "deviation 3/32·α·T·dv_max (thesis appendix B, α = 1) must stay inside B_δ, so dv_max <= 32δ/(3αT) = "
-    "0.107. 0.05 sits between with a factor 5 over the reachability threshold and a factor 2 inside the "
-    "tracking ball (deviation 4.7 mm <= δ = 10 mm); larger dv_max also gives C_p fewer facets (16), hence a "
-    "smaller QP. At T = 0.5 s (hardware) 0.05 passes the check too and the ball bound is 0.21. "
+    "deviation from the linear interpolator, c·α·T·dv_max with c ≈ 0.0272 (hiercon_mj.tracking.interpolator; "
+    "the thesis's cubic blend has c = 3/32), is part of the tracking budget inside B_δ, so dv_max <= δ/(cαT) = "
+    "0.37 at α = 1 (0.107 with the thesis's 3/32). 0.05 sits between, a factor 5 over the reachability "
+    "threshold, with a deviation of 1.4 mm (4.7 mm with 3/32) against δ = 10 mm; larger dv_max also gives C_p "
+    "fewer facets (16), hence a smaller QP. At T = 0.5 s (hardware) 0.05 passes the check too. "
     "(The thesis's '≈ 0.5 mm' would mean dv_max ≈ 0.005, for which 15 steps do not suffice.)"
 )
 

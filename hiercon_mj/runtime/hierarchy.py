@@ -30,14 +30,16 @@ Decisions (the thesis leaves them open; each is documented where it acts):
   waiting on each other is released at once (counted in the summary).
 * **Recovery.** A robot whose estimate enters a cell other than its command's c_i, c_j (detected at every
   estimator tick, latched, acted on at the next period boundary — the top layer runs on the middle layer's
-  grid, and the bottom layer keeps tracking meanwhile), or an infeasible MPC, triggers a replan from the team's actual (estimated) cells and the Büchi states consistent with the
-  history (the automaton is run on every change of the estimated team configuration). No plan → the robots
-  stop and the run ends with verdict ``"no_plan"``.
+  grid, and the bottom layer keeps tracking meanwhile), or an infeasible MPC, triggers a replan from the
+  team's actual (estimated) cells and the Büchi states consistent with the history (the automaton is run
+  on every change of the estimated team configuration). No plan → the robots stop and the run ends with
+  verdict ``"no_plan"``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import sys
 import time
@@ -158,7 +160,8 @@ class Hierarchy:
         self.automaton = getattr(components.planner, "automaton", None)
         self.history_states: set[int] = set()
         self._last_team_est: tuple[str | None, ...] | None = None
-        self._hp = {c.name: (c.polytope.A, c.polytope.b) for c in self.ws.cells}
+        self._rows = {c.name: [(float(a[0]), float(a[1]), float(bi) + 1e-9 * (abs(a[0]) + abs(a[1])))
+                               for a, bi in zip(c.polytope.A, c.polytope.b, strict=True)] for c in self.ws.cells}
         self._inv = {c.name: self.sets.invariant_hrep(c.name) for c in self.ws.cells}
         self._ero = {c.name: self.sets.eroded_hrep(c.name) for c in self.ws.cells}
         self._center = {c.name: self.sets.target(c.name)[:2] for c in self.ws.cells}
@@ -170,22 +173,42 @@ class Hierarchy:
         self._pose_every = max(1, round((exp.run.pose_log_period or self.rates.tracker) / self.rates.estimator))
         # one MPC per robot (warm starts stay per robot), built before the clock starts
         self._mpcs = [components.make_mpc() for _ in self.names]
+        self._prewarm(components.plan)
+
+    def _prewarm(self, plan: Any) -> None:
+        """Solve each planned transition once from C_pi's centre so the MPC's per-transition matrices are
+        built before the clock starts (then forget the warm start: the run's first solve starts cold)."""
+        for i, name in enumerate(self.names):
+            rp = plan.robots[name]
+            cells = [*rp.prefix, *rp.suffix, rp.suffix[0]]
+            pairs = set(itertools.pairwise(cells)) | {(c, c) for c in cells}
+            mpc = self._mpcs[i]
+            for ci, cj in sorted(pairs):
+                mpc.step(self.sets.target(ci), (ci, cj), 0)
+            reset = getattr(mpc, "reset_warm_start", None)
+            if reset is not None:
+                reset()
 
     # -- geometry helpers ---------------------------------------------------------------------------
-    def _in_cell(self, name: str | None, xy: np.ndarray, tol: float = 1e-9) -> bool:
+    def _in_cell(self, name: str | None, x: float, y: float) -> bool:
+        """Closed-cell test (1e-9 m tolerance) with plain floats: this runs twice per robot per tick."""
         if name is None:
             return False
-        A, b = self._hp[name]
-        return bool(np.all(A @ xy <= b + tol))
+        return all(a0 * x + a1 * y <= bi for a0, a1, bi in self._rows[name])
 
-    def _cell_of(self, xy: np.ndarray, hint: Sequence[str | None] = ()) -> str | None:
+    def _cell_of(self, x: float, y: float, hint: Sequence[str | None] = ()) -> str | None:
         for h in hint:
-            if h is not None and self._in_cell(h, xy):
+            if h is not None and self._in_cell(h, x, y):
                 return h
-        for name in self._hp:
-            if self._in_cell(name, xy):
+        for name in self._rows:
+            if self._in_cell(name, x, y):
                 return name
         return None
+
+    def _vw(self, ro: Any) -> tuple[float, float]:
+        """(v, ω) from the measured wheel speeds (the bottom layer's inverse wheel map)."""
+        ws = ro.wheel_speeds
+        return unicycle_from_wheels(WheelSpeeds(float(ws[0]), float(ws[1])), wheel_base=self.exp.tracking.wheel_base)
 
     def _in_invariant(self, cell: str, x: np.ndarray) -> bool:
         A, b = self._inv[cell]
@@ -299,7 +322,7 @@ class Hierarchy:
                 mid=np.array([mid_xy[0], mid_xy[1], 0.0, 0.0]), command=cmds[name], effective=cmds[name],
             )
             rob.est = np.asarray(est[name], dtype=float)
-            rob.cell_est = self._cell_of(rob.est[:2], (cell,))
+            rob.cell_est = self._cell_of(float(rob.est[0]), float(rob.est[1]), (cell,))
             self.robots[name] = rob
         self._init_history(tuple(self.robots[n].cell_est for n in self.names))
         self._log("/run/info", 0.0, self._info())
@@ -331,27 +354,27 @@ class Hierarchy:
 
     # -- sensing (every estimator tick) ---------------------------------------------------------------
     def _sense(self, t: float, obs: Observation, tick: int) -> None:
+        self._obs = obs
         est = self.estimator.update(obs)
         log_pose = self.log is not None and tick % self._pose_every == 0
         changed = False
+        truth_fn = self.truth_fn
         for name in self.names:
             rob = self.robots[name]
             ro = obs.robots[name]
-            e = np.asarray(est[name], dtype=float)
+            e = est[name]
             rob.est = e
-            ws = ro.wheel_speeds
-            rob.vw = unicycle_from_wheels(WheelSpeeds(float(ws[0]), float(ws[1])),
-                                          wheel_base=self.exp.tracking.wheel_base)
             rec = self.record.robots[name]
             rec.pose_samples += 1
             if ro.pose is None:
                 rec.pose_invalid += 1
-            truth = np.asarray(self.truth_fn(name), dtype=float) if self.truth_fn is not None else e
+            truth = truth_fn(name) if truth_fn is not None else e
+            tx, ty = float(truth[0]), float(truth[1])
+            ex, ey = float(e[0]), float(e[1])
             rec.plant_t.append(t)
-            rec.plant_xy.append((float(truth[0]), float(truth[1])))
-            rec.est_xy.append((float(e[0]), float(e[1])))
-            hint = (rob.cell_true, *rob.command)
-            cell_true = self._cell_of(truth[:2], hint)
+            rec.plant_xy.append((tx, ty))
+            rec.est_xy.append((ex, ey))
+            cell_true = self._cell_of(tx, ty, (rob.cell_true, *rob.command))
             if cell_true != rob.cell_true or not rec.cells:
                 commanded = cell_true in rob.command
                 rec.cells.append((t, cell_true))
@@ -359,7 +382,7 @@ class Hierarchy:
                                                   "commanded": commanded})
                 rob.cell_true = cell_true
                 changed = True
-            cell_est = self._cell_of(e[:2], (rob.cell_est, *rob.command))
+            cell_est = self._cell_of(ex, ey, (rob.cell_est, *rob.command))
             if cell_est != rob.cell_est:
                 rob.cell_est = cell_est
                 if cell_est not in rob.command and rob.stray is None:
@@ -367,7 +390,9 @@ class Hierarchy:
                     rob.stray = (f"{name} entered {cell_est or 'no cell'} at t = {t:.2f} s "
                                  f"(commanded {rob.command[0]}->{rob.command[1]})")
             if log_pose:
-                if self.truth_fn is not None:
+                ws = ro.wheel_speeds
+                rob.vw = self._vw(ro)
+                if truth_fn is not None:
                     self._log_robot(name, "pose_true", t, {"x": truth[0], "y": truth[1], "theta": truth[2]})
                 p = ro.pose
                 self._log_robot(name, "pose_observed", t, {
@@ -605,6 +630,7 @@ class Hierarchy:
             else:
                 ref = rob.interp.evaluate(t)
             e = rob.est
+            rob.vw = self._vw(self._obs.robots[name])
             state = UnicycleState(float(e[0]), float(e[1]), float(e[2]), rob.vw[0], rob.vw[1])
             cmd = rob.tracker.step(state, ref, t)
             ws = wheels_from_unicycle(cmd.v, cmd.omega, wheel_base=tc.wheel_base, speed_max=tc.wheel_speed_max)

@@ -54,8 +54,11 @@ Topics (``{robot}`` is a robot name, as in ``/run/info``'s ``robots``; units: m,
                                   ``event`` is "initial" or "replan"; on failure success = false + error
     /plan/step                   {t, index, phase, lap, targets {robot: [ci, cj]}}   the team advanced
                                                               to plan step ``index`` (event time)
-    /contracts                   {t, contract, robot, event, margin, detail}   a contract event (first
-                                                              violation of P1/P2/P3/an assumption, ...)
+    /contracts                   {t, contract, robot, event, margin, detail}   per contract/assumption
+                                  (P1, P2, P3, A1.reference, A1.actuation, A2.transitions): "violation"
+                                  at its first violation, and "verdict" / "violated" at the run's end;
+                                  written when the run ends (the monitors are evaluated over the whole
+                                  recorded signal), so they are the last messages in the file
     /status                      {t, event, wall_s, rtf, lap, step, verdict, message}   periodic status
                                                               ("progress") and the final "end" message
 
@@ -208,22 +211,32 @@ def _clean(value: Any) -> Any:
     return str(value)
 
 
-def _clean_fast(message: Mapping[str, Any]) -> dict[str, Any]:
-    """:func:`_clean` with a fast path for flat messages of finite floats / ints / bools / str / None."""
-    out: dict[str, Any] = {}
+_FLOAT_TYPES = (float, np.float64, np.float32)
+
+
+def _encode(t: float, message: Mapping[str, Any]) -> bytes:
+    """UTF-8 JSON of ``{"t": t, **message}``: a hand-rolled fast path for flat messages (finite floats,
+    ints, bools, None, str); anything nested goes through :func:`_clean` and :func:`json.dumps`."""
+    parts = [f'"t":{float(t)!r}']
     for k, v in message.items():
         tv = type(v)
-        if tv is float or tv is np.float64:
-            out[k] = float(v) if v == v and v not in (_INF, _NINF) else None
-        elif tv is bool or tv is int or tv is str or v is None:
-            out[k] = v
+        if tv in _FLOAT_TYPES:
+            f = float(v)
+            parts.append(f'"{k}":{f!r}' if f - f == 0.0 else f'"{k}":null')
+        elif tv is bool:
+            parts.append(f'"{k}":{"true" if v else "false"}')
+        elif tv is int:
+            parts.append(f'"{k}":{v}')
+        elif v is None:
+            parts.append(f'"{k}":null')
+        elif tv is str:
+            parts.append(f'"{k}":{_json_str(v)}')
         else:
-            out[k] = _clean(v)
-    return out
+            parts.append(f'"{k}":{json.dumps(_clean(v), separators=(",", ":"), allow_nan=False)}')
+    return ("{" + ",".join(parts) + "}").encode()
 
 
-_INF = float("inf")
-_NINF = float("-inf")
+_json_str = json.encoder.encode_basestring_ascii  # type: ignore[attr-defined]
 
 
 class RunLogWriter:
@@ -247,6 +260,7 @@ class RunLogWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
+        self._robot_topics: dict[tuple[str, str], str] = {}
         self._flush_period = float(flush_period_s)
         self._last_flush = time.monotonic()
         self._closed = False
@@ -278,8 +292,7 @@ class RunLogWriter:
         if self._closed:
             raise ValueError(f"run log {str(self.path)!r} is closed")
         cid = self._channel(topic)
-        body = {"t": float(t), **_clean_fast(message)}
-        data = json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+        data = _encode(t, message)
         stamp = int(round(float(t) * 1e9))
         self._seq[cid] += 1
         self._writer.add_message(channel_id=cid, log_time=stamp, publish_time=stamp, data=data,
@@ -291,7 +304,11 @@ class RunLogWriter:
 
     def write_robot(self, robot: str, kind: str, t: float, message: Mapping[str, Any]) -> None:
         """:meth:`write` on ``/robot/{robot}/{kind}``."""
-        self.write(robot_topic(robot, kind), t, message)
+        key = (robot, kind)
+        topic = self._robot_topics.get(key)
+        if topic is None:
+            topic = self._robot_topics[key] = robot_topic(robot, kind)
+        self.write(topic, t, message)
 
     def flush(self) -> None:
         """Write the open chunk to disk now (the file stays readable up to here if the process dies)."""

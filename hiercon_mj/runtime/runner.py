@@ -57,6 +57,7 @@ def run_experiment(
     status: Callable[[str], None] | None = None,
     figures: bool = True,
     base_dir: str | Path | None = None,
+    driver: Any = None,
 ) -> RunResult:
     """Run ``exp`` on the driver ``exp.run.driver`` and write its run directory ``out_dir``.
 
@@ -73,23 +74,27 @@ def run_experiment(
     if rd is not None:
         rd.config.write_text(toml_dumps(exp.to_dict()), encoding="utf-8")
     comps = components or build_components(exp, base_dir=base_dir)
-    driver = make_driver(exp, comps.workspace, exp.run.driver)
+    driver = driver if driver is not None else make_driver(exp, comps.workspace, exp.run.driver)  # lab: hiercon lab
     log = RunLogWriter(rd.log, flush_period_s=exp.run.log_flush_period) if rd is not None else None
     hierarchy = Hierarchy(exp, comps, driver, log=log, events=events, status=status)
     error: BaseException | None = None
     outcome: Outcome | None = None
     try:
-        outcome = hierarchy.run()
-    except BaseException as exc:  # the hierarchy has stopped the robots and logged the end; keep going
-        error = exc
+        try:
+            outcome = hierarchy.run()
+        except BaseException as exc:  # the hierarchy has stopped the robots and logged the end; keep going
+            error = exc
+        finally:
+            driver.close()
+        if outcome is None:
+            outcome = hierarchy.partial_outcome(f"{type(error).__name__}: {error}")
+        summary, verdicts = build_summary(outcome, comps, driver_name=exp.run.driver,
+                                          wall_total_s=time.perf_counter() - wall0)
+        if log is not None:
+            write_contract_events(log, verdicts, outcome.t_end)
     finally:
         if log is not None:
             log.close()
-        driver.close()
-    if outcome is None:
-        outcome = hierarchy.partial_outcome(f"{type(error).__name__}: {error}")
-    summary, verdicts = build_summary(outcome, comps, driver_name=exp.run.driver,
-                                      wall_total_s=time.perf_counter() - wall0)
     if rd is not None:
         rd.summary.write_text(json.dumps(summary, indent=2, default=_json_default), encoding="utf-8")
         fig_paths: dict[str, Path] = {}
@@ -103,6 +108,18 @@ def run_experiment(
     if error is not None:
         raise error
     return RunResult(rd.root if rd else None, summary, outcome, comps, verdicts)
+
+
+def write_contract_events(log: RunLogWriter, verdicts: dict[str, Any], t_end: float) -> None:
+    """``/contracts``: for each contract and assumption, a ``"violation"`` message at its first violation
+    (if any) and a ``"verdict"`` message at ``t_end``. The monitors run vectorised over the whole recorded
+    signal when the run ends, so these messages are written last (their ``log_time`` is the event time)."""
+    for name, v in verdicts.items():
+        if v.first_violation_s is not None:
+            log.write("/contracts", v.first_violation_s, {"contract": name, "robot": None, "event": "violation",
+                                                          "margin": v.margin, "detail": v.detail})
+        log.write("/contracts", t_end, {"contract": name, "robot": None, "event": "verdict" if v.holds else
+                                        "violated", "margin": v.margin, "detail": v.detail})
 
 
 def _json_default(x: Any) -> Any:

@@ -92,7 +92,7 @@ def make_driver(exp: Experiment, workspace: Workspace, kind: str | None = None) 
     (``robots[].preset``, else ``sim.preset``).
 
     Raises:
-        ConfigError: an unknown driver kind, or ``lab`` (use ``hiercon lab``).
+        ConfigError: an unknown driver kind, or ``lab`` without robots in the ``[lab]`` section.
     """
     kind = kind or exp.run.driver
     names = [r.name for r in exp.robots]
@@ -113,8 +113,10 @@ def make_driver(exp: Experiment, workspace: Workspace, kind: str | None = None) 
 
         knobs = {r.name: resolve_preset(r.preset) for r in exp.robots if r.preset is not None}
         return MujocoDriver(workspace, names, sim=exp.sim, knobs=knobs or None)
-    if kind == "lab":
-        raise ConfigError("driver 'lab' needs the radio and mocap: run it with `hiercon lab`")
+    if kind == "lab":  # the real robots: needs the [lab] section (`hiercon lab run --emulate` without hardware)
+        from hiercon_mj.drivers.lab import make_lab_driver
+
+        return make_lab_driver(exp, workspace)
     raise ConfigError(f"unknown driver {kind!r} (expected 'ideal' or 'mujoco')")
 
 

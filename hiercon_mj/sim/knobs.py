@@ -8,7 +8,8 @@ The chain a set-point goes through (see :mod:`hiercon_mj.drivers.mujoco`)::
 
     command [m/s] → radio byte (5 mm/s, ±127) → latency → firmware: |v| < deadband → 0,
     ω_set = v / r_nominal → motor: ω_true = wheel_gain · ω_set · (1 + motor noise), clipped to
-    wheel_speed_max → PI speed loop in MuJoCo → wheels of radius r_nominal · radius_scale roll on the floor
+    wheel_speed_max → the speed loop in MuJoCo (velocity actuator) → wheels of radius
+    r_nominal · radius_scale roll on the floor
 
 Odometry is the firmware's: it integrates the *measured* wheel speeds (ω_true / wheel_gain, i.e. what
 back-EMF sensing reports, times r_nominal) over the firmware's wheel distance, so it sees neither the gain

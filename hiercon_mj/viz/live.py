@@ -1,9 +1,9 @@
 """Live meshcat view of a run (``hiercon run ... --view``): a passive, throttled observer of the loop.
 
-The view never changes what the run does: it reads what the loop hands it, draws at most
-``max_rate_hz`` times per second of *wall* time, and an update that falls inside the rate limit only
-stores the newest data (a few µs). If the meshcat server stops answering, the view warns once and turns
-itself off; the run goes on.
+The view never changes what the run does: it reads what the loop hands it; every input call only stores
+the newest data under a lock (a few µs), and a background thread draws at most ``max_rate_hz`` times per
+second of *wall* time (the zmq round trips to the server never block the loop). If the meshcat server
+stops answering, the view warns once and turns itself off; the run goes on.
 
 Wiring into the runtime loop (:class:`hiercon_mj.runtime.hierarchy.Hierarchy`), two equivalent ways:
 
@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -57,11 +58,19 @@ DEFAULT_MAX_RATE_HZ = 25.0
 
 @dataclasses.dataclass
 class LiveViewStats:
-    """What the view did: calls, draws, skips, and the wall time spent [s] (draws and skipped calls)."""
+    """What the view did.
+
+    Attributes:
+        updates: :meth:`LiveView.update` calls (including those from :meth:`LiveView.on_message`).
+        draws: scene updates sent to the server.
+        draw_s: wall time [s] spent drawing (in the drawing thread when threaded).
+        server_start_s: wall time [s] to start the meshcat server (0 for a shared one).
+        scene_s: wall time [s] to draw the static scene (compile the arena if needed, cells, robots).
+        messages: meshcat commands sent so far.
+    """
 
     updates: int = 0
     draws: int = 0
-    skipped: int = 0
     draw_s: float = 0.0
     server_start_s: float = 0.0
     scene_s: float = 0.0
@@ -109,6 +118,12 @@ def _ref_xy(ref: Any) -> tuple[float, float] | None:
 class LiveView:
     """A meshcat view that the runtime loop feeds (see the module docstring for where to call what).
 
+    Inputs (:meth:`on_plan`, :meth:`on_mpc`, :meth:`update`, :meth:`on_message`) only store the newest
+    data under a lock (a few µs). Drawing happens in a background thread (``threaded=True``, default) at
+    most ``max_rate_hz`` times per wall second, so the zmq round trips to the server (~0.2 ms each, more
+    on a loaded machine) never block the loop; with ``threaded=False`` the calling thread draws inside
+    :meth:`update` when the rate limit allows.
+
     Args:
         workspace: the run's workspace (cells coloured by label).
         robot_names: robots, in the run's order.
@@ -116,6 +131,7 @@ class LiveView:
             ``physics.model.ptr``); ``None`` compiles :func:`hiercon_mj.sim.build_arena` for the workspace
             (the same model, for drivers without one).
         max_rate_hz: most draws per second of wall time (> 0).
+        threaded: draw in a background thread (default) or in the caller's :meth:`update`.
         server: an existing :class:`MeshcatServer` to draw into (not closed by :meth:`close`); default a
             new one, owned and closed by the view.
         open_browser: open the page in the default browser.
@@ -127,8 +143,8 @@ class LiveView:
     """
 
     def __init__(self, workspace: Workspace, robot_names: Sequence[str], *, model: mujoco.MjModel | None = None,
-                 max_rate_hz: float = DEFAULT_MAX_RATE_HZ, server: MeshcatServer | None = None,
-                 open_browser: bool = False, out: Any = sys.stderr) -> None:
+                 max_rate_hz: float = DEFAULT_MAX_RATE_HZ, threaded: bool = True,
+                 server: MeshcatServer | None = None, open_browser: bool = False, out: Any = sys.stderr) -> None:
         if not (isinstance(max_rate_hz, int | float) and max_rate_hz > 0 and math.isfinite(max_rate_hz)):
             raise ValueError(f"`max_rate_hz` must be a positive number, got {max_rate_hz!r}")
         self.stats = LiveViewStats()
@@ -143,6 +159,12 @@ class LiveView:
         self.robots = tuple(robot_names)
         self.scene = SceneBuilder(self.vis, workspace, self.robots, model=model)
         self.enabled = True
+        self._lock = threading.Lock()
+        self._drawn = threading.Condition()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._version = 0  # inputs received
+        self._drawn_version = 0  # inputs drawn
         self._next_draw = 0.0
         self._poses: dict[str, tuple[float, float, float]] = {}
         self._refs: dict[str, tuple[float, float]] = {}
@@ -153,6 +175,10 @@ class LiveView:
         self._closed = False
         self._guard(self._draw_static)
         self.stats.scene_s = time.perf_counter() - t0
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._worker, name="hiercon-liveview", daemon=True)
+            self._thread.start()
         if out is not None:
             print(f"live view: {self.url}", file=out)
         if open_browser:
@@ -166,39 +192,42 @@ class LiveView:
     # -- inputs (cheap: store, draw later) ----------------------------------------------------------------
     def on_plan(self, plan: Any) -> None:
         """A new plan (initial or replan): its cell paths are drawn at the next draw. See :func:`plan_paths`."""
-        self._pending_plan = plan_paths(plan)
+        paths = plan_paths(plan)
+        with self._lock:
+            self._pending_plan = paths
+            self._version += 1
+        self._kick()
 
     def on_mpc(self, robot: str, states: np.ndarray) -> None:
         """A new MPC prediction of ``robot``: ``states`` ``(N + 1, 4)`` (px, py, vx, vy) or ``(N + 1, 2)`` [m]."""
         s = np.asarray(states, dtype=float)
         if s.ndim != 2 or s.shape[0] == 0 or s.shape[1] < 2:
             return  # a failed solve logs no states; nothing to draw
-        self._pending_mpc[robot] = s[:, :2].copy()
+        with self._lock:
+            self._pending_mpc[robot] = s[:, :2].copy()
+            self._version += 1
+        self._kick()
 
     def update(self, t: float, poses: Mapping[str, Sequence[float]],
-               references: Mapping[str, Any] | None = None) -> bool:
-        """Robot poses (x [m], y [m], θ [rad]) and references at driver time ``t`` [s]; draws if the rate allows.
+               references: Mapping[str, Any] | None = None) -> None:
+        """Robot poses (x [m], y [m], θ [rad]) and references at driver time ``t`` [s].
 
-        Returns:
-            whether this call drew (``False``: inside the rate limit, or the view is off).
+        ``references``: robot → :class:`~hiercon_mj.tracking.Reference` (its ``p`` is drawn) or ``(px, py)``.
+        Drawn at the next draw allowed by the rate limit; calls in between only overwrite the stored data.
         """
         self.stats.updates += 1
-        for name, p in poses.items():
-            self._poses[name] = (float(p[0]), float(p[1]), float(p[2]))
+        new_poses = {name: (float(p[0]), float(p[1]), float(p[2])) for name, p in poses.items()}
+        new_refs = {}
         if references:
             for name, ref in references.items():
                 xy = _ref_xy(ref)
                 if xy is not None:
-                    self._refs[name] = xy
-        now = time.perf_counter()
-        if not self.enabled or now < self._next_draw:
-            self.stats.skipped += 1
-            return False
-        self._next_draw = now + self._min_interval
-        self._guard(self._draw_dynamic)
-        self.stats.draws += 1
-        self.stats.draw_s += time.perf_counter() - now
-        return True
+                    new_refs[name] = xy
+        with self._lock:
+            self._poses.update(new_poses)
+            self._refs.update(new_refs)
+            self._version += 1
+        self._kick()
 
     def on_message(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
         """One run-log message (topic names as in :mod:`hiercon_mj.runtime.log`), mapped onto the calls above."""
@@ -217,9 +246,10 @@ class LiveView:
             if message.get("success") and states is not None and len(states):
                 self.on_mpc(robot, np.asarray(states, dtype=float))
         elif kind == "reference":
-            xy = (message.get("px"), message.get("py"))
-            if xy[0] is not None and xy[1] is not None:
-                self._refs[robot] = (float(xy[0]), float(xy[1]))
+            x, y = message.get("px"), message.get("py")
+            if x is not None and y is not None:
+                with self._lock:
+                    self._refs[robot] = (float(x), float(y))
         elif kind == "pose_true" or (kind == "estimate" and robot not in self._truth):
             if kind == "pose_true":
                 self._truth.add(robot)
@@ -227,11 +257,38 @@ class LiveView:
             if x is not None and y is not None and th is not None:
                 self.update(float(t), {robot: (x, y, th)})
 
+    def flush(self, timeout: float = 5.0) -> bool:
+        """Draw everything received so far now (synchronous mode) or wait until the thread has (threaded).
+
+        Returns:
+            whether the newest input has been drawn (``False`` after ``timeout`` [s] or if the view is off).
+        """
+        if self._thread is None:
+            self._draw_pending()
+            return self.enabled
+        with self._lock:
+            target = self._version
+        self._next_draw = 0.0
+        self._wake.set()
+        deadline = time.monotonic() + timeout
+        with self._drawn:
+            while self._drawn_version < target and self.enabled:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._drawn.wait(min(remaining, 0.05))
+                self._wake.set()
+        return self.enabled and self._drawn_version >= target
+
     def close(self) -> None:
         """Stop drawing and, if the view started its server, stop it (the page goes blank). Idempotent."""
         if self._closed:
             return
         self._closed = True
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
         self.enabled = False
         self._window.close()
         if self._own_server:
@@ -244,6 +301,43 @@ class LiveView:
         self.close()
 
     # -- drawing --------------------------------------------------------------------------------------
+    def _kick(self) -> None:
+        if self._thread is not None:
+            if not self._wake.is_set():
+                self._wake.set()
+        elif self.enabled and time.perf_counter() >= self._next_draw:
+            self._draw_pending()
+
+    def _worker(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(timeout=0.5)
+            if self._stop.is_set():
+                break
+            self._wake.clear()
+            wait = self._next_draw - time.perf_counter()
+            if wait > 0 and self._stop.wait(wait):
+                break
+            self._draw_pending()
+
+    def _draw_pending(self) -> None:
+        if not self.enabled:
+            return
+        t0 = time.perf_counter()
+        self._next_draw = t0 + self._min_interval
+        with self._lock:
+            version = self._version
+            plan, self._pending_plan = self._pending_plan, None
+            mpc, self._pending_mpc = self._pending_mpc, {}
+            poses = dict(self._poses)
+            refs = dict(self._refs)
+        self._guard(lambda: self._draw_dynamic(plan, mpc, poses, refs))
+        self.stats.draws += 1
+        self.stats.draw_s += time.perf_counter() - t0
+        self.stats.messages = self._window.messages_sent
+        with self._drawn:
+            self._drawn_version = version
+            self._drawn.notify_all()
+
     def _guard(self, fn: Any) -> None:
         if not self.enabled:
             return
@@ -259,25 +353,26 @@ class LiveView:
         for r in self.robots:
             self.scene.draw_markers(r)
 
-    def _draw_dynamic(self) -> None:
+    def _draw_dynamic(self, plan: dict[str, list[str]] | None, mpc: dict[str, np.ndarray],
+                      poses: dict[str, tuple[float, float, float]], refs: dict[str, tuple[float, float]]) -> None:
         root = self.vis[ROOT]
-        if self._pending_plan is not None:
-            paths, self._pending_plan = self._pending_plan, None
-            for robot, cells in paths.items():
+        if plan is not None:
+            for robot, cells in plan.items():
                 if robot in self.robots:
                     self.scene.draw_plan(robot, [c for c in cells if c in self.scene.workspace])
-        if self._pending_mpc:
-            pending, self._pending_mpc = self._pending_mpc, {}
-            for robot, pts in pending.items():
+        for robot, pts in mpc.items():
+            if robot in self.robots:
                 self.scene.draw_horizon(robot, pts)
-        for robot, (x, y, th) in self._poses.items():
-            root[f"robots/{robot}"].set_transform(pose_matrix(x, y, th))
-        for robot, (x, y) in self._refs.items():
+        for robot, (x, y, th) in poses.items():
+            if robot in self.robots:
+                root[f"robots/{robot}"].set_transform(pose_matrix(x, y, th))
+        for robot, (x, y) in refs.items():
+            if robot not in self.robots:
+                continue
             if robot not in self._shown_refs:
                 root[f"reference/{robot}"].set_property("visible", True)
                 self._shown_refs.add(robot)
             root[f"reference/{robot}"].set_transform(pose_matrix(x, y, 0.0, 0.004))
-        self.stats.messages = self._window.messages_sent
 
 
 class LogTee:

@@ -25,7 +25,7 @@ import numpy as np
 from meshcat.animation import Animation, AnimationClip, AnimationTrack
 
 from hiercon_mj.runtime.log import RunLog
-from hiercon_mj.viz.scene import ROOT, SceneBuilder, pose_matrix, polyline
+from hiercon_mj.viz.scene import ROOT, SceneBuilder, polyline, pose_matrix
 from hiercon_mj.viz.server import MeshcatServer
 from hiercon_mj.viz.timeline import Timeline, load_timeline
 

@@ -1,0 +1,97 @@
+"""``hiercon bench liveview``: the wall-time cost of ``hiercon run --view`` (the meshcat live view).
+
+Ours = a whole run of the hierarchy (planner → MPC → tracker → driver) with its run log teed into a
+:class:`~hiercon_mj.viz.live.LiveView` (:class:`~hiercon_mj.viz.live.LogTee`), drawing at its default
+rate limit; baseline = the same run with the plain log writer, in the same process, alternating
+ours/baseline. Runs: ``experiments/team3.toml`` (three robots) and ``experiments/thesis_ch7.toml`` (one
+robot) on the MuJoCo driver (rtf ~ a few × real time, so the view draws many frames). The meshcat server
+is started once, before timing (its start cost is reported separately as ``server_start_ms``); no
+browser is connected (a connected browser adds work only in the server and browser processes).
+
+Rows: ``experiment``, ``driver``, ``sim_s``, ``ours_ms``, ``baseline_ms``, ``overhead_pct`` (ours /
+baseline − 1, medians over repeats, after one untimed warm-up run), ``draws`` and ``draw_ms`` (per run,
+ours; the drawing runs in the view's thread), ``view_ms_per_draw``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+from hiercon_mj.bench import BenchResult, median
+
+_EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
+
+
+def _run_once(exp, comps, out: Path, view) -> tuple[float, dict]:
+    from hiercon_mj.runtime.hierarchy import Hierarchy
+    from hiercon_mj.runtime.log import RunDirectory, RunLogWriter
+    from hiercon_mj.runtime.setup import make_driver
+    from hiercon_mj.viz.live import LogTee
+
+    rd = RunDirectory(out).create()
+    driver = make_driver(exp, comps.workspace, exp.run.driver)
+    writer = RunLogWriter(rd.log, flush_period_s=exp.run.log_flush_period)
+    log = LogTee(writer, view) if view is not None else writer
+    before = dataclasses.replace(view.stats) if view is not None else None
+    t0 = time.perf_counter()
+    try:
+        Hierarchy(exp, comps, driver, log=log).run()
+    finally:
+        wall = time.perf_counter() - t0
+        log.close()
+        driver.close()
+    stats = {}
+    if view is not None and before is not None:
+        stats = {"draws": view.stats.draws - before.draws, "draw_s": view.stats.draw_s - before.draw_s}
+    return wall, stats
+
+
+def run(*, quick: bool = False) -> BenchResult:
+    """Run the benchmark; ``quick``: one 3 s run each of ours and the baseline, thesis_ch7 only."""
+    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.runtime.runner import with_run_options
+    from hiercon_mj.runtime.setup import build_components
+    from hiercon_mj.viz.live import LiveView
+    from hiercon_mj.viz.server import MeshcatServer
+
+    cases = [("thesis_ch7.toml", 3.0)] if quick else [("thesis_ch7.toml", 20.0), ("team3.toml", 20.0)]
+    repeat = 1 if quick else 3
+    rows = []
+    t0 = time.perf_counter()
+    server = MeshcatServer()
+    server_start_ms = (time.perf_counter() - t0) * 1e3
+    all_ours, all_base = [], []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for name, duration in cases:
+                path = _EXPERIMENTS / name
+                exp = with_run_options(load_experiment(path), driver="mujoco", duration=duration)
+                exp = exp.replace(run=dataclasses.replace(exp.run, status_period=0.0))
+                comps = build_components(exp, base_dir=path.parent)
+                names = [r.name for r in exp.robots]
+                view = LiveView(comps.workspace, names, server=server, out=None)
+                _run_once(exp, comps, Path(tmp) / f"{name}-warmup", None)  # first-run costs (solver setup...)
+                ours, base, draws, draw_s = [], [], [], []
+                for k in range(repeat):
+                    w, st = _run_once(exp, comps, Path(tmp) / f"{name}-{k}-view", view)
+                    ours.append(w)
+                    draws.append(st["draws"])
+                    draw_s.append(st["draw_s"])
+                    base.append(_run_once(exp, comps, Path(tmp) / f"{name}-{k}-base", None)[0])
+                view.close()
+                om, bm = median(ours), median(base)
+                all_ours.append(om)
+                all_base.append(bm)
+                rows.append({
+                    "experiment": name, "driver": "mujoco", "sim_s": duration, "ours_ms": om * 1e3,
+                    "baseline_ms": bm * 1e3, "overhead_pct": (om / bm - 1) * 100, "draws": int(median(draws)),
+                    "draw_ms": median(draw_s) * 1e3,
+                    "view_ms_per_draw": median(draw_s) * 1e3 / max(median(draws), 1),
+                })
+    finally:
+        server.close()
+    return BenchResult(name="liveview", median_ms=sum(all_ours) * 1e3, baseline_median_ms=sum(all_base) * 1e3,
+                       rows=rows, extra={"server_start_ms": server_start_ms}, baseline="run without --view")
