@@ -18,8 +18,12 @@ def _minimal() -> dict:
 
 
 def test_every_shipped_experiment_loads() -> None:
+    import tomllib
+
     files = sorted((ROOT / "experiments").glob("*.toml"))
-    assert files, "no experiment files shipped"
+    # Sweep definitions (``base = "experiment.toml"``) are loaded by their own tests.
+    files = [p for p in files if "base" not in tomllib.loads(p.read_text())]
+    assert len(files) >= 4, "the thesis scenarios are missing"
     for path in files:
         exp = load_experiment(path)
         assert exp.robots

@@ -100,7 +100,7 @@ def test_p3_commanded_cells_word_and_exclusion() -> None:
     assert ok.holds and ok.margin == pytest.approx(0.1)
     bad_plan = check_p3({"r": (t[:4], xy[:4])}, {"r": cmds}, WS, plan_checks=[(0.0, False, "phi")])
     assert not bad_plan.holds and bad_plan.first_violation_s == 0.0
-    two = {"a": (t[:2], xy[:2]), "b": (t[:2], xy[:2] + [0.0, 0.001])}
+    two = {"a": (t[:2], xy[:2]), "b": (t[:2], xy[:2] + np.array([0.0, 0.001]))}
     both = {"a": [Command(0.0, "c11", "c12")], "b": [Command(0.0, "c11", "c12")]}
     assert not check_p3(two, both, WS, exclusive_cells=True).holds
     assert check_p3(two, both, WS, exclusive_cells=False).holds

@@ -135,3 +135,54 @@ def test_team3_mujoco_projections_and_exclusive_cells(tmp_path: Path) -> None:
     for k in range(len(cells[0])):
         here = [c[k] for c in cells]
         assert len(set(here)) == len(here), (k, here)
+
+
+def _push_into_danger(h: Hierarchy) -> None:
+    ws = h.ws
+    danger = next(c for c in ws.cells if c.label == "d")
+    x, y = danger.center
+    h.driver.set_pose("elisa1", (float(x), float(y), 0.0))
+
+
+@pytest.mark.slow
+def test_no_plan_after_entering_a_danger_cell_stops_the_robots(tmp_path: Path) -> None:
+    exp = _exp("thesis_ch7", driver="mujoco", laps=1)
+    res = run_experiment(exp, out_dir=tmp_path / "run", events=[(6.0, _push_into_danger)], figures=False, **QUIET)
+    s = res.summary
+    # G !d is violated by the history itself: no automaton state is left, so no plan can exist
+    assert s["verdict"] == "no_plan" and not s["spec_satisfied"] and s["laps_completed"] == 0
+    assert res.outcome.t_end < 8.0
+    run = read_run(tmp_path / "run")
+    plans = run.topic("/plan")
+    assert list(plans["event"]) == ["initial", "replan"] and list(plans["success"]) == [True, False]
+    assert "cannot satisfy" in plans["error"][-1] or "no automaton state" in plans["error"][-1]
+    wheels = run.robot("elisa1", "wheels")
+    assert wheels["left"][-1] == 0.0 and wheels["right"][-1] == 0.0  # stopped safely, and logged
+    assert run.topic("/status")["verdict"][-1] == "no_plan"
+
+
+@pytest.mark.slow
+def test_same_seed_same_run_other_seed_other_noise() -> None:
+    def plant(seed: int) -> np.ndarray:
+        exp = _exp("lab_case1", driver="mujoco", duration=8.0, seed=seed)
+        res = run_experiment(exp, out_dir=None, figures=False, **QUIET)
+        return res.outcome.record.robots["elisa1"].arrays()["plant_xy"]
+
+    a, b, c = plant(3), plant(3), plant(4)
+    assert a.shape == b.shape and np.array_equal(a, b)  # bit for bit
+    assert a.shape != c.shape or not np.array_equal(a, c)
+
+
+@pytest.mark.slow
+def test_an_exception_still_leaves_log_and_summary(tmp_path: Path) -> None:
+    def boom(h: Hierarchy) -> None:
+        raise RuntimeError("sensor on fire")
+
+    with pytest.raises(RuntimeError, match="sensor on fire"):
+        run_experiment(_exp("thesis_ch7", driver="ideal", laps=1), out_dir=tmp_path / "run",
+                       events=[(2.0, boom)], **QUIET)
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["verdict"] == "error" and "sensor on fire" in s["message"] and not s["spec_satisfied"]
+    run = read_run(tmp_path / "run")
+    assert not run.truncated and run.topic("/status")["verdict"][-1] == "error"
+    assert (tmp_path / "run" / "report.md").is_file() and (tmp_path / "run" / "figures" / "trajectory.png").is_file()

@@ -190,3 +190,34 @@ def test_ekf_on_the_mujoco_pose_source() -> None:
     rms = lambda a: float(np.sqrt(np.mean(np.square(a[25:]))))  # noqa: E731
     assert rms(ekf_err) < 0.8 * rms(raw_err)  # the filter beats the raw pose source
     assert max(ekf_err) < 0.02
+
+
+def test_ekf_is_consistent_when_its_noise_model_is_true() -> None:
+    """Monte Carlo NEES: with odometry and mocap noise drawn from the filter's own model, the average
+    normalised estimation error squared is the state dimension (3) — neither over- nor under-confident."""
+    cfg = EkfConfig(process_position_rate=1e-12, process_heading_rate=1e-12, gate_chi2=None)
+    rng = np.random.default_rng(7)
+    nees = []
+    for _ in range(40):
+        est = EkfEstimator(cfg)
+        x0 = arc(0.0)
+        start = x0 + rng.normal(0, [cfg.initial_position_std, cfg.initial_position_std, cfg.initial_heading_std])
+        odo = start.copy()
+        est.reset(obs(0.0, None, odo))  # starts on odometry = truth + initial error drawn from P0
+        for k in range(1, 101):
+            t = k * DT
+            inc = odometry_increment(arc(t - DT), arc(t))
+            dist = math.hypot(inc[0], inc[1])
+            s_tr = cfg.odom_translation_std * dist
+            s_th = cfg.odom_rotation_std * abs(inc[2]) + cfg.odom_heading_per_metre_std * dist
+            odo = compose_increment(odo, inc + rng.normal(0, [s_tr, s_tr, s_th]))
+            z = None
+            if k % 5 == 0:  # mocap at 10 Hz, so prediction and update both matter
+                z = arc(t) + rng.normal(0, [cfg.mocap_position_std, cfg.mocap_position_std, cfg.mocap_heading_std])
+            e = est.update(obs(t, z, odo))["r"]
+            err = e - arc(t)
+            err[2] = math.remainder(err[2], 2 * math.pi)
+            nees.append(float(err @ np.linalg.solve(est.covariance("r"), err)))
+    mean = float(np.mean(nees))
+    # 4000 samples (correlated in time): the mean of χ²(3) is 3; allow ±15 %
+    assert 2.55 < mean < 3.45, mean

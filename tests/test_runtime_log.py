@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from hiercon_mj.errors import ConfigError
 from hiercon_mj.experiments.config import experiment_from_dict, load_experiment
 from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, default_run_dir, read_run, robot_topic, toml_dumps
 
@@ -39,8 +40,8 @@ def test_round_trip_arrays_and_standard_reader(tmp_path: Path) -> None:
     with open(tmp_path / "log.mcap", "rb") as f:
         reader = make_reader(f)
         seen = {ch.topic: (ch.message_encoding, sch.encoding) for sch, ch, _ in reader.iter_messages()}
-        msgs = [json.loads(m.data) for _, ch, m in make_reader(open(tmp_path / "log.mcap", "rb")).iter_messages(
-            topics=[robot_topic("a", "pose_true")])]
+    with open(tmp_path / "log.mcap", "rb") as f:
+        msgs = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=[robot_topic("a", "pose_true")])]
     assert seen[robot_topic("a", "pose_true")] == ("json", "jsonschema")
     assert msgs[3]["y"] is None  # NaN is written as JSON null
 
@@ -80,7 +81,7 @@ def test_run_directory_and_default_names(tmp_path: Path) -> None:
     rd = RunDirectory(tmp_path / "r").create()
     assert rd.figures.is_dir()
     rd.log.write_bytes(b"x")
-    with pytest.raises(FileExistsError, match="already holds a log"):
+    with pytest.raises(ConfigError, match="already holds a log"):
         RunDirectory(tmp_path / "r").create()
     a = default_run_dir(tmp_path, "exp", seed=3, stamp="20260101-000000")
     assert a.name == "exp-20260101-000000-s3"

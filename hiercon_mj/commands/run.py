@@ -28,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="seed of every random process (default: the file's run.seed)")
     p.add_argument("--no-figures", action="store_true", help="skip the matplotlib figures")
     p.add_argument("--quiet", action="store_true", help="no status lines")
+    p.add_argument("--view", action="store_true", help="live meshcat view of the run (prints its URL)")
     p.set_defaults(func=main)
 
 
@@ -44,13 +45,23 @@ def main(args: argparse.Namespace) -> int:
     exp = load_experiment(path)
     exp = with_run_options(exp, driver=args.driver, laps=args.laps, duration=args.duration, seed=args.seed)
     out = Path(args.out) if args.out else default_run_dir("runs", exp.name, seed=exp.run.seed)
-    return execute(exp, out, figures=not args.no_figures, quiet=args.quiet, base_dir=path.parent)
+    return execute(exp, out, figures=not args.no_figures, quiet=args.quiet, base_dir=path.parent, view=args.view)
 
 
 def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = False,
-            base_dir: Path | None = None) -> int:
-    """Run and print the outcome; shared by ``run`` and ``demo``."""
+            base_dir: Path | None = None, view: bool = False) -> int:
+    """Run and print the outcome; shared by ``run`` and ``demo``. ``view``: a live meshcat view."""
     from hiercon_mj.runtime.runner import run_experiment
+    from hiercon_mj.runtime.setup import build_components
+
+    comps = build_components(exp, base_dir=base_dir)
+    live = None
+    wrapper = None
+    if view:
+        from hiercon_mj.viz.live import LiveView, LogTee
+
+        live = LiveView(comps.workspace, [r.name for r in exp.robots])
+        wrapper = lambda writer: LogTee(writer, live)  # noqa: E731
 
     def status(line: str) -> None:
         if not quiet:
@@ -58,10 +69,14 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
 
     print(f"hiercon run: {exp.name} on {exp.run.driver} ({exp.tracking.mode} mode) -> {out}", file=sys.stderr)
     try:
-        res = run_experiment(exp, out_dir=out, status=status, figures=figures, base_dir=base_dir)
+        res = run_experiment(exp, out_dir=out, components=comps, status=status, figures=figures, base_dir=base_dir,
+                             log_wrapper=wrapper)
     except KeyboardInterrupt:  # a second Ctrl-C while writing the summary
         print(f"hiercon run: interrupted; partial results in {out}", file=sys.stderr)
         return 130
+    finally:
+        if live is not None:
+            live.close()
     s = res.summary
     c = s["contracts"]
     m = s["metrics"]

@@ -23,6 +23,8 @@ Assumptions each layer makes of the one below (and of the plant), each with the 
   (v, ω) needs no wheel saturation, |v| + |ω| L / 2 ≤ wheel limit.
 * ``A2.transitions`` (middle assumes, top provides): every commanded transition passed the N-step
   reachability check (or is a stay).
+* ``A2.start`` (middle assumes, itself and the runtime provide): the mid-level state is in C_pi when a
+  command arrives (checked in :mod:`hiercon_mj.runtime.summary` with the sets' invariant).
 
 Blame (:func:`blame`): the violated verdict with the earliest first violation; its ``layer`` is the layer
 whose guarantee broke first (for an assumption, the layer that provides it). Ties go to the lower layer.

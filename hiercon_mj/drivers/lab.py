@@ -230,7 +230,7 @@ class LabDriver(Driver):
         if self._started:
             return
         if self.stepper is not None:
-            self.mocap.start(thread=False)  # type: ignore[call-arg]
+            self.mocap.start(thread=False)
         else:
             self.mocap.start()
             self.radio.start()
@@ -257,7 +257,7 @@ class LabDriver(Driver):
             if due > t_abs + 1e-12:
                 if t_abs > now:
                     self.stepper(t_abs)
-                self.mocap.poll()  # type: ignore[attr-defined]
+                self.mocap.poll()
                 self._last_call = self.clock()
                 self.watchdog.check()
                 return
@@ -268,7 +268,7 @@ class LabDriver(Driver):
             except DriverError as exc:
                 self.radio.errors.append(str(exc))
             self._next_exchange = max(due, now) + period
-            self.mocap.poll()  # type: ignore[attr-defined]
+            self.mocap.poll()
             self._last_call = self.clock()
             self.watchdog.check()
 
@@ -352,10 +352,12 @@ class LabDriver(Driver):
             )
 
         def no_sensors() -> list[str]:
-            return [
-                n for n in self.robot_names
-                if self.robot_state(n).battery_adc is None or self.robot_state(n).odometry is None
-            ]  # fmt: skip
+            out = []
+            for n in self.robot_names:
+                st = self.robot_state(n)
+                if st.battery_adc is None or st.odometry_time is None or st.odometry_time < t_start:
+                    out.append(n)  # the odometry origin must come from after the robots were placed
+            return out
 
         incomplete = self._wait(no_sensors, cfg.startup_timeout)
         if incomplete:

@@ -419,9 +419,15 @@ class PoseSample:
 
 
 class PoseSource(Protocol):
-    """What the lab driver needs from a motion-capture client."""
+    """What the lab driver needs from a motion-capture client.
 
-    def start(self) -> None: ...
+    ``start(thread=True)`` receives in a background thread; ``start(thread=False)`` + :meth:`poll` is the
+    lock-step way (the caller receives). :meth:`latest` never blocks.
+    """
+
+    def start(self, *, thread: bool = True) -> None: ...
+
+    def poll(self, timeout: float = 0.0) -> int: ...
 
     def latest(self, name: str) -> PoseSample | None: ...
 

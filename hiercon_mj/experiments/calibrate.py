@@ -194,7 +194,7 @@ def calibrate(
 
     def fit(lat: float, db: float, x0: np.ndarray) -> Any:
         return least_squares(prob.residual, x0, args=(lat, db), bounds=([0.3, 0.3], [2.0, 2.0]),
-                             diff_step=1e-4, x_scale=0.1, xtol=1e-5, ftol=1e-8, max_nfev=20)
+                             diff_step=1e-3, xtol=1e-8, ftol=1e-10, max_nfev=40)
 
     def sse(gains: np.ndarray, lat: float, db: float) -> float:
         r = prob.residual(gains, lat, db)

@@ -12,6 +12,7 @@ Sections (each a dataclass owned by its layer)::
     [tracking]   → hiercon_mj.tracking.config.TrackingConfig
     [sim]        → hiercon_mj.sim.config.SimConfig
     [run]        → hiercon_mj.runtime.config.RunConfig
+    [lab]        → hiercon_mj.drivers.lab.LabConfig (robot addresses, mocap, safety; only for --driver lab)
 
 Unknown keys and wrong types are :class:`~hiercon_mj.errors.ConfigError` naming the dotted key.
 """
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hiercon_mj.config import field, from_mapping, to_mapping
+from hiercon_mj.drivers.lab import LabConfig
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.mpc.config import MpcConfig
 from hiercon_mj.planning.config import PlanningConfig, RobotConfig, SpecConfig, WorkspaceConfig
@@ -46,6 +48,7 @@ class Experiment:
     tracking: TrackingConfig = field(default_factory=TrackingConfig, doc="bottom layer")
     sim: SimConfig = field(default_factory=SimConfig, doc="MuJoCo knobs")
     run: RunConfig = field(default_factory=RunConfig, doc="run options")
+    lab: LabConfig | None = field(None, doc="lab deployment: radio addresses, mocap, safety (--driver lab)")
 
     def __post_init__(self) -> None:
         if not self.robots:

@@ -171,7 +171,8 @@ def _anchor(data: ReplayData, i: int) -> np.ndarray | None:
 
 @dataclasses.dataclass
 class ReplayResult:
-    """Simulated signals at the observation times: ``pose (M, 3)``, ``speeds (M, 2)`` (measured view)."""
+    """Simulated signals at the observation times, as the driver's pose source and wheel-speed
+    measurement report them with noise-free knobs: ``pose (M, 3)``, ``speeds (M, 2)``."""
 
     pose: np.ndarray
     speeds: np.ndarray
@@ -210,42 +211,61 @@ class Replayer:
         return out
 
     def run(self, knobs: Any, *, seed: int = 0, speeds: bool = False) -> ReplayResult:
-        """Replay under ``knobs`` (a :class:`~hiercon_mj.sim.RobotKnobs`); noise knobs act with ``seed``.
-
-        ``speeds``: also record the measured wheel speeds (else they are NaN).
-        """
+        """Replay on a MuJoCo robot with ``knobs`` (a :class:`~hiercon_mj.sim.RobotKnobs`); noise knobs act
+        with ``seed``. ``speeds``: also record the measured wheel speeds (else they are NaN)."""
         from hiercon_mj.drivers.mujoco import MujocoDriver
 
         d = self.data
-        self.n_evals += 1
         drv = MujocoDriver(d.workspace, [d.robot], sim=d.sim, knobs={d.robot: knobs})
         try:
-            drv.reset(poses={d.robot: tuple(d.start)}, seed=seed)
-            free_q, free_v = _free_joint(drv, d.robot)
-            M = len(d.t_obs)
-            pose = np.full((M, 3), np.nan)
-            out_speeds = np.full((M, 2), np.nan)
-            anchors = self._anchors
-            k = 0
-            K = len(d.t_cmd)
-            t_cmd, cmd = d.t_cmd, d.cmd
-            name = d.robot
-            for j in range(M):
-                tj = d.t_obs[j]
-                # commands strictly before this observation time are sent first; at equal times the
-                # runtime observes first, then commands (so they act after this sample)
-                while k < K and t_cmd[k] < tj - 1e-9:
-                    drv.wait_until(t_cmd[k])
-                    drv.command({name: WheelSpeeds(float(cmd[k, 0]), float(cmd[k, 1]))})
-                    k += 1
-                drv.wait_until(tj)
-                if j in anchors and anchors[j] is not None:
-                    _teleport(drv, free_q, free_v, anchors[j])
-                pose[j] = drv.true_pose(name)
-                if speeds:
-                    out_speeds[j] = drv.observe().robots[name].wheel_speeds
+            return self.run_driver(drv, seed=seed, speeds=speeds)
         finally:
             drv.close()
+
+    def run_driver(self, drv: Any, *, seed: int = 0, speeds: bool = False) -> ReplayResult:
+        """Replay on any :class:`~hiercon_mj.drivers.base.Driver` holding the robot (not closed here).
+
+        Re-anchoring needs a MuJoCo driver (it moves the free joint); with another driver only a
+        single-segment (open-loop) replayer is allowed.
+
+        Raises:
+            ConfigError: segments to re-anchor on a driver without a MuJoCo model.
+        """
+        d = self.data
+        self.n_evals += 1
+        anchors = {j: a for j, a in self._anchors.items() if a is not None}
+        has_model = hasattr(drv, "model") and hasattr(drv, "data")
+        if anchors and not has_model:
+            raise ConfigError("re-anchored (multiple-shooting) replay needs the MuJoCo driver; use segment_s=inf")
+        drv.reset(poses={d.robot: tuple(d.start)}, seed=seed)
+        free_q, free_v = _free_joint(drv, d.robot) if anchors else (0, 0)
+        M = len(d.t_obs)
+        pose = np.full((M, 3), np.nan)
+        out_speeds = np.full((M, 2), np.nan)
+        truth = getattr(drv, "true_pose", None)
+        k = 0
+        K = len(d.t_cmd)
+        t_cmd, cmd = d.t_cmd, d.cmd
+        name = d.robot
+        for j in range(M):
+            tj = d.t_obs[j]
+            # commands strictly before this observation time are sent first; at equal times the runtime
+            # observes first, then commands (so they act after this sample)
+            while k < K and t_cmd[k] < tj - 1e-9:
+                drv.wait_until(t_cmd[k])
+                drv.command({name: WheelSpeeds(float(cmd[k, 0]), float(cmd[k, 1]))})
+                k += 1
+            drv.wait_until(tj)
+            if j in anchors:
+                _teleport(drv, free_q, free_v, anchors[j])
+            # the pose source's view (sensor path, noise-free knobs), as the log's pose_observed
+            ro = drv.observe().robots[name]
+            if ro.pose is not None:
+                pose[j] = ro.pose
+            elif truth is not None:
+                pose[j] = truth(name)
+            if speeds:
+                out_speeds[j] = ro.wheel_speeds
         return ReplayResult(pose, out_speeds)
 
 

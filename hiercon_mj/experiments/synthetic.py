@@ -18,12 +18,13 @@ from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, toml_dumps
 
 
 def excitation(duration: float, *, period: float = 0.05, hold: float = 0.5, rng: np.random.Generator,
-               wheel_base: float = 0.041, slow_fraction: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+               wheel_base: float = 0.041) -> tuple[np.ndarray, np.ndarray]:
     """Piecewise-constant wheel commands that excite gains, latency and deadband.
 
-    Every ``hold`` seconds a new (v, ω) is drawn: forward speed in [0.03, 0.15] m/s and turn rate in
-    [-3, 3] rad/s, or (with probability ``slow_fraction``) slow wheel speeds in [-0.03, 0.03] m/s that
-    probe the deadband. Returns ``(t (K,), wheels (K, 2))`` at the command ``period`` [s].
+    Holds of ``hold`` seconds alternate between a random (v, ω) — forward speed in [0.03, 0.15] m/s,
+    turn rate in [-3, 3] rad/s — and a slow probe of the deadband: both wheels at ±0.005·k m/s, k = 1..6
+    in turn (one radio step more each time, so every level up to 30 mm/s is present after 12 holds).
+    Returns ``(t (K,), wheels (K, 2))`` at the command ``period`` [s].
 
     Raises:
         ValueError: non-positive ``duration``, ``period`` or ``hold``.
@@ -34,9 +35,10 @@ def excitation(duration: float, *, period: float = 0.05, hold: float = 0.5, rng:
     t = np.arange(0.0, duration - 1e-9, period)
     n_hold = max(1, int(round(hold / period)))
     out = np.zeros((len(t), 2))
-    for k0 in range(0, len(t), n_hold):
-        if rng.random() < slow_fraction:
-            wl, wr = rng.uniform(-0.03, 0.03, size=2)
+    for i, k0 in enumerate(range(0, len(t), n_hold)):
+        if i % 2:
+            level = 0.005 * (1 + (i // 2) % 6)
+            wl = wr = level if (i // 2) % 2 == 0 else -level
         else:
             v = rng.uniform(0.03, 0.15)
             w = rng.uniform(-3.0, 3.0)

@@ -26,8 +26,10 @@ Decisions (the thesis leaves them open; each is documented where it acts):
   x_m ∈ C_pj (the 4-D invariant set) *and* the estimated plant position is inside p_j ⊖ B_m (L∞ depth ≥
   m = ``run.completion_margin``, default δ). The team advances when every robot has completed.
 * **Teams.** With ``run.exclusive_cells`` a robot whose next cell is still occupied (by the estimate of
-  another robot) holds in its cell (MPC stay transition) until the occupant has left; a cycle of robots all
-  waiting on each other is released at once (counted in the summary).
+  another robot) holds in its cell (MPC stay transition) until the occupant has left — decided when the move
+  would start, never once it is under way (that would turn the robot back); a cycle of robots all
+  waiting on each other is released at once (counted in the summary). P2 judges what the middle layer was
+  asked: the hold (a stay) and the move after it are separate episodes, each with its own N periods.
 * **Recovery.** A robot whose estimate enters a cell other than its command's c_i, c_j (detected at every
   estimator tick, latched, acted on at the next period boundary — the top layer runs on the middle layer's
   grid, and the bottom layer keeps tracking meanwhile), or an infeasible MPC, triggers a replan from the
@@ -121,7 +123,7 @@ class _StopRunError(Exception):
 
 
 class Hierarchy:
-    """The three layers of one experiment on one driver (see the module docstring).
+    """The three layers of one experiment on one driver (see the module docstring); one run per object.
 
     Args:
         exp: the experiment (its ``run`` section decides laps, duration, estimator, ...).
@@ -167,6 +169,7 @@ class Hierarchy:
         self._center = {c.name: self.sets.target(c.name)[:2] for c in self.ws.cells}
         self.robots: dict[str, _Robot] = {}
         self.stopped = False
+        self._ran = False
         self._step_started = 0.0
         self._laps_before = 0
         self._steps_before = 0
@@ -228,9 +231,9 @@ class Hierarchy:
         wall0 = time.perf_counter()
         verdict, message = "completed", ""
         t = 0.0
-        obs = self.driver.reset(poses=start_poses(exp), seed=exp.run.seed)
-        self.estimator.reset(obs)
-        self._start(obs)
+        if self._ran:
+            raise RuntimeError("a Hierarchy runs once; build a new one for another run")
+        self._ran = True
         laps_goal = exp.run.laps
         duration = exp.run.duration
         status_period = exp.run.status_period
@@ -238,6 +241,9 @@ class Hierarchy:
         tick = 0
         ev = 0
         try:
+            obs = self.driver.reset(poses=start_poses(exp), seed=exp.run.seed)
+            self.estimator.reset(obs)
+            self._start(obs)
             while True:
                 t = tick * dt
                 if tick:
@@ -295,10 +301,14 @@ class Hierarchy:
         return self._steps_before + (self.executor.steps_taken if self.executor else 0)
 
     def _safe_stop(self) -> None:
+        """Zero wheel speeds to every robot (the safe state), logged as the last wheel command."""
         try:
             self.driver.stop()
         finally:
             self.stopped = True
+            t = self.driver.time if hasattr(self.driver, "time") else 0.0
+            for name in self.names:
+                self._log_robot(name, "wheels", float(t), {"left": 0.0, "right": 0.0})
 
     # -- start ------------------------------------------------------------------------------------------
     def _start(self, obs: Observation) -> None:
@@ -447,12 +457,12 @@ class Hierarchy:
         # 3. completions → advance (event time)
         self._advance_if_complete(t)
         # 4. team holds (next cell still occupied)
-        self._holds()
+        self._holds(t)
         # 5. middle layer
         failures = self._solve_all(t)
         if failures:
             self._replan(t, "MPC infeasible: " + "; ".join(failures))
-            self._holds()
+            self._holds(t)
             failures = self._solve_all(t)
             if failures:
                 self._log_plan(t, "replan", "MPC infeasible after replan", None, None, "; ".join(failures))
@@ -535,7 +545,7 @@ class Hierarchy:
             ep.t.append(t)
             ep.states.append(rob.mid.copy())
 
-    def _holds(self) -> None:
+    def _holds(self, t: float) -> None:
         """Team mutual exclusion: hold a robot whose next cell is still occupied; release wait cycles."""
         if not self.exp.run.exclusive_cells or len(self.robots) < 2:
             return
@@ -543,6 +553,8 @@ class Hierarchy:
         waiting: dict[str, str] = {}
         for rob in self.robots.values():
             ci, cj = rob.command
+            if rob.effective == rob.command and rob.n > 0:
+                continue  # already moving: never turn a robot back (a unicycle cannot reverse in place)
             occ = occupied.get(cj)
             if ci != cj and occ is not None and occ != rob.name:
                 waiting[rob.name] = occ
@@ -562,11 +574,19 @@ class Hierarchy:
             if rob.name in waiting and rob.name not in released:
                 if rob.effective != (rob.command[0], rob.command[0]):
                     self.record.holds += 1
-                rob.effective = (rob.command[0], rob.command[0])
-                rob.n = 0
+                    self._set_effective(rob, t, (rob.command[0], rob.command[0]))
             elif rob.effective != rob.command:
-                rob.effective = rob.command
-                rob.n = 0
+                self._set_effective(rob, t, rob.command)
+
+    def _set_effective(self, rob: _Robot, t: float, transition: tuple[str, str]) -> None:
+        """What the middle layer is asked to do changes (a hold starts or ends): a new P2 episode."""
+        if rob.episode is not None:
+            rob.episode.end = "completed"
+            self._close_episode(rob, t)
+        rob.effective = transition
+        rob.n = 0
+        rob.episode = EpisodeBuilder(rob.name, transition[0], transition[1])
+        self.record.robots[rob.name].episodes.append(rob.episode)
 
     # -- recovery ----------------------------------------------------------------------------------------
     def _replan(self, t: float, reason: str) -> None:

@@ -93,6 +93,8 @@ from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from hiercon_mj.errors import ConfigError
+
 LOG_NAME = "log.mcap"
 CONFIG_NAME = "config.toml"
 SUMMARY_NAME = "summary.json"
@@ -556,10 +558,14 @@ class RunDirectory:
         return self.root / FIGURES_DIR
 
     def create(self) -> RunDirectory:
-        """Make the directory (and ``figures/``); an existing log in it is an error (never overwrite)."""
+        """Make the directory (and ``figures/``).
+
+        Raises:
+            ConfigError: the directory already holds a log (a run is never overwritten).
+        """
         self.root.mkdir(parents=True, exist_ok=True)
         if self.log.exists():
-            raise FileExistsError(f"run directory {str(self.root)!r} already holds a log; choose another --out")
+            raise ConfigError(f"run directory {str(self.root)!r} already holds a log; choose another --out")
         self.figures.mkdir(exist_ok=True)
         return self
 

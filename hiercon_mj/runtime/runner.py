@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from hiercon_mj.drivers.base import Driver
 from hiercon_mj.experiments.config import Experiment
 from hiercon_mj.runtime.hierarchy import Hierarchy, Outcome
 from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, toml_dumps
@@ -53,20 +54,24 @@ def run_experiment(
     *,
     out_dir: str | Path | None,
     components: Components | None = None,
+    driver: Driver | None = None,
     events: Sequence[tuple[float, Callable[[Hierarchy], None]]] = (),
+    log_wrapper: Callable[[RunLogWriter], Any] | None = None,
     status: Callable[[str], None] | None = None,
     figures: bool = True,
     base_dir: str | Path | None = None,
-    driver: Any = None,
 ) -> RunResult:
     """Run ``exp`` on the driver ``exp.run.driver`` and write its run directory ``out_dir``.
 
     ``out_dir = None`` runs without writing anything (no log, no files) — benchmarks and quick checks.
+    ``components`` (built once, e.g. for a sweep or a benchmark) and ``driver`` (e.g. the lab driver; it is
+    closed at the end) replace the ones built from ``exp``; ``log_wrapper(writer)`` may wrap the log writer
+    (a live view's tee); ``events`` are passed to :class:`Hierarchy`.
     The log is closed properly on every exit (normal end, Ctrl-C, exception); after an exception the
     summary is still written (verdict ``"error"``) and the exception re-raised.
 
     Raises:
-        FileExistsError: ``out_dir`` already holds a log.
+        ConfigError: ``out_dir`` already holds a log.
         ConfigError, RateError, PlanningError, ...: from building the layers (before anything runs).
     """
     wall0 = time.perf_counter()
@@ -75,7 +80,9 @@ def run_experiment(
         rd.config.write_text(toml_dumps(exp.to_dict()), encoding="utf-8")
     comps = components or build_components(exp, base_dir=base_dir)
     driver = driver if driver is not None else make_driver(exp, comps.workspace, exp.run.driver)  # lab: hiercon lab
-    log = RunLogWriter(rd.log, flush_period_s=exp.run.log_flush_period) if rd is not None else None
+    log: Any = RunLogWriter(rd.log, flush_period_s=exp.run.log_flush_period) if rd is not None else None
+    if log is not None and log_wrapper is not None:
+        log = log_wrapper(log)
     hierarchy = Hierarchy(exp, comps, driver, log=log, events=events, status=status)
     error: BaseException | None = None
     outcome: Outcome | None = None
@@ -110,7 +117,7 @@ def run_experiment(
     return RunResult(rd.root if rd else None, summary, outcome, comps, verdicts)
 
 
-def write_contract_events(log: RunLogWriter, verdicts: dict[str, Any], t_end: float) -> None:
+def write_contract_events(log: Any, verdicts: dict[str, Any], t_end: float) -> None:
     """``/contracts``: for each contract and assumption, a ``"violation"`` message at its first violation
     (if any) and a ``"verdict"`` message at ``t_end``. The monitors run vectorised over the whole recorded
     signal when the run ends, so these messages are written last (their ``log_time`` is the event time)."""

@@ -10,12 +10,13 @@
     spec_lasso_satisfied   the first half alone (the word check, without the lap requirement)
     laps_completed, steps_completed, replans [{t, reason}],
     contracts: {P1, P2, P3: {holds, margin [m], first_violation_s, layer, detail, ...},
-                assumptions: {A1.reference, A1.actuation, A2.transitions: {...}},
+                assumptions: {A1.reference, A1.actuation, A2.transitions, A2.start: {...}},
                 blame: {contract, layer, t} | null}         # the guarantee that broke first
     metrics: {tracking_rms_m, tracking_max_m   L∞ distance plant ↔ T_T(x_m) (the P1 signal) [m]
               reference_rms_m, reference_max_m Euclidean distance plant ↔ the tracker's reference [m]
               mpc_solve_ms {median, p95, max, count}, mpc_failures,
-              wall_s, sim_s, rtf (sim_s / wall_s), build_s {...}, pose_dropouts, singular_steps,
+              wall_s, sim_s, rtf (sim_s / wall_s), build_s {...}, estimate_error_max_m (estimate vs
+              truth), pose_dropouts, singular_steps,
               holds, deadlocks_released, monitor_source ("truth" | "estimate")}
     plan: the initial plan (robots' prefix/suffix, cost), plans_used
 """
@@ -84,8 +85,24 @@ def contract_verdicts(outcome: Outcome, components: Components) -> dict[str, Ver
                       unit="m/s", what="wheel speed demanded |v| + |omega| L/2")
     allowed = components.transition_filter or (lambda ci, cj: ws.touching(ci, cj))
     a2 = check_transitions(cmds, allowed)
+    a2s = _start_in_invariant(eps_list, in_inv)
     return {"P1": combine("P1", p1s, layer="bottom"), "P2": p2, "P3": p3,
-            "A1.reference": a1r, "A1.actuation": a1a, "A2.transitions": a2}
+            "A1.reference": a1r, "A1.actuation": a1a, "A2.transitions": a2, "A2.start": a2s}
+
+
+def _start_in_invariant(episodes: list[Any], in_inv: Any) -> Verdict:
+    """``A2.start``: when each command reaches the middle layer, x_m is in C_pi (thesis section 5-3-2).
+
+    Provided by the middle layer itself (P2 of the previous command ends in C_pj) and by the runtime's
+    re-initialisation after a replan (into p ⊖ B_δ at rest)."""
+    bad = [(float(ep.t[0]), ep) for ep in episodes if len(ep.t) and not in_inv(ep.source, ep.states[0])]
+    n = sum(1 for ep in episodes if len(ep.t))
+    first = min(bad, key=lambda x: x[0]) if bad else None
+    detail = (f"{len(bad)}/{n} commands started outside C_pi, first: {first[1].robot} "
+              f"{first[1].source}->{first[1].target} at t = {first[0]:.2f} s" if first else
+              f"{n} commands, the mid-level state was in C_pi at each")
+    return Verdict("A2.start", "middle", not bad, None, first[0] if first else None, unit="", samples=n,
+                   detail=detail)
 
 
 def _named(v: Verdict, prefix: str) -> Verdict:
@@ -192,6 +209,7 @@ def build_summary(outcome: Outcome, components: Components, *, driver_name: str,
             "sim_s": outcome.t_end,
             "rtf": outcome.t_end / outcome.wall_s if outcome.wall_s > 0 else None,
             "build_s": dict(components.build_time_s),
+            "estimate_error_max_m": _estimate_error(outcome),
             "pose_dropouts": sum(r.pose_invalid for r in rec.robots.values()),
             "pose_samples": sum(r.pose_samples for r in rec.robots.values()),
             "singular_steps": sum(r.singular for r in rec.robots.values()),
@@ -210,6 +228,18 @@ def build_summary(outcome: Outcome, components: Components, *, driver_name: str,
         **(extra or {}),
     }
     return summary, verdicts
+
+
+def _estimate_error(outcome: Outcome) -> float | None:
+    """Largest Euclidean distance [m] between the estimate and the truth (None without truth)."""
+    if not outcome.truth:
+        return None
+    worst = 0.0
+    for r in outcome.record.robots.values():
+        a = r.arrays()
+        if len(a["plant_xy"]):
+            worst = max(worst, float(np.max(np.linalg.norm(a["plant_xy"] - a["est_xy"], axis=1))))
+    return worst
 
 
 def _f(x: float) -> float | None:

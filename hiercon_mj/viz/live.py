@@ -67,6 +67,7 @@ class LiveViewStats:
         server_start_s: wall time [s] to start the meshcat server (0 for a shared one).
         scene_s: wall time [s] to draw the static scene (compile the arena if needed, cells, robots).
         messages: meshcat commands sent so far.
+        requests: zmq requests sent so far (one per draw: the commands of a draw go as one batch).
     """
 
     updates: int = 0
@@ -75,6 +76,7 @@ class LiveViewStats:
     server_start_s: float = 0.0
     scene_s: float = 0.0
     messages: int = 0
+    requests: int = 0
 
     def to_json(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -173,7 +175,7 @@ class LiveView:
         self._shown_refs: set[str] = set()
         self._truth: set[str] = set()  # robots whose ground-truth poses are in the message stream
         self._closed = False
-        self._guard(self._draw_static)
+        self._guard(lambda: self._batched(self._draw_static))
         self.stats.scene_s = time.perf_counter() - t0
         self._thread: threading.Thread | None = None
         if threaded:
@@ -330,13 +332,18 @@ class LiveView:
             mpc, self._pending_mpc = self._pending_mpc, {}
             poses = dict(self._poses)
             refs = dict(self._refs)
-        self._guard(lambda: self._draw_dynamic(plan, mpc, poses, refs))
+        self._guard(lambda: self._batched(self._draw_dynamic, plan, mpc, poses, refs))
         self.stats.draws += 1
         self.stats.draw_s += time.perf_counter() - t0
         self.stats.messages = self._window.messages_sent
+        self.stats.requests = self._window.requests
         with self._drawn:
             self._drawn_version = version
             self._drawn.notify_all()
+
+    def _batched(self, fn: Any, *args: Any) -> None:
+        with self._window.batch():
+            fn(*args)
 
     def _guard(self, fn: Any) -> None:
         if not self.enabled:

@@ -159,7 +159,8 @@ class Replay:
         self.server = server if server is not None else MeshcatServer()
         self._window = self.server.window(timeout_ms=30000)
         self.vis = meshcat.Visualizer(window=self._window)
-        self.scene = draw_replay(self.vis, self.timeline)
+        with self._window.batch():
+            self.scene = draw_replay(self.vis, self.timeline)
 
     @property
     def url(self) -> str:

@@ -8,16 +8,22 @@ the run to the network and two viewers never race for a port.
 :class:`MeshcatServer` starts ``python -m hiercon_mj.viz.server`` and owns that process (``close()`` ends
 it, by its own handle). :class:`ZmqWindow` is the client half that :class:`meshcat.Visualizer` talks
 through (``meshcat.Visualizer(window=server.window())``); unlike meshcat's ``ViewerWindow`` it has send /
-receive timeouts, so a dead server raises :class:`ViewerError` instead of hanging the caller.
+receive timeouts, so a dead server raises :class:`ViewerError` instead of hanging the caller, and it can
+*batch* commands (:meth:`ZmqWindow.batch`): inside the block, commands are collected and sent as one zmq
+request (``hiercon_batch``) that the server unpacks and applies in order — one round trip per draw
+instead of one per object. Everything else is meshcat's own protocol.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import select
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import umsgpack
@@ -58,25 +64,55 @@ class ZmqWindow:
         self._socket.connect(zmq_url)
         self.broken = False
         self.messages_sent = 0
+        self.requests = 0
         self.bytes_sent = 0
+        self._lock = threading.Lock()  # one request at a time on the REQ socket, whichever thread sends
+        self._local = threading.local()  # the open batch, per thread
 
     def _request(self, frames: list[bytes]) -> bytes:
-        if self.broken:
-            raise ViewerError(f"the meshcat server at {self.zmq_url} stopped answering earlier")
-        try:
-            self._socket.send_multipart(frames)
-            reply = self._socket.recv()
-        except zmq.Again as exc:
-            self.broken = True
-            raise ViewerError(f"the meshcat server at {self.zmq_url} did not answer in time") from exc
-        self.messages_sent += 1
-        self.bytes_sent += sum(len(f) for f in frames)
-        return reply
+        with self._lock:
+            if self.broken:
+                raise ViewerError(f"the meshcat server at {self.zmq_url} stopped answering earlier")
+            try:
+                self._socket.send_multipart(frames)
+                reply = self._socket.recv()
+            except zmq.Again as exc:
+                self.broken = True
+                raise ViewerError(f"the meshcat server at {self.zmq_url} did not answer in time") from exc
+            except zmq.ZMQError as exc:
+                self.broken = True
+                raise ViewerError(f"the connection to the meshcat server at {self.zmq_url} failed: {exc}") from exc
+            self.requests += 1
+            self.bytes_sent += sum(len(f) for f in frames)
+            return reply
 
     def send(self, command: Any) -> None:
-        """Send one meshcat command (``SetObject``, ``SetTransform``, ...) and wait for the server's ack."""
+        """Send one meshcat command (``SetObject``, ``SetTransform``, ...) and wait for the server's ack.
+
+        Inside :meth:`batch` the command is queued instead and sent when the block ends.
+        """
         data = command.lower()
-        self._request([data["type"].encode(), data["path"].encode(), umsgpack.packb(data)])
+        frames = [data["type"].encode(), data["path"].encode(), umsgpack.packb(data)]
+        self.messages_sent += 1
+        batch = getattr(self._local, "batch", None)
+        if batch is not None:
+            batch.append(frames)
+            return
+        self._request(frames)
+
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[ZmqWindow]:
+        """Collect the commands this thread sends inside the block; send them as one request at its end (in order)."""
+        if getattr(self._local, "batch", None) is not None:  # nested: the outer block sends
+            yield self
+            return
+        self._local.batch = []
+        try:
+            yield self
+        finally:
+            items, self._local.batch = self._local.batch, None
+        if items:
+            self._request([b"hiercon_batch", b"", umsgpack.packb(items)])
 
     def get_scene(self) -> str:
         """The server's current scene as one self-contained HTML page (meshcat's ``static_html``)."""
@@ -93,7 +129,9 @@ class ZmqWindow:
         return self
 
     def close(self) -> None:
-        self._socket.close(linger=0)
+        with self._lock:
+            self.broken = True
+            self._socket.close(linger=0)
 
 
 class MeshcatServer:
@@ -187,6 +225,18 @@ class MeshcatServer:
             self.close()
 
 
+def decode_static_html(html: str) -> list[dict[str, Any]]:
+    """The meshcat commands embedded in a ``static_html`` page (its base64 msgpack blobs), in order.
+
+    What a page will draw, as data: tests and tools read scenes back with it.
+    """
+    import base64
+    import re
+
+    blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
+    return [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
+
+
 def _serve() -> None:
     """The child process: a meshcat bridge on 127.0.0.1 with OS-chosen ports; prints its two URLs."""
     import tornado.httpserver
@@ -204,7 +254,24 @@ def _serve() -> None:
             self.bound_port = int(sockets[0].getsockname()[1])
             return server
 
+    class _NoReply:
+        def send(self, *args: Any, **kwargs: Any) -> None:
+            pass
+
     class LocalBridge(mz.ZMQWebSocketBridge):
+        def handle_zmq(self, frames: list[bytes]) -> None:
+            if frames and frames[0] == b"hiercon_batch":
+                items = umsgpack.unpackb(frames[2])
+                socket, self.zmq_socket = self.zmq_socket, _NoReply()  # one reply for the whole batch
+                try:
+                    for item in items:
+                        super().handle_zmq(list(item))
+                finally:
+                    self.zmq_socket = socket
+                socket.send(b"ok")
+                return
+            super().handle_zmq(frames)
+
         def make_app(self) -> LocalApplication:
             return LocalApplication([
                 (r"/static/(.*)", mz.StaticFileHandlerNoCache,

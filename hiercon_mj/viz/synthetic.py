@@ -5,6 +5,9 @@ to the centre of its next cell along a straight line at constant speed, then sto
 exactly where each robot is at every time. The log has the topics and fields of a real run
 (:mod:`hiercon_mj.runtime.log`): ``/run/info``, ``/plan``, ``pose_true``, ``pose_observed``,
 ``estimate``, ``reference``, ``mpc``.
+
+:class:`RecordingWindow` is a meshcat window that records the commands instead of sending them (scene
+code can be tested without a server).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +56,7 @@ def write_synthetic_run(root: str | Path, *, workspace: Workspace | None = None,
         })
         log.write("/plan", 0.0, {"event": "initial", "reason": "start", "success": True,
                                  "start_cells": [routes[r][0] for r in robots], "automaton_states": [0],
-                                 "robots": {r: {"prefix": routes[r], "suffix": [routes[r][1]]} for r in robots},
+                                 "robots": {r: {"prefix": routes[r][:1], "suffix": routes[r][1:]} for r in robots},
                                  "team_prefix": [], "team_suffix": [], "cost": 1.0, "error": None})
         n_pose = int(round(duration / pose_period))
         n_mpc = int(round(mpc_period / pose_period))
@@ -77,3 +81,14 @@ def write_synthetic_run(root: str | Path, *, workspace: Workspace | None = None,
                         "cost": 0.0, "reason": "", "state": states[0], "states": states,
                         "inputs": [[0.0, 0.0]] * horizon})
     return run.root
+
+
+class RecordingWindow:
+    """A stand-in for a meshcat window (``meshcat.Visualizer(window=RecordingWindow())``): keeps the
+    lowered commands in :attr:`commands` instead of sending them."""
+
+    def __init__(self) -> None:
+        self.commands: list[dict[str, Any]] = []
+
+    def send(self, command: Any) -> None:
+        self.commands.append(command.lower())

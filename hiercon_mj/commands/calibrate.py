@@ -1,0 +1,59 @@
+"""``hiercon calibrate LOG [--robot R] [--out DIR] [--base PRESET] [--latency-max S] [--deadband-max V]``.
+
+Fits the simulator's sim-to-real knobs (effective wheel gains, command latency, deadband, noise levels)
+to a recorded run (a run directory or its ``log.mcap``) by replaying its wheel commands in MuJoCo and
+minimising the pose error (:mod:`hiercon_mj.experiments.calibrate`). Writes, per robot,
+``preset.toml`` (use it as ``sim.preset`` or ``robots[].preset``), ``calibration.json``, ``report.md``
+and ``figures/profiles.png`` into ``OUT/<robot>/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="fit MuJoCo robot knobs to a recorded run; writes a robot preset")
+    p.add_argument("log", help="run directory or log.mcap")
+    p.add_argument("--robot", help="robot to calibrate (default: every robot of the run)")
+    p.add_argument("--out", help="output directory (default: LOG_DIR/calibration)")
+    p.add_argument("--base", default="nominal", help="preset the fit starts from (name or .toml; default nominal)")
+    p.add_argument("--latency-max", type=float, default=0.06, help="largest command latency tried [s]")
+    p.add_argument("--deadband-max", type=float, default=0.04, help="largest deadband tried [m/s]")
+    p.add_argument("--segment", type=float, default=2.0, help="multiple-shooting segment length [s]")
+    p.add_argument("--bootstrap", type=int, default=200, help="segment-bootstrap resamples")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from hiercon_mj.errors import ConfigError
+    from hiercon_mj.experiments.calibrate import calibrate, write_calibration
+    from hiercon_mj.experiments.replay import load_replay_data
+    from hiercon_mj.runtime.log import read_run
+    from hiercon_mj.sim import resolve_preset
+
+    try:
+        run = read_run(args.log)
+    except FileNotFoundError as exc:
+        raise ConfigError(str(exc)) from exc
+    robots = [args.robot] if args.robot else run.robots
+    out = Path(args.out) if args.out else run.path / "calibration"
+    base = resolve_preset(args.base)
+    for robot in robots:
+        data = load_replay_data(run, robot)
+        res = calibrate(data, base=base, latency_max=args.latency_max, deadband_max=args.deadband_max,
+                        segment_s=args.segment, bootstrap=args.bootstrap, seed=args.seed)
+        paths = write_calibration(res, out / robot, source=str(args.log))
+        g, sb = res.wheel_gain, res.wheel_gain_std_bootstrap
+        print(f"{robot}: wheel_gain = ({g[0]:.4f} ± {sb[0]:.4f}, {g[1]:.4f} ± {sb[1]:.4f}), "
+              f"latency = {res.command_latency * 1e3:.0f} ms, deadband in ({res.deadband_interval[0] * 1e3:g}, "
+              f"{res.deadband_interval[1] * 1e3:g}] mm/s, pose noise = {res.pose_noise * 1e3:.2f} mm, "
+              f"heading noise = {res.pose_heading_noise:.4f} rad, motor noise = {res.motor_noise:.3f}; "
+              f"pose RMS {res.rms_nominal * 1e3:.2f} -> {res.rms_fit * 1e3:.2f} mm")
+        print(f"  preset: {paths['preset']}", file=sys.stderr)
+        for note in res.notes:
+            print(f"  note: {note}", file=sys.stderr)
+    return 0
