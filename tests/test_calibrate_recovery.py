@@ -13,7 +13,8 @@ from hiercon_mj.experiments.synthetic import synthetic_run
 from hiercon_mj.sim import RobotKnobs, load_preset
 
 HIDDEN = RobotKnobs(wheel_gain=(0.93, 1.04), deadband=0.012, command_latency=0.03, motor_noise=0.02,
-                    pose_noise=0.001, pose_heading_noise=0.01, pose_dropout=0.02, speed_noise=0.003)
+                    pose_noise=0.001, pose_heading_noise=0.01, pose_dropout=0.02, speed_noise=0.003,
+                    pose_latency=0.01)
 
 
 @pytest.fixture(scope="module")
@@ -33,11 +34,14 @@ def test_exact_knobs_replay_the_noise_free_log_exactly(tmp_path: Path) -> None:
 
 def test_calibration_recovers_hidden_knobs(synthetic: Path, tmp_path: Path) -> None:
     data = load_replay_data(synthetic)
-    res = calibrate(data, latency_max=0.04, deadband_max=0.02, segment_s=1.5, bootstrap=100, seed=0)
+    res = calibrate(data, latency_max=0.05, deadband_max=0.02, segment_s=1.5, bootstrap=100, seed=0)
     # tolerances: gains 1 % (motor noise biases them by ~0.3 %), latency exact (whole command periods),
     # deadband: the truth lies in the identifiable interval; noise levels within 30 % (motor 40 %)
     assert res.wheel_gain == pytest.approx(HIDDEN.wheel_gain, abs=0.01)
     assert res.command_latency == pytest.approx(HIDDEN.command_latency, abs=1e-9)
+    # the poses see command + pose-source latency; the wheel speeds split them
+    assert res.total_delay == pytest.approx(0.04, abs=1e-9)
+    assert res.pose_latency == pytest.approx(HIDDEN.pose_latency, abs=1e-9)
     lo, hi = res.deadband_interval
     assert lo < HIDDEN.deadband <= hi and hi - lo <= 0.0050001
     assert res.pose_noise == pytest.approx(HIDDEN.pose_noise, rel=0.3)
@@ -47,7 +51,8 @@ def test_calibration_recovers_hidden_knobs(synthetic: Path, tmp_path: Path) -> N
     assert res.speed_noise == pytest.approx(HIDDEN.speed_noise, rel=0.3)
     assert res.rms_fit < 0.3 * res.rms_nominal
     assert all(0 < s < 0.01 for s in res.wheel_gain_std + res.wheel_gain_std_bootstrap)
-    assert min(res.latency_profile, key=res.latency_profile.get) == res.command_latency
+    assert min(res.latency_profile, key=res.latency_profile.get) == res.total_delay
+    assert min(res.speed_latency_profile, key=res.speed_latency_profile.get) == res.command_latency
     paths = write_calibration(res, tmp_path / "cal", source=str(synthetic))
     loaded = load_preset(paths["preset"])
     assert loaded == res.knobs

@@ -58,6 +58,10 @@ def test_thesis_ch7_mujoco_nominal_spec_and_honest_verdicts(tmp_path: Path) -> N
     if not p1["holds"]:
         assert s["contracts"]["blame"]["layer"] in ("bottom", "plant")
         assert "P1" in (tmp_path / "run" / "report.md").read_text()
+        # the live event (per MPC period, in the loop) and the end-of-run monitor agree on when P1 broke
+        live = [m for m in read_run(tmp_path / "run").topic("/contracts").messages
+                if m["contract"] == "P1" and m["robot"] == "elisa1"]
+        assert live and live[0]["t"] == pytest.approx(p1["first_violation_s"])
     assert len(errs["plant_t"]) > 1000
     for fig in ("trajectory", "tracking_error", "solve_times"):
         assert (tmp_path / "run" / "figures" / f"{fig}.png").stat().st_size > 10_000
@@ -96,9 +100,12 @@ def test_forced_deviation_triggers_a_replan_and_the_run_continues(tmp_path: Path
     assert len(s["replans"]) >= 1 and "elisa1 entered" in s["replans"][0]["reason"]
     assert s["verdict"] == "completed" and s["laps_completed"] == 1
     assert not s["contracts"]["P3"]["holds"]  # the realised word did leave the plan: reported, not hidden
-    plans = read_run(tmp_path / "run").topic("/plan")
+    run = read_run(tmp_path / "run")
+    plans = run.topic("/plan")
     assert list(plans["event"]) == ["initial", *["replan"] * len(s["replans"])]
     assert all(plans["success"])
+    live_p3 = [m for m in run.topic("/contracts").messages if m["contract"] == "P3" and m["robot"] == "elisa1"]
+    assert live_p3 and live_p3[0]["t"] == pytest.approx(12.01, abs=0.02)
 
 
 @pytest.mark.slow

@@ -73,6 +73,8 @@ def test_robots_move_as_commanded_and_everything_decodes(lockstep: bool) -> None
         writes = list(d.radio.write_times)[1:]
         gaps = np.diff(writes)
         assert gaps.min() >= 0.004 - 1e-9 and len(writes) > 150  # the ≥ 4 ms cadence, ~250 Hz
+        if lockstep:  # the device's own view on the shared virtual clock (threads add OS jitter to it)
+            assert lab.base_station.min_write_interval() >= 0.004 - 1e-9
         assert lab.base_station.duplicates == 0  # the rolling payload id made every packet new
     assert lab.plant.last_command("r1") == WheelSpeeds(0.0, 0.0)  # close() stopped them
     assert d.safety_events == []
@@ -112,21 +114,27 @@ def test_robot_hidden_from_mocap_is_reported_then_stopped() -> None:
         assert "robot r2" in _expect_stop(lab, "mocap", {})
 
 
+def _logged_stop(caplog: pytest.LogCaptureFixture, kind: str, words: str) -> bool:
+    """Whether the lab log has the safety-stop line of ``kind`` and it contains ``words``."""
+    return any(f"safety stop ({kind})" in r.getMessage() and words in r.getMessage() for r in caplog.records)
+
+
 @pytest.mark.parametrize("lockstep", MODES)
-def test_radio_without_acks_stops_the_robots(lockstep: bool) -> None:
+def test_radio_without_acks_stops_the_robots(lockstep: bool, caplog: pytest.LogCaptureFixture) -> None:
     lab = make_lab(lockstep=lockstep)
-    with lab.driver as d:
+    with lab.driver as d, caplog.at_level(logging.ERROR, logger="hiercon_mj.lab"):
         d.reset(poses=START)
         run_loop(lab, 0.2, {"r1": WheelSpeeds(0.1, 0.1)})
         lab.base_station.ack_loss.add(3002)
         msg = _expect_stop(lab, "radio", {"r1": WheelSpeeds(0.1, 0.1)})
         assert "robot r2 (address 3002, rigid body 2) not answering the radio" in msg
         assert d.link_stats("r2").no_ack > 0
+        assert _logged_stop(caplog, "radio", "address 3002")  # the log says why
 
 
-def test_stalled_loop_stops_the_robots() -> None:
+def test_stalled_loop_stops_the_robots(caplog: pytest.LogCaptureFixture) -> None:
     lab = make_lab(safety=SafetyConfig(loop_timeout=0.3, mocap_timeout=0.5, link_timeout=0.5), lockstep=False)
-    with lab.driver as d:
+    with lab.driver as d, caplog.at_level(logging.ERROR, logger="hiercon_mj.lab"):
         d.reset(poses=START)
         d.command({"r1": WheelSpeeds(0.2, 0.2)})
         x0 = lab.plant.true_pose("r1")[0]
@@ -137,6 +145,7 @@ def test_stalled_loop_stops_the_robots() -> None:
         assert lab.plant.true_pose("r1")[0] - x0 < 0.2 * 0.5  # stopped well before the second was over
         with pytest.raises(SafetyStopError, match="stalled"):
             d.command({"r1": WheelSpeeds(0.2, 0.2)})
+        assert _logged_stop(caplog, "loop", "control loop stalled")  # the log says why
 
 
 def test_leaving_the_workspace_stops_the_robots() -> None:
@@ -165,6 +174,24 @@ def test_exception_in_the_loop_stops_the_robots_first() -> None:
     ev = lab.driver.safety_events[0]
     assert ev.kind == "exception" and "planner blew up" in ev.message
     assert lab.plant.last_command("r1") == WheelSpeeds(0.0, 0.0)
+
+
+def test_ctrl_c_in_the_loop_stops_the_robots_first() -> None:
+    """KeyboardInterrupt inside ``with driver:``: an 'interrupt' safety event, zero speeds delivered to every
+    robot (the latched command and what the emulated firmware received), then the interrupt propagates."""
+    lab = make_lab()
+    with pytest.raises(KeyboardInterrupt), lab.driver as d:
+        d.reset(poses=START)
+        run_loop(lab, 0.2, {"r1": WheelSpeeds(0.1, 0.1), "r2": WheelSpeeds(0.1, -0.1)})
+        assert lab.plant.last_command("r1") == WheelSpeeds(0.1, 0.1)
+        raise KeyboardInterrupt
+    ev = lab.driver.safety_events[0]
+    assert ev.kind == "interrupt" and "KeyboardInterrupt" in ev.message
+    for n, address in (("r1", 3001), ("r2", 3002)):
+        assert lab.plant.last_command(n) == WheelSpeeds(0.0, 0.0)
+        cmd = lab.driver.radio.command(address)
+        assert (cmd.left, cmd.right) == (0.0, 0.0)
+        assert lab.driver.radio.sent_since_mark(address) >= lab.driver.config.safety.stop_repeats
 
 
 def test_reset_names_the_robot_that_does_not_answer() -> None:

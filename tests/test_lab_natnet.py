@@ -1,4 +1,4 @@
-"""NatNet frames built by hand from the protocol, parsed; the client over loopback UDP."""
+"""NatNet frames built by hand from the protocol, parsed; the client over loopback UDP (unicast and multicast)."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from hiercon_mj.drivers.natnet import (
     parse_message,
     parse_server_info,
 )
+from hiercon_mj.errors import DriverError
 
 A = 0.7  # rigid body 1 heading [rad], rotation about the mocap +y (up) axis
 RB1 = struct.pack("<i3f4ffh", 1, 0.5, 0.015, -0.25, 0.0, math.sin(A / 2), 0.0, math.cos(A / 2), 0.0003, 0x01)
@@ -197,3 +198,38 @@ def test_qualisys_backend_behind_an_import_check(monkeypatch: pytest.MonkeyPatch
     client._on_packet(Packet())
     sample = client.latest("r1")
     assert sample.valid and sample.pose == pytest.approx((0.25, -0.1, 0.4))
+
+
+def test_client_over_loopback_multicast() -> None:
+    """Multicast reception: the client joins the group on the loopback interface and parses the frames
+    a sender publishes to that group (NatNet 4.1 given explicitly, as a multicast-only setup would)."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    group = "239.255.42.99"
+    cfg = MocapConfig(
+        server_address="127.0.0.1", local_address="127.0.0.1", multicast=True, multicast_group=group,
+        data_port=port, command_port=9, natnet_version="4.1", rigid_bodies={"r1": 1, "r2": 2},
+    )  # fmt: skip
+    client = NatNetClient(cfg)
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        try:
+            client.start(thread=False)
+        except DriverError as exc:  # pragma: no cover - a host without multicast on loopback
+            pytest.skip(f"no multicast on the loopback interface here: {exc}")
+        sender.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        sender.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        sender.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+        sender.sendto(_frame((4, 1)), (group, port))
+        assert client.poll(2.0) == 1
+        s1, s2 = client.latest("r1"), client.latest("r2")
+        assert s1.valid and s1.pose == pytest.approx((0.5, 0.25, A), abs=1e-6) and s1.frame_number == 42
+        assert not s2.valid
+        # a frame sent to another group on the same port is not delivered to this client
+        sender.sendto(_frame((4, 1)), ("239.255.42.98", port))
+        assert client.poll(0.2) == 0
+    finally:
+        sender.close()
+        client.close()

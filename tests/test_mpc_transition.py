@@ -188,3 +188,27 @@ def test_recursive_feasibility_from_anywhere_in_the_invariant_set(setup, cj):
                 break
         else:
             pytest.fail(f"from {x0} c23 → {cj} did not complete within N = {cfg.horizon} steps")
+
+
+def test_start_state_check_agrees_with_the_reference_function(setup):
+    """The MPC's cached start-state check (the constraints on x[0]) decides like ``reach.start_violation``
+    on random states around the tube, for windows below N (tube × V) and at N (C_cj)."""
+    from hiercon_mj.sets.reach import start_violation
+
+    _, cfg, sets, mpc = setup
+    rng = np.random.default_rng(5)
+    seen = {True: 0, False: 0}
+    for _ in range(60):
+        ci, cj = ("c23", "c24") if rng.random() < 0.5 else ("c23", "c13")
+        n = int(rng.choice([1, 7, cfg.horizon]))
+        x0 = np.concatenate([rng.uniform([0.45, 0.2], [1.05, 0.8]), rng.uniform(-0.2, 0.2, 2)])
+        v = start_violation(x0, sets.tube_hrep(ci, cj), sets.invariant_hrep(cj), horizon=cfg.horizon,
+                            v_max=cfg.v_max, n=n)
+        outside = v > cfg.constraint_tol
+        r = mpc.step(x0, (ci, cj), n)
+        seen[outside] += 1
+        if outside:
+            assert not r.success and "outside" in r.reason, (x0, n, r.reason)
+        else:
+            assert "outside" not in r.reason, (x0, n, r.reason)
+    assert seen[True] >= 10 and seen[False] >= 5, seen

@@ -60,7 +60,9 @@ def _product_here(planner: Planner, start):
     def cost(a, b):
         if cfg.cost == "moves":
             return 1.0
-        return sum(float(np.linalg.norm(s3.nodes[x]["center"] - s3.nodes[y]["center"])) for x, y in zip(a, b))
+        return sum(
+            float(np.linalg.norm(s3.nodes[x]["center"] - s3.nodes[y]["center"])) for x, y in zip(a, b, strict=True)
+        )
 
     g = nx.DiGraph()
     init = [(tuple(start), q) for q in succ_q(aut.initial, val(start))]
@@ -91,7 +93,7 @@ def brute_force_cost(planner: Planner, start) -> float:
     best = np.inf
     cycles_through: dict = {a: [] for a in acc}
     for cyc in nx.simple_cycles(g):
-        c = sum(g.edges[u, v]["w"] for u, v in zip(cyc, [*cyc[1:], cyc[0]]))
+        c = sum(g.edges[u, v]["w"] for u, v in zip(cyc, [*cyc[1:], cyc[0]], strict=False))
         for n in cyc:
             if n in cycles_through:
                 cycles_through[n].append(c)
@@ -138,7 +140,7 @@ def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, fo
         pytest.skip("tensor engine is unit moves only")
     ws = grid_workspace(rows, cols, labels=labels)
     planner = Planner(ws, ["r"], formula, config=PlanningConfig(beta=beta, cost=cost), engine=engine)
-    start = ("c11",) if rows * cols > 1 else ("c11",)
+    start = ("c12",)
     expected = brute_force_cost(planner, start)
     if not np.isfinite(expected):
         with pytest.raises(PlanningError):
@@ -153,10 +155,10 @@ def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, fo
 @pytest.mark.parametrize("formula", FORMULAS_2)
 @pytest.mark.parametrize("swaps", [True, False])
 def test_two_robots_optimal_against_brute_force(engine, formula, swaps):
-    ws = grid_workspace(2, 2, labels={"c11": "a", "c22": "b"})
+    ws = grid_workspace(1, 3, labels={"c11": "a", "c13": "b"})
     cfg = PlanningConfig(forbid_swaps=swaps, check_transitions=False)
     planner = Planner(ws, ["r1", "r2"], formula, config=cfg, engine=engine)
-    start = ("c12", "c21")
+    start = ("c12", "c13")
     expected = brute_force_cost(planner, start)
     if not np.isfinite(expected):
         with pytest.raises(PlanningError):
@@ -207,7 +209,7 @@ def _instance(draw):
 
 
 def _random_formula(aps, seed):
-    return str(next(iter(spot.randltl(aps, 1, seed=seed, tree_size=10, ltl_priorities="M=0,W=0"))))
+    return str(next(iter(spot.randltl(aps, 1, seed=seed, tree_size=10))))
 
 
 @settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])

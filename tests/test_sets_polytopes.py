@@ -73,3 +73,18 @@ def test_dedupe_keeps_the_tightest_parallel_row():
     Ad, bd = dedupe(A, b)
     assert len(Ad) == 2
     assert np.isclose(bd[np.argmax(Ad[:, 0])], 1.0)
+
+
+def test_hull_2d_rows_area_and_degenerate_input():
+    from hiercon_mj.sets.hpoly import hull_area_2d
+
+    # a 2 × 1 rectangle given with an edge midpoint and an interior point: 4 unit rows, area 2
+    pts = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0], [0.7, 0.4]])
+    A, b = hull_2d(pts)
+    assert len(A) == 4 and np.allclose(np.linalg.norm(A, axis=1), 1.0)
+    assert sorted(map(tuple, np.round(vertices(A, b), 12))) == [(0.0, 0.0), (0.0, 1.0), (2.0, 0.0), (2.0, 1.0)]
+    assert hull_area_2d(pts) == pytest.approx(2.0, rel=1e-12)
+    with pytest.raises(ValueError, match="`points` span no area"):
+        hull_2d(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))
+    with pytest.raises(ValueError, match="`points` must be at least 3"):
+        hull_2d(np.array([[0.0, 0.0], [1.0, 1.0]]))

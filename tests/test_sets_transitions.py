@@ -101,6 +101,27 @@ def test_translation_memo_matches_a_direct_check(grid_sets):
     assert r.ok and r.vertices_checked == r.num_vertices > 0
 
 
+def test_tube_memo_matches_a_direct_computation(grid, grid_sets):
+    """Tubes are shared between translated pairs: every pair's tube equals the one built from its own
+    cells without the memo (same vertices), and the errors name the pair asked for."""
+    from hiercon_mj.sets.workspace_sets import _tube
+
+    delta = grid_sets.config.delta
+    for ci, cj in itertools.permutations(grid.names, 2):
+        if not grid.touching(ci, cj):
+            continue
+        if _edge_neighbours(ci, cj):
+            got = vertices(*grid_sets.tube_hrep(ci, cj))
+            want = vertices(*_tube(grid, ci, cj, delta))
+            assert sorted(map(tuple, np.round(got, 9))) == sorted(map(tuple, np.round(want, 9))), (ci, cj)
+        else:
+            with pytest.raises(WorkspaceError, match=f"'{ci}' and '{cj}'"):
+                grid_sets.tube_hrep(ci, cj)
+    for c in ("c11", "c45"):
+        got, want = vertices(*grid_sets.tube_hrep(c, c)), vertices(*grid_sets.eroded_hrep(c))
+        assert sorted(map(tuple, np.round(got, 9))) == sorted(map(tuple, np.round(want, 9)))
+
+
 @pytest.fixture(scope="module")
 def small_dv_sets(cache_dir):
     ws = grid_workspace(1, 2)
@@ -171,7 +192,22 @@ def test_cache_hit_miss_and_corruption(tmp_path):
     fixed = compute_sets(ws, cfg, cache_dir=tmp_path)
     assert not fixed.from_cache and fixed.removed == first.removed
     assert compute_sets(ws, cfg, cache_dir=tmp_path).from_cache
+    # a truncated file (an interrupted copy) is recomputed too
+    good = files[0].read_bytes()
+    files[0].write_bytes(good[: len(good) // 2])
+    again = compute_sets(ws, cfg, cache_dir=tmp_path)
+    assert not again.from_cache and again.removed == first.removed
+    assert files[0].read_bytes() != good[: len(good) // 2]  # rewritten
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_cache_write_failure_is_logged_not_fatal(tmp_path, caplog):
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file where the cache folder should be", encoding="utf-8")
+    with caplog.at_level("WARNING", logger="hiercon_mj.sets"):
+        sets = compute_sets(grid_workspace(1, 2), MpcConfig(), cache_dir=blocker / "cache")
+    assert sets.feasible("c11", "c12") and not sets.from_cache
+    assert any("could not write the set cache" in r.getMessage() for r in caplog.records)
 
 
 def test_cache_dir_default_follows_the_environment(monkeypatch, tmp_path):
@@ -202,3 +238,12 @@ def test_dv_max_threshold_claimed_in_the_config_docs(dv_max, feasible):
     assert "0.0085" in DV_MAX_REASON and "0.009" in DV_MAX_REASON
     default = MpcConfig()
     assert 3 / 32 * 1.0 * default.period * default.dv_max <= default.delta / 2
+
+
+def test_default_dv_max_also_passes_at_the_hardware_period():
+    """DV_MAX_REASON: 'At T = 0.5 s (hardware) 0.05 passes the check too' (adjacent 0.25 m cells, N = 15)."""
+    from hiercon_mj.mpc.config import DV_MAX_REASON
+
+    assert "T = 0.5 s" in DV_MAX_REASON
+    sets = compute_sets(grid_workspace(1, 2), MpcConfig(period=0.5), use_cache=False)
+    assert sets.feasible("c11", "c12") and sets.feasible("c12", "c11")

@@ -107,7 +107,8 @@ def test_full_torque_does_not_lift_the_robot(direction: float) -> None:
 
 
 def test_speed_loop_tracks_without_steady_state_error() -> None:
-    """The PI loop reaches the set-point (no steady-state error despite the sliders' drag)."""
+    """The P speed loop (a velocity actuator, see models/elisa3.xml) reaches the set-point within 0.2 %:
+    the sliders' drag is the only load, so the P-only steady-state error is that small."""
     m, d = _floor_model()
     mujoco.mj_step(m, d, nstep=300)
     d.ctrl[:] = 50.0

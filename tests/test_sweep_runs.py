@@ -80,7 +80,7 @@ def test_knob_overrides() -> None:
     base = RobotKnobs(wheel_gain=(0.9, 1.1))
     k = apply_knob_overrides(base, {"asymmetry": 0.2, "motor_noise": 0.01})
     assert k.wheel_gain == pytest.approx((0.72, 1.1)) and k.motor_noise == 0.01
-    with pytest.raises(ConfigError, match="knobs.wheel_radius"):
+    with pytest.raises(ConfigError, match=r"knobs\.wheel_radius"):
         apply_knob_overrides(base, {"wheel_radius": 1.0})
     with pytest.raises(ConfigError, match="asymmetry"):
         apply_knob_overrides(base, {"asymmetry": 1.5})

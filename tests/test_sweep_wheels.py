@@ -17,7 +17,7 @@ def sweep() -> WheelStepSweep:
 
 
 def test_rollout_equals_python_loop(sweep: WheelStepSweep) -> None:
-    pts = default_points(12) + [StepPoint(kv=4.5e-5), StepPoint(deadband=0.2)]
+    pts = [*default_points(12), StepPoint(kv=4.5e-05), StepPoint(deadband=0.2)]
     a = sweep.rollout(pts, duration=0.08, nthread=2)
     b = sweep.loop(pts, duration=0.08)
     np.testing.assert_array_equal(a.speeds, b.speeds)

@@ -182,3 +182,31 @@ def test_log_tee_writes_the_log_and_feeds_the_view(server, tmp_path):
 def test_bad_rate_is_named(server):
     with pytest.raises(ValueError, match="max_rate_hz"):
         LiveView(WS, ROBOTS, server=server, out=None, max_rate_hz=0)
+
+
+def test_log_tee_without_a_writer_feeds_only_the_view(server):
+    view = LiveView(WS, ROBOTS, server=server, out=None)
+    tee = LogTee(None, view)
+    tee.write_robot("elisa2", "pose_true", 0.1, {"x": 0.44, "y": 0.33, "theta": 0.0})
+    assert tee.message_count == 1 and not tee.closed
+    tee.close()
+    assert tee.closed
+    with pytest.raises(ValueError, match="closed"):
+        tee.write("/plan", 0.2, {})
+    assert view.flush(timeout=10)
+    cmds = decode_static_html(view.vis.static_html())
+    np.testing.assert_allclose(last_transform(cmds, f"/meshcat/{ROOT}/robots/elisa2")[:2, 3], [0.44, 0.33],
+                               atol=1e-6)
+    view.close()
+
+
+def test_hold_keeps_the_scene_until_the_timeout(server):
+    buf = io.StringIO()
+    view = LiveView(WS, ROBOTS, server=server, out=buf)
+    view.update(0.0, {"elisa1": (0.2, 0.2, 0.0)})
+    t0 = time.monotonic()
+    view.hold(timeout=0.3)
+    assert 0.25 < time.monotonic() - t0 < 5 and "stays at http://127.0.0.1:" in buf.getvalue()
+    cmds = decode_static_html(view.vis.static_html())  # drawn before the wait
+    np.testing.assert_allclose(last_transform(cmds, f"/meshcat/{ROOT}/robots/elisa1")[:2, 3], [0.2, 0.2], atol=1e-6)
+    view.close()

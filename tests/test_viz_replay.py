@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import meshcat
@@ -57,7 +58,7 @@ def test_mpc_beads_step_at_each_solve(run_dir):
         if k > 0:  # just before a solve the previous prediction still holds
             assert bead.frames[k - 1] == pytest.approx(f - 1e-3)
             np.testing.assert_allclose(bead.values[k - 1], bead.values[k - 2], atol=1e-12)
-    assert all(b > a for a, b in zip(bead.frames, bead.frames[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(bead.frames))
 
 
 def test_replans_switch_plan_drawings(tmp_path):

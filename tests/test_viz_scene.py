@@ -29,10 +29,15 @@ from hiercon_mj.viz.synthetic import RecordingWindow
 WS = grid_workspace(2, 3, labels={"c11": "a", "c23": "b"})
 
 
-def _compiled(poses=None):
-    arena = build_arena(WS, ["elisa1", "elisa2"], poses=poses)
-    physics = mjcf.Physics.from_mjcf_model(arena)
-    return physics.model.ptr, physics.data.ptr
+_MODEL = []
+
+
+def _compiled():
+    """The compiled two-robot arena (compiled once per module)."""
+    if not _MODEL:
+        physics = mjcf.Physics.from_mjcf_model(build_arena(WS, ["elisa1", "elisa2"]))
+        _MODEL.append((physics.model.ptr, physics.data.ptr, physics))
+    return _MODEL[0][:2]
 
 
 def test_robot_shapes_are_the_models_visible_geoms():

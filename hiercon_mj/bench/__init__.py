@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 #: Known benchmark names (each a module in this package).
-BENCHMARKS: tuple[str, ...] = ("planning", "mpc", "tracker", "physics", "fullstack")
+BENCHMARKS: tuple[str, ...] = ("planning", "mpc", "tracker", "physics", "fullstack", "liveview", "rollout")
 
 
 @dataclasses.dataclass

@@ -8,8 +8,12 @@ controls, in the same process. The layers are built (sets, planner, MPC matrices
 
 Rows: ``scenario``, ``robots``, ``sim_s``, ``rtf`` (simulated s per wall s, full stack without a log),
 ``overhead`` (full stack wall / bare physics wall), ``rtf_logged`` / ``overhead_logged`` (the same with the
-MCAP log written, as ``hiercon run`` does), ``bare_rtf``. Goal: ``rtf >= 50`` for one robot and
-``overhead <= 2``.
+MCAP log written, as ``hiercon run`` does), ``bare_rtf``, ``driver_overhead`` (the MuJoCo driver alone,
+driven at the loop's period with constant commands / bare physics), ``layers_overhead`` (full stack /
+driver alone: what the hierarchy adds) and ``repetitions`` (medians over interleaved repetitions: 3;
+``quick``: 1). Goal: ``rtf >= 50`` for one robot and ``overhead <= 2``. The overhead includes the MuJoCo
+driver's own per-tick work (radio byte, latency queue, pose sampling, odometry);
+``overhead ≈ driver_overhead × layers_overhead`` separates the two.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from pathlib import Path
 
 import mujoco
 
-from hiercon_mj.bench import BenchResult
+from hiercon_mj.bench import BenchResult, median
 from hiercon_mj.experiments.config import Experiment
 from hiercon_mj.runtime.setup import Components
 
@@ -49,6 +53,27 @@ def _bare(exp: Experiment, components: Components, sim_s: float) -> float:
         drv.close()
 
 
+def _driver_only(exp: Experiment, components: Components, sim_s: float, period: float) -> float:
+    """Wall seconds of the driver alone over ``sim_s``: observe / command / wait_until every ``period``
+    (what the loop asks of the driver, with constant wheel speeds and no layers)."""
+    from hiercon_mj.drivers.base import WheelSpeeds
+    from hiercon_mj.runtime.setup import make_driver, start_poses
+
+    drv = make_driver(exp, components.workspace, "mujoco")
+    try:
+        drv.reset(poses=start_poses(exp), seed=0)
+        cmd = {n: WheelSpeeds(0.02, 0.025) for n in drv.robot_names}
+        steps = round(sim_s / period)
+        t0 = time.perf_counter()
+        for k in range(steps):
+            drv.observe()
+            drv.command(cmd)
+            drv.wait_until((k + 1) * period)
+        return time.perf_counter() - t0
+    finally:
+        drv.close()
+
+
 def _full(exp: Experiment, components: Components, *, log: bool) -> tuple[float, float, str]:
     """(simulated s, wall s of the loop, verdict) of one full-stack run."""
     from hiercon_mj.runtime.runner import run_experiment
@@ -71,14 +96,22 @@ def run(*, quick: bool = False) -> BenchResult:
 
     rows = []
     ours_ms, base_ms = [], []
+    reps = 1 if quick else 3
     for name in SCENARIOS:
         exp = load_experiment(scenario_path(name))
         exp = with_run_options(exp, driver="mujoco", duration=10.0) if quick else with_run_options(
             exp, driver="mujoco", laps=1)
         comps = build_components(exp)
-        sim_s, wall, verdict = _full(exp, comps, log=False)
-        sim_l, wall_l, _ = _full(exp, comps, log=True)
-        bare = _bare(exp, comps, sim_s)
+        walls, walls_l, bares, drivers = [], [], [], []
+        period = float(exp.run.estimator_period or exp.sim.observation_period)
+        for _ in range(reps):  # interleaved, so a load change on the machine hits all three alike
+            sim_s, wall, verdict = _full(exp, comps, log=False)
+            sim_l, wall_l, _ = _full(exp, comps, log=True)
+            walls.append(wall)
+            walls_l.append(wall_l)
+            bares.append(_bare(exp, comps, sim_s))
+            drivers.append(_driver_only(exp, comps, sim_s, period))
+        wall, wall_l, bare, drv = median(walls), median(walls_l), median(bares), median(drivers)
         rows.append({
             "scenario": name,
             "robots": len(exp.robots),
@@ -89,6 +122,9 @@ def run(*, quick: bool = False) -> BenchResult:
             "rtf_logged": sim_l / wall_l,
             "overhead_logged": (wall_l / sim_l) / (bare / sim_s),
             "bare_rtf": sim_s / bare,
+            "driver_overhead": drv / bare,
+            "layers_overhead": wall / drv,
+            "repetitions": reps,
         })
         ours_ms.append(1e3 * wall / sim_s)
         base_ms.append(1e3 * bare / sim_s)

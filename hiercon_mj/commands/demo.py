@@ -15,9 +15,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="thesis ch. 7 on MuJoCo: one lap, contract verdicts, report")
     p.add_argument("--out", help="run directory (default: runs/thesis_ch7-demo-<time>)")
     p.add_argument("--driver", choices=("mujoco", "ideal"), default="mujoco")
-    p.add_argument("--laps", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--laps", type=int, default=1, help="completed suffix cycles (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random process")
+    p.add_argument("--quiet", action="store_true", help="no status lines")
+    p.add_argument("--view", action="store_true", help="live meshcat view of the run (prints its URL)")
     p.set_defaults(func=main)
 
 
@@ -42,4 +43,4 @@ def main(args: argparse.Namespace) -> int:
     path = scenario_path("thesis_ch7")
     exp = with_run_options(load_experiment(path), driver=args.driver, laps=args.laps, seed=args.seed)
     out = Path(args.out) if args.out else default_run_dir("runs", f"{exp.name}-demo", seed=exp.run.seed)
-    return execute(exp, out, quiet=args.quiet, base_dir=path.parent)
+    return execute(exp, out, quiet=args.quiet, base_dir=path.parent, view=args.view)

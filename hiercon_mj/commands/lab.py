@@ -25,6 +25,7 @@ from hiercon_mj.errors import ConfigError, DriverError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``hiercon lab check`` and ``hiercon lab run`` to the CLI."""
     p = sub.add_parser("lab", help="the real robots: check the radio and mocap, run an experiment")
     lab_sub = p.add_subparsers(dest="lab_command", metavar="ACTION")
     c = lab_sub.add_parser("check", help="find the dongle, ping the robots, check that mocap sees them")
@@ -77,6 +78,7 @@ def _line(ok: bool, text: str) -> bool:
 
 
 def check_main(args: argparse.Namespace) -> int:
+    """``hiercon lab check``: dongle, robots (battery, link), mocap; exit status 0 when everything is ok."""
     from hiercon_mj.drivers.lab import LabDriver, LabRobotConfig
 
     cfg, names = load_lab_config(args.file)
@@ -149,6 +151,7 @@ def check_main(args: argparse.Namespace) -> int:
 
 
 def run_main(args: argparse.Namespace) -> int:
+    """``hiercon lab run FILE``: the experiment on the lab driver; 0 when the spec was satisfied, else 3."""
     from hiercon_mj.drivers.lab import make_lab_driver
     from hiercon_mj.experiments.config import load_experiment
     from hiercon_mj.runtime.log import default_run_dir

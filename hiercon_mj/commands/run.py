@@ -93,7 +93,7 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
         print(f"blame: {c['blame']['contract']} (layer {c['blame']['layer']}) at t = {c['blame']['t']}")
     rms = m["tracking_rms_m"]
     print(f"tracking RMS {rms * 1e3 if rms is not None else float('nan'):.2f} mm, "
-          f"MPC median {m['mpc_solve_ms']['median'] or 0:.2f} ms, rtf {m['rtf'] or 0:.0f}x, wall {m['wall_s']:.1f} s")
+          f"MPC median {m['mpc_solve_ms']['median'] or 0:.2f} ms, rtf {m['rtf'] or 0:.0f}x, wall {m['wall_s']:.2f} s")
     print(f"run directory: {res.run_dir}")
     if s["verdict"] == "interrupted":
         return 130

@@ -45,11 +45,14 @@ def _main(args: argparse.Namespace) -> int:
             if args.open:
                 rep.vis.open()
             deadline = time.monotonic() + args.serve_for if args.serve_for is not None else None
-            while deadline is None or time.monotonic() < deadline:
-                time.sleep(0.2)
-                if not rep.server.running():
-                    print("hiercon view: the meshcat server stopped", file=sys.stderr)
-                    return 1
+            try:
+                while deadline is None or time.monotonic() < deadline:
+                    time.sleep(0.2)
+                    if not rep.server.running():
+                        print("hiercon view: the meshcat server stopped", file=sys.stderr)
+                        return 1
+            except KeyboardInterrupt:  # the normal way to stop serving
+                print("hiercon view: stopped", file=sys.stderr)
         return 0
     except (ValueError, FileNotFoundError) as exc:
         raise HierconError(str(exc)) from exc

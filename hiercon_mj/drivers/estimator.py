@@ -207,6 +207,7 @@ class _RobotEkf:
         return x_new, 0.5 * (P_new + P_new.T)
 
     def predict_to(self, t: float, odom: np.ndarray) -> None:
+        """Append the prediction to time ``t`` [s] from the odometry pose ``odom`` (3,) to the history."""
         last = self.history[-1]
         inc = odometry_increment(last.odom, odom)
         x, P = self._predict(last.x, last.P, inc, t - last.t)
@@ -216,6 +217,7 @@ class _RobotEkf:
             self.history.popleft()
 
     def fuse(self, z: np.ndarray, pose_time: float) -> None:
+        """Fuse the pose ``z`` (3,) taken at ``pose_time`` [s] (gated; odometry since then re-applied)."""
         if pose_time <= self.last_pose_time:
             return  # the same sample again (pose source slower than the estimator)
         entries = self.history

@@ -248,10 +248,12 @@ class ProximityPacket:
     flags: int  # bit0 charging, bit1 button, bit2 charged
 
     def pack(self) -> bytes:
+        """The 15 payload bytes of this packet (little-endian, :attr:`FORMAT`)."""
         return struct.pack(self.FORMAT, *self.proximity, self.flags)
 
     @classmethod
     def unpack(cls, data: bytes) -> ProximityPacket:
+        """Decode the 15 payload bytes (a reply block after its status byte)."""
         v = struct.unpack(cls.FORMAT, data)
         return cls(tuple(v[:7]), v[7])  # type: ignore[arg-type]
 
@@ -269,10 +271,12 @@ class GroundPacket:
     tv_remote: int
 
     def pack(self) -> bytes:
+        """The 15 payload bytes of this packet (little-endian, :attr:`FORMAT`)."""
         return struct.pack(self.FORMAT, self.proximity4, *self.ground, self.acc_x, self.acc_y, self.tv_remote)
 
     @classmethod
     def unpack(cls, data: bytes) -> GroundPacket:
+        """Decode the 15 payload bytes (a reply block after its status byte)."""
         v = struct.unpack(cls.FORMAT, data)
         return cls(v[0], tuple(v[1:5]), v[5], v[6], v[7])  # type: ignore[arg-type]
 
@@ -287,10 +291,12 @@ class AmbientPacket:
     selector: int
 
     def pack(self) -> bytes:
+        """The 15 payload bytes of this packet (little-endian, :attr:`FORMAT`)."""
         return struct.pack(self.FORMAT, *self.ambient, self.selector)
 
     @classmethod
     def unpack(cls, data: bytes) -> AmbientPacket:
+        """Decode the 15 payload bytes (a reply block after its status byte)."""
         v = struct.unpack(cls.FORMAT, data)
         return cls(tuple(v[:7]), v[7])  # type: ignore[arg-type]
 
@@ -308,12 +314,14 @@ class AmbientGroundPacket:
     spare: int = 0
 
     def pack(self) -> bytes:
+        """The 15 payload bytes of this packet (little-endian, :attr:`FORMAT`)."""
         return struct.pack(
             self.FORMAT, self.ambient4, *self.ambient_ground, self.acc_z, self.battery_adc, self.spare
         )
 
     @classmethod
     def unpack(cls, data: bytes) -> AmbientGroundPacket:
+        """Decode the 15 payload bytes (a reply block after its status byte)."""
         v = struct.unpack(cls.FORMAT, data)
         return cls(v[0], tuple(v[1:5]), v[5], v[6], v[7])  # type: ignore[arg-type]
 
@@ -332,12 +340,14 @@ class OdometryPacket:
     spare: int = 0
 
     def pack(self) -> bytes:
+        """The 15 payload bytes of this packet (little-endian, :attr:`FORMAT`)."""
         return struct.pack(
             self.FORMAT, self.left_mm, self.right_mm, self.theta_decideg, self.x_mm, self.y_mm, self.spare
         )
 
     @classmethod
     def unpack(cls, data: bytes) -> OdometryPacket:
+        """Decode the 15 payload bytes (a reply block after its status byte)."""
         return cls(*struct.unpack(cls.FORMAT, data))
 
     @property
@@ -407,9 +417,13 @@ def decode_reply(reply: bytes | bytearray | Sequence[int]) -> tuple[ReplyBlock, 
 class Transport(Protocol):
     """The two calls of a pyusb device the radio uses (an emulator implements the same)."""
 
-    def write(self, endpoint: int, data: bytes, timeout: int | None = None) -> int: ...
+    def write(self, endpoint: int, data: bytes, timeout: int | None = None) -> int:
+        """Bulk write of ``data`` to ``endpoint`` (timeout in ms); returns the bytes written."""
+        ...
 
-    def read(self, endpoint: int, size_or_buffer: int, timeout: int | None = None) -> Sequence[int]: ...
+    def read(self, endpoint: int, size_or_buffer: int, timeout: int | None = None) -> Sequence[int]:
+        """Bulk read of up to ``size_or_buffer`` bytes from ``endpoint`` (timeout in ms)."""
+        ...
 
 
 _PERMISSION_HELP = (
@@ -427,12 +441,15 @@ class UsbTransport:
         self.device = device
 
     def write(self, endpoint: int, data: bytes, timeout: int | None = None) -> int:
+        """pyusb ``Device.write``."""
         return self.device.write(endpoint, data, timeout)  # type: ignore[attr-defined]
 
     def read(self, endpoint: int, size_or_buffer: int, timeout: int | None = None) -> Sequence[int]:
+        """pyusb ``Device.read``."""
         return self.device.read(endpoint, size_or_buffer, timeout)  # type: ignore[attr-defined]
 
     def close(self) -> None:
+        """Release the device (``usb.util.dispose_resources``)."""
         import usb.util
 
         usb.util.dispose_resources(self.device)

@@ -8,8 +8,11 @@ What is fitted, and how (one robot; :class:`~hiercon_mj.sim.RobotKnobs` names):
   are indistinguishable (both scale the rim speed, and the firmware's measured speed sees neither), so
   the fit gives the *effective* rim-speed factor gain × radius_scale and writes it as ``wheel_gain``
   with ``radius_scale`` = 1.
-* ``command_latency`` — a grid over whole command periods (the radio sends on its ticks, so finer
-  latencies are not identifiable); the profile is reported.
+* ``command_latency`` and ``pose_latency`` — the pose fit sees only their sum (both delay the observed
+  motion), found on a grid over whole command periods (the radio sends on its ticks, so finer latencies
+  are not identifiable). The measured wheel speeds are not delayed by the pose source, so a second
+  profile over the same grid (wheel-speed residuals) gives the command latency; the pose latency is the
+  rest, in whole observation periods. Both profiles are reported.
 * ``deadband`` — a grid over the quantized command levels the log actually contains: the cost is
   piecewise constant in the deadband (commands are whole 5 mm/s radio steps), so only the interval
   between two present levels is identifiable; the interval is reported and its midpoint written.
@@ -59,7 +62,10 @@ class CalibrationResult:
     wheel_gain_std: tuple[float, float]
     wheel_gain_std_bootstrap: tuple[float, float]
     command_latency: float
+    pose_latency: float
+    total_delay: float
     latency_profile: dict[float, float]
+    speed_latency_profile: dict[float, float]
     deadband: float
     deadband_interval: tuple[float, float]
     deadband_profile: dict[float, float]
@@ -82,6 +88,7 @@ class CalibrationResult:
 
         d["knobs"] = to_mapping(self.knobs)
         d["latency_profile"] = {f"{k:g}": v for k, v in self.latency_profile.items()}
+        d["speed_latency_profile"] = {f"{k:g}": v for k, v in self.speed_latency_profile.items()}
         d["deadband_profile"] = {f"{k:g}": v for k, v in self.deadband_profile.items()}
         return d
 
@@ -228,6 +235,27 @@ def calibrate(
     fit_result = prob.last
     rms_fit = float(np.sqrt(np.mean(r**2)))
     db_interval = next(iv for v, iv in dbs if v == db_best)
+    # The pose fit sees the total delay (command latency + pose-source latency: both delay the observed
+    # motion). The measured wheel speeds are not delayed by the pose source, and do not see the gain
+    # (back-EMF measures set-point × (1 + noise)), so their residual picks the command latency alone.
+    total_delay = lat_best
+    speed_profile: dict[float, float] = {}
+    cmd_lat = total_delay
+    pose_lat = 0.0
+    valid_speeds = np.all(np.isfinite(data.speeds), axis=1)
+    if valid_speeds.sum() >= 10:
+        for lat in latencies:
+            sim = rep.run(prob.knobs(gains, lat, db_best), speeds=True)
+            e = (data.speeds - sim.speeds)[valid_speeds]
+            speed_profile[lat] = float(np.sum(e[np.isfinite(e)] ** 2))
+        cmd_lat = min(speed_profile, key=speed_profile.get)
+        obs_dt = float(data.sim.observation_period)
+        pose_lat = max(0.0, round((total_delay - cmd_lat) / obs_dt) * obs_dt)
+        if cmd_lat > total_delay + 1e-9:
+            notes.append(f"wheel speeds say command latency {cmd_lat * 1e3:.0f} ms > the poses' total delay "
+                         f"{total_delay * 1e3:.0f} ms; pose latency set to 0")
+    else:
+        notes.append("no measured wheel speeds: the fitted latency is the total delay (command + pose source)")
     if db_best == 0.0 and len(dbs) == 1:
         notes.append("no quantized command level below deadband_max: the deadband is not identifiable")
 
@@ -264,18 +292,19 @@ def calibrate(
     if noise:
         pn, hn = _pose_noise(data, fit_result, rep)
         dropout = float(1.0 - np.mean(data.valid))
-        mn, sn = _wheel_noise(data, rep, prob, gains, lat_best, db_best, seed=seed)
+        mn, sn = _wheel_noise(data, rep, prob, gains, cmd_lat, db_best, seed=seed)
     else:
         pn, hn, dropout, mn, sn = (base.pose_noise, base.pose_heading_noise, base.pose_dropout, base.motor_noise,
                                    base.speed_noise)
-    knobs = prob.knobs(gains, lat_best, db_best).replace(
+    knobs = prob.knobs(gains, cmd_lat, db_best).replace(
         pose_noise=pn, pose_heading_noise=hn, pose_dropout=min(dropout, 0.999), motor_noise=min(mn, 0.49),
-        speed_noise=sn, odometry_noise=base.odometry_noise, pose_latency=base.pose_latency)
+        speed_noise=sn, odometry_noise=base.odometry_noise, pose_latency=pose_lat)
     return CalibrationResult(
         robot=data.robot, knobs=knobs, wheel_gain=(float(gains[0]), float(gains[1])),
         wheel_gain_std=(float(std[0]), float(std[1])),
         wheel_gain_std_bootstrap=(float(std_boot[0]), float(std_boot[1])),
-        command_latency=float(lat_best), latency_profile=lat_profile, deadband=float(db_best),
+        command_latency=float(cmd_lat), pose_latency=float(pose_lat), total_delay=float(total_delay),
+        latency_profile=lat_profile, speed_latency_profile=speed_profile, deadband=float(db_best),
         deadband_interval=(float(db_interval[0]), float(db_interval[1])), deadband_profile=db_profile,
         pose_noise=float(pn), pose_heading_noise=float(hn), pose_dropout=float(dropout), motor_noise=float(mn),
         speed_noise=float(sn), rms_nominal=rms_nominal, rms_fit=rms_fit, segments=nseg, samples=int(m),
@@ -357,7 +386,9 @@ def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source:
         "| knob | fit | uncertainty (1σ) |", "|---|---|---|",
         f"| wheel_gain left | {g[0]:.4f} | ±{sg[0]:.4f} (Jacobian), ±{sb[0]:.4f} (bootstrap) |",
         f"| wheel_gain right | {g[1]:.4f} | ±{sg[1]:.4f} (Jacobian), ±{sb[1]:.4f} (bootstrap) |",
-        f"| command_latency | {result.command_latency * 1e3:.0f} ms | grid step = command period |",
+        f"| command_latency | {result.command_latency * 1e3:.0f} ms | grid step = command period (from wheel speeds) |",
+        f"| pose_latency | {result.pose_latency * 1e3:.0f} ms | total delay {result.total_delay * 1e3:.0f} ms "
+        f"from poses minus command latency |",
         f"| deadband | {result.deadband * 1e3:.1f} mm/s | identifiable in ({result.deadband_interval[0] * 1e3:g}, "
         f"{result.deadband_interval[1] * 1e3:g}] mm/s |",
         f"| pose_noise | {result.pose_noise * 1e3:.2f} mm | from residual differences |",

@@ -201,7 +201,8 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
     overrides of the sweep), ``seed``, ``base`` (base experiment dict), ``run_dir`` (str), ``driver``
     (or None), ``figures`` (bool), ``base_dir`` (experiment file directory, for relative paths).
 
-    The row holds ``point``, ``seed``, ``status`` (``"ok"`` or ``"error"``), ``error`` (message),
+    The row holds ``point``, ``seed``, ``status`` (``"ok"``, ``"error"``, or ``"interrupted"`` when the run
+    itself was stopped by Ctrl-C), ``error`` (message),
     ``param.<key>`` per swept parameter, ``run_dir`` and :func:`summary_row`'s columns.
     """
     from hiercon_mj.runtime.runner import run_experiment
@@ -219,8 +220,9 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
         exp = exp.replace(run=dataclasses.replace(exp.run, status_period=0.0))
         result = run_experiment(exp, out_dir=run_dir, figures=bool(task.get("figures", False)),
                                 status=lambda _line: None, base_dir=task.get("base_dir"))
-        row.update(status="ok", error="")
         row.update(summary_row(result.summary))
+        # a run stopped by Ctrl-C is not a finished point: the sweep does not store it (it runs again)
+        row.update(status="interrupted" if result.summary.get("interrupted") else "ok", error="")
     except Exception as exc:  # a failing point is a row, not a crashed sweep
         row.update(status="error", error=f"{type(exc).__name__}: {exc}")
         row["traceback"] = traceback.format_exc(limit=3)

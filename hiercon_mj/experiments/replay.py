@@ -19,6 +19,7 @@ reproduced).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -147,7 +148,7 @@ def segments(data: ReplayData, segment_s: float) -> list[tuple[int, int]]:
     edges = np.arange(0.0, t[-1] + segment_s, segment_s)
     idx = np.searchsorted(t, edges - 1e-9)
     out = []
-    for a, b in zip(idx[:-1], idx[1:], strict=True):
+    for a, b in itertools.pairwise(idx):
         if b - a >= 5:
             out.append((int(a), int(b)))
     if out and out[-1][1] < len(t):

@@ -136,7 +136,8 @@ class Parameter:
     def _finish(self, xs: np.ndarray) -> list[Any]:
         if self.integer:
             return [int(round(float(x))) for x in xs]
-        return [float(x) for x in xs]
+        # 12 significant digits: 0.075, not 0.07500000000000001 (in tables, hashes and preset files)
+        return [float(f"{float(x):.12g}") for x in xs]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,6 +156,11 @@ class SweepDefinition:
     objective: str = field("metrics.tracking_rms_m", doc="table column that ranks configurations")
     maximize: bool = field(False, doc="rank by the largest objective")
     figures: bool = field(False, doc="draw each run's own figures")
+    plot: Mapping[str, Any] = field(
+        default_factory=dict,
+        doc="optional line plot: {x = swept key, group = swept key or absent, y = [table columns]}; one panel "
+        "per y column, mean over seeds with ±1 std bars, one line per group value (figures/lines.png)",
+    )
 
     def __post_init__(self) -> None:
         if self.mode not in ("grid", "random"):
@@ -174,6 +180,18 @@ class SweepDefinition:
             raise ConfigError(f"sweep `samples` must be an integer >= 1, got {self.samples!r}")
         if self.driver not in (None, "ideal", "mujoco"):
             raise ConfigError(f"sweep `driver` must be 'ideal' or 'mujoco', got {self.driver!r}")
+        if self.plot:
+            bad = sorted(set(self.plot) - {"x", "group", "y"})
+            if bad:
+                raise ConfigError(f"sweep `plot` has unknown key {bad[0]!r} (known: x, group, y)")
+            if self.plot.get("x") not in keys:
+                raise ConfigError(f"sweep `plot.x` must be a swept key ({', '.join(keys)}), got {self.plot.get('x')!r}")
+            g = self.plot.get("group")
+            if g is not None and (g not in keys or g == self.plot["x"]):
+                raise ConfigError(f"sweep `plot.group` must be another swept key, got {g!r}")
+            y = self.plot.get("y")
+            if not (isinstance(y, list | tuple) and y and all(isinstance(c, str) for c in y)):
+                raise ConfigError(f"sweep `plot.y` must be a non-empty list of table columns, got {y!r}")
 
     @property
     def keys(self) -> list[str]:
@@ -189,7 +207,8 @@ class SweepDefinition:
         return [dict(zip(self.keys, combo, strict=True)) for combo in zip(*cols, strict=True)]
 
 
-def sweep_from_mapping(data: Mapping[str, Any], *, base_dir: Path | None = None, source: str = "sweep") -> SweepDefinition:
+def sweep_from_mapping(data: Mapping[str, Any], *, base_dir: Path | None = None,
+                       source: str = "sweep") -> SweepDefinition:
     """Build a :class:`SweepDefinition` from a parsed TOML document (``base`` relative to ``base_dir``).
 
     Raises:
@@ -432,7 +451,9 @@ def run_sweep(
         retry_failed: run again the points whose stored row has ``status = "error"``.
 
     Ctrl-C stops submitting, keeps every finished row, writes the table and returns with
-    ``interrupted=True`` (the next call resumes).
+    ``interrupted=True`` (the next call resumes). The local pool starts its workers with ``spawn``
+    (clean interpreters: no inherited MuJoCo/CasADi threads), so a script calling this must guard its
+    entry point with ``if __name__ == "__main__":``.
 
     Raises:
         ConfigError: a bad sweep (before anything runs); ValueError: a bad ``workers``.
@@ -443,7 +464,7 @@ def run_sweep(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tasks = plan_tasks(defn, out)
-    stored = {r["point"]: r for r in read_rows(out) if "point" in r}
+    stored = {r["point"]: r for r in read_rows(out) if "point" in r and r.get("status") in ("ok", "error")}
     if retry_failed:
         stored = {k: r for k, r in stored.items() if r.get("status") == "ok"}
     todo = [t for t in tasks if t.key not in stored]
@@ -458,6 +479,8 @@ def run_sweep(
     interrupted = False
 
     def store(row: dict[str, Any]) -> None:
+        if row.get("status") == "interrupted":
+            raise KeyboardInterrupt  # a worker saw the Ctrl-C first: keep the row out, stop like the user asked
         _append_row(out, row)
         new_rows[row["point"]] = row
         ran.append(row["point"])
@@ -489,6 +512,10 @@ def run_sweep(
         from hiercon_mj.experiments.sweep_figures import sweep_figures
 
         figs = sweep_figures(rows, defn, out / "figures")
+        if defn.plot:
+            from hiercon_mj.experiments.sweep_figures import line_panels
+
+            figs["lines"] = line_panels(rows, defn, out / "figures" / "lines.png")
     _write_report(out / REPORT_NAME, defn, rows, best, figs, interrupted=interrupted)
     return SweepResult(out, rows, ran, skipped, interrupted, best, figs, time.perf_counter() - t0)
 
@@ -569,7 +596,8 @@ def _num(v: Any) -> float:
         return math.nan
 
 
-def group_points(rows: Iterable[Mapping[str, Any]], keys: Sequence[str]) -> list[tuple[dict[str, Any], list[Mapping[str, Any]]]]:
+def group_points(rows: Iterable[Mapping[str, Any]],
+                 keys: Sequence[str]) -> list[tuple[dict[str, Any], list[Mapping[str, Any]]]]:
     """Rows grouped by their parameter values (seeds pooled), in first-seen order."""
     groups: dict[str, tuple[dict[str, Any], list[Mapping[str, Any]]]] = {}
     for r in rows:
@@ -579,7 +607,8 @@ def group_points(rows: Iterable[Mapping[str, Any]], keys: Sequence[str]) -> list
     return list(groups.values())
 
 
-def best_configurations(rows: Sequence[Mapping[str, Any]], defn: SweepDefinition, *, top: int = 5) -> list[dict[str, Any]]:
+def best_configurations(rows: Sequence[Mapping[str, Any]], defn: SweepDefinition, *,
+                        top: int = 5) -> list[dict[str, Any]]:
     """The ``top`` parameter points by the objective averaged over seeds (failed runs excluded).
 
     Each entry: ``params``, ``objective`` (mean), ``objective_std``, ``runs``, ``spec_satisfied``
@@ -614,7 +643,8 @@ def comparable_columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
             and not any(c == p or c.startswith(p + ".") for p in TIMING_COLUMNS_PREFIXES)]
 
 
-def _write_report(path: Path, defn: SweepDefinition, rows: Sequence[Mapping[str, Any]], best: Sequence[Mapping[str, Any]],
+def _write_report(path: Path, defn: SweepDefinition, rows: Sequence[Mapping[str, Any]],
+                  best: Sequence[Mapping[str, Any]],
                   figs: Mapping[str, Path], *, interrupted: bool) -> None:
     n_ok = sum(r.get("status") == "ok" for r in rows)
     lines = [f"# Sweep `{defn.name}`", "",
@@ -629,12 +659,51 @@ def _write_report(path: Path, defn: SweepDefinition, rows: Sequence[Mapping[str,
         vals = " | ".join(str(b["params"][k]) for k in defn.keys)
         lines.append(f"| {i} | {vals} | {_fmt(b['objective'])} | {_fmt(b['objective_std'])} | "
                      f"{_fmt(b['spec_satisfied'])} | {_fmt(b['contracts_hold'])} | {b['runs']} |")
+    if defn.plot:
+        lines += ["", _plot_table(defn, rows)]
     if figs:
         lines += ["", "## Figures", ""]
         for name, p in figs.items():
             lines.append(f"![{name}]({p.relative_to(path.parent).as_posix()})")
     lines += ["", f"Full table: `{TABLE_NAME}`.", ""]
     path.write_text("\n".join(lines), encoding="utf-8")
+
+
+def plot_series(rows: Sequence[Mapping[str, Any]], defn: SweepDefinition) -> dict[Any, dict[str, Any]]:
+    """The data of the ``plot`` section: group value → {x: sorted x values, column → (mean (n,), std (n,),
+    count (n,))}, over successful runs (booleans count as 0/1, so a mean is a fraction)."""
+    x, g, ys = defn.plot["x"], defn.plot.get("group"), list(defn.plot["y"])
+    out: dict[Any, dict[str, Any]] = {}
+    by: dict[Any, dict[Any, list[Mapping[str, Any]]]] = {}
+    for r in rows:
+        if r.get("status") != "ok":
+            continue
+        gv = r.get(f"param.{g}") if g else "all"
+        by.setdefault(gv, {}).setdefault(r.get(f"param.{x}"), []).append(r)
+    for gv, per_x in by.items():
+        xs = sorted(per_x, key=_num)
+        series: dict[str, Any] = {"x": xs}
+        for c in ys:
+            vals = [np.array([_num(r.get(c)) for r in per_x[xv]], float) for xv in xs]
+            vals = [v[np.isfinite(v)] for v in vals]
+            series[c] = (np.array([v.mean() if len(v) else np.nan for v in vals]),
+                         np.array([v.std() if len(v) else np.nan for v in vals]),
+                         np.array([len(v) for v in vals]))
+        out[gv] = series
+    return out
+
+
+def _plot_table(defn: SweepDefinition, rows: Sequence[Mapping[str, Any]]) -> str:
+    series = plot_series(rows, defn)
+    ys = list(defn.plot["y"])
+    head = (f"| {defn.plot.get('group') or ''} | {defn.plot['x']} | "
+            + " | ".join(f"{c} (mean ± std)" for c in ys) + " | runs |")
+    lines = ["## Results by " + defn.plot["x"], "", head, "|---|---|" + "---|" * len(ys) + "---|"]
+    for gv, s in series.items():
+        for i, xv in enumerate(s["x"]):
+            cells = [f"{_fmt(float(s[c][0][i]))} ± {_fmt(float(s[c][1][i]))}" for c in ys]
+            lines.append(f"| {gv} | {xv} | " + " | ".join(cells) + f" | {int(s[ys[0]][2][i])} |")
+    return "\n".join(lines)
 
 
 def _fmt(v: Any) -> str:

@@ -18,18 +18,19 @@ def _num(v: Any) -> float:
         return math.nan
 
 
-def _axis_values(values: Sequence[Any]) -> tuple[np.ndarray, list[str]]:
-    """Numeric positions and tick labels of a parameter's values (categorical when not numeric)."""
+def _axis_values(values: Sequence[Any]) -> tuple[np.ndarray, dict[float, str]]:
+    """Numeric positions of a parameter's values and position → tick label (categorical when not numeric)."""
     nums = np.array([_num(v) for v in values], float)
-    if np.all(np.isfinite(nums)):
-        return nums, [f"{v:g}" for v in nums]
-    cats = sorted({json.dumps(v) if not isinstance(v, str) else v for v in values})
-    pos = {c: i for i, c in enumerate(cats)}
+    if len(nums) and np.all(np.isfinite(nums)):
+        return nums, {float(v): f"{v:g}" for v in nums}
     keyed = [json.dumps(v) if not isinstance(v, str) else v for v in values]
-    return np.array([pos[k] for k in keyed], float), cats
+    cats = sorted(set(keyed))
+    pos = {c: float(i) for i, c in enumerate(cats)}
+    return np.array([pos[k] for k in keyed], float), {p: c for c, p in pos.items()}
 
 
-def aggregate(rows: Sequence[Mapping[str, Any]], keys: Sequence[str], column: str) -> tuple[list[dict[str, Any]], np.ndarray]:
+def aggregate(rows: Sequence[Mapping[str, Any]], keys: Sequence[str],
+              column: str) -> tuple[list[dict[str, Any]], np.ndarray]:
     """(parameter points, mean of ``column`` over each point's successful seeds; NaN when none)."""
     from hiercon_mj.experiments.sweep import group_points
 
@@ -75,8 +76,8 @@ def _draw(plt: Any, points: list[dict[str, Any]], means: np.ndarray, keys: list[
             grid[np.searchsorted(uy, y), np.searchsorted(ux, x)] = m
         fig, ax = plt.subplots(figsize=(1.2 * len(ux) + 2.5, 0.9 * len(uy) + 2.0))
         im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
-        ax.set_xticks(range(len(ux)), [xl[list(xs).index(v)] for v in ux], rotation=45)
-        ax.set_yticks(range(len(uy)), [yl[list(ys).index(v)] for v in uy])
+        ax.set_xticks(range(len(ux)), [xl[float(v)] for v in ux], rotation=45)
+        ax.set_yticks(range(len(uy)), [yl[float(v)] for v in uy])
         for i in range(len(uy)):
             for j in range(len(ux)):
                 if np.isfinite(grid[i, j]):
@@ -91,6 +92,8 @@ def _draw(plt: Any, points: list[dict[str, Any]], means: np.ndarray, keys: list[
         order = np.argsort(xs)
         fig, ax = plt.subplots(figsize=(6, 4))
         ax.plot(xs[order], means[order], "o-")
+        ux = np.unique(xs)
+        ax.set_xticks(ux, [xl[float(v)] for v in ux])
         ax.set_xlabel(keys[0])
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
@@ -118,3 +121,35 @@ def _draw(plt: Any, points: list[dict[str, Any]], means: np.ndarray, keys: list[
     ax.set_ylim(-0.15, 1.15)
     ax.set_title(f"parallel coordinates (colour: {label})")
     return fig
+
+
+def line_panels(rows: Sequence[Mapping[str, Any]], defn: Any, path: str | Path) -> Path:
+    """One panel per ``plot.y`` column against ``plot.x``, one line per ``plot.group`` value (mean ± std
+    over seeds); written to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hiercon_mj.experiments.sweep import plot_series
+
+    series = plot_series(rows, defn)
+    ys = list(defn.plot["y"])
+    fig, axes = plt.subplots(1, len(ys), figsize=(4.2 * len(ys), 3.8), squeeze=False)
+    for ax, c in zip(axes[0], ys, strict=True):
+        for gv, s in series.items():
+            xs = np.array([_num(v) for v in s["x"]], float)
+            mean, std, _ = s[c]
+            ax.errorbar(xs, mean, yerr=std, marker="o", capsize=3, label=str(gv))
+        if "margin" in c:
+            ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_xlabel(defn.plot["x"])
+        ax.set_title(c, fontsize=10)
+        ax.grid(True, alpha=0.3)
+    axes[0][0].legend(title=defn.plot.get("group") or None)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -95,6 +95,8 @@ class _Robot:
     piece: int = 0
     episode: EpisodeBuilder | None = None
     stray: str | None = None  # first uncommanded cell the estimate entered since the last period
+    p1_reported: bool = False
+    p1_index: int = 0
 
 
 @dataclasses.dataclass
@@ -197,7 +199,10 @@ class Hierarchy:
         """Closed-cell test (1e-9 m tolerance) with plain floats: this runs twice per robot per tick."""
         if name is None:
             return False
-        return all(a0 * x + a1 * y <= bi for a0, a1, bi in self._rows[name])
+        for a0, a1, bi in self._rows[name]:  # noqa: SIM110 - a plain loop is 2x faster than all(genexpr)
+            if a0 * x + a1 * y > bi:
+                return False
+        return True
 
     def _cell_of(self, x: float, y: float, hint: Sequence[str | None] = ()) -> str | None:
         for h in hint:
@@ -387,6 +392,11 @@ class Hierarchy:
             cell_true = self._cell_of(tx, ty, (rob.cell_true, *rob.command))
             if cell_true != rob.cell_true or not rec.cells:
                 commanded = cell_true in rob.command
+                if not commanded:
+                    self._log("/contracts", t, {
+                        "contract": "P3", "robot": name, "event": "violation", "margin": None,
+                        "detail": f"{name} entered {cell_true or 'no cell'} under command "
+                                  f"{rob.command[0]}->{rob.command[1]} (live)"})
                 rec.cells.append((t, cell_true))
                 self._log_robot(name, "cell", t, {"previous": rob.cell_true, "cell": cell_true,
                                                   "commanded": commanded})
@@ -475,9 +485,36 @@ class Hierarchy:
             if rob.episode is not None:
                 rob.episode.t.append(t)
                 rob.episode.states.append(rob.mid.copy())
+            if self.log is not None and not rob.p1_reported:
+                self._online_p1(rob, rec)
         if t - self._step_started > exp.run.transition_timeout:
             raise _StopRunError("stalled", f"plan step {self.executor_steps} did not complete within "
                         f"{exp.run.transition_timeout:g} s (at t = {t:.2f} s)")
+
+    def _online_p1(self, rob: _Robot, rec: Any) -> None:
+        """P1 on the last mid-level segment, as the run goes: the first violation per robot goes to
+        ``/contracts`` at once (the end-of-run monitors give the verdict; this is the live event)."""
+        if len(rec.mid_t) < 2 or rec.mid_piece[-1] != rec.mid_piece[-2] or not rec.mid_t[-2] < rec.mid_t[-1]:
+            rob.p1_index = len(rec.plant_t)
+            return
+        t0, t1 = rec.mid_t[-2], rec.mid_t[-1]
+        x0, x1 = rec.mid_state[-2][:2], rec.mid_state[-1][:2]
+        i0 = rob.p1_index
+        ts = np.asarray(rec.plant_t[i0:], dtype=float)
+        rob.p1_index = len(rec.plant_t)
+        if not len(ts):
+            return
+        xy = np.asarray(rec.plant_xy[i0:], dtype=float)
+        u = np.clip((ts - t0) / (t1 - t0), 0.0, 1.0)[:, None]
+        dev = np.max(np.abs(xy - (x0 + u * (x1 - x0))), axis=1)
+        bad = np.flatnonzero(dev > self.delta)
+        if len(bad):
+            k = int(bad[0])
+            rob.p1_reported = True
+            self._log("/contracts", float(ts[k]), {
+                "contract": "P1", "robot": rob.name, "event": "violation", "margin": self.delta - float(dev[k]),
+                "detail": f"{rob.name}: |p - T_T(x_m)|_inf = {dev[k] * 1e3:.2f} mm > delta at t = {ts[k]:.2f} s "
+                          "(first; live)"})
 
     def _solve_all(self, t: float) -> list[str]:
         failures = []
@@ -496,6 +533,8 @@ class Hierarchy:
             })
             if not res.success:
                 failures.append(f"{rob.name} {rob.effective[0]}->{rob.effective[1]} (n={n}): {res.reason}")
+                self._log("/contracts", t, {"contract": "P2", "robot": rob.name, "event": "violation",
+                                            "margin": None, "detail": f"MPC infeasible: {res.reason} (live)"})
                 if rob.episode is not None:
                     rob.episode.failures.append((t, res.reason))
                 continue

@@ -54,11 +54,15 @@ Topics (``{robot}`` is a robot name, as in ``/run/info``'s ``robots``; units: m,
                                   ``event`` is "initial" or "replan"; on failure success = false + error
     /plan/step                   {t, index, phase, lap, targets {robot: [ci, cj]}}   the team advanced
                                                               to plan step ``index`` (event time)
-    /contracts                   {t, contract, robot, event, margin, detail}   per contract/assumption
-                                  (P1, P2, P3, A1.reference, A1.actuation, A2.transitions): "violation"
-                                  at its first violation, and "verdict" / "violated" at the run's end;
-                                  written when the run ends (the monitors are evaluated over the whole
-                                  recorded signal), so they are the last messages in the file
+    /contracts                   {t, contract, robot, event, margin, detail}   contract events:
+                                  live, as they happen (robot set): "violation" of P1 (first per robot:
+                                  the plant left the δ-tube around T_T(x_m)), P2 (an infeasible MPC), P3
+                                  (the plant entered an uncommanded cell); and at the end (robot null),
+                                  per contract/assumption (P1, P2, P3, A1.reference, A1.actuation,
+                                  A2.transitions, A2.start) "violation" at its first violation and
+                                  "verdict" / "violated" at the run's end — these come from the end-of-run
+                                  monitors (evaluated over the whole recorded signal), so they are the
+                                  last messages in the file and their log_time is the event's time
     /status                      {t, event, wall_s, rtf, lap, step, verdict, message}   periodic status
                                                               ("progress") and the final "end" message
 

@@ -117,7 +117,7 @@ def make_driver(exp: Experiment, workspace: Workspace, kind: str | None = None) 
         from hiercon_mj.drivers.lab import make_lab_driver
 
         return make_lab_driver(exp, workspace)
-    raise ConfigError(f"unknown driver {kind!r} (expected 'ideal' or 'mujoco')")
+    raise ConfigError(f"unknown driver {kind!r} (expected 'ideal', 'mujoco' or 'lab')")
 
 
 def start_poses(exp: Experiment) -> dict[str, tuple[float, float, float]]:

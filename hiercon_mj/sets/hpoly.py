@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import polytope as pc
 from scipy.optimize import linprog
-from scipy.spatial import HalfspaceIntersection
+from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 #: Feasibility/optimality tolerance used when comparing LP optima with right-hand sides.
 LP_TOL = 1e-9
@@ -146,9 +146,29 @@ def erode_linf(A: np.ndarray, b: np.ndarray, delta: float) -> HPoly:
 
 
 def hull_2d(points: np.ndarray) -> HPoly:
-    """H-representation (unit rows) of the convex hull of ``(k, 2)`` points."""
-    p = pc.qhull(np.asarray(points, dtype=float))
-    return normalize(p.A, p.b)
+    """H-representation (unit rows, one per edge) of the convex hull of ``(k, 2)`` points [m].
+
+    Qhull through :class:`scipy.spatial.ConvexHull` (its facet equations ``n·x + c <= 0`` have unit
+    normals); collinear points on an edge do not add rows.
+
+    Raises:
+        ValueError: fewer than 3 points, non-finite points, or all points on one line (no area).
+    """
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"`points` must be at least 3 finite (x, y) rows, got {pts.tolist()!r}")
+    try:
+        eq = ConvexHull(pts).equations
+    except QhullError as exc:  # degenerate input (collinear points)
+        raise ValueError(f"`points` span no area (all on one line?): {pts.tolist()!r}") from exc
+    return normalize(eq[:, :2], -eq[:, 2])
+
+
+def hull_area_2d(points: np.ndarray) -> float:
+    """Area [m²] of the convex hull of ``(k, 2)`` points (Qhull; see :func:`hull_2d` for errors)."""
+    pts = np.asarray(points, dtype=float)
+    hull_2d(pts)  # validates
+    return float(ConvexHull(pts).volume)
 
 
 def to_polytope(A: np.ndarray, b: np.ndarray) -> pc.Polytope:

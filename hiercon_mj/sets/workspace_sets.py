@@ -24,9 +24,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import os
 import tempfile
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -35,12 +37,14 @@ import polytope as pc
 from hiercon_mj.errors import WorkspaceError
 from hiercon_mj.mpc.config import MpcConfig
 from hiercon_mj.planning.workspace import Cell, Workspace
-from hiercon_mj.sets.hpoly import HPoly, chebyshev_center, erode_linf, hull_2d, minimal, to_polytope
+from hiercon_mj.sets.hpoly import HPoly, chebyshev_center, erode_linf, hull_2d, hull_area_2d, minimal, to_polytope
 from hiercon_mj.sets.invariant import maximal_invariant
 from hiercon_mj.sets.reach import check_inclusion
 
 #: Bump when the cached format changes (the source hash covers algorithm changes).
 CACHE_FORMAT = 1
+
+log = logging.getLogger("hiercon_mj.sets")
 
 _SOURCES = ("hpoly.py", "invariant.py", "reach.py", "dynamics.py", "workspace_sets.py")
 
@@ -97,7 +101,8 @@ class WorkspaceSets:
     def __init__(self, workspace: Workspace, config: MpcConfig, eroded: dict[str, HPoly],
                  invariant: dict[str, HPoly], methods: dict[str, str],
                  transitions: dict[tuple[str, str], TransitionInfo], *, compute_time_s: float,
-                 from_cache: bool = False, key: str = "") -> None:
+                 from_cache: bool = False, key: str = "",
+                 tubes: dict[tuple[str, str], HPoly | str] | None = None) -> None:
         self.workspace = workspace
         self.config = config
         self._eroded = eroded
@@ -109,7 +114,9 @@ class WorkspaceSets:
         self.key = key
         self.eroded = {n: to_polytope(*eroded[n]) for n in workspace.names}
         self.invariant = {n: to_polytope(*invariant[n]) for n in workspace.names}
-        self._tubes: dict[tuple[str, str], HPoly] = {}
+        # (ci, cj) -> tube, or the WorkspaceError message when there is none (computed once either way)
+        self._tubes: dict[tuple[str, str], HPoly | str] = dict(tubes or {})
+        self._tube_memo: dict[bytes, HPoly | str] = {}
 
     # -- raw H-representations --------------------------------------------------------------------
     def eroded_hrep(self, cell: str) -> HPoly:
@@ -130,8 +137,11 @@ class WorkspaceSets:
         """
         key = (ci, cj)
         if key not in self._tubes:
-            self._tubes[key] = _tube(self.workspace, ci, cj, self.config.delta)
-        return self._tubes[key]
+            self._tubes[key] = _tube_or_reason(self.workspace, ci, cj, self.config.delta, self._tube_memo)
+        tube = self._tubes[key]
+        if isinstance(tube, str):
+            raise WorkspaceError(tube)
+        return tube
 
     def tube(self, ci: str, cj: str) -> pc.Polytope:
         """``(p_i ∪ p_j) ⊖ B_δ`` as a 2-D polytope (see :meth:`tube_hrep` for errors)."""
@@ -223,9 +233,10 @@ def compute_sets(workspace: Workspace, mpc_config: MpcConfig, *, cache_dir: str 
             return loaded
     t0 = time.perf_counter()
     eroded, invariant, methods = _cell_sets(workspace, mpc_config)
-    transitions = _transitions(workspace, mpc_config, eroded, invariant)
+    tubes: dict[tuple[str, str], HPoly | str] = {}
+    transitions = _transitions(workspace, mpc_config, eroded, invariant, tubes)
     sets = WorkspaceSets(workspace, mpc_config, eroded, invariant, methods, transitions,
-                         compute_time_s=time.perf_counter() - t0, key=key)
+                         compute_time_s=time.perf_counter() - t0, key=key, tubes=tubes)
     if use_cache:
         _save(file, sets)
     return sets
@@ -299,39 +310,79 @@ def _bbox_touch(workspace: Workspace, ci: str, cj: str, tol: float = 1e-9) -> bo
 
 
 def _union_convex(workspace: Workspace, ci: str, cj: str) -> bool:
+    """Whether ``p_i ∪ p_j`` is convex: for two cells with disjoint interiors, iff the hull adds no area."""
     a, b = workspace.cell(ci), workspace.cell(cj)
-    hull = pc.qhull(np.vstack([a.vertices, b.vertices]))
-    return abs(pc.volume(hull) - a.area - b.area) <= 1e-9 * max(1.0, a.area + b.area)
+    area = hull_area_2d(np.vstack([a.vertices, b.vertices]))
+    return abs(area - a.area - b.area) <= 1e-9 * max(1.0, a.area + b.area)
 
 
 def _tube(workspace: Workspace, ci: str, cj: str, delta: float) -> HPoly:
+    """``(p_i ∪ p_j) ⊖ B_δ`` (minimal H-rep); raises WorkspaceError (cells named) when there is none."""
+    tube = _tube_or_reason(workspace, ci, cj, delta, None)
+    if isinstance(tube, str):
+        raise WorkspaceError(tube)
+    return tube
+
+
+def _tube_or_reason(workspace: Workspace, ci: str, cj: str, delta: float,
+                    memo: dict[bytes, HPoly | str] | None) -> HPoly | str:
+    """The tube of ``(ci, cj)``, or the reason there is none.
+
+    ``memo`` shares results between translated copies of the same pair of cells (key: both cells'
+    vertices relative to ``ci``'s centre, rounded to 1e-12 m, and δ); the tube is shifted back, so the
+    result is the same as without the memo.
+    """
     a, b = workspace.cell(ci), workspace.cell(cj)
+    c = a.center
+    key = None
+    if memo is not None:
+        h = hashlib.sha256(np.round([delta], 15).tobytes())
+        for verts in (a.vertices, b.vertices) if ci != cj else (a.vertices,):
+            h.update((np.round(verts - c, 12) + 0.0).tobytes())
+            h.update(b"|")
+        key = h.digest()
+        if key in memo:
+            hit = memo[key]
+            if isinstance(hit, str):
+                return hit.replace("{ci}", repr(ci)).replace("{cj}", repr(cj))
+            return _shift(hit, c)
+    local: HPoly | str
     if ci == cj:
-        return minimal(*erode_linf(*hull_2d(a.vertices), delta))
-    if not workspace.touching(ci, cj):
-        raise WorkspaceError(f"cells {ci!r} and {cj!r} do not touch: no tube (p_i ∪ p_j) ⊖ B_δ")
-    if not _union_convex(workspace, ci, cj):
-        raise WorkspaceError(f"the union of cells {ci!r} and {cj!r} is not convex (diagonal neighbours): "
-                             "(p_i ∪ p_j) ⊖ B_δ is not a polytope")
-    return minimal(*erode_linf(*hull_2d(np.vstack([a.vertices, b.vertices])), delta))
+        local = minimal(*erode_linf(*hull_2d(a.vertices - c), delta))
+    elif not workspace.touching(ci, cj):
+        local = "cells {ci} and {cj} do not touch: no tube (p_i ∪ p_j) ⊖ B_δ"
+    elif not _union_convex(workspace, ci, cj):
+        local = ("the union of cells {ci} and {cj} is not convex (diagonal neighbours): "
+                 "(p_i ∪ p_j) ⊖ B_δ is not a polytope")
+    else:
+        local = minimal(*erode_linf(*hull_2d(np.vstack([a.vertices, b.vertices]) - c), delta))
+    if memo is not None and key is not None:
+        memo[key] = local
+    if isinstance(local, str):
+        return local.replace("{ci}", repr(ci)).replace("{cj}", repr(cj))
+    return _shift(local, c)
 
 
 def _transitions(workspace: Workspace, cfg: MpcConfig, eroded: dict[str, HPoly],
-                 invariant: dict[str, HPoly]) -> dict[tuple[str, str], TransitionInfo]:
+                 invariant: dict[str, HPoly],
+                 tubes: dict[tuple[str, str], HPoly | str]) -> dict[tuple[str, str], TransitionInfo]:
+    """Feasibility of every stay and touching pair; fills ``tubes`` with the tubes it computed."""
     out: dict[tuple[str, str], TransitionInfo] = {}
     memo: dict[bytes, tuple[bool, np.ndarray | None, int]] = {}
+    tube_memo: dict[bytes, HPoly | str] = {}
     names = workspace.names
     for ci in names:
         out[(ci, ci)] = TransitionInfo(True, "")
         for cj in names:
             if cj == ci or not _bbox_touch(workspace, ci, cj) or not workspace.touching(ci, cj):
                 continue
-            if not _union_convex(workspace, ci, cj):
+            tube = _tube_or_reason(workspace, ci, cj, cfg.delta, tube_memo)
+            tubes[(ci, cj)] = tube
+            if isinstance(tube, str):  # touching (checked above), so: the union is not convex
                 out[(ci, cj)] = TransitionInfo(
                     False, f"union of {ci} and {cj} is not convex (diagonal neighbours): the tube "
                            "(p_i ∪ p_j) ⊖ B_δ is not a polytope")
                 continue
-            tube = _tube(workspace, ci, cj, cfg.delta)
             c = workspace.cell(ci).center
             local = (_shift(invariant[ci], -c), _shift(tube, -c), _shift(invariant[cj], -c))
             k = _class_key(*local)
@@ -355,7 +406,8 @@ def _transitions(workspace: Workspace, cfg: MpcConfig, eroded: dict[str, HPoly],
 
 # -- cache ------------------------------------------------------------------------------------------
 def _save(file: Path, sets: WorkspaceSets) -> None:
-    """Atomic write (temp file in the same folder, then rename); failures to write are not fatal."""
+    """Atomic write (temp file in the same folder, then rename); a failure to write is logged, not fatal
+    (the sets are correct either way; only the next run has to recompute them)."""
     arrays: dict[str, np.ndarray] = {}
     for n in sets.workspace.names:
         arrays[f"eA:{n}"], arrays[f"eb:{n}"] = sets._eroded[n]
@@ -367,14 +419,17 @@ def _save(file: Path, sets: WorkspaceSets) -> None:
         "compute_time_s": sets.compute_time_s,
     }
     arrays["meta"] = np.array(json.dumps(meta))
+    tmp: str | None = None
     try:
         file.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=file.name, suffix=".tmp", dir=file.parent)
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
         os.replace(tmp, file)
-    except OSError:
-        return
+    except OSError as exc:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        log.warning("could not write the set cache %s: %s (the sets will be recomputed next time)", file, exc)
 
 
 def _load(file: Path, workspace: Workspace, cfg: MpcConfig, key: str) -> WorkspaceSets | None:
@@ -394,6 +449,8 @@ def _load(file: Path, workspace: Workspace, cfg: MpcConfig, key: str) -> Workspa
             return None
         return WorkspaceSets(workspace, cfg, eroded, invariant, methods, transitions,
                              compute_time_s=float(meta["compute_time_s"]), from_cache=True, key=key)
-    except Exception:  # any corrupt/truncated file: recompute (and overwrite)
+    except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
+        # a corrupt, truncated or foreign file: recompute (and overwrite)
+        log.info("set cache %s unreadable (%s: %s); recomputing", file, type(exc).__name__, exc)
         return None
 

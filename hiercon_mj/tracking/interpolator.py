@@ -187,6 +187,7 @@ class _Handover:
         self.old, self.new, self.t_h, self.tau = old, new, t_h, tau
 
     def eval(self, t: float) -> tuple[float, float, float, float, float, float, float, float]:
+        """``(x, y, ẋ, ẏ, ẍ, ÿ, x''', y''')`` at ``t`` [s]: the old curve, the blend, or the new one."""
         if t <= self.t_h:
             return self.old.eval(t)
         if t >= self.t_h + self.tau:

@@ -8,17 +8,30 @@ stops answering, the view warns once and turns itself off; the run goes on.
 Wiring into the runtime loop (:class:`hiercon_mj.runtime.hierarchy.Hierarchy`), two equivalent ways:
 
 1. **Tee the run log (no change to the loop).** Every signal the view needs is already written to the
-   run log, so wrap the writer::
+   run log, so wrap the writer. In :func:`hiercon_mj.runtime.runner.run_experiment`, right after the
+   ``log = RunLogWriter(...)`` line (``log`` may be ``None`` for ``out_dir=None``)::
 
-       view = LiveView(workspace, robot_names, model=driver_model_or_None)
-       log = LogTee(writer, view)          # same .write / .write_robot / .flush / .close as RunLogWriter
-       Hierarchy(exp, components, driver, log=log, ...).run()
-       view.close()                        # (LogTee.close() closes the writer only)
+       live = None
+       if view:                                   # new keyword of run_experiment; `hiercon run --view`
+           from hiercon_mj.viz.live import LiveView, LogTee
+           live = LiveView(comps.workspace, [r.name for r in exp.robots],
+                           model=getattr(driver, "model", None))   # MujocoDriver.model: its MjModel
+           log = LogTee(log, live)                # writer or None; same interface as RunLogWriter
+       hierarchy = Hierarchy(exp, comps, driver, log=log, ...)
+       ...
+       finally:
+           if log is not None:
+               log.close()                        # closes the writer, not the view
+           if live is not None:
+               live.close()                       # stops the server: the page goes blank
 
+   (To keep the page up after the run, call ``live.hold()`` — draws the last state and waits for Ctrl-C —
+   before ``close()``; a browser that connects later still gets the whole scene.)
    :class:`LogTee` forwards each message to the writer, then to :meth:`LiveView.on_message`, which maps
    ``/plan`` → :meth:`LiveView.on_plan`, ``/robot/<r>/mpc`` → :meth:`LiveView.on_mpc`,
    ``/robot/<r>/reference`` → the robot's reference, ``/robot/<r>/pose_true`` (else ``estimate``) →
-   :meth:`LiveView.update`. Poses arrive as often as the log decimates them (``run.log_pose_every``).
+   :meth:`LiveView.update`. Poses arrive at the log's pose period (``run.pose_log_period``, default the
+   tracker period), far above the draw rate.
 
 2. **Explicit calls**, if the loop should not depend on the log:
 
@@ -27,7 +40,7 @@ Wiring into the runtime loop (:class:`hiercon_mj.runtime.hierarchy.Hierarchy`), 
    * after each successful MPC solve (``Hierarchy._solve_all``): ``view.on_mpc(robot, res.states)``;
    * once per estimator tick at the end of ``Hierarchy._sense`` (or per tracker tick in ``_bottom``):
      ``view.update(t, {name: (x, y, θ)}, {name: ref})`` with the true (or estimated) poses and the
-     references (:class:`~hiercon_mj.tracking.Reference` or ``(px, py)``); skipped calls are cheap;
+     references (:class:`~hiercon_mj.tracking.Reference` or ``(px, py)``);
    * ``view.close()`` at the end of the run (in a ``finally``).
 
 The meshcat server runs in a child process bound to 127.0.0.1 (:mod:`hiercon_mj.viz.server`); its URL is
@@ -64,6 +77,7 @@ class LiveViewStats:
         updates: :meth:`LiveView.update` calls (including those from :meth:`LiveView.on_message`).
         draws: scene updates sent to the server.
         draw_s: wall time [s] spent drawing (in the drawing thread when threaded).
+        draw_cpu_s: CPU time [s] the drawing thread spent drawing (``time.thread_time``).
         server_start_s: wall time [s] to start the meshcat server (0 for a shared one).
         scene_s: wall time [s] to draw the static scene (compile the arena if needed, cells, robots).
         messages: meshcat commands sent so far.
@@ -73,6 +87,7 @@ class LiveViewStats:
     updates: int = 0
     draws: int = 0
     draw_s: float = 0.0
+    draw_cpu_s: float = 0.0
     server_start_s: float = 0.0
     scene_s: float = 0.0
     messages: int = 0
@@ -282,6 +297,22 @@ class LiveView:
                 self._wake.set()
         return self.enabled and self._drawn_version >= target
 
+    def hold(self, *, timeout: float | None = None) -> None:
+        """After a run: draw the last state, then keep the server up until Ctrl-C (or ``timeout`` [s]).
+
+        A browser that connects later still gets the whole scene (the server keeps it), so a fast
+        simulated run can be looked at after it ended. Ctrl-C ends the wait quietly.
+        """
+        self.flush()
+        if self._out is not None:
+            print(f"live view: the run has ended; the scene stays at {self.url} until Ctrl-C", file=self._out)
+        deadline = None if timeout is None else time.monotonic() + timeout
+        try:
+            while (deadline is None or time.monotonic() < deadline) and self.server.running():
+                time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+
     def close(self) -> None:
         """Stop drawing and, if the view started its server, stop it (the page goes blank). Idempotent."""
         if self._closed:
@@ -324,7 +355,7 @@ class LiveView:
     def _draw_pending(self) -> None:
         if not self.enabled:
             return
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         self._next_draw = t0 + self._min_interval
         with self._lock:
             version = self._version
@@ -335,6 +366,7 @@ class LiveView:
         self._guard(lambda: self._batched(self._draw_dynamic, plan, mpc, poses, refs))
         self.stats.draws += 1
         self.stats.draw_s += time.perf_counter() - t0
+        self.stats.draw_cpu_s += time.thread_time() - c0
         self.stats.messages = self._window.messages_sent
         self.stats.requests = self._window.requests
         with self._drawn:
@@ -386,37 +418,48 @@ class LogTee:
     """A run-log writer that also feeds a :class:`LiveView` (``Hierarchy(..., log=LogTee(writer, view))``).
 
     Has the writer interface the loop uses (``write``, ``write_robot``, ``flush``, ``close``, ``closed``,
-    ``message_count``); :meth:`close` closes the writer, not the view.
+    ``message_count``). ``writer`` may be ``None`` (a run without a run directory): then only the view
+    gets the messages. :meth:`close` closes the writer, not the view.
     """
 
-    def __init__(self, writer: Any, view: LiveView) -> None:
+    def __init__(self, writer: Any | None, view: LiveView) -> None:
         self.writer = writer
         self.view = view
+        self._count = 0
+        self._closed = False
 
     def write(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
-        self.writer.write(topic, t, message)
+        if self.writer is not None:
+            self.writer.write(topic, t, message)
+        elif self._closed:
+            raise ValueError("the log tee is closed")
+        self._count += 1
         self.view.on_message(topic, t, message)
 
     def write_robot(self, robot: str, kind: str, t: float, message: Mapping[str, Any]) -> None:
-        self.writer.write_robot(robot, kind, t, message)
+        if self.writer is not None:
+            self.writer.write_robot(robot, kind, t, message)
+        elif self._closed:
+            raise ValueError("the log tee is closed")
+        self._count += 1
         self.view.on_message(f"/robot/{robot}/{kind}", t, message)
 
     def flush(self) -> None:
-        self.writer.flush()
+        if self.writer is not None:
+            self.writer.flush()
 
     def close(self) -> None:
-        self.writer.close()
+        self._closed = True
+        if self.writer is not None:
+            self.writer.close()
 
     @property
     def closed(self) -> bool:
-        return bool(self.writer.closed)
+        return bool(self.writer.closed) if self.writer is not None else self._closed
 
     @property
     def message_count(self) -> int:
-        return int(self.writer.message_count)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.writer, name)
+        return int(self.writer.message_count) if self.writer is not None else self._count
 
     def __enter__(self) -> LogTee:
         return self

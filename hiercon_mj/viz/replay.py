@@ -21,6 +21,7 @@ from pathlib import Path
 
 import meshcat
 import meshcat.geometry as mg
+import mujoco
 import numpy as np
 from meshcat.animation import Animation, AnimationClip, AnimationTrack
 
@@ -98,8 +99,13 @@ def build_animation(scene: SceneBuilder, timeline: Timeline) -> Animation:
     return anim
 
 
-def draw_replay(vis: meshcat.Visualizer, timeline: Timeline, *, model=None, play: bool = False) -> SceneBuilder:
-    """Draw a run's scene into ``vis`` and load its animation (paused at t₀ unless ``play``)."""
+def draw_replay(vis: meshcat.Visualizer, timeline: Timeline, *, model: mujoco.MjModel | None = None,
+                play: bool = False) -> SceneBuilder:
+    """Draw a run's scene into ``vis`` and load its animation (paused at t₀ unless ``play``).
+
+    ``model``: the compiled arena to read the robots' geometry from; default rebuilt from the timeline's
+    workspace and robots with the packaged ``models/elisa3.xml``.
+    """
     scene = SceneBuilder(vis, timeline.workspace, timeline.robots, model=model)
     scene.draw_static()
     root = vis[ROOT]

@@ -19,7 +19,6 @@ import array
 import itertools
 import math
 import threading
-import time
 from collections.abc import Mapping
 
 from hiercon_mj.drivers.base import WheelSpeeds
@@ -112,7 +111,7 @@ class EmulatedBaseStation:
         replies: list[ReplyBlock | int] = []
         with self._lock:
             self.writes += 1
-            self.write_times.append(time.monotonic())
+            self.write_times.append(self.plant.clock())  # the plant's clock: wall, or virtual in lock-step
             if len(self.write_times) > 4096:
                 del self.write_times[:2048]
             for block in blocks:
@@ -169,7 +168,8 @@ class EmulatedBaseStation:
 
     # ------------------------------------------------------------------ stats
     def min_write_interval(self) -> float:
-        """Shortest time between two consecutive writes so far [s] (the ≥ 4 ms cadence check)."""
+        """Shortest time between two consecutive writes so far [s], on the plant's clock (the device-side
+        view of the ≥ 4 ms cadence; ``inf`` before the second write)."""
         with self._lock:
             t = self.write_times
             return min((b - a for a, b in itertools.pairwise(t)), default=math.inf)

@@ -1,0 +1,50 @@
+"""``hiercon compare LOG [--preset NAME] [--out DIR] [--faces ideal,nominal,calibrated] [--no-closed-loop]``.
+
+Compares a recorded run (a run directory) with simulation (:mod:`hiercon_mj.experiments.compare`): the
+recorded wheel commands replayed open loop on the ideal model, the nominal MuJoCo robot and the calibrated
+one (pose error over time), and the recorded experiment re-run closed loop on each (contract verdicts and
+margins, spec, completion time). ``--preset`` names the calibrated robot (a preset name or TOML file);
+without it the run's ``calibration/<robot>/preset.toml`` is used, or a calibration is made now.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("compare", help="sim-to-real gap of a recorded run: replay on ideal/nominal/calibrated sims")
+    p.add_argument("log", help="recorded run directory (or its log.mcap)")
+    p.add_argument("--preset", help="calibrated face's robot preset (name or .toml; default: calibrate)")
+    p.add_argument("--out", help="output directory (default: LOG_DIR/compare)")
+    p.add_argument("--faces", default="ideal,nominal,calibrated", help="comma-separated faces to compare")
+    p.add_argument("--no-closed-loop", action="store_true", help="only the open-loop command replay")
+    p.add_argument("--segment", type=float, default=2.0, help="re-anchored replay segment [s] (0: skip)")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from hiercon_mj.errors import ConfigError
+    from hiercon_mj.experiments.compare import compare_run
+    from hiercon_mj.runtime.log import LOG_NAME
+
+    log = Path(args.log)
+    run_dir = log.parent if log.suffix == ".mcap" else log
+    if not (run_dir / LOG_NAME).is_file():
+        raise ConfigError(f"no run log at {str(run_dir / LOG_NAME)!r}")
+    faces = [f.strip() for f in args.faces.split(",") if f.strip()]
+    out = Path(args.out) if args.out else run_dir / "compare"
+    comp = compare_run(run_dir, out, preset=args.preset, faces=faces, closed_loop=not args.no_closed_loop,
+                       segment_s=args.segment if args.segment > 0 else None)
+    for face, per in comp.replay.items():
+        for robot, s in per.items():
+            print(f"{face:>10} {robot}: open-loop pose error RMS {s['rms_m'] * 1e3:.2f} mm, final "
+                  f"{s['final_m'] * 1e3:.2f} mm")
+    for face, d in comp.closed_loop.items():
+        print(f"{face:>10} closed loop: {d.get('verdict')}, spec {d.get('spec_satisfied')}, P1 margin "
+              f"{d.get('P1.margin')}, P2 margin {d.get('P2.margin')}, P3 margin {d.get('P3.margin')}")
+    for note in comp.notes:
+        print(f"  note: {note}")
+    print(f"report: {out / 'report.md'}")
+    return 0

@@ -1,0 +1,379 @@
+"""Sim-to-real comparison: a recorded run against the same run in simulation (ideal, nominal, calibrated).
+
+Two views of the gap, per simulation *face* (``ideal`` = exact unicycles, ``nominal`` = MuJoCo with the
+nominal robot, ``calibrated`` = MuJoCo with a calibrated preset):
+
+* **Open-loop command replay** — the recorded wheel commands, at their recorded times, sent to the face
+  from the recorded start pose (:class:`~hiercon_mj.experiments.replay.Replayer`, one segment, noise-free
+  knobs): the pose error ‖p_recorded − p_sim‖ over time says how well the face predicts the robot's
+  motion under the same inputs. Optionally also re-anchored every ``segment_s`` (MuJoCo faces only),
+  which measures the short-horizon prediction error without the drift.
+* **Closed-loop re-run** — the recorded experiment (its ``config.toml``: same workspace, spec, plan,
+  gains, seed, laps/duration) run through the whole hierarchy on the face: contract verdicts and
+  margins, specification, completion time, tracking error, compared with the recorded ``summary.json``.
+
+:func:`compare_run` writes ``comparison.json``, ``report.md`` and ``figures/`` (pose error over time,
+margins per face).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hiercon_mj.errors import ConfigError
+from hiercon_mj.experiments.replay import ReplayData, Replayer, load_replay_data
+from hiercon_mj.runtime.log import RunLog, read_run
+
+FACES: tuple[str, ...] = ("ideal", "nominal", "calibrated")
+_CONTRACTS = ("P1", "P2", "P3")
+
+
+def _noise_free(knobs: Any) -> Any:
+    return knobs.replace(motor_noise=0.0, pose_noise=0.0, pose_heading_noise=0.0, pose_dropout=0.0,
+                         odometry_noise=0.0, speed_noise=0.0)
+
+
+def _ideal_driver(data: ReplayData, run: RunLog) -> Any:
+    from hiercon_mj.drivers.ideal import IdealDriver
+
+    tracking = (run.config or {}).get("tracking") or {}
+    return IdealDriver([data.robot], wheel_base=float(run.info.get("wheel_base") or tracking.get("wheel_base", 0.041)),
+                       wheel_speed_max=float(tracking.get("wheel_speed_max", 0.6)),
+                       observation_period=data.sim.observation_period, command_period=data.sim.command_period,
+                       integration_step=data.sim.timestep)
+
+
+@dataclasses.dataclass
+class ReplayGap:
+    """Open-loop replay of one robot on one face: ``t (M,)``, ``error (M,)`` position error [m],
+    ``heading_error (M,)`` [rad]; summary numbers in ``stats``."""
+
+    face: str
+    robot: str
+    t: np.ndarray
+    error: np.ndarray
+    heading_error: np.ndarray
+    stats: dict[str, float]
+
+
+def replay_gap(data: ReplayData, face: str, knobs: Any | None, run: RunLog, *,
+               segment_s: float | None = None) -> ReplayGap:
+    """The pose gap of ``face`` replaying ``data``'s commands (``knobs`` for MuJoCo faces)."""
+    from hiercon_mj.drivers.base import wrap_angle
+
+    if face == "ideal":
+        rep = Replayer(data, segment_s=math.inf)
+        drv = _ideal_driver(data, run)
+        try:
+            sim = rep.run_driver(drv)
+        finally:
+            drv.close()
+    else:
+        rep = Replayer(data, segment_s=math.inf)
+        sim = rep.run(_noise_free(knobs))
+    err = np.linalg.norm(data.obs[:, :2] - sim.pose[:, :2], axis=1)
+    herr = np.abs(wrap_angle(data.obs[:, 2] - sim.pose[:, 2]))
+    ok = data.valid & np.isfinite(err)
+    stats = {
+        "rms_m": float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else math.nan,
+        "max_m": float(err[ok].max()) if ok.any() else math.nan,
+        "final_m": float(err[ok][-1]) if ok.any() else math.nan,
+        "heading_rms_rad": float(np.sqrt(np.mean(herr[ok] ** 2))) if ok.any() else math.nan,
+    }
+    if segment_s is not None and face != "ideal":
+        seg = Replayer(data, segment_s=segment_s).run(_noise_free(knobs))
+        e2 = np.linalg.norm(data.obs[:, :2] - seg.pose[:, :2], axis=1)
+        ok2 = data.valid & np.isfinite(e2)
+        stats["segment_rms_m"] = float(np.sqrt(np.mean(e2[ok2] ** 2))) if ok2.any() else math.nan
+    return ReplayGap(face, data.robot, data.t_obs, err, herr, stats)
+
+
+def summary_digest(summary: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The compared numbers of a ``summary.json``: spec, verdict, laps, completion time, contracts, tracking."""
+    if not summary:
+        return {}
+    m = summary.get("metrics") or {}
+    c = summary.get("contracts") or {}
+    lap_times = m.get("lap_times_s") or []
+    out: dict[str, Any] = {
+        "verdict": summary.get("verdict"),
+        "spec_satisfied": summary.get("spec_satisfied"),
+        "laps_completed": summary.get("laps_completed"),
+        "steps_completed": summary.get("steps_completed"),
+        "replans": len(summary.get("replans") or []),
+        "completion_s": float(lap_times[-1]) if lap_times else None,
+        "sim_s": m.get("sim_s"),
+        "tracking_rms_m": m.get("tracking_rms_m"),
+        "tracking_max_m": m.get("tracking_max_m"),
+        "reference_rms_m": m.get("reference_rms_m"),
+    }
+    for name in _CONTRACTS:
+        v = c.get(name) or {}
+        out[f"{name}.holds"] = v.get("holds")
+        out[f"{name}.margin"] = v.get("margin")
+        out[f"{name}.first_violation_s"] = v.get("first_violation_s")
+    blame = c.get("blame") or {}
+    out["blame"] = blame.get("contract")
+    return out
+
+
+def _face_experiment(run: RunLog, face: str, presets: Mapping[str, str] | None) -> Any:
+    from hiercon_mj.experiments.config import experiment_from_dict
+
+    if not run.config or "robots" not in run.config:
+        raise ConfigError(f"run {str(run.path)!r} has no resolved experiment in config.toml")
+    data = json.loads(json.dumps(run.config))
+    data.pop("run_options", None)
+    data.setdefault("run", {})
+    data["run"]["driver"] = "ideal" if face == "ideal" else "mujoco"
+    data["run"]["status_period"] = 0.0
+    data.setdefault("sim", {})
+    data["sim"]["preset"] = "nominal"
+    for r in data["robots"]:
+        r["preset"] = (presets or {}).get(r["name"]) if face == "calibrated" else None
+        if r["preset"] is None:
+            r.pop("preset")
+    return experiment_from_dict(data)
+
+
+@dataclasses.dataclass
+class Comparison:
+    """Everything :func:`compare_run` found (also written as ``comparison.json``)."""
+
+    source: str
+    robots: list[str]
+    presets: dict[str, str]
+    replay: dict[str, dict[str, dict[str, float]]]  # face → robot → stats
+    recorded: dict[str, Any]
+    closed_loop: dict[str, dict[str, Any]]  # face → digest
+    differences: dict[str, dict[str, Any]]  # face → {key: face − recorded}
+    notes: list[str]
+    figures: dict[str, str]
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _difference(face: Mapping[str, Any], rec: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in face.items():
+        r = rec.get(k)
+        if isinstance(v, bool) or isinstance(r, bool):
+            out[k] = "same" if v == r else f"{r} → {v}"
+        elif isinstance(v, int | float) and isinstance(r, int | float):
+            out[k] = float(v) - float(r)
+        elif v != r:
+            out[k] = f"{r} → {v}"
+    return out
+
+
+def resolve_calibration(run: RunLog, out_dir: Path, *, preset: str | None, calibrate_missing: bool = True,
+                        calibrate_options: Mapping[str, Any] | None = None) -> tuple[dict[str, str], list[str]]:
+    """robot → calibrated preset file: ``preset`` for every robot when given (a name is written to a file),
+    else ``LOG/calibration/<robot>/preset.toml`` when present, else a fresh calibration into ``out_dir``."""
+    from hiercon_mj.sim import resolve_preset, save_preset
+
+    notes: list[str] = []
+    out: dict[str, str] = {}
+    for robot in run.robots:
+        if preset is not None:
+            if preset.endswith(".toml"):
+                out[robot] = str(Path(preset).resolve())
+            else:
+                path = out_dir / f"preset_{preset}.toml"
+                path.parent.mkdir(parents=True, exist_ok=True)
+                save_preset(resolve_preset(preset), path, comment=f"named preset {preset!r}")
+                out[robot] = str(path.resolve())
+            continue
+        existing = run.path / "calibration" / robot / "preset.toml"
+        if existing.is_file():
+            out[robot] = str(existing.resolve())
+            notes.append(f"{robot}: calibrated preset from {existing}")
+            continue
+        if not calibrate_missing:
+            continue
+        from hiercon_mj.experiments.calibrate import calibrate, write_calibration
+
+        res = calibrate(load_replay_data(run, robot), **dict(calibrate_options or {}))
+        paths = write_calibration(res, out_dir / "calibration" / robot, source=str(run.path))
+        out[robot] = str(paths["preset"].resolve())
+        notes.append(f"{robot}: calibrated now (pose RMS {res.rms_nominal * 1e3:.2f} → {res.rms_fit * 1e3:.2f} mm)")
+    return out, notes
+
+
+def compare_run(
+    log: str | Path,
+    out_dir: str | Path,
+    *,
+    preset: str | None = None,
+    faces: Sequence[str] = FACES,
+    closed_loop: bool = True,
+    segment_s: float | None = 2.0,
+    calibrate_options: Mapping[str, Any] | None = None,
+) -> Comparison:
+    """Compare a recorded run with its simulation on each face; write the report into ``out_dir``.
+
+    Args:
+        log: run directory or ``log.mcap``.
+        preset: the calibrated face's preset (name or ``.toml``) for every robot; default: the run's
+            ``calibration/<robot>/preset.toml``, else a calibration made now.
+        faces: any of ``ideal``, ``nominal``, ``calibrated``.
+        closed_loop: also re-run the experiment on each face (needs the run's ``config.toml``).
+        segment_s: also report the re-anchored replay error with this segment length (None: skip).
+
+    Raises:
+        ConfigError: an unknown face; a log without commands/observations; FileNotFoundError: no log.
+    """
+    from hiercon_mj.sim import load_preset
+    from hiercon_mj.sim import preset as named_preset
+
+    bad = [f for f in faces if f not in FACES]
+    if bad:
+        raise ConfigError(f"unknown comparison face {bad[0]!r}; faces: {', '.join(FACES)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    run = read_run(log)
+    notes: list[str] = []
+    presets: dict[str, str] = {}
+    if "calibrated" in faces:
+        presets, n = resolve_calibration(run, out, preset=preset, calibrate_options=calibrate_options)
+        notes += n
+    replay: dict[str, dict[str, dict[str, float]]] = {f: {} for f in faces}
+    gaps: list[ReplayGap] = []
+    for robot in run.robots:
+        data = load_replay_data(run, robot)
+        for face in faces:
+            if face == "calibrated" and robot not in presets:
+                continue
+            knobs = None
+            if face == "nominal":
+                knobs = named_preset("nominal")
+            elif face == "calibrated":
+                knobs = load_preset(presets[robot])
+            g = replay_gap(data, face, knobs, run, segment_s=segment_s)
+            gaps.append(g)
+            replay[face][robot] = g.stats
+    recorded = summary_digest(run.summary)
+    if not recorded:
+        notes.append("the recorded run has no summary.json (interrupted?): no verdict comparison")
+    closed: dict[str, dict[str, Any]] = {}
+    diffs: dict[str, dict[str, Any]] = {}
+    if closed_loop:
+        from hiercon_mj.runtime.runner import run_experiment
+
+        for face in faces:
+            if face == "calibrated" and len(presets) < len(run.robots):
+                notes.append("closed loop on the calibrated face skipped: not every robot has a preset")
+                continue
+            try:
+                exp = _face_experiment(run, face, presets)
+            except ConfigError as exc:
+                notes.append(f"closed loop skipped: {exc}")
+                break
+            rd = out / "runs" / face
+            if rd.exists():
+                import shutil
+
+                shutil.rmtree(rd)
+            res = run_experiment(exp, out_dir=rd, figures=False, status=lambda _l: None)
+            closed[face] = summary_digest(res.summary)
+            if recorded:
+                diffs[face] = _difference(closed[face], recorded)
+    figs = _figures(gaps, recorded, closed, out / "figures")
+    comp = Comparison(str(log), run.robots, presets, replay, recorded, closed, diffs, notes,
+                      {k: str(v) for k, v in figs.items()})
+    (out / "comparison.json").write_text(json.dumps(comp.to_json(), indent=2, default=_json), encoding="utf-8")
+    _report(out / "report.md", comp, figs)
+    return comp
+
+
+def _json(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    return str(x)
+
+
+def _figures(gaps: Sequence[ReplayGap], recorded: Mapping[str, Any], closed: Mapping[str, Mapping[str, Any]],
+             out: Path) -> dict[str, Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    figs: dict[str, Path] = {}
+    if gaps:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for g in gaps:
+            ax.plot(g.t, g.error * 1e3, label=f"{g.face} ({g.robot})")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("position error, recorded − replay [mm]")
+        ax.set_title("open-loop replay of the recorded wheel commands")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        path = out / "pose_error.png"
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        figs["pose_error"] = path
+    if closed:
+        names = (["recorded"] if recorded else []) + list(closed)
+        rows = ([recorded] if recorded else []) + [closed[f] for f in closed]
+        fig, ax = plt.subplots(figsize=(8, 4))
+        w = 0.8 / max(1, len(names))
+        for i, (n, r) in enumerate(zip(names, rows, strict=True)):
+            vals = [r.get(f"{c}.margin") for c in _CONTRACTS]
+            vals = [v * 1e3 if isinstance(v, int | float) else np.nan for v in vals]
+            ax.bar(np.arange(3) + i * w, vals, width=w, label=n)
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_xticks(np.arange(3) + w * (len(names) - 1) / 2, list(_CONTRACTS))
+        ax.set_ylabel("worst margin [mm] (< 0: violated)")
+        ax.set_title("contract margins: recorded run vs simulation faces")
+        ax.legend()
+        path = out / "margins.png"
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        figs["margins"] = path
+    return figs
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _report(path: Path, comp: Comparison, figs: Mapping[str, Path]) -> None:
+    lines = [f"# Sim-to-real comparison of `{comp.source}`", "", "## Open-loop replay of the recorded commands", "",
+             "| face | robot | RMS [mm] | max [mm] | final [mm] | heading RMS [rad] | re-anchored RMS [mm] |",
+             "|---|---|---|---|---|---|---|"]
+    for face, per in comp.replay.items():
+        for robot, s in per.items():
+            seg = s.get("segment_rms_m")
+            lines.append(f"| {face} | {robot} | {s['rms_m'] * 1e3:.2f} | {s['max_m'] * 1e3:.2f} | "
+                         f"{s['final_m'] * 1e3:.2f} | {s['heading_rms_rad']:.4f} | "
+                         f"{'–' if seg is None else f'{seg * 1e3:.2f}'} |")
+    if comp.closed_loop:
+        keys = ["verdict", "spec_satisfied", "laps_completed", "completion_s", "P1.holds", "P1.margin",
+                "P2.holds", "P2.margin", "P3.holds", "P3.margin", "tracking_rms_m", "blame"]
+        cols = (["recorded"] if comp.recorded else []) + list(comp.closed_loop)
+        lines += ["", "## Closed-loop re-run of the experiment", "", "| | " + " | ".join(cols) + " |",
+                  "|---|" + "---|" * len(cols)]
+        rows = ([comp.recorded] if comp.recorded else []) + [comp.closed_loop[c] for c in comp.closed_loop]
+        for k in keys:
+            lines.append(f"| {k} | " + " | ".join(_fmt(r.get(k)) for r in rows) + " |")
+    if figs:
+        lines += ["", "## Figures", ""] + [f"![{n}]({p.relative_to(path.parent).as_posix()})" for n, p in figs.items()]
+    if comp.notes:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in comp.notes]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")

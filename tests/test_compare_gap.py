@@ -1,0 +1,50 @@
+"""Sim-to-real comparison: a 'recorded' MuJoCo run with a worn robot against ideal/nominal/calibrated sims."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hiercon_mj.errors import ConfigError
+from hiercon_mj.experiments.compare import compare_run
+from hiercon_mj.experiments.config import experiment_from_dict, load_experiment
+from hiercon_mj.runtime.runner import run_experiment, with_run_options
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 4 s hardware-mode run of lab_case1 on a MuJoCo robot with the 'worn' preset (the 'real' robot)."""
+    d = load_experiment(EXPERIMENTS / "lab_case1.toml").to_dict()
+    d["tracking"]["mode"] = "hardware"
+    d["robots"][0]["preset"] = "worn"
+    d["run"]["status_period"] = 0.0
+    exp = with_run_options(experiment_from_dict(d), driver="mujoco", duration=4.0)
+    out = tmp_path_factory.mktemp("rec") / "run"
+    run_experiment(exp, out_dir=out, figures=False)
+    return out
+
+
+def test_the_true_preset_closes_the_gap(recorded: Path, tmp_path: Path) -> None:
+    comp = compare_run(recorded, tmp_path / "cmp", preset="worn", segment_s=1.0)
+    r = {face: comp.replay[face]["elisa1"] for face in ("ideal", "nominal", "calibrated")}
+    # with the robot's own knobs the open-loop replay only differs by the worn robot's noise
+    assert r["calibrated"]["rms_m"] < 0.25 * r["nominal"]["rms_m"]
+    assert r["calibrated"]["rms_m"] < 0.25 * r["ideal"]["rms_m"]
+    assert r["calibrated"]["segment_rms_m"] < r["nominal"]["segment_rms_m"]
+    assert set(comp.closed_loop) == {"ideal", "nominal", "calibrated"}
+    for face, d in comp.closed_loop.items():
+        assert d["verdict"] == "duration", face
+        assert isinstance(d["P1.margin"], float) and isinstance(comp.differences[face]["P1.margin"], float)
+    assert comp.recorded["verdict"] == "duration"
+    report = (tmp_path / "cmp" / "report.md").read_text()
+    assert "Closed-loop re-run" in report and "| calibrated | elisa1 |" in report
+    assert (tmp_path / "cmp" / "figures" / "pose_error.png").stat().st_size > 1000
+    assert (tmp_path / "cmp" / "figures" / "margins.png").stat().st_size > 1000
+
+
+def test_unknown_face_is_named(recorded: Path, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="'webots'"):
+        compare_run(recorded, tmp_path / "x", faces=("webots",))

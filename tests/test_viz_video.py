@@ -1,0 +1,130 @@
+"""Offscreen MuJoCo video of a run: robots where the log puts them (pinhole projection oracle), MP4/GIF files,
+the ffmpeg-less fallback and ``hiercon video``."""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from hiercon_mj.cli import main as cli_main
+from hiercon_mj.viz import video as video_mod
+from hiercon_mj.viz.synthetic import write_synthetic_run
+from hiercon_mj.viz.timeline import load_timeline
+from hiercon_mj.viz.video import FrameRenderer, render_video
+
+pytestmark = pytest.mark.gl
+W, H = 480, 270
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    return write_synthetic_run(tmp_path_factory.mktemp("video") / "run", duration=2.0)
+
+
+@pytest.fixture(scope="module")
+def frames(run_dir):
+    tl = load_timeline(run_dir, fps=2.0)  # frames at t = 0, 0.5, 1.0, 1.5, 2.0
+    try:
+        with FrameRenderer(tl, width=W, height=H, overlays=False) as plain, \
+                FrameRenderer(tl, width=W, height=H) as over:
+            yield tl, plain, [plain.render(k) for k in range(len(tl.times))], [over.render(k) for k in (0,)]
+    except Exception as exc:  # no GL context on this machine
+        if "gl" in str(exc).lower() or "egl" in str(exc).lower():
+            pytest.skip(f"no OpenGL context (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {exc}")
+        raise
+
+
+def project(fr: FrameRenderer, x: float, y: float, z: float) -> tuple[int, int]:
+    """Pixel (row, col) of a world point in the top-down ``overview`` camera (pinhole, MuJoCo's vertical fovy)."""
+    import mujoco
+
+    cam = mujoco.mj_name2id(fr.model, mujoco.mjtObj.mjOBJ_CAMERA, "overview")
+    cx, cy, cz = fr.data.cam_xpos[cam]
+    f = (H / 2) / math.tan(math.radians(fr.model.cam_fovy[cam]) / 2)
+    col = W / 2 + f * (x - cx) / (cz - z)
+    row = H / 2 - f * (y - cy) / (cz - z)
+    return int(round(row)), int(round(col))
+
+
+def blue(px) -> bool:  # the robot's top plate (0.2, 0.5, 0.9)
+    r, g, b = (int(v) for v in px)
+    return b > r + 80 and b > g + 20
+
+
+def test_frames_show_the_robot_where_the_log_puts_it(frames):
+    tl, fr, imgs, _ = frames
+    top = 0.0325  # the Elisa-3's top plate height [m] (models/elisa3.xml `top`)
+    x1, y1, _ = tl.tracks["elisa2"].poses[2]  # t = 1 s: halfway from c12 to c13, on the cell border
+    np.testing.assert_allclose([x1, y1], [0.5, 0.125], atol=1e-12)
+    mid = project(fr, x1, y1, top)
+    start = project(fr, 0.375, 0.125, top)  # elisa2's start, c12's centre
+    assert blue(imgs[2][mid]) and not blue(imgs[0][mid])
+    assert blue(imgs[0][start]) and not blue(imgs[2][start])
+    assert imgs[0].shape == (H, W, 3) and imgs[0].dtype == np.uint8
+
+
+def test_overlays_draw_the_mpc_prediction(frames):
+    tl, fr, imgs, over = frames
+    bead = tl.tracks["elisa1"].mpc_at(0.0)[2]  # elisa1's prediction for t = 1 s, away from the robot
+    rc = project(fr, float(bead[0]), float(bead[1]), 0.003)
+    r, g, b = (int(v) for v in over[0][rc])
+    assert r > g + 60 and r > b + 30  # elisa1's overlay colour 0xE6194B
+    r0, g0, b0 = (int(v) for v in imgs[0][rc])
+    assert not (r0 > g0 + 60 and r0 > b0 + 30)
+
+
+def test_mp4_and_gif_files(run_dir, tmp_path):
+    res = render_video(run_dir, tmp_path / "v.mp4", fps=5, width=161, height=91)
+    assert res.format == "mp4" and res.frames == 11 and (res.width, res.height) == (160, 90)
+    if shutil.which("ffprobe"):
+        out = subprocess.run(["ffprobe", "-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries",
+                              "stream=nb_read_frames,width,height", "-of", "csv=p=0", str(res.path)],
+                             capture_output=True, text=True, check=True).stdout.strip()
+        assert out == "160,90,11"
+    gif = render_video(run_dir, tmp_path / "v.gif", fps=4, width=120, height=68, speed=2.0)
+    with Image.open(gif.path) as im:
+        assert im.n_frames == gif.frames == 5  # 2 s of run at 2x speed, 4 fps: frames at 0, 0.5, ... 2 s
+        assert im.size == (120, 68)
+
+
+def test_gif_fallback_without_ffmpeg(run_dir, tmp_path, monkeypatch):
+    monkeypatch.setattr(video_mod.shutil, "which", lambda name: None)
+    res = render_video(run_dir, tmp_path / "v.mp4", fps=2, width=96, height=54)
+    assert res.format == "gif" and res.path.suffix == ".gif" and "ffmpeg" in res.note
+    assert not (tmp_path / "v.mp4").exists()
+    with Image.open(res.path) as im:
+        assert im.n_frames == 5
+
+
+def test_bad_arguments(run_dir, tmp_path):
+    with pytest.raises(ValueError, match=r"\.mp4 or \.gif"):
+        render_video(run_dir, tmp_path / "v.avi")
+    with pytest.raises(ValueError, match="frame size"):
+        render_video(run_dir, tmp_path / "v.mp4", width=4000)
+    with pytest.raises(ValueError, match="speed"):
+        render_video(run_dir, tmp_path / "v.mp4", speed=0)
+
+
+def test_video_command(run_dir, tmp_path, capsys):
+    out = tmp_path / "c.gif"
+    assert cli_main(["video", str(run_dir), "--out", str(out), "--fps", "2", "--size", "96x54"]) == 0
+    assert out.is_file() and "wrote" in capsys.readouterr().out
+    assert cli_main(["video", str(run_dir), "--size", "big"]) == 1
+    assert "WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_video_command_sets_up_egl_itself(run_dir, tmp_path):
+    """Without MUJOCO_GL the command re-runs itself with MUJOCO_GL=egl (MuJoCo reads it at import)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    out = tmp_path / "s.gif"
+    res = subprocess.run([sys.executable, "-m", "hiercon_mj.cli", "video", str(run_dir), "--out", str(out),
+                          "--fps", "1", "--size", "64x36"], env=env, capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert out.is_file()
