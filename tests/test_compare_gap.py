@@ -48,3 +48,20 @@ def test_the_true_preset_closes_the_gap(recorded: Path, tmp_path: Path) -> None:
 def test_unknown_face_is_named(recorded: Path, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="'webots'"):
         compare_run(recorded, tmp_path / "x", faces=("webots",))
+
+
+def test_cli_compare_and_calibrate(recorded: Path, tmp_path: Path) -> None:
+    from hiercon_mj.cli import main
+
+    assert main(["compare", str(recorded), "--preset", "worn", "--out", str(tmp_path / "c"), "--no-closed-loop",
+                 "--faces", "nominal,calibrated"]) == 0
+    assert "| nominal | elisa1 |" in (tmp_path / "c" / "report.md").read_text()
+    from hiercon_mj.experiments.synthetic import synthetic_run
+    from hiercon_mj.sim import RobotKnobs, load_preset
+
+    log = synthetic_run(tmp_path / "syn", RobotKnobs(wheel_gain=(0.9, 1.0), command_latency=0.01), duration=3.0)
+    assert main(["calibrate", str(log), "--out", str(tmp_path / "k"), "--latency-max", "0.02",
+                 "--deadband-max", "0.0", "--bootstrap", "5", "--segment", "1.0"]) == 0
+    k = load_preset(tmp_path / "k" / "elisa1" / "preset.toml")
+    assert k.wheel_gain == pytest.approx((0.9, 1.0), abs=0.01) and k.command_latency == pytest.approx(0.01)
+    assert main(["calibrate", str(tmp_path / "nothing")]) == 1

@@ -59,11 +59,17 @@ def test_robots_move_as_commanded_and_everything_decodes(lockstep: bool) -> None
         obs = d.observe()
         r1, r2 = obs.robots["r1"], obs.robots["r2"]
         truth = lab.plant.true_pose("r1")
-        assert 0.07 < truth[0] - 0.1 < 0.11  # ~0.1 m/s for ~1 s
-        assert r1.pose == pytest.approx(truth, abs=0.01)  # mocap over UDP ≈ simulation (10 ms old)
-        assert r1.odometry == pytest.approx(truth, abs=0.01)  # odometry packet 7 decoded + anchored
-        assert r1.wheel_speeds == pytest.approx([0.1, 0.1], abs=0.02)  # from packet 7's wheel distances
-        assert r2.pose[:2] == pytest.approx(START["r2"][:2], abs=0.01)  # turning on the spot
+        assert 0.07 < truth[0] - 0.1 < 0.11  # ~0.1 m/s for ~1.05 s, minus the start transient
+        # Measured here: mocap error 1e-4 m lock-step / 1.3e-3 m threaded (the sample is up to one mocap
+        # period old: 1 mm at 0.1 m/s, plus thread jitter); odometry 1.8e-3 m (mm/decidegree packet
+        # resolution, start transient); wheel speed 0 lock-step / up to 0.011 m/s threaded (least squares
+        # over mm-quantized distances stamped on a jittery clock). Threaded tolerances ~2-4x those.
+        pose_tol, speed_tol = (5e-4, 1e-3) if lockstep else (5e-3, 0.02)
+        assert r1.pose == pytest.approx(truth, abs=pose_tol)  # mocap over UDP ≈ simulation
+        assert r1.odometry == pytest.approx(truth, abs=5e-3)  # odometry packet 7 decoded + anchored
+        assert r1.wheel_speeds == pytest.approx([0.1, 0.1], abs=speed_tol)  # from packet 7's wheel distances
+        assert r2.pose[:2] == pytest.approx(START["r2"][:2], abs=0.005)  # turning on the spot
+        # the firmware's wheel distance (39.5 mm) vs the model's 40 mm over ~2.6 rad: up to 0.033 rad
         assert abs(r2.odometry[2] - lab.plant.true_pose("r2")[2]) < 0.05
         assert r1.health == {"link": True, "pose": True, "battery": True, "safety": True}
         assert r1.battery == pytest.approx((900 - 780) / 154)

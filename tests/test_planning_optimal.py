@@ -234,14 +234,53 @@ def test_random_formulas_plans_satisfy_or_spot_agrees_empty(inst):
         assert other.plan(starts).cost == pytest.approx(plan.cost)
 
 
-def test_engines_agree_on_three_robots_with_swaps_and_edge_counts():
-    labels = {"c11": "b", "c12": "b", "c21": "b", "c33": "g", "c32": "g", "c23": "g"}
-    ws = grid_workspace(3, 3, labels=labels)
+@pytest.mark.parametrize(
+    ("rows", "cols", "labels", "starts"),
+    [
+        (3, 3, {"c11": "b", "c12": "b", "c21": "b", "c33": "g", "c32": "g", "c23": "g"}, ("c13", "c22", "c31")),
+        (2, 3, {"c11": "b", "c12": "b", "c21": "b", "c22": "b", "c13": "g", "c23": "g"}, ("c11", "c12", "c22", "c23")),
+    ],
+)
+def test_engines_agree_on_larger_teams_with_swaps_and_edge_counts(rows, cols, labels, starts):
+    """3 and 4 robots (4: swaps of two disjoint pairs at once exercise the inclusion–exclusion)."""
+    ws = grid_workspace(rows, cols, labels=labels)
     s3 = build_s3(ws)
-    f = "G F (b_1 & b_2 & b_3) & G F (g_1 & g_2 & g_3)"
-    plans = {e: Planner(ws, ["x", "y", "z"], f, s3=s3, engine=e).plan(("c13", "c22", "c31")) for e in ENGINES[1:]}
+    n = len(starts)
+    names = [f"r{i}" for i in range(n)]
+    if n == 3:
+        f = "G F (b_1 & b_2 & b_3) & G F (g_1 & g_2 & g_3)"
+    else:
+        f = "G F (g_1 & g_4) & G F (g_2 & g_3) & G F (b_1 & b_2 & b_3 & b_4)"
+    plans = {e: Planner(ws, names, f, s3=s3, engine=e).plan(starts) for e in ENGINES[1:]}
     assert plans["explicit"].cost == plans["tensor"].cost
     assert plans["explicit"].stats["product_states"] == plans["tensor"].stats["product_states"]
     assert plans["explicit"].stats["product_edges"] == plans["tensor"].stats["product_edges"]
+    planner = Planner(ws, names, f, s3=s3)
     for p in plans.values():
-        _check_plan(Planner(ws, ["x", "y", "z"], f, s3=s3), p, f)
+        _check_plan(planner, p, f)
+    # tensor one-move images equal the explicit enumeration, swaps of disjoint pairs included
+    from hiercon_mj.planning.search import TensorMoves
+
+    team = planner.team
+    mv = TensorMoves(team)
+    rng = np.random.default_rng(0)
+    for t in rng.choice(np.flatnonzero(team.valid), size=10, replace=False):
+        X = np.zeros(team.T, dtype=bool)
+        X[t] = True
+        img = np.flatnonzero(mv.image(X.reshape(team.shape)).reshape(-1))
+        assert sorted(img) == sorted(set(team.moves_from(int(t))))
+        pre = np.flatnonzero(mv.preimage(X.reshape(team.shape)).reshape(-1))
+        assert sorted(pre) == sorted(set(team.moves_to(int(t))))
+
+
+def test_swaps_forbidden_collisions_allowed_uses_a_correct_engine():
+    ws = grid_workspace(1, 3, labels={"c11": "a", "c13": "b"})
+    cfg = PlanningConfig(forbid_collisions=False, forbid_swaps=True)
+    f = "G F (a_1 & a_2 & b_3) & G F (b_1 & b_2 & a_3)"
+    planner = Planner(ws, ["r1", "r2", "r3"], f, config=cfg)
+    start = ("c12", "c12", "c13")
+    plan = planner.plan(start)
+    _check_plan(planner, plan, f)
+    assert plan.cost == pytest.approx(brute_force_cost(planner, start))
+    with pytest.raises(ValueError, match="forbid_collisions"):
+        Planner(ws, ["r1", "r2", "r3"], f, config=cfg, engine="tensor").plan(start)

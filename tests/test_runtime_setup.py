@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -22,11 +23,11 @@ def test_rates_are_checked_fastest_first() -> None:
     drv = IdealDriver(["elisa1"])
     r = loop_rates(EXP, drv)
     assert (r.tracker_every, r.mpc_every) == (5, 100)  # 0.05 s / 0.01 s, 1 s / 0.01 s
-    with pytest.raises(RateError, match="`mpc` = 1.0 s is not a whole multiple of `tracker` = 0.03"):
+    with pytest.raises(RateError, match=re.escape("`mpc` = 1.0 s is not a whole multiple of `tracker` = 0.03")):
         loop_rates(apply_overrides(EXP, {"tracking.period": 0.03}), drv)
     with pytest.raises(RateError, match="estimator"):
         loop_rates(apply_overrides(EXP, {"run.estimator_period": 0.015}), drv)
-    with pytest.raises(RateError, match="`tracker` = 0.05 s is not a whole multiple of `command` = 0.02"):
+    with pytest.raises(RateError, match=re.escape("`tracker` = 0.05 s is not a whole multiple of `command` = 0.02")):
         loop_rates(EXP, IdealDriver(["elisa1"], command_period=0.02, observation_period=0.01))
 
 

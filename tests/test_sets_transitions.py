@@ -101,25 +101,32 @@ def test_translation_memo_matches_a_direct_check(grid_sets):
     assert r.ok and r.vertices_checked == r.num_vertices > 0
 
 
-def test_tube_memo_matches_a_direct_computation(grid, grid_sets):
-    """Tubes are shared between translated pairs: every pair's tube equals the one built from its own
-    cells without the memo (same vertices), and the errors name the pair asked for."""
+def test_tube_memo_matches_closed_form_and_direct_computation(grid, grid_sets):
+    """Tubes are shared between translated pairs: every edge pair's tube is the bounding rectangle of the
+    two cells shrunk by δ (closed form for a grid); one pair per direction also equals the tube built
+    from its own cells without the memo; errors name the pair asked for."""
     from hiercon_mj.sets.workspace_sets import _tube
 
     delta = grid_sets.config.delta
+
+    def corners(A, b):
+        return sorted(map(tuple, np.round(vertices(A, b), 9)))
+
     for ci, cj in itertools.permutations(grid.names, 2):
         if not grid.touching(ci, cj):
             continue
         if _edge_neighbours(ci, cj):
-            got = vertices(*grid_sets.tube_hrep(ci, cj))
-            want = vertices(*_tube(grid, ci, cj, delta))
-            assert sorted(map(tuple, np.round(got, 9))) == sorted(map(tuple, np.round(want, 9))), (ci, cj)
+            both = np.vstack([grid.cell(ci).vertices, grid.cell(cj).vertices])
+            lo, hi = both.min(axis=0) + delta, both.max(axis=0) - delta
+            want = sorted(itertools.product(np.round([lo[0], hi[0]], 9), np.round([lo[1], hi[1]], 9)))
+            assert corners(*grid_sets.tube_hrep(ci, cj)) == want, (ci, cj)
         else:
             with pytest.raises(WorkspaceError, match=f"'{ci}' and '{cj}'"):
                 grid_sets.tube_hrep(ci, cj)
+    for ci, cj in (("c23", "c24"), ("c23", "c22"), ("c23", "c33"), ("c23", "c13")):
+        assert corners(*grid_sets.tube_hrep(ci, cj)) == corners(*_tube(grid, ci, cj, delta))
     for c in ("c11", "c45"):
-        got, want = vertices(*grid_sets.tube_hrep(c, c)), vertices(*grid_sets.eroded_hrep(c))
-        assert sorted(map(tuple, np.round(got, 9))) == sorted(map(tuple, np.round(want, 9)))
+        assert corners(*grid_sets.tube_hrep(c, c)) == corners(*grid_sets.eroded_hrep(c))
 
 
 @pytest.fixture(scope="module")

@@ -147,3 +147,40 @@ def test_interrupted_sweep_resumes_without_redoing_points(tmp_path: Path) -> Non
     assert len(read_rows(tmp_path)) == 3
     third = run_sweep(d, tmp_path, workers=0, progress=False)
     assert third.ran == [] and len(third.skipped) == 3
+
+
+@pytest.mark.parametrize("path", sorted(EXPERIMENTS.glob("sweep_*.toml")) + [EXPERIMENTS / "ch8_asymmetry.toml"],
+                         ids=lambda p: p.name)
+def test_shipped_sweep_files_validate_every_point(path: Path, tmp_path: Path) -> None:
+    from hiercon_mj.experiments.sweep import load_sweep, plan_tasks
+
+    d = load_sweep(path)
+    tasks = plan_tasks(d, tmp_path)
+    assert len(tasks) == len(d.parameter_points()) * len(d.seeds)
+    assert not list(tmp_path.iterdir())  # planning writes nothing
+
+
+def test_a_failing_run_is_a_row_and_can_be_retried(tmp_path: Path) -> None:
+    # 0.5 ms latency is a valid knob but not a whole number of 1 ms physics steps: the driver refuses it
+    d = small_sweep(parameters=[{"key": "knobs.command_latency", "values": [0.0005, 0.01]}])
+    res = run_sweep(d, tmp_path, workers=0, progress=False)
+    bad, good = res.rows
+    assert bad["status"] == "error" and "command_latency" in bad["error"], bad["error"]
+    assert good["status"] == "ok"
+    again = run_sweep(d, tmp_path, workers=0, progress=False)
+    assert again.ran == []
+    retried = run_sweep(d, tmp_path, workers=0, progress=False, retry_failed=True)
+    assert retried.ran == [bad["point"]]
+
+
+def test_cli_sweep(tmp_path: Path) -> None:
+    from hiercon_mj.cli import main
+
+    f = tmp_path / "s.toml"
+    f.write_text(
+        f'name = "cli"\nbase = "{(EXPERIMENTS / "lab_case1.toml").as_posix()}"\ndriver = "ideal"\n'
+        '[fixed]\n"run.duration" = 1.0\n"tracking.mode" = "hardware"\n'
+        '[[parameters]]\nkey = "tracking.goto_k_v"\nvalues = [1.0, 2.0]\n', encoding="utf-8")
+    assert main(["sweep", str(f), "--out", str(tmp_path / "o"), "--workers", "0", "--no-progress"]) == 0
+    assert (tmp_path / "o" / "results.csv").read_text().count("\n") == 3
+    assert main(["sweep", str(tmp_path / "missing.toml")]) == 1

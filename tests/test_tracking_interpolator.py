@@ -51,7 +51,7 @@ def test_constant_matches_its_closed_form_and_the_thesis_comparison():
     u = PEAK_FRACTION
     h = u * (1 - u) ** 4 * (3 * u + 2) / 2
     assert pytest.approx(h / 4, rel=1e-14) == DEVIATION_CONSTANT
-    # u* is where h' = (1-u)^3 (9u^2 + 2u - 1) vanishes inside (0, 1)
+    # u* is where h' = (u-1)^3 (9u^2 + 2u - 1) vanishes inside (0, 1)
     assert 9 * u * u + 2 * u - 1 == pytest.approx(0.0, abs=1e-15)
     grid = np.linspace(0.0, 1.0, 200001)
     hs = grid * (1 - grid) ** 4 * (3 * grid + 2) / 2
@@ -161,6 +161,29 @@ def test_deviation_bound_holds_and_is_attained(alpha, period, dv, v0):
     np.testing.assert_allclose(peak_jerk, jerk, rtol=1e-4, atol=1e-15)
 
 
+@pytest.mark.parametrize("dv", [(0.08, -0.03), (-0.05, 0.12)])
+def test_velocity_bounds_of_the_docstring(dv):
+    """|ẋ - ẋ̄| <= |Δv|/2 (attained at the knot, where ẋ is the mean slope) and the velocity leaves the
+    interval [s_{k-1}, s_k] by at most 0.1437 |Δv| (= max(-h')/2 = 0.28731/2, attained)."""
+    T, alpha = 1.0, 0.7
+    v0, dv = np.array([0.1, -0.05]), np.array(dv)
+    v1 = v0 + dv
+    pts = np.array([[0.0, 0.0], T * v0, T * v0 + T * v1])
+    interp = StreamingInterpolator(T, alpha)
+    interp.push(0.0, pts, np.array([v0, v1, v1]))
+    w = alpha * T / 2
+    ts = np.linspace(T - w, T + w, 20001)
+    dp = np.array([interp.evaluate(float(t)).dp for t in ts])
+    lin = np.where((ts < T)[:, None], v0, v1)  # ẋ̄: the slope of the segment
+    np.testing.assert_allclose(np.abs(dp - lin).max(axis=0), np.abs(dv) / 2, rtol=1e-9)
+    lo, hi = np.minimum(v0, v1), np.maximum(v0, v1)
+    over = np.maximum(dp - hi, lo - dp).max(axis=0)
+    u = np.linspace(0.0, 1.0, 200001)
+    c_over = -((u - 1) ** 3 * (9 * u**2 + 2 * u - 1)).min() / 2
+    assert c_over == pytest.approx(0.1437, abs=5e-5)
+    np.testing.assert_allclose(over, c_over * np.abs(dv), rtol=1e-4)
+
+
 def test_worst_ratio_on_random_mpc_like_trajectories():
     """Over many knots, max |x - x̄| / (c α T |Δv_k|) is 1 (attained, never exceeded)."""
     rng = np.random.default_rng(4)
@@ -231,6 +254,15 @@ def test_velocity_mismatch_is_reported():
     interp = StreamingInterpolator(1.0, 1.0)
     interp.push(0.0, [[0, 0], [1, 0], [2, 0]], [[1, 0], [1.5, 0], [1, 0]])
     assert interp.velocity_mismatch == pytest.approx(0.5)
+
+
+def test_numpy_scalars_are_numbers():
+    """Times and parameters may be NumPy scalars (what array arithmetic hands the caller)."""
+    interp = StreamingInterpolator(np.float64(1.0), np.float32(0.5))
+    interp.push(np.int64(2), [[0.0, 0.0], [1.0, 0.0]], [[1.0, 0.0], [1.0, 0.0]])
+    assert interp.evaluate(np.int64(3)).p == pytest.approx((1.0, 0.0))
+    with pytest.raises(ValueError, match="`alpha` must be in"):
+        StreamingInterpolator(1.0, "0.5")
 
 
 def test_bad_input_is_rejected_with_names():

@@ -49,3 +49,11 @@ def test_bad_input():
         wheels_from_unicycle(math.nan, 0.0, wheel_base=L, speed_max=VMAX)
     with pytest.raises(ValueError, match="`speed_max`"):
         wheels_from_unicycle(0.1, 0.0, wheel_base=L, speed_max=-1.0)
+
+
+def test_numpy_scalar_parameters_give_plain_floats():
+    import numpy as np
+
+    ws = wheels_from_unicycle(np.float32(0.1), 2.0, wheel_base=np.float32(L), speed_max=np.int64(1))
+    assert type(ws.left) is float and type(ws.right) is float
+    assert ws.right == pytest.approx(0.1 + 2.0 * L / 2, rel=1e-6)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import socket
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,3 +211,28 @@ def test_hold_keeps_the_scene_until_the_timeout(server):
     cmds = decode_static_html(view.vis.static_html())  # drawn before the wait
     np.testing.assert_allclose(last_transform(cmds, f"/meshcat/{ROOT}/robots/elisa1")[:2, 3], [0.2, 0.2], atol=1e-6)
     view.close()
+
+
+def test_server_exits_when_its_parent_dies_uncleanly():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, sys\nfrom hiercon_mj.viz.server import MeshcatServer\n"
+            "s = MeshcatServer()\nprint(s.pid, flush=True)\nos._exit(0)\n")  # no close(), no atexit
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    pid = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        try:  # exited but not yet reaped (PID 1 of a container may be slow to reap): a zombie counts
+            if Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
+                return
+        except OSError:
+            return
+        time.sleep(0.2)
+    os.kill(pid, 9)  # do not leave it behind, then fail
+    pytest.fail(f"the meshcat server {pid} outlived its parent")

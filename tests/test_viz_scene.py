@@ -144,7 +144,8 @@ def test_scene_builder_draws_every_cell_and_robot_geom():
         assert f"/meshcat/{ROOT}/arena/cells/{c.name}" in objects
     n_geoms = len(robot_shapes(model, "elisa1"))
     robot_objs = [p for p in objects if p.startswith(f"/meshcat/{ROOT}/robots/elisa1/")]
-    assert len(robot_objs) == n_geoms
+    assert len(robot_objs) == n_geoms + 1  # + the colour tag disc
+    assert f"/meshcat/{ROOT}/robots/elisa1/tag" in objects
     # the root transform puts the workspace centre (0.375, 0.25) at the origin
     root_tf = next(c for c in win.commands if c["type"] == "set_transform" and c["path"] == f"/meshcat/{ROOT}")
     M = np.array(root_tf["matrix"], dtype=float).reshape(4, 4).T  # meshcat sends column-major

@@ -18,6 +18,7 @@ from hiercon_mj.planning.baseline import baseline_plan
 from hiercon_mj.planning.planner import Planner
 from hiercon_mj.planning.s3 import build_s3
 from hiercon_mj.planning.workspace import grid_workspace, workspace_from_config
+from hiercon_mj.spec.automaton import translate
 
 _EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
 
@@ -60,8 +61,15 @@ def _thesis_rows(quick: bool) -> tuple[dict, float, float]:
     reps = 20 if quick else 200
     t_ours = time_calls(ours, repeat=reps, warmup=3)
     t_base = time_calls(base, repeat=max(5, reps // 10), warmup=1)
+    aut = translate(formula, deterministic=exp.spec.deterministic)
+    t_translate = time_calls(lambda: translate(formula, deterministic=exp.spec.deterministic), repeat=reps, warmup=3)
+    t_search = time_calls(
+        lambda: Planner(workspace, ["r"], aut, s3=s3, config=exp.planning).plan(start), repeat=reps, warmup=3
+    )
     row = {
         "case": "thesis_ch7 (1 robot, filtered S3)",
+        "spot_translate_median_ms": median(t_translate),
+        "ours_without_translation_median_ms": median(t_search),
         "robots": 1,
         "cost": plan.cost,
         "automaton_states": plan.stats["automaton_states"],

@@ -15,6 +15,7 @@ Time is kept as an integer count of integration steps, so it never drifts.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -72,7 +73,7 @@ class IdealDriver(Driver):
         if len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
             raise ValueError(f"`robot_names` must be unique non-empty strings, got {names!r}")
         for name, value in (("wheel_base", wheel_base), ("wheel_speed_max", wheel_speed_max)):
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
                 raise ValueError(f"`{name}` must be a positive number, got {value!r}")
         obs_ratio = check_rates(integration_step=integration_step, observation_period=observation_period)
         cmd_ratio = check_rates(integration_step=integration_step, command_period=command_period)

@@ -201,7 +201,7 @@ def calibrate(
 
     def fit(lat: float, db: float, x0: np.ndarray) -> Any:
         return least_squares(prob.residual, x0, args=(lat, db), bounds=([0.3, 0.3], [2.0, 2.0]),
-                             diff_step=1e-3, xtol=1e-8, ftol=1e-10, max_nfev=40)
+                             diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=30)
 
     def sse(gains: np.ndarray, lat: float, db: float) -> float:
         r = prob.residual(gains, lat, db)
@@ -292,7 +292,7 @@ def calibrate(
     if noise:
         pn, hn = _pose_noise(data, fit_result, rep)
         dropout = float(1.0 - np.mean(data.valid))
-        mn, sn = _wheel_noise(data, rep, prob, gains, cmd_lat, db_best, seed=seed)
+        mn, sn = _wheel_noise(data, rep, prob, gains, cmd_lat, db_best, seed=seed, notes=notes)
     else:
         pn, hn, dropout, mn, sn = (base.pose_noise, base.pose_heading_noise, base.pose_dropout, base.motor_noise,
                                    base.speed_noise)
@@ -334,33 +334,47 @@ def _pose_noise(data: ReplayData, sim: Any, rep: Replayer) -> tuple[float, float
     return float(sx), float(sth)
 
 
-def _speed_moments(meas: np.ndarray, pred: np.ndarray, valid: np.ndarray) -> tuple[float, float]:
-    """Least-squares (slope, intercept) of e² on v² (e = measured − simulated wheel speed, v = simulated)."""
+def _speed_moments(meas: np.ndarray, pred: np.ndarray, valid: np.ndarray) -> tuple[float, float, float]:
+    """Least-squares (slope, intercept, slope standard error) of e² on v² (e = measured − simulated wheel
+    speed, v = simulated)."""
     e = (meas - pred)[valid].ravel()
     v = pred[valid].ravel()
     ok = np.isfinite(e) & np.isfinite(v)
     e, v = e[ok], v[ok]
     if len(e) < 10:
-        return math.nan, math.nan
+        return math.nan, math.nan, math.nan
     A = np.column_stack([v**2, np.ones_like(v)])
     coef, *_ = np.linalg.lstsq(A, e**2, rcond=None)
-    return float(coef[0]), float(coef[1])
+    res = e**2 - A @ coef
+    cov = float(res @ res) / max(1, len(e) - 2) * np.linalg.pinv(A.T @ A)
+    return float(coef[0]), float(coef[1]), float(math.sqrt(max(cov[0, 0], 0.0)))
 
 
 def _wheel_noise(data: ReplayData, rep: Replayer, prob: _Problem, gains: np.ndarray, lat: float, db: float,
-                 *, seed: int, m0: float = 0.05) -> tuple[float, float]:
-    """(motor_noise, speed_noise) by indirect inference on the measured wheel speeds."""
+                 *, seed: int, notes: list[str], m0: float = 0.05) -> tuple[float, float]:
+    """(motor_noise, speed_noise) by indirect inference on the measured wheel speeds.
+
+    When the slope is within two standard errors of zero (the speed noise swamps the motor noise), the
+    motor noise is reported as 0 and a note gives the 2-sigma upper bound.
+    """
     if not np.isfinite(data.speeds).any():
+        notes.append("no measured wheel speeds: motor and speed noise not estimated (0)")
         return 0.0, 0.0
     clean = rep.run(prob.knobs(gains, lat, db), speeds=True)
     valid = np.all(np.isfinite(data.speeds), axis=1)
-    slope, icpt = _speed_moments(data.speeds, clean.speeds, valid)
+    slope, icpt, se = _speed_moments(data.speeds, clean.speeds, valid)
     noisy = rep.run(prob.knobs(gains, lat, db).replace(motor_noise=m0), seed=seed + 1, speeds=True)
-    slope0, _ = _speed_moments(noisy.speeds, clean.speeds, valid)
+    slope0, _, _ = _speed_moments(noisy.speeds, clean.speeds, valid)
     c = slope0 / m0**2 if slope0 > 0 else math.nan
-    motor = math.sqrt(max(slope, 0.0) / c) if c and math.isfinite(c) and c > 0 else 0.0
     speed = math.sqrt(max(icpt, 0.0))
-    return float(motor), float(speed)
+    if not (math.isfinite(c) and c > 0):
+        notes.append("the speed loop filters the motor noise out of the measured speeds: motor noise not estimated")
+        return 0.0, float(speed)
+    if not slope > 2.0 * se:
+        bound = math.sqrt(max(slope + 2.0 * se, 0.0) / c)
+        notes.append(f"motor noise not resolved against the speed noise: < {bound:.3f} (2 sigma); written as 0")
+        return 0.0, float(speed)
+    return float(math.sqrt(slope / c)), float(speed)
 
 
 def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source: str = "") -> dict[str, Path]:

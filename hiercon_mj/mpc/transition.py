@@ -18,7 +18,9 @@ through CasADi's function-buffer interface: inputs are bound NumPy arrays, no pe
 Warm start: the previous solution shifted by one step (primal and bound multipliers) is passed as
 ``x0``/``lam_x0`` (OSQP is configured to warm-start from it; whether the qpOASES and DAQP plugins use
 it is up to CasADi's interface). The default DAQP, a dual active-set method that is exact at its
-solution, takes ~0.1 ms per call here, several times less than warm-started OSQP (``hiercon bench mpc``).
+solution, takes ~0.1 ms per call here (``hiercon bench mpc``); on the same recorded calls CasADi's
+OSQP (tolerances below, warm-started) took 3.6× and qpOASES 1.2× DAQP's median time (one run on the
+shared 2-core machine).
 
 The constraints on ``x[0]`` are data and are checked before solving; at ``n = 0`` the start must also be
 in ``C_ci`` (the thesis's assumption that makes the transition feasible) unless

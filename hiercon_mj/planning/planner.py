@@ -11,7 +11,6 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import networkx as nx
-import numpy as np
 
 from hiercon_mj.errors import PlanningError, SpecError
 from hiercon_mj.planning.config import PlanningConfig
@@ -72,6 +71,7 @@ class Planner:
         config = config if config is not None else PlanningConfig()
         self.config = config
         self.engine = engine
+        self.transition_filter = transition_filter
         self.s3 = s3 if s3 is not None else build_s3(workspace, transition_filter=transition_filter)
         if isinstance(spec, BuchiAutomaton):
             self.automaton = spec
@@ -116,7 +116,8 @@ class Planner:
         if self.engine == "auto":
             if int(self.team.valid.sum()) * self.problem.Q <= DENSE_LIMIT:
                 return solve_dense
-            return solve_tensor if self.config.cost == "moves" else solve_explicit
+            tensor_ok = self.config.cost == "moves" and (self.team.forbid_collisions or not self.team.forbid_swaps)
+            return solve_tensor if tensor_ok else solve_explicit
         return {"dense": solve_dense, "tensor": solve_tensor, "explicit": solve_explicit}[self.engine]
 
     # -- planning --------------------------------------------------------------------------------------
@@ -234,10 +235,7 @@ class Planner:
             deterministic=spec_cfg.deterministic,
             transition_filter=transition_filter,
         )
-        planner.transition_filter = transition_filter
         return planner
-
-    transition_filter: TransitionFilter | None = None
 
     def experiment_start(self, exp: object) -> tuple[str, ...]:
         """The start cells of an experiment's robots (from their start positions)."""
@@ -248,8 +246,3 @@ def plan_experiment(exp: object, *, transition_filter: TransitionFilter | None =
     """The optimal plan of an experiment from its robots' start positions (see :meth:`Planner.from_experiment`)."""
     planner = Planner.from_experiment(exp, transition_filter=transition_filter)
     return planner.plan(planner.experiment_start(exp))
-
-
-def team_cells_array(plan: Plan) -> np.ndarray:
-    """``(len(prefix) + len(suffix), N)`` array of cell names of the run (one lap)."""
-    return np.array([*plan.team_prefix, *plan.team_suffix], dtype=object)

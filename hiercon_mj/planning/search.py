@@ -16,14 +16,20 @@ prefix–suffix form of the thesis (algorithm 5.1) with both parts optimal joint
 the suffix starts, at an accepting state. Ties are broken by the candidate order (lower ``d(init, a)``,
 then lower product index), so results are deterministic.
 
-Two engines compute the same objective:
+Three engines compute the same objective (tests check they agree, and agree with brute force):
 
-* :func:`solve_explicit` builds the product edges with numpy (only the states and moves that exist) and
-  runs scipy's Dijkstra, with candidates pruned by ``d(init, a) + β · cyc_lb(a) >= best`` and each cycle
-  search bounded by ``(best - d(init, a)) / β``.
-* :func:`solve_tensor` (unit moves only) never lists edges: sets of team states are boolean tensors of
-  shape ``(n,)*N``, a team move is one matrix product per robot axis, swaps are removed by
-  inclusion–exclusion over robot pairs; the same pruning, breadth-first.
+* :func:`solve_dense` (small products, e.g. one robot): the product over all valid team states as a dense
+  matrix, Floyd–Warshall all-pairs costs, then ``cost(a)`` for every accepting ``a`` at once;
+
+* :func:`solve_explicit` builds the product's edge list with numpy (every valid team state) and runs
+  scipy's Dijkstra from the initial states, with candidates pruned by
+  ``d(init, a) + β · cyc_lb(a) >= best`` and each cycle search bounded by ``(best - d(init, a)) / β``.
+* :func:`solve_tensor` (unit moves only) builds the product on the fly and never lists edges: breadth-first
+  frontiers from the initial states are boolean tensors of shape ``(Q, n, ..., n)``, a team move is one
+  matrix product per robot axis (collisions masked, swaps removed by inclusion–exclusion over matchings
+  of robot pairs, exact because sources are collision-free), the automaton step is a per-valuation
+  successor table indexed by the target's valuation id. The lower bound ``cyc_lb(a)`` = one move plus the
+  backward-BFS distance to the accepting set prunes candidates; the first candidate is usually optimal.
 """
 
 from __future__ import annotations
@@ -286,6 +292,8 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
     """Optimal lasso for unit move costs by breadth-first search on boolean tensors (no edge lists)."""
     if problem.cost != "moves":
         raise ValueError("the tensor engine needs cost = 'moves'")
+    if problem.team.forbid_swaps and not problem.team.forbid_collisions:
+        raise ValueError("the tensor engine needs forbid_collisions when swaps are forbidden; use 'explicit'")
     team = problem.team
     Q = problem.Q
     mv = TensorMoves(team)

@@ -22,8 +22,8 @@ derivative jumps at the window edges.
 
 Deviation bound (what B_δ must absorb). In knot k's window ``|x(t) - x̄(t)| = (αT/4) |Δv_k| h(|τ|/w)``
 (the same vector factor in every component, so the bound holds componentwise and in any norm), and 0
-outside the windows. ``h ≥ 0`` on [0, 1]; ``h'(u) = (1 - u)³ (9u² + 2u - 1)`` vanishes inside (0, 1) only
-at ``u* = (√10 - 1)/9 ≈ 0.24025``, hence
+outside the windows. ``h ≥ 0`` on [0, 1]; ``h'(u) = (1 - u)³ (1 - 2u - 9u²)`` vanishes inside (0, 1)
+only at ``u* = (√10 - 1)/9 ≈ 0.24025``, hence
 
     |x(t) - x̄(t)| ≤ c α T |Δv|,   c = h(u*)/4 = 5300√10/177147 - 23875/354294 ≈ 0.0272236
 
@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Sequence
 
 import numpy as np
@@ -82,9 +83,9 @@ def deviation_bound(alpha: float, period: float, dv: float) -> float:
 
 
 def _check_alpha_period(alpha: float, period: float) -> None:
-    if not (isinstance(period, int | float) and math.isfinite(period) and period > 0.0):
+    if not (isinstance(period, numbers.Real) and math.isfinite(period) and period > 0.0):
         raise ValueError(f"`period` must be a positive number of seconds, got {period!r}")
-    if not (isinstance(alpha, int | float) and math.isfinite(alpha) and 0.0 < alpha <= 1.0):
+    if not (isinstance(alpha, numbers.Real) and math.isfinite(alpha) and 0.0 < alpha <= 1.0):
         raise ValueError(f"`alpha` must be in (0, 1], got {alpha!r}")
 
 
@@ -243,7 +244,7 @@ class StreamingInterpolator:
     def __init__(self, period: float, alpha: float, *, handover: float | None = None) -> None:
         _check_alpha_period(alpha, period)
         tau = 0.5 * period if handover is None else handover
-        if not (isinstance(tau, int | float) and math.isfinite(tau) and tau > 0.0):
+        if not (isinstance(tau, numbers.Real) and math.isfinite(tau) and tau > 0.0):
             raise ValueError(f"`handover` must be a positive number of seconds, got {handover!r}")
         self.period = float(period)
         self.alpha = float(alpha)
@@ -269,7 +270,7 @@ class StreamingInterpolator:
             ValueError: shapes other than (K, 2) (K >= 1, equal for both), non-finite values, or ``t0``
                 earlier than the previous push's ``t0``.
         """
-        if not (isinstance(t0, int | float) and math.isfinite(t0)):
+        if not (isinstance(t0, numbers.Real) and math.isfinite(t0)):
             raise ValueError(f"`t0` must be a finite time in seconds, got {t0!r}")
         pts = _as_points("points", points)
         vel = _as_points("velocities", velocities)

@@ -7,12 +7,13 @@ wheels by one factor, so the curvature ``ω/v`` (the path) is kept and only the 
 from __future__ import annotations
 
 import math
+import numbers
 
 from hiercon_mj.drivers.base import WheelSpeeds
 
 
 def _check_positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+    if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0.0):
         raise ValueError(f"`{name}` must be a positive finite number, got {value!r}")
 
 
@@ -35,7 +36,7 @@ def wheels_from_unicycle(v: float, omega: float, *, wheel_base: float, speed_max
     if peak > speed_max:
         k = speed_max / peak
         left, right = left * k, right * k
-    return WheelSpeeds(left=left, right=right)
+    return WheelSpeeds(left=float(left), right=float(right))
 
 
 def unicycle_from_wheels(ws: WheelSpeeds, *, wheel_base: float) -> tuple[float, float]:

@@ -152,7 +152,8 @@ class LiveView:
         server: an existing :class:`MeshcatServer` to draw into (not closed by :meth:`close`); default a
             new one, owned and closed by the view.
         open_browser: open the page in the default browser.
-        out: stream for the one-line URL notice and warnings (default ``sys.stderr``; ``None``: silent).
+        out: stream for the one-line URL notice and warnings (default ``"stderr"``: ``sys.stderr`` as it is
+            when the view is made; ``None``: silent).
 
     Raises:
         ValueError: ``max_rate_hz`` not positive.
@@ -161,14 +162,23 @@ class LiveView:
 
     def __init__(self, workspace: Workspace, robot_names: Sequence[str], *, model: mujoco.MjModel | None = None,
                  max_rate_hz: float = DEFAULT_MAX_RATE_HZ, threaded: bool = True,
-                 server: MeshcatServer | None = None, open_browser: bool = False, out: Any = sys.stderr) -> None:
+                 server: MeshcatServer | None = None, open_browser: bool = False, out: Any = "stderr") -> None:
         if not (isinstance(max_rate_hz, int | float) and max_rate_hz > 0 and math.isfinite(max_rate_hz)):
             raise ValueError(f"`max_rate_hz` must be a positive number, got {max_rate_hz!r}")
         self.stats = LiveViewStats()
-        self._out = out
+        self._out = sys.stderr if out == "stderr" else out  # resolved now: the caller's current stderr
         self._min_interval = 1.0 / float(max_rate_hz)
         self._own_server = server is None
         self.server = server if server is not None else MeshcatServer()
+        try:
+            self._setup(workspace, robot_names, model, threaded, open_browser)
+        except BaseException:
+            if self._own_server:
+                self.server.close()
+            raise
+
+    def _setup(self, workspace: Workspace, robot_names: Sequence[str], model: mujoco.MjModel | None,
+               threaded: bool, open_browser: bool) -> None:
         self.stats.server_start_s = self.server.start_s if self._own_server else 0.0
         t0 = time.perf_counter()
         self._window = self.server.window()
@@ -196,8 +206,8 @@ class LiveView:
         if threaded:
             self._thread = threading.Thread(target=self._worker, name="hiercon-liveview", daemon=True)
             self._thread.start()
-        if out is not None:
-            print(f"live view: {self.url}", file=out)
+        if self._out is not None:
+            print(f"live view: {self.url}", file=self._out)
         if open_browser:
             self._window.open()
 
@@ -267,6 +277,7 @@ class LiveView:
             if x is not None and y is not None:
                 with self._lock:
                     self._refs[robot] = (float(x), float(y))
+                    self._version += 1  # drawn with the next pose (no wake-up of its own)
         elif kind == "pose_true" or (kind == "estimate" and robot not in self._truth):
             if kind == "pose_true":
                 self._truth.add(robot)

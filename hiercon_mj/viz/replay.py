@@ -163,10 +163,15 @@ class Replay:
         self.timeline = load_timeline(run, fps=fps, source=source)
         self._own = server is None
         self.server = server if server is not None else MeshcatServer()
-        self._window = self.server.window(timeout_ms=30000)
-        self.vis = meshcat.Visualizer(window=self._window)
-        with self._window.batch():
-            self.scene = draw_replay(self.vis, self.timeline)
+        try:
+            self._window = self.server.window(timeout_ms=30000)
+            self.vis = meshcat.Visualizer(window=self._window)
+            with self._window.batch():
+                self.scene = draw_replay(self.vis, self.timeline)
+        except BaseException:
+            if self._own:
+                self.server.close()
+            raise
 
     @property
     def url(self) -> str:

@@ -9,6 +9,7 @@ Scene tree (meshcat paths)::
     /hiercon                        root; translated so that the workspace's centre is at the origin
       arena/floor, arena/cells/<c>  the floor slab and one flat polygon per cell, coloured by label
       robots/<robot>/g<k>           the robot's geoms; /hiercon/robots/<robot> carries the pose (x, y, θ)
+      robots/<robot>/tag            a flat disc in the robot's overlay colour under it (tells robots apart)
       plan/<robot>/s<k>             the planned cell path (flat segments between cell centres)
       mpc/<robot>                   the current MPC prediction (points p_0..p_N, joined by a line)
       mpc/<robot>/p<k>              (replay only) the N + 1 predicted points as beads
@@ -299,11 +300,18 @@ class SceneBuilder:
             shrink = c.center + (c.vertices - c.center) * (1 - 0.01)  # a thin border line between cells
             self.root[f"arena/cells/{c.name}"].set_object(polygon_mesh(shrink, 0.0002), _material(colours[c.name]))
         for r in self.robots:
-            for k, shape in enumerate(robot_shapes(self.model, r)):
+            shapes = robot_shapes(self.model, r)
+            for k, shape in enumerate(shapes):
                 for suffix, geom, T in shape_objects(shape):
                     node = self.root[f"robots/{r}/g{k}{suffix}"]
                     node.set_object(geom, _material(shape.rgba))
                     node.set_transform(T)
+            # A flat disc in the robot's overlay colour under it: the robots share one MJCF model, so this
+            # is what tells them apart (and matches their plan / horizon / reference colours).
+            radius = 1.35 * max((float(np.hypot(*sh.pose[:2, 3]) + sh.size[0]) for sh in shapes), default=0.025)
+            tag = self.root[f"robots/{r}/tag"]
+            tag.set_object(mg.Cylinder(0.0008, radius), mg.MeshLambertMaterial(color=self.colour(r), opacity=0.85))
+            tag.set_transform(pose_matrix(0.0, 0.0, 0.0, 0.0006) @ _CYL_Y_TO_Z)
 
     def draw_plan(self, robot: str, cells: Sequence[str], *, path: str | None = None) -> None:
         """The planned cell path of ``robot`` (cell centres joined by flat segments); replaces the old one."""

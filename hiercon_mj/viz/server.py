@@ -152,7 +152,7 @@ class MeshcatServer:
         t0 = time.perf_counter()
         env = dict(os.environ)
         self._proc = subprocess.Popen(
-            [sys.executable, "-u", "-m", "hiercon_mj.viz.server"],
+            [sys.executable, "-u", "-m", "hiercon_mj.viz.server", "--parent", str(os.getpid())],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
@@ -237,8 +237,19 @@ def decode_static_html(html: str) -> list[dict[str, Any]]:
     return [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
 
 
-def _serve() -> None:
-    """The child process: a meshcat bridge on 127.0.0.1 with OS-chosen ports; prints its two URLs."""
+def _exit_with_parent(parent: int) -> None:
+    """Exit this process when ``parent`` is gone (it may die without closing us: kill -9, a crash)."""
+    while True:
+        time.sleep(1.0)
+        if os.getppid() != parent:
+            os._exit(0)
+
+
+def _serve(parent: int | None = None) -> None:
+    """The child process: a meshcat bridge on 127.0.0.1 with OS-chosen ports; prints its two URLs.
+
+    With ``parent`` (the starting process's pid) the server exits when that process is gone.
+    """
     import tornado.httpserver
     import tornado.netutil
     import tornado.web
@@ -289,8 +300,14 @@ def _serve() -> None:
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - lives as long as the process
+    if parent is not None:
+        threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     bridge.run()
 
 
 if __name__ == "__main__":
-    _serve()
+    import argparse
+
+    _parser = argparse.ArgumentParser(prog="python -m hiercon_mj.viz.server")
+    _parser.add_argument("--parent", type=int, default=None, help="exit when this process id is gone")
+    _serve(_parser.parse_args().parent)
