@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hiercon_mj.errors import ConfigError
@@ -78,3 +79,15 @@ def test_bad_inputs_are_named(synthetic: Path, tmp_path: Path) -> None:
         load_replay_data(synthetic, robot="nobody")
     with pytest.raises(FileNotFoundError):
         load_replay_data(tmp_path / "missing")
+
+
+def test_reused_driver_replays_like_a_fresh_one(synthetic: Path) -> None:
+    data = load_replay_data(synthetic)
+    reused = Replayer(data, segment_s=1.5)
+    fresh = Replayer(data, segment_s=1.5, reuse_driver=False)
+    for k in (HIDDEN, RobotKnobs(), HIDDEN.replace(radius_scale=(0.97, 1.0), wheel_speed_max=(100.0, 140.0)), HIDDEN):
+        a, b = reused.run(k, seed=3, speeds=True), fresh.run(k, seed=3, speeds=True)
+        np.testing.assert_array_equal(a.pose, b.pose)
+        np.testing.assert_array_equal(a.speeds, b.speeds)
+    reused.close()
+    fresh.close()

@@ -45,7 +45,7 @@ def test_bench_fullstack_quick_rows(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "fullstack", "--quick", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     rows = {r["scenario"]: r for r in res["rows"]}
-    assert set(rows) == {"thesis_ch7", "team3"}
+    assert set(rows) == {"thesis_ch7", "thesis_ch7/est20Hz", "team3"}
     for r in rows.values():
         assert r["rtf"] > 0 and r["overhead"] > 0 and r["sim_s"] == pytest.approx(10.0)
         # full stack = physics + everything else: never faster than the physics alone

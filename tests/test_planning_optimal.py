@@ -276,11 +276,12 @@ def test_engines_agree_on_larger_teams_with_swaps_and_edge_counts(rows, cols, la
 def test_swaps_forbidden_collisions_allowed_uses_a_correct_engine():
     ws = grid_workspace(1, 3, labels={"c11": "a", "c13": "b"})
     cfg = PlanningConfig(forbid_collisions=False, forbid_swaps=True)
-    f = "G F (a_1 & a_2 & b_3) & G F (b_1 & b_2 & a_3)"
-    planner = Planner(ws, ["r1", "r2", "r3"], f, config=cfg)
-    start = ("c12", "c12", "c13")
-    plan = planner.plan(start)
-    _check_plan(planner, plan, f)
-    assert plan.cost == pytest.approx(brute_force_cost(planner, start))
+    f = "G F (a_1 & b_2) & G F (b_1 & a_2)"
+    start = ("c12", "c12")
+    for engine in ("auto", "explicit", "dense"):
+        planner = Planner(ws, ["r1", "r2"], f, config=cfg, engine=engine)
+        plan = planner.plan(start)
+        _check_plan(planner, plan, f)
+        assert plan.cost == pytest.approx(brute_force_cost(planner, start))
     with pytest.raises(ValueError, match="forbid_collisions"):
-        Planner(ws, ["r1", "r2", "r3"], f, config=cfg, engine="tensor").plan(start)
+        Planner(ws, ["r1", "r2"], f, config=cfg, engine="tensor").plan(start)

@@ -1,10 +1,11 @@
 """``hiercon bench fullstack``: real-time factor of the whole hierarchy on MuJoCo vs bare physics.
 
-For ``thesis_ch7`` (one robot) and ``team3`` (three robots): ours = the full stack — planner events,
-MPC every T, interpolator + tracker every tracker period, estimator, contract signal recording, MuJoCo
-driver — over one lap (``quick``: 10 s of simulated time); baseline = bare ``mujoco.mj_step(model, data,
-nstep)`` on the same compiled arena (same robots, same timestep) over the same simulated time, constant
-controls, in the same process. The layers are built (sets, planner, MPC matrices) before the clock starts.
+For ``thesis_ch7`` (one robot; also with the estimator at 20 Hz) and ``team3`` (three robots): ours = the
+full stack — planner events, MPC every T, interpolator + tracker every tracker period, estimator,
+contract signal recording, MuJoCo driver — over one lap (``quick``: 10 s of simulated time); baseline =
+bare ``mujoco.mj_step(model, data, nstep)`` on the same compiled arena (same robots, same timestep) over
+the same simulated time, constant controls, in the same process. The layers are built (sets, planner,
+MPC matrices) before the clock starts.
 
 Rows: ``scenario``, ``robots``, ``sim_s``, ``rtf`` (simulated s per wall s, full stack without a log),
 ``overhead`` (full stack wall / bare physics wall), ``rtf_logged`` / ``overhead_logged`` (the same with the
@@ -28,7 +29,14 @@ from hiercon_mj.bench import BenchResult, median
 from hiercon_mj.experiments.config import Experiment
 from hiercon_mj.runtime.setup import Components
 
-SCENARIOS: tuple[str, ...] = ("thesis_ch7", "team3")
+#: (row name, experiment file, dotted overrides). ``thesis_ch7/est20Hz`` runs the estimator (and so the
+#: loop tick and the monitors' plant samples) at the tracker's 20 Hz, the thesis's ch. 7 rates, instead of
+#: at the 100 Hz pose source.
+SCENARIOS: tuple[tuple[str, str, dict[str, object]], ...] = (
+    ("thesis_ch7", "thesis_ch7", {}),
+    ("thesis_ch7/est20Hz", "thesis_ch7", {"run.estimator_period": 0.05}),
+    ("team3", "team3", {}),
+)
 
 
 def _bare(exp: Experiment, components: Components, sim_s: float) -> float:
@@ -90,15 +98,15 @@ def _full(exp: Experiment, components: Components, *, log: bool) -> tuple[float,
 def run(*, quick: bool = False) -> BenchResult:
     """Full stack vs bare physics for each scenario (see the module docstring)."""
     from hiercon_mj.commands.demo import scenario_path
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiments.config import apply_overrides, load_experiment
     from hiercon_mj.runtime.runner import with_run_options
     from hiercon_mj.runtime.setup import build_components
 
     rows = []
     ours_ms, base_ms = [], []
     reps = 1 if quick else 3
-    for name in SCENARIOS:
-        exp = load_experiment(scenario_path(name))
+    for name, file, overrides in SCENARIOS:
+        exp = apply_overrides(load_experiment(scenario_path(file)), dict(overrides))
         exp = with_run_options(exp, driver="mujoco", duration=10.0) if quick else with_run_options(
             exp, driver="mujoco", laps=1)
         comps = build_components(exp)

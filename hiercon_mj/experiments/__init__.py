@@ -1,1 +1,17 @@
-"""hiercon_mj.experiments."""
+"""hiercon_mj.experiments: experiment files and the studies built on headless runs.
+
+Modules (import them directly; nothing heavy is imported here):
+
+* :mod:`~hiercon_mj.experiments.config` — the experiment file (``Experiment``, ``load_experiment``,
+  ``apply_overrides``).
+* :mod:`~hiercon_mj.experiments.sweep` — ``hiercon sweep``: grid / random search, resumable, local process
+  pool or Dask (:mod:`~hiercon_mj.experiments.points` runs one point, :mod:`~hiercon_mj.experiments.sweep_figures`
+  draws heat maps, parallel coordinates and line panels). ``experiments/ch8_asymmetry.toml`` is the
+  thesis ch. 8 study.
+* :mod:`~hiercon_mj.experiments.wheels` — batched wheel step responses with ``mujoco.rollout``.
+* :mod:`~hiercon_mj.experiments.replay` — replaying a recorded run's wheel commands in MuJoCo.
+* :mod:`~hiercon_mj.experiments.calibrate` — ``hiercon calibrate``: sim-to-real knobs from a recorded run.
+* :mod:`~hiercon_mj.experiments.synthetic` — synthetic recorded runs with known knobs (validation).
+* :mod:`~hiercon_mj.experiments.compare` — ``hiercon compare``: a recorded run vs ideal / nominal /
+  calibrated simulation.
+"""

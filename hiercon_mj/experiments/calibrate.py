@@ -189,6 +189,17 @@ def calibrate(
     if not (isinstance(bootstrap, int) and bootstrap >= 0):
         raise ConfigError(f"`bootstrap` must be an integer >= 0, got {bootstrap!r}")
     rep = Replayer(data, segment_s=segment_s)
+    try:
+        return _calibrate(data, rep, base=base, latency_max=latency_max, deadband_max=deadband_max,
+                          segment_s=segment_s, heading_scale=heading_scale, bootstrap=bootstrap, seed=seed,
+                          noise=noise, t0=t0)
+    finally:
+        rep.close()
+
+
+def _calibrate(data: ReplayData, rep: Replayer, *, base: Any, latency_max: float, deadband_max: float,
+               segment_s: float, heading_scale: float, bootstrap: int, seed: int, noise: bool,
+               t0: float) -> CalibrationResult:
     if len(rep.segs) < 2:
         raise ConfigError(f"the log of robot {data.robot!r} is too short to calibrate: "
                           f"{data.duration:.2f} s gives {len(rep.segs)} segment(s) of {segment_s:g} s (need >= 2)")

@@ -78,6 +78,7 @@ def replay_gap(data: ReplayData, face: str, knobs: Any | None, run: RunLog, *,
     else:
         rep = Replayer(data, segment_s=math.inf)
         sim = rep.run(_noise_free(knobs))
+        rep.close()
     err = np.linalg.norm(data.obs[:, :2] - sim.pose[:, :2], axis=1)
     herr = np.abs(wrap_angle(data.obs[:, 2] - sim.pose[:, 2]))
     ok = data.valid & np.isfinite(err)
@@ -88,7 +89,9 @@ def replay_gap(data: ReplayData, face: str, knobs: Any | None, run: RunLog, *,
         "heading_rms_rad": float(np.sqrt(np.mean(herr[ok] ** 2))) if ok.any() else math.nan,
     }
     if segment_s is not None and face != "ideal":
-        seg = Replayer(data, segment_s=segment_s).run(_noise_free(knobs))
+        seg_rep = Replayer(data, segment_s=segment_s)
+        seg = seg_rep.run(_noise_free(knobs))
+        seg_rep.close()
         e2 = np.linalg.norm(data.obs[:, :2] - seg.pose[:, :2], axis=1)
         ok2 = data.valid & np.isfinite(e2)
         stats["segment_rms_m"] = float(np.sqrt(np.mean(e2[ok2] ** 2))) if ok2.any() else math.nan

@@ -186,9 +186,11 @@ class Replayer:
         data: from :func:`load_replay_data`.
         segment_s: multiple-shooting segment length [s] (``math.inf``: one open-loop replay from the start).
         anchor_source: ``"observed"`` (the pose source, what a real log has) or ``"truth"``.
+        reuse_driver: keep one MuJoCo driver and swap its knobs between replays (see :meth:`run`).
     """
 
-    def __init__(self, data: ReplayData, *, segment_s: float = 2.0, anchor_source: str = "observed") -> None:
+    def __init__(self, data: ReplayData, *, segment_s: float = 2.0, anchor_source: str = "observed",
+                 reuse_driver: bool = True) -> None:
         if anchor_source not in ("observed", "truth"):
             raise ValueError(f"`anchor_source` must be 'observed' or 'truth', got {anchor_source!r}")
         if anchor_source == "truth" and data.truth is None:
@@ -197,6 +199,8 @@ class Replayer:
         self.segment_s = float(segment_s)
         self.segs = segments(data, segment_s) if math.isfinite(segment_s) else [(0, len(data.t_obs))]
         self.anchor_source = anchor_source
+        self.reuse_driver = bool(reuse_driver)
+        self._driver: Any = None
         self.n_evals = 0
         self._anchors: dict[int, np.ndarray | None] = {}
         for k, (i0, _) in enumerate(self.segs):
@@ -214,14 +218,31 @@ class Replayer:
     def run(self, knobs: Any, *, seed: int = 0, speeds: bool = False) -> ReplayResult:
         """Replay on a MuJoCo robot with ``knobs`` (a :class:`~hiercon_mj.sim.RobotKnobs`); noise knobs act
         with ``seed``. ``speeds``: also record the measured wheel speeds (else they are NaN)."""
+        return self.run_driver(self._mujoco(knobs), seed=seed, speeds=speeds)
+
+    def _mujoco(self, knobs: Any) -> Any:
+        """A MuJoCo driver with ``knobs``. Compiling the arena is ~70 % of a short replay, so one driver is
+        kept and its knobs swapped (the driver's own knob set-up, ``_apply_knobs``, re-run; reset() then
+        starts from scratch). Equality with a fresh driver is tested (tests/test_calibrate_recovery.py);
+        without that method a fresh driver is built each time."""
         from hiercon_mj.drivers.mujoco import MujocoDriver
 
         d = self.data
-        drv = MujocoDriver(d.workspace, [d.robot], sim=d.sim, knobs={d.robot: knobs})
-        try:
-            return self.run_driver(drv, seed=seed, speeds=speeds)
-        finally:
+        drv = self._driver
+        if drv is not None and self.reuse_driver and hasattr(drv, "_apply_knobs"):
+            drv.knobs[d.robot] = knobs
+            drv._apply_knobs()
+            return drv
+        if drv is not None:
             drv.close()
+        self._driver = MujocoDriver(d.workspace, [d.robot], sim=d.sim, knobs={d.robot: knobs})
+        return self._driver
+
+    def close(self) -> None:
+        """Close the kept MuJoCo driver (idempotent)."""
+        if self._driver is not None:
+            self._driver.close()
+            self._driver = None
 
     def run_driver(self, drv: Any, *, seed: int = 0, speeds: bool = False) -> ReplayResult:
         """Replay on any :class:`~hiercon_mj.drivers.base.Driver` holding the robot (not closed here).

@@ -245,9 +245,15 @@ class TensorMoves:
     def _dilate(self, X: np.ndarray, axes: list[int], M: np.ndarray) -> np.ndarray:
         if X.ndim == 1:
             return M @ X if axes else X
-        for ax in axes:
-            # one GEMM per axis: (n, n) x (n, rest), then the new axis back in place
-            X = np.moveaxis(np.tensordot(M, X, axes=(1, ax)), 0, ax)
+        n = self.team.n
+        sel = set(axes)
+        # Rotate the axes: the leading axis is multiplied with one contiguous GEMM (n, n) x (n, rest) and
+        # then moved last; after N rotations every axis is back in place.
+        X = np.ascontiguousarray(X)
+        for ax in range(self.team.R):
+            if ax in sel:
+                X = (M @ X.reshape(n, -1)).reshape(self.shape)
+            X = np.ascontiguousarray(np.moveaxis(X, 0, -1))
         return X
 
     def _swap_term(self, X: np.ndarray, m: tuple[tuple[int, int], ...], M: np.ndarray) -> np.ndarray:

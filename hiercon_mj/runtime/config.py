@@ -15,9 +15,13 @@ class RunConfig:
 
     driver: Literal["ideal", "mujoco", "lab"] = field("mujoco", doc="which driver runs the robots")
     laps: int | None = field(1, doc="stop after this many completed suffix cycles (None: no lap limit)")
-    duration: float | None = field(None, doc="stop after this much driver time [s] (None: no time limit)")
+    duration: float | None = field(
+        None, doc="stop after this much driver time [s], at the first middle-layer period at or after it "
+        "(None: no time limit)")
     seed: int = field(0, doc="seed of every random process")
-    estimator: Literal["passthrough", "ekf"] = field("passthrough", doc="state estimator")
+    estimator: Literal["passthrough", "ekf"] = field(
+        "passthrough", doc="state estimator between observation and control ('ekf': the noise model of "
+        "[lab] ekf when the experiment has a [lab] section, else the EKF's defaults)")
     estimator_period: float | None = field(
         None, doc="estimator period [s]; a multiple of the driver's observation period (None: equal to it)"
     )
@@ -25,7 +29,8 @@ class RunConfig:
         "model",
         doc="mid-level state the MPC starts from each period: 'model' = the double integrator's own state "
         "(the abstraction; P1 keeps the plant within delta of it), 'measured' = the estimated position with "
-        "the model's velocity (thesis ch. 8 hardware style)",
+        "the model's velocity (thesis ch. 8 hardware style; P1 then only measures the deviation between "
+        "samples, since the mid-level signal is the sampled plant)",
     )
     completion_margin: float | None = field(
         None, doc="a transition is complete when the plant is this deep [m] (L-inf) in the target cell "

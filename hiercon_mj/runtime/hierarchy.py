@@ -157,7 +157,9 @@ class Hierarchy:
         self.hardware = exp.tracking.mode == "hardware"
         self.truth_fn = getattr(driver, "true_pose", None)
         self.record = RunRecord.for_robots(self.names)
-        self.estimator = make_estimator(exp.run.estimator)
+        lab = getattr(exp, "lab", None)  # the lab section's EKF noise model, when the experiment has one
+        ekf_cfg = lab.ekf if exp.run.estimator == "ekf" and lab is not None and hasattr(lab, "ekf") else None
+        self.estimator = make_estimator(exp.run.estimator, config=ekf_cfg)
         self.executor: PlanExecutor | None = None
         self.plan = components.plan
         self.replans = 0
@@ -306,14 +308,19 @@ class Hierarchy:
         return self._steps_before + (self.executor.steps_taken if self.executor else 0)
 
     def _safe_stop(self) -> None:
-        """Zero wheel speeds to every robot (the safe state), logged as the last wheel command."""
+        """Zero wheel speeds to every robot (the safe state), logged as the last wheel command.
+
+        A driver that cannot even stop (a dead radio) is reported on stderr, not raised: the run is ending
+        and its log and summary must still be written (the lab driver's own watchdog stops the robots)."""
+        self.stopped = True
         try:
             self.driver.stop()
-        finally:
-            self.stopped = True
-            t = self.driver.time if hasattr(self.driver, "time") else 0.0
-            for name in self.names:
-                self._log_robot(name, "wheels", float(t), {"left": 0.0, "right": 0.0})
+            t = float(self.driver.time)
+        except Exception as exc:
+            print(f"hiercon: driver.stop() failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return
+        for name in self.names:
+            self._log_robot(name, "wheels", t, {"left": 0.0, "right": 0.0})
 
     # -- start ------------------------------------------------------------------------------------------
     def _start(self, obs: Observation) -> None:
@@ -485,7 +492,7 @@ class Hierarchy:
             if rob.episode is not None:
                 rob.episode.t.append(t)
                 rob.episode.states.append(rob.mid.copy())
-            if self.log is not None and not rob.p1_reported:
+            if not rob.p1_reported:
                 self._online_p1(rob, rec)
         if t - self._step_started > exp.run.transition_timeout:
             raise _StopRunError("stalled", f"plan step {self.executor_steps} did not complete within "
@@ -746,7 +753,8 @@ class Hierarchy:
         goal = self.exp.run.laps if self.exp.run.laps is not None else "-"
         line = (f"t = {t:7.1f} s  lap {self.executor_laps}/{goal}"
                 f"  step {self.executor_steps}  cells {'/'.join(str(r.cell_est) for r in self.robots.values())}"
-                f"  rtf {t / wall if wall > 0 else 0:.0f}x  mpc {ms:.1f} ms  replans {self.replans}")
+                f"  rtf {t / wall if wall > 0 else 0:.0f}x  mpc {ms:.1f} ms  replans {self.replans}"
+                f"  P1 {'broken' if any(r.p1_reported for r in self.robots.values()) else 'ok'}")
         self._log("/status", t, {"event": "progress", "wall_s": wall, "rtf": t / wall if wall > 0 else None,
                                  "lap": self.executor_laps, "step": self.executor_steps, "verdict": None,
                                  "message": None})
