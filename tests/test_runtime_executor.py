@@ -36,3 +36,22 @@ def test_from_plan_prepends_the_start_when_needed() -> None:
     plan = types.SimpleNamespace(team_prefix=[("b",)], team_suffix=[("c",)])
     assert PlanExecutor.from_plan(plan, ["r"], ("a",)).seq == [("a",), ("b",), ("c",)]
     assert PlanExecutor.from_plan(plan, ["r"], ("b",)).seq == [("b",), ("c",)]
+
+
+def test_hold_decisions() -> None:
+    from hiercon_mj.runtime.executor import hold_decisions
+
+    # a follows b into b's cell: a holds until b has left; b moves on
+    cmds = {"a": ("c1", "c2"), "b": ("c2", "c3")}
+    assert hold_decisions(cmds, {"a": "c1", "b": "c2"}) == ({"a"}, set())
+    assert hold_decisions(cmds, {"a": "c1", "b": "c3"}) == (set(), set())
+    # a robot already under way is never turned back
+    assert hold_decisions(cmds, {"a": "c1", "b": "c2"}, {"a"}) == (set(), set())
+    # a rotation a -> b's cell, b -> c's cell, c -> a's cell cannot resolve by waiting: all released
+    rot = {"a": ("c1", "c2"), "b": ("c2", "c3"), "c": ("c3", "c1")}
+    assert hold_decisions(rot, {"a": "c1", "b": "c2", "c": "c3"}) == (set(), {"a", "b", "c"})
+    # a chain into a cycle: d waits on a (in the cycle) and keeps waiting; the cycle is released
+    chain = {**rot, "d": ("c4", "c1")}
+    assert hold_decisions(chain, {"a": "c1", "b": "c2", "c": "c3", "d": "c4"}) == ({"d"}, {"a", "b", "c"})
+    # stays never hold
+    assert hold_decisions({"a": ("c1", "c1"), "b": ("c1", "c2")}, {"a": "c1", "b": "c1"}) == (set(), set())

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hiercon_mj.errors import ConfigError
@@ -54,3 +55,27 @@ def test_rollout_bench_runs_quick() -> None:
     r = run(quick=True)
     assert r.name == "rollout" and [row["threads"] for row in r.rows] == [0, 1, 2]
     assert all(row["ms"] > 0 for row in r.rows)
+
+
+def test_figures_for_one_two_and_many_parameters(tmp_path: Path) -> None:
+    from hiercon_mj.experiments.sweep import best_configurations
+    from hiercon_mj.experiments.sweep_figures import aggregate, sweep_figures
+
+    params = [{"key": "a", "values": [1.0, 2.0]}, {"key": "b", "values": ["x", "y"]},
+              {"key": "c", "values": [[1, 2], [3, 4]]}]
+    rows = []
+    for i, (a, b, c) in enumerate([(1.0, "x", "[1, 2]"), (2.0, "y", "[3, 4]"), (2.0, "x", "[1, 2]")]):
+        for seed in (0, 1):
+            rows.append({"point": f"{i}{seed}", "seed": seed, "status": "ok", "param.a": a, "param.b": b,
+                         "param.c": c, "obj": a + seed, "spec_satisfied": seed == 0})
+    rows.append({"point": "bad", "seed": 0, "status": "error", "param.a": 1.0, "param.b": "y", "param.c": "[3, 4]"})
+    for n in (1, 2, 3):
+        d = sweep_from_mapping({"name": "f", "base": "x.toml", "parameters": params[:n], "objective": "obj"})
+        figs = sweep_figures(rows, d, tmp_path / str(n))
+        assert figs["objective"].stat().st_size > 1000 and figs["spec"].stat().st_size > 1000
+    d = sweep_from_mapping({"name": "f", "base": "x.toml", "parameters": params, "objective": "obj"})
+    points, means = aggregate(rows, d.keys, "obj")
+    assert len(points) == 4 and list(means[:3]) == [1.5, 2.5, 2.5] and np.isnan(means[3])
+    best = best_configurations(rows, d)
+    assert best[0]["params"]["a"] == 1.0 and best[0]["objective"] == 1.5 and best[-1]["objective"] is None
+    assert best[0]["spec_satisfied"] == 0.5

@@ -68,3 +68,27 @@ def test_bad_inputs(sweep: WheelStepSweep) -> None:
         sweep.rollout([StepPoint(kv=-1.0)])
     with pytest.raises(ValueError, match="nthread"):
         sweep.rollout([StepPoint()], nthread=0)
+
+
+def test_wheel_step_sweep_kind(tmp_path, sweep: WheelStepSweep) -> None:
+    from hiercon_mj.errors import ConfigError
+    from hiercon_mj.experiments.sweep import run_sweep, sweep_from_mapping
+
+    d = sweep_from_mapping({"name": "w", "kind": "wheel_step", "objective": "step.left_rise_s",
+                            "step": {"left": 0.1, "right": 0.05, "duration": 0.3},
+                            "parameters": [{"key": "knobs.asymmetry", "values": [0.0, 0.1]},
+                                           {"key": "servo.kv", "values": [4.5e-5, 9e-5]}]})
+    res = run_sweep(d, tmp_path, progress=False)
+    assert len(res.rows) == 4 and all(r["status"] == "ok" for r in res.rows)
+    pts = [StepPoint(wheel_gain=(1.0 - a, 1.0), kv=kv) for a in (0.0, 0.1) for kv in (4.5e-5, 9e-5)]
+    ref = sweep.rollout(pts, setpoint=(0.1, 0.05), duration=0.3).metrics()
+    for row, m in zip(res.rows, ref, strict=True):
+        assert row["step.left_ratio"] == m["left_ratio"] and row["step.right_rise_s"] == m["right_rise_s"]
+    # steady turn rate of the wheel mismatch (settled after 0.3 s): (v_r - v_l) / L, v_l scaled by (1 - a)
+    L = sweep.driver.wheel_base
+    assert res.rows[2]["step.heading_rate"] == pytest.approx((0.05 - 0.09) / L, rel=0.01)
+    assert res.rows[0]["step.heading_rate"] == pytest.approx((0.05 - 0.1) / L, rel=0.01)
+    assert run_sweep(d, tmp_path, progress=False).ran == []
+    with pytest.raises(ConfigError, match=r"tracking\.kp"):
+        sweep_from_mapping({"name": "w", "kind": "wheel_step",
+                            "parameters": [{"key": "tracking.kp", "values": [1.0]}]})

@@ -3,7 +3,8 @@
 Runs a sweep file (grid or random search over dotted experiment keys and robot knobs; format in
 :mod:`hiercon_mj.experiments.sweep`) headless, on a local process pool (default) or a Dask distributed
 cluster, and writes ``results.csv``, ``best.json``, ``report.md`` and ``figures/``. Running it again with
-the same ``--out`` resumes: finished points are kept, the rest run.
+the same ``--out`` resumes: finished points are kept, the rest run. A ``kind = "wheel_step"`` file sweeps
+wheel knobs with batched speed-step responses (one ``mujoco.rollout`` call) instead of full runs.
 """
 
 from __future__ import annotations
@@ -39,8 +40,9 @@ def main(args: argparse.Namespace) -> int:
     print(f"hiercon sweep: {len(res.ran)} run, {len(res.skipped)} resumed, {errors} failed, "
           f"{res.wall_s:.1f} s -> {res.table}", file=sys.stderr)
     for i, b in enumerate(res.best[:3], 1):
-        print(f"  best {i}: {b['params']}  {defn.objective} = {b['objective']}  "
-              f"(spec satisfied {b['spec_satisfied']}, P1-P3 hold {b['contracts_hold']})")
+        extra = (f"  (spec satisfied {b['spec_satisfied']}, P1-P3 hold {b['contracts_hold']})"
+                 if defn.kind == "run" else "")
+        print(f"  best {i}: {b['params']}  {defn.objective} = {b['objective']}{extra}")
     if res.interrupted:
         print("hiercon sweep: interrupted; run the same command again to resume", file=sys.stderr)
         return 130

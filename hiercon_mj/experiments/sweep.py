@@ -28,6 +28,13 @@ Sweep file (TOML)::
     scale = "linear"
     integer = false
 
+Wheel-level tuning: ``kind = "wheel_step"`` (no ``base``) sweeps wheel knobs (``knobs.asymmetry``,
+``knobs.wheel_gain_left``/``_right``, ``knobs.deadband``, ``knobs.command_latency``) and the speed servo
+gain ``servo.kv``; every point is a speed-step response and all of them roll out in ONE
+``mujoco.rollout`` call (:mod:`hiercon_mj.experiments.wheels`); ``step = {left, right, duration,
+threads}`` sets the step. Columns ``step.<wheel>_ratio``, ``step.<wheel>_onset_s``,
+``step.<wheel>_rise_s``, ``step.heading_rate``.
+
 Output directory::
 
     OUT/
@@ -145,8 +152,13 @@ class SweepDefinition:
     """A parsed sweep file (see the module docstring)."""
 
     name: str = field(doc="sweep name")
-    base: Path = field(doc="base experiment file")
+    base: Path | None = field(doc="base experiment file (kind 'run'; unused by 'wheel_step')")
     parameters: tuple[Parameter, ...] = field(doc="swept parameters")
+    kind: Literal["run", "wheel_step"] = field(
+        "run", doc="'run': each point runs the hierarchy headless; 'wheel_step': each point is a wheel "
+        "speed-step response, all points in one mujoco.rollout call (hiercon_mj.experiments.wheels)")
+    step: Mapping[str, Any] = field(
+        default_factory=dict, doc="wheel_step: {left = m/s, right = m/s, duration = s, threads = n}")
     mode: Literal["grid", "random"] = field("grid", doc="grid (Cartesian product) or random search")
     samples: int = field(10, doc="random mode: number of points")
     random_seed: int = field(0, doc="random mode: seed of the sampler")
@@ -163,6 +175,21 @@ class SweepDefinition:
     )
 
     def __post_init__(self) -> None:
+        if self.kind not in ("run", "wheel_step"):
+            raise ConfigError(f"sweep `kind` must be 'run' or 'wheel_step', got {self.kind!r}")
+        if self.kind == "run" and self.base is None:
+            raise ConfigError("a sweep of kind 'run' needs `base` (the experiment file)")
+        if self.kind == "wheel_step":
+            from hiercon_mj.experiments.wheels import STEP_KEYS
+
+            keys = {p.key for p in self.parameters} | set(self.fixed)
+            bad = sorted(keys - set(STEP_KEYS))
+            if bad:
+                raise ConfigError(f"wheel_step sweep key {bad[0]!r} is not a wheel knob; keys: {', '.join(STEP_KEYS)}")
+            unknown = sorted(set(self.step) - {"left", "right", "duration", "threads"})
+            if unknown:
+                raise ConfigError(f"sweep `step` has unknown key {unknown[0]!r} "
+                                  "(known: left, right, duration, threads)")
         if self.mode not in ("grid", "random"):
             raise ConfigError(f"sweep `mode` must be 'grid' or 'random', got {self.mode!r}")
         if not self.parameters:
@@ -219,7 +246,7 @@ def sweep_from_mapping(data: Mapping[str, Any], *, base_dir: Path | None = None,
     unknown = sorted(set(data) - known)
     if unknown:
         raise ConfigError(f"{source}: unknown key {unknown[0]!r}; known: {', '.join(sorted(known))}")
-    for req in ("name", "base", "parameters"):
+    for req in ("name", "parameters"):
         if req not in data:
             raise ConfigError(f"{source}: missing key {req!r}")
     params = []
@@ -256,8 +283,8 @@ def sweep_from_mapping(data: Mapping[str, Any], *, base_dir: Path | None = None,
         seeds = list(range(seeds))
     if not isinstance(seeds, list):
         raise ConfigError(f"{source}: `seeds` must be a count or a list of integers, got {seeds!r}")
-    base = Path(data.pop("base"))
-    if not base.is_absolute() and base_dir is not None:
+    base = Path(data.pop("base")) if "base" in data else None
+    if base is not None and not base.is_absolute() and base_dir is not None:
         base = base_dir / base
     fixed = data.pop("fixed", {})
     if not isinstance(fixed, Mapping):
@@ -310,6 +337,21 @@ def plan_tasks(defn: SweepDefinition, out_dir: str | Path) -> list[SweepTask]:
     from hiercon_mj.experiments.points import build_point_experiment, split_overrides
 
     out = Path(out_dir).resolve()
+    if defn.kind == "wheel_step":
+        from hiercon_mj.experiments.wheels import step_point
+
+        context = {"kind": "wheel_step", "step": dict(defn.step), "fixed": dict(defn.fixed)}
+        wtasks = []
+        for params in defn.parameter_points():
+            try:
+                step_point({**defn.fixed, **params})
+            except (ConfigError, ValueError) as exc:
+                raise ConfigError(f"sweep point {params!r}: {exc}") from exc
+            for seed in defn.seeds:
+                key = point_key(params, seed, context=context)
+                wtasks.append(SweepTask(key, params, int(seed), {"key": key, "params": params, "seed": int(seed)}))
+        return wtasks
+    assert defn.base is not None
     base_exp = load_experiment(defn.base)
     base = base_exp.to_dict()
     context = {"base": base, "fixed": dict(defn.fixed), "driver": defn.driver}
@@ -380,8 +422,10 @@ def _json_safe(v: Any) -> Any:
 def write_table(rows: Sequence[Mapping[str, Any]], path: str | Path) -> list[str]:
     """Write ``rows`` as CSV (union of columns: lead columns, parameters, then the rest sorted)."""
     cols: dict[str, None] = {}
+    present = {k for r in rows for k in r}
     for c in _LEAD_COLUMNS:
-        cols[c] = None
+        if c in ("point", "seed", "status", "error") or c in present:
+            cols[c] = None
     for r in rows:
         for k in r:
             if k.startswith("param."):
@@ -445,7 +489,9 @@ def run_sweep(
         workers: local process pool size (default: ``os.cpu_count()``, at most the number of points);
             ``0`` runs the points one after another in this process.
         scheduler: a Dask distributed scheduler address (``tcp://host:8786``, or a LocalCluster's
-            ``scheduler_address``); the points run there instead of the local pool.
+            ``scheduler_address``); the points run there instead of the local pool. Each worker writes its
+            point's run directory under ``out_dir``, so remote workers need it on a shared filesystem and
+            the hiercon_mj package installed; the rows come back to this process, which stores them.
         progress: show a tqdm progress bar on stderr.
         on_row: called in this process with each new row, after it is stored.
         retry_failed: run again the points whose stored row has ``status = "error"``.
@@ -470,7 +516,7 @@ def run_sweep(
     todo = [t for t in tasks if t.key not in stored]
     skipped = [t.key for t in tasks if t.key in stored]
     (out / "sweep.json").write_text(json.dumps(
-        {"name": defn.name, "base": str(defn.base), "mode": defn.mode, "keys": defn.keys,
+        {"name": defn.name, "kind": defn.kind, "base": str(defn.base), "mode": defn.mode, "keys": defn.keys,
          "seeds": list(defn.seeds), "fixed": canonical(dict(defn.fixed)), "objective": defn.objective,
          "maximize": defn.maximize, "points": len(tasks)}, indent=2), encoding="utf-8")
 
@@ -490,7 +536,13 @@ def run_sweep(
 
     bar = _progress(len(tasks), len(skipped), progress, defn.name)
     try:
-        if todo:
+        if todo and defn.kind == "wheel_step":
+            from hiercon_mj.experiments.wheels import run_step_points
+
+            for row in run_step_points(todo, defn):
+                store(row)
+                bar.update(1)
+        elif todo:
             if scheduler is not None:
                 _run_dask(todo, scheduler, store, bar)
             elif workers == 0 or (workers is None and len(todo) == 1):
@@ -620,8 +672,9 @@ def best_configurations(rows: Sequence[Mapping[str, Any]], defn: SweepDefinition
         ok = [r for r in rs if r.get("status") == "ok"]
         vals = np.array([_num(r.get(defn.objective)) for r in ok], float)
         vals = vals[np.isfinite(vals)]
-        spec = [bool(r.get("spec_satisfied")) for r in ok]
-        hold = [all(r.get(f"contracts.{c}.holds") is True for c in ("P1", "P2", "P3")) for r in ok]
+        runs = defn.kind == "run"
+        spec = [bool(r.get("spec_satisfied")) for r in ok] if runs else []
+        hold = [all(r.get(f"contracts.{c}.holds") is True for c in ("P1", "P2", "P3")) for r in ok] if runs else []
         out.append({
             "params": params,
             "objective": float(vals.mean()) if len(vals) else None,
@@ -647,8 +700,10 @@ def _write_report(path: Path, defn: SweepDefinition, rows: Sequence[Mapping[str,
                   best: Sequence[Mapping[str, Any]],
                   figs: Mapping[str, Path], *, interrupted: bool) -> None:
     n_ok = sum(r.get("status") == "ok" for r in rows)
+    what = (f"Base experiment `{defn.base.name}`" if defn.base is not None
+            else "Wheel speed-step responses (mujoco.rollout)")
     lines = [f"# Sweep `{defn.name}`", "",
-             f"Base experiment `{defn.base.name}`, {defn.mode} over {', '.join(f'`{k}`' for k in defn.keys)}; "
+             f"{what}, {defn.mode} over {', '.join(f'`{k}`' for k in defn.keys)}; "
              f"seeds {list(defn.seeds)}; {len(rows)} runs ({n_ok} ok, {len(rows) - n_ok} failed)"
              + (" — **interrupted** (run again to resume)" if interrupted else "") + ".", "",
              f"Objective: `{defn.objective}` ({'max' if defn.maximize else 'min'}), averaged over seeds.", "",

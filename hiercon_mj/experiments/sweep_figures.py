@@ -56,7 +56,7 @@ def sweep_figures(rows: Sequence[Mapping[str, Any]], defn: Any, out_dir: str | P
     for name, column, label in (("objective", defn.objective, defn.objective),
                                 ("spec", "spec_satisfied", "fraction of seeds with φ satisfied")):
         points, means = aggregate(rows, defn.keys, column)
-        if not points:
+        if not points or not np.isfinite(means).any():
             continue
         fig = _draw(plt, points, means, list(defn.keys), label)
         path = out / f"{name}.png"

@@ -223,3 +223,69 @@ def rollout_ratio(n_points: int = 64, *, duration: float = 0.2, nthread: int = 2
     return {"points": n_points, "steps": int(round(duration / 0.001)), "loop_ms": loop_ms,
             "rollout_1thread_ms": one_ms, f"rollout_{nthread}threads_ms": many_ms,
             "ratio_1thread": loop_ms / one_ms, f"ratio_{nthread}threads": loop_ms / many_ms}
+
+
+#: Keys a ``kind = "wheel_step"`` sweep may vary (``knobs.*`` as in :mod:`hiercon_mj.experiments.points`,
+#: plus ``servo.kv``, the speed servo gain [N m s/rad]).
+STEP_KEYS: tuple[str, ...] = (
+    "knobs.asymmetry", "knobs.wheel_gain", "knobs.wheel_gain_left", "knobs.wheel_gain_right", "knobs.deadband",
+    "knobs.command_latency", "servo.kv",
+)
+
+
+def step_point(overrides: dict[str, Any]) -> StepPoint:
+    """The :class:`StepPoint` of a sweep point's overrides (keys from :data:`STEP_KEYS`).
+
+    Raises:
+        ConfigError: an unknown key or a bad value (named).
+    """
+    from hiercon_mj.errors import ConfigError
+    from hiercon_mj.experiments.points import KNOB_PREFIX, apply_knob_overrides
+    from hiercon_mj.sim import RobotKnobs
+
+    bad = sorted(set(overrides) - set(STEP_KEYS))
+    if bad:
+        raise ConfigError(f"wheel step key {bad[0]!r} is not one of {', '.join(STEP_KEYS)}")
+    knob_o = {k[len(KNOB_PREFIX):]: v for k, v in overrides.items() if k.startswith(KNOB_PREFIX)}
+    k = apply_knob_overrides(RobotKnobs(), knob_o)
+    kv = overrides.get("servo.kv")
+    if kv is not None and not (isinstance(kv, int | float) and not isinstance(kv, bool) and kv > 0):
+        raise ConfigError(f"wheel step key `servo.kv` must be a positive gain [N m s/rad], got {kv!r}")
+    return StepPoint(wheel_gain=k.wheel_gain, deadband=k.deadband, command_latency=k.command_latency,
+                     kv=None if kv is None else float(kv))
+
+
+def run_step_points(tasks: Sequence[Any], defn: Any) -> list[dict[str, Any]]:
+    """Rows of a ``wheel_step`` sweep: every task's step response in one rollout call.
+
+    Row columns: ``point``, ``seed``, ``status``, ``param.*``, and per wheel ``step.<side>_ratio`` (steady
+    speed / set-point), ``step.<side>_onset_s``, ``step.<side>_rise_s``, plus ``step.heading_rate``
+    [rad/s] (the steady turn rate the wheel mismatch causes on a straight-line command).
+    """
+    import time
+
+    from hiercon_mj.experiments.points import _cell
+
+    step = dict(defn.step)
+    setpoint = (float(step.get("left", 0.1)), float(step.get("right", 0.1)))
+    duration = float(step.get("duration", 0.2))
+    threads = int(step.get("threads", 1))
+    t0 = time.perf_counter()
+    sweep = WheelStepSweep()
+    try:
+        pts = [step_point({**defn.fixed, **t.params}) for t in tasks]
+        res = sweep.rollout(pts, setpoint=setpoint, duration=duration, nthread=threads)
+        base = sweep.driver.wheel_base
+    finally:
+        sweep.close()
+    wall = (time.perf_counter() - t0) / max(1, len(tasks))
+    rows = []
+    for t, m, s in zip(tasks, res.metrics(), res.speeds, strict=True):
+        tail = s[-max(1, s.shape[0] // 10):].mean(axis=0)
+        row: dict[str, Any] = {"point": t.key, "seed": t.seed, "status": "ok", "error": ""}
+        row.update({f"param.{k}": _cell(v) for k, v in t.params.items()})
+        row.update({f"step.{k}": v for k, v in m.items()})
+        row["step.heading_rate"] = float((tail[1] - tail[0]) / base)
+        row["point_wall_s"] = wall
+        rows.append(row)
+    return rows

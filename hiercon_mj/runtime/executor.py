@@ -12,7 +12,7 @@ this class is pure bookkeeping and has no notion of time.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 
@@ -93,3 +93,38 @@ class PlanExecutor:
         if self.index == len(self.seq) - 1:
             return []
         return self.seq[self.index + 1:]
+
+
+def hold_decisions(
+    commands: Mapping[str, tuple[str, str]],
+    cells: Mapping[str, str | None],
+    moving: set[str] | frozenset[str] = frozenset(),
+) -> tuple[set[str], set[str]]:
+    """Team mutual exclusion at one period: which robots hold in their cell, which wait-cycles are released.
+
+    A robot holds when its command moves it (c_i ≠ c_j) into a cell another robot currently occupies
+    (``cells``: robot → its estimated cell), unless it is already ``moving`` (it is never turned back).
+    Robots that wait on each other in a cycle (a waits for b's cell, b for a's...) can never resolve by
+    waiting: they are released together.
+
+    Returns:
+        ``(hold, released)``: the robots to hold, and the robots released from a wait cycle.
+    """
+    occupied = {c: r for r, c in cells.items() if c is not None}
+    waiting: dict[str, str] = {}
+    for robot, (ci, cj) in commands.items():
+        if robot in moving:
+            continue
+        occ = occupied.get(cj)
+        if ci != cj and occ is not None and occ != robot:
+            waiting[robot] = occ
+    released: set[str] = set()
+    for start in list(waiting):
+        seen = [start]
+        cur = waiting.get(start)
+        while cur is not None and cur not in seen:
+            seen.append(cur)
+            cur = waiting.get(cur)
+        if cur is not None:
+            released.update(seen[seen.index(cur):])
+    return set(waiting) - released, released

@@ -56,7 +56,7 @@ from hiercon_mj.drivers.base import Driver, Observation, WheelSpeeds
 from hiercon_mj.drivers.estimator import make_estimator
 from hiercon_mj.errors import PlanningError
 from hiercon_mj.experiments.config import Experiment
-from hiercon_mj.runtime.executor import PlanExecutor
+from hiercon_mj.runtime.executor import PlanExecutor, hold_decisions
 from hiercon_mj.runtime.log import RunLogWriter
 from hiercon_mj.runtime.record import EpisodeBuilder, RunRecord
 from hiercon_mj.runtime.setup import Components, Rates, loop_rates, project_into, start_poses
@@ -595,29 +595,13 @@ class Hierarchy:
         """Team mutual exclusion: hold a robot whose next cell is still occupied; release wait cycles."""
         if not self.exp.run.exclusive_cells or len(self.robots) < 2:
             return
-        occupied = {r.cell_est: r.name for r in self.robots.values() if r.cell_est is not None}
-        waiting: dict[str, str] = {}
-        for rob in self.robots.values():
-            ci, cj = rob.command
-            if rob.effective == rob.command and rob.n > 0:
-                continue  # already moving: never turn a robot back (a unicycle cannot reverse in place)
-            occ = occupied.get(cj)
-            if ci != cj and occ is not None and occ != rob.name:
-                waiting[rob.name] = occ
-        # release cycles of robots waiting on each other (they cannot resolve by waiting)
-        released: set[str] = set()
-        for start in list(waiting):
-            seen = [start]
-            cur = waiting.get(start)
-            while cur is not None and cur not in seen:
-                seen.append(cur)
-                cur = waiting.get(cur)
-            if cur is not None and cur in seen:
-                released.update(seen[seen.index(cur):])
+        moving = {r.name for r in self.robots.values() if r.effective == r.command and r.n > 0}
+        hold, released = hold_decisions({r.name: r.command for r in self.robots.values()},
+                                        {r.name: r.cell_est for r in self.robots.values()}, moving)
         if released:
             self.record.deadlocks_released += 1
         for rob in self.robots.values():
-            if rob.name in waiting and rob.name not in released:
+            if rob.name in hold:
                 if rob.effective != (rob.command[0], rob.command[0]):
                     self.record.holds += 1
                     self._set_effective(rob, t, (rob.command[0], rob.command[0]))
