@@ -344,3 +344,23 @@ def test_reset_starts_a_new_identical_episode_and_bad_calls() -> None:
     with pytest.raises(DriverError, match="closed"):
         drv.command({"a": WheelSpeeds(0.0, 0.0)})
     drv.close()  # idempotent
+
+
+def test_set_knobs_equals_a_fresh_driver_and_checks_its_arguments() -> None:
+    """Swapping knobs on a live driver gives, after reset, the run of a driver built with those knobs."""
+    worn = RobotKnobs(wheel_gain=(0.95, 1.0), command_latency=0.02, deadband=0.01)
+    fresh = _driver(worn)
+    reused = _driver()
+    reused.set_knobs("a", worn)
+    runs = []
+    for drv in (fresh, reused):
+        drv.reset(poses={"a": START}, seed=3)
+        drv.command({"a": WheelSpeeds(0.2, 0.2)})
+        runs.append(_trace(drv, 1.0))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    with pytest.raises(KeyError, match="'b'"):
+        reused.set_knobs("b", worn)
+    from hiercon_mj.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="RobotKnobs"):
+        reused.set_knobs("a", {"wheel_gain": (1.0, 1.0)})  # type: ignore[arg-type]

@@ -159,6 +159,22 @@ class MujocoDriver(Driver):
         self._flat_wheel_qpos = self._wheel_qpos.ravel()
         self._flat_act_p = self._act_p.ravel()
 
+    def set_knobs(self, name: str, knobs: RobotKnobs) -> None:
+        """Replace robot ``name``'s sim-to-real knobs (sim only; takes effect at the next :meth:`reset`).
+
+        Rebuilding the arena costs far more than a replay, so calibration swaps knobs on one driver.
+
+        Raises:
+            KeyError: unknown robot name.
+            ConfigError: ``knobs`` is not a :class:`RobotKnobs`.
+        """
+        if name not in self._index:
+            raise KeyError(f"unknown robot {name!r}; robots: {', '.join(self.robot_names)}")
+        if not isinstance(knobs, RobotKnobs):
+            raise ConfigError(f"knobs for robot {name!r} must be RobotKnobs, got {knobs!r}")
+        self.knobs[name] = knobs
+        self._apply_knobs()
+
     def _apply_knobs(self) -> None:
         m = self._m
         ks = [self.knobs[n] for n in self.robot_names]

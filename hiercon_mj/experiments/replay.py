@@ -222,16 +222,14 @@ class Replayer:
 
     def _mujoco(self, knobs: Any) -> Any:
         """A MuJoCo driver with ``knobs``. Compiling the arena is ~70 % of a short replay, so one driver is
-        kept and its knobs swapped (the driver's own knob set-up, ``_apply_knobs``, re-run; reset() then
-        starts from scratch). Equality with a fresh driver is tested (tests/test_calibrate_recovery.py);
-        without that method a fresh driver is built each time."""
+        kept and its knobs swapped with :meth:`MujocoDriver.set_knobs` (reset() then starts from scratch).
+        Equality with a fresh driver is tested (tests/test_calibrate_recovery.py)."""
         from hiercon_mj.drivers.mujoco import MujocoDriver
 
         d = self.data
         drv = self._driver
-        if drv is not None and self.reuse_driver and hasattr(drv, "_apply_knobs"):
-            drv.knobs[d.robot] = knobs
-            drv._apply_knobs()
+        if drv is not None and self.reuse_driver:
+            drv.set_knobs(d.robot, knobs)
             return drv
         if drv is not None:
             drv.close()
