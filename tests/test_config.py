@@ -21,8 +21,13 @@ def test_every_shipped_experiment_loads() -> None:
     import tomllib
 
     files = sorted((ROOT / "experiments").glob("*.toml"))
-    # Sweep definitions (``base = "experiment.toml"``) are loaded by their own tests.
-    files = [p for p in files if "base" not in tomllib.loads(p.read_text())]
+    # Sweep definitions (``[[parameters]]`` over an experiment) have their own loader.
+    from hiercon_mj.experiments.sweep import load_sweep
+
+    sweeps = [p for p in files if "parameters" in tomllib.loads(p.read_text())]
+    for path in sweeps:
+        load_sweep(path)
+    files = [p for p in files if p not in sweeps]
     assert len(files) >= 4, "the thesis scenarios are missing"
     for path in files:
         exp = load_experiment(path)

@@ -29,8 +29,11 @@ START = {"r1": (0.1, 0.1, 0.0), "r2": (0.375, 0.375, np.pi / 2)}
 def make_lab(**kw: object) -> EmulatedLab:
     """Lock-step emulation unless ``lockstep=False`` (threads on the wall clock, as in the lab)."""
     safety = kw.pop("safety", SafetyConfig(loop_timeout=1.0, mocap_timeout=0.3, link_timeout=0.3))
-    cfg = LabConfig(safety=safety, startup_timeout=kw.pop("startup_timeout", 3.0))
     kw.setdefault("lockstep", True)
+    # On the wall clock a loaded 2-core machine can delay the mocap thread past the default 50 ms pose
+    # timeout; the threaded tests are about the code paths, so they allow 0.5 s unless told otherwise.
+    pose_timeout = kw.pop("pose_timeout", 0.05 if kw["lockstep"] else 0.5)
+    cfg = LabConfig(safety=safety, startup_timeout=kw.pop("startup_timeout", 3.0), pose_timeout=pose_timeout)
     return emulated_lab(MujocoDriver(WS, ["r1", "r2"]), workspace=WS, config=cfg, **kw)
 
 

@@ -140,25 +140,32 @@ def test_deviation_bound_holds_and_is_attained(alpha, period, dv, v0):
     interp.push(0.0, pts, vel)
     bound = DEVIATION_CONSTANT * alpha * period * np.abs(dv)
     w = alpha * period / 2
+    # The interpolator sees Δv through the points, (p_{k+1} - p_k)/T, i.e. with a rounding error of a few
+    # ulps of the speed: allow that much (1e-11 |v|, far below any Δv the bound is about).
+    dv_round = 1e-11 * float(np.max(np.abs(np.r_[v0, v1])))
+    tol_dev = DEVIATION_CONSTANT * alpha * period * dv_round + 1e-15
     worst = np.zeros(2)
     for t in np.linspace(period - w, period + w, 401):
         dev = np.abs(np.array(interp.evaluate(float(t)).p) - linear_oracle(0.0, period, pts, vel, float(t)))
-        assert np.all(dev <= bound * (1 + 1e-9) + 1e-15)
+        assert np.all(dev <= bound * (1 + 1e-9) + tol_dev)
         worst = np.maximum(worst, dev)
     for t in (period - PEAK_FRACTION * w, period + PEAK_FRACTION * w):
         dev = np.abs(np.array(interp.evaluate(t).p) - linear_oracle(0.0, period, pts, vel, t))
-        np.testing.assert_allclose(dev, bound, rtol=1e-9, atol=1e-15)
-    # the docstring's higher-derivative peaks, attained: |ẍ| at the knot, |x'''| near u_j w
+        np.testing.assert_allclose(dev, bound, rtol=1e-9, atol=tol_dev)
+    # the docstring's higher-derivative peaks, attained: |ẍ| at the knot, the jerk's near u_j w
     acc = ACCEL_CONSTANT * np.abs(dv) / (alpha * period)
     jerk = JERK_CONSTANT * np.abs(dv) / (alpha * period) ** 2
+    tol_acc = ACCEL_CONSTANT * dv_round / (alpha * period) + 1e-15
+    tol_jerk = JERK_CONSTANT * dv_round / (alpha * period) ** 2 + 1e-15
     peak_acc, peak_jerk = np.zeros(2), np.zeros(2)
     for t in np.linspace(period - w, period + w, 2001):
         r = interp.evaluate(float(t))
         peak_acc = np.maximum(peak_acc, np.abs(r.ddp))
         peak_jerk = np.maximum(peak_jerk, np.abs(r.dddp))
-    assert np.all(peak_acc <= acc * (1 + 1e-9) + 1e-15) and np.all(peak_jerk <= jerk * (1 + 1e-9) + 1e-15)
-    np.testing.assert_allclose(np.abs(interp.evaluate(period).ddp), acc, rtol=1e-9, atol=1e-15)
-    np.testing.assert_allclose(peak_jerk, jerk, rtol=1e-4, atol=1e-15)
+    assert np.all(peak_acc <= acc * (1 + 1e-9) + tol_acc)
+    assert np.all(peak_jerk <= jerk * (1 + 1e-9) + tol_jerk)
+    np.testing.assert_allclose(np.abs(interp.evaluate(period).ddp), acc, rtol=1e-9, atol=tol_acc)
+    np.testing.assert_allclose(peak_jerk, jerk, rtol=1e-4, atol=tol_jerk)
 
 
 @pytest.mark.parametrize("dv", [(0.08, -0.03), (-0.05, 0.12)])
