@@ -94,3 +94,23 @@ def test_toml_writer_round_trips_experiments(name: str) -> None:
     exp = load_experiment(ROOT / "experiments" / f"{name}.toml")
     text = toml_dumps(exp.to_dict())
     assert experiment_from_dict(tomllib.loads(text)) == exp
+
+
+@pytest.mark.slow
+def test_every_message_of_a_real_run_validates_against_its_schema(tmp_path: Path) -> None:
+    """The JSON schemas in the file describe what the runtime actually writes (checked with jsonschema)."""
+    import jsonschema
+    from mcap.reader import make_reader
+
+    from hiercon_mj.runtime.runner import run_experiment, with_run_options
+
+    exp = with_run_options(load_experiment(ROOT / "experiments" / "thesis_ch7.toml"), driver="ideal", duration=8.0)
+    run_experiment(exp, out_dir=tmp_path / "run", figures=False, status=lambda line: None)
+    seen: set[str] = set()
+    with open(tmp_path / "run" / "log.mcap", "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+            seen.add(channel.topic.rsplit("/", 1)[-1] if channel.topic.startswith("/robot/") else channel.topic)
+    assert {"/run/info", "/plan", "/plan/step", "/contracts", "/status", "pose_true", "pose_observed", "estimate",
+            "wheels", "unicycle", "reference", "mpc", "cell"} <= seen

@@ -1,4 +1,4 @@
-"""``hiercon run FILE [--driver ideal|mujoco] [--out DIR] [--laps K | --duration S] [--seed N]``.
+"""``hiercon run FILE [--driver ideal|mujoco|lab] [--out DIR] [--laps K | --duration S] [--seed N] [--view]``.
 
 Runs one experiment file through the whole hierarchy and writes a run directory (config.toml, log.mcap,
 summary.json, report.md, figures/; see :mod:`hiercon_mj.runtime.log`). Prints a status line every few

@@ -9,10 +9,10 @@ Run directory
 One run writes one directory::
 
     RUN_DIR/
-      config.toml      the resolved experiment (every default filled in) + a [run] table of the CLI choices
+      config.toml      the resolved experiment (every default filled in; the CLI's choices are in its [run])
       log.mcap         the time-series log (this module); written incrementally, readable when truncated
       summary.json     verdicts and metrics (:mod:`hiercon_mj.runtime.summary`); ``"interrupted": true``
-                       when the run was stopped by Ctrl-C / an exception
+                       when the run was stopped by Ctrl-C (``"verdict": "error"`` after an exception)
       report.md        a short human-readable report with the figures embedded
       figures/         trajectory.png, tracking_error.png, solve_times.png (matplotlib)
 
@@ -30,22 +30,27 @@ Log format (``log.mcap``)
 
 Topics (``{robot}`` is a robot name, as in ``/run/info``'s ``robots``; units: m, rad, s, m/s)::
 
-    /run/info                    once at t = 0: experiment, robots, driver, mode, seed, periods,
-                                 cells [{name, vertices [[x, y]...], label}], start poses, formula,
-                                 wheel_base, delta, config_toml (the resolved experiment text)
+    /run/info                    once at t = 0: experiment, robots, driver (class name), mode, seed,
+                                 mid_state, periods {physics, observation, estimator, tracker, mpc,
+                                 command, ...}, cells [{name, vertices [[x, y]...], label}], start_poses
+                                 {robot: [x, y, θ]}, formula, wheel_base, delta, horizon, truth (bool),
+                                 config_toml (the resolved experiment text)
     /robot/{robot}/pose_true     {t, x, y, theta}             driver ground truth (sim/ideal only)
     /robot/{robot}/pose_observed {t, valid, x, y, theta, pose_time, odom_x, odom_y, odom_theta,
                                   wheel_left, wheel_right}    what the driver reported (mocap-like pose,
                                                               null while invalid; odometry; wheel speeds)
     /robot/{robot}/estimate      {t, x, y, theta, v, omega}   the estimator's output (what control uses)
     /robot/{robot}/wheels        {t, left, right}             wheel speed command sent to the driver
+                                                              (the last one: zeros, the safe stop)
     /robot/{robot}/unicycle      {t, v, omega, a, alpha, singular}   tracker output before the wheel map
     /robot/{robot}/reference     {t, px, py, vx, vy, ax, ay}  the tracker's reference (interpolated
                                                               mid-level trajectory; go-to-point target
                                                               in hardware mode, with v = a = 0)
     /robot/{robot}/mpc           {t, success, solve_time_s, transition [ci, cj], n, cost, reason,
-                                  state [4], states [[4]...(N+1)], inputs [[2]...(N)]}   one per period T;
-                                  ``state`` is the mid-level state (px, py, vx, vy) the MPC started from
+                                  state [4], states [[4]...(N+1)], inputs [[2]...(N)]}   one per solve
+                                  (every T; a failed solve is followed by the replan's solve at the same t);
+                                  ``state`` is the mid-level state (px, py, vx, vy) the MPC started from;
+                                  ``states``/``inputs`` are empty lists when ``success`` is false
     /robot/{robot}/cell          {t, previous, cell, commanded}   the plant's cell changed (true pose
                                                               where the driver has it, else the estimate);
                                                               ``commanded`` = the plan allowed this cell

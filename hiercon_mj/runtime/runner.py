@@ -72,14 +72,21 @@ def run_experiment(
 
     Raises:
         ConfigError: ``out_dir`` already holds a log.
-        ConfigError, RateError, PlanningError, ...: from building the layers (before anything runs).
+        ConfigError, RateError, PlanningError, ...: from building the layers and the driver (before the
+            run directory is created and anything runs).
     """
     wall0 = time.perf_counter()
-    rd = RunDirectory(Path(out_dir)).create() if out_dir is not None else None
+    if out_dir is not None and RunDirectory(Path(out_dir)).log.exists():
+        RunDirectory(Path(out_dir)).create()  # raises: never overwrite a run
+    comps = components or build_components(exp, base_dir=base_dir)
+    driver = driver if driver is not None else make_driver(exp, comps.workspace, exp.run.driver)
+    try:
+        rd = RunDirectory(Path(out_dir)).create() if out_dir is not None else None
+    except BaseException:
+        driver.close()
+        raise
     if rd is not None:
         rd.config.write_text(toml_dumps(exp.to_dict()), encoding="utf-8")
-    comps = components or build_components(exp, base_dir=base_dir)
-    driver = driver if driver is not None else make_driver(exp, comps.workspace, exp.run.driver)  # lab: hiercon lab
     log: Any = RunLogWriter(rd.log, flush_period_s=exp.run.log_flush_period) if rd is not None else None
     if log is not None and log_wrapper is not None:
         log = log_wrapper(log)
