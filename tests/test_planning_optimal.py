@@ -131,13 +131,19 @@ FORMULAS_1 = ["G F a & G F b", "G F a & G(a -> X(!a U b))", "F G b", "G(a -> X !
 FORMULAS_2 = ["G F (a_1 & b_2) & G F (b_1 & a_2)", "G F a_1 & G F b_2 & G !(a_1 & b_2)", "G F b & F G !a_2"]
 
 
-@pytest.mark.parametrize("engine", ENGINES)
+# The tensor engine is for unit moves only, so it is not paired with metre costs.
+ENGINE_COSTS = [
+    (engine, beta, cost)
+    for engine in ENGINES
+    for beta, cost in [(1.0, "moves"), (2.5, "moves"), (0.5, "distance")]
+    if not (engine == "tensor" and cost != "moves")
+]
+
+
+@pytest.mark.parametrize(("engine", "beta", "cost"), ENGINE_COSTS)
 @pytest.mark.parametrize(("rows", "cols", "labels"), TINY)
 @pytest.mark.parametrize("formula", FORMULAS_1)
-@pytest.mark.parametrize(("beta", "cost"), [(1.0, "moves"), (2.5, "moves"), (0.5, "distance")])
 def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, formula, beta, cost):
-    if engine == "tensor" and cost != "moves":
-        pytest.skip("tensor engine is unit moves only")
     ws = grid_workspace(rows, cols, labels=labels)
     planner = Planner(ws, ["r"], formula, config=PlanningConfig(beta=beta, cost=cost), engine=engine)
     start = ("c12",)
