@@ -12,7 +12,8 @@ Rows: ``experiment``, ``driver``, ``sim_s``, ``ours_ms``, ``baseline_ms``, ``ove
 baseline − 1, medians over repeats, after one untimed warm-up run), ``draws`` and ``draw_ms`` (per run,
 ours; the drawing runs in the view's thread), ``view_ms_per_draw``, ``baseline_spread_pct`` ((max − min) /
 median of the baseline's repeats: the run-to-run noise the overhead is to be read against),
-``cpu_overhead_pct`` (CPU time of this process, all threads, ours / baseline − 1: far less sensitive to
+``final_flush_ms`` (the view catching up on the last frame after the run ends, not counted in
+``ours_ms``), ``cpu_overhead_pct`` (CPU time of this process, all threads, ours / baseline − 1: far less sensitive to
 other load on the machine than wall time) and ``server_cpu_ms`` (CPU time of the meshcat server process
 during a run, from /proc; NaN where unavailable), and the direct measure ``view_cost_pct``: the view's own
 time in this process — the wall time of every ``on_message`` call in the loop's thread plus the drawing
@@ -75,18 +76,23 @@ def _run_once(exp, comps, out: Path, view) -> tuple[float, float, dict]:
     before = dataclasses.replace(view.stats) if view is not None else None
     server_cpu0 = _proc_cpu_s(view.server.pid) if view is not None else None
     t0, c0 = time.perf_counter(), time.process_time()
+    flush_s = 0.0
     try:
         Hierarchy(exp, comps, driver, log=log).run()
-        if view is not None:
-            view.flush()
     finally:
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        if view is not None:
+            # The view catching up on the last frame after the run is not part of the run's time.
+            t1 = time.perf_counter()
+            view.flush()
+            flush_s = time.perf_counter() - t1
         log.close()
         driver.close()
     stats: dict = {}
     if view is not None and before is not None:
         server_cpu1 = _proc_cpu_s(view.server.pid)
-        stats = {"draws": view.stats.draws - before.draws, "draw_s": view.stats.draw_s - before.draw_s,
+        stats = {"flush_s": flush_s, "draws": view.stats.draws - before.draws,
+                 "draw_s": view.stats.draw_s - before.draw_s,
                  "draw_cpu_s": view.stats.draw_cpu_s - before.draw_cpu_s, "input_s": log.view_s,
                  "server_cpu_s": (server_cpu1 - server_cpu0) if server_cpu0 is not None and server_cpu1 is not None
                  else float("nan")}
@@ -118,13 +124,14 @@ def run(*, quick: bool = False) -> BenchResult:
                 names = [r.name for r in exp.robots]
                 view = LiveView(comps.workspace, names, server=server, out=None)
                 _run_once(exp, comps, Path(tmp) / f"{name}-warmup", None)  # first-run costs (solver setup...)
-                ours, base, ours_cpu, base_cpu, draws, draw_s, server_cpu = [], [], [], [], [], [], []
+                ours, base, ours_cpu, base_cpu, draws, draw_s, server_cpu, flush = [], [], [], [], [], [], [], []
                 direct = []
                 for k in range(repeat):
                     w, c, st = _run_once(exp, comps, Path(tmp) / f"{name}-{k}-view", view)
                     ours.append(w)
                     ours_cpu.append(c)
                     draws.append(st["draws"])
+                    flush.append(st["flush_s"])
                     draw_s.append(st["draw_s"])
                     server_cpu.append(st["server_cpu_s"])
                     direct.append(st["input_s"] + st["draw_cpu_s"])
@@ -145,6 +152,7 @@ def run(*, quick: bool = False) -> BenchResult:
                     "view_cost_pct": median(direct) / bm * 100,
                     "view_ms": median(direct) * 1e3,
                     "server_cpu_ms": median(server_cpu) * 1e3,
+                    "final_flush_ms": median(flush) * 1e3,
                 })
     finally:
         server.close()

@@ -65,8 +65,10 @@ from hiercon_mj.planning.workspace import Workspace
 from hiercon_mj.viz.scene import ROOT, SceneBuilder, pose_matrix
 from hiercon_mj.viz.server import MeshcatServer, ViewerError
 
-#: Default wall-clock draw rate limit [Hz].
-DEFAULT_MAX_RATE_HZ = 25.0
+#: Default wall-clock draw rate limit [Hz]. A draw costs 0.3 ms of CPU on an idle machine but up to ~3 ms
+#: when the cores are shared (measured by ``hiercon bench liveview``); 10 Hz keeps that within ~3 % of the
+#: wall time while a simulation runs many times faster than real time.
+DEFAULT_MAX_RATE_HZ = 10.0
 
 
 @dataclasses.dataclass
