@@ -170,5 +170,10 @@ def check_rates(**periods: float) -> dict[str, int]:
 
 def wrap_angle(theta: float | np.ndarray) -> float | np.ndarray:
     """Wrap angle(s) [rad] into (-π, π]; a float stays a float, an array stays an array."""
+    if isinstance(theta, float | int):  # hot path (estimators, every tick): plain float arithmetic
+        return math.pi - ((math.pi - float(theta)) % _TWO_PI)
     wrapped = np.pi - np.mod(np.pi - np.asarray(theta, dtype=float), 2.0 * np.pi)
     return wrapped if np.ndim(wrapped) else float(wrapped)
+
+
+_TWO_PI = 2.0 * math.pi

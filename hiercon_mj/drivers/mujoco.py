@@ -275,8 +275,8 @@ class MujocoDriver(Driver):
     def true_pose(self, name: str) -> np.ndarray:
         """``(3,)`` ground-truth (x, y, θ) of robot ``name`` now (no noise, no latency)."""
         i = self._robot(name)
-        q = self._d.qpos[self._free_qpos[i]: self._free_qpos[i] + 7]
-        return np.array([q[0], q[1], _yaw(q[3:7][None, :])[0]])
+        x, y, _, w, qx, qy, qz = self._d.qpos[self._free_qpos[i]: self._free_qpos[i] + 7].tolist()
+        return np.array([x, y, math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))])
 
     def true_wheel_speeds(self, name: str) -> np.ndarray:
         """``(2,)`` true (left, right) rim speeds [m/s] of robot ``name`` (joint speed × true radius)."""
