@@ -6,26 +6,18 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import example, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hiercon_mj.tracking.interpolator import (
+    ACCEL_CONSTANT,
     DEVIATION_CONSTANT,
-    ONE_SIDED_ACCEL_CONSTANT,
-    ONE_SIDED_DEVIATION_CONSTANT,
-    ONE_SIDED_JERK_CONSTANT,
-    ONE_SIDED_PEAK_FRACTION,
+    JERK_CONSTANT,
     PEAK_FRACTION,
-    START,
-    SYMMETRIC,
-    SYMMETRIC_ACCEL_CONSTANT,
-    SYMMETRIC_DEVIATION_CONSTANT,
-    SYMMETRIC_JERK_CONSTANT,
     THESIS_DEVIATION_CONSTANT,
     StreamingInterpolator,
     deviation_bound,
     interpolate,
-    knot_shape,
 )
 
 
@@ -58,18 +50,16 @@ def linear_oracle(t0: float, period: float, pts: np.ndarray, vel: np.ndarray, t:
 def test_constant_matches_its_closed_form_and_the_thesis_comparison():
     u = PEAK_FRACTION
     h = u * (1 - u) ** 4 * (3 * u + 2) / 2
-    assert pytest.approx(h / 4, rel=1e-14) == SYMMETRIC_DEVIATION_CONSTANT
+    assert pytest.approx(h / 4, rel=1e-14) == DEVIATION_CONSTANT
     # u* is where h' = (u-1)^3 (9u^2 + 2u - 1) vanishes inside (0, 1)
     assert 9 * u * u + 2 * u - 1 == pytest.approx(0.0, abs=1e-15)
     grid = np.linspace(0.0, 1.0, 200001)
     hs = grid * (1 - grid) ** 4 * (3 * grid + 2) / 2
-    assert hs.min() >= 0.0 and hs.max() / 4 == pytest.approx(SYMMETRIC_DEVIATION_CONSTANT, rel=1e-9)
+    assert hs.min() >= 0.0 and hs.max() / 4 == pytest.approx(DEVIATION_CONSTANT, rel=1e-9)
     # the thesis's 3/32: a cubic smoothstep velocity blend, integrated over half its window (centre)
     s = np.linspace(0.0, 0.5, 100001)
     smooth = 3 * s**2 - 2 * s**3
     assert np.trapezoid(smooth, s) == pytest.approx(THESIS_DEVIATION_CONSTANT, rel=1e-8)
-    # deviation_bound covers every knot shape: the larger (one-sided) constant
-    assert max(SYMMETRIC_DEVIATION_CONSTANT, ONE_SIDED_DEVIATION_CONSTANT) == DEVIATION_CONSTANT
     assert deviation_bound(0.5, 2.0, -0.1) == pytest.approx(DEVIATION_CONSTANT * 0.5 * 2.0 * 0.1)
 
 
@@ -127,72 +117,54 @@ def test_c3_continuity_at_knots_and_window_edges():
         for t in (k * T, k * T - w, k * T + w):
             jump = np.abs(state(interp, t + eps) - state(interp, t - eps))
             assert jump.max() < 1e-6, (t, jump)
-    # the first derivative at a (symmetric) knot is the mean of the two slopes
+    # the first derivative at a knot is the mean of the two slopes
     r = interp.evaluate(2 * T)
     s_in, s_out = (pts[2] - pts[1]) / T, (pts[3] - pts[2]) / T
-    assert knot_shape(s_in, s_out) == SYMMETRIC
     np.testing.assert_allclose(r.dp, (s_in + s_out) / 2, atol=1e-14)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     alpha=st.floats(0.05, 1.0),
     period=st.floats(0.1, 2.0),
     dv=st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2)),
     v0=st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3)),
 )
-@example(alpha=0.7, period=1.0, dv=(0.1, -0.05), v0=(0.0, 0.0))  # a start from rest
-@example(alpha=0.4, period=0.5, dv=(-0.1, 0.05), v0=(0.1, -0.05))  # a stop
-@example(alpha=1.0, period=1.0, dv=(0.1, 0.02), v0=(0.01, 0.0))  # a start from a crawl
 def test_deviation_bound_holds_and_is_attained(alpha, period, dv, v0):
-    """|x - x̄| ≤ c α T |Δv| componentwise with the c of the knot's shape, with equality at |t - t_k| = u* w
-    (symmetric) or σ_d w on the window's side (start/stop): each shape's bound is tight."""
+    """|x - x̄| ≤ c α T |Δv| componentwise, with equality at |t - t_k| = u* w (the bound is tight)."""
     v0 = np.array(v0)
     v1 = v0 + np.array(dv)
     pts = np.array([[0.0, 0.0], period * v0, period * v0 + period * v1])
     vel = np.array([v0, v1, v1])
     interp = StreamingInterpolator(period, alpha)
     interp.push(0.0, pts, vel)
-    shape = knot_shape((pts[1] - pts[0]) / period, (pts[2] - pts[1]) / period)
-    symmetric = shape == SYMMETRIC
-    c = SYMMETRIC_DEVIATION_CONSTANT if symmetric else ONE_SIDED_DEVIATION_CONSTANT
-    c_acc = SYMMETRIC_ACCEL_CONSTANT if symmetric else ONE_SIDED_ACCEL_CONSTANT
-    c_jerk = SYMMETRIC_JERK_CONSTANT if symmetric else ONE_SIDED_JERK_CONSTANT
-    assert c <= DEVIATION_CONSTANT
-    bound = c * alpha * period * np.abs(dv)
+    bound = DEVIATION_CONSTANT * alpha * period * np.abs(dv)
     w = alpha * period / 2
     # The interpolator sees Δv through the points, (p_{k+1} - p_k)/T, i.e. with a rounding error of a few
     # ulps of the speed: allow that much (1e-11 |v|, far below any Δv the bound is about).
     dv_round = 1e-11 * float(np.max(np.abs(np.r_[v0, v1])))
-    tol_dev = c * alpha * period * dv_round + 1e-15
+    tol_dev = DEVIATION_CONSTANT * alpha * period * dv_round + 1e-15
     worst = np.zeros(2)
     for t in np.linspace(period - w, period + w, 401):
         dev = np.abs(np.array(interp.evaluate(float(t)).p) - linear_oracle(0.0, period, pts, vel, float(t)))
         assert np.all(dev <= bound * (1 + 1e-9) + tol_dev)
         worst = np.maximum(worst, dev)
-    if symmetric:
-        peaks = (period - PEAK_FRACTION * w, period + PEAK_FRACTION * w)
-    else:
-        peaks = (period + (1 if shape == START else -1) * ONE_SIDED_PEAK_FRACTION * w,)
-    for t in peaks:
+    for t in (period - PEAK_FRACTION * w, period + PEAK_FRACTION * w):
         dev = np.abs(np.array(interp.evaluate(t).p) - linear_oracle(0.0, period, pts, vel, t))
         np.testing.assert_allclose(dev, bound, rtol=1e-9, atol=tol_dev)
-    # the docstring's higher-derivative peaks, attained (symmetric: |ẍ| at the knot)
-    acc = c_acc * np.abs(dv) / (alpha * period)
-    jerk = c_jerk * np.abs(dv) / (alpha * period) ** 2
-    tol_acc = c_acc * dv_round / (alpha * period) + 1e-15
-    tol_jerk = c_jerk * dv_round / (alpha * period) ** 2 + 1e-15
+    # the docstring's higher-derivative peaks, attained: |ẍ| at the knot, the jerk's near u_j w
+    acc = ACCEL_CONSTANT * np.abs(dv) / (alpha * period)
+    jerk = JERK_CONSTANT * np.abs(dv) / (alpha * period) ** 2
+    tol_acc = ACCEL_CONSTANT * dv_round / (alpha * period) + 1e-15
+    tol_jerk = JERK_CONSTANT * dv_round / (alpha * period) ** 2 + 1e-15
     peak_acc, peak_jerk = np.zeros(2), np.zeros(2)
-    for t in np.linspace(period - w, period + w, 4001):
+    for t in np.linspace(period - w, period + w, 2001):
         r = interp.evaluate(float(t))
         peak_acc = np.maximum(peak_acc, np.abs(r.ddp))
         peak_jerk = np.maximum(peak_jerk, np.abs(r.dddp))
     assert np.all(peak_acc <= acc * (1 + 1e-9) + tol_acc)
     assert np.all(peak_jerk <= jerk * (1 + 1e-9) + tol_jerk)
-    if symmetric:
-        np.testing.assert_allclose(np.abs(interp.evaluate(period).ddp), acc, rtol=1e-9, atol=tol_acc)
-    else:
-        np.testing.assert_allclose(peak_acc, acc, rtol=1e-4, atol=tol_acc)
+    np.testing.assert_allclose(np.abs(interp.evaluate(period).ddp), acc, rtol=1e-9, atol=tol_acc)
     np.testing.assert_allclose(peak_jerk, jerk, rtol=1e-4, atol=tol_jerk)
 
 
@@ -206,7 +178,6 @@ def test_velocity_bounds_of_the_docstring(dv):
     pts = np.array([[0.0, 0.0], T * v0, T * v0 + T * v1])
     interp = StreamingInterpolator(T, alpha)
     interp.push(0.0, pts, np.array([v0, v1, v1]))
-    assert knot_shape(v0, v1) == SYMMETRIC
     w = alpha * T / 2
     ts = np.linspace(T - w, T + w, 20001)
     dp = np.array([interp.evaluate(float(t)).dp for t in ts])
@@ -221,25 +192,21 @@ def test_velocity_bounds_of_the_docstring(dv):
 
 
 def test_worst_ratio_on_random_mpc_like_trajectories():
-    """Over many knots, max |x - x̄| / (c α T |Δv_k|) is 1 (attained, never exceeded), c of each knot's
-    shape; the trajectory starts from rest, so it has a one-sided (start) knot as well."""
+    """Over many knots, max |x - x̄| / (c α T |Δv_k|) is 1 (attained, never exceeded)."""
     rng = np.random.default_rng(4)
     T, alpha = 1.0, 1.0
     pts, vel = double_integrator(rng, n=15, period=T, dv_max=0.05)
     interp = StreamingInterpolator(T, alpha)
     interp.push(0.0, pts, vel)
     slopes = np.diff(pts, axis=0) / T
-    ratios = {SYMMETRIC: [], START: []}
+    ratios = []
     for k in range(1, 15):
         dv = np.abs(slopes[k] - slopes[k - 1])
-        shape = knot_shape(slopes[k - 1], slopes[k])
-        c = SYMMETRIC_DEVIATION_CONSTANT if shape == SYMMETRIC else ONE_SIDED_DEVIATION_CONSTANT
         for t in np.linspace(k - 0.5, k + 0.5, 2001):
             dev = np.abs(np.array(interp.evaluate(float(t)).p) - linear_oracle(0.0, T, pts, vel, float(t)))
-            ratios[shape].append(np.max(dev / (c * alpha * T * dv)))
-    for shape in (SYMMETRIC, START):
-        assert max(ratios[shape]) <= 1 + 1e-9
-        assert max(ratios[shape]) > 0.999
+            ratios.append(np.max(dev / (DEVIATION_CONSTANT * alpha * T * dv)))
+    assert max(ratios) <= 1 + 1e-9
+    assert max(ratios) > 0.999
 
 
 def test_streaming_consistent_pushes_equal_one_batch():

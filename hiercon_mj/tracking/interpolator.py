@@ -31,67 +31,21 @@ and the bound is attained at ``|t - t_k| = u* w``. For comparison, a cubic smoot
 the same window deviates by 3/32 ≈ 0.094 (thesis eq. B-2) at the window centre, but that curve does not
 pass through the points; this one does, at the price of larger peaks in the higher derivatives (below).
 
-Starts and stops: one-sided windows. Because the symmetric term passes through ``p_k`` with x̄ outside
-the window, the mean velocity over ``[t_k - w, t_k]`` is ``s_{k-1}``: ẋ = s_{k-1} + (Δv/2) h'(u) on the
-incoming side, and ``h' < 0`` for ``u > u*``, so there ẋ overshoots *backwards* past ``s_{k-1}`` by up to
-``0.1437 |Δv|``. At a start from rest (``s_{k-1} = 0``) the reference then moves backwards (≈ 0.027 αT|s_k|)
-just before the knot, and at a stop (``s_k = 0``) it overshoots and comes back after it; a unicycle
-tracker following it reverses through its v → 0 singularity. Such knots get a *one-sided* window of
-length ``w`` instead (inside the symmetric window, so windows still never overlap for α ≤ 1):
-after the knot, ``[t_k, t_k + w]``, for a start; before it, ``[t_k - w, t_k]``, for a stop::
-
-    start:  x(t) = x̄(t) + Δv_k w D(σ),   σ = (t - t_k)/w,   ẋ = s_{k-1} + Δv_k G(σ)
-    stop:   x(t) = x̄(t) + Δv_k w D(σ),   σ = (t_k - t)/w,   ẋ = s_k - Δv_k G(σ)
-    G(σ) = 80σ³ - 225σ⁴ + 216σ⁵ - 70σ⁶,   D(σ) = ∫₀^σ G - σ = -σ (1 - σ)⁴ (10σ² + 4σ + 1)
-
-G is the unique degree-6 velocity profile with ``G(0) = G'(0) = G''(0) = 0`` (joins the line on the
-far side of the knot C³; x passes through ``p_k`` since ``D(0) = 0``), ``G(1) = 1, G'(1) = G''(1) = 0``
-(joins the other segment C³) and ``∫₀¹ G = 1`` (``D(1) = 0``: back on x̄ at the window's end).
-``G ≥ 0`` on [0, 1] (``G' = -60σ²(1 - σ)²(7σ - 4)``: G rises to ``G(4/7) = 1.6603`` and falls back to
-1), so for a start the velocity ``(1 - G) s_{k-1} + G s_k`` is ``G s_k`` from rest (it never points
-against ``s_k``) and for a stop it is ``G s_{k-1}``; the position lags x̄ (a start) or leads it (a
-stop) and catches up, the speed peaking at 1.6603 |Δv| (the price of passing through the knot with the
-curve equal to x̄ outside the window). The same scalar profile acts on both components, so the path
-near the knot is still the straight segment (or, when ``s_{k-1}`` is only small, a rounded corner).
-Rule (per knot, on the 2-D slopes ``a = |s_{k-1}|``, ``b = |s_k|``): a start if ``a ≤ ρ b`` (b > 0), a
-stop if ``b ≤ ρ a`` (a > 0), else symmetric, with ``ρ =`` :data:`REST_RATIO` ``= 1/4``. With the
-symmetric shape the velocity on the incoming side (``u > u*``) is ``(1 + m) s_{k-1} - m s_k`` at worst
-(``m = 0.1437``), so its component along ``s_{k-1}`` is ``≥ (1 + m) a - m b > (1 - 3m) a = 0.569 a``
-when ``a > b/4``, and likewise on the outgoing side: the symmetric blend is kept only where it neither
-reverses the direction of travel nor slows below 0.569 of the slower segment's speed.
-
-Deviation of a one-sided window: ``|x - x̄| = w |Δv| |D(σ)|``, ``D ≤ 0`` with its minimum where
-``G = 1``, i.e. at ``σ_d ≈ 0.337790`` (the real root of ``70σ³ - 6σ² - 3σ - 1``), ``|D(σ_d)| ≈ 0.226844``:
-
-    |x(t) - x̄(t)| ≤ c₁ α T |Δv|,   c₁ = |D(σ_d)|/2 ≈ 0.113422   (attained at |t - t_k| = σ_d w)
-
-:data:`SYMMETRIC_DEVIATION_CONSTANT` is c (symmetric knots), :data:`ONE_SIDED_DEVIATION_CONSTANT` is
-c₁, and :data:`DEVIATION_CONSTANT` (used by :func:`deviation_bound`) is the larger, c₁, since the shape
-depends on the data; :func:`knot_deviation_bound` gives the per-knot bound. Peaks of the one-sided term:
-``|ẍ| ≤ 2 max G' |Δv|/(αT) = 10.057 |Δv|/(αT)`` (at ``σ = (37 - √249)/70``), and the jerk
-``≤ 4 max|G''| |Δv|/(αT)² = 106.42 |Δv|/(αT)²`` (at the root ≈ 0.523738 of ``70σ³ - 108σ² + 45σ - 4``).
-Both are attained; they are :data:`ONE_SIDED_ACCEL_CONSTANT` and :data:`ONE_SIDED_JERK_CONSTANT`.
-
-Peak derivatives of the symmetric rounding term (useful for actuator budgets), per knot, with
-``|Δv| = |Δv_k|``:
+Peak derivatives of the rounding term (useful for actuator budgets), per knot, with ``|Δv| = |Δv_k|``:
 ``|ẋ - ẋ̄| ≤ |Δv|/2`` (the velocity overshoots the range [s_{k-1}, s_k] by at most 0.1437 |Δv|),
 ``|ẍ| ≤ 5 |Δv|/(αT)`` (at the knot), ``|x'''| ≤ 28.17 |Δv|/(αT)²`` (``2 max|h'''| = 28.168`` at
-``u = (10 - √28)/18``); both are attained (:data:`SYMMETRIC_ACCEL_CONSTANT`,
-:data:`SYMMETRIC_JERK_CONSTANT`; :data:`ACCEL_CONSTANT` and :data:`JERK_CONSTANT` are the maxima over
-both shapes, the one-sided ones).
+``u = (10 - √28)/18``); both are attained (:data:`ACCEL_CONSTANT`, :data:`JERK_CONSTANT`).
 
 Streaming. :class:`StreamingInterpolator` receives a new prediction every T (``push``). Because the
 mid-level state at t0 already fixes the slope of the first segment after t0 (``v[0]``), a prediction
 consistent with the previous one (its state at t0 equal to the previous prediction there) leaves the
-reference unchanged on every instant already evaluated: the window around t0 (and its shape) only
-needs ``s_{-1}`` and ``s_0``. To stay C³ also when a prediction is *not* consistent (replanning, a
-mid-level state reset), the new curve is handed over with a C³ blend
-``x = x_old + S((t - t_h)/τ_h) (x_new - x_old)`` over ``[t_h, t_h + τ_h]``,
-``S(u) = 35u⁴ - 84u⁵ + 70u⁶ - 20u⁷`` (S', S'', S''' vanish at both ends), where
+reference unchanged on every instant already evaluated: the window around t0 only needs ``s_{-1}`` and
+``s_0``. To stay C³ also when a prediction is *not* consistent (replanning, a mid-level state reset), the
+new curve is handed over with a C³ blend ``x = x_old + S((t - t_h)/τ_h) (x_new - x_old)`` over
+``[t_h, t_h + τ_h]``, ``S(u) = 35u⁴ - 84u⁵ + 70u⁶ - 20u⁷`` (S', S'', S''' vanish at both ends), where
 ``t_h = max(t0, latest evaluated t)``. For a consistent prediction x_old = x_new there and the blend is
 a no-op (up to rounding); for an inconsistent one the deviation from the new linear interpolator during
-the handover is at most ``max(|x_old - x̄_new|, c α T |Δv|)`` (a convex combination; c of the knot's
-shape).
+the handover is at most ``max(|x_old - x̄_new|, c α T |Δv|)`` (a convex combination).
 """
 
 from __future__ import annotations
@@ -105,101 +59,19 @@ import numpy as np
 
 #: ``u* = (√10 - 1)/9``: where the rounding term h peaks (fraction of the half-window ``w = αT/2``).
 PEAK_FRACTION: float = (math.sqrt(10.0) - 1.0) / 9.0
-#: ``c`` of the symmetric window (derived in the module docstring): ``h(u*)/4 ≈ 0.0272236``.
-SYMMETRIC_DEVIATION_CONSTANT: float = 5300.0 * math.sqrt(10.0) / 177147.0 - 23875.0 / 354294.0
-#: Symmetric window: ``|ẍ| ≤ 5 |Δv| / (αT)``, attained at the knot (``|h''(0)| = 5``).
-SYMMETRIC_ACCEL_CONSTANT: float = 5.0
+#: ``c`` in ``|x - x̄| ≤ c α T |Δv|`` (derived in the module docstring): ``h(u*)/4 ≈ 0.0272236``.
+DEVIATION_CONSTANT: float = 5300.0 * math.sqrt(10.0) / 177147.0 - 23875.0 / 354294.0
+#: ``|ẍ| ≤ ACCEL_CONSTANT |Δv| / (αT)``, attained at the knot (``|h''(0)| = 5``).
+ACCEL_CONSTANT: float = 5.0
 _U_JERK = (10.0 - math.sqrt(28.0)) / 18.0  # where h''' peaks: root of h'''' = 60 (9u² - 10u + 2)
-#: Symmetric window: jerk ``≤ 2 max h''' |Δv| / (αT)² ≈ 28.168 |Δv| / (αT)²`` (attained).
-SYMMETRIC_JERK_CONSTANT: float = 2.0 * (180.0 * _U_JERK**3 - 300.0 * _U_JERK**2 + 120.0 * _U_JERK)
-
-
-def _real_root(coeffs: tuple[float, ...], lo: float, hi: float) -> float:
-    """The root of the polynomial ``coeffs`` (highest power first) in ``[lo, hi]`` (a sign change), by bisection."""
-
-    def f(x: float) -> float:
-        acc = 0.0
-        for c in coeffs:
-            acc = acc * x + c
-        return acc
-
-    flo = f(lo)
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        fm = f(mid)
-        if (fm < 0.0) == (flo < 0.0):
-            lo, flo = mid, fm
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
-
-
-def _one_sided(s: float) -> tuple[float, float, float, float]:
-    """``D, G, G', G''`` of the one-sided window at ``σ`` in [0, 1] (``D = ∫G - σ``, ``G = D' + 1``)."""
-    s2 = s * s
-    s3 = s2 * s
-    s4 = s3 * s
-    d = 20.0 * s4 - 45.0 * s4 * s + 36.0 * s4 * s2 - 10.0 * s4 * s3 - s
-    g = 80.0 * s3 - 225.0 * s4 + 216.0 * s4 * s - 70.0 * s4 * s2
-    g1 = 240.0 * s2 - 900.0 * s3 + 1080.0 * s4 - 420.0 * s4 * s
-    g2 = 480.0 * s - 2700.0 * s2 + 4320.0 * s3 - 2100.0 * s4
-    return d, g, g1, g2
-
-
-#: ``σ_d``: where the one-sided term peaks (fraction of its window ``w``), root of ``70σ³ - 6σ² - 3σ - 1``.
-ONE_SIDED_PEAK_FRACTION: float = _real_root((70.0, -6.0, -3.0, -1.0), 0.2, 0.5)
-#: ``c₁`` of the one-sided window (start/stop knots): ``|D(σ_d)|/2 ≈ 0.113422``.
-ONE_SIDED_DEVIATION_CONSTANT: float = -0.5 * _one_sided(ONE_SIDED_PEAK_FRACTION)[0]
-_S_ACC = (37.0 - math.sqrt(249.0)) / 70.0  # where G' peaks: root of G'' ∝ 35σ² - 37σ + 8
-#: One-sided window: ``|ẍ| ≤ 2 max G' |Δv| / (αT) ≈ 10.057 |Δv| / (αT)`` (attained).
-ONE_SIDED_ACCEL_CONSTANT: float = 2.0 * _one_sided(_S_ACC)[2]
-_S_JERK = _real_root((70.0, -108.0, 45.0, -4.0), 0.4, 0.7)  # where |G''| peaks: a root of G'''
-#: One-sided window: jerk ``≤ 4 max|G''| |Δv| / (αT)² ≈ 106.42 |Δv| / (αT)²`` (attained).
-ONE_SIDED_JERK_CONSTANT: float = -4.0 * _one_sided(_S_JERK)[3]
-#: ``ρ``: a knot is a start (stop) when ``|s_in| ≤ ρ |s_out|`` (``|s_out| ≤ ρ |s_in|``); module docstring.
-REST_RATIO: float = 0.25
-#: ``c`` in ``|x - x̄| ≤ c α T |Δv|`` for any knot: the larger of the two shapes' constants (c₁).
-DEVIATION_CONSTANT: float = max(SYMMETRIC_DEVIATION_CONSTANT, ONE_SIDED_DEVIATION_CONSTANT)
-#: ``|ẍ| ≤ ACCEL_CONSTANT |Δv| / (αT)`` for any knot (the one-sided shape's, attained).
-ACCEL_CONSTANT: float = max(SYMMETRIC_ACCEL_CONSTANT, ONE_SIDED_ACCEL_CONSTANT)
-#: Jerk ``≤ JERK_CONSTANT |Δv| / (αT)²`` for any knot (the one-sided shape's, attained).
-JERK_CONSTANT: float = max(SYMMETRIC_JERK_CONSTANT, ONE_SIDED_JERK_CONSTANT)
-#: Knot shapes (:func:`knot_shape`): symmetric window, one-sided after the knot, one-sided before it.
-SYMMETRIC, START, STOP = 0, 1, -1
+#: ``|x'''| ≤ JERK_CONSTANT |Δv| / (αT)²``, ``JERK_CONSTANT = 2 max h''' ≈ 28.168`` (attained).
+JERK_CONSTANT: float = 2.0 * (180.0 * _U_JERK**3 - 300.0 * _U_JERK**2 + 120.0 * _U_JERK)
 #: The thesis's constant (eq. B-2), a cubic smoothstep velocity blend at its window centre.
 THESIS_DEVIATION_CONSTANT: float = 3.0 / 32.0
 
 
-def knot_shape(s_in: Sequence[float], s_out: Sequence[float], *, ratio: float = REST_RATIO) -> int:
-    """The window shape at a knot from its 2-D slopes [m/s]: :data:`START`, :data:`STOP` or :data:`SYMMETRIC`.
-
-    A start (one-sided window after the knot) when ``|s_in| ≤ ratio |s_out|`` and ``s_out ≠ 0``, a stop
-    (window before it) when ``|s_out| ≤ ratio |s_in|`` and ``s_in ≠ 0``, else symmetric (module docstring).
-    """
-    a = math.hypot(float(s_in[0]), float(s_in[1]))
-    b = math.hypot(float(s_out[0]), float(s_out[1]))
-    if b > 0.0 and a <= ratio * b:
-        return START
-    if a > 0.0 and b <= ratio * a:
-        return STOP
-    return SYMMETRIC
-
-
-def knot_deviation_bound(alpha: float, period: float, s_in: Sequence[float], s_out: Sequence[float]) -> float:
-    """The per-knot bound [m] on ``|x - x̄|`` (Euclidean): ``c α T |s_out - s_in|`` with the c of the knot's
-    shape (:func:`knot_shape`), for slopes ``s_in``, ``s_out`` ``(2,)`` [m/s]."""
-    _check_alpha_period(alpha, period)
-    shape = knot_shape(s_in, s_out)
-    c = SYMMETRIC_DEVIATION_CONSTANT if shape == SYMMETRIC else ONE_SIDED_DEVIATION_CONSTANT
-    dv = math.hypot(float(s_out[0]) - float(s_in[0]), float(s_out[1]) - float(s_in[1]))
-    return c * alpha * period * dv
-
-
 def deviation_bound(alpha: float, period: float, dv: float) -> float:
     """``c α T |Δv|`` [m]: the largest distance between the reference and the linear interpolator.
-
-    c is :data:`DEVIATION_CONSTANT` (the larger of the symmetric and one-sided shapes' constants, so it
-    holds at every knot); :func:`knot_deviation_bound` gives the (smaller) bound of a symmetric knot.
 
     Args:
         alpha: blend window as a fraction of the period (0 < alpha <= 1).
@@ -246,10 +118,9 @@ def _rounding(u: float) -> tuple[float, float, float, float]:
 
 class _Curve:
     """One prediction's reference: knots ``t_base + jT``, points ``P[j]``, slopes ``S[j]`` (S[j] before
-    knot j, S[j+1] after it; S[0] = incoming slope, S[K] = outgoing slope after the last knot) and each
-    knot's window shape (:data:`SYMMETRIC`, :data:`START`, :data:`STOP`)."""
+    knot j, S[j+1] after it; S[0] = incoming slope, S[K] = outgoing slope after the last knot)."""
 
-    __slots__ = ("K", "period", "px", "py", "shape", "sx", "sy", "t_base", "w")
+    __slots__ = ("K", "period", "px", "py", "sx", "sy", "t_base", "w")
 
     def __init__(
         self, t_base: float, period: float, w: float, px: list[float], py: list[float], sx: list[float],
@@ -258,7 +129,6 @@ class _Curve:
         self.t_base, self.period, self.w = t_base, period, w
         self.px, self.py, self.sx, self.sy = px, py, sx, sy
         self.K = len(px)
-        self.shape = [knot_shape((sx[j], sy[j]), (sx[j + 1], sy[j + 1])) for j in range(self.K)]
 
     def linear(self, t: float) -> tuple[float, float]:
         """The linear interpolator x̄(t) [m]."""
@@ -282,33 +152,18 @@ class _Curve:
         x = self.px[j] + sx * tau
         y = self.py[j] + sy * tau
         w = self.w
-        shape = self.shape[j]
-        if shape == SYMMETRIC:
-            atau = abs(tau)
-            if atau >= w:
-                return x, y, sx, sy, 0.0, 0.0, 0.0, 0.0
-            h, h1, h2, h3 = _rounding(atau / w)
-            sgn = 1.0 if tau >= 0.0 else -1.0
-            # d(τ) = -(w/2) Δv h(|τ|/w): d' = -(Δv/2) sgn h', d'' = -(Δv/(2w)) h'', d''' = -(Δv/(2w²)) sgn h'''
-            f0 = -0.5 * w * h
-            f1 = -0.5 * sgn * h1
-            f2 = -0.5 * h2 / w
-            f3 = -0.5 * sgn * h3 / (w * w)
-        else:
-            # one-sided: x̄ + Δv w D(σ), σ = ±τ/w inside the window (after the knot for a start)
-            sig = tau / w if shape == START else -tau / w
-            if sig <= 0.0:  # the side without a window: the slope there (s_in for a start, also at τ = 0)
-                sx, sy = (self.sx[j], self.sy[j]) if shape == START else (sx, sy)
-                return self.px[j] + sx * tau, self.py[j] + sy * tau, sx, sy, 0.0, 0.0, 0.0, 0.0
-            if sig >= 1.0:
-                return x, y, sx, sy, 0.0, 0.0, 0.0, 0.0
-            d, g, g1, g2 = _one_sided(sig)
-            f0 = w * d
-            f1 = (g - 1.0) if shape == START else (1.0 - g)
-            f2 = g1 / w
-            f3 = (g2 if shape == START else -g2) / (w * w)
+        atau = abs(tau)
+        if atau >= w:
+            return x, y, sx, sy, 0.0, 0.0, 0.0, 0.0
         dvx = self.sx[j + 1] - self.sx[j]
         dvy = self.sy[j + 1] - self.sy[j]
+        h, h1, h2, h3 = _rounding(atau / w)
+        sgn = 1.0 if tau >= 0.0 else -1.0
+        # d(τ) = -(w/2) Δv h(|τ|/w): d' = -(Δv/2) sgn h', d'' = -(Δv/(2w)) h'', d''' = -(Δv/(2w²)) sgn h'''
+        f0 = -0.5 * w * h
+        f1 = -0.5 * sgn * h1
+        f2 = -0.5 * h2 / w
+        f3 = -0.5 * sgn * h3 / (w * w)
         return (x + f0 * dvx, y + f0 * dvy, sx + f1 * dvx, sy + f1 * dvy, f2 * dvx, f2 * dvy, f3 * dvx, f3 * dvy)
 
 
