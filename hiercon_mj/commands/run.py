@@ -28,7 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="seed of every random process (default: the file's run.seed)")
     p.add_argument("--no-figures", action="store_true", help="skip the matplotlib figures")
     p.add_argument("--quiet", action="store_true", help="no status lines")
-    p.add_argument("--view", action="store_true", help="live meshcat view of the run (prints its URL)")
+    p.add_argument("--view", action="store_true",
+                   help="live meshcat view of the run (prints its URL); in a terminal the view stays up after "
+                        "the run until Ctrl-C")
     p.set_defaults(func=main)
 
 
@@ -73,10 +75,13 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
                              log_wrapper=wrapper)
     except KeyboardInterrupt:  # a second Ctrl-C while writing the summary
         print(f"hiercon run: interrupted; partial results in {out}", file=sys.stderr)
-        return 130
-    finally:
         if live is not None:
             live.close()
+        return 130
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
     s = res.summary
     c = s["contracts"]
     m = s["metrics"]
@@ -94,7 +99,13 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
     rms = m["tracking_rms_m"]
     print(f"tracking RMS {rms * 1e3 if rms is not None else float('nan'):.2f} mm, "
           f"MPC median {m['mpc_solve_ms']['median'] or 0:.2f} ms, rtf {m['rtf'] or 0:.0f}x, wall {m['wall_s']:.2f} s")
-    print(f"run directory: {res.run_dir}")
+    print(f"run directory: {res.run_dir}", flush=True)
+    if live is not None:
+        # A simulated run is over long before anyone opens the page: keep the scene up for an
+        # interactive user (never in scripts, CI or tests, where stdin is not a terminal).
+        if sys.stdin is not None and sys.stdin.isatty() and s["verdict"] != "interrupted":
+            live.hold()
+        live.close()
     if s["verdict"] == "interrupted":
         return 130
     return 0 if s["spec_satisfied"] else 3
