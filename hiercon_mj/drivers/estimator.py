@@ -105,19 +105,19 @@ class PassthroughEstimator:
     def update(self, obs: Observation) -> Mapping[str, np.ndarray]:
         """Returns the ``(3,)`` pose per robot; raises ``KeyError`` for a robot not seen at :meth:`reset`."""
         out: dict[str, np.ndarray] = {}
+        anchor_pose, anchor_odom = self._anchor_pose, self._anchor_odom
         for name, r in obs.robots.items():
-            if name not in self._anchor_pose:
+            if name not in anchor_pose:
                 raise KeyError(f"robot {name!r} was not in the observation given to reset()")
-            odom = np.asarray(r.odometry, dtype=float)
             if r.pose is not None:
-                pose = np.asarray(r.pose, dtype=float).copy()
+                pose = np.array(r.pose, dtype=float)  # a copy: the anchor never aliases the observation
                 pose[2] = wrap_angle(float(pose[2]))
-                self._anchor_pose[name] = pose
-                self._anchor_odom[name] = odom.copy()
+                anchor_pose[name] = pose
+                anchor_odom[name] = np.array(r.odometry, dtype=float)
                 out[name] = pose.copy()
             else:
-                inc = odometry_increment(self._anchor_odom[name], odom)
-                out[name] = compose_increment(self._anchor_pose[name], inc)
+                inc = odometry_increment(anchor_odom[name], np.asarray(r.odometry, dtype=float))
+                out[name] = compose_increment(anchor_pose[name], inc)
         return out
 
 

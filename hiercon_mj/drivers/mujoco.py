@@ -13,8 +13,10 @@ Odometry is integrated on each sample the way the firmware does it, from the mea
 increments; measured wheel speeds are the back-EMF view of the wheel joints.
 
 Speed: all processing (radio, latency, noise, odometry, pose samples) happens on command and
-observation ticks only, vectorized over robots; between ticks the physics runs in one
-``mujoco.mj_step(model, data, nstep)`` call. ``hiercon bench physics`` measures the overhead.
+observation ticks only, as per-robot scalar arithmetic on Python floats (faster than NumPy for a few
+robots; the noise is still drawn in one NumPy call per tick, so the random streams are unchanged); between
+ticks the physics runs in one ``mujoco.mj_step(model, data, nstep)`` call. ``hiercon bench physics`` and
+``hiercon bench fullstack`` measure the overhead.
 """
 
 from __future__ import annotations
@@ -157,6 +159,7 @@ class MujocoDriver(Driver):
         self._wheel_base = yl - yr  # (N,) [m]
         self._wmax_model = m.actuator_ctrlrange[self._act_p, 1].copy()  # (N, 2) [rad/s]
         self._flat_wheel_qpos = self._wheel_qpos.ravel()
+        self._free_adr = {name: int(self._free_qpos[r]) for r, name in enumerate(self.robot_names)}
         self._flat_act_p = self._act_p.ravel()
 
     def set_knobs(self, name: str, knobs: RobotKnobs) -> None:
@@ -230,6 +233,19 @@ class MujocoDriver(Driver):
         self._odo_sigma = [(float(a), float(b)) for a, b in zip(self._odo_noise, self._speed_noise, strict=True)]
         self._deadband_list = self._deadband.tolist()
         self._inv_r_nom = (1.0 / self._r_nom).tolist()
+        # _write_ctrl's per-wheel constants, broadcast exactly as the (N, 2) array expression would.
+        shape = (self._N, 2)
+        gain2 = np.broadcast_to(self._gain, shape).tolist()
+        wmax2 = np.broadcast_to(self._wmax, shape).tolist()
+        act = self._act_p.tolist()
+        self._ctrl_consts = [
+            (act[i][0], act[i][1], gain2[i][0], gain2[i][1], -wmax2[i][0], wmax2[i][0], -wmax2[i][1], wmax2[i][1])
+            for i in range(self._N)
+        ]
+        self._motor_noise_col = self._motor_noise[:, None]
+        self._lag_list = [int(v) for v in self._pose_lag]
+        # Latency groups as plain index tuples; a zero-latency group skips the queue when nothing is due.
+        self._lat_groups_t = [(lat, tuple(int(i) for i in idx)) for lat, idx in self._lat_groups]
 
     # ----------------------------------------------------------------------------------- public extras
     @property
@@ -274,8 +290,10 @@ class MujocoDriver(Driver):
 
     def true_pose(self, name: str) -> np.ndarray:
         """``(3,)`` ground-truth (x, y, θ) of robot ``name`` now (no noise, no latency)."""
-        i = self._robot(name)
-        x, y, _, w, qx, qy, qz = self._d.qpos[self._free_qpos[i]: self._free_qpos[i] + 7].tolist()
+        a = self._free_adr.get(name) if isinstance(name, str) else None
+        if a is None:
+            a = int(self._free_qpos[self._robot(name)])
+        x, y, _, w, qx, qy, qz = self._d.qpos[a: a + 7].tolist()
         return np.array([x, y, math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))])
 
     def true_wheel_speeds(self, name: str) -> np.ndarray:
@@ -349,10 +367,11 @@ class MujocoDriver(Driver):
         motor, sensor, dropout = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
         self._rng_motor, self._rng_sensor, self._rng_dropout = motor, sensor, dropout
         self._n = 0
-        self._requested = np.zeros((N, 2))  # firmware set-points after radio + deadband [rad/s]
-        self._target = np.zeros((N, 2))  # set-points in effect (after latency) [rad/s]
-        self._noise = np.zeros((N, 2))
-        self._pending: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        # Per-robot (left, right) pairs as Python floats: the tick code is scalar (see _sample_poses).
+        self._requested = [[0.0, 0.0] for _ in range(N)]  # firmware set-points after radio + deadband [rad/s]
+        self._target = [(0.0, 0.0)] * N  # set-points in effect (after latency) [rad/s]
+        self._noise = [(0.0, 0.0)] * N  # relative motor noise in effect
+        self._pending: list[tuple[int, int, tuple[int, ...], tuple[tuple[float, float], ...]]] = []
         self._seq = 0
         self._last_cmd_tick = -1
         self._ctrl_dirty = True
@@ -360,51 +379,57 @@ class MujocoDriver(Driver):
         self._wheel_prev = [tuple(q) for q in d.qpos[self._wheel_qpos].tolist()]
         self._speeds = [(0.0, 0.0)] * N  # measured rim speeds (left, right) [m/s]
         K = int(self._pose_lag.max()) + 1
-        self._buf_pose = np.repeat(start[None], K, axis=0)
-        self._buf_valid = np.ones((K, N), bool)
-        self._buf_time = np.zeros(K)
+        # Ring buffer of pose samples: K rows of N (x, y, θ) tuples, validity flags and sample times [s].
+        self._buf_pose: list[list[tuple[float, float, float]]] = [[tuple(p) for p in start.tolist()]] * K
+        self._buf_valid: list[list[bool]] = [[True] * N] * K
+        self._buf_time = [0.0] * K
         self._head = K - 1
         self._sample_poses()
         # Fill the history with the first sample, so a lagged pose source starts at the start pose.
-        self._buf_pose[:] = self._buf_pose[self._head]
-        self._buf_valid[:] = self._buf_valid[self._head]
+        # (Rows are replaced, never mutated, so sharing one row object is safe.)
+        self._buf_pose = [self._buf_pose[self._head]] * K
+        self._buf_valid = [self._buf_valid[self._head]] * K
         return self.observe()
 
     def observe(self) -> Observation:
         """Latest pose samples (with their lag), odometry and measured wheel speeds; never advances time."""
-        self._check_open()
+        if self._closed:
+            raise DriverError("the MuJoCo driver is closed")
         K = len(self._buf_time)
+        head = self._head
+        buf_pose, buf_valid, buf_time = self._buf_pose, self._buf_valid, self._buf_time
+        odom, speeds, lag = self._odom, self._speeds, self._lag_list
+        array = np.array
         robots = {}
         for i, name in enumerate(self.robot_names):
-            j = (self._head - int(self._pose_lag[i])) % K
-            valid = bool(self._buf_valid[j, i])
+            j = (head - lag[i]) % K
+            valid = buf_valid[j][i]
             robots[name] = RobotObservation(
-                pose=self._buf_pose[j, i].copy() if valid else None,
-                pose_time=float(self._buf_time[j]),
-                odometry=np.array(self._odom[i]),
-                wheel_speeds=np.array(self._speeds[i]),
-                health={"link": True, "pose": valid},
-                battery=None,
+                array(buf_pose[j][i]) if valid else None, buf_time[j], array(odom[i]), array(speeds[i]),
+                {"link": True, "pose": valid}, None,
             )
-        return Observation(t=self.time, robots=robots)
+        return Observation(self._n * self._dt, robots)
 
     def command(self, wheel_speeds: Mapping[str, WheelSpeeds]) -> None:
         """Set wheel set-points [m/s] (quantized to the radio byte; sent on the next command tick).
 
         Raises ``KeyError`` for an unknown robot, ``ValueError`` for a non-finite speed.
         """
-        self._check_open()
+        if self._closed:
+            raise DriverError("the MuJoCo driver is closed")
         req = self._requested
+        index = self._index
         for name, ws in wheel_speeds.items():
-            i = self._robot(name)
+            i = index.get(name) if isinstance(name, str) else None
+            if i is None:
+                i = self._robot(name)
             left, right = float(ws.left), float(ws.right)
             if not (math.isfinite(left) and math.isfinite(right)):
                 raise ValueError(f"wheel speeds of robot {name!r} must be finite, got {ws!r}")
             db = self._deadband_list[i]
             inv_r = self._inv_r_nom[i]
             ql, qr = _quantize(left), _quantize(right)
-            req[i, 0] = 0.0 if abs(ql) < db else ql * inv_r[0]
-            req[i, 1] = 0.0 if abs(qr) < db else qr * inv_r[1]
+            req[i] = [0.0 if abs(ql) < db else ql * inv_r[0], 0.0 if abs(qr) < db else qr * inv_r[1]]
 
     def wait_until(self, t: float) -> None:
         """Step physics to the first physics step at or after ``t`` [s] (a no-op for ``t`` <= time).
@@ -412,7 +437,8 @@ class MujocoDriver(Driver):
         Between command/observation ticks the physics runs in one ``mj_step(nstep)`` call. Raises
         ``ValueError`` for a non-finite ``t``.
         """
-        self._check_open()
+        if self._closed:
+            raise DriverError("the MuJoCo driver is closed")
         try:
             t = float(t)
         except (TypeError, ValueError):
@@ -426,12 +452,14 @@ class MujocoDriver(Driver):
         m, d = self._m, self._d
         k_obs, k_cmd = self._k_obs, self._k_cmd
         pending = self._pending
+        tgt = self._target
         while n < target:
             if n % k_cmd == 0 and n != self._last_cmd_tick:
                 self._radio_tick(n)
             while pending and pending[0][0] <= n:
                 _, _, idx, val = heapq.heappop(pending)
-                self._target[idx] = val
+                for i, v in zip(idx, val, strict=True):
+                    tgt[i] = v
                 self._ctrl_dirty = True
             if self._ctrl_dirty:
                 self._write_ctrl()
@@ -473,16 +501,33 @@ class MujocoDriver(Driver):
     def _radio_tick(self, n: int) -> None:
         """Send the latest set-points (one radio exchange) and redraw the motor noise."""
         self._last_cmd_tick = n
-        for lat, idx in self._lat_groups:
+        pending = self._pending
+        req = self._requested
+        for lat, idx in self._lat_groups_t:
             self._seq += 1
-            heapq.heappush(self._pending, (n + lat, self._seq, idx, self._requested[idx].copy()))
+            val = tuple((req[i][0], req[i][1]) for i in idx)
+            if lat == 0 and not (pending and pending[0][0] <= n):
+                # Due now with nothing queued before it: exactly what the push + pop in wait_until does.
+                tgt = self._target
+                for i, v in zip(idx, val, strict=True):
+                    tgt[i] = v
+            else:
+                heapq.heappush(pending, (n + lat, self._seq, idx, val))
         if self._any_motor_noise:
-            self._noise = self._rng_motor.standard_normal(self._noise.shape) * self._motor_noise[:, None]
+            self._noise = [tuple(r) for r in
+                           (self._rng_motor.standard_normal((self._N, 2)) * self._motor_noise_col).tolist()]
         self._ctrl_dirty = True
 
     def _write_ctrl(self) -> None:
-        omega = np.clip(self._gain * self._target * (1.0 + self._noise), -self._wmax, self._wmax).ravel()
-        self._d.ctrl[self._flat_act_p] = omega
+        """ctrl = clip(gain · target · (1 + noise), ±wheel_speed_max) per wheel [rad/s] (scalar twin of the
+        (N, 2) array expression: same operations in the same order, so the same doubles)."""
+        ctrl = self._d.ctrl
+        for (al, ar, gl, gr, lol, hil, lor, hir), (tl, tr), (nl, nr) in zip(
+                self._ctrl_consts, self._target, self._noise, strict=True):
+            wl = gl * tl * (1.0 + nl)
+            wr = gr * tr * (1.0 + nr)
+            ctrl[al] = hil if wl > hil else (lol if wl < lol else wl)
+            ctrl[ar] = hir if wr > hir else (lor if wr < lor else wr)
         self._ctrl_dirty = False
 
     def _sample_poses(self) -> None:
@@ -501,19 +546,20 @@ class MujocoDriver(Driver):
         K = len(self._buf_time)
         self._head = h = (self._head + 1) % K
         if self._any_dropout:
-            self._buf_valid[h] = self._rng_dropout.random(N) >= self._dropout
+            self._buf_valid[h] = (self._rng_dropout.random(N) >= self._dropout).tolist()
         else:
-            self._buf_valid[h] = True
+            self._buf_valid[h] = [True] * N
         self._buf_time[h] = self._sensor_step * self._dt
         rows = []
         prev = self._wheel_prev
         two_pi = 2.0 * math.pi
-        for i in range(N):
-            c = self._consts[i]  # (pos adr, quat adr, qpos l, qpos r, qvel l, qvel r, scale l, scale r, 1/base)
+        atan2, cos, sin = math.atan2, math.cos, math.sin
+        for i, c in enumerate(self._consts):
+            # c = (pos adr, quat adr, qpos l, qpos r, qvel l, qvel r, scale l, scale r, 1/base)
             p, qa = c[0], c[1]
             x, y = sd[p], sd[p + 1]
             w, qx, qy, qz = sd[qa], sd[qa + 1], sd[qa + 2], sd[qa + 3]
-            yaw = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            yaw = atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
             if z is not None:
                 sp, sh = self._pose_sigma[i]
                 x += z[7 * i] * sp
@@ -536,8 +582,8 @@ class MujocoDriver(Driver):
             dth = (dr - dl) * c[8]
             mid = o[2] + 0.5 * dth
             dc = 0.5 * (dl + dr)
-            o[0] += dc * math.cos(mid)
-            o[1] += dc * math.sin(mid)
+            o[0] += dc * cos(mid)
+            o[1] += dc * sin(mid)
             o[2] = math.pi - ((math.pi - (o[2] + dth)) % two_pi)
             self._speeds[i] = (vl, vr)
         self._buf_pose[h] = rows

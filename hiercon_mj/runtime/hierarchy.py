@@ -97,6 +97,9 @@ class _Robot:
     stray: str | None = None  # first uncommanded cell the estimate entered since the last period
     p1_reported: bool = False
     p1_index: int = 0
+    # cell-membership caches (see Hierarchy._cell_cached): (cell, x, y, r²) of the last full test
+    cache_true: tuple[str, float, float, float] | None = None
+    cache_est: tuple[str, float, float, float] | None = None
 
 
 @dataclasses.dataclass
@@ -169,6 +172,10 @@ class Hierarchy:
         self._rows = {c.name: [(float(a[0]), float(a[1]), float(bi) + 1e-9 * (abs(a[0]) + abs(a[1])))
                                for a, bi in zip(c.polytope.A, c.polytope.b, strict=True)] for c in self.ws.cells}
         self._inv = {c.name: self.sets.invariant_hrep(c.name) for c in self.ws.cells}
+        self._wheel_base = exp.tracking.wheel_base
+        # 1 / |a_k| per row, for the L2 depth of a point in a cell (the membership cache's radius)
+        self._inv_norm = {c.name: [1.0 / math.hypot(float(a[0]), float(a[1])) if (a[0] or a[1]) else 0.0
+                                   for a in c.polytope.A] for c in self.ws.cells}
         self._ero = {c.name: self.sets.eroded_hrep(c.name) for c in self.ws.cells}
         self._center = {c.name: self.sets.target(c.name)[:2] for c in self.ws.cells}
         self.robots: dict[str, _Robot] = {}
@@ -215,10 +222,37 @@ class Hierarchy:
                 return name
         return None
 
+    def _cell_cached(self, cache: tuple[str, float, float, float] | None, current: str | None, x: float, y: float,
+                     hint: Sequence[str | None]) -> tuple[str | None, tuple[str, float, float, float] | None]:
+        """``_cell_of(x, y, (current, ...))`` and the new cache, skipping the half-plane tests when exact.
+
+        ``cache = (cell, x0, y0, r²)`` says (x0, y0) lies at L2 depth ≥ 2r inside ``cell`` (every half-plane
+        a·p ≤ b has slack ≥ 2r·|a|). A point within r of (x0, y0) then has slack ≥ r·|a| > 0 in every row:
+        it is inside ``cell`` whatever the rounding (r ≥ 5e-7 m, far above it), so when ``cell`` is
+        ``current`` (the first hint) the answer is ``current`` — the same result as the full test.
+        """
+        if cache is not None and current is not None and cache[0] == current:
+            dx = x - cache[1]
+            dy = y - cache[2]
+            if dx * dx + dy * dy < cache[3]:
+                return current, cache
+        cell = self._cell_of(x, y, hint)
+        if cell is None:
+            return None, None
+        depth = math.inf
+        for (a0, a1, bi), inv in zip(self._rows[cell], self._inv_norm[cell], strict=True):
+            d = (bi - (a0 * x + a1 * y)) * inv
+            if d < depth:
+                depth = d
+        if not depth > 1e-6:
+            return cell, None
+        r = 0.5 * depth
+        return cell, (cell, x, y, r * r)
+
     def _vw(self, ro: Any) -> tuple[float, float]:
         """(v, ω) from the measured wheel speeds (the bottom layer's inverse wheel map)."""
         ws = ro.wheel_speeds
-        return unicycle_from_wheels(WheelSpeeds(float(ws[0]), float(ws[1])), wheel_base=self.exp.tracking.wheel_base)
+        return unicycle_from_wheels(WheelSpeeds(float(ws[0]), float(ws[1])), wheel_base=self._wheel_base)
 
     def _in_invariant(self, cell: str, x: np.ndarray) -> bool:
         A, b = self._inv[cell]
@@ -247,6 +281,10 @@ class Hierarchy:
         next_status = wall0 + status_period if status_period > 0 else math.inf
         tick = 0
         ev = 0
+        mpc_every, tracker_every = rates.mpc_every, rates.tracker_every
+        events, n_events = self.events, len(self.events)
+        timed = next_status < math.inf  # without status lines the wall clock is read only at the end
+        driver = self.driver
         try:
             obs = self.driver.reset(poses=start_poses(exp), seed=exp.run.seed)
             self.estimator.reset(obs)
@@ -254,9 +292,9 @@ class Hierarchy:
             while True:
                 t = tick * dt
                 if tick:
-                    obs = self.driver.observe()
+                    obs = driver.observe()
                 self._sense(t, obs, tick)
-                if tick % rates.mpc_every == 0:
+                if tick % mpc_every == 0:
                     self._period(t)
                     if laps_goal is not None and self.executor is not None and self.executor_laps >= laps_goal:
                         verdict, message = "completed", f"{self.executor_laps} lap(s) completed"
@@ -266,17 +304,18 @@ class Hierarchy:
                         break
                     if t >= exp.run.max_time:
                         raise _StopRunError("timeout", f"max_time {exp.run.max_time:g} s reached before the goal")
-                if tick % rates.tracker_every == 0:
+                if tick % tracker_every == 0:
                     self._bottom(t)
-                while ev < len(self.events) and self.events[ev][0] <= t + 1e-9:
-                    self.events[ev][1](self)
+                while ev < n_events and events[ev][0] <= t + 1e-9:
+                    events[ev][1](self)
                     ev += 1
-                now = time.perf_counter()
-                if now >= next_status:
-                    self._status(t, now - wall0)
-                    next_status = now + status_period
+                if timed:
+                    now = time.perf_counter()
+                    if now >= next_status:
+                        self._status(t, now - wall0)
+                        next_status = now + status_period
                 tick += 1
-                self.driver.wait_until(tick * dt)
+                driver.wait_until(tick * dt)
         except _StopRunError as stop:
             verdict, message = stop.verdict, stop.message
         except KeyboardInterrupt:
@@ -380,42 +419,54 @@ class Hierarchy:
         est = self.estimator.update(obs)
         log_pose = self.log is not None and tick % self._pose_every == 0
         changed = False
+        est_changed = False
         truth_fn = self.truth_fn
+        robots = self.robots
+        recs = self.record.robots
+        obs_robots = obs.robots
         for name in self.names:
-            rob = self.robots[name]
-            ro = obs.robots[name]
+            rob = robots[name]
+            ro = obs_robots[name]
             e = est[name]
             rob.est = e
-            rec = self.record.robots[name]
+            rec = recs[name]
             rec.pose_samples += 1
             if ro.pose is None:
                 rec.pose_invalid += 1
-            truth = truth_fn(name) if truth_fn is not None else e
-            tx, ty = float(truth[0]), float(truth[1])
             ex, ey = float(e[0]), float(e[1])
+            if truth_fn is not None:
+                truth = truth_fn(name)
+                tx, ty = float(truth[0]), float(truth[1])
+            else:
+                truth = e
+                tx, ty = ex, ey
             rec.plant_t.append(t)
             rec.plant_xy.append((tx, ty))
             rec.est_xy.append((ex, ey))
-            cell_true = self._cell_of(tx, ty, (rob.cell_true, *rob.command))
-            if cell_true != rob.cell_true or not rec.cells:
-                commanded = cell_true in rob.command
+            command = rob.command
+            cur = rob.cell_true
+            cell_true, rob.cache_true = self._cell_cached(rob.cache_true, cur, tx, ty, (cur, *command))
+            if cell_true != cur or not rec.cells:
+                commanded = cell_true in command
                 if not commanded:
                     self._log("/contracts", t, {
                         "contract": "P3", "robot": name, "event": "violation", "margin": None,
                         "detail": f"{name} entered {cell_true or 'no cell'} under command "
-                                  f"{rob.command[0]}->{rob.command[1]} (live)"})
+                                  f"{command[0]}->{command[1]} (live)"})
                 rec.cells.append((t, cell_true))
-                self._log_robot(name, "cell", t, {"previous": rob.cell_true, "cell": cell_true,
+                self._log_robot(name, "cell", t, {"previous": cur, "cell": cell_true,
                                                   "commanded": commanded})
                 rob.cell_true = cell_true
                 changed = True
-            cell_est = self._cell_of(ex, ey, (rob.cell_est, *rob.command))
-            if cell_est != rob.cell_est:
+            cur = rob.cell_est
+            cell_est, rob.cache_est = self._cell_cached(rob.cache_est, cur, ex, ey, (cur, *command))
+            if cell_est != cur:
                 rob.cell_est = cell_est
-                if cell_est not in rob.command and rob.stray is None:
+                est_changed = True
+                if cell_est not in command and rob.stray is None:
                     # latched until the next period boundary, where the top layer replans
                     rob.stray = (f"{name} entered {cell_est or 'no cell'} at t = {t:.2f} s "
-                                 f"(commanded {rob.command[0]}->{rob.command[1]})")
+                                 f"(commanded {command[0]}->{command[1]})")
             if log_pose:
                 ws = ro.wheel_speeds
                 rob.vw = self._vw(ro)
@@ -432,10 +483,13 @@ class Hierarchy:
                 self._log_robot(name, "estimate", t, {"x": e[0], "y": e[1], "theta": e[2], "v": rob.vw[0],
                                                       "omega": rob.vw[1]})
         if changed:
-            self.record.team_cells.append((t, tuple(self.robots[n].cell_true for n in self.names)))
-        team_est = tuple(self.robots[n].cell_est for n in self.names)
-        if team_est != self._last_team_est:
-            self._step_history(team_est)
+            self.record.team_cells.append((t, tuple(robots[n].cell_true for n in self.names)))
+        # The estimated team cells change only here (start: _init_history), so unchanged cells mean
+        # team_est == _last_team_est already.
+        if est_changed:
+            team_est = tuple(robots[n].cell_est for n in self.names)
+            if team_est != self._last_team_est:
+                self._step_history(team_est)
 
     # -- automaton history ---------------------------------------------------------------------------------
     def _init_history(self, cells: tuple[str | None, ...]) -> None:
@@ -667,11 +721,17 @@ class Hierarchy:
     def _bottom(self, t: float) -> None:
         exp = self.exp
         tc = exp.tracking
+        wheel_base, speed_max = tc.wheel_base, tc.wheel_speed_max
         out: dict[str, WheelSpeeds] = {}
         k_ahead = min(exp.run.goto_lookahead, exp.mpc.horizon)
+        hardware = self.hardware
+        logging = self.log is not None
+        robots = self.robots
+        recs = self.record.robots
+        obs_robots = self._obs.robots
         for name in self.names:
-            rob = self.robots[name]
-            if self.hardware:
+            rob = robots[name]
+            if hardware:
                 if rob.last is not None:
                     dest = rob.last.states[k_ahead]
                     ref = Reference(t, (float(dest[0]), float(dest[1])))
@@ -680,12 +740,12 @@ class Hierarchy:
             else:
                 ref = rob.interp.evaluate(t)
             e = rob.est
-            rob.vw = self._vw(self._obs.robots[name])
-            state = UnicycleState(float(e[0]), float(e[1]), float(e[2]), rob.vw[0], rob.vw[1])
+            rob.vw = vw = self._vw(obs_robots[name])
+            state = UnicycleState(float(e[0]), float(e[1]), float(e[2]), vw[0], vw[1])
             cmd = rob.tracker.step(state, ref, t)
-            ws = wheels_from_unicycle(cmd.v, cmd.omega, wheel_base=tc.wheel_base, speed_max=tc.wheel_speed_max)
+            ws = wheels_from_unicycle(cmd.v, cmd.omega, wheel_base=wheel_base, speed_max=speed_max)
             out[name] = ws
-            rec = self.record.robots[name]
+            rec = recs[name]
             rec.trk_t.append(t)
             rec.ref_p.append(ref.p)
             rec.ref_dp.append(ref.dp)
@@ -693,7 +753,7 @@ class Hierarchy:
             rec.cmd_v.append(cmd.v)
             rec.cmd_w.append(cmd.omega)
             rec.singular += bool(cmd.singular)
-            if self.log is not None:
+            if logging:
                 self._log_robot(name, "reference", t, {"px": ref.p[0], "py": ref.p[1], "vx": ref.dp[0],
                                                        "vy": ref.dp[1], "ax": ref.ddp[0], "ay": ref.ddp[1]})
                 self._log_robot(name, "unicycle", t, {"v": cmd.v, "omega": cmd.omega, "a": cmd.a,
