@@ -9,9 +9,11 @@ dotted key (``mpc.horizon``) and the bad value.
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 import types
 import typing
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 
 from hiercon_mj.errors import ConfigError
@@ -145,3 +147,20 @@ def to_mapping(obj: Any) -> Any:
     if isinstance(obj, Mapping):
         return {str(k): to_mapping(v) for k, v in obj.items()}
     return obj
+
+
+def read_toml(path: str | Path, *, what: str) -> dict[str, Any]:
+    """Parse the TOML file ``path``; ``what`` names the kind of file in errors ("experiment file").
+
+    Raises:
+        ConfigError: the file cannot be read (with the OS's reason) or is not valid TOML (line and column).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read {what} {str(path)!r}: {exc.strerror}") from exc
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc

@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tomllib
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from hiercon_mj.config import from_mapping
+from hiercon_mj.config import from_mapping, read_toml
 from hiercon_mj.errors import ConfigError, DriverError
 
 
@@ -61,12 +60,7 @@ def load_lab_config(path: str | None) -> tuple[Any, list[str]]:
 
     if path is None:
         return LabConfig(), []
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"no such file: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    data = read_toml(path, what="lab file")
     cfg = from_mapping(LabConfig, data.get("lab", {}), prefix="lab")
     names = [str(r.get("name")) for r in data.get("robots", []) if isinstance(r, dict)]
     return cfg, names

@@ -20,11 +20,10 @@ Unknown keys and wrong types are :class:`~hiercon_mj.errors.ConfigError` naming 
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from pathlib import Path
 from typing import Any
 
-from hiercon_mj.config import field, from_mapping, to_mapping
+from hiercon_mj.config import field, from_mapping, read_toml, to_mapping
 from hiercon_mj.drivers.lab import LabConfig
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.mpc.config import MpcConfig
@@ -80,14 +79,7 @@ def load_experiment(path: str | Path) -> Experiment:
             the schema (the dotted key is named).
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read experiment file {str(path)!r}: {exc.strerror}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    data = read_toml(path, what="experiment file")
     try:
         return experiment_from_dict(data)
     except ConfigError as exc:

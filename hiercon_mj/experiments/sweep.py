@@ -61,14 +61,13 @@ import json
 import math
 import os
 import time
-import tomllib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from hiercon_mj.config import field
+from hiercon_mj.config import field, read_toml
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.experiments.points import TIMING_COLUMNS_PREFIXES, canonical, point_key, run_point
 
@@ -302,12 +301,7 @@ def load_sweep(path: str | Path) -> SweepDefinition:
         ConfigError: missing file, invalid TOML, or a bad definition (file and key named).
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"cannot read sweep file {str(path)!r}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    data = read_toml(path, what="sweep file")
     return sweep_from_mapping(data, base_dir=path.parent, source=str(path))
 
 

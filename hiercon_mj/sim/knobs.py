@@ -20,12 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from hiercon_mj.config import field, from_mapping, to_mapping
+from hiercon_mj.config import field, from_mapping, read_toml, to_mapping
 from hiercon_mj.errors import ConfigError
 
 
@@ -162,12 +161,7 @@ def load_preset(path: str | Path) -> RobotKnobs:
         ConfigError: missing file, invalid TOML, unknown key or bad value (file and key named).
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"cannot read robot preset file {str(path)!r}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    data = read_toml(path, what="robot preset file")
     return knobs_from_mapping(data, source=str(path))
 
 
