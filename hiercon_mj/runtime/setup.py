@@ -11,12 +11,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hiercon_mj.drivers.base import Driver, check_rates
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.experiments.config import Experiment
 from hiercon_mj.planning.workspace import Workspace, workspace_from_config
+from hiercon_mj.runtime.cells import project_into  # noqa: F401 - re-exported
 
 
 @dataclasses.dataclass
@@ -161,25 +160,6 @@ def loop_rates(exp: Experiment, driver: Driver) -> Rates:
     check_rates(command=float(driver.command_period), tracker=trk)
     return Rates(physics, obs, est, trk, T, float(driver.command_period), ratios["tracker"],
                  ratios["tracker"] * ratios["mpc"])
-
-
-def project_into(xy: np.ndarray, A: np.ndarray, b: np.ndarray, center: np.ndarray) -> np.ndarray:
-    """``xy`` if it satisfies ``A x <= b``, else the point nearest to it on the segment to ``center``
-    (inside the convex set ``{A x <= b}``, which must contain ``center``): bisection to 1e-9 m."""
-    p = np.asarray(xy, dtype=float)
-    if np.all(A @ p <= b + 1e-12):
-        return p.copy()
-    c = np.asarray(center, dtype=float)
-    lo, hi = 0.0, 1.0  # fraction of the way from center to p that stays inside
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if np.all(A @ (c + mid * (p - c)) <= b):
-            lo = mid
-        else:
-            hi = mid
-        if (hi - lo) * float(np.linalg.norm(p - c)) < 1e-9:
-            break
-    return c + lo * (p - c)
 
 
 def finite(x: float) -> float | None:

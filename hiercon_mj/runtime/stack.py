@@ -1,0 +1,148 @@
+r"""One robot's middle and bottom layers: mid-level state x_m, transition MPC, reference, tracker, wheel map.
+
+A :class:`RobotStack` is what the thesis's block diagram draws below the top layer, for one robot::
+
+    every T:        x_m ← model (or measured);  res = mpc.step(x_m, (c_i, c_j), n);  reference.push(res.states)
+    every tracker:  ref = reference(t);  (v, ω) = tracker.step(x̂, ref, t);  wheels = wheel map(v, ω)
+
+It holds its own state and can be driven without a driver or a top layer (tests do). The top layer tells it
+*what* to do (:meth:`RobotStack.command` / :meth:`RobotStack.hold`); the loop tells it *when*
+(:meth:`RobotStack.solve` at period boundaries, :meth:`RobotStack.control` at tracker ticks).
+
+Decisions (documented where they act):
+
+* **Mid-level state.** The MPC runs on its own double-integrator state x_m — the abstraction S_2: after each
+  solve, x_m(t + T) = predicted x[1] (``run.mid_state = "model"``). ``"measured"`` starts each solve from the
+  estimated position with the model's velocity (the thesis's hardware runs).
+* **Re-initialisation** (:meth:`RobotStack.reinit`): x_m ← (p, 0) with p the estimate projected into
+  p ⊖ B_δ — rest is invariant, so x_m ∈ C_p — a new piece of the mid-level signal starts, and the reference
+  restarts at p (it never sweeps from the old x_m to the new one).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from hiercon_mj.tracking import UnicycleCommand, UnicycleState, wheels_from_unicycle
+from hiercon_mj.tracking.interpolator import Reference
+from hiercon_mj.tracking.reference import make_reference
+
+Transition = tuple[str, str]
+
+
+@dataclasses.dataclass
+class Solve:
+    """One middle-layer step of one robot: what was asked, from where, and the MPC's answer."""
+
+    robot: str
+    t: float
+    transition: Transition
+    n: int
+    state: np.ndarray
+    result: Any
+
+
+class RobotStack:
+    """Middle + bottom layer of one robot (see the module docstring).
+
+    Args:
+        name: robot name.  index: its position in the team.
+        mpc: the robot's transition MPC (``step(x, (ci, cj), n) -> MpcResult``).
+        tracker: the bottom-layer controller (``reset(state)``, ``step(state, reference, t)``).
+        tracking: the :class:`~hiercon_mj.tracking.TrackingConfig` (mode, wheel base, speed limit, α).
+        period: middle-layer period T [s].  horizon: N.  lookahead: hardware-mode look-ahead (periods).
+        mid: ``(4,)`` the initial mid-level state (position [m], velocity [m/s]).
+        command: the first command (c_i, c_j).
+        measured: ``run.mid_state == "measured"``.
+    """
+
+    def __init__(self, name: str, index: int, *, mpc: Any, tracker: Any, tracking: Any, period: float,
+                 horizon: int, lookahead: int, mid: np.ndarray, command: Transition,
+                 measured: bool = False) -> None:
+        self.name = name
+        self.index = index
+        self.mpc = mpc
+        self.tracker = tracker
+        self.period = float(period)
+        self.horizon = int(horizon)
+        self.measured = measured
+        self._wheel_base = float(tracking.wheel_base)
+        self._speed_max = float(tracking.wheel_speed_max)
+        self.mid = np.asarray(mid, dtype=float).copy()
+        self.reference = make_reference(tracking.mode, period=period, alpha=tracking.alpha,
+                                        lookahead=min(lookahead, horizon), start=self.mid[:2])
+        self.command: Transition = command
+        self.effective: Transition = command
+        self.n = 0  # periods spent on the effective transition (the MPC's shrinking terminal window)
+        self.last: Any = None  # latest successful MpcResult
+        self.last_t0 = 0.0
+        self.piece = 0
+        # the robot as sensed (set by the loop every estimator tick)
+        self.est = np.zeros(3)
+        self.vw = (0.0, 0.0)
+        self.cell_est: str | None = None
+        self.cell_true: str | None = None
+        self.stray: str | None = None  # first uncommanded cell the estimate entered since the last period
+        self.cache_true: Any = None
+        self.cache_est: Any = None
+
+    # -- what the top layer asks ----------------------------------------------------------------------
+    def command_transition(self, command: Transition) -> None:
+        """A new command from the top layer: the middle layer starts it from its current state."""
+        self.command = command
+        self.effective = command
+        self.n = 0
+
+    def set_effective(self, transition: Transition) -> None:
+        """What the middle layer does now: the command, or a stay in c_i while the team holds it."""
+        self.effective = transition
+        self.n = 0
+
+    @property
+    def holding(self) -> bool:
+        """Whether the middle layer is asked to stay in c_i instead of the command's move."""
+        return self.effective != self.command
+
+    def reinit(self, t: float, xy: np.ndarray) -> None:
+        """x_m ← (xy, 0) [m, m/s]: a new mid-level piece; the reference restarts there."""
+        self.mid = np.array([xy[0], xy[1], 0.0, 0.0], dtype=float)
+        self.piece += 1
+        self.last = None
+        self.reference.restart(t, self.mid[:2])
+
+    # -- middle layer (every T) -------------------------------------------------------------------------
+    def advance_model(self, t: float) -> None:
+        """x_m reaches ``t``: the latest prediction's x[1] if it was made at t - T; measured mode takes the
+        estimated position (keeping the model's velocity)."""
+        last = self.last
+        if last is not None and abs(self.last_t0 + self.period - t) < 1e-9:
+            self.mid = np.array(last.states[1], dtype=float)
+        if self.measured:
+            self.mid = np.array([self.est[0], self.est[1], self.mid[2], self.mid[3]])
+
+    def solve(self, t: float) -> Solve:
+        """One MPC step for the effective transition with ``n = min(periods spent, N)``; on success the
+        prediction goes to the reference and the period counts."""
+        n = min(self.n, self.horizon)
+        state = self.mid.copy()
+        res = self.mpc.step(self.mid, self.effective, n)
+        if res.success:
+            self.last = res
+            self.last_t0 = t
+            self.reference.push(t, res.states)
+            self.n += 1
+        return Solve(self.name, t, self.effective, n, state, res)
+
+    # -- bottom layer (every tracker period) -------------------------------------------------------------
+    def control(self, t: float) -> tuple[Reference, UnicycleCommand, Any]:
+        """(reference, (v, ω) command, wheel speeds) at ``t`` from the current estimate and wheel speeds."""
+        ref = self.reference.evaluate(t)
+        e = self.est
+        vw = self.vw
+        state = UnicycleState(float(e[0]), float(e[1]), float(e[2]), vw[0], vw[1])
+        cmd = self.tracker.step(state, ref, t)
+        ws = wheels_from_unicycle(cmd.v, cmd.omega, wheel_base=self._wheel_base, speed_max=self._speed_max)
+        return ref, cmd, ws
