@@ -194,6 +194,20 @@ class IdealDriver(Driver):
         p = self._pose[name]
         return np.array([p[0], p[1], wrap_angle(p[2])])
 
+    def set_pose(self, name: str, pose: tuple[float, float, float]) -> None:
+        """Teleport robot ``name`` to (x [m], y [m], θ [rad]) (forced-deviation tests; the MuJoCo driver has
+        the same member). The next observation sees it; the wheels keep their commanded speeds.
+
+        Raises:
+            KeyError: an unknown robot (named).
+        """
+        if name not in self._pose:
+            raise KeyError(f"unknown robot {name!r}; robots: {', '.join(self.robot_names)}")
+        if len(pose) != 3 or not all(math.isfinite(float(v)) for v in pose):
+            raise ValueError(f"`pose` must be 3 finite numbers (x, y, theta), got {pose!r}")
+        self._pose[name] = [float(pose[0]), float(pose[1]), float(wrap_angle(float(pose[2])))]
+        self._sample()
+
     def _sample(self) -> Observation:
         t = self.time
         robots = {}

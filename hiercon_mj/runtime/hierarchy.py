@@ -267,7 +267,7 @@ class Hierarchy:
             stack = RobotStack(name, i, mpc=self._mpcs[i], tracker=tracker, tracking=exp.tracking,
                                period=exp.mpc.period, horizon=exp.mpc.horizon, lookahead=exp.run.goto_lookahead,
                                mid=np.array([mid_xy[0], mid_xy[1], 0.0, 0.0]), command=cmds[name],
-                               measured=exp.run.mid_state == "measured")
+                               measured=exp.run.mid_state == "measured", accept_hold=self.cells.in_invariant)
             stack.est = np.asarray(est[name], dtype=float)
             stack.cell_est = self.cells.cell_of(float(stack.est[0]), float(stack.est[1]), (cell,))
             self.stacks[name] = stack

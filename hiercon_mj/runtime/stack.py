@@ -14,6 +14,9 @@ Decisions (documented where they act):
 * **Mid-level state.** The MPC runs on its own double-integrator state x_m — the abstraction S_2: after each
   solve, x_m(t + T) = predicted x[1] (``run.mid_state = "model"``). ``"measured"`` starts each solve from the
   estimated position with the model's velocity (the thesis's hardware runs).
+* **Heading gate** (thesis mode, ``tracking.align``): a move from rest whose direction is far off the
+  heading first turns in place while x_m is held at rest, or is driven in reverse
+  (:mod:`hiercon_mj.tracking.align`); a held period counts against the transition's N.
 * **Re-initialisation** (:meth:`RobotStack.reinit`): x_m ← (p, 0) with p the estimate projected into
   p ⊖ B_δ — rest is invariant, so x_m ∈ C_p — a new piece of the mid-level signal starts, and the reference
   restarts at p (it never sweeps from the old x_m to the new one).
@@ -27,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from hiercon_mj.tracking import UnicycleCommand, UnicycleState, wheels_from_unicycle
+from hiercon_mj.tracking.align import HeadingGate
 from hiercon_mj.tracking.interpolator import Reference
 from hiercon_mj.tracking.reference import make_reference
 
@@ -43,6 +47,14 @@ class Solve:
     n: int
     state: np.ndarray
     result: Any
+    held: bool = False  # the heading gate held x_m at rest instead of applying the prediction
+
+
+@dataclasses.dataclass(frozen=True)
+class _Held:
+    """x_m's own step while the gate holds it: ``states (2, 4)`` = (x_m(t), x_m(t + T))."""
+
+    states: np.ndarray
 
 
 class RobotStack:
@@ -57,11 +69,16 @@ class RobotStack:
         mid: ``(4,)`` the initial mid-level state (position [m], velocity [m/s]).
         command: the first command (c_i, c_j).
         measured: ``run.mid_state == "measured"``.
+        accept_hold: ``(cell, x) -> bool``: may x_m rest at ``x (4,)`` in ``cell`` (x ∈ C_cell)? The gate holds
+            only where it may (default: anywhere).
     """
+
+    #: x_m counts as at rest below this speed [m/s] (|v|∞); the held step brakes it to exactly 0.
+    REST_SPEED = 2e-3
 
     def __init__(self, name: str, index: int, *, mpc: Any, tracker: Any, tracking: Any, period: float,
                  horizon: int, lookahead: int, mid: np.ndarray, command: Transition,
-                 measured: bool = False) -> None:
+                 measured: bool = False, accept_hold: Any = None) -> None:
         self.name = name
         self.index = index
         self.mpc = mpc
@@ -74,6 +91,14 @@ class RobotStack:
         self.mid = np.asarray(mid, dtype=float).copy()
         self.reference = make_reference(tracking.mode, period=period, alpha=tracking.alpha,
                                         lookahead=min(lookahead, horizon), start=self.mid[:2])
+        self.gate = (HeadingGate(tracking.align_threshold, k_omega=tracking.align_k_omega,
+                                 omega_max=tracking.align_omega_max, reverse=tracking.reverse,
+                                 min_travel=tracking.align_min_travel)
+                     if tracking.mode == "thesis" and tracking.align else None)
+        self._accept_hold = accept_hold
+        self._v_min = float(getattr(tracking, "v_min", 0.01))
+        self.turn_periods = 0  # periods the gate held x_m while the robot turned
+        self.reversed_moves = 0  # moves from rest driven backwards
         self.command: Transition = command
         self.effective: Transition = command
         self.n = 0  # periods spent on the effective transition (the MPC's shrinking terminal window)
@@ -129,6 +154,8 @@ class RobotStack:
         n = min(self.n, self.horizon)
         state = self.mid.copy()
         res = self.mpc.step(self.mid, self.effective, n)
+        if res.success and self.gate is not None and self._gate(t, res):
+            return Solve(self.name, t, self.effective, n, state, res, held=True)
         if res.success:
             self.last = res
             self.last_t0 = t
@@ -136,13 +163,49 @@ class RobotStack:
             self.n += 1
         return Solve(self.name, t, self.effective, n, state, res)
 
+    def _gate(self, t: float, res: Any) -> bool:
+        """The heading gate at a period boundary (x_m at rest, the prediction moves it): hold and turn
+        (returns True), or start the move now in the direction that needs less turning (returns False)."""
+        gate = self.gate
+        v = self.mid[2:]
+        psi = gate.direction(res.states[:, :2])
+        at_rest = (abs(float(v[0])) <= self.REST_SPEED and abs(float(v[1])) <= self.REST_SPEED
+                   and abs(self.vw[0]) <= self._v_min)  # x_m and the plant: a moving robot keeps tracking
+        if psi is None or not at_rest:
+            if gate.target is not None:  # a turn was under way: the tracker takes over from rest
+                gate.target = None
+                e = self.est
+                self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), 0.0, 0.0))
+            return False
+        decision = gate.decide(float(self.est[2]), psi)
+        braked = np.array([self.mid[0] + self.period * v[0], self.mid[1] + self.period * v[1], 0.0, 0.0])
+        may_hold = self._accept_hold is None or self._accept_hold(self.effective[0], braked)
+        if decision.align and may_hold and self.n < self.horizon:
+            gate.target = decision.heading
+            self.last = _Held(np.array([self.mid, braked]))
+            self.last_t0 = t
+            self.reference.restart(t, self.mid[:2])
+            self.n += 1
+            self.turn_periods += 1
+            return True
+        # the move starts from rest: the tracker's dynamic extension restarts in the chosen direction
+        gate.target = None
+        e = self.est
+        v0 = -self._v_min if decision.reverse else self._v_min
+        self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, self.vw[1]))
+        self.reversed_moves += bool(decision.reverse)
+        return False
+
     # -- bottom layer (every tracker period) -------------------------------------------------------------
     def control(self, t: float) -> tuple[Reference, UnicycleCommand, Any]:
         """(reference, (v, ω) command, wheel speeds) at ``t`` from the current estimate and wheel speeds."""
         ref = self.reference.evaluate(t)
         e = self.est
         vw = self.vw
-        state = UnicycleState(float(e[0]), float(e[1]), float(e[2]), vw[0], vw[1])
-        cmd = self.tracker.step(state, ref, t)
+        if self.gate is not None and self.gate.target is not None:
+            cmd = self.gate.turn(float(e[2]))  # turning in place while x_m rests
+        else:
+            state = UnicycleState(float(e[0]), float(e[1]), float(e[2]), vw[0], vw[1])
+            cmd = self.tracker.step(state, ref, t)
         ws = wheels_from_unicycle(cmd.v, cmd.omega, wheel_base=self._wheel_base, speed_max=self._speed_max)
         return ref, cmd, ws

@@ -42,10 +42,22 @@ class TrackingConfig:
     goto_tolerance: float = field(0.005, doc="distance at which the goal counts as reached (v = omega = 0) [m]")
     goto_v_max: float = field(0.3, doc="go-to-point forward speed cap [m/s]")
     goto_omega_max: float = field(10.0, doc="go-to-point turn rate cap [rad/s]")
+    align: bool = field(
+        True, doc="thesis mode: turn in place (x_m held at rest, the period counted against N) before a move "
+        "from rest whose direction is more than align_threshold off the heading (hiercon_mj.tracking.align)"
+    )
+    align_threshold: float = field(0.35, doc="heading error above which a move from rest turns first [rad]")
+    align_k_omega: float = field(6.0, doc="turn-in-place gain: omega = k * heading error [1/s]")
+    align_omega_max: float = field(6.0, doc="turn-in-place rate cap [rad/s]")
+    align_min_travel: float = field(
+        0.01, doc="the predicted motion's direction is taken at its first point this far from x_m [m]"
+    )
+    reverse: bool = field(True, doc="thesis mode: drive a move from rest backwards when that needs less turning")
 
     def __post_init__(self) -> None:
         positive = ("period", "kp", "kd", "sigma", "v_min", "wheel_base", "wheel_speed_max", "goto_k_v",
-                    "goto_k_omega", "goto_v_max", "goto_omega_max")
+                    "goto_k_omega", "goto_v_max", "goto_omega_max", "align_k_omega", "align_omega_max",
+                    "align_min_travel")
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -54,6 +66,8 @@ class TrackingConfig:
             raise ValueError(f"`alpha` must be in (0, 1], got {self.alpha!r}")
         if not (0.0 < self.goto_rotate_threshold <= math.pi):
             raise ValueError(f"`goto_rotate_threshold` must be in (0, pi] rad, got {self.goto_rotate_threshold!r}")
+        if not (0.0 < self.align_threshold <= math.pi):
+            raise ValueError(f"`align_threshold` must be in (0, pi] rad, got {self.align_threshold!r}")
         if not (math.isfinite(self.goto_tolerance) and self.goto_tolerance >= 0.0):
             raise ValueError(f"`goto_tolerance` must be a non-negative distance, got {self.goto_tolerance!r}")
         if self.mode not in ("thesis", "hardware"):
