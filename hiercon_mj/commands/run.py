@@ -93,7 +93,10 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
 
     print(f"verdict: {s['verdict']} - {s['message']}")
     print(f"spec satisfied: {s['spec_satisfied']}  laps: {s['laps_completed']}  replans: {len(s['replans'])}")
-    print(f"P1 {fmt(c['P1'])}  P2 {fmt(c['P2'])}  P3 {fmt(c['P3'])}")
+    if "P1.hw" in c:
+        print(f"P1.hw {fmt(c['P1.hw'])}  P2 {fmt(c['P2'])}  P3 {fmt(c['P3'])}  (thesis P1 {fmt(c['P1'])})")
+    else:
+        print(f"P1 {fmt(c['P1'])}  P2 {fmt(c['P2'])}  P3 {fmt(c['P3'])}")
     if c["blame"]:
         print(f"blame: {c['blame']['contract']} (layer {c['blame']['layer']}) at t = {c['blame']['t']}")
     rms = m["tracking_rms_m"]

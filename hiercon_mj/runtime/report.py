@@ -36,8 +36,10 @@ def render_report(summary: Mapping[str, Any], figures: Mapping[str, Path], root:
         "| contract | layer | holds | worst margin | first violation | detail |",
         "|---|---|---|---|---|---|",
     ]
-    rows = [(k, c[k]) for k in ("P1", "P2", "P3")] + list(c["assumptions"].items())
+    rows = [(k, c[k]) for k in ("P1", "P1.hw", "P2", "P3") if k in c] + list(c["assumptions"].items())
     for name, v in rows:
+        if v.get("governing") is False:
+            name = f"{name} (thesis; not judged in hardware mode)"
         unit = v.get("unit", "m")
         if v["margin"] is None:
             margin = "—"

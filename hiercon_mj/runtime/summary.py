@@ -73,21 +73,61 @@ def contract_verdicts(outcome: Outcome, components: Components) -> dict[str, Ver
         A, b = inv.invariant_hrep(cell)
         return bool(np.all(A @ x <= b + 1e-7))
 
+    hardware = exp.tracking.mode == "hardware"
+    p1hw = None
+    if hardware:
+        from hiercon_mj.contracts.goto import check_goto
+
+        k_a = min(exp.run.goto_lookahead, N)
+        hw = []
+        for name, r in rec.robots.items():
+            a = r.arrays()
+            v = check_goto(a["plant_t"], a["plant_xy"], a["mid_t"], a["mid_state"][:, :2], a["mid_piece"],
+                           period=float(exp.mpc.period), lookahead=k_a, k_v=float(exp.tracking.goto_k_v),
+                           delta=delta, sample_tol=sample_tol)
+            hw.append(_named(v, f"{name}: "))
+        p1hw = combine("P1.hw", hw, layer="bottom")
+        # the go-to-point's reference is the look-ahead target: its speed is the mid-level step per period
+        ref_speed_t, ref_speed = [], []
+        for r in rec.robots.values():
+            a = r.arrays()
+            if len(a["mid_t"]) > 1:
+                same = a["mid_piece"][1:] == a["mid_piece"][:-1]
+                step = np.linalg.norm(np.diff(a["mid_state"][:, :2], axis=0), axis=1) / float(exp.mpc.period)
+                ref_speed_t.append(a["mid_t"][1:][same])
+                ref_speed.append(step[same])
     p2 = check_p2(eps_list, ws, delta=delta, horizon=N, in_target_invariant=in_inv)
     plan_checks = [(p["t"], bool(p["satisfies"]), exp.spec.formula or "the automaton")
                    for p in outcome.record.plans if p.get("satisfies") is not None]
     p3 = check_p3(tracks, cmds, ws, plan_checks=plan_checks,
                   exclusive_cells=exp.planning.forbid_collisions and len(rec.robots) > 1)
     speed_limit = float(exp.tracking.wheel_speed_max)
-    a1r = check_bound("A1.reference", "middle", np.concatenate(ref_speed_t), np.concatenate(ref_speed),
-                      speed_limit, unit="m/s", what="reference speed |dp/dt|")
+    if hardware:
+        a1r = check_bound("A1.reference", "middle", np.concatenate(ref_speed_t or [np.zeros(0)]),
+                          np.concatenate(ref_speed or [np.zeros(0)]), float(exp.tracking.goto_v_max), unit="m/s",
+                          what="go-to-point target speed |x_m((k+1)T) - x_m(kT)| / T (vs goto_v_max)")
+    else:
+        a1r = check_bound("A1.reference", "middle", np.concatenate(ref_speed_t), np.concatenate(ref_speed),
+                          speed_limit, unit="m/s", what="reference speed |dp/dt|")
     a1a = check_bound("A1.actuation", "plant", np.concatenate(act_t), np.concatenate(act), speed_limit,
                       unit="m/s", what="wheel speed demanded |v| + |omega| L/2")
     allowed = components.transition_filter or (lambda ci, cj: ws.touching(ci, cj))
     a2 = check_transitions(cmds, allowed)
     a2s = _start_in_invariant(eps_list, in_inv)
-    return {"P1": combine("P1", p1s, layer="bottom"), "P2": p2, "P3": p3,
-            "A1.reference": a1r, "A1.actuation": a1a, "A2.transitions": a2, "A2.start": a2s}
+    out = {"P1": combine("P1", p1s, layer="bottom"), "P2": p2, "P3": p3,
+           "A1.reference": a1r, "A1.actuation": a1a, "A2.transitions": a2, "A2.start": a2s}
+    if p1hw is not None:
+        out["P1.hw"] = p1hw
+    return out
+
+
+def governing(verdicts: dict[str, Verdict], mode: str) -> list[str]:
+    """The contracts a run is judged by: P1 (thesis mode) or P1.hw (hardware mode), P2, P3, the assumptions.
+
+    In hardware mode the thesis's P1 is still monitored and reported (labelled ``"governing": false``) so
+    that the ch. 8 comparison stays visible, but the go-to-point controller never promised it."""
+    skip = "P1" if mode == "hardware" and "P1.hw" in verdicts else None
+    return [k for k in verdicts if k != skip]
 
 
 def _start_in_invariant(episodes: list[Any], in_inv: Any) -> Verdict:
@@ -174,8 +214,12 @@ def build_summary(outcome: Outcome, components: Components, *, driver_name: str,
     errs = tracking_errors(outcome, components)
     dev = np.concatenate([e["deviation"][~np.isnan(e["deviation"])] for e in errs.values()] or [[]])
     ref = np.concatenate([e["ref_error"] for e in errs.values()] or [[]])
-    first = blame([verdicts[k] for k in verdicts])
-    contracts: dict[str, Any] = {k: verdicts[k].to_json() for k in ("P1", "P2", "P3")}
+    judged = governing(verdicts, exp.tracking.mode)
+    first = blame([verdicts[k] for k in judged])
+    contracts: dict[str, Any] = {k: {**verdicts[k].to_json(), "governing": k in judged}
+                                 for k in ("P1", "P1.hw", "P2", "P3") if k in verdicts}
+    if "P1.hw" in verdicts:
+        contracts["P1"]["label"] = "thesis P1 (feedback-linearization tube; not promised by the go-to-point)"
     contracts["assumptions"] = {k: v.to_json() for k, v in verdicts.items() if k.startswith("A")}
     contracts["blame"] = (None if first is None else
                           {"contract": first.name, "layer": first.layer, "t": first.first_violation_s,
