@@ -75,6 +75,9 @@ class RobotStack:
 
     #: x_m counts as at rest below this speed [m/s] (|v|∞); the held step brakes it to exactly 0.
     REST_SPEED = 2e-3
+    #: park when x_m's next sample moves at most this much [m] and the plant is this close to x_m (L∞) [m]
+    PARK_STEP = 5e-4
+    PARK_RADIUS = 2.5e-3
 
     def __init__(self, name: str, index: int, *, mpc: Any, tracker: Any, tracking: Any, period: float,
                  horizon: int, lookahead: int, mid: np.ndarray, command: Transition,
@@ -97,6 +100,9 @@ class RobotStack:
                      if tracking.mode == "thesis" and tracking.align else None)
         self._accept_hold = accept_hold
         self._v_min = float(getattr(tracking, "v_min", 0.01))
+        self.park = bool(getattr(tracking, "park", True))
+        self.parked = False
+        self.parked_periods = 0
         self.turn_periods = 0  # periods the gate held x_m while the robot turned
         self.reversed_moves = 0  # moves from rest driven backwards
         self.command: Transition = command
@@ -171,12 +177,23 @@ class RobotStack:
         psi = gate.direction(res.states[:, :2])
         at_rest = (abs(float(v[0])) <= self.REST_SPEED and abs(float(v[1])) <= self.REST_SPEED
                    and abs(self.vw[0]) <= self._v_min)  # x_m and the plant: a moving robot keeps tracking
+        was_parked = self.parked
+        self.parked = False
         if psi is None or not at_rest:
-            if gate.target is not None:  # a turn was under way: the tracker takes over from rest
+            # park: x_m rests and stays (its next sample within PARK_STEP), the plant rests within PARK_RADIUS
+            # of it: the bottom layer holds still instead of running the feedback law at its v → 0 floor
+            e = self.est
+            if (at_rest and self.park and float(np.max(np.abs(res.states[1, :2] - self.mid[:2]))) <= self.PARK_STEP
+                    and max(abs(float(e[0]) - self.mid[0]), abs(float(e[1]) - self.mid[1])) <= self.PARK_RADIUS):
+                self.parked = True
+                self.parked_periods += 1
                 gate.target = None
-                e = self.est
+                return False
+            if gate.target is not None or was_parked:  # a turn or a park ends: the tracker takes over from rest
+                gate.target = None
                 self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), 0.0, 0.0))
             return False
+        self.parked = False
         decision = gate.decide(float(self.est[2]), psi)
         braked = np.array([self.mid[0] + self.period * v[0], self.mid[1] + self.period * v[1], 0.0, 0.0])
         may_hold = self._accept_hold is None or self._accept_hold(self.effective[0], braked)
@@ -202,7 +219,9 @@ class RobotStack:
         ref = self.reference.evaluate(t)
         e = self.est
         vw = self.vw
-        if self.gate is not None and self.gate.target is not None:
+        if self.parked:
+            cmd = UnicycleCommand(0.0, 0.0)  # parked: x_m rests and the plant is at it
+        elif self.gate is not None and self.gate.target is not None:
             cmd = self.gate.turn(float(e[2]))  # turning in place while x_m rests
         else:
             state = UnicycleState(float(e[0]), float(e[1]), float(e[2]), vw[0], vw[1])

@@ -52,6 +52,10 @@ class TrackingConfig:
     align_min_travel: float = field(
         0.01, doc="the predicted motion's direction is taken at its first point this far from x_m [m]"
     )
+    park: bool = field(
+        True, doc="thesis mode: while x_m rests and the plant is within 2.5 mm of it, hold still instead of "
+        "running the feedback law at its v -> 0 floor"
+    )
     reverse: bool = field(True, doc="thesis mode: drive a move from rest backwards when that needs less turning")
 
     def __post_init__(self) -> None:
