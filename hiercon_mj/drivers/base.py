@@ -34,14 +34,9 @@ from typing import Self
 import numpy as np
 
 from hiercon_mj.errors import RateError
+from hiercon_mj.wheels import WheelSpeeds
 
-
-@dataclasses.dataclass(frozen=True)
-class WheelSpeeds:
-    """Wheel rim speeds of one robot, m/s (positive = forward)."""
-
-    left: float
-    right: float
+__all__ = ["Driver", "Observation", "RobotObservation", "WheelSpeeds", "check_rates", "wrap_angle"]
 
 
 @dataclasses.dataclass(frozen=True)

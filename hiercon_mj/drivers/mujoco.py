@@ -35,7 +35,7 @@ from hiercon_mj.planning.workspace import Workspace
 from hiercon_mj.sim.arena import build_arena, check_robot_names, default_poses
 from hiercon_mj.sim.config import SimConfig
 from hiercon_mj.sim.knobs import RobotKnobs, resolve_preset
-from hiercon_mj.sim.radio import SPEED_MAX_COUNT, SPEED_UNIT
+from hiercon_mj.wheels import quantize_speed as _quantize
 
 __all__ = ["MujocoDriver"]
 
@@ -587,12 +587,6 @@ class MujocoDriver(Driver):
             o[2] = math.pi - ((math.pi - (o[2] + dth)) % two_pi)
             self._speeds[i] = (vl, vr)
         self._buf_pose[h] = rows
-
-
-def _quantize(v: float) -> float:
-    """Scalar twin of :func:`hiercon_mj.sim.radio.quantize_speed` (tested equal): the radio byte's speed."""
-    units = min(math.floor(abs(v) / SPEED_UNIT + 0.5), SPEED_MAX_COUNT)
-    return math.copysign(units * SPEED_UNIT, v) if units else 0.0
 
 
 def _yaw(quat: np.ndarray) -> np.ndarray:

@@ -30,6 +30,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Protocol
 
 from hiercon_mj.errors import DriverError
+from hiercon_mj.wheels import SPEED_MAX_COUNT, SPEED_UNIT, decode_speed, encode_speed
 
 __all__ = [
     "BLOCK_SIZE",
@@ -78,9 +79,6 @@ ROBOTS_PER_PACKET = 4
 PACKET_SIZE = 1 + ROBOTS_PER_PACKET * BLOCK_SIZE  # 61
 REPLY_BLOCK_SIZE = 16
 REPLY_SIZE = ROBOTS_PER_PACKET * REPLY_BLOCK_SIZE  # 64
-#: Speed byte unit [m/s per count].
-SPEED_UNIT = 0.005
-SPEED_MAX_COUNT = 127
 
 # flags0 bits
 FLAG_BACK_IR = 0x01
@@ -106,22 +104,7 @@ UDEV_RULE = 'SUBSYSTEM=="usb", ATTRS{idVendor}=="1915", ATTRS{idProduct}=="0101"
 
 
 # ----------------------------------------------------------------------------------------------- speeds
-def encode_speed(speed: float, *, unit: float = SPEED_UNIT) -> int:
-    """Sign-magnitude speed byte for a wheel rim speed [m/s]: bit 7 = forward, 7-bit magnitude in ``unit``.
-
-    The magnitude is rounded half away from zero and saturated at 127 counts (0.635 m/s at 5 mm/s).
-    Zero is ``0x80``. Raises ``ValueError`` for a non-finite speed.
-    """
-    if not math.isfinite(speed):
-        raise ValueError(f"`speed` must be finite, got {speed!r}")
-    magnitude = min(SPEED_MAX_COUNT, math.floor(abs(speed) / unit + 0.5))
-    return (0x00 if speed < 0 and magnitude else 0x80) | magnitude
-
-
-def decode_speed(byte: int, *, unit: float = SPEED_UNIT) -> float:
-    """Wheel rim speed [m/s] of a sign-magnitude speed byte (inverse of :func:`encode_speed`)."""
-    magnitude = byte & 0x7F
-    return (magnitude if byte & 0x80 else -magnitude) * unit
+# encode_speed / decode_speed: the one codec in hiercon_mj.wheels (imported above, re-exported here)
 
 
 def battery_fraction(adc: int) -> float:

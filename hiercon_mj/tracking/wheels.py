@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import numbers
 
-from hiercon_mj.drivers.base import WheelSpeeds
+from hiercon_mj.wheels import WheelSpeeds
 
 
 def _check_positive(name: str, value: float) -> None:
