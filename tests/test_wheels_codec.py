@@ -40,6 +40,11 @@ def test_every_count_encodes_as_the_library_does(count: int) -> None:
     assert wheels.decode_speed(byte) == pytest.approx(count * 0.005, abs=1e-15)
 
 
+@pytest.mark.parametrize("v", [0.0025, -0.0025, 0.0075, 0.0125, -0.1025, 0.3175, 0.0024, 0.0026])
+def test_halves_round_away_from_zero(v: float) -> None:
+    assert wheels.speed_counts(v) == counts_of(v)
+
+
 def test_known_bytes() -> None:
     assert wheels.encode_speed(0.0) == 0x80  # zero is "forward 0", as the library sends it
     assert wheels.encode_speed(-0.0) == 0x80
