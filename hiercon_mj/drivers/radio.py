@@ -31,6 +31,7 @@ from typing import Protocol
 
 from hiercon_mj.errors import DriverError
 from hiercon_mj.wheels import SPEED_MAX_COUNT, SPEED_UNIT, decode_speed, encode_speed
+from hiercon_mj.worker import Worker
 
 __all__ = [
     "BLOCK_SIZE",
@@ -582,8 +583,8 @@ class RadioLink:
         self._lock = threading.Lock()
         self._payload_id = 0
         self._group = 0
-        self._thread: threading.Thread | None = None
-        self._running = threading.Event()
+        self._worker = Worker(self._run, name="elisa3-radio")
+        self._running = self._worker.keep_running
         self.exchanges = 0
         self.errors: collections.deque[str] = collections.deque(maxlen=20)
         self.late = 0  # exchanges that started more than one period late
@@ -729,11 +730,7 @@ class RadioLink:
     # ------------------------------------------------------------------ thread
     def start(self) -> None:
         """Start the transfer thread (idempotent)."""
-        if self._thread is not None and self._thread.is_alive():
-            return
-        self._running.set()
-        self._thread = threading.Thread(target=self._run, name="elisa3-radio", daemon=True)
-        self._thread.start()
+        self._worker.start()
 
     def _run(self) -> None:
         next_t = self.clock()
@@ -754,12 +751,9 @@ class RadioLink:
 
     def stop(self) -> None:
         """Stop the transfer thread (after its current exchange)."""
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._worker.stop(timeout=1.0)
 
     @property
     def running(self) -> bool:
         """Whether the transfer thread is alive."""
-        return self._thread is not None and self._thread.is_alive()
+        return self._worker.alive

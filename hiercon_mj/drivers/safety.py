@@ -28,6 +28,7 @@ from collections.abc import Callable, Mapping
 
 from hiercon_mj.config import field
 from hiercon_mj.errors import DriverError
+from hiercon_mj.worker import Worker
 
 __all__ = ["RobotProbe", "SafetyConfig", "SafetyEvent", "SafetyProbe", "SafetyStopError", "Watchdog"]
 
@@ -125,8 +126,8 @@ class Watchdog:
         self._tripped: SafetyEvent | None = None
         self._lock = threading.Lock()
         self._breach: SafetyEvent | None = None
-        self._running = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker = Worker(self._run, name="hiercon-watchdog")
+        self._running = self._worker.keep_running
         self.armed = True  # checks run only while armed (the lab driver disarms it during reset)
 
     @property
@@ -198,11 +199,7 @@ class Watchdog:
 
     def start(self) -> None:
         """Start the watchdog thread (idempotent)."""
-        if self._thread is not None and self._thread.is_alive():
-            return
-        self._running.set()
-        self._thread = threading.Thread(target=self._run, name="hiercon-watchdog", daemon=True)
-        self._thread.start()
+        self._worker.start()
 
     def _run(self) -> None:
         while self._running.is_set():
@@ -214,7 +211,4 @@ class Watchdog:
 
     def close(self) -> None:
         """Stop the watchdog thread. Idempotent."""
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._worker.stop(timeout=1.0)

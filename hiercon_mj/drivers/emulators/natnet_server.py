@@ -31,6 +31,7 @@ from hiercon_mj.drivers.natnet import (
     build_frame,
     build_server_info,
 )
+from hiercon_mj.worker import Worker
 
 __all__ = ["NatNetEmulator"]
 
@@ -76,8 +77,8 @@ class NatNetEmulator:
         self.frames_sent = 0
         self._frame = 0
         self._paused = threading.Event()
-        self._running = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker = Worker(self._run, name="natnet-emulator")
+        self._running = self._worker.keep_running
         self._clock0 = clock()
         self._next_frame = clock()
 
@@ -128,11 +129,7 @@ class NatNetEmulator:
 
     def start(self) -> None:
         """Start the server thread (idempotent)."""
-        if self._thread is not None and self._thread.is_alive():
-            return
-        self._running.set()
-        self._thread = threading.Thread(target=self._run, name="natnet-emulator", daemon=True)
-        self._thread.start()
+        self._worker.start()
 
     def _publish(self) -> None:
         if self._paused.is_set() or not self.clients:
@@ -179,8 +176,5 @@ class NatNetEmulator:
 
     def close(self) -> None:
         """Stop the thread and close the socket. Idempotent."""
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._worker.stop(timeout=1.0)
         self.sock.close()

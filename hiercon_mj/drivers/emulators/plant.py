@@ -20,6 +20,7 @@ import numpy as np
 
 from hiercon_mj.drivers.base import Driver, Observation, WheelSpeeds
 from hiercon_mj.drivers.estimator import odometry_increment
+from hiercon_mj.worker import Worker
 
 __all__ = ["RealTimePlant", "VirtualClock"]
 
@@ -74,8 +75,8 @@ class RealTimePlant:
         self._wheel_m = {n: np.zeros(2) for n in self.robot_names}
         self._last_command: dict[str, WheelSpeeds] = {n: WheelSpeeds(0.0, 0.0) for n in self.robot_names}
         self.lag = 0.0  # how far the simulation is behind the wall clock [s] (slow machine)
-        self._running = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker = Worker(self._run, name="sim-plant")
+        self._running = self._worker.keep_running
 
     # ------------------------------------------------------------------ control
     def reset(self, poses: Mapping[str, tuple[float, float, float]], seed: int | None = None) -> None:
@@ -135,11 +136,7 @@ class RealTimePlant:
     # ------------------------------------------------------------------- thread
     def start(self) -> None:
         """Start the real-time thread (idempotent)."""
-        if self._thread is not None and self._thread.is_alive():
-            return
-        self._running.set()
-        self._thread = threading.Thread(target=self._run, name="sim-plant", daemon=True)
-        self._thread.start()
+        self._worker.start()
 
     def _run(self) -> None:
         while self._running.is_set():
@@ -148,9 +145,6 @@ class RealTimePlant:
 
     def close(self) -> None:
         """Stop the thread and close the driver. Idempotent."""
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._worker.stop(timeout=1.0)
         with self.lock:
             self.driver.close()
