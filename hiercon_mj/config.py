@@ -164,3 +164,45 @@ def read_toml(path: str | Path, *, what: str) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+
+
+def _plain(value: Any, key: str) -> Any:
+    """``value`` with ``None`` entries dropped (TOML has no null), mappings as dicts, tuples as lists."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v, f"{key}.{k}" if key else str(k)) for k, v in value.items() if v is not None}
+    if isinstance(value, list | tuple):
+        if any(v is None for v in value):
+            raise ConfigError(f"cannot write `{key}` as TOML: an array holds None ({value!r})")
+        return [_plain(v, f"{key}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, bool | int | float | str):
+        return value
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return _plain(to_mapping(value), key)
+    raise ConfigError(f"cannot write `{key}` as TOML: unsupported value {value!r} ({type(value).__name__})")
+
+
+def toml_dumps(data: Mapping[str, Any] | Any, *, comment: str = "") -> str:
+    """TOML text of ``data`` (a mapping or a config dataclass) that :func:`read_toml` reads back equal.
+
+    The writer is ``tomli_w`` (the write side of :mod:`tomllib`); ``None`` values are left out (TOML has no
+    null; every optional config field defaults to ``None``, so the round trip is exact). ``comment`` lines
+    are written first, each prefixed with ``# ``.
+
+    Raises:
+        ConfigError: a value TOML cannot hold (named by its dotted key).
+    """
+    import tomli_w
+
+    if dataclasses.is_dataclass(data) and not isinstance(data, type):
+        data = to_mapping(data)
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"TOML needs a table at the top level, got {type(data).__name__}")
+    head = "".join(f"# {line}\n" if line else "#\n" for line in comment.splitlines())
+    return head + tomli_w.dumps(_plain(data, ""))
+
+
+def write_toml(path: str | Path, data: Mapping[str, Any] | Any, *, comment: str = "") -> Path:
+    """Write :func:`toml_dumps` ``(data, comment=comment)`` to ``path`` (UTF-8); returns the path."""
+    path = Path(path)
+    path.write_text(toml_dumps(data, comment=comment), encoding="utf-8")
+    return path

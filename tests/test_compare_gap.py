@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from hiercon_mj.errors import ConfigError
+from hiercon_mj.experiment import experiment_from_dict, load_experiment
 from hiercon_mj.experiments.compare import compare_run
-from hiercon_mj.experiments.config import experiment_from_dict, load_experiment
 from hiercon_mj.runtime.runner import run_experiment, with_run_options
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"

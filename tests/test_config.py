@@ -8,7 +8,7 @@ import pytest
 
 from hiercon_mj.drivers import check_rates, wrap_angle
 from hiercon_mj.errors import ConfigError, RateError
-from hiercon_mj.experiments.config import apply_overrides, experiment_from_dict, load_experiment
+from hiercon_mj.experiment import apply_overrides, experiment_from_dict, load_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hiercon_mj.contracts.signals import eventify
-from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.experiment import load_experiment
 from hiercon_mj.runtime.hierarchy import Hierarchy
 from hiercon_mj.runtime.log import read_run
 from hiercon_mj.runtime.runner import run_experiment, with_run_options

@@ -80,7 +80,7 @@ def test_fault_during_a_run_ends_in_a_summary_that_says_why(tmp_path: Path) -> N
     from hiercon_mj.drivers.emulators import emulated_lab
     from hiercon_mj.drivers.lab import LabConfig
     from hiercon_mj.drivers.safety import SafetyStopError
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.runner import run_experiment, with_run_options
     from hiercon_mj.runtime.setup import build_components, make_driver
 

@@ -7,7 +7,7 @@ import itertools
 import pytest
 
 from hiercon_mj.errors import PlanningError, SpecError
-from hiercon_mj.experiments.config import experiment_from_dict
+from hiercon_mj.experiment import experiment_from_dict
 from hiercon_mj.planning import Planner, grid_workspace, plan_experiment
 from hiercon_mj.planning.config import PlanningConfig
 from hiercon_mj.spec import evaluate, translate

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from hiercon_mj.cli import main
-from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.experiment import load_experiment
 from hiercon_mj.planning import Planner, plan_experiment
 from hiercon_mj.spec import evaluate
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from hiercon_mj.drivers.ideal import IdealDriver
-from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.experiment import load_experiment
 from hiercon_mj.runtime.hierarchy import Hierarchy
 from hiercon_mj.runtime.runner import with_run_options
 from hiercon_mj.runtime.setup import build_components

@@ -11,7 +11,7 @@ import pytest
 from mcap.reader import make_reader
 
 from hiercon_mj.errors import ConfigError
-from hiercon_mj.experiments.config import experiment_from_dict, load_experiment
+from hiercon_mj.experiment import experiment_from_dict, load_experiment
 from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, default_run_dir, read_run, robot_topic, toml_dumps
 
 ROOT = Path(__file__).resolve().parents[1]

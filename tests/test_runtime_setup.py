@@ -10,7 +10,7 @@ import pytest
 
 from hiercon_mj.drivers.ideal import IdealDriver
 from hiercon_mj.errors import ConfigError, RateError
-from hiercon_mj.experiments.config import apply_overrides, load_experiment
+from hiercon_mj.experiment import apply_overrides, load_experiment
 from hiercon_mj.planning.workspace import grid_workspace
 from hiercon_mj.runtime.runner import with_run_options
 from hiercon_mj.runtime.setup import loop_rates, make_driver, project_into

@@ -10,7 +10,7 @@ import meshcat
 import numpy as np
 import pytest
 
-from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.experiment import load_experiment
 from hiercon_mj.runtime.hierarchy import Hierarchy
 from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, read_run
 from hiercon_mj.runtime.runner import with_run_options

@@ -86,5 +86,5 @@ def test_non_finite_speed_is_an_error(bad: float) -> None:
 
 @pytest.mark.parametrize("bad", [-1, 256, 1.5])
 def test_bad_byte_is_an_error(bad: object) -> None:
-    with pytest.raises(ValueError, match="0..255"):
+    with pytest.raises(ValueError, match=r"0\.\.255"):
         wheels.decode_speed(bad)  # type: ignore[arg-type]

@@ -26,7 +26,7 @@ from pathlib import Path
 import mujoco
 
 from hiercon_mj.bench import BenchResult, median
-from hiercon_mj.experiments.config import Experiment
+from hiercon_mj.experiment import Experiment
 from hiercon_mj.runtime.setup import Components
 
 #: (row name, experiment file, dotted overrides). ``thesis_ch7/est20Hz`` runs the estimator (and so the
@@ -98,7 +98,7 @@ def _full(exp: Experiment, components: Components, *, log: bool) -> tuple[float,
 def run(*, quick: bool = False) -> BenchResult:
     """Full stack vs bare physics for each scenario (see the module docstring)."""
     from hiercon_mj.commands.demo import scenario_path
-    from hiercon_mj.experiments.config import apply_overrides, load_experiment
+    from hiercon_mj.experiment import apply_overrides, load_experiment
     from hiercon_mj.runtime.runner import with_run_options
     from hiercon_mj.runtime.setup import build_components
 

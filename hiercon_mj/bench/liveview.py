@@ -101,7 +101,7 @@ def _run_once(exp, comps, out: Path, view) -> tuple[float, float, dict]:
 
 def run(*, quick: bool = False) -> BenchResult:
     """Run the benchmark; ``quick``: one 3 s run each of ours and the baseline, thesis_ch7 only."""
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.runner import with_run_options
     from hiercon_mj.runtime.setup import build_components
     from hiercon_mj.viz.live import LiveView

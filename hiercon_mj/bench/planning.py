@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from hiercon_mj.bench import BenchResult, median, p95, time_calls
-from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.experiment import load_experiment
 from hiercon_mj.planning.baseline import baseline_plan
 from hiercon_mj.planning.planner import Planner
 from hiercon_mj.planning.s3 import build_s3

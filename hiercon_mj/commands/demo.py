@@ -36,7 +36,7 @@ def scenario_path(name: str = "thesis_ch7") -> Path:
 
 def main(args: argparse.Namespace) -> int:
     from hiercon_mj.commands.run import execute
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.log import default_run_dir
     from hiercon_mj.runtime.runner import with_run_options
 

@@ -147,7 +147,7 @@ def check_main(args: argparse.Namespace) -> int:
 def run_main(args: argparse.Namespace) -> int:
     """``hiercon lab run FILE``: the experiment on the lab driver; 0 when the spec was satisfied, else 3."""
     from hiercon_mj.drivers.lab import make_lab_driver
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.log import default_run_dir
     from hiercon_mj.runtime.runner import run_experiment, with_run_options
     from hiercon_mj.runtime.setup import build_components

@@ -7,7 +7,7 @@ import dataclasses
 import json
 import time
 
-from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.experiment import load_experiment
 from hiercon_mj.planning.planner import Planner
 
 

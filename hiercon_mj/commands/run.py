@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from hiercon_mj.errors import ConfigError
-from hiercon_mj.experiments.config import Experiment
+from hiercon_mj.experiment import Experiment
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.log import default_run_dir
     from hiercon_mj.runtime.runner import with_run_options
 

@@ -76,6 +76,12 @@ class Driver(abc.ABC):
 
     Subclasses set :attr:`robot_names`, :attr:`observation_period` and :attr:`command_period` in
     ``__init__`` and call :func:`check_rates` there, so inconsistent rates fail at start-up.
+
+    Required: :meth:`reset`, :meth:`observe`, :meth:`command`, :meth:`wait_until`, :attr:`time`.
+    Optional, with defaults: :meth:`true_pose` (``None``: no ground truth), :attr:`physics_period`
+    (``None``: no integration step), :meth:`stop` (zero speeds), :meth:`close` (:meth:`stop`). Check a new
+    driver with :func:`hiercon_mj.drivers.check.check_driver`; register it with
+    :func:`hiercon_mj.drivers.registry.register_driver`.
     """
 
     #: Robot names, in a fixed order.
@@ -120,6 +126,26 @@ class Driver(abc.ABC):
     @abc.abstractmethod
     def time(self) -> float:
         """Current driver time [s]."""
+
+    # -- optional members: drivers override these when they can; the defaults are documented -------------
+    def true_pose(self, name: str) -> np.ndarray | None:
+        """Ground truth ``(3,)`` = (x [m], y [m], θ [rad] in (-π, π]) of robot ``name`` now, or ``None``.
+
+        Default ``None``: the driver has no ground truth (the lab). A driver returns either an array for
+        every robot at every time after :meth:`reset`, or ``None`` always; the runtime asks once and, on
+        ``None``, uses the estimate as the plant's position. Simulators override it (MuJoCo's body pose,
+        the ideal model's exact state). Raises ``KeyError`` for an unknown robot name when overridden.
+        """
+        return None
+
+    @property
+    def physics_period(self) -> float | None:
+        """The simulator's integration step [s], or ``None`` (default) when there is none (the lab).
+
+        The runtime checks the layers' periods against it (each a whole multiple of the one below);
+        ``None`` makes it use the experiment's ``sim.timestep`` instead.
+        """
+        return None
 
     def stop(self) -> None:
         """Command zero speed to every robot (safe state). Drivers may repeat it for reliability."""

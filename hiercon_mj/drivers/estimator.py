@@ -30,8 +30,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from hiercon_mj.config import field
 from hiercon_mj.drivers.base import Observation, wrap_angle
+from hiercon_mj.drivers.lab_config import EkfConfig
 from hiercon_mj.errors import ConfigError
 
 __all__ = [
@@ -119,43 +119,6 @@ class PassthroughEstimator:
                 inc = odometry_increment(anchor_odom[name], np.asarray(r.odometry, dtype=float))
                 out[name] = compose_increment(anchor_pose[name], inc)
         return out
-
-
-@dataclasses.dataclass(frozen=True)
-class EkfConfig:
-    """Noise model and gating of :class:`EkfEstimator` (standard deviations unless said otherwise)."""
-
-    odom_translation_std: float = field(0.05, doc="odometry translation error per metre travelled [m/m]")
-    odom_rotation_std: float = field(0.05, doc="odometry heading error per radian turned [rad/rad]")
-    odom_heading_per_metre_std: float = field(
-        0.2, doc="odometry heading error per metre travelled (wheel asymmetry) [rad/m]"
-    )
-    process_position_rate: float = field(1e-4, doc="position variance growth per second, even at rest [m²/s]")
-    process_heading_rate: float = field(1e-3, doc="heading variance growth per second, even at rest [rad²/s]")
-    mocap_position_std: float = field(0.002, doc="mocap position noise [m]")
-    mocap_heading_std: float = field(0.02, doc="mocap heading noise [rad]")
-    initial_position_std: float = field(0.01, doc="initial position uncertainty [m]")
-    initial_heading_std: float = field(0.05, doc="initial heading uncertainty [rad]")
-    gate_chi2: float | None = field(
-        16.27, doc="outlier gate on the squared Mahalanobis innovation (χ²(3), 16.27 = p 0.999); None = off"
-    )
-    max_consecutive_rejections: int = field(
-        25, doc="after this many gated samples in a row the filter re-initialises on the mocap pose"
-    )
-    history: float = field(0.5, doc="how far back a late mocap sample may be fused [s]")
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if f.name == "gate_chi2" and v is None:
-                continue
-            if f.name == "max_consecutive_rejections":
-                if not isinstance(v, int) or v < 1:
-                    raise ValueError(f"`max_consecutive_rejections` must be an integer ≥ 1, got {v!r}")
-                continue
-            positive = f.name in {"mocap_position_std", "mocap_heading_std", "gate_chi2", "history"}
-            if not (isinstance(v, int | float) and math.isfinite(v) and (v > 0 if positive else v >= 0)):
-                raise ValueError(f"`{f.name}` must be a {'positive' if positive else 'non-negative'} number, got {v!r}")
 
 
 @dataclasses.dataclass

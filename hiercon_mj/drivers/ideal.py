@@ -189,6 +189,11 @@ class IdealDriver(Driver):
         self._closed = True
 
     # -- extras -----------------------------------------------------------------------------------------
+    @property
+    def physics_period(self) -> float:
+        """The clock's resolution [s] (``integration_step``): the layers' periods are checked against it."""
+        return self.integration_step
+
     def true_pose(self, name: str) -> np.ndarray:
         """The pose ``(3,)`` = (x, y, θ ∈ (-π, π]) of robot ``name`` right now (between observation ticks too)."""
         p = self._pose[name]

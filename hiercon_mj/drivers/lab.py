@@ -27,24 +27,21 @@ import threading
 import time
 import weakref
 from collections.abc import Callable, Mapping, Sequence
-from typing import Literal
 
 import numpy as np
 
-from hiercon_mj.config import field
 from hiercon_mj.drivers.base import Driver, Observation, RobotObservation, WheelSpeeds, check_rates, wrap_angle
-from hiercon_mj.drivers.estimator import EkfConfig, Estimator, compose_increment, make_estimator, odometry_increment
-from hiercon_mj.drivers.natnet import MocapConfig, PoseSource, make_pose_source
+from hiercon_mj.drivers.estimator import Estimator, compose_increment, make_estimator, odometry_increment
+from hiercon_mj.drivers.lab_config import LabConfig, LabRobotConfig, RadioConfig
+from hiercon_mj.drivers.natnet import PoseSource, make_pose_source
 from hiercon_mj.drivers.radio import (
-    PRODUCT_ID,
-    VENDOR_ID,
     LinkStats,
     RadioLink,
     RobotState,
     Transport,
     find_base_station,
 )
-from hiercon_mj.drivers.safety import RobotProbe, SafetyConfig, SafetyEvent, SafetyProbe, SafetyStopError, Watchdog
+from hiercon_mj.drivers.safety import RobotProbe, SafetyEvent, SafetyProbe, SafetyStopError, Watchdog
 from hiercon_mj.errors import ConfigError, DriverError
 
 __all__ = ["LabConfig", "LabDriver", "LabRobotConfig", "RadioConfig", "make_lab_driver"]
@@ -52,72 +49,6 @@ __all__ = ["LabConfig", "LabDriver", "LabRobotConfig", "RadioConfig", "make_lab_
 log = logging.getLogger("hiercon_mj.lab")
 
 Pose = tuple[float, float, float]
-
-
-@dataclasses.dataclass(frozen=True)
-class LabRobotConfig:
-    """One real robot: its name in the experiment, radio address, mocap rigid-body id."""
-
-    name: str = field(doc="robot name (as in [[robots]])")
-    address: int = field(doc="radio address: the 4-digit number printed on the robot")
-    rigid_body: int = field(doc="mocap rigid-body (streaming) id")
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
-            raise ValueError(f"robot {self.name!r}: `address` must be in 1..65535, got {self.address!r}")
-
-
-@dataclasses.dataclass(frozen=True)
-class RadioConfig:
-    """The USB base station and the transfer thread."""
-
-    period: float = field(0.004, doc="seconds between packets (≥ 0.004, the base station's cadence)")
-    usb_timeout_ms: int = field(20, doc="USB read/write timeout [ms]")
-    vendor_id: int = field(VENDOR_ID, doc="USB vendor id of the base station")
-    product_id: int = field(PRODUCT_ID, doc="USB product id of the base station")
-    device_index: int = field(0, doc="which base station, when several are plugged in")
-    wheel_speed_max: float = field(0.6, doc="commands are saturated to ± this rim speed [m/s]")
-    speed_window: float = field(0.1, doc="window over which wheel speeds are differentiated from odometry [s]")
-
-
-@dataclasses.dataclass(frozen=True)
-class LabConfig:
-    """Config of the lab driver (the experiment's ``[lab]`` section)."""
-
-    robots: tuple[LabRobotConfig, ...] = field((), doc="the real robots (name, radio address, rigid body)")
-    radio: RadioConfig = field(default_factory=RadioConfig, doc="base station and transfer thread")
-    mocap: MocapConfig = field(
-        default_factory=MocapConfig, doc="motion capture (its rigid_bodies map is filled from robots)"
-    )
-    safety: SafetyConfig = field(default_factory=SafetyConfig, doc="watchdog limits")
-    estimator: Literal["passthrough", "ekf"] = field("ekf", doc="estimator behind the watchdog's workspace check")
-    ekf: EkfConfig = field(default_factory=EkfConfig, doc="EKF noise model (estimator = 'ekf')")
-    observation_period: float = field(0.01, doc="mocap period the controller may rely on [s]")
-    command_period: float = field(0.01, doc="command period [s] (the radio repeats the latched command)")
-    pose_timeout: float = field(0.05, doc="a pose sample older than this is reported as missing (None) [s]")
-    startup_timeout: float = field(3.0, doc="how long reset() waits for radio answers and mocap [s]")
-    battery_min: float = field(0.15, doc="refuse to start / flag health below this state of charge [0..1]")
-    pose_tolerance: float = field(0.05, doc="reset(): max distance between mocap and the expected start [m]")
-    heading_tolerance: float = field(0.35, doc="reset(): max heading error at the start [rad]")
-
-    def __post_init__(self) -> None:
-        names = [r.name for r in self.robots]
-        if len(set(names)) != len(names):
-            raise ValueError(f"lab robot names must be unique, got {names}")
-        for what in ("address", "rigid_body"):
-            vals = [getattr(r, what) for r in self.robots]
-            if len(set(vals)) != len(vals):
-                raise ValueError(f"lab robot `{what}` values must be unique, got {vals}")
-        if not 0.0 <= self.battery_min < 1.0:
-            raise ValueError(f"`battery_min` must be in [0, 1), got {self.battery_min!r}")
-        check_rates(observation=self.observation_period, command=self.command_period)
-
-    def robot(self, name: str) -> LabRobotConfig:
-        """The entry of robot ``name``. Raises ``KeyError`` naming the known robots."""
-        for r in self.robots:
-            if r.name == name:
-                return r
-        raise KeyError(f"robot {name!r} is not in the lab config (known: {[r.name for r in self.robots]})")
 
 
 _LIVE: weakref.WeakSet[LabDriver] = weakref.WeakSet()
@@ -612,9 +543,9 @@ def make_lab_driver(
             )
         return LabDriver(cfg, names, workspace=workspace)
     from hiercon_mj.drivers.emulators import emulated_lab
-    from hiercon_mj.runtime.setup import make_driver
+    from hiercon_mj.drivers.registry import make_driver
 
-    sim = make_driver(exp, workspace, "mujoco")  # type: ignore[arg-type]
+    sim = make_driver("mujoco", exp, workspace)  # type: ignore[arg-type]
     if missing:
         addr = max([3000, *(r.address for r in cfg.robots)])
         rb = max([0, *(r.rigid_body for r in cfg.robots)])

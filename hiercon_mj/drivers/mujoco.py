@@ -274,6 +274,11 @@ class MujocoDriver(Driver):
         return self._dt
 
     @property
+    def physics_period(self) -> float:
+        """The MuJoCo timestep [s] (:attr:`timestep`): the layers' periods are checked against it."""
+        return self._dt
+
+    @property
     def wheel_base(self) -> float:
         """Distance between the wheel contact points [m], from the model (first robot)."""
         return float(self._wheel_base[0])

@@ -35,12 +35,11 @@ import struct
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Literal, Protocol
+from typing import Protocol
 
 import numpy as np
 
-from hiercon_mj.config import field
-from hiercon_mj.drivers.base import wrap_angle
+from hiercon_mj.drivers.lab_config import DATA_PORT, MULTICAST_GROUP, MocapConfig, MocapTransform
 from hiercon_mj.errors import DriverError
 
 __all__ = [
@@ -79,9 +78,6 @@ NAT_DISCONNECT = 9
 NAT_KEEPALIVE = 10
 NAT_UNRECOGNIZED_REQUEST = 100
 
-MULTICAST_GROUP = "239.255.42.99"
-COMMAND_PORT = 1510
-DATA_PORT = 1511
 
 _RB = struct.Struct("<i3f4ffh")  # NatNet ≥ 3 rigid body in a frame: 38 bytes
 
@@ -350,63 +346,6 @@ def build_connect_request(version: tuple[int, int, int, int] = (4, 1, 0, 0)) -> 
 
 
 # ------------------------------------------------------------------------------------------- transform
-@dataclasses.dataclass(frozen=True)
-class MocapTransform:
-    """Mocap frame → planar workspace frame.
-
-    The mocap position is first rotated to Z-up (``up_axis="y"``: (x, y, z)_zup = (x, −z, y)_yup, as
-    Motive streams by default; ``"z"``: unchanged), then the planar part is rotated by ``yaw`` and shifted
-    by ``translation``. The heading is the yaw of the rigid body's forward axis (its x axis in Z-up
-    terms) plus ``yaw`` plus ``heading_offset``.
-    """
-
-    up_axis: Literal["y", "z"] = field("y", doc="vertical axis of the mocap frame ('y' = Motive default)")
-    yaw: float = field(0.0, doc="rotation of the mocap ground axes into the workspace axes [rad]")
-    translation: tuple[float, float] = field((0.0, 0.0), doc="workspace position of the mocap origin [m]")
-    heading_offset: float = field(0.0, doc="robot heading minus rigid-body heading [rad]")
-
-    def __post_init__(self) -> None:
-        if self.up_axis not in ("y", "z"):
-            raise ValueError(f"`up_axis` must be 'y' or 'z', got {self.up_axis!r}")
-
-    def apply(self, position: Sequence[float], quaternion: Sequence[float]) -> np.ndarray:
-        """``(3,)`` workspace pose (x [m], y [m], θ [rad]) of a rigid body (position [m], (qx, qy, qz, qw))."""
-        qx, qy, qz, qw = quaternion
-        # body x axis in mocap coordinates: first column of the rotation matrix
-        forward = (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz), 2.0 * (qx * qz - qw * qy))
-        return self.apply_axis(position, forward)
-
-    def apply_axis(self, position: Sequence[float], forward: Sequence[float]) -> np.ndarray:
-        """Same as :meth:`apply`, from the body's forward (x) axis in mocap coordinates (3,)."""
-        fx, fy, fz = forward
-        px, py, pz = position
-        if self.up_axis == "y":
-            gx, gy = px, -pz
-            hx, hy = fx, -fz
-        else:
-            gx, gy = px, py
-            hx, hy = fx, fy
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        x = c * gx - s * gy + self.translation[0]
-        y = s * gx + c * gy + self.translation[1]
-        theta = math.atan2(hy, hx) + self.yaw + self.heading_offset
-        return np.array([x, y, wrap_angle(theta)])
-
-    def inverse(
-        self, pose: Sequence[float], *, height: float = 0.0
-    ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
-        """Mocap (position, quaternion) of a planar workspace pose: the emulator's direction."""
-        x, y, theta = pose
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        dx, dy = x - self.translation[0], y - self.translation[1]
-        gx, gy = c * dx + s * dy, -s * dx + c * dy
-        yaw_body = theta - self.yaw - self.heading_offset
-        h = 0.5 * yaw_body
-        if self.up_axis == "y":  # rotation about the mocap +y axis (= workspace +z)
-            return (gx, height, -gy), (0.0, math.sin(h), 0.0, math.cos(h))
-        return (gx, gy, height), (0.0, 0.0, math.sin(h), math.cos(h))
-
-
 # ----------------------------------------------------------------------------------------------- client
 @dataclasses.dataclass(frozen=True)
 class PoseSample:
@@ -440,38 +379,6 @@ class PoseSource(Protocol):
     def close(self) -> None:
         """Stop receiving and release the sockets (idempotent)."""
         ...
-
-
-@dataclasses.dataclass(frozen=True)
-class MocapConfig:
-    """Motion-capture connection and frame transform."""
-
-    backend: Literal["natnet", "qualisys"] = field("natnet", doc="'natnet' (OptiTrack) or 'qualisys' (qtm-rt)")
-    server_address: str = field("127.0.0.1", doc="mocap server IP (commands; Qualisys host)")
-    local_address: str = field("0.0.0.0", doc="local interface IP to bind / join multicast on")
-    multicast: bool = field(False, doc="receive frames on the multicast group (else unicast)")
-    multicast_group: str = field(MULTICAST_GROUP, doc="NatNet multicast group")
-    command_port: int = field(COMMAND_PORT, doc="server command port")
-    data_port: int = field(DATA_PORT, doc="data port to listen on (0 = only the command socket, unicast)")
-    natnet_version: str = field("auto", doc="'auto' (ask the server) or 'major.minor', e.g. '4.1'")
-    rigid_bodies: dict[str, int] = field(default_factory=dict, doc="robot name → rigid-body id")
-    transform: MocapTransform = field(default_factory=MocapTransform, doc="mocap → workspace frame")
-    extra_latency: float = field(0.0, doc="latency added to the server-reported one [s]")
-    keepalive_period: float = field(1.0, doc="unicast keep-alive / reconnect period [s]")
-
-    def __post_init__(self) -> None:
-        if self.natnet_version != "auto":
-            try:
-                major, _minor = (int(p) for p in self.natnet_version.split("."))
-            except ValueError:
-                raise ValueError(
-                    f"`natnet_version` must be 'auto' or 'major.minor', got {self.natnet_version!r}"
-                ) from None
-            if major < 3:
-                raise ValueError(f"`natnet_version` {self.natnet_version!r} is not supported (need ≥ 3.0)")
-        ids = list(self.rigid_bodies.values())
-        if len(set(ids)) != len(ids):
-            raise ValueError(f"rigid-body ids must be unique, got {self.rigid_bodies}")
 
 
 class NatNetClient:

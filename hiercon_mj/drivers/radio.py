@@ -29,6 +29,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Protocol
 
+from hiercon_mj.drivers.lab_config import PRODUCT_ID, VENDOR_ID
 from hiercon_mj.errors import DriverError
 from hiercon_mj.wheels import SPEED_MAX_COUNT, SPEED_UNIT, decode_speed, encode_speed
 from hiercon_mj.worker import Worker
@@ -69,8 +70,6 @@ __all__ = [
     "find_base_station",
 ]
 
-VENDOR_ID = 0x1915
-PRODUCT_ID = 0x0101
 ENDPOINT_OUT = 0x01
 ENDPOINT_IN = 0x81
 CMD_CHANGE_STATE = 0x27

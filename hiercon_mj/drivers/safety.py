@@ -21,12 +21,11 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable, Mapping
 
-from hiercon_mj.config import field
+from hiercon_mj.drivers.lab_config import SafetyConfig
 from hiercon_mj.errors import DriverError
 from hiercon_mj.worker import Worker
 
@@ -41,29 +40,6 @@ class SafetyStopError(DriverError):
     def __init__(self, event: SafetyEvent) -> None:
         super().__init__(f"safety stop: {event.message}")
         self.event = event
-
-
-@dataclasses.dataclass(frozen=True)
-class SafetyConfig:
-    """Watchdog limits (seconds unless noted)."""
-
-    period: float = field(0.02, doc="watchdog check period [s]")
-    loop_timeout: float = field(0.5, doc="stop when the control loop has not called the driver for this long [s]")
-    mocap_timeout: float = field(0.3, doc="stop when a robot has no valid mocap pose for this long [s]")
-    link_timeout: float = field(0.5, doc="stop when a robot has not acknowledged a radio packet for this long [s]")
-    workspace_margin: float = field(0.05, doc="stop when a robot is farther than this outside the workspace [m]")
-    fatal_contracts: tuple[str, ...] = field((), doc="contract names whose breach stops the robots ('*' = all)")
-    stop_repeats: int = field(10, doc="zero-speed packets each robot must have been sent when stop() returns")
-
-    def __post_init__(self) -> None:
-        for name in ("period", "loop_timeout", "mocap_timeout", "link_timeout"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"`{name}` must be a positive number of seconds, got {v!r}")
-        if not (isinstance(self.workspace_margin, int | float) and self.workspace_margin >= 0):
-            raise ValueError(f"`workspace_margin` must be ≥ 0 m, got {self.workspace_margin!r}")
-        if not (isinstance(self.stop_repeats, int) and self.stop_repeats >= 1):
-            raise ValueError(f"`stop_repeats` must be an integer ≥ 1, got {self.stop_repeats!r}")
 
 
 @dataclasses.dataclass(frozen=True)

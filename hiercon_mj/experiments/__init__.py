@@ -2,7 +2,7 @@
 
 Modules (import them directly; nothing heavy is imported here):
 
-* :mod:`~hiercon_mj.experiments.config` — the experiment file (``Experiment``, ``load_experiment``,
+* :mod:`~hiercon_mj.experiment` — the experiment file (``Experiment``, ``load_experiment``,
   ``apply_overrides``).
 * :mod:`~hiercon_mj.experiments.sweep` — ``hiercon sweep``: grid / random search, resumable, local process
   pool or Dask (:mod:`~hiercon_mj.experiments.points` runs one point, :mod:`~hiercon_mj.experiments.sweep_figures`

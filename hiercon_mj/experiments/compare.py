@@ -128,7 +128,7 @@ def summary_digest(summary: Mapping[str, Any] | None) -> dict[str, Any]:
 
 
 def _face_experiment(run: RunLog, face: str, presets: Mapping[str, str] | None) -> Any:
-    from hiercon_mj.experiments.config import experiment_from_dict
+    from hiercon_mj.experiment import experiment_from_dict
 
     if not run.config or "robots" not in run.config:
         raise ConfigError(f"run {str(run.path)!r} has no resolved experiment in config.toml")

@@ -2,7 +2,7 @@
 
 A *point* is a mapping of dotted keys to values plus a seed. Keys address the experiment file's sections
 (``tracking.kp``, ``mpc.q``, ``run.duration`` — applied with
-:func:`hiercon_mj.experiments.config.apply_overrides`) or, under the virtual section ``knobs.``, the
+:func:`hiercon_mj.experiment.apply_overrides`) or, under the virtual section ``knobs.``, the
 MuJoCo robots' sim-to-real knobs (:class:`hiercon_mj.sim.RobotKnobs`), applied to every robot on top of
 its preset:
 
@@ -122,7 +122,7 @@ def apply_knob_overrides(base: Any, knob_overrides: Mapping[str, Any]) -> Any:
 
 def build_point_experiment(base: Mapping[str, Any], overrides: Mapping[str, Any], *, seed: int,
                            run_dir: Path | None, driver: str | None = None) -> Any:
-    """The :class:`~hiercon_mj.experiments.config.Experiment` of one point.
+    """The :class:`~hiercon_mj.experiment.Experiment` of one point.
 
     ``base`` is the base experiment's plain dict (``Experiment.to_dict()``). Knob overrides need
     ``run_dir`` (the preset file is written there).
@@ -130,7 +130,7 @@ def build_point_experiment(base: Mapping[str, Any], overrides: Mapping[str, Any]
     Raises:
         ConfigError: an unknown key or a bad value (named).
     """
-    from hiercon_mj.experiments.config import apply_overrides, experiment_from_dict
+    from hiercon_mj.experiment import apply_overrides, experiment_from_dict
     from hiercon_mj.runtime.runner import with_run_options
     from hiercon_mj.sim import resolve_preset, save_preset
 

@@ -262,7 +262,7 @@ class Replayer:
         M = len(d.t_obs)
         pose = np.full((M, 3), np.nan)
         out_speeds = np.full((M, 2), np.nan)
-        truth = getattr(drv, "true_pose", None)
+        truth = drv.true_pose
         k = 0
         K = len(d.t_cmd)
         t_cmd, cmd = d.t_cmd, d.cmd
@@ -282,8 +282,8 @@ class Replayer:
             ro = drv.observe().robots[name]
             if ro.pose is not None:
                 pose[j] = ro.pose
-            elif truth is not None:
-                pose[j] = truth(name)
+            elif (tp := truth(name)) is not None:
+                pose[j] = tp
             if speeds:
                 out_speeds[j] = ro.wheel_speeds
         return ReplayResult(pose, out_speeds)

@@ -327,7 +327,7 @@ def plan_tasks(defn: SweepDefinition, out_dir: str | Path) -> list[SweepTask]:
     Raises:
         ConfigError: the base experiment cannot be read, or a point's overrides are invalid.
     """
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.experiments.points import build_point_experiment, split_overrides
 
     out = Path(out_dir).resolve()

@@ -13,8 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from hiercon_mj.config import toml_dumps
 from hiercon_mj.drivers.base import WheelSpeeds
-from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, toml_dumps
+from hiercon_mj.runtime.log import RunDirectory, RunLogWriter
 
 
 def excitation(duration: float, *, period: float = 0.05, hold: float = 0.5, rng: np.random.Generator,

@@ -1,6 +1,6 @@
 """Config sections of the top layer: ``[workspace]``, ``[spec]``, ``[planning]``, ``[[robots]]``.
 
-Owned by the planning layer; see :mod:`hiercon_mj.experiments.config` for the whole experiment file.
+Owned by the planning layer; see :mod:`hiercon_mj.experiment` for the whole experiment file.
 """
 
 from __future__ import annotations

@@ -206,7 +206,7 @@ class Planner:
     def from_experiment(
         cls, exp: object, *, transition_filter: TransitionFilter | None = None, base_dir: str | Path | None = None
     ) -> Planner:
-        """A planner for an :class:`~hiercon_mj.experiments.config.Experiment`.
+        """A planner for an :class:`~hiercon_mj.experiment.Experiment`.
 
         When ``transition_filter`` is None and ``exp.planning.check_transitions`` is true, the filter is
         :func:`hiercon_mj.sets.transition_filter_for` ``(workspace, exp.mpc)``; a failure there is raised,

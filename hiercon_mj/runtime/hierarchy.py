@@ -55,7 +55,7 @@ from hiercon_mj.contracts.monitors import Command
 from hiercon_mj.drivers.base import Driver, Observation, WheelSpeeds
 from hiercon_mj.drivers.estimator import make_estimator
 from hiercon_mj.errors import PlanningError
-from hiercon_mj.experiments.config import Experiment
+from hiercon_mj.experiment import Experiment
 from hiercon_mj.runtime.executor import PlanExecutor, hold_decisions
 from hiercon_mj.runtime.log import RunLogWriter
 from hiercon_mj.runtime.record import EpisodeBuilder, RunRecord
@@ -158,7 +158,7 @@ class Hierarchy:
         self.delta = float(exp.mpc.delta)
         self.margin = float(exp.run.completion_margin or self.delta)
         self.hardware = exp.tracking.mode == "hardware"
-        self.truth_fn = getattr(driver, "true_pose", None)
+        self.truth_fn = driver.true_pose if type(driver).true_pose is not Driver.true_pose else None
         self.record = RunRecord.for_robots(self.names)
         lab = getattr(exp, "lab", None)  # the lab section's EKF noise model, when the experiment has one
         ekf_cfg = lab.ekf if exp.run.estimator == "ekf" and lab is not None and hasattr(lab, "ekf") else None

@@ -92,7 +92,7 @@ import json
 import math
 import time
 import tomllib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +102,7 @@ from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from hiercon_mj.config import toml_dumps  # noqa: F401 - re-exported (callers of runtime.log.toml_dumps)
 from hiercon_mj.errors import ConfigError
 
 LOG_NAME = "log.mcap"
@@ -588,63 +589,3 @@ def default_run_dir(base: str | Path, name: str, *, seed: int, stamp: str | None
         candidate = root.with_name(f"{root.name}-{k}")
         k += 1
     return candidate
-
-
-def toml_dumps(data: Mapping[str, Any]) -> str:
-    """A small TOML writer for the resolved config (tables, arrays of tables, scalars, arrays, inline maps).
-
-    Values must be str, bool, int, float, lists of those, or mappings; ``None`` values are skipped.
-    """
-    lines: list[str] = []
-
-    def scalar(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, int):
-            return str(v)
-        if isinstance(v, float):
-            if math.isnan(v):
-                return "nan"
-            if math.isinf(v):
-                return "inf" if v > 0 else "-inf"
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v, ensure_ascii=False)
-        if isinstance(v, Mapping):
-            return "{ " + ", ".join(f"{_key(k)} = {scalar(x)}" for k, x in v.items() if x is not None) + " }"
-        if isinstance(v, Sequence):
-            return "[" + ", ".join(scalar(x) for x in v) + "]"
-        raise TypeError(f"cannot write {v!r} as TOML")
-
-    def is_table(v: Any) -> bool:
-        return isinstance(v, Mapping)
-
-    def is_table_array(v: Any) -> bool:
-        return isinstance(v, list | tuple) and bool(v) and all(isinstance(x, Mapping) for x in v)
-
-    def emit(prefix: str, table: Mapping[str, Any]) -> None:
-        for k, v in table.items():
-            if v is None or is_table(v) or is_table_array(v):
-                continue
-            lines.append(f"{_key(k)} = {scalar(v)}")
-        for k, v in table.items():
-            name = f"{prefix}.{_key(k)}" if prefix else _key(k)
-            if is_table(v):
-                lines.append("")
-                lines.append(f"[{name}]")
-                emit(name, v)
-            elif is_table_array(v):
-                for item in v:
-                    lines.append("")
-                    lines.append(f"[[{name}]]")
-                    emit(name, item)
-
-    emit("", data)
-    return "\n".join(lines).lstrip("\n") + "\n"
-
-
-def _key(k: str) -> str:
-    k = str(k)
-    if k and all(c.isalnum() or c in "_-" for c in k):
-        return k
-    return json.dumps(k)

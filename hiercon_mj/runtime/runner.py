@@ -13,10 +13,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from hiercon_mj.config import toml_dumps
 from hiercon_mj.drivers.base import Driver
-from hiercon_mj.experiments.config import Experiment
+from hiercon_mj.experiment import Experiment
 from hiercon_mj.runtime.hierarchy import Hierarchy, Outcome
-from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, toml_dumps
+from hiercon_mj.runtime.log import RunDirectory, RunLogWriter
 from hiercon_mj.runtime.setup import Components, build_components, make_driver
 from hiercon_mj.runtime.summary import build_summary
 

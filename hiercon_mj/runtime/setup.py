@@ -14,8 +14,7 @@ from typing import Any
 import numpy as np
 
 from hiercon_mj.drivers.base import Driver, check_rates
-from hiercon_mj.errors import ConfigError
-from hiercon_mj.experiments.config import Experiment
+from hiercon_mj.experiment import Experiment
 from hiercon_mj.planning.workspace import Workspace, workspace_from_config
 
 
@@ -85,39 +84,16 @@ def _filter_from_sets(sets: Any) -> Any:
 
 
 def make_driver(exp: Experiment, workspace: Workspace, kind: str | None = None) -> Driver:
-    """The driver named ``kind`` (default ``exp.run.driver``) for the experiment's robots.
-
-    ``ideal``: exact unicycles with the tracking section's wheel base and wheel limit, the sim section's
-    observation/command periods and timestep. ``mujoco``: the MuJoCo Elisa-3s with each robot's preset
-    (``robots[].preset``, else ``sim.preset``).
+    """The driver named ``kind`` (default ``exp.run.driver``) for the experiment's robots, from the driver
+    registry (:func:`hiercon_mj.drivers.registry.make_driver`; the built-in kinds are documented there).
 
     Raises:
-        ConfigError: an unknown driver kind, or ``lab`` without robots in the ``[lab]`` section.
+        ConfigError: an unknown driver kind (the registered ones are named), or ``lab`` without robots in
+            the ``[lab]`` section.
     """
-    kind = kind or exp.run.driver
-    names = [r.name for r in exp.robots]
-    if kind == "ideal":
-        from hiercon_mj.drivers.ideal import IdealDriver
+    from hiercon_mj.drivers.registry import make_driver as make_registered
 
-        return IdealDriver(
-            names,
-            wheel_base=exp.tracking.wheel_base,
-            wheel_speed_max=exp.tracking.wheel_speed_max,
-            observation_period=exp.sim.observation_period,
-            command_period=exp.sim.command_period,
-            integration_step=exp.sim.timestep,
-        )
-    if kind == "mujoco":
-        from hiercon_mj.drivers.mujoco import MujocoDriver
-        from hiercon_mj.sim import resolve_preset
-
-        knobs = {r.name: resolve_preset(r.preset) for r in exp.robots if r.preset is not None}
-        return MujocoDriver(workspace, names, sim=exp.sim, knobs=knobs or None)
-    if kind == "lab":  # the real robots: needs the [lab] section (`hiercon lab run --emulate` without hardware)
-        from hiercon_mj.drivers.lab import make_lab_driver
-
-        return make_lab_driver(exp, workspace)
-    raise ConfigError(f"unknown driver {kind!r} (expected 'ideal', 'mujoco' or 'lab')")
+    return make_registered(kind or exp.run.driver, exp, workspace)
 
 
 def start_poses(exp: Experiment) -> dict[str, tuple[float, float, float]]:
@@ -145,14 +121,13 @@ class Rates:
 def loop_rates(exp: Experiment, driver: Driver) -> Rates:
     """Check the layers' periods against each other and the driver's (fastest first).
 
-    physics (``sim.timestep``) | observation (driver) | estimator | tracker | MPC period T, and the driver's
-    command period | tracker period.
+    physics (``driver.physics_period``, else ``sim.timestep``) | observation (driver) | estimator |
+    tracker | MPC period T, and the driver's command period | tracker period.
 
     Raises:
         RateError: a period that is not a whole multiple of the one below it (both named).
     """
-    physics = float(getattr(driver, "timestep", None) or getattr(driver, "integration_step", None)
-                    or exp.sim.timestep)
+    physics = float(driver.physics_period or exp.sim.timestep)
     obs = float(driver.observation_period)
     est = float(exp.run.estimator_period or obs)
     trk = float(exp.tracking.period)

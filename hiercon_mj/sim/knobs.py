@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from hiercon_mj.config import field, from_mapping, read_toml, to_mapping
+from hiercon_mj.config import field, from_mapping, read_toml, to_mapping, write_toml
 from hiercon_mj.errors import ConfigError
 
 
@@ -167,13 +167,7 @@ def load_preset(path: str | Path) -> RobotKnobs:
 
 def save_preset(knobs: RobotKnobs, path: str | Path, *, comment: str = "") -> None:
     """Write ``knobs`` as a preset TOML file that :func:`load_preset` reads back to an equal object."""
-    lines = [f"# {line}" for line in comment.splitlines()]
-    for key, value in to_mapping(knobs).items():
-        if isinstance(value, list):
-            lines.append(f"{key} = [{', '.join(repr(float(v)) for v in value)}]")
-        else:
-            lines.append(f"{key} = {float(value)!r}")
-    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_toml(path, to_mapping(knobs), comment=comment)
 
 
 def resolve_preset(spec: str) -> RobotKnobs:

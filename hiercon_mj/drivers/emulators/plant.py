@@ -114,9 +114,9 @@ class RealTimePlant:
 
     def true_pose(self, name: str) -> np.ndarray | None:
         """Ground truth (x, y, θ) when the driver offers it (MuJoCo), else ``None``."""
-        fn = getattr(self.driver, "true_pose", None)
         with self.lock:
-            return None if fn is None else np.asarray(fn(name), dtype=float)
+            pose = self.driver.true_pose(name)
+            return None if pose is None else np.asarray(pose, dtype=float)
 
     def advance(self) -> None:
         """Advance the simulation to the clock (the thread, or the lock-step stepper, calls this)."""

@@ -1,0 +1,256 @@
+"""Config of the lab section (``[lab]`` of an experiment): robots, radio, mocap, safety, EKF.
+
+Plain frozen dataclasses that import no driver code (no radio, USB, NatNet or watchdog module), so that
+loading an experiment never loads the lab's hardware code. The lab modules use these classes and re-export
+them under their old homes (``drivers.lab.LabConfig``, ``drivers.natnet.MocapConfig``, ...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+
+from hiercon_mj.config import field
+from hiercon_mj.drivers.base import check_rates, wrap_angle
+
+__all__ = [
+    "COMMAND_PORT",
+    "DATA_PORT",
+    "MULTICAST_GROUP",
+    "PRODUCT_ID",
+    "VENDOR_ID",
+    "EkfConfig",
+    "LabConfig",
+    "LabRobotConfig",
+    "MocapConfig",
+    "MocapTransform",
+    "RadioConfig",
+    "SafetyConfig",
+]
+
+#: USB vendor / product id of the Elisa-3 base station (Nordic nRF24L01+ dongle).
+VENDOR_ID = 0x1915
+PRODUCT_ID = 0x0101
+#: NatNet multicast group, command port and data port (OptiTrack defaults).
+MULTICAST_GROUP = "239.255.42.99"
+COMMAND_PORT = 1510
+DATA_PORT = 1511
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyConfig:
+    """Watchdog limits (seconds unless noted)."""
+
+    period: float = field(0.02, doc="watchdog check period [s]")
+    loop_timeout: float = field(0.5, doc="stop when the control loop has not called the driver for this long [s]")
+    mocap_timeout: float = field(0.3, doc="stop when a robot has no valid mocap pose for this long [s]")
+    link_timeout: float = field(0.5, doc="stop when a robot has not acknowledged a radio packet for this long [s]")
+    workspace_margin: float = field(0.05, doc="stop when a robot is farther than this outside the workspace [m]")
+    fatal_contracts: tuple[str, ...] = field((), doc="contract names whose breach stops the robots ('*' = all)")
+    stop_repeats: int = field(10, doc="zero-speed packets each robot must have been sent when stop() returns")
+
+    def __post_init__(self) -> None:
+        for name in ("period", "loop_timeout", "mocap_timeout", "link_timeout"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"`{name}` must be a positive number of seconds, got {v!r}")
+        if not (isinstance(self.workspace_margin, int | float) and self.workspace_margin >= 0):
+            raise ValueError(f"`workspace_margin` must be ≥ 0 m, got {self.workspace_margin!r}")
+        if not (isinstance(self.stop_repeats, int) and self.stop_repeats >= 1):
+            raise ValueError(f"`stop_repeats` must be an integer ≥ 1, got {self.stop_repeats!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EkfConfig:
+    """Noise model and gating of :class:`EkfEstimator` (standard deviations unless said otherwise)."""
+
+    odom_translation_std: float = field(0.05, doc="odometry translation error per metre travelled [m/m]")
+    odom_rotation_std: float = field(0.05, doc="odometry heading error per radian turned [rad/rad]")
+    odom_heading_per_metre_std: float = field(
+        0.2, doc="odometry heading error per metre travelled (wheel asymmetry) [rad/m]"
+    )
+    process_position_rate: float = field(1e-4, doc="position variance growth per second, even at rest [m²/s]")
+    process_heading_rate: float = field(1e-3, doc="heading variance growth per second, even at rest [rad²/s]")
+    mocap_position_std: float = field(0.002, doc="mocap position noise [m]")
+    mocap_heading_std: float = field(0.02, doc="mocap heading noise [rad]")
+    initial_position_std: float = field(0.01, doc="initial position uncertainty [m]")
+    initial_heading_std: float = field(0.05, doc="initial heading uncertainty [rad]")
+    gate_chi2: float | None = field(
+        16.27, doc="outlier gate on the squared Mahalanobis innovation (χ²(3), 16.27 = p 0.999); None = off"
+    )
+    max_consecutive_rejections: int = field(
+        25, doc="after this many gated samples in a row the filter re-initialises on the mocap pose"
+    )
+    history: float = field(0.5, doc="how far back a late mocap sample may be fused [s]")
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "gate_chi2" and v is None:
+                continue
+            if f.name == "max_consecutive_rejections":
+                if not isinstance(v, int) or v < 1:
+                    raise ValueError(f"`max_consecutive_rejections` must be an integer ≥ 1, got {v!r}")
+                continue
+            positive = f.name in {"mocap_position_std", "mocap_heading_std", "gate_chi2", "history"}
+            if not (isinstance(v, int | float) and math.isfinite(v) and (v > 0 if positive else v >= 0)):
+                raise ValueError(f"`{f.name}` must be a {'positive' if positive else 'non-negative'} number, got {v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class MocapTransform:
+    """Mocap frame → planar workspace frame.
+
+    The mocap position is first rotated to Z-up (``up_axis="y"``: (x, y, z)_zup = (x, −z, y)_yup, as
+    Motive streams by default; ``"z"``: unchanged), then the planar part is rotated by ``yaw`` and shifted
+    by ``translation``. The heading is the yaw of the rigid body's forward axis (its x axis in Z-up
+    terms) plus ``yaw`` plus ``heading_offset``.
+    """
+
+    up_axis: Literal["y", "z"] = field("y", doc="vertical axis of the mocap frame ('y' = Motive default)")
+    yaw: float = field(0.0, doc="rotation of the mocap ground axes into the workspace axes [rad]")
+    translation: tuple[float, float] = field((0.0, 0.0), doc="workspace position of the mocap origin [m]")
+    heading_offset: float = field(0.0, doc="robot heading minus rigid-body heading [rad]")
+
+    def __post_init__(self) -> None:
+        if self.up_axis not in ("y", "z"):
+            raise ValueError(f"`up_axis` must be 'y' or 'z', got {self.up_axis!r}")
+
+    def apply(self, position: Sequence[float], quaternion: Sequence[float]) -> np.ndarray:
+        """``(3,)`` workspace pose (x [m], y [m], θ [rad]) of a rigid body (position [m], (qx, qy, qz, qw))."""
+        qx, qy, qz, qw = quaternion
+        # body x axis in mocap coordinates: first column of the rotation matrix
+        forward = (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qw * qz), 2.0 * (qx * qz - qw * qy))
+        return self.apply_axis(position, forward)
+
+    def apply_axis(self, position: Sequence[float], forward: Sequence[float]) -> np.ndarray:
+        """Same as :meth:`apply`, from the body's forward (x) axis in mocap coordinates (3,)."""
+        fx, fy, fz = forward
+        px, py, pz = position
+        if self.up_axis == "y":
+            gx, gy = px, -pz
+            hx, hy = fx, -fz
+        else:
+            gx, gy = px, py
+            hx, hy = fx, fy
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        x = c * gx - s * gy + self.translation[0]
+        y = s * gx + c * gy + self.translation[1]
+        theta = math.atan2(hy, hx) + self.yaw + self.heading_offset
+        return np.array([x, y, wrap_angle(theta)])
+
+    def inverse(
+        self, pose: Sequence[float], *, height: float = 0.0
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+        """Mocap (position, quaternion) of a planar workspace pose: the emulator's direction."""
+        x, y, theta = pose
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        dx, dy = x - self.translation[0], y - self.translation[1]
+        gx, gy = c * dx + s * dy, -s * dx + c * dy
+        yaw_body = theta - self.yaw - self.heading_offset
+        h = 0.5 * yaw_body
+        if self.up_axis == "y":  # rotation about the mocap +y axis (= workspace +z)
+            return (gx, height, -gy), (0.0, math.sin(h), 0.0, math.cos(h))
+        return (gx, gy, height), (0.0, 0.0, math.sin(h), math.cos(h))
+
+
+@dataclasses.dataclass(frozen=True)
+class MocapConfig:
+    """Motion-capture connection and frame transform."""
+
+    backend: Literal["natnet", "qualisys"] = field("natnet", doc="'natnet' (OptiTrack) or 'qualisys' (qtm-rt)")
+    server_address: str = field("127.0.0.1", doc="mocap server IP (commands; Qualisys host)")
+    local_address: str = field("0.0.0.0", doc="local interface IP to bind / join multicast on")
+    multicast: bool = field(False, doc="receive frames on the multicast group (else unicast)")
+    multicast_group: str = field(MULTICAST_GROUP, doc="NatNet multicast group")
+    command_port: int = field(COMMAND_PORT, doc="server command port")
+    data_port: int = field(DATA_PORT, doc="data port to listen on (0 = only the command socket, unicast)")
+    natnet_version: str = field("auto", doc="'auto' (ask the server) or 'major.minor', e.g. '4.1'")
+    rigid_bodies: dict[str, int] = field(default_factory=dict, doc="robot name → rigid-body id")
+    transform: MocapTransform = field(default_factory=MocapTransform, doc="mocap → workspace frame")
+    extra_latency: float = field(0.0, doc="latency added to the server-reported one [s]")
+    keepalive_period: float = field(1.0, doc="unicast keep-alive / reconnect period [s]")
+
+    def __post_init__(self) -> None:
+        if self.natnet_version != "auto":
+            try:
+                major, _minor = (int(p) for p in self.natnet_version.split("."))
+            except ValueError:
+                raise ValueError(
+                    f"`natnet_version` must be 'auto' or 'major.minor', got {self.natnet_version!r}"
+                ) from None
+            if major < 3:
+                raise ValueError(f"`natnet_version` {self.natnet_version!r} is not supported (need ≥ 3.0)")
+        ids = list(self.rigid_bodies.values())
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"rigid-body ids must be unique, got {self.rigid_bodies}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LabRobotConfig:
+    """One real robot: its name in the experiment, radio address, mocap rigid-body id."""
+
+    name: str = field(doc="robot name (as in [[robots]])")
+    address: int = field(doc="radio address: the 4-digit number printed on the robot")
+    rigid_body: int = field(doc="mocap rigid-body (streaming) id")
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
+            raise ValueError(f"robot {self.name!r}: `address` must be in 1..65535, got {self.address!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RadioConfig:
+    """The USB base station and the transfer thread."""
+
+    period: float = field(0.004, doc="seconds between packets (≥ 0.004, the base station's cadence)")
+    usb_timeout_ms: int = field(20, doc="USB read/write timeout [ms]")
+    vendor_id: int = field(VENDOR_ID, doc="USB vendor id of the base station")
+    product_id: int = field(PRODUCT_ID, doc="USB product id of the base station")
+    device_index: int = field(0, doc="which base station, when several are plugged in")
+    wheel_speed_max: float = field(0.6, doc="commands are saturated to ± this rim speed [m/s]")
+    speed_window: float = field(0.1, doc="window over which wheel speeds are differentiated from odometry [s]")
+
+
+@dataclasses.dataclass(frozen=True)
+class LabConfig:
+    """Config of the lab driver (the experiment's ``[lab]`` section)."""
+
+    robots: tuple[LabRobotConfig, ...] = field((), doc="the real robots (name, radio address, rigid body)")
+    radio: RadioConfig = field(default_factory=RadioConfig, doc="base station and transfer thread")
+    mocap: MocapConfig = field(
+        default_factory=MocapConfig, doc="motion capture (its rigid_bodies map is filled from robots)"
+    )
+    safety: SafetyConfig = field(default_factory=SafetyConfig, doc="watchdog limits")
+    estimator: Literal["passthrough", "ekf"] = field("ekf", doc="estimator behind the watchdog's workspace check")
+    ekf: EkfConfig = field(default_factory=EkfConfig, doc="EKF noise model (estimator = 'ekf')")
+    observation_period: float = field(0.01, doc="mocap period the controller may rely on [s]")
+    command_period: float = field(0.01, doc="command period [s] (the radio repeats the latched command)")
+    pose_timeout: float = field(0.05, doc="a pose sample older than this is reported as missing (None) [s]")
+    startup_timeout: float = field(3.0, doc="how long reset() waits for radio answers and mocap [s]")
+    battery_min: float = field(0.15, doc="refuse to start / flag health below this state of charge [0..1]")
+    pose_tolerance: float = field(0.05, doc="reset(): max distance between mocap and the expected start [m]")
+    heading_tolerance: float = field(0.35, doc="reset(): max heading error at the start [rad]")
+
+    def __post_init__(self) -> None:
+        names = [r.name for r in self.robots]
+        if len(set(names)) != len(names):
+            raise ValueError(f"lab robot names must be unique, got {names}")
+        for what in ("address", "rigid_body"):
+            vals = [getattr(r, what) for r in self.robots]
+            if len(set(vals)) != len(vals):
+                raise ValueError(f"lab robot `{what}` values must be unique, got {vals}")
+        if not 0.0 <= self.battery_min < 1.0:
+            raise ValueError(f"`battery_min` must be in [0, 1), got {self.battery_min!r}")
+        check_rates(observation=self.observation_period, command=self.command_period)
+
+    def robot(self, name: str) -> LabRobotConfig:
+        """The entry of robot ``name``. Raises ``KeyError`` naming the known robots."""
+        for r in self.robots:
+            if r.name == name:
+                return r
+        raise KeyError(f"robot {name!r} is not in the lab config (known: {[r.name for r in self.robots]})")
