@@ -10,11 +10,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hiercon_mj.drivers.registry import driver_names
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="thesis ch. 7 on MuJoCo: one lap, contract verdicts, report")
     p.add_argument("--out", help="run directory (default: runs/thesis_ch7-demo-<time>)")
-    p.add_argument("--driver", choices=("mujoco", "ideal"), default="mujoco")
+    p.add_argument("--driver", choices=driver_names(simulated=True), default="mujoco",
+                   help="a simulated driver (default mujoco)")
     p.add_argument("--laps", type=int, default=1, help="completed suffix cycles (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random process")
     p.add_argument("--quiet", action="store_true", help="no status lines")

@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from hiercon_mj.drivers.registry import driver_names
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.experiment import Experiment
 
@@ -20,7 +21,7 @@ from hiercon_mj.experiment import Experiment
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run an experiment file through the hierarchy and write a run directory")
     p.add_argument("file", help="experiment TOML file")
-    p.add_argument("--driver", choices=("ideal", "mujoco", "lab"), help="driver (default: the file's run.driver)")
+    p.add_argument("--driver", choices=driver_names(), help="driver (default: the file's run.driver)")
     p.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--laps", type=int, help="stop after K completed suffix cycles")

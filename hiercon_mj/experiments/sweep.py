@@ -68,6 +68,7 @@ from typing import Any, Literal
 import numpy as np
 
 from hiercon_mj.config import field, read_toml
+from hiercon_mj.drivers.registry import driver_names
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.experiments.points import TIMING_COLUMNS_PREFIXES, canonical, point_key, run_point
 
@@ -204,8 +205,9 @@ class SweepDefinition:
             raise ConfigError(f"sweep `seeds` must be a non-empty list of integers, got {self.seeds!r}")
         if self.mode == "random" and not (isinstance(self.samples, int) and self.samples >= 1):
             raise ConfigError(f"sweep `samples` must be an integer >= 1, got {self.samples!r}")
-        if self.driver not in (None, "ideal", "mujoco"):
-            raise ConfigError(f"sweep `driver` must be 'ideal' or 'mujoco', got {self.driver!r}")
+        if self.driver is not None and self.driver not in driver_names(simulated=True):
+            known = list(driver_names(simulated=True))
+            raise ConfigError(f"sweep `driver` must be one of {known}, got {self.driver!r}")
         if self.plot:
             bad = sorted(set(self.plot) - {"x", "group", "y"})
             if bad:
