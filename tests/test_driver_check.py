@@ -57,7 +57,8 @@ class ToyDriver(Driver):
             if self.bug == "unseeded":
                 p[:2] += self._rng.normal(0.0, 1e-6, 2)
             c = self._cmd[n]
-            odom = p if self.bug != "odometry-shape" else p[:2]
+            exact = self._pose[n].copy()
+            odom = exact if self.bug != "odometry-shape" else exact[:2]
             robots[n] = RobotObservation(pose=p, pose_time=self._t, odometry=odom,
                                          wheel_speeds=np.array([c.left, c.right]),
                                          health={"link": True, "pose": True})
