@@ -55,7 +55,7 @@ class ToyDriver(Driver):
         for n in self.robot_names:
             p = self._pose[n].copy()
             if self.bug == "unseeded":
-                p[:2] += self._rng.normal(0.0, 1e-6, 2)
+                p[:2] += self._rng.normal(0.0, 1e-10, 2)
             c = self._cmd[n]
             exact = self._pose[n].copy()
             odom = exact if self.bug != "odometry-shape" else exact[:2]
