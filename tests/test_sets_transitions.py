@@ -154,7 +154,7 @@ def test_too_small_dv_max_removes_adjacent_transitions_with_a_witness(small_dv_s
 def test_check_agrees_with_trajectory_optimisation_on_sampled_states(grid, grid_sets):
     """Feasible transition ⇒ the MPC QP (n = 0) is feasible from every sampled state of C_pi."""
     rng = np.random.default_rng(3)
-    mpc = TransitionMpc(grid, grid_sets, grid_sets.config)
+    mpc = TransitionMpc(grid, grid_sets, MpcConfig())  # the config the fixture computed the sets for
     for ci, cj in [("c23", "c24"), ("c23", "c22"), ("c23", "c33"), ("c23", "c13")]:
         V = vertices(*grid_sets.invariant_hrep(ci))
         samples = list(V[rng.choice(len(V), 10, replace=False)])
@@ -254,3 +254,24 @@ def test_default_dv_max_also_passes_at_the_hardware_period():
     assert "T = 0.5 s" in DV_MAX_REASON
     sets = compute_sets(grid_workspace(1, 2), MpcConfig(period=0.5), use_cache=False)
     assert sets.feasible("c11", "c12") and sets.feasible("c12", "c11")
+
+
+def test_sets_take_their_own_parameters() -> None:
+    """SetParams, or any config with T, N, v_max, dv_max, δ (MpcConfig), gives the same sets and cache key."""
+    from hiercon_mj.mpc.config import MpcConfig
+    from hiercon_mj.planning.workspace import grid_workspace
+    from hiercon_mj.sets import SetParams, compute_sets
+    from hiercon_mj.sets.workspace_sets import cache_key
+
+    ws = grid_workspace(2, 2)
+    mpc = MpcConfig(q=(1.0, 2.0, 3.0, 4.0))  # weights do not matter to the sets
+    params = SetParams(period=1.0, horizon=15, v_max=0.5, dv_max=0.05, delta=0.01)
+    assert mpc.set_params == params == SetParams.of(mpc)
+    assert cache_key(ws, mpc) == cache_key(ws, params)
+    a, b = compute_sets(ws, params, use_cache=False), compute_sets(ws, mpc, use_cache=False)
+    assert a.config == params and a.removed == b.removed
+    assert cache_key(ws, SetParams(1.0, 15, 0.5, 0.05, 0.02)) != cache_key(ws, params)
+    with pytest.raises(ValueError, match="`delta` must be a positive number"):
+        SetParams(1.0, 15, 0.5, 0.05, 0.0)
+    with pytest.raises(TypeError, match="need period"):
+        SetParams.of(object())

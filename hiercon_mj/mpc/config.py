@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 from hiercon_mj.config import field
+
+if TYPE_CHECKING:
+    from hiercon_mj.sets.params import SetParams
 
 #: Why ``dv_max`` defaults to 0.05 m/s per step (T = 1 s, N = 15, 0.25 m cells, δ = 0.01 m).
 DV_MAX_REASON = (
@@ -50,3 +54,10 @@ class MpcConfig:
                 raise ValueError(f"`{name}` must be positive, got {getattr(self, name)!r}")
         if self.solver == "highs":
             raise ValueError("`solver` 'highs' returns wrong QP answers here; use osqp, qpoases or daqp")
+
+    @property
+    def set_params(self) -> SetParams:
+        """The five numbers the sets depend on (T, N, v_max, dv_max, δ) as :class:`hiercon_mj.sets.SetParams`."""
+        from hiercon_mj.sets.params import SetParams  # here: importing the config loads no polytope code
+
+        return SetParams.of(self)

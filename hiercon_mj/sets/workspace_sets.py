@@ -35,10 +35,10 @@ import numpy as np
 import polytope as pc
 
 from hiercon_mj.errors import WorkspaceError
-from hiercon_mj.mpc.config import MpcConfig
 from hiercon_mj.planning.workspace import Cell, Workspace
 from hiercon_mj.sets.hpoly import HPoly, chebyshev_center, erode_linf, hull_2d, hull_area_2d, minimal, to_polytope
 from hiercon_mj.sets.invariant import maximal_invariant
+from hiercon_mj.sets.params import SetParams, SetParamsLike
 from hiercon_mj.sets.reach import check_inclusion
 
 #: Bump when the cached format changes (the source hash covers algorithm changes).
@@ -46,7 +46,8 @@ CACHE_FORMAT = 1
 
 log = logging.getLogger("hiercon_mj.sets")
 
-_SOURCES = ("hpoly.py", "invariant.py", "reach.py", "dynamics.py", "workspace_sets.py")
+_SOURCES = ("hpoly.py", "invariant.py", "reach.py", "dynamics.py", "workspace_sets.py")  # not params.py: a
+# type with the same five numbers; the cache key holds their values
 
 
 def default_cache_dir() -> Path:
@@ -63,8 +64,9 @@ def _source_hash() -> str:
     return h.hexdigest()
 
 
-def cache_key(workspace: Workspace, config: MpcConfig) -> str:
+def cache_key(workspace: Workspace, config: SetParams | SetParamsLike) -> str:
     """Hex digest of everything the sets depend on (changing any of it gives a new key)."""
+    config = SetParams.of(config)
     payload = {
         "format": CACHE_FORMAT,
         "source": _source_hash(),
@@ -87,9 +89,10 @@ class TransitionInfo:
 
 
 class WorkspaceSets:
-    """The middle layer's sets of one workspace for one :class:`MpcConfig` (built by :func:`compute_sets`).
+    """The middle layer's sets of one workspace for one :class:`SetParams` (built by :func:`compute_sets`).
 
     Attributes:
+        config: the :class:`SetParams` they were computed for.
         eroded: ``{cell: p ⊖ B_δ}`` 2-D :class:`polytope.Polytope` [m].
         invariant: ``{cell: C_p}`` 4-D :class:`polytope.Polytope` over ``(px, py, vx, vy)``.
         methods: ``{cell: how C_p was computed}``.
@@ -98,7 +101,7 @@ class WorkspaceSets:
             from the cache); ``from_cache`` says whether this object was loaded.
     """
 
-    def __init__(self, workspace: Workspace, config: MpcConfig, eroded: dict[str, HPoly],
+    def __init__(self, workspace: Workspace, config: SetParams, eroded: dict[str, HPoly],
                  invariant: dict[str, HPoly], methods: dict[str, str],
                  transitions: dict[tuple[str, str], TransitionInfo], *, compute_time_s: float,
                  from_cache: bool = False, key: str = "",
@@ -205,37 +208,39 @@ class TransitionFilter:
         return f"TransitionFilter({len(self.removed)} removed)"
 
 
-def transition_filter_for(workspace: Workspace, mpc_config: MpcConfig, *,
+def transition_filter_for(workspace: Workspace, params: SetParams | SetParamsLike, *,
                           cache_dir: str | Path | None = None) -> TransitionFilter:
-    """The S3 transition filter of ``workspace`` for ``mpc_config`` (sets from :func:`compute_sets`)."""
-    return TransitionFilter(compute_sets(workspace, mpc_config, cache_dir=cache_dir))
+    """The S3 transition filter of ``workspace`` for ``params`` (sets from :func:`compute_sets`)."""
+    return TransitionFilter(compute_sets(workspace, params, cache_dir=cache_dir))
 
 
-def compute_sets(workspace: Workspace, mpc_config: MpcConfig, *, cache_dir: str | Path | None = None,
+def compute_sets(workspace: Workspace, params: SetParams | SetParamsLike, *, cache_dir: str | Path | None = None,
                  use_cache: bool = True) -> WorkspaceSets:
     """Every cell's eroded and invariant set and every transition's feasibility, cached on disk.
 
     Args:
         workspace: the partition.
-        mpc_config: T, N, v_max, dv_max, δ are used (weights do not affect the sets).
+        params: T, N, v_max, dv_max, δ (:class:`SetParams`, or any config with those attributes, e.g.
+            ``MpcConfig``, whose weights do not affect the sets).
         cache_dir: cache folder (default :func:`default_cache_dir`).
         use_cache: False to neither read nor write the cache.
 
     Raises:
         WorkspaceError: a cell vanishes under erosion by δ (named, with its size).
     """
-    key = cache_key(workspace, mpc_config)
+    sp = SetParams.of(params)
+    key = cache_key(workspace, sp)
     path = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     file = path / f"sets-{key[:32]}.npz"
     if use_cache:
-        loaded = _load(file, workspace, mpc_config, key)
+        loaded = _load(file, workspace, sp, key)
         if loaded is not None:
             return loaded
     t0 = time.perf_counter()
-    eroded, invariant, methods = _cell_sets(workspace, mpc_config)
+    eroded, invariant, methods = _cell_sets(workspace, sp)
     tubes: dict[tuple[str, str], HPoly | str] = {}
-    transitions = _transitions(workspace, mpc_config, eroded, invariant, tubes)
-    sets = WorkspaceSets(workspace, mpc_config, eroded, invariant, methods, transitions,
+    transitions = _transitions(workspace, sp, eroded, invariant, tubes)
+    sets = WorkspaceSets(workspace, sp, eroded, invariant, methods, transitions,
                          compute_time_s=time.perf_counter() - t0, key=key, tubes=tubes)
     if use_cache:
         _save(file, sets)
@@ -270,7 +275,7 @@ def _class_key(*polys: HPoly) -> bytes:
     return h.digest()
 
 
-def _cell_sets(workspace: Workspace, cfg: MpcConfig) -> tuple[dict[str, HPoly], dict[str, HPoly], dict[str, str]]:
+def _cell_sets(workspace: Workspace, cfg: SetParams) -> tuple[dict[str, HPoly], dict[str, HPoly], dict[str, str]]:
     eroded: dict[str, HPoly] = {}
     invariant: dict[str, HPoly] = {}
     methods: dict[str, str] = {}
@@ -295,7 +300,7 @@ def _cell_sets(workspace: Workspace, cfg: MpcConfig) -> tuple[dict[str, HPoly], 
     return eroded, invariant, methods
 
 
-def _nonempty_erosion(cell: Cell, cfg: MpcConfig) -> bool:
+def _nonempty_erosion(cell: Cell, cfg: SetParams) -> bool:
     A, b = erode_linf(*hull_2d(cell.vertices), cfg.delta)
     try:
         _, r = chebyshev_center(A, b)
@@ -363,7 +368,7 @@ def _tube_or_reason(workspace: Workspace, ci: str, cj: str, delta: float,
     return _shift(local, c)
 
 
-def _transitions(workspace: Workspace, cfg: MpcConfig, eroded: dict[str, HPoly],
+def _transitions(workspace: Workspace, cfg: SetParams, eroded: dict[str, HPoly],
                  invariant: dict[str, HPoly],
                  tubes: dict[tuple[str, str], HPoly | str]) -> dict[tuple[str, str], TransitionInfo]:
     """Feasibility of every stay and touching pair; fills ``tubes`` with the tubes it computed."""
@@ -432,7 +437,7 @@ def _save(file: Path, sets: WorkspaceSets) -> None:
         log.warning("could not write the set cache %s: %s (the sets will be recomputed next time)", file, exc)
 
 
-def _load(file: Path, workspace: Workspace, cfg: MpcConfig, key: str) -> WorkspaceSets | None:
+def _load(file: Path, workspace: Workspace, cfg: SetParams, key: str) -> WorkspaceSets | None:
     """The cached sets, or ``None`` when the file is missing, unreadable, or for another key."""
     if not file.is_file():
         return None
