@@ -17,6 +17,7 @@ from hiercon_mj.experiment import load_experiment
 from hiercon_mj.runtime.hierarchy import Hierarchy
 from hiercon_mj.runtime.log import read_run
 from hiercon_mj.runtime.runner import run_experiment, with_run_options
+from hiercon_mj.viz.figures import write_figures
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = {"status": lambda line: None}
@@ -47,7 +48,8 @@ def test_thesis_ch7_ideal_one_lap_all_contracts_hold(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_thesis_ch7_mujoco_nominal_spec_and_honest_verdicts(tmp_path: Path) -> None:
-    res = run_experiment(_exp("thesis_ch7", driver="mujoco", laps=1), out_dir=tmp_path / "run", **QUIET)
+    res = run_experiment(_exp("thesis_ch7", driver="mujoco", laps=1), out_dir=tmp_path / "run",
+                         figures=write_figures, **QUIET)
     s = res.summary
     assert s["spec_satisfied"] and s["laps_completed"] == 1
     p1 = s["contracts"]["P1"]
@@ -187,7 +189,7 @@ def test_an_exception_still_leaves_log_and_summary(tmp_path: Path) -> None:
 
     with pytest.raises(RuntimeError, match="sensor on fire"):
         run_experiment(_exp("thesis_ch7", driver="ideal", laps=1), out_dir=tmp_path / "run",
-                       events=[(2.0, boom)], **QUIET)
+                       events=[(2.0, boom)], figures=write_figures, **QUIET)
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert s["verdict"] == "error" and "sensor on fire" in s["message"] and not s["spec_satisfied"]
     run = read_run(tmp_path / "run")

@@ -97,8 +97,8 @@ def _full(exp: Experiment, components: Components, *, log: bool) -> tuple[float,
 
 def run(*, quick: bool = False) -> BenchResult:
     """Full stack vs bare physics for each scenario (see the module docstring)."""
-    from hiercon_mj.commands.demo import scenario_path
     from hiercon_mj.experiment import apply_overrides, load_experiment
+    from hiercon_mj.resources import scenario_path
     from hiercon_mj.runtime.runner import with_run_options
     from hiercon_mj.runtime.setup import build_components
 

@@ -29,8 +29,9 @@ import time
 from pathlib import Path
 
 from hiercon_mj.bench import BenchResult, median
+from hiercon_mj.resources import scenario_path
 
-_EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
+_EXPERIMENTS = scenario_path().parent  # the shipped scenarios (package data)
 
 
 def _proc_cpu_s(pid: int) -> float | None:

@@ -10,7 +10,6 @@ reasonable time; both must agree on the optimal cost (checked, the benchmark fai
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 from hiercon_mj.bench import BenchResult, median, p95, time_calls
 from hiercon_mj.experiment import load_experiment
@@ -18,9 +17,10 @@ from hiercon_mj.planning.baseline import baseline_plan
 from hiercon_mj.planning.planner import Planner
 from hiercon_mj.planning.s3 import build_s3
 from hiercon_mj.planning.workspace import grid_workspace, workspace_from_config
+from hiercon_mj.resources import scenario_path
 from hiercon_mj.spec.automaton import translate
 
-_EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
+_EXPERIMENTS = scenario_path().parent  # the shipped scenarios (package data)
 
 #: Team benchmark: 2 × 2 home area b at c11, 2 × 2 goal area g at c45, danger d at c14 and c32.
 TEAM_LABELS = {

@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from hiercon_mj.drivers.registry import driver_names
+from hiercon_mj.resources import scenario_path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,18 +24,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no status lines")
     p.add_argument("--view", action="store_true", help="live meshcat view of the run (prints its URL)")
     p.set_defaults(func=main)
-
-
-def scenario_path(name: str = "thesis_ch7") -> Path:
-    """The experiment file ``experiments/<name>.toml`` of the repository (searched from the package up)."""
-    from hiercon_mj.errors import ConfigError
-
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        candidate = parent / "experiments" / f"{name}.toml"
-        if candidate.is_file():
-            return candidate
-    raise ConfigError(f"cannot find experiments/{name}.toml next to the hiercon_mj package")
 
 
 def main(args: argparse.Namespace) -> int:

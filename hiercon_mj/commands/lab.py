@@ -151,6 +151,7 @@ def run_main(args: argparse.Namespace) -> int:
     from hiercon_mj.runtime.log import default_run_dir
     from hiercon_mj.runtime.runner import run_experiment, with_run_options
     from hiercon_mj.runtime.setup import build_components
+    from hiercon_mj.viz.figures import write_figures
 
     path = Path(args.file)
     exp = with_run_options(load_experiment(path), driver="lab", seed=args.seed)
@@ -167,7 +168,8 @@ def run_main(args: argparse.Namespace) -> int:
           file=sys.stderr)
     try:
         res = run_experiment(
-            exp, out_dir=out, components=comps, driver=driver, figures=not args.no_figures, base_dir=path.parent,
+            exp, out_dir=out, components=comps, driver=driver, figures=None if args.no_figures else write_figures,
+            base_dir=path.parent,
             status=None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True)),
         )  # fmt: skip
     finally:

@@ -56,6 +56,7 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
     """Run and print the outcome; shared by ``run`` and ``demo``. ``view``: a live meshcat view."""
     from hiercon_mj.runtime.runner import run_experiment
     from hiercon_mj.runtime.setup import build_components
+    from hiercon_mj.viz.figures import write_figures
 
     comps = build_components(exp, base_dir=base_dir)
     live = None
@@ -72,7 +73,8 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
 
     print(f"hiercon run: {exp.name} on {exp.run.driver} ({exp.tracking.mode} mode) -> {out}", file=sys.stderr)
     try:
-        res = run_experiment(exp, out_dir=out, components=comps, status=status, figures=figures, base_dir=base_dir,
+        res = run_experiment(exp, out_dir=out, components=comps, status=status,
+                             figures=write_figures if figures else None, base_dir=base_dir,
                              log_wrapper=wrapper)
     except KeyboardInterrupt:  # a second Ctrl-C while writing the summary
         print(f"hiercon run: interrupted; partial results in {out}", file=sys.stderr)

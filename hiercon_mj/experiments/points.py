@@ -206,6 +206,7 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
     ``param.<key>`` per swept parameter, ``run_dir`` and :func:`summary_row`'s columns.
     """
     from hiercon_mj.runtime.runner import run_experiment
+    from hiercon_mj.viz.figures import write_figures
 
     t0 = time.perf_counter()
     params = dict(task["params"])
@@ -218,7 +219,7 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
         exp = build_point_experiment(task["base"], {**task.get("fixed", {}), **params}, seed=task["seed"],
                                      run_dir=run_dir, driver=task.get("driver"))
         exp = exp.replace(run=dataclasses.replace(exp.run, status_period=0.0))
-        result = run_experiment(exp, out_dir=run_dir, figures=bool(task.get("figures", False)),
+        result = run_experiment(exp, out_dir=run_dir, figures=write_figures if task.get("figures", False) else None,
                                 status=lambda _line: None, base_dir=task.get("base_dir"))
         row.update(summary_row(result.summary))
         # a run stopped by Ctrl-C is not a finished point: the sweep does not store it (it runs again)

@@ -210,21 +210,6 @@ def default_points(n: int) -> list[StepPoint]:
     return pts
 
 
-def rollout_ratio(n_points: int = 64, *, duration: float = 0.2, nthread: int = 2, repeat: int = 3) -> dict[str, Any]:
-    """Wall times [ms] of the Python loop and the rollout (1 and ``nthread`` threads) on the same points."""
-    from hiercon_mj.bench import median, time_calls
-
-    sweep = WheelStepSweep()
-    pts = default_points(n_points)
-    loop_ms = median(time_calls(lambda: sweep.loop(pts, duration=duration), repeat=repeat))
-    one_ms = median(time_calls(lambda: sweep.rollout(pts, duration=duration, nthread=1), repeat=repeat))
-    many_ms = median(time_calls(lambda: sweep.rollout(pts, duration=duration, nthread=nthread), repeat=repeat))
-    sweep.close()
-    return {"points": n_points, "steps": int(round(duration / 0.001)), "loop_ms": loop_ms,
-            "rollout_1thread_ms": one_ms, f"rollout_{nthread}threads_ms": many_ms,
-            "ratio_1thread": loop_ms / one_ms, f"ratio_{nthread}threads": loop_ms / many_ms}
-
-
 #: Keys a ``kind = "wheel_step"`` sweep may vary (``knobs.*`` as in :mod:`hiercon_mj.experiments.points`,
 #: plus ``servo.kv``, the speed servo gain [N m s/rad]).
 STEP_KEYS: tuple[str, ...] = (

@@ -3,7 +3,7 @@
 Public API::
 
     run_experiment(exp, *, out_dir, components=None, driver=None, events=(), log_wrapper=None, status=None,
-                   figures=True, base_dir=None) -> RunResult        # what `hiercon run` / `hiercon demo` call
+                   figures=None, base_dir=None) -> RunResult        # what `hiercon run` / `hiercon demo` call
     with_run_options(exp, *, driver, laps, duration, seed) -> Experiment
     Hierarchy(exp, components, driver, *, log, events, status).run() -> Outcome   # the loop itself
     build_components(exp) -> Components; make_driver(exp, workspace, kind); loop_rates(exp, driver)

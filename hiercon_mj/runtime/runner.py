@@ -21,6 +21,9 @@ from hiercon_mj.runtime.log import RunDirectory, RunLogWriter
 from hiercon_mj.runtime.setup import Components, build_components, make_driver
 from hiercon_mj.runtime.summary import build_summary
 
+#: ``(outcome, components, directory) -> {figure name: path}``: draws a run's report figures.
+FigureWriter = Callable[[Any, Any, Path], dict[str, Path]]
+
 
 @dataclasses.dataclass
 class RunResult:
@@ -59,7 +62,7 @@ def run_experiment(
     events: Sequence[tuple[float, Callable[[Hierarchy], None]]] = (),
     log_wrapper: Callable[[RunLogWriter], Any] | None = None,
     status: Callable[[str], None] | None = None,
-    figures: bool = True,
+    figures: FigureWriter | bool | None = None,
     base_dir: str | Path | None = None,
 ) -> RunResult:
     """Run ``exp`` on the driver ``exp.run.driver`` and write its run directory ``out_dir``.
@@ -67,7 +70,9 @@ def run_experiment(
     ``out_dir = None`` runs without writing anything (no log, no files) — benchmarks and quick checks.
     ``components`` (built once, e.g. for a sweep or a benchmark) and ``driver`` (e.g. the lab driver; it is
     closed at the end) replace the ones built from ``exp``; ``log_wrapper(writer)`` may wrap the log writer
-    (a live view's tee); ``events`` are passed to :class:`Hierarchy`.
+    (a live view's tee); ``events`` are passed to :class:`Hierarchy`. ``figures`` draws the report's figures:
+    a writer ``(outcome, components, directory) -> {name: path}``, e.g. :func:`hiercon_mj.viz.figures.write_figures`
+    (the runtime does not import the viz layer above it); ``None`` or ``False``: no figures.
     The log is closed properly on every exit (normal end, Ctrl-C, exception); after an exception the
     summary is still written (verdict ``"error"``) and the exception re-raised.
 
@@ -76,6 +81,9 @@ def run_experiment(
         ConfigError, RateError, PlanningError, ...: from building the layers and the driver (before the
             run directory is created and anything runs).
     """
+    if figures is True or (figures and not callable(figures)):
+        raise TypeError("`figures` must be a figure writer (e.g. hiercon_mj.viz.figures.write_figures) or None, "
+                        f"got {figures!r}")
     wall0 = time.perf_counter()
     if out_dir is not None and RunDirectory(Path(out_dir)).log.exists():
         RunDirectory(Path(out_dir)).create()  # raises: never overwrite a run
@@ -114,9 +122,7 @@ def run_experiment(
         rd.summary.write_text(json.dumps(summary, indent=2, default=_json_default), encoding="utf-8")
         fig_paths: dict[str, Path] = {}
         if figures:
-            from hiercon_mj.viz.figures import write_figures
-
-            fig_paths = write_figures(outcome, comps, rd.figures)
+            fig_paths = figures(outcome, comps, rd.figures)
         from hiercon_mj.runtime.report import write_report
 
         write_report(rd.report, summary, fig_paths, rd.root)

@@ -18,9 +18,11 @@ from dm_control import mjcf
 
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.planning.workspace import Workspace
+from hiercon_mj.resources import model_path
 
 #: The packaged robot model.
-DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "elisa3.xml"
+#: The shipped robot MJCF (package data: :func:`hiercon_mj.resources.model_path`).
+DEFAULT_MODEL_PATH = model_path("elisa3.xml")
 
 #: Cell colours (RGBA) by label, in sorted label order; unlabelled cells are light grey.
 LABEL_COLOURS: tuple[tuple[float, float, float, float], ...] = (
