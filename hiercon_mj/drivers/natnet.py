@@ -39,7 +39,7 @@ from typing import Protocol
 
 import numpy as np
 
-from hiercon_mj.drivers.lab_config import DATA_PORT, MULTICAST_GROUP, MocapConfig, MocapTransform
+from hiercon_mj.drivers.lab_config import COMMAND_PORT, DATA_PORT, MULTICAST_GROUP, MocapConfig, MocapTransform  # noqa: F401
 from hiercon_mj.errors import DriverError
 
 __all__ = [
