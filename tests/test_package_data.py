@@ -36,7 +36,7 @@ def test_unknown_names_are_errors_listing_what_is_shipped() -> None:
 def test_the_simulator_loads_the_packaged_model() -> None:
     from hiercon_mj.sim.arena import DEFAULT_MODEL_PATH
 
-    assert DEFAULT_MODEL_PATH == resources.model_path()
+    assert resources.model_path() == DEFAULT_MODEL_PATH
 
 
 @pytest.mark.slow

@@ -37,6 +37,7 @@ def counts_of(v: float) -> int:
 def test_every_count_encodes_as_the_library_does(count: int) -> None:
     byte = wheels.encode_speed(count * 0.005)
     assert byte == gctronic_speed(count)
+    assert wheels.quantize_speed(count * 0.005) == wheels.speed_counts(count * 0.005) * 0.005
     assert wheels.decode_speed(byte) == pytest.approx(count * 0.005, abs=1e-15)
 
 
