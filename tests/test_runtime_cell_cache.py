@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.experiment import load_experiment
 from hiercon_mj.runtime.cells import CellIndex
 from hiercon_mj.runtime.runner import with_run_options
 from hiercon_mj.runtime.setup import build_components

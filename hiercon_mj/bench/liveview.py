@@ -29,8 +29,9 @@ import time
 from pathlib import Path
 
 from hiercon_mj.bench import BenchResult, median
+from hiercon_mj.resources import scenario_path
 
-_EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
+_EXPERIMENTS = scenario_path().parent  # the shipped scenarios (package data)
 
 
 def _proc_cpu_s(pid: int) -> float | None:
@@ -101,7 +102,7 @@ def _run_once(exp, comps, out: Path, view) -> tuple[float, float, dict]:
 
 def run(*, quick: bool = False) -> BenchResult:
     """Run the benchmark; ``quick``: one 3 s run each of ours and the baseline, thesis_ch7 only."""
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.runner import with_run_options
     from hiercon_mj.runtime.setup import build_components
     from hiercon_mj.viz.live import LiveView

@@ -10,11 +10,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hiercon_mj.drivers.registry import driver_names
+from hiercon_mj.resources import scenario_path
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="thesis ch. 7 on MuJoCo: one lap, contract verdicts, report")
     p.add_argument("--out", help="run directory (default: runs/thesis_ch7-demo-<time>)")
-    p.add_argument("--driver", choices=("mujoco", "ideal"), default="mujoco")
+    p.add_argument("--driver", choices=driver_names(simulated=True), default="mujoco",
+                   help="a simulated driver (default mujoco)")
     p.add_argument("--laps", type=int, default=1, help="completed suffix cycles (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random process")
     p.add_argument("--quiet", action="store_true", help="no status lines")
@@ -22,21 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=main)
 
 
-def scenario_path(name: str = "thesis_ch7") -> Path:
-    """The experiment file ``experiments/<name>.toml`` of the repository (searched from the package up)."""
-    from hiercon_mj.errors import ConfigError
-
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        candidate = parent / "experiments" / f"{name}.toml"
-        if candidate.is_file():
-            return candidate
-    raise ConfigError(f"cannot find experiments/{name}.toml next to the hiercon_mj package")
-
-
 def main(args: argparse.Namespace) -> int:
     from hiercon_mj.commands.run import execute
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.log import default_run_dir
     from hiercon_mj.runtime.runner import with_run_options
 

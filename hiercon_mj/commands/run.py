@@ -13,14 +13,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from hiercon_mj.drivers.registry import driver_names
 from hiercon_mj.errors import ConfigError
-from hiercon_mj.experiments.config import Experiment
+from hiercon_mj.experiment import Experiment
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run an experiment file through the hierarchy and write a run directory")
     p.add_argument("file", help="experiment TOML file")
-    p.add_argument("--driver", choices=("ideal", "mujoco", "lab"), help="driver (default: the file's run.driver)")
+    p.add_argument("--driver", choices=driver_names(), help="driver (default: the file's run.driver)")
     p.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--laps", type=int, help="stop after K completed suffix cycles")
@@ -35,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.log import default_run_dir
     from hiercon_mj.runtime.runner import with_run_options
 
@@ -55,6 +56,7 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
     """Run and print the outcome; shared by ``run`` and ``demo``. ``view``: a live meshcat view."""
     from hiercon_mj.runtime.runner import run_experiment
     from hiercon_mj.runtime.setup import build_components
+    from hiercon_mj.viz.figures import write_figures
 
     comps = build_components(exp, base_dir=base_dir)
     live = None
@@ -71,7 +73,8 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
 
     print(f"hiercon run: {exp.name} on {exp.run.driver} ({exp.tracking.mode} mode) -> {out}", file=sys.stderr)
     try:
-        res = run_experiment(exp, out_dir=out, components=comps, status=status, figures=figures, base_dir=base_dir,
+        res = run_experiment(exp, out_dir=out, components=comps, status=status,
+                             figures=write_figures if figures else None, base_dir=base_dir,
                              log_wrapper=wrapper)
     except KeyboardInterrupt:  # a second Ctrl-C while writing the summary
         print(f"hiercon run: interrupted; partial results in {out}", file=sys.stderr)

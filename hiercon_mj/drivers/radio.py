@@ -29,7 +29,10 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Protocol
 
+from hiercon_mj.drivers.lab_config import PRODUCT_ID, VENDOR_ID
 from hiercon_mj.errors import DriverError
+from hiercon_mj.wheels import SPEED_MAX_COUNT, SPEED_UNIT, decode_speed, encode_speed
+from hiercon_mj.worker import Worker
 
 __all__ = [
     "BLOCK_SIZE",
@@ -67,8 +70,6 @@ __all__ = [
     "find_base_station",
 ]
 
-VENDOR_ID = 0x1915
-PRODUCT_ID = 0x0101
 ENDPOINT_OUT = 0x01
 ENDPOINT_IN = 0x81
 CMD_CHANGE_STATE = 0x27
@@ -78,9 +79,6 @@ ROBOTS_PER_PACKET = 4
 PACKET_SIZE = 1 + ROBOTS_PER_PACKET * BLOCK_SIZE  # 61
 REPLY_BLOCK_SIZE = 16
 REPLY_SIZE = ROBOTS_PER_PACKET * REPLY_BLOCK_SIZE  # 64
-#: Speed byte unit [m/s per count].
-SPEED_UNIT = 0.005
-SPEED_MAX_COUNT = 127
 
 # flags0 bits
 FLAG_BACK_IR = 0x01
@@ -106,22 +104,7 @@ UDEV_RULE = 'SUBSYSTEM=="usb", ATTRS{idVendor}=="1915", ATTRS{idProduct}=="0101"
 
 
 # ----------------------------------------------------------------------------------------------- speeds
-def encode_speed(speed: float, *, unit: float = SPEED_UNIT) -> int:
-    """Sign-magnitude speed byte for a wheel rim speed [m/s]: bit 7 = forward, 7-bit magnitude in ``unit``.
-
-    The magnitude is rounded half away from zero and saturated at 127 counts (0.635 m/s at 5 mm/s).
-    Zero is ``0x80``. Raises ``ValueError`` for a non-finite speed.
-    """
-    if not math.isfinite(speed):
-        raise ValueError(f"`speed` must be finite, got {speed!r}")
-    magnitude = min(SPEED_MAX_COUNT, math.floor(abs(speed) / unit + 0.5))
-    return (0x00 if speed < 0 and magnitude else 0x80) | magnitude
-
-
-def decode_speed(byte: int, *, unit: float = SPEED_UNIT) -> float:
-    """Wheel rim speed [m/s] of a sign-magnitude speed byte (inverse of :func:`encode_speed`)."""
-    magnitude = byte & 0x7F
-    return (magnitude if byte & 0x80 else -magnitude) * unit
+# encode_speed / decode_speed: the one codec in hiercon_mj.wheels (imported above, re-exported here)
 
 
 def battery_fraction(adc: int) -> float:
@@ -599,8 +582,8 @@ class RadioLink:
         self._lock = threading.Lock()
         self._payload_id = 0
         self._group = 0
-        self._thread: threading.Thread | None = None
-        self._running = threading.Event()
+        self._worker = Worker(self._run, name="elisa3-radio")
+        self._running = self._worker.keep_running
         self.exchanges = 0
         self.errors: collections.deque[str] = collections.deque(maxlen=20)
         self.late = 0  # exchanges that started more than one period late
@@ -746,11 +729,7 @@ class RadioLink:
     # ------------------------------------------------------------------ thread
     def start(self) -> None:
         """Start the transfer thread (idempotent)."""
-        if self._thread is not None and self._thread.is_alive():
-            return
-        self._running.set()
-        self._thread = threading.Thread(target=self._run, name="elisa3-radio", daemon=True)
-        self._thread.start()
+        self._worker.start()
 
     def _run(self) -> None:
         next_t = self.clock()
@@ -771,12 +750,9 @@ class RadioLink:
 
     def stop(self) -> None:
         """Stop the transfer thread (after its current exchange)."""
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._worker.stop(timeout=1.0)
 
     @property
     def running(self) -> bool:
         """Whether the transfer thread is alive."""
-        return self._thread is not None and self._thread.is_alive()
+        return self._worker.alive
