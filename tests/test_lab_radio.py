@@ -68,8 +68,8 @@ def test_command_packet_by_hand() -> None:
     packet = encode_packet([cmd], payload_id=7)
     # address 3656 = 0x0E48; block: R B G flags0 right left leds flags1 id 0 0 0 0 addrH addrL
     block = bytes([10, 30, 20, 0x03, 0x32, 0x94, 0xA5, 0x00, 0x07, 0, 0, 0, 0, 0x0E, 0x48])
-    assert packet == b"\x27" + block + bytes(45)
-    assert len(packet) == PACKET_SIZE == 61
+    assert packet == b"\x27" + block + bytes(45) + bytes(3)  # bytes 61..63: unused, usb_send writes 64
+    assert len(packet) == PACKET_SIZE == 64
     decoded = decode_packet(packet)
     assert decoded[1:] == (None, None, None)
     b = decoded[0]
@@ -98,8 +98,8 @@ def test_packet_validation() -> None:
         RobotCommand(0)
     with pytest.raises(ValueError, match="red"):
         RobotCommand(1, red=101)
-    with pytest.raises(ValueError, match="61"):
-        decode_packet(bytes(60))
+    with pytest.raises(ValueError, match="64"):
+        decode_packet(bytes(61))
 
 
 def test_reply_by_hand() -> None:
@@ -112,8 +112,8 @@ def test_reply_by_hand() -> None:
     blocks = decode_reply(raw)
     odo = blocks[0].packet
     assert isinstance(odo, OdometryPacket)
-    assert (odo.left_mm, odo.right_mm, odo.theta_decideg, odo.x_mm, odo.y_mm) == (1000, -2, 900, -150, 300)
-    assert odo.pose == pytest.approx((-0.15, 0.3, math.pi / 2))
+    assert (odo.left_mm, odo.right_mm, odo.theta_raw, odo.x_mm, odo.y_mm) == (1000, -2, 900, -150, 300)
+    assert odo.pose == pytest.approx((-0.15, 0.3, 900 / 573))  # firmware: θ · 573
     assert blocks[1].status == 2 and blocks[1].packet is None and not blocks[1].acked
     amb = blocks[2].packet
     assert isinstance(amb, AmbientGroundPacket)
@@ -177,7 +177,7 @@ def test_groups_of_four_cycled() -> None:
 
     assert addresses(tr.packets[0]) == [11, 12, 13, 14]
     assert addresses(tr.packets[1]) == [15, 16, 0, 0]
-    assert tr.packets[1][31:] == bytes(30)  # unused slots are all zeros
+    assert tr.packets[1][31:] == bytes(33)  # unused slots (and bytes 61..63) are all zeros
     assert addresses(tr.packets[2]) == [11, 12, 13, 14]
     assert tr.packets[1][1 + 5] == 0x80 | 20 and tr.packets[1][1 + 4] == 20  # left fwd, right back
     # every robot acked twice, battery decoded from its own block

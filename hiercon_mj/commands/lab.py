@@ -110,18 +110,33 @@ def check_main(args: argparse.Namespace) -> int:
         except DriverError as exc:
             _line(False, str(exc))
             return 1
-        driver.pause(max(0.1, args.wait))
+        # measure the link: the longest time between two acknowledgements of each robot while listening
+        gap_ms = dict.fromkeys(names, 0.0)
+        last_ack = {n: None for n in names}
+        t_end = driver.clock() + max(0.1, args.wait)
+        while driver.clock() < t_end:
+            driver.pause(0.01)
+            for n in names:
+                t = driver.robot_state(n).last_ack_time
+                if t is not None and last_ack[n] is not None and t > last_ack[n]:
+                    gap_ms[n] = max(gap_ms[n], 1000.0 * (t - last_ack[n]))
+                if t is not None:
+                    last_ack[n] = t
         for n in names:
             r = cfg.robot(n)
             st, ls = driver.robot_state(n), driver.link_stats(n)
             answered = ls.acked > 0
             bat = "battery unknown" if st.battery is None else f"battery {st.battery:.0%} (ADC {st.battery_adc})"
             low = st.battery is not None and st.battery < cfg.battery_min
+            weak = answered and ls.ack_ratio < cfg.safety.min_ack_ratio
             ok &= _line(
-                answered and not low,
+                answered and not low and not weak,
                 f"robot {n} (address {r.address}): {ls.acked}/{ls.sent} packets acknowledged "
-                f"({ls.ack_ratio:.0%} over the last {min(ls.sent, 50)}), {bat}"
+                f"({ls.ack_ratio:.0%} over the last {min(ls.sent, 50)}; {ls.no_ack} no ack, {ls.failed} failed, "
+                f"{ls.empty_acks} empty), longest gap {gap_ms[n]:.0f} ms, {bat}"
                 + (f" — below the {cfg.battery_min:.0%} minimum, charge it" if low else "")
+                + (f" — link quality below the {cfg.safety.min_ack_ratio:.0%} minimum (safety.min_ack_ratio): "
+                   "move the base station closer / change the radio channel" if weak else "")
                 + ("" if answered else " — not answering: switched on? address = the number on the robot?"),
             )
         mocap = driver.mocap
@@ -173,6 +188,9 @@ def run_main(args: argparse.Namespace) -> int:
     finally:
         for ev in driver.safety_events:
             print(f"safety: {ev.kind}: {ev.message}")
+        for n in driver.possibly_moving():
+            print(f"WARNING: robot {n} may still be moving: no acknowledged stop (the firmware keeps its last "
+                  "speed when the radio is lost) — catch it or switch it off")
     s = res.summary
     print(f"verdict: {s['verdict']} - {s['message']}")
     print(f"spec satisfied: {s['spec_satisfied']}  laps: {s['laps_completed']}")

@@ -77,6 +77,12 @@ class RadioConfig:
     product_id: int = field(PRODUCT_ID, doc="USB product id of the base station")
     device_index: int = field(0, doc="which base station, when several are plugged in")
     wheel_speed_max: float = field(0.6, doc="commands are saturated to ± this rim speed [m/s]")
+    hold_zero_after: int = field(
+        5, doc="send zero speeds to a robot after this many consecutive unacknowledged packets (0 = never)"
+    )
+    reset_odometry: bool = field(
+        True, doc="reset the on-board odometry at reset() (firmware flags0 bit 4: also recalibrates the sensors)"
+    )
     speed_window: float = field(0.1, doc="window over which wheel speeds are differentiated from odometry [s]")
 
 
@@ -186,7 +192,7 @@ class LabDriver(Driver):
         )
         self.radio = RadioLink(
             self.transport, [self._addr[n] for n in names], period=config.radio.period,
-            usb_timeout_ms=config.radio.usb_timeout_ms, clock=clock,
+            usb_timeout_ms=config.radio.usb_timeout_ms, clock=clock, hold_zero_after=config.radio.hold_zero_after,
         )  # fmt: skip
         mocap_cfg = dataclasses.replace(config.mocap, rigid_bodies={n: self.robots[n].rigid_body for n in names})
         self.mocap = pose_source if pose_source is not None else make_pose_source(mocap_cfg, clock=clock)
@@ -296,6 +302,11 @@ class LabDriver(Driver):
         """Radio link statistics of robot ``name``."""
         return self.radio.stats(self._addr[name])
 
+    def possibly_moving(self) -> list[str]:
+        """Robots that may still be driving: the last command each is known to have received (acked), or
+        one sent since without an ack, is non-zero. A robot the radio cannot reach keeps its last speed."""
+        return [n for n in self.robot_names if self.radio.stats(self._addr[n]).may_be_moving]
+
     def robot_state(self, name: str) -> RobotState:
         """Latest decoded sensors of robot ``name`` (proximity, ground, accelerometer, battery, odometry)."""
         return self.radio.state(self._addr[name])
@@ -334,6 +345,9 @@ class LabDriver(Driver):
         self.radio.set_speeds({a: (0.0, 0.0) for a in self._addr.values()})
         if self.place_robots is not None:
             self.place_robots({n: tuple(poses[n]) for n in self.robot_names}, seed)
+        if self.config.radio.reset_odometry:
+            for a in self._addr.values():
+                self.radio.reset_odometry(a)
         self._start_threads()
         cfg = self.config
         t_start = self.clock()
@@ -355,7 +369,7 @@ class LabDriver(Driver):
             out = []
             for n in self.robot_names:
                 st = self.robot_state(n)
-                if st.battery_adc is None or st.odometry_time is None or st.odometry_time < t_start:
+                if st.battery_adc is None or st.odometry_pose is None or (st.odometry_time or -math.inf) < t_start:
                     out.append(n)  # the odometry origin must come from after the robots were placed
             return out
 
@@ -400,7 +414,7 @@ class LabDriver(Driver):
             self._t0 = self.clock()
             for n in self.robot_names:
                 self._reset_pose[n] = np.asarray(poses[n], dtype=float).copy()
-                self._odom_origin[n] = np.array(self.robot_state(n).odometry.pose)
+                self._odom_origin[n] = np.array(self.robot_state(n).odometry_pose)
                 self._last_valid_pose_time[n] = self.mocap.latest(n).time
         self._heartbeat()
         obs = self._observe()
@@ -412,9 +426,9 @@ class LabDriver(Driver):
 
     # ------------------------------------------------------------- observation
     def _odometry(self, name: str, st: RobotState) -> tuple[np.ndarray, np.ndarray]:
-        if st.odometry is None or name not in self._odom_origin:
+        if st.odometry_pose is None or name not in self._odom_origin:
             return self._reset_pose.get(name, np.zeros(3)).copy(), np.zeros(2)
-        inc = odometry_increment(self._odom_origin[name], np.array(st.odometry.pose))
+        inc = odometry_increment(self._odom_origin[name], np.array(st.odometry_pose))
         odom = compose_increment(self._reset_pose[name], inc)
         speeds = np.zeros(2)
         hist = self.radio.odometry_history(self._addr[name])
@@ -487,7 +501,8 @@ class LabDriver(Driver):
                 est = self.estimate(n)
                 if est is not None:
                     pos = (float(est[0]), float(est[1]))
-            robots[n] = RobotProbe(self._label(n), self._last_valid_pose_time[n], st.last_ack_time, pos)
+            moving = self.radio.stats(self._addr[n]).may_be_moving
+            robots[n] = RobotProbe(self._label(n), self._last_valid_pose_time[n], st.last_ack_time, pos, moving)
         return SafetyProbe(self._last_call, robots, self._t0 if self._t0 is not None else self.clock())
 
     # ---------------------------------------------------------------- commands

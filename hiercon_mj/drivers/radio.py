@@ -1,21 +1,36 @@
 """Elisa-3 radio: the USB base station's packets, the transport, and the transfer thread.
 
-Byte layout (GCtronic remote library and firmware; see the lab reference notes):
+Byte layout (GCtronic ``elisa3_remote_library`` ``elisa3-lib.c``/``usb-comm.c`` and
+``elisa3_firmware_advanced`` ``mirf.c``; the field tables with their citations are in
+:mod:`hiercon_mj.drivers.emulators.layouts`):
 
-* PC → base station, 61 bytes: byte 0 = command (``0x27`` change robot state), then 4 robot blocks of 15
-  bytes; block ``k`` starts at ``1 + 15 k``: ``+0..+2`` LED red, blue, green (0..100), ``+3`` flags0,
-  ``+4`` right speed, ``+5`` left speed, ``+6`` 8 green LEDs (bit i = LED i), ``+7`` flags1, ``+8``
-  rolling payload id (0..255; identical payloads are not delivered twice), ``+9..+12`` unused,
-  ``+13, +14`` robot address high byte, low byte. An unused slot is all zeros (address 0).
+* PC → base station, one 64-byte bulk transfer (``usb_send`` always hands libusb 64 bytes): byte 0 =
+  command (``0x27`` change robot state), then 4 robot blocks of 15 bytes; block ``k`` starts at
+  ``1 + 15 k``: ``+0..+2`` LED red, blue, green (0..100), ``+3`` flags0, ``+4`` right speed, ``+5`` left
+  speed, ``+6`` 8 green LEDs (bit i = LED i), ``+7`` flags1, ``+8`` rolling payload id (0..255; identical
+  payloads are not delivered twice), ``+9..+12`` unused, ``+13, +14`` robot address high byte, low byte;
+  bytes 61..63 unused (zero). An unused slot is all zeros (address 0).
 * Speed byte: sign-magnitude, bit 7 set = forward, magnitude 0..127 in units of 5 mm/s; zero is sent as
   ``0x80`` (as the GCtronic library does).
+* Sleep: the firmware sleeps (60 s) only when block bytes 0..5 are exactly ``0, 0, 0, 0x08, 0, 0`` (so the
+  speeds are ``0x00``, not ``0x80``); :attr:`RobotCommand.sleep` builds that block.
 * Base station → PC, 64 bytes = 4 blocks of 16, block ``k`` answers command block ``k``. Byte 0 is the
-  status: 0 sent but no ack, 1 ack without payload, 2 transfer failed, ≥ 3 the id of the sensor packet
-  in bytes 1..15 (little-endian). The robot rotates ids 3..7 (see :data:`SENSOR_PACKETS`).
+  status: 0 sent but no ack, 1 ack without payload, 2 transfer failed — GCtronic's library counts all three
+  as errors — and ≥ 3 the id of the sensor packet in bytes 1..15. Sensor values are the firmware's
+  16-bit ``int``: signed, little-endian. The robot rotates ids 3..7 (see :data:`SENSOR_PACKETS`).
+* Packet 7's θ is ``(int16)(θ · 573)`` of a θ the firmware never wraps: the int16 wraps every
+  65536 / 573 ≈ 114.4 rad, which is not a whole number of turns, so :class:`RadioLink` unwraps the counts
+  continuously (:attr:`RobotState.odometry_pose`).
 
 :class:`RadioLink` runs the exchange in a thread, one packet every ``period`` (≥ 4 ms), cycling groups of
 four robots when there are more than four, and keeps the latest sensor state and link statistics of
 every robot; readers take a snapshot under a short lock and never wait for the radio.
+
+Radio loss: the firmware has no command timeout — a robot that stops hearing the radio keeps its last
+speeds. :class:`RadioLink` therefore (a) transmits zero speeds to a robot after ``hold_zero_after``
+consecutive unacknowledged exchanges, so that the first packet to get through again stops it, and (b)
+tracks which speeds the robot may be running (the last acknowledged command plus any sent since without an
+ack): :attr:`LinkStats.may_be_moving`.
 """
 
 from __future__ import annotations
@@ -37,6 +52,7 @@ __all__ = [
     "ENDPOINT_IN",
     "ENDPOINT_OUT",
     "PACKET_SIZE",
+    "PACKET_USED",
     "PRODUCT_ID",
     "REPLY_SIZE",
     "SENSOR_PACKETS",
@@ -75,7 +91,8 @@ CMD_CHANGE_STATE = 0x27
 CMD_BOOTLOADER = 0x28
 BLOCK_SIZE = 15
 ROBOTS_PER_PACKET = 4
-PACKET_SIZE = 1 + ROBOTS_PER_PACKET * BLOCK_SIZE  # 61
+PACKET_USED = 1 + ROBOTS_PER_PACKET * BLOCK_SIZE  # 61 bytes carry data
+PACKET_SIZE = 64  # the USB transfer (usb-comm.c usb_send: always 64 bytes)
 REPLY_BLOCK_SIZE = 16
 REPLY_SIZE = ROBOTS_PER_PACKET * REPLY_BLOCK_SIZE  # 64
 #: Speed byte unit [m/s per count].
@@ -94,8 +111,16 @@ FLAG_CLIFF_AVOIDANCE = 0x80
 FLAG1_ODOMETRY_CALIBRATION = 0x01
 
 STATUS_NO_ACK = 0
-STATUS_ACK = 1
+STATUS_ACK = 1  # "ack without payload": an error for GCtronic's library (RX_buffer[0] <= 2)
 STATUS_FAILED = 2
+
+#: θ counts per radian in packet 7 (firmware: ``lastTheta*573.0``, "573 = 1800/PI").
+THETA_COUNTS_PER_RAD = 573.0
+#: Gyro Z in packet 7 byte 15: ``clamp(gyroZ)>>6`` of the LSM6DS3 raw value at 15.625 mdps/LSB (firmware
+#: comment), i.e. 64 × 15.625 mdps = 1 °/s per count (Elisa-3.5; 0 on robots without the gyro).
+GYRO_DEG_S_PER_COUNT = 64 * 0.015625
+#: Heading in packet 6 byte 15: ``heading>>1`` of a 0..359° magnetometer heading, 2° per count.
+HEADING_DEG_PER_COUNT = 2.0
 
 #: Battery ADC counts of a full and an empty battery (GCtronic library).
 BATTERY_ADC_FULL = 934
@@ -143,8 +168,14 @@ class RobotCommand:
     green_leds: int = 0
     flags0: int = 0
     flags1: int = 0
+    sleep: bool = False  # the firmware's sleep block: bytes 0..5 = 0, 0, 0, 0x08, 0, 0 (speeds 0x00)
 
     def __post_init__(self) -> None:
+        if self.flags0 & FLAG_SLEEP:
+            raise ValueError(
+                f"flags0 0x{self.flags0:02x} has the sleep bit: use `sleep=True`, which sends the exact block the "
+                "firmware sleeps on (0, 0, 0, 0x08, 0, 0)"
+            )
         if not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
             raise ValueError(f"robot `address` must be an integer in 1..65535, got {self.address!r}")
         for name in ("red", "green", "blue"):
@@ -174,6 +205,11 @@ class CommandBlock:
     raw: bytes
 
     @property
+    def sleep(self) -> bool:
+        """Whether the firmware goes to sleep on this block (bytes 0..5 exactly 0, 0, 0, 0x08, 0, 0)."""
+        return self.raw[:6] == bytes([0, 0, 0, FLAG_SLEEP, 0, 0])
+
+    @property
     def left(self) -> float:
         """Left rim speed [m/s]."""
         return decode_speed(self.left_byte)
@@ -186,6 +222,12 @@ class CommandBlock:
 
 def _encode_block(cmd: RobotCommand, payload_id: int, unit: float) -> bytes:
     block = bytearray(BLOCK_SIZE)
+    if cmd.sleep:  # elisa3-lib.c sleep branch: everything zero but flags0 = 0x08, payload id, address
+        block[3] = FLAG_SLEEP
+        block[8] = payload_id
+        block[13] = (cmd.address >> 8) & 0xFF
+        block[14] = cmd.address & 0xFF
+        return bytes(block)
     block[0], block[1], block[2] = cmd.red, cmd.blue, cmd.green
     block[3] = cmd.flags0
     block[4] = encode_speed(cmd.right, unit=unit)
@@ -201,7 +243,8 @@ def _encode_block(cmd: RobotCommand, payload_id: int, unit: float) -> bytes:
 def encode_packet(
     commands: Sequence[RobotCommand | None], payload_id: int, *, unit: float = SPEED_UNIT
 ) -> bytes:
-    """The 61-byte PC → base station packet for up to 4 robots (``None`` = unused slot, all zeros).
+    """The 64-byte PC → base station transfer for up to 4 robots (``None`` = unused slot, all zeros; bytes
+    61..63 zero).
 
     Raises ``ValueError`` for more than 4 commands or a payload id outside 0..255.
     """
@@ -213,17 +256,18 @@ def encode_packet(
     for k in range(ROBOTS_PER_PACKET):
         cmd = commands[k] if k < len(commands) else None
         out += _encode_block(cmd, payload_id, unit) if cmd is not None else bytes(BLOCK_SIZE)
+    out += bytes(PACKET_SIZE - PACKET_USED)
     return bytes(out)
 
 
 def decode_packet(packet: bytes | bytearray | Sequence[int]) -> tuple[CommandBlock | None, ...]:
-    """Decode a 61-byte command packet into 4 blocks (``None`` for an unused slot, address 0).
+    """Decode a 64-byte command transfer into 4 blocks (``None`` for an unused slot, address 0).
 
     Raises ``ValueError`` for a wrong length or command byte.
     """
     data = bytes(packet)
     if len(data) != PACKET_SIZE:
-        raise ValueError(f"a command packet has {PACKET_SIZE} bytes, got {len(data)}")
+        raise ValueError(f"a command transfer has {PACKET_SIZE} bytes, got {len(data)}")
     if data[0] != CMD_CHANGE_STATE:
         raise ValueError(f"unsupported command byte 0x{data[0]:02x} (expected 0x27)")
     blocks: list[CommandBlock | None] = []
@@ -238,12 +282,13 @@ def decode_packet(packet: bytes | bytearray | Sequence[int]) -> tuple[CommandBlo
 
 
 # ----------------------------------------------------------------------------------------------- replies
+# Sensor packets: every 16-bit value is the firmware's signed ``int`` (``"h"``), sent low byte first.
 @dataclasses.dataclass(frozen=True)
 class ProximityPacket:
-    """Sensor packet 3: proximity 0, 1, 2, 3, 5, 6, 7 (raw counts) and the flag byte."""
+    """Sensor packet 3: proximity 0, 1, 2, 3, 5, 6, 7 (signed counts) and the flag byte."""
 
     ID = 3
-    FORMAT = "<7HB"
+    FORMAT = "<7hB"
     proximity: tuple[int, int, int, int, int, int, int]
     flags: int  # bit0 charging, bit1 button, bit2 charged
 
@@ -260,10 +305,10 @@ class ProximityPacket:
 
 @dataclasses.dataclass(frozen=True)
 class GroundPacket:
-    """Sensor packet 4: proximity 4, ground 0..3, accelerometer x, y (1 g = 64), TV-remote command."""
+    """Sensor packet 4: proximity 4, ground 0..3 (signed counts), accelerometer x, y (1 g = 64), TV remote."""
 
     ID = 4
-    FORMAT = "<5H2hB"
+    FORMAT = "<7hB"
     proximity4: int
     ground: tuple[int, int, int, int]
     acc_x: int
@@ -283,10 +328,10 @@ class GroundPacket:
 
 @dataclasses.dataclass(frozen=True)
 class AmbientPacket:
-    """Sensor packet 5: ambient proximity 0, 1, 2, 3, 5, 6, 7 and the selector position."""
+    """Sensor packet 5: ambient proximity 0, 1, 2, 3, 5, 6, 7 (signed counts) and the selector position."""
 
     ID = 5
-    FORMAT = "<7HB"
+    FORMAT = "<7hB"
     ambient: tuple[int, int, int, int, int, int, int]
     selector: int
 
@@ -303,20 +348,21 @@ class AmbientPacket:
 
 @dataclasses.dataclass(frozen=True)
 class AmbientGroundPacket:
-    """Sensor packet 6: ambient proximity 4, ambient ground 0..3, accelerometer z, battery ADC."""
+    """Sensor packet 6: ambient proximity 4, ambient ground 0..3, accelerometer z, battery ADC, and byte 15:
+    the heading ``heading>>1`` (2° per count, 0..179; Elisa-3.5 magnetometer, 0 on older robots)."""
 
     ID = 6
-    FORMAT = "<5HhHB"
+    FORMAT = "<7hB"
     ambient4: int
     ambient_ground: tuple[int, int, int, int]
     acc_z: int
     battery_adc: int
-    spare: int = 0
+    heading_raw: int = 0
 
     def pack(self) -> bytes:
         """The 15 payload bytes of this packet (little-endian, :attr:`FORMAT`)."""
         return struct.pack(
-            self.FORMAT, self.ambient4, *self.ambient_ground, self.acc_z, self.battery_adc, self.spare
+            self.FORMAT, self.ambient4, *self.ambient_ground, self.acc_z, self.battery_adc, self.heading_raw
         )
 
     @classmethod
@@ -325,24 +371,30 @@ class AmbientGroundPacket:
         v = struct.unpack(cls.FORMAT, data)
         return cls(v[0], tuple(v[1:5]), v[5], v[6], v[7])  # type: ignore[arg-type]
 
+    @property
+    def heading_deg(self) -> float:
+        """Byte 15 as a heading [degrees, 0..358] (``byte << 1``, as GCtronic's library decodes it)."""
+        return self.heading_raw * HEADING_DEG_PER_COUNT
+
 
 @dataclasses.dataclass(frozen=True)
 class OdometryPacket:
-    """Sensor packet 7: integrated wheel distances (int32 mm), θ (int16, 1/10 degree), x, y (int16 mm)."""
+    """Sensor packet 7: integrated wheel distances (int32 mm), θ (int16 counts of θ · 573, wrapping), x, y
+    (int16 mm), and byte 15: gyro Z (int8, 1 °/s per count; Elisa-3.5, 0 on older robots)."""
 
     ID = 7
     FORMAT = "<iihhhb"
     left_mm: int
     right_mm: int
-    theta_decideg: int
+    theta_raw: int
     x_mm: int
     y_mm: int
-    spare: int = 0
+    gyro_raw: int = 0
 
     def pack(self) -> bytes:
         """The 15 payload bytes of this packet (little-endian, :attr:`FORMAT`)."""
         return struct.pack(
-            self.FORMAT, self.left_mm, self.right_mm, self.theta_decideg, self.x_mm, self.y_mm, self.spare
+            self.FORMAT, self.left_mm, self.right_mm, self.theta_raw, self.x_mm, self.y_mm, self.gyro_raw
         )
 
     @classmethod
@@ -352,8 +404,14 @@ class OdometryPacket:
 
     @property
     def pose(self) -> tuple[float, float, float]:
-        """On-board odometry pose (x [m], y [m], θ [rad]) in the robot's own odometry frame."""
-        return self.x_mm / 1000.0, self.y_mm / 1000.0, math.radians(self.theta_decideg / 10.0)
+        """This packet alone: (x [m], y [m], θ [rad]) with θ only known modulo 65536 / 573 rad (use
+        :attr:`RobotState.odometry_pose`, which unwraps it across packets)."""
+        return self.x_mm / 1000.0, self.y_mm / 1000.0, self.theta_raw / THETA_COUNTS_PER_RAD
+
+    @property
+    def gyro_z(self) -> float:
+        """Yaw rate [rad/s] from byte 15."""
+        return math.radians(self.gyro_raw * GYRO_DEG_S_PER_COUNT)
 
 
 SensorPacket = ProximityPacket | GroundPacket | AmbientPacket | AmbientGroundPacket | OdometryPacket
@@ -369,15 +427,16 @@ SENSOR_PACKETS: Mapping[int, type] = {
 
 @dataclasses.dataclass(frozen=True)
 class ReplyBlock:
-    """One 16-byte reply block: ``status`` (0 no ack, 1 ack, 2 failed, ≥ 3 packet id) and its packet."""
+    """One 16-byte reply block: ``status`` (0 no ack, 1 ack without payload, 2 failed, ≥ 3 packet id)."""
 
     status: int
     packet: SensorPacket | None = None
 
     @property
     def acked(self) -> bool:
-        """The robot answered (ack, with or without a sensor packet)."""
-        return self.status == STATUS_ACK or self.status >= 3
+        """The robot answered with a sensor packet (status ≥ 3). Status 1 counts as an error, as in
+        GCtronic's library (``RX_buffer[0] <= 2`` → ``numOfErrors++``)."""
+        return self.status >= 3
 
 
 def encode_reply(blocks: Sequence[ReplyBlock | SensorPacket | int]) -> bytes:
@@ -519,6 +578,10 @@ class LinkStats:
     last_ack_time: float | None
     ack_ratio: float
     packets: Mapping[int, int]
+    empty_acks: int = 0  # status 1 (ack without payload): an error, as in GCtronic's library
+    may_be_moving: bool = False  # a non-zero speed may be what the robot last received (see RadioLink)
+    confirmed_speeds: tuple[float, float] | None = None  # (left, right) [m/s] of the last acked command
+    holding_zero: bool = False  # zero speeds are being sent in place of the latched command (link loss)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -536,6 +599,10 @@ class RobotState:
     flags: int | None = None
     odometry: OdometryPacket | None = None
     odometry_time: float | None = None
+    #: (x [m], y [m], θ [rad]) of the on-board odometry with θ unwrapped across packets (continuous)
+    odometry_pose: tuple[float, float, float] | None = None
+    heading_deg: float | None = None  # packet 6 byte 15 (Elisa-3.5 magnetometer heading)
+    gyro_z: float | None = None  # packet 7 byte 15 [rad/s] (Elisa-3.5 gyro)
     battery_time: float | None = None
     last_ack_time: float | None = None
 
@@ -558,6 +625,14 @@ class _Slot:
         self.prox = [0] * 8
         self.ambient = [0] * 8
         self.state = RobotState(address)
+        self.empty_acks = 0
+        self.theta_prev: int | None = None  # last raw θ counts (int16)
+        self.theta_counts = 0  # unwrapped θ counts
+        self.reset_sends = 0  # packets still to send with the calibrate / odometry-reset flag
+        self.discard_odometry = 0  # packet-7 replies to ignore (computed before the reset took effect)
+        self.confirmed: tuple[int, int] | None = None  # (left, right) speed bytes of the last acked payload
+        self.unconfirmed: set[tuple[int, int]] = set()  # speed bytes sent since then without an ack
+        self.holding_zero = False
 
 
 class RadioLink:
@@ -570,6 +645,9 @@ class RadioLink:
         usb_timeout_ms: timeout of each USB read/write [ms].
         window: sends over which :attr:`LinkStats.ack_ratio` is computed.
         clock: monotonic clock [s] (injected for tests).
+        hold_zero_after: after this many consecutive unacknowledged exchanges a robot is sent zero speeds
+            (not its latched command) until it acknowledges again, so the first packet that reaches it
+            stops it (0 = never).
     """
 
     def __init__(
@@ -581,7 +659,11 @@ class RadioLink:
         usb_timeout_ms: int = 20,
         window: int = 50,
         clock: Callable[[], float] = time.monotonic,
+        hold_zero_after: int = 5,
     ) -> None:
+        if not (isinstance(hold_zero_after, int) and hold_zero_after >= 0):
+            raise ValueError(f"`hold_zero_after` must be an integer ≥ 0, got {hold_zero_after!r}")
+        self.hold_zero_after = hold_zero_after
         if not addresses:
             raise ValueError("`addresses` must list at least one robot")
         if len(set(addresses)) != len(addresses):
@@ -658,10 +740,23 @@ class RadioLink:
         with self._lock:
             s = self._slot(address)
             ratio = sum(s.history) / len(s.history) if s.history else 0.0
+            speeds = {s.confirmed} | s.unconfirmed if s.confirmed is not None else s.unconfirmed | {(0x80, 0x80)}
+            moving = any(b & 0x7F for pair in speeds for b in pair)
+            confirmed = None if s.confirmed is None else (decode_speed(s.confirmed[0]), decode_speed(s.confirmed[1]))
             return LinkStats(
                 address, s.sent, s.acked, s.no_ack, s.failed, s.consecutive_failures,
-                s.state.last_ack_time, ratio, dict(s.packets),
+                s.state.last_ack_time, ratio, dict(s.packets), s.empty_acks, moving, confirmed, s.holding_zero,
             )  # fmt: skip
+
+    def reset_odometry(self, address: int, *, sends: int = 3) -> None:
+        """Reset robot ``address``'s on-board odometry: the next ``sends`` packets carry flags0 bit 4, on
+        which the firmware runs ``calibrateSensors(); resetOdometry();`` (GCtronic's library sends it 3
+        times). This also recalibrates the proximity, ground and accelerometer offsets, so call it with the
+        robot standing still on the floor, away from obstacles. Odometry packets computed before the reset
+        are discarded and θ is unwrapped from zero again."""
+        with self._lock:
+            slot = self._slot(address)
+            slot.reset_sends = max(1, int(sends))
 
     def _slot(self, address: int) -> _Slot:
         try:
@@ -677,8 +772,11 @@ class RadioLink:
         """
         with self._lock:
             group_addresses = self.addresses[self._group * 4 : self._group * 4 + 4]
-            commands = [self._slots[a].command for a in group_addresses]
+            commands = [self._outgoing(self._slots[a]) for a in group_addresses]
             packet = encode_packet(commands, self._payload_id)
+            speed_bytes = [
+                (0x00, 0x00) if c.sleep else (encode_speed(c.left), encode_speed(c.right)) for c in commands
+            ]
             self._payload_id = (self._payload_id + 1) & 0xFF
             self._group = (self._group + 1) % self.groups
         try:
@@ -691,29 +789,59 @@ class RadioLink:
             raise
         except Exception as exc:  # usb.core.USBError and friends
             raise DriverError(f"USB transfer with the base station failed: {exc}") from exc
-        replies = decode_reply(bytes(raw))
+        try:
+            replies = decode_reply(bytes(raw))
+        except (ValueError, TypeError) as exc:  # a short or garbled reply is a link fault, not a crash
+            raise DriverError(f"bad reply from the base station: {exc}") from exc
         now = self.clock()
         with self._lock:
             self.exchanges += 1
             for k, address in enumerate(group_addresses):
-                self._apply(self._slots[address], replies[k], now)
+                self._apply(self._slots[address], replies[k], now, speed_bytes[k])
         return replies
 
-    def _apply(self, slot: _Slot, reply: ReplyBlock, now: float) -> None:
+    def _outgoing(self, slot: _Slot) -> RobotCommand:
+        """What goes into the packet for ``slot`` now (called under the lock)."""
+        cmd = slot.command
+        if self.hold_zero_after and slot.consecutive_failures >= self.hold_zero_after and not cmd.sleep:
+            slot.holding_zero = True
+            cmd = dataclasses.replace(cmd, left=0.0, right=0.0)
+        else:
+            slot.holding_zero = False
+        if slot.reset_sends > 0:
+            slot.reset_sends -= 1
+            cmd = dataclasses.replace(cmd, flags0=cmd.flags0 | FLAG_CALIBRATE, sleep=False)
+            if slot.reset_sends == 0:  # the last flagged packet: unwrap from zero again
+                slot.theta_prev = None
+                slot.theta_counts = 0
+                slot.odometry_history.clear()
+                slot.state = dataclasses.replace(slot.state, odometry=None, odometry_time=None, odometry_pose=None)
+            slot.discard_odometry = 2  # the replies to this packet and to the next were computed before it
+        return cmd
+
+    def _apply(self, slot: _Slot, reply: ReplyBlock, now: float, speeds: tuple[int, int] = (0x80, 0x80)) -> None:
         slot.sent += 1
         slot.sent_since_mark += 1
         ok = reply.acked
         slot.history.append(ok)
         if not ok:
             slot.consecutive_failures += 1
+            slot.unconfirmed.add(speeds)  # may or may not have reached the robot
             if reply.status == STATUS_FAILED:
                 slot.failed += 1
+            elif reply.status == STATUS_ACK:
+                slot.empty_acks += 1
             else:
                 slot.no_ack += 1
             return
         slot.acked += 1
         slot.consecutive_failures = 0
+        slot.confirmed = speeds  # an ack payload comes back only with the ack of this very packet
+        slot.unconfirmed.clear()
         st = dataclasses.replace(slot.state, last_ack_time=now)
+        skip_odometry = slot.discard_odometry > 0
+        if skip_odometry:
+            slot.discard_odometry -= 1
         p = reply.packet
         if p is not None:
             slot.packets[p.ID] = slot.packets.get(p.ID, 0) + 1
@@ -737,9 +865,17 @@ class RadioLink:
             st = dataclasses.replace(
                 st, ambient=tuple(slot.ambient), ambient_ground=p.ambient_ground,
                 acceleration=(acc[0], acc[1], p.acc_z), battery_adc=p.battery_adc, battery_time=now,
+                heading_deg=p.heading_deg,
             )  # fmt: skip
-        elif isinstance(p, OdometryPacket):
-            st = dataclasses.replace(st, odometry=p, odometry_time=now)
+        elif isinstance(p, OdometryPacket) and not skip_odometry:
+            raw = p.theta_raw
+            if slot.theta_prev is None:
+                slot.theta_counts = raw
+            else:  # consecutive samples differ by far less than half the int16 range (57 rad)
+                slot.theta_counts += ((raw - slot.theta_prev + 32768) & 0xFFFF) - 32768
+            slot.theta_prev = raw
+            pose = (p.x_mm / 1000.0, p.y_mm / 1000.0, slot.theta_counts / THETA_COUNTS_PER_RAD)
+            st = dataclasses.replace(st, odometry=p, odometry_time=now, odometry_pose=pose, gyro_z=p.gyro_z)
             slot.odometry_history.append((now, p.left_mm, p.right_mm))
         slot.state = st
 

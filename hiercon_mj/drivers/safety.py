@@ -53,6 +53,7 @@ class SafetyConfig:
     workspace_margin: float = field(0.05, doc="stop when a robot is farther than this outside the workspace [m]")
     fatal_contracts: tuple[str, ...] = field((), doc="contract names whose breach stops the robots ('*' = all)")
     stop_repeats: int = field(10, doc="zero-speed packets each robot must have been sent when stop() returns")
+    min_ack_ratio: float = field(0.8, doc="`hiercon lab check` fails a robot whose radio ack ratio is below this")
 
     def __post_init__(self) -> None:
         for name in ("period", "loop_timeout", "mocap_timeout", "link_timeout"):
@@ -61,6 +62,8 @@ class SafetyConfig:
                 raise ValueError(f"`{name}` must be a positive number of seconds, got {v!r}")
         if not (isinstance(self.workspace_margin, int | float) and self.workspace_margin >= 0):
             raise ValueError(f"`workspace_margin` must be ≥ 0 m, got {self.workspace_margin!r}")
+        if not (isinstance(self.min_ack_ratio, int | float) and 0.0 <= self.min_ack_ratio <= 1.0):
+            raise ValueError(f"`min_ack_ratio` must be in [0, 1], got {self.min_ack_ratio!r}")
         if not (isinstance(self.stop_repeats, int) and self.stop_repeats >= 1):
             raise ValueError(f"`stop_repeats` must be an integer ≥ 1, got {self.stop_repeats!r}")
 
@@ -84,6 +87,7 @@ class RobotProbe:
     last_pose_time: float | None
     last_ack_time: float | None
     position: tuple[float, float] | None
+    may_be_moving: bool = False  # the robot may still run a non-zero speed it received (no ack of a stop)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,9 +174,14 @@ class Watchdog:
                 break
             since = r.last_ack_time if r.last_ack_time is not None else p.armed_time
             if now - since > c.link_timeout:
+                moving = (
+                    ": it MAY STILL BE MOVING at its last speed (the firmware has no command timeout); zero "
+                    "speeds are repeated until it answers — catch it or switch it off"
+                    if r.may_be_moving else ""
+                )
                 event = SafetyEvent(
                     "radio", f"robot {r.label} not answering the radio for {now - since:.2f} s "
-                    f"(limit {c.link_timeout:g} s)", now, name,
+                    f"(limit {c.link_timeout:g} s){moving}", now, name,
                 )  # fmt: skip
                 break
             if self.outside is not None and r.position is not None and self.outside(r.position, c.workspace_margin):

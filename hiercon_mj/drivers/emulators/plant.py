@@ -7,11 +7,13 @@ the driver itself is not thread-safe.
 
 It also plays the robots' firmware bookkeeping the radio reports: integrated wheel distances [m] from
 the measured wheel speeds, and the on-board odometry in the robot's own frame (zero at the last
-:meth:`reset`, as after the robot's odometry reset).
+:meth:`reset` or :meth:`reset_odometry`, as after the firmware's ``resetOdometry()``), with θ
+accumulated without wrapping, as the firmware's ``theta = (rightDist - leftDist) / WHEEL_DIST`` is.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -72,6 +74,7 @@ class RealTimePlant:
         self._obs = driver.observe()
         self._odom0 = {n: self._obs.robots[n].odometry.copy() for n in self.robot_names}
         self._wheel_m = {n: np.zeros(2) for n in self.robot_names}
+        self._theta = dict.fromkeys(self.robot_names, 0.0)  # firmware θ since its reset, never wrapped
         self._last_command: dict[str, WheelSpeeds] = {n: WheelSpeeds(0.0, 0.0) for n in self.robot_names}
         self.lag = 0.0  # how far the simulation is behind the wall clock [s] (slow machine)
         self._running = threading.Event()
@@ -86,7 +89,15 @@ class RealTimePlant:
             self._sim0 = self.driver.time
             self._odom0 = {n: self._obs.robots[n].odometry.copy() for n in self.robot_names}
             self._wheel_m = {n: np.zeros(2) for n in self.robot_names}
+            self._theta = dict.fromkeys(self.robot_names, 0.0)
             self._last_command = {n: WheelSpeeds(0.0, 0.0) for n in self.robot_names}
+
+    def reset_odometry(self, name: str) -> None:
+        """The firmware's ``resetOdometry()`` for robot ``name``: odometry and wheel distances to zero."""
+        with self.lock:
+            self._odom0[name] = self._obs.robots[name].odometry.copy()
+            self._wheel_m[name] = np.zeros(2)
+            self._theta[name] = 0.0
 
     def command(self, name: str, speeds: WheelSpeeds) -> None:
         """Set the wheel set-points of robot ``name`` [m/s] (what its firmware received)."""
@@ -105,11 +116,12 @@ class RealTimePlant:
             return self._obs
 
     def firmware_odometry(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """Robot ``name``'s on-board view: odometry ``(3,)`` (x, y [m], θ [rad]) in its own frame (zero at
-        reset) and integrated wheel distances ``(2,)`` (left, right) [m]."""
+        """Robot ``name``'s on-board view: odometry ``(3,)`` (x, y [m], θ [rad], θ not wrapped) in its own
+        frame (zero at reset) and integrated wheel distances ``(2,)`` (left, right) [m]."""
         with self.lock:
-            odom = self._obs.robots[name].odometry
-            return odometry_increment(self._odom0[name], odom), self._wheel_m[name].copy()
+            odom = odometry_increment(self._odom0[name], self._obs.robots[name].odometry)
+            odom[2] = self._theta[name]
+            return odom, self._wheel_m[name].copy()
 
     def true_pose(self, name: str) -> np.ndarray | None:
         """Ground truth (x, y, θ) when the driver offers it (MuJoCo), else ``None``."""
@@ -129,6 +141,8 @@ class RealTimePlant:
             dt = self.driver.time - t_before
             for n in self.robot_names:
                 self._wheel_m[n] += np.asarray(obs.robots[n].wheel_speeds, dtype=float) * dt
+                d = float(obs.robots[n].odometry[2] - self._obs.robots[n].odometry[2])
+                self._theta[n] += math.remainder(d, math.tau)  # the odometry's wrapped θ, accumulated
             self._obs = obs
             self.lag = max(0.0, target - self.driver.time)
 
