@@ -46,7 +46,7 @@ def _frame(version: tuple[int, int]) -> bytes:
     out += section(1, struct.pack("<ii", 5, 2) + struct.pack("<if", 1, 1.5) + struct.pack("<if", 1, 2.5))  # plate
     out += section(0, b"")  # devices
     out += struct.pack("<IId", 0, 0, 12.5) + struct.pack("<QQQ", 1_000_000, 1_400_000, 1_500_000)
-    if sized:
+    if version[0] >= 4:  # precision timestamp: NatNetClient.py reads it "if major >= 4"
         out += struct.pack("<II", 12, 2**31)
     out += struct.pack("<hi", 0, 0)
     return struct.pack("<HH", 7, len(out)) + out
@@ -86,7 +86,7 @@ def test_builder_matches_the_protocol() -> None:
         expect += struct.pack("<i", 1) + (struct.pack("<i", 38) if sized else b"") + RB1
         expect += empty * (5 if sized else 4)
         expect += struct.pack("<IId", 0, 0, 1.25) + struct.pack("<QQQ", 10, 20, 30)
-        if sized:
+        if version[0] >= 4:
             expect += struct.pack("<II", 1, 2**30)
         expect += struct.pack("<hi", 0, 0)
         assert msg == struct.pack("<HH", 7, len(expect)) + expect

@@ -56,15 +56,20 @@ Pose = tuple[float, float, float]
 
 @dataclasses.dataclass(frozen=True)
 class LabRobotConfig:
-    """One real robot: its name in the experiment, radio address, mocap rigid-body id."""
+    """One real robot: its name in the experiment, radio address, mocap rigid body (by id, by name, or both)."""
 
     name: str = field(doc="robot name (as in [[robots]])")
     address: int = field(doc="radio address: the 4-digit number printed on the robot")
-    rigid_body: int = field(doc="mocap rigid-body (streaming) id")
+    rigid_body: int = field(0, doc="mocap rigid-body (streaming) id (0 = find it by `rigid_body_name`)")
+    rigid_body_name: str = field("", doc="mocap rigid-body name, looked up in the server's model definitions")
 
     def __post_init__(self) -> None:
         if not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
             raise ValueError(f"robot {self.name!r}: `address` must be in 1..65535, got {self.address!r}")
+        if not (isinstance(self.rigid_body, int) and self.rigid_body >= 0):
+            raise ValueError(f"robot {self.name!r}: `rigid_body` must be an id ≥ 1 (0 = by name), got {self.rigid_body!r}")
+        if self.rigid_body == 0 and not self.rigid_body_name:
+            raise ValueError(f"robot {self.name!r}: give its mocap `rigid_body` id or its `rigid_body_name`")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,8 +115,8 @@ class LabConfig:
         names = [r.name for r in self.robots]
         if len(set(names)) != len(names):
             raise ValueError(f"lab robot names must be unique, got {names}")
-        for what in ("address", "rigid_body"):
-            vals = [getattr(r, what) for r in self.robots]
+        for what in ("address", "rigid_body", "rigid_body_name"):
+            vals = [getattr(r, what) for r in self.robots if getattr(r, what)]
             if len(set(vals)) != len(vals):
                 raise ValueError(f"lab robot `{what}` values must be unique, got {vals}")
         if not 0.0 <= self.battery_min < 1.0:
@@ -194,7 +199,11 @@ class LabDriver(Driver):
             self.transport, [self._addr[n] for n in names], period=config.radio.period,
             usb_timeout_ms=config.radio.usb_timeout_ms, clock=clock, hold_zero_after=config.radio.hold_zero_after,
         )  # fmt: skip
-        mocap_cfg = dataclasses.replace(config.mocap, rigid_bodies={n: self.robots[n].rigid_body for n in names})
+        mocap_cfg = dataclasses.replace(
+            config.mocap,
+            rigid_bodies={n: self.robots[n].rigid_body for n in names if self.robots[n].rigid_body},
+            rigid_body_names={n: self.robots[n].rigid_body_name for n in names if self.robots[n].rigid_body_name},
+        )
         self.mocap = pose_source if pose_source is not None else make_pose_source(mocap_cfg, clock=clock)
         self.estimator: Estimator = make_estimator(
             config.estimator, config=config.ekf if config.estimator == "ekf" else None
@@ -224,7 +233,8 @@ class LabDriver(Driver):
     # ------------------------------------------------------------------ helpers
     def _label(self, name: str) -> str:
         r = self.robots[name]
-        return f"{name} (address {r.address}, rigid body {r.rigid_body})"
+        rb = " ".join(p for p in (str(r.rigid_body) if r.rigid_body else "", repr(r.rigid_body_name) if r.rigid_body_name else "") if p)
+        return f"{name} (address {r.address}, rigid body {rb})"
 
     def _outside(self, xy: tuple[float, float], margin: float) -> bool:
         return self.workspace.cell_at(xy, tol=margin) is None  # type: ignore[attr-defined]

@@ -16,7 +16,11 @@ section count, which this parser uses to skip what it does not need)::
     devices:         same layout as force plates
     suffix:          uint32 timecode, uint32 subframe, float64 timestamp [s], uint64 mid-exposure,
                      uint64 data-received, uint64 transmit stamps [high-resolution clock ticks],
-                     (4.1+: uint32 precision seconds, uint32 fraction), int16 params, (int32 end of data)
+                     (4.0+: uint32 precision seconds, uint32 fraction), int16 params, (int32 end of data)
+
+This follows NaturalPoint's ``NatNetClient.py`` sample (SDK 4.1) and ``NatNetTypes.h``; NatNet 4.2 is read
+like 4.1 (the sample's tests are all "4.1 or later"). Model definitions (message 5, requested with message 4)
+map rigid-body names to streaming ids, so robots can be given by name.
 
 The NatNet version is not in the frame: it comes from the server-info reply (message 1) to a connect
 request (message 0), or from the configuration. Positions are metres in the mocap frame; the
@@ -51,18 +55,22 @@ __all__ = [
     "MocapConfig",
     "MocapFrame",
     "MocapTransform",
+    "ModelDefinitions",
     "NatNetClient",
     "PoseSample",
     "PoseSource",
     "QualisysClient",
     "RigidBody",
+    "RigidBodyDescription",
     "ServerInfo",
     "build_connect_request",
     "build_frame",
     "build_message",
+    "build_request",
     "build_server_info",
     "parse_frame",
     "parse_message",
+    "parse_model_definitions",
     "parse_server_info",
 ]
 
@@ -107,7 +115,8 @@ class MocapFrame:
     stamp_mid_exposure: int = 0
     stamp_data_received: int = 0
     stamp_transmit: int = 0
-    params: int = 0
+    params: int = 0  # bit0 recording, bit1 tracked models changed
+    counts: dict[str, int] = dataclasses.field(default_factory=dict)  # entries of the other sections
 
     def latency(self, clock_frequency: int | None) -> float | None:
         """Seconds from camera mid-exposure to transmission, or ``None`` if unknown."""
@@ -167,9 +176,12 @@ def _has_sizes(version: tuple[int, int]) -> bool:
     return (major == 4 and minor >= 1) or major > 4
 
 
+_MAX_COUNT = 100_000
+
+
 def _count(r: _Reader, version: tuple[int, int], what: str) -> tuple[int, int | None]:
     n = r.i32()
-    if n < 0 or n > 100_000:
+    if n < 0 or n > _MAX_COUNT:
         raise ValueError(f"NatNet frame: implausible {what} count {n}")
     size = r.i32() if _has_sizes(version) else None
     if size is not None and (size < 0 or size > r.remaining):
@@ -177,74 +189,209 @@ def _count(r: _Reader, version: tuple[int, int], what: str) -> tuple[int, int | 
     return n, size
 
 
+def _n(r: _Reader, what: str) -> int:
+    n = r.i32()
+    if n < 0 or n > _MAX_COUNT:
+        raise ValueError(f"NatNet: implausible {what} count {n} at offset {r.offset - 4}")
+    return n
+
+
 def _rigid_body(r: _Reader) -> RigidBody:
     rb_id, x, y, z, qx, qy, qz, qw, err, params = r.unpack(_RB)
     return RigidBody(rb_id, (x, y, z), (qx, qy, qz, qw), err, bool(params & 0x01))
 
 
-def _skip_channels(r: _Reader) -> None:
-    for _ in range(r.i32()):  # items
-        r.i32()  # id
-        for _ in range(r.i32()):  # channels
-            r.take(4 * r.i32())  # frames × float32
+def _section(r: _Reader, version: tuple[int, int], what: str, body: Callable[[int], object]) -> object:
+    """A counted section: ``int32 n`` (``int32`` byte count from 4.1), then ``body(n)``, checked against the
+    byte count where there is one."""
+    n, size = _count(r, version, what)
+    start = r.offset
+    out = body(n)
+    if size is not None and r.offset - start != size:
+        raise ValueError(f"NatNet frame: {what} byte count {size} does not match its {n} entries ({r.offset - start} bytes)")
+    return out
 
 
 def parse_frame(payload: bytes, version: tuple[int, int]) -> MocapFrame:
     """Parse the payload (header removed) of a frame-of-data message, NatNet ``version`` = (major, minor).
 
-    Supports NatNet 3.0 and later. Raises ``ValueError`` for a truncated or malformed frame or an
-    unsupported version.
+    The grammar of NaturalPoint's ``NatNetClient.py`` (``__unpack_mocap_data``) for NatNet 3.0 and later:
+    frame number; marker sets; legacy markers; rigid bodies; skeletons; assets (4.1+); labelled markers;
+    force plates; devices; suffix (timecode, subframe, float64 timestamp, three uint64 stamps, from 4.0 the
+    precision timestamp (uint32 seconds, uint32 fraction), int16 params), and an optional int32 end tag. From
+    4.1 every section count is followed by an int32 byte count, which is checked. Raises ``ValueError`` for a
+    truncated or malformed frame or an unsupported version.
     """
     if version[0] < 3:
         raise ValueError(f"NatNet {version[0]}.{version[1]} frames are not supported (need ≥ 3.0)")
-    sized = _has_sizes(version)
     r = _Reader(bytes(payload))
     frame_number = r.i32()
-    # marker sets
-    n, size = _count(r, version, "marker set")
-    if size is not None:
-        r.take(size)
-    else:
+    counts: dict[str, int] = {}
+
+    def marker_sets(n: int) -> None:
+        counts["marker_sets"] = n
         for _ in range(n):
             r.cstring()
-            r.take(12 * r.i32())
-    # legacy (unlabelled) markers
-    n, size = _count(r, version, "legacy marker")
-    r.take(size if size is not None else 12 * n)
-    # rigid bodies
-    n, size = _count(r, version, "rigid body")
-    start = r.offset
-    bodies = tuple(_rigid_body(r) for _ in range(n))
-    if size is not None and r.offset - start != size:
-        raise ValueError(f"NatNet frame: rigid body byte count {size} does not match {n} bodies")
-    if sized:
-        # skeletons, assets, labelled markers, force plates, devices: skip by byte count
-        for what in ("skeleton", "asset", "labeled marker", "force plate", "device"):
-            _, size = _count(r, version, what)
-            r.take(size or 0)
-    else:
-        for _ in range(_count(r, version, "skeleton")[0]):
-            r.i32()
-            for _ in range(r.i32()):
+            r.take(12 * _n(r, "marker set marker"))
+
+    def legacy(n: int) -> None:
+        counts["legacy_markers"] = n
+        r.take(12 * n)
+
+    def bodies(n: int) -> tuple[RigidBody, ...]:
+        return tuple(_rigid_body(r) for _ in range(n))
+
+    def skeletons(n: int) -> None:
+        counts["skeletons"] = n
+        for _ in range(n):
+            r.i32()  # skeleton id
+            for _ in range(_n(r, "skeleton rigid body")):
                 _rigid_body(r)
-        r.take(26 * _count(r, version, "labeled marker")[0])
-        _skip_channels(r)  # force plates
-        _skip_channels(r)  # devices
-    # suffix
-    timestamp = None
-    stamps = (0, 0, 0)
-    params = 0
-    if r.remaining >= 8:
-        r.unpack("<II")  # timecode, subframe
-    if r.remaining >= 8:
-        (timestamp,) = r.unpack("<d")
-    if r.remaining >= 24:
-        stamps = r.unpack("<QQQ")
-    if r.remaining >= 10:  # precision timestamp present (4.1+): 2 × uint32, then params
-        r.unpack("<II")
-    if r.remaining >= 2:
-        (params,) = r.unpack("<h")
-    return MocapFrame(frame_number, bodies, timestamp, stamps[0], stamps[1], stamps[2], params)
+
+    def assets(n: int) -> None:
+        counts["assets"] = n
+        for _ in range(n):
+            r.i32()  # asset id
+            r.take(38 * _n(r, "asset rigid body"))  # id, 3f, 4f, f error, h params
+            r.take(26 * _n(r, "asset marker"))  # id, 3f, f size, h params, f residual
+
+    def labelled(n: int) -> None:
+        counts["labeled_markers"] = n
+        r.take(26 * n)  # id, 3f, f size, h params, f residual
+
+    def channels(what: str) -> Callable[[int], None]:
+        def body(n: int) -> None:
+            counts[what] = n
+            for _ in range(n):
+                r.i32()  # id
+                for _ in range(_n(r, f"{what} channel")):
+                    r.take(4 * _n(r, f"{what} frame"))
+
+        return body
+
+    _section(r, version, "marker set", marker_sets)
+    _section(r, version, "legacy marker", legacy)
+    rigid = _section(r, version, "rigid body", bodies)
+    _section(r, version, "skeleton", skeletons)
+    if _has_sizes(version):
+        _section(r, version, "asset", assets)
+    _section(r, version, "labeled marker", labelled)
+    _section(r, version, "force plate", channels("force_plates"))
+    _section(r, version, "device", channels("devices"))
+    _timecode, _sub, timestamp = r.unpack("<IId")
+    stamps = r.unpack("<QQQ")
+    if version[0] >= 4:
+        r.unpack("<II")  # precision timestamp: seconds, fraction
+    (params,) = r.unpack("<h")
+    if r.remaining not in (0, 4):  # an int32 end-of-data tag may follow
+        raise ValueError(f"NatNet frame: {r.remaining} unexpected bytes after the frame suffix (version {version})")
+    return MocapFrame(
+        frame_number, rigid, timestamp, stamps[0], stamps[1], stamps[2], params, counts  # type: ignore[arg-type]
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class RigidBodyDescription:
+    """A rigid body of a model definition: streaming id, name, parent id, offset [m], marker count."""
+
+    id: int
+    name: str
+    parent_id: int = -1
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    markers: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelDefinitions:
+    """A parsed model-definition message (5): rigid bodies (with their names), and what else it listed."""
+
+    rigid_bodies: tuple[RigidBodyDescription, ...]
+    counts: dict[str, int]
+
+    def ids_by_name(self) -> dict[str, int]:
+        """Rigid-body name → streaming id."""
+        return {rb.name: rb.id for rb in self.rigid_bodies}
+
+
+_DATASET_TYPES = {0: "marker_sets", 1: "rigid_bodies", 2: "skeletons", 3: "force_plates", 4: "devices", 5: "cameras", 6: "assets"}
+
+
+def _rb_description(r: _Reader, version: tuple[int, int]) -> RigidBodyDescription:
+    name = r.cstring()
+    rb_id, parent = r.unpack("<ii")
+    offset = r.unpack("<3f")
+    k = _n(r, "rigid body marker")
+    r.take(12 * k + 4 * k)  # marker offsets, active labels
+    if version[0] >= 4:
+        for _ in range(k):
+            r.cstring()  # marker names
+    return RigidBodyDescription(rb_id, name, parent, offset, k)  # type: ignore[arg-type]
+
+
+def parse_model_definitions(payload: bytes, version: tuple[int, int]) -> ModelDefinitions:
+    """Parse a model-definition payload (message 5, header removed), NatNet ``version`` ≥ 3.0.
+
+    Grammar of ``NatNetClient.py`` ``__unpack_data_descriptions``: int32 dataset count, then per dataset an
+    int32 type (0 marker set, 1 rigid body, 2 skeleton, 3 force plate, 4 device, 5 camera, 6 asset), from
+    4.1 an int32 byte count (unknown types are skipped by it), then the description. Rigid bodies inside
+    skeletons and assets are listed too. Raises ``ValueError`` for a truncated or malformed message.
+    """
+    if version[0] < 3:
+        raise ValueError(f"NatNet {version[0]}.{version[1]} model definitions are not supported (need ≥ 3.0)")
+    r = _Reader(bytes(payload))
+    bodies: list[RigidBodyDescription] = []
+    counts = dict.fromkeys(_DATASET_TYPES.values(), 0)
+    for _ in range(_n(r, "dataset")):
+        kind = r.i32()
+        size = r.i32() if _has_sizes(version) else None
+        if size is not None and (size < 0 or size > r.remaining):
+            raise ValueError(f"NatNet model definition: dataset byte count {size} exceeds the {r.remaining} bytes left")
+        start = r.offset
+        if kind == 0:
+            r.cstring()
+            for _ in range(_n(r, "marker set marker")):
+                r.cstring()
+        elif kind == 1:
+            bodies.append(_rb_description(r, version))
+        elif kind == 2:
+            r.cstring()
+            r.i32()
+            for _ in range(_n(r, "skeleton bone")):
+                bodies.append(_rb_description(r, version))
+        elif kind == 3:
+            r.i32()
+            r.cstring()
+            r.take(4 * (2 + 3 + 144 + 12))  # width, length, origin, 12×12 calibration, 4 corners
+            r.take(8)  # plate type, channel data type
+            for _ in range(_n(r, "force plate channel")):
+                r.cstring()
+        elif kind == 4:
+            r.i32()
+            r.cstring()
+            r.cstring()
+            r.take(8)  # device type, channel data type
+            for _ in range(_n(r, "device channel")):
+                r.cstring()
+        elif kind == 5:
+            r.cstring()
+            r.take(28)  # position, orientation
+        elif kind == 6:
+            r.cstring()
+            r.take(8)  # asset type, id
+            for _ in range(_n(r, "asset rigid body")):
+                bodies.append(_rb_description(r, version))
+            for _ in range(_n(r, "asset marker")):
+                r.cstring()
+                r.take(4 + 12 + 4 + 2)  # id, position, size, params
+        elif size is not None:
+            r.take(size)
+        else:
+            raise ValueError(f"NatNet model definition: unknown dataset type {kind} at offset {start - 4}")
+        if kind in _DATASET_TYPES:
+            counts[_DATASET_TYPES[kind]] += 1
+        if size is not None and r.offset - start != size:
+            raise ValueError(f"NatNet model definition: dataset type {kind} byte count {size} does not match its content")
+    return ModelDefinitions(tuple(bodies), counts)
 
 
 def parse_server_info(payload: bytes) -> ServerInfo:
@@ -262,8 +409,11 @@ def parse_server_info(payload: bytes) -> ServerInfo:
     return ServerInfo(name, app, nat, freq, port, mcast, group)  # type: ignore[arg-type]
 
 
-def parse_message(data: bytes, version: tuple[int, int] | None) -> tuple[int, MocapFrame | ServerInfo | bytes | None]:
-    """Split a datagram into (message id, parsed body): frames need ``version`` (else body ``None``).
+def parse_message(
+    data: bytes, version: tuple[int, int] | None
+) -> tuple[int, MocapFrame | ServerInfo | ModelDefinitions | bytes | None]:
+    """Split a datagram into (message id, parsed body): frames and model definitions need ``version``
+    (else body ``None``).
 
     Raises ``ValueError`` for a datagram shorter than its header says.
     """
@@ -277,6 +427,8 @@ def parse_message(data: bytes, version: tuple[int, int] | None) -> tuple[int, Mo
         return message_id, (parse_frame(payload, version) if version is not None else None)
     if message_id == NAT_SERVERINFO:
         return message_id, parse_server_info(payload)
+    if message_id == NAT_MODELDEF:
+        return message_id, (parse_model_definitions(payload, version) if version is not None else None)
     return message_id, payload
 
 
@@ -319,7 +471,7 @@ def build_frame(
     out += section(0, b"")  # force plates
     out += section(0, b"")  # devices
     out += struct.pack("<IId", 0, 0, timestamp) + struct.pack("<QQQ", *stamps)
-    if sized:
+    if version[0] >= 4:  # precision timestamp (NatNetClient.py: "if major >= 4")
         secs = int(timestamp)
         out += struct.pack("<II", secs, int((timestamp - secs) * 2**32) & 0xFFFFFFFF)
     out += struct.pack("<hi", params, 0)
@@ -343,10 +495,26 @@ def build_server_info(
     return build_message(NAT_SERVERINFO, body)
 
 
-def build_connect_request(version: tuple[int, int, int, int] = (4, 1, 0, 0)) -> bytes:
-    """A connect request (message 0): ``"Ping"`` padded to 264 bytes, then the client's NatNet version."""
-    body = b"Ping".ljust(264, b"\0") + bytes(version) + b"\0\0"
-    return build_message(NAT_CONNECT, body)
+def build_connect_request(bitstream_version: tuple[int, int, int, int] = (0, 0, 0, 0)) -> bytes:
+    """A connect request (message 0) as NaturalPoint's ``NatNetClient.py`` sends it: ``sSender`` (``"Ping"``
+    in szName[256], Version[4], NatNetVersion[4] zero), then ``sConnectionOptions``: byte 264
+    ``subscribedDataOnly`` = 0, bytes 265..268 ``BitstreamVersion`` (all zero = the server's own version), one
+    more zero byte and the terminating NUL: 271 bytes (``NatNetTypes.h``, packed)."""
+    if len(bitstream_version) != 4 or not all(isinstance(v, int) and 0 <= v <= 255 for v in bitstream_version):
+        raise ValueError(f"`bitstream_version` must be 4 bytes (major, minor, build, revision), got {bitstream_version!r}")
+    body = bytearray(271)
+    body[0:4] = b"Ping"
+    body[264] = 0  # subscribedDataOnly
+    body[265:269] = bytes(bitstream_version)
+    return build_message(NAT_CONNECT, bytes(body))
+
+
+def build_request(message_id: int, text: str = "") -> bytes:
+    """A request without payload struct (model definitions 4, frame 6, keep-alive 10) or a text command (2):
+    the NUL-terminated text, as ``NatNetClient.py send_request`` writes it."""
+    if message_id == NAT_REQUEST:
+        return build_message(message_id, text.encode() + b"\0")
+    return struct.pack("<HH", message_id, 0) + b"\0"  # the sample: size 0, then its string's NUL
 
 
 # ------------------------------------------------------------------------------------------- transform
@@ -455,6 +623,9 @@ class MocapConfig:
     data_port: int = field(DATA_PORT, doc="data port to listen on (0 = only the command socket, unicast)")
     natnet_version: str = field("auto", doc="'auto' (ask the server) or 'major.minor', e.g. '4.1'")
     rigid_bodies: dict[str, int] = field(default_factory=dict, doc="robot name → rigid-body id")
+    rigid_body_names: dict[str, str] = field(
+        default_factory=dict, doc="robot name → rigid-body name in Motive (resolved from the model definitions)"
+    )
     transform: MocapTransform = field(default_factory=MocapTransform, doc="mocap → workspace frame")
     extra_latency: float = field(0.0, doc="latency added to the server-reported one [s]")
     keepalive_period: float = field(1.0, doc="unicast keep-alive / reconnect period [s]")
@@ -472,6 +643,9 @@ class MocapConfig:
         ids = list(self.rigid_bodies.values())
         if len(set(ids)) != len(ids):
             raise ValueError(f"rigid-body ids must be unique, got {self.rigid_bodies}")
+        rb_names = list(self.rigid_body_names.values())
+        if len(set(rb_names)) != len(rb_names) or not all(isinstance(n, str) and n for n in rb_names):
+            raise ValueError(f"rigid-body names must be unique non-empty strings, got {self.rigid_body_names}")
 
 
 class NatNetClient:
@@ -485,7 +659,9 @@ class NatNetClient:
     def __init__(self, config: MocapConfig, *, clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config
         self.clock = clock
-        self._by_id = {rb: name for name, rb in config.rigid_bodies.items()}
+        self._by_id = {rb: name for name, rb in config.rigid_bodies.items() if name not in config.rigid_body_names}
+        self.model_definitions: ModelDefinitions | None = None
+        self.unresolved: set[str] = set(config.rigid_body_names)  # robots whose rigid-body name has no id yet
         self._latest: dict[str, PoseSample] = {}
         self._lock = threading.Lock()
         self._version: tuple[int, int] | None = None
@@ -539,13 +715,20 @@ class NatNetClient:
             self.last_error = f"connect request to {self.config.server_address}:{self.config.command_port}: {exc}"
 
     def _send_keepalive(self) -> None:
+        self._send(NAT_KEEPALIVE)
+
+    def _send(self, message_id: int) -> None:
         if self._command is None:
             return
         try:
             server = (self.config.server_address, self.config.command_port)
-            self._command.sendto(build_message(NAT_KEEPALIVE, b""), server)
+            self._command.sendto(build_request(message_id), server)
         except OSError as exc:
             self.last_error = str(exc)
+
+    def request_model_definitions(self) -> None:
+        """Ask the server for its model definitions (message 4); the reply (5) maps rigid-body names to ids."""
+        self._send(NAT_REQUEST_MODELDEF)
 
     def _close_sockets(self) -> None:
         for s in self._sockets:
@@ -593,8 +776,11 @@ class NatNetClient:
             self._last_ping = now
             if self.server_info is None:
                 self._send_connect()
-            elif not self.config.multicast:
-                self._send_keepalive()
+            else:
+                if not self.config.multicast:
+                    self._send_keepalive()
+                if self.unresolved:
+                    self.request_model_definitions()
         return n
 
     def _run(self) -> None:
@@ -602,7 +788,15 @@ class NatNetClient:
             self.poll(0.05)
 
     def handle_datagram(self, data: bytes, *, receive_time: float | None = None) -> None:
-        """Parse one datagram and update the latest samples (the receive thread calls this)."""
+        """Parse one datagram and update the latest samples (the receive thread calls this). A malformed
+        datagram is counted in :attr:`parse_errors` with :attr:`last_error`; nothing is raised."""
+        try:
+            self._handle(data, receive_time)
+        except Exception as exc:  # the receive thread must survive any datagram
+            self.parse_errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+
+    def _handle(self, data: bytes, receive_time: float | None) -> None:
         t_rx = self.clock() if receive_time is None else receive_time
         try:
             message_id, body = parse_message(data, self._version)
@@ -611,12 +805,20 @@ class NatNetClient:
             self.last_error = str(exc)
             return
         if message_id == NAT_SERVERINFO and isinstance(body, ServerInfo):
+            first = self.server_info is None
             self.server_info = body
             if self.config.natnet_version == "auto":
                 self._version = (body.natnet_version[0], body.natnet_version[1])
+            if first:
+                self.request_model_definitions()
+            return
+        if message_id == NAT_MODELDEF and isinstance(body, ModelDefinitions):
+            self._apply_model_definitions(body)
             return
         if message_id != NAT_FRAMEOFDATA or not isinstance(body, MocapFrame):
             return
+        if body.params & 0x02:  # tracked models changed: names may now map to other ids
+            self.request_model_definitions()
         freq = self.server_info.clock_frequency if self.server_info else None
         latency = (body.latency(freq) or 0.0) + self.config.extra_latency
         t_sample = t_rx - latency
@@ -631,6 +833,35 @@ class NatNetClient:
                 pose = self.config.transform.apply(rb.position, rb.quaternion)
                 finite = all(math.isfinite(v) for v in (*rb.position, *rb.quaternion))
                 self._latest[name] = PoseSample(pose, t_sample, rb.tracking_valid and finite, body.frame_number)
+
+    def _apply_model_definitions(self, defs: ModelDefinitions) -> None:
+        by_name = defs.ids_by_name()
+        with self._lock:
+            self.model_definitions = defs
+            for robot, rb_name in self.config.rigid_body_names.items():
+                rb_id = by_name.get(rb_name)
+                if rb_id is None:
+                    self.unresolved.add(robot)
+                    self.last_error = (
+                        f"robot {robot!r}: no rigid body named {rb_name!r} in the server's model definitions "
+                        f"(it has {sorted(by_name)})"
+                    )
+                    continue
+                want = self.config.rigid_bodies.get(robot)
+                if want is not None and want != rb_id:
+                    self.last_error = (
+                        f"robot {robot!r}: rigid body {rb_name!r} has id {rb_id} on the server, the config says {want}; "
+                        f"using {rb_id}"
+                    )
+                for k in [k for k, v in self._by_id.items() if v == robot]:
+                    del self._by_id[k]
+                self._by_id[rb_id] = robot
+                self.unresolved.discard(robot)
+
+    def rigid_body_id(self, name: str) -> int | None:
+        """The rigid-body id robot ``name`` is mapped to now (``None`` while its name is unresolved)."""
+        with self._lock:
+            return next((k for k, v in self._by_id.items() if v == name), None)
 
     def latest(self, name: str) -> PoseSample | None:
         """Latest sample of robot ``name`` (valid or not), ``None`` before its first frame."""

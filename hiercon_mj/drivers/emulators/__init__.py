@@ -69,7 +69,9 @@ def emulated_lab(
     plant = RealTimePlant(sim_driver, real_time_factor=real_time_factor, clock=clock)
     station = EmulatedBaseStation(plant, {r.address: r.name for r in cfg.robots}, battery_adc=battery_adc)
     natnet = NatNetEmulator(
-        plant, {r.name: r.rigid_body for r in cfg.robots}, transform=cfg.mocap.transform,
+        plant,
+        {r.name: (r.rigid_body or 100 + i, r.rigid_body_name or r.name) for i, r in enumerate(cfg.robots)},
+        transform=cfg.mocap.transform,
         version=natnet_version, period=mocap_period, clock=clock,
     )  # fmt: skip
     mocap = dataclasses.replace(
