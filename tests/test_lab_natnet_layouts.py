@@ -1,0 +1,331 @@
+"""NatNet 3.0–4.2 byte by byte: connect request, server info, frames (empty and full), model definitions.
+
+Expected bytes are written here from NaturalPoint's ``NatNetTypes.h`` structures and the
+``NatNetClient.py`` sample's grammar; the client (``hiercon_mj.drivers.natnet``) parses them, the emulator
+(``emulators.natnet_wire`` / ``natnet_server``) must produce exactly them.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hiercon_mj.drivers.emulators.layouts import NATNET_CONNECT_PAYLOAD, NATNET_SERVER_INFO, unpack_fields
+from hiercon_mj.drivers.emulators.natnet_server import NatNetEmulator
+from hiercon_mj.drivers.emulators.natnet_wire import (
+    FrameContent,
+    WireRigidBody,
+    encode_frame,
+    encode_model_definitions,
+    encode_server_info,
+)
+from hiercon_mj.drivers.natnet import (
+    MocapConfig,
+    NatNetClient,
+    build_connect_request,
+    parse_frame,
+    parse_message,
+    parse_model_definitions,
+    parse_server_info,
+)
+
+VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1), (4, 2)]
+
+
+def _sized(v: tuple[int, int]) -> bool:
+    return v >= (4, 1)
+
+
+# -------------------------------------------------------------------------------------- connect, info
+def test_connect_request_byte_by_byte() -> None:
+    msg = build_connect_request()
+    assert msg[:4] == struct.pack("<HH", 0, 271)  # NatNetClient.py: 270-byte array + NUL
+    body = msg[4:]
+    assert body[:4] == b"Ping" and body[4:264] == bytes(260)  # sSender: szName[256], Version, NatNetVersion
+    assert body[264] == 0  # sConnectionOptions.subscribedDataOnly (the old request put the version's 4 here)
+    assert body[265:269] == bytes(4)  # BitstreamVersion: 0 = the server's own
+    assert body[269:] == bytes(2)
+    opts = unpack_fields(NATNET_CONNECT_PAYLOAD, body)
+    assert opts["subscribed_data_only"] == 0 and opts["bitstream_version"] == bytes(4)
+    asked = build_connect_request((4, 1, 0, 0))[4:]
+    assert asked[264] == 0 and asked[265:269] == bytes([4, 1, 0, 0])
+    with pytest.raises(ValueError, match="bitstream_version"):
+        build_connect_request((4, 1, 0))  # type: ignore[arg-type]
+
+
+def test_server_info_byte_by_byte() -> None:
+    offsets = {f.name: f.offset for f in NATNET_SERVER_INFO}
+    assert offsets == {
+        "name": 0, "app_version": 256, "natnet_version": 260, "clock_frequency": 264, "data_port": 272,
+        "multicast": 274, "multicast_group": 275,
+    }  # fmt: skip
+    body = b"Motive".ljust(256, b"\0") + bytes([3, 1, 2, 0]) + bytes([4, 2, 0, 0])
+    body += struct.pack("<Q", 10_000_000) + struct.pack("<H", 1511) + b"\x01" + bytes([239, 255, 42, 99])
+    msg = encode_server_info(
+        name="Motive", app_version=(3, 1, 2, 0), natnet_version=(4, 2, 0, 0), clock_frequency=10_000_000,
+        data_port=1511, multicast=True,
+    )  # fmt: skip
+    assert msg == struct.pack("<HH", 1, 279) + body
+    info = parse_server_info(body)
+    assert (info.name, info.app_version, info.natnet_version) == ("Motive", (3, 1, 2, 0), (4, 2, 0, 0))
+    assert (info.clock_frequency, info.data_port, info.multicast, info.multicast_group) == (
+        10_000_000, 1511, True, "239.255.42.99",
+    )  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------- frames
+RB = [
+    WireRigidBody(1, (0.5, 0.015, -0.25), (0.0, math.sin(0.35), 0.0, math.cos(0.35)), 0.0003, 0x01),
+    WireRigidBody(2, (-1.0, 0.02, 0.75), (0.0, 0.0, 0.0, 1.0), 0.0, 0x00),
+]
+BONES = [WireRigidBody(20, (1.0, 1.0, 1.0)), WireRigidBody(21, (2.0, 2.0, 2.0))]
+FULL = FrameContent(
+    marker_sets=[("r1", [(0.1, 0.2, 0.3), (0.4, 0.5, 0.6)]), ("all", [(1.0, 1.5, 2.0)])],
+    legacy_markers=[(1.0, 2.0, 3.0), (4.0, 5.0, 6.0)],
+    skeletons=[(9, BONES)],
+    assets=[(5, [WireRigidBody(30)], [(31, (0.1, 0.1, 0.1), 0.01, 1, 0.002)])],
+    labeled_markers=[((1 << 16) | 3, (0.1, 0.2, 0.3), 0.01, 0x02, 0.0001), (7, (0.0, 0.0, 0.0), 0.02, 0, 0.0)],
+    force_plates=[(5, [[1.5, 2.5, 3.5], [4.5, 5.5, 6.5]])],
+    devices=[(6, [[7.0, 8.0]])],
+)
+
+
+def _hand_rb(b: WireRigidBody) -> bytes:
+    # NatNetClient.py __unpack_rigid_body (major ≥ 3): id, pos, rot, marker_error, param
+    return struct.pack("<i", b.id) + struct.pack("<3f", *b.position) + struct.pack("<4f", *b.quaternion) + (
+        struct.pack("<f", b.error) + struct.pack("<h", b.params)
+    )
+
+
+def _hand_frame(version: tuple[int, int], content: FrameContent) -> bytes:
+    """A frame written section by section from the sample's grammar (every count, every byte count)."""
+    sized = _sized(version)
+
+    def section(count: int, body: bytes) -> bytes:
+        return struct.pack("<i", count) + (struct.pack("<i", len(body)) if sized else b"") + body
+
+    c = content
+    out = struct.pack("<i", 1234)
+    ms = b""
+    for name, pts in c.marker_sets:
+        ms += name.encode() + b"\0" + struct.pack("<i", len(pts)) + b"".join(struct.pack("<fff", *p) for p in pts)
+    out += section(len(c.marker_sets), ms)
+    out += section(len(c.legacy_markers), b"".join(struct.pack("<fff", *p) for p in c.legacy_markers))
+    out += section(len(RB), b"".join(_hand_rb(b) for b in RB))
+    sk = b"".join(struct.pack("<i", i) + struct.pack("<i", len(bs)) + b"".join(_hand_rb(b) for b in bs) for i, bs in c.skeletons)
+    out += section(len(c.skeletons), sk)
+    if sized:  # assets: Motive 3.1 / NatNet 4.1 and later
+        asset = b""
+        for aid, bs, markers in c.assets:
+            asset += struct.pack("<i", aid) + struct.pack("<i", len(bs)) + b"".join(_hand_rb(b) for b in bs)
+            asset += struct.pack("<i", len(markers))
+            for mid, pos, size, params, residual in markers:
+                asset += struct.pack("<i", mid) + struct.pack("<3f", *pos) + struct.pack("<f", size)
+                asset += struct.pack("<h", params) + struct.pack("<f", residual)
+        out += section(len(c.assets), asset)
+    lm = b""
+    for mid, pos, size, params, residual in c.labeled_markers:
+        lm += struct.pack("<i", mid) + struct.pack("<3f", *pos) + struct.pack("<f", size) + struct.pack("<h", params)
+        lm += struct.pack("<f", residual)
+    out += section(len(c.labeled_markers), lm)
+    for items in (c.force_plates, c.devices):
+        body = b""
+        for iid, channels in items:
+            body += struct.pack("<i", iid) + struct.pack("<i", len(channels))
+            for frames in channels:
+                body += struct.pack("<i", len(frames)) + b"".join(struct.pack("<f", v) for v in frames)
+        out += section(len(items), body)
+    out += struct.pack("<I", 11) + struct.pack("<I", 2) + struct.pack("<d", 12.5)  # timecode, sub, timestamp
+    out += struct.pack("<Q", 1_000_000) + struct.pack("<Q", 1_400_000) + struct.pack("<Q", 1_500_000)
+    if version[0] >= 4:  # precision timestamp, "if major >= 4"
+        out += struct.pack("<I", 12) + struct.pack("<I", 2**31)
+    out += struct.pack("<h", 0x02) + struct.pack("<i", 0)  # params (models changed), end of data
+    return struct.pack("<HH", 7, len(out)) + out
+
+
+@pytest.mark.parametrize("full", [False, True], ids=["empty", "full"])
+@pytest.mark.parametrize("version", VERSIONS, ids=lambda v: f"{v[0]}.{v[1]}")
+def test_frame_byte_by_byte(version: tuple[int, int], full: bool) -> None:
+    content = FULL if full else FrameContent()
+    expect = _hand_frame(version, content)
+    got = encode_frame(
+        version, 1234, RB, content=content, timestamp=12.5, stamps=(1_000_000, 1_400_000, 1_500_000),
+        timecode=(11, 2), params=0x02,
+    )  # fmt: skip
+    assert got == expect  # emulator → the published bytes
+    message_id, frame = parse_message(expect, version)  # published bytes → client
+    assert message_id == 7 and frame.frame_number == 1234
+    assert [b.id for b in frame.rigid_bodies] == [1, 2]
+    b1, b2 = frame.rigid_bodies
+    assert b1.position == pytest.approx(RB[0].position) and b1.quaternion == pytest.approx(RB[0].quaternion)
+    assert b1.error == pytest.approx(0.0003) and b1.tracking_valid and not b2.tracking_valid
+    assert frame.timestamp == 12.5 and frame.params == 0x02
+    assert (frame.stamp_mid_exposure, frame.stamp_data_received, frame.stamp_transmit) == (
+        1_000_000, 1_400_000, 1_500_000,
+    )  # fmt: skip
+    n = 1 if full else 0
+    want = {"marker_sets": 2 * n, "legacy_markers": 2 * n, "skeletons": n, "labeled_markers": 2 * n,
+            "force_plates": n, "devices": n}  # fmt: skip
+    if _sized(version):
+        want["assets"] = n
+    assert frame.counts == want
+
+
+def test_a_4_0_frame_without_the_precision_timestamp_is_refused() -> None:
+    # what the emulator used to send for 4.0: NaturalPoint's client would read the params as a timestamp
+    good = _hand_frame((4, 0), FrameContent())[4:]
+    cut = good[: -(8 + 6)] + good[-6:]
+    with pytest.raises(ValueError, match="truncated"):
+        parse_frame(cut, (4, 0))
+
+
+def test_byte_count_mismatch_is_an_error() -> None:
+    payload = bytearray(_hand_frame((4, 1), FrameContent())[4:])
+    struct.pack_into("<i", payload, 4 + 8 + 8 + 4, 37)  # rigid-body byte count 76 → 37
+    with pytest.raises(ValueError, match="byte count"):
+        parse_frame(bytes(payload), (4, 1))
+
+
+# ------------------------------------------------------------------------------- model definitions
+def _hand_rb_desc(version: tuple[int, int], rb_id: int, name: str, markers: int) -> bytes:
+    # __unpack_rigid_body_description: name, id, parent id, offset, marker count, offsets, active labels,
+    # (major ≥ 4) marker names
+    out = name.encode() + b"\0" + struct.pack("<i", rb_id) + struct.pack("<i", -1) + struct.pack("<3f", 0, 0, 0)
+    out += struct.pack("<i", markers)
+    out += b"".join(struct.pack("<3f", 0.01 * k, 0.0, 0.0) for k in range(markers))
+    out += b"".join(struct.pack("<i", k + 1) for k in range(markers))
+    if version[0] >= 4:
+        out += b"".join(f"Marker{k + 1}".encode() + b"\0" for k in range(markers))
+    return out
+
+
+@pytest.mark.parametrize("version", VERSIONS, ids=lambda v: f"{v[0]}.{v[1]}")
+def test_model_definitions_byte_by_byte(version: tuple[int, int]) -> None:
+    sized = _sized(version)
+    sets = [
+        (0, b"all\0" + struct.pack("<i", 2) + b"a\0b\0"),
+        (1, _hand_rb_desc(version, 7, "Elisa_7", 3)),
+        (1, _hand_rb_desc(version, 12, "Elisa_12", 3)),
+        (2, b"skel\0" + struct.pack("<ii", 4, 1) + _hand_rb_desc(version, 40, "bone", 0)),
+        (4, struct.pack("<i", 3) + b"daq\0SN-daq\0" + struct.pack("<iii", 0, 0, 2) + b"c1\0c2\0"),
+        (5, b"cam\0" + struct.pack("<3f4f", 0, 0, 2.0, 0, 0, 0, 1)),
+    ]
+    body = struct.pack("<i", len(sets))
+    for kind, data in sets:
+        body += struct.pack("<i", kind) + (struct.pack("<i", len(data)) if sized else b"") + data
+    expect = struct.pack("<HH", 5, len(body)) + body
+    got = encode_model_definitions(
+        version, [(7, "Elisa_7"), (12, "Elisa_12")], marker_sets=[("all", ["a", "b"])],
+        skeletons=[(4, "skel", [(40, "bone")])], devices=[(3, "daq", ["c1", "c2"])], cameras=["cam"],
+    )  # fmt: skip
+    # the emulator writes datasets in its own order (marker sets, rigid bodies, skeletons, devices, cameras)
+    assert got == expect
+    defs = parse_model_definitions(body, version)
+    assert defs.ids_by_name() == {"Elisa_7": 7, "Elisa_12": 12, "bone": 40}
+    assert defs.counts["rigid_bodies"] == 2 and defs.counts["cameras"] == 1 and defs.counts["devices"] == 1
+    assert [rb.markers for rb in defs.rigid_bodies] == [3, 3, 0]
+
+
+def test_model_definitions_skip_unknown_types_by_byte_count_from_4_1() -> None:
+    body = struct.pack("<i", 2) + struct.pack("<ii", 99, 3) + b"xyz"
+    body += struct.pack("<ii", 1, len(d := _hand_rb_desc((4, 1), 5, "r", 1))) + d
+    assert parse_model_definitions(body, (4, 1)).ids_by_name() == {"r": 5}
+    with pytest.raises(ValueError, match="unknown dataset type 99"):
+        parse_model_definitions(struct.pack("<ii", 1, 99) + b"xyz", (4, 0))
+
+
+# -------------------------------------------------------------------------- client over loopback UDP
+class _StubPlant:
+    """What the NatNet emulator reads: robots' pose samples."""
+
+    real_time_factor = 1.0
+
+    def __init__(self, poses: dict[str, tuple[float, float, float]]) -> None:
+        robots = {n: SimpleNamespace(pose=np.array(p), pose_time=0.0) for n, p in poses.items()}
+        self.obs = SimpleNamespace(t=0.0, robots=robots)
+        self.robot_names = tuple(poses)
+
+    def observation(self) -> SimpleNamespace:
+        return self.obs
+
+
+def _pump(emu: NatNetEmulator, client: NatNetClient, until: object, timeout: float = 3.0) -> None:
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end and not until():  # type: ignore[operator]
+        emu.step()
+        client.poll(0.005)
+
+
+@pytest.mark.parametrize("version", [(3, 0), (4, 0), (4, 2)], ids=lambda v: f"{v[0]}.{v[1]}")
+def test_client_maps_robots_by_name_and_by_id(version: tuple[int, int]) -> None:
+    plant = _StubPlant({"r1": (0.1, 0.2, 0.3), "r2": (0.4, 0.5, -0.6)})
+    emu = NatNetEmulator(plant, {"r1": (7, "Elisa_7"), "r2": (3, "r2")}, version=version, period=0.005)
+    cfg = MocapConfig(
+        server_address="127.0.0.1", local_address="127.0.0.1", command_port=emu.port, data_port=0,
+        rigid_bodies={"r2": 3}, rigid_body_names={"r1": "Elisa_7"}, keepalive_period=0.05,
+    )  # fmt: skip
+    client = NatNetClient(cfg)
+    try:
+        client.start(thread=False)
+        _pump(emu, client, lambda: client.latest("r1") is not None and client.latest("r2") is not None)
+        assert emu.model_requests >= 1 and client.version == version
+        assert client.rigid_body_id("r1") == 7 and client.rigid_body_id("r2") == 3
+        assert client.latest("r1").pose == pytest.approx((0.1, 0.2, 0.3), abs=1e-6)
+        assert client.latest("r2").pose == pytest.approx((0.4, 0.5, -0.6), abs=1e-6)
+        assert emu.connect_options[0]["subscribed_data_only"] == 0
+        assert client.parse_errors == 0
+    finally:
+        client.close()
+        emu.close()
+
+
+def test_client_reports_a_name_the_server_does_not_have() -> None:
+    plant = _StubPlant({"r1": (0.1, 0.2, 0.3)})
+    emu = NatNetEmulator(plant, {"r1": (7, "Elisa_7")}, period=0.005)
+    cfg = MocapConfig(
+        server_address="127.0.0.1", local_address="127.0.0.1", command_port=emu.port, data_port=0,
+        rigid_body_names={"r1": "Elisa_8"},
+    )  # fmt: skip
+    client = NatNetClient(cfg)
+    try:
+        client.start(thread=False)
+        _pump(emu, client, lambda: client.model_definitions is not None)
+        assert client.unresolved == {"r1"} and client.latest("r1") is None
+        assert "Elisa_8" in client.last_error and "Elisa_7" in client.last_error
+    finally:
+        client.close()
+        emu.close()
+
+
+def test_the_old_connect_request_would_subscribe_to_nothing() -> None:
+    """Byte 264 = 4 (the NatNet version where subscribedDataOnly lives) makes Motive stream no bodies."""
+    plant = _StubPlant({"r1": (0.1, 0.2, 0.3)})
+    emu = NatNetEmulator(plant, {"r1": 1}, period=0.005)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(1.0)
+    try:
+        old = b"Ping".ljust(264, b"\0") + bytes([4, 1, 0, 0]) + b"\0\0"
+        sock.sendto(struct.pack("<HH", 0, len(old)) + old, ("127.0.0.1", emu.port))
+        frames = []
+        t_end = time.monotonic() + 2.0
+        while len(frames) < 2 and time.monotonic() < t_end:
+            emu.step()
+            try:
+                data = sock.recv(65536)
+            except TimeoutError:
+                continue
+            mid, body = parse_message(data, emu.version)
+            if mid == 7:
+                frames.append(body)
+        assert frames and all(f.rigid_bodies == () for f in frames)
+        assert emu.connect_options[0]["subscribed_data_only"] == 4
+    finally:
+        sock.close()
+        emu.close()
