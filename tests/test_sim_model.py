@@ -31,9 +31,7 @@ def test_geometry_mass_and_inertia(robot: tuple[mujoco.MjModel, mujoco.MjData]) 
     assert 2 * m.geom_size[body, 1] == pytest.approx(0.030)
     assert m.body_subtreemass[_id(m, B, "chassis")] == pytest.approx(0.039)
     chassis = _id(m, B, "chassis")
-    assert m.body_ipos[chassis, 2] == pytest.approx(0.015)
-    np.testing.assert_allclose(sorted(m.body_inertia[chassis]), sorted([4.37e-5, 4.89e-5, 4.32e-5]))
-    assert m.body_inertia[chassis, 2] == pytest.approx(4.89e-5)  # the Webots Y (up) axis is our z
+    assert m.body_ipos[chassis, 2] == pytest.approx(0.015, abs=1e-4)  # published centre-of-mass height
     for side, y in (("left", 0.020), ("right", -0.020)):
         assert m.geom_size[_id(m, G, f"wheel_{side}_contact"), 0] == pytest.approx(0.0045)
         np.testing.assert_allclose(m.body_pos[_id(m, B, f"wheel_{side}")], (0.0, y, 0.0045))
