@@ -42,6 +42,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--no-figures", action="store_true", help="skip the matplotlib figures")
     r.add_argument("--quiet", action="store_true", help="no status lines")
     r.set_defaults(func=run_main)
+    s = lab_sub.add_parser("soak", help="long emulated-lab run in real time under CPU load: deadlines, link, trips")
+    s.add_argument("--duration", type=float, default=1800.0, help="wall seconds (default 1800 = 30 min)")
+    s.add_argument("--robots", type=int, default=2, help="emulated robots (default 2)")
+    s.add_argument("--hog", type=int, default=1, help="CPU-burning processes alongside (default 1)")
+    s.add_argument("--hog-nice", type=int, default=0, help="niceness of the hog processes (default 0)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the simulated robots' noise")
+    s.add_argument("--json", action="store_true", help="print the report as JSON")
+    s.set_defaults(func=soak_main)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -196,3 +204,21 @@ def run_main(args: argparse.Namespace) -> int:
     print(f"spec satisfied: {s['spec_satisfied']}  laps: {s['laps_completed']}")
     print(f"run directory: {res.run_dir}")
     return 0 if s["spec_satisfied"] else 3
+
+
+def soak_main(args: argparse.Namespace) -> int:
+    """``hiercon lab soak``: the emulated lab on the wall clock under load; 0 when no watchdog tripped and no
+    control deadline was missed, else 1."""
+    import json
+
+    from hiercon_mj.drivers.emulators.soak import run_soak
+
+    report = run_soak(
+        args.duration, robots=args.robots, hog=args.hog, hog_nice=args.hog_nice, seed=args.seed,
+        progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)),
+    )  # fmt: skip
+    if args.json:
+        print(json.dumps(report.as_dict(), indent=2))
+    else:
+        print("\n".join(report.lines()))
+    return 0 if not report.watchdog_trips and report.deadline_misses == 0 else 1
