@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import array
 import dataclasses
-import itertools
 import math
 import threading
 from collections.abc import Mapping
@@ -134,6 +133,7 @@ class EmulatedBaseStation:
         self.sleeps: dict[int, int] = dict.fromkeys(self.addresses, 0)
         self.odometry_resets: dict[int, int] = dict.fromkeys(self.addresses, 0)
         self.write_times: list[float] = []
+        self._min_interval = math.inf
 
     # ------------------------------------------------------------ pyusb calls
     def set_configuration(self, *args: object) -> None:
@@ -152,6 +152,8 @@ class EmulatedBaseStation:
         with self._lock:
             now = self.plant.clock()
             self.writes += 1
+            if self.write_times:
+                self._min_interval = min(self._min_interval, now - self.write_times[-1])
             self.write_times.append(now)  # the plant's clock: wall, or virtual in lock-step
             if len(self.write_times) > 4096:
                 del self.write_times[:2048]
@@ -253,8 +255,7 @@ class EmulatedBaseStation:
         """Shortest time between two consecutive writes so far [s], on the plant's clock (the device-side
         view of the ≥ 4 ms cadence; ``inf`` before the second write)."""
         with self._lock:
-            t = self.write_times
-            return min((b - a for a, b in itertools.pairwise(t)), default=math.inf)
+            return self._min_interval
 
     def close(self) -> None:
         """pyusb-like ``dispose_resources`` (nothing to free)."""

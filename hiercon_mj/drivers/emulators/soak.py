@@ -30,11 +30,13 @@ import numpy as np
 __all__ = ["SoakReport", "run_soak"]
 
 
-def _hog(nice: int) -> None:  # pragma: no cover - runs in a child process
+def _hog(nice: int, parent: int) -> None:  # pragma: no cover - runs in a child process
+    """Burn one CPU until the soak ends (terminated), or its parent is gone (checked every ~0.1 s)."""
     os.nice(nice)
     x = 0
-    while True:
-        x = (x * 1103515245 + 12345) & 0x7FFFFFFF
+    while os.getppid() == parent:
+        for _ in range(200_000):
+            x = (x * 1103515245 + 12345) & 0x7FFFFFFF
 
 
 @dataclasses.dataclass
@@ -52,7 +54,8 @@ class SoakReport:
     lateness_max: float = 0.0
     exchanges: int = 0
     late_exchanges: int = 0
-    min_write_interval: float = math.inf
+    min_write_interval: float = math.inf  # between two writes as the emulated base station saw them
+    link_min_write_interval: float = math.inf  # between two write calls of the transfer thread (≥ 4 ms)
     usb_errors: int = 0
     links: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
     mocap_frames: int = 0
@@ -66,7 +69,8 @@ class SoakReport:
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         d = dataclasses.asdict(self)
-        d["min_write_interval"] = None if not math.isfinite(self.min_write_interval) else self.min_write_interval
+        for k in ("min_write_interval", "link_min_write_interval"):
+            d[k] = None if not math.isfinite(d[k]) else d[k]
         return d
 
     def lines(self) -> list[str]:
@@ -78,7 +82,8 @@ class SoakReport:
             f"lateness p50 {1e3 * self.lateness_p50:.2f} ms, p99 {1e3 * self.lateness_p99:.2f} ms, "
             f"max {1e3 * self.lateness_max:.1f} ms",
             f"radio: {self.exchanges} exchanges, {self.late_exchanges} late, shortest write interval "
-            f"{1e3 * self.min_write_interval:.2f} ms, {self.usb_errors} USB errors",
+            f"{1e3 * self.link_min_write_interval:.2f} ms (transfer thread) / {1e3 * self.min_write_interval:.2f} ms "
+            f"(seen by the base station), {self.usb_errors} USB errors",
         ]
         for name, s in self.links.items():
             out.append(
@@ -129,7 +134,7 @@ def run_soak(
     starts = {n: (c[0] + radius, c[1], math.pi / 2) for n, c in zip(names, centres, strict=True)}
     report = SoakReport(duration, robots, hog, hog_nice)
     ctx = multiprocessing.get_context("spawn")
-    hogs = [ctx.Process(target=_hog, args=(hog_nice,), daemon=True) for _ in range(hog)]
+    hogs = [ctx.Process(target=_hog, args=(hog_nice, os.getpid()), daemon=True) for _ in range(hog)]
     for p in hogs:
         p.start()
     cfg = LabConfig(safety=SafetyConfig(loop_timeout=0.5, mocap_timeout=0.3, link_timeout=0.5), pose_timeout=0.1)
@@ -140,6 +145,7 @@ def run_soak(
     last_ack: dict[str, float | None] = dict.fromkeys(names)
     run_fail = dict.fromkeys(names, 0)
     last_frame = None
+    last_write = -math.inf
     period = d.command_period
     try:
         with d:
@@ -179,6 +185,10 @@ def run_soak(
                         gaps[n] = max(gaps[n], t - last_ack[n])
                     if t is not None:
                         last_ack[n] = t
+                for t in [t for t in list(d.radio.write_times) if t > last_write]:  # every write, in order
+                    if math.isfinite(last_write):
+                        report.link_min_write_interval = min(report.link_min_write_interval, t - last_write)
+                    last_write = t
                 lf = d.mocap.last_frame_time  # type: ignore[attr-defined]
                 if lf is not None and last_frame is not None and lf > last_frame:
                     report.mocap_max_gap = max(report.mocap_max_gap, lf - last_frame)
