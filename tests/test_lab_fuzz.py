@@ -7,6 +7,7 @@ raised as ``DriverError``, which the transfer thread records).
 
 from __future__ import annotations
 
+import contextlib
 import struct
 
 from hypothesis import HealthCheck, given, settings
@@ -46,10 +47,8 @@ def _valid_modeldef(version: tuple[int, int]) -> bytes:
 
 
 def _only_value_error(fn: object, *args: object) -> None:
-    try:
+    with contextlib.suppress(ValueError):
         fn(*args)  # type: ignore[operator]
-    except ValueError:
-        pass
 
 
 @FUZZ
@@ -113,9 +112,7 @@ class _RandomTransport:
 def test_radio_exchange_turns_garbage_into_driver_errors(replies: list[bytes]) -> None:
     link = RadioLink(_RandomTransport(list(replies)), [3001, 3002])
     for _ in replies:
-        try:
+        with contextlib.suppress(DriverError):
             link.exchange()
-        except DriverError:
-            pass
     s = link.stats(3001)
     assert 0 <= s.acked <= s.sent

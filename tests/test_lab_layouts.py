@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import struct
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -257,10 +258,7 @@ class _StubPlant:
         class _R:
             wheel_speeds = (0.0, 0.0)
 
-        class _O:
-            robots = {n: _R() for n in self.robot_names}
-
-        return _O()
+        return SimpleNamespace(robots={n: _R() for n in self.robot_names})
 
 
 def _write(st: EmulatedBaseStation, buf: bytes) -> bytes:

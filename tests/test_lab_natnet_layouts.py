@@ -118,7 +118,9 @@ def _hand_frame(version: tuple[int, int], content: FrameContent) -> bytes:
     out += section(len(c.marker_sets), ms)
     out += section(len(c.legacy_markers), b"".join(struct.pack("<fff", *p) for p in c.legacy_markers))
     out += section(len(RB), b"".join(_hand_rb(b) for b in RB))
-    sk = b"".join(struct.pack("<i", i) + struct.pack("<i", len(bs)) + b"".join(_hand_rb(b) for b in bs) for i, bs in c.skeletons)
+    sk = b"".join(
+        struct.pack("<i", i) + struct.pack("<i", len(bs)) + b"".join(_hand_rb(b) for b in bs) for i, bs in c.skeletons
+    )
     out += section(len(c.skeletons), sk)
     if sized:  # assets: Motive 3.1 / NatNet 4.1 and later
         asset = b""

@@ -67,7 +67,9 @@ class LabRobotConfig:
         if not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
             raise ValueError(f"robot {self.name!r}: `address` must be in 1..65535, got {self.address!r}")
         if not (isinstance(self.rigid_body, int) and self.rigid_body >= 0):
-            raise ValueError(f"robot {self.name!r}: `rigid_body` must be an id ≥ 1 (0 = by name), got {self.rigid_body!r}")
+            raise ValueError(
+                f"robot {self.name!r}: `rigid_body` must be an id ≥ 1 (0 = by name), got {self.rigid_body!r}"
+            )
         if self.rigid_body == 0 and not self.rigid_body_name:
             raise ValueError(f"robot {self.name!r}: give its mocap `rigid_body` id or its `rigid_body_name`")
 
@@ -233,7 +235,8 @@ class LabDriver(Driver):
     # ------------------------------------------------------------------ helpers
     def _label(self, name: str) -> str:
         r = self.robots[name]
-        rb = " ".join(p for p in (str(r.rigid_body) if r.rigid_body else "", repr(r.rigid_body_name) if r.rigid_body_name else "") if p)
+        parts = (str(r.rigid_body) if r.rigid_body else "", repr(r.rigid_body_name) if r.rigid_body_name else "")
+        rb = " ".join(p for p in parts if p)
         return f"{name} (address {r.address}, rigid body {rb})"
 
     def _outside(self, xy: tuple[float, float], margin: float) -> bool:

@@ -208,7 +208,9 @@ def _section(r: _Reader, version: tuple[int, int], what: str, body: Callable[[in
     start = r.offset
     out = body(n)
     if size is not None and r.offset - start != size:
-        raise ValueError(f"NatNet frame: {what} byte count {size} does not match its {n} entries ({r.offset - start} bytes)")
+        raise ValueError(
+            f"NatNet frame: {what} byte count {size} does not match its {n} entries ({r.offset - start} bytes)"
+        )
     return out
 
 
@@ -313,7 +315,9 @@ class ModelDefinitions:
         return {rb.name: rb.id for rb in self.rigid_bodies}
 
 
-_DATASET_TYPES = {0: "marker_sets", 1: "rigid_bodies", 2: "skeletons", 3: "force_plates", 4: "devices", 5: "cameras", 6: "assets"}
+_DATASET_TYPES = {
+    0: "marker_sets", 1: "rigid_bodies", 2: "skeletons", 3: "force_plates", 4: "devices", 5: "cameras", 6: "assets",
+}  # fmt: skip
 
 
 def _rb_description(r: _Reader, version: tuple[int, int]) -> RigidBodyDescription:
@@ -390,7 +394,9 @@ def parse_model_definitions(payload: bytes, version: tuple[int, int]) -> ModelDe
         if kind in _DATASET_TYPES:
             counts[_DATASET_TYPES[kind]] += 1
         if size is not None and r.offset - start != size:
-            raise ValueError(f"NatNet model definition: dataset type {kind} byte count {size} does not match its content")
+            raise ValueError(
+                f"NatNet model definition: dataset type {kind} byte count {size} does not match its content"
+            )
     return ModelDefinitions(tuple(bodies), counts)
 
 
@@ -501,7 +507,9 @@ def build_connect_request(bitstream_version: tuple[int, int, int, int] = (0, 0, 
     ``subscribedDataOnly`` = 0, bytes 265..268 ``BitstreamVersion`` (all zero = the server's own version), one
     more zero byte and the terminating NUL: 271 bytes (``NatNetTypes.h``, packed)."""
     if len(bitstream_version) != 4 or not all(isinstance(v, int) and 0 <= v <= 255 for v in bitstream_version):
-        raise ValueError(f"`bitstream_version` must be 4 bytes (major, minor, build, revision), got {bitstream_version!r}")
+        raise ValueError(
+            f"`bitstream_version` must be 4 bytes (major, minor, build, revision), got {bitstream_version!r}"
+        )
     body = bytearray(271)
     body[0:4] = b"Ping"
     body[264] = 0  # subscribedDataOnly
@@ -850,7 +858,8 @@ class NatNetClient:
                 want = self.config.rigid_bodies.get(robot)
                 if want is not None and want != rb_id:
                     self.last_error = (
-                        f"robot {robot!r}: rigid body {rb_name!r} has id {rb_id} on the server, the config says {want}; "
+                        f"robot {robot!r}: rigid body {rb_name!r} has id {rb_id} on the server, the config says "
+                        f"{want}; "
                         f"using {rb_id}"
                     )
                 for k in [k for k, v in self._by_id.items() if v == robot]:

@@ -114,7 +114,10 @@ ELISA3_SLEEP_PREFIX = bytes([0, 0, 0, 0x08, 0, 0])
 ELISA3_REPLY_PACKETS: Mapping[int, tuple[Field, ...]] = {
     3: (
         Field("status", 0, "B", f"{_FW}: ackPayload[0] = packetId = 3"),
-        *(Field(f"prox{i}", 1 + 2 * k, "h", f"{_FW}: proximityResult[{i}] (int)") for k, i in enumerate((0, 1, 2, 3, 5, 6, 7))),
+        *(
+            Field(f"prox{i}", 1 + 2 * k, "h", f"{_FW}: proximityResult[{i}] (int)")
+            for k, i in enumerate((0, 1, 2, 3, 5, 6, 7))
+        ),
         Field("flags", 15, "B", f"{_FW}: CHARGE_ON | BUTTON0<<1 | CHARGE_STAT<<2"),
     ),
     4: (
@@ -145,7 +148,7 @@ ELISA3_REPLY_PACKETS: Mapping[int, tuple[Field, ...]] = {
         Field("status", 0, "B", f"{_FW}: packetId = 7"),
         Field("left_mm", 1, "i", f"{_FW}: (signed long)leftMotSteps = (signed long)leftDist [mm] (motors.c)"),
         Field("right_mm", 5, "i", f"{_FW}: (signed long)rightMotSteps [mm]"),
-        Field("theta", 9, "h", f"{_FW}: (signed int)(lastTheta*573.0), θ = (rightDist-leftDist)/WHEEL_DIST never wrapped"),
+        Field("theta", 9, "h", f"{_FW}: (signed int)(lastTheta*573.0); motors.c θ = (rightDist-leftDist)/WHEEL_DIST"),
         Field("x_mm", 11, "h", f"{_FW}: (unsigned int)xPos, read signed by {_LIB}"),
         Field("y_mm", 13, "h", f"{_FW}: (unsigned int)yPos"),
         Field("gyro_z", 15, "b", f"{_FW}: clamp(gyroZ, -8192, 0x1FFF)>>6 ({_LIB}: gyroZ = RX_buffer[15]<<6)"),
