@@ -163,7 +163,11 @@ def check_main(args: argparse.Namespace) -> int:
             where = f"at ({s.pose[0]:.3f}, {s.pose[1]:.3f}) m, {s.pose[2]:.2f} rad" if seen else (
                 "tracking lost" if s is not None else "never seen"
             )
-            ok &= _line(seen, f"mocap sees robot {n} (rigid body {r.rigid_body}): {where}")
+            rb_id = mocap.rigid_body_id(n) if hasattr(mocap, "rigid_body_id") else r.rigid_body
+            named = f" {r.rigid_body_name!r}" if r.rigid_body_name else ""
+            if rb_id is None:
+                where = f"no rigid body named {r.rigid_body_name!r} in the server's model definitions"
+            ok &= _line(seen, f"mocap sees robot {n} (rigid body {rb_id}{named}): {where}")
     return 0 if ok else 1
 
 
