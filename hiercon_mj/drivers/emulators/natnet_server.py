@@ -157,8 +157,9 @@ class NatNetEmulator:
             out.append(WireRigidBody(rb_id, pos, quat, 0.0002, 0x01 if valid else 0x00))
         return out
 
-    def frame(self, *, subscribed_only: bool = False) -> bytes:
-        """The frame-of-data message for the plant's current pose samples."""
+    def frame(self, *, subscribed_only: bool = False, number: int | None = None) -> bytes:
+        """The frame-of-data message for the plant's current pose samples (the next frame number unless
+        ``number`` is given)."""
         obs = self.plant.observation()
         now = self.clock()
         oldest = obs.t
@@ -167,11 +168,13 @@ class NatNetEmulator:
             if r.pose is not None:
                 oldest = min(oldest, r.pose_time)
         age = max(0.0, (obs.t - oldest) / self.plant.real_time_factor)
-        self._frame += 1
+        if number is None:
+            self._frame += 1
+            number = self._frame
         stamps = (self._ticks(now - age), self._ticks(now), self._ticks(now))
         bodies = [] if subscribed_only else self._bodies()
         return encode_frame(
-            self.version, self._frame, bodies, content=None if subscribed_only else self.content,
+            self.version, number, bodies, content=None if subscribed_only else self.content,
             timestamp=obs.t, stamps=stamps,
         )  # fmt: skip
 
@@ -187,9 +190,10 @@ class NatNetEmulator:
         if self._paused.is_set() or not self.clients:
             return
         full = self.frame()
+        subscribed = self.frame(subscribed_only=True, number=self._frame) if self.subscribed_only else b""
         for addr in list(self.clients):
             try:
-                self.sock.sendto(self.frame(subscribed_only=True) if addr in self.subscribed_only else full, addr)
+                self.sock.sendto(subscribed if addr in self.subscribed_only else full, addr)
             except OSError:
                 self.clients.discard(addr)
         self.frames_sent += 1
