@@ -1,4 +1,4 @@
-"""``hiercon lab check [FILE] [--emulate]`` and ``hiercon lab run FILE [--emulate]``.
+"""``hiercon lab check [FILE] [--emulate]``, ``hiercon lab run FILE [--emulate]``, ``hiercon lab soak``.
 
 ``check`` finds the base station, pings every configured robot (acks, link quality, battery), and
 checks that mocap sees every robot's rigid body; it prints one line per check and exits 0 when all pass,
@@ -8,7 +8,9 @@ The robots come from a ``[lab]`` table (``check FILE``; ``run FILE --lab LAB.tom
 own ``[lab]`` section once experiments carry one) (``robots = [{ name, address, rigid_body }, ...]``, and
 the ``radio``, ``mocap``, ``safety`` sub-tables of :class:`~hiercon_mj.drivers.lab.LabConfig`). With
 ``--emulate`` the emulated base station and NatNet server stand in for the hardware (MuJoCo robots
-behind them), so the whole path can be tried without a lab.
+behind them), so the whole path can be tried without a lab. ``soak`` runs the emulated lab in real time
+with CPU-burning processes alongside and reports deadline misses, watchdog trips and link statistics
+(:mod:`hiercon_mj.drivers.emulators.soak`).
 """
 
 from __future__ import annotations
