@@ -52,9 +52,13 @@ COMMAND_VALUES = {
 
 
 def _transfer(k: int, address: int, payload_id: int, extra: dict[int, int]) -> bytes:
-    """A 64-byte transfer by hand: 0x27, robot ``k``'s block at 1 + 15 k with its speeds at 0x80 (zero)."""
+    """A 64-byte transfer by hand: 0x27, robot ``k``'s block at 1 + 15 k with its speeds at 0x80 (zero); the
+    other blocks as elisa3-lib.c's transferData() fills a free slot (address 0, speed(0) = 0x80, payload id)."""
     buf = bytearray(64)
     buf[0] = 0x27
+    for j in range(4):
+        buf[1 + 15 * j + 4] = buf[1 + 15 * j + 5] = 0x80
+        buf[1 + 15 * j + 8] = payload_id
     base = 1 + 15 * k
     buf[base + 4] = buf[base + 5] = 0x80  # elisa3-lib.c speed(0) = 0x80
     buf[base + 8] = payload_id

@@ -68,7 +68,8 @@ def test_command_packet_by_hand() -> None:
     packet = encode_packet([cmd], payload_id=7)
     # address 3656 = 0x0E48; block: R B G flags0 right left leds flags1 id 0 0 0 0 addrH addrL
     block = bytes([10, 30, 20, 0x03, 0x32, 0x94, 0xA5, 0x00, 0x07, 0, 0, 0, 0, 0x0E, 0x48])
-    assert packet == b"\x27" + block + bytes(45) + bytes(3)  # bytes 61..63: unused, usb_send writes 64
+    unused = bytes([0, 0, 0, 0, 0x80, 0x80, 0, 0, 7, 0, 0, 0, 0, 0, 0])  # address 0, speed(0), payload id
+    assert packet == b"\x27" + block + unused * 3 + bytes(3)  # bytes 61..63: unused, usb_send writes 64
     assert len(packet) == PACKET_SIZE == 64
     decoded = decode_packet(packet)
     assert decoded[1:] == (None, None, None)
@@ -177,7 +178,8 @@ def test_groups_of_four_cycled() -> None:
 
     assert addresses(tr.packets[0]) == [11, 12, 13, 14]
     assert addresses(tr.packets[1]) == [15, 16, 0, 0]
-    assert tr.packets[1][31:] == bytes(33)  # unused slots (and bytes 61..63) are all zeros
+    unused = bytes([0, 0, 0, 0, 0x80, 0x80, 0, 0, 1, 0, 0, 0, 0, 0, 0])  # as elisa3-lib.c fills a free slot
+    assert tr.packets[1][31:] == unused * 2 + bytes(3)
     assert addresses(tr.packets[2]) == [11, 12, 13, 14]
     assert tr.packets[1][1 + 5] == 0x80 | 20 and tr.packets[1][1 + 4] == 20  # left fwd, right back
     # every robot acked twice, battery decoded from its own block

@@ -9,7 +9,8 @@ Byte layout (GCtronic ``elisa3_remote_library`` ``elisa3-lib.c``/``usb-comm.c`` 
   ``1 + 15 k``: ``+0..+2`` LED red, blue, green (0..100), ``+3`` flags0, ``+4`` right speed, ``+5`` left
   speed, ``+6`` 8 green LEDs (bit i = LED i), ``+7`` flags1, ``+8`` rolling payload id (0..255; identical
   payloads are not delivered twice), ``+9..+12`` unused, ``+13, +14`` robot address high byte, low byte;
-  bytes 61..63 unused (zero). An unused slot is all zeros (address 0).
+  bytes 61..63 unused (zero). An unused slot has address 0, speeds 0x80 and the payload id (as the library
+  fills it).
 * Speed byte: sign-magnitude, bit 7 set = forward, magnitude 0..127 in units of 5 mm/s; zero is sent as
   ``0x80`` (as the GCtronic library does).
 * Sleep: the firmware sleeps (60 s) only when block bytes 0..5 are exactly ``0, 0, 0, 0x08, 0, 0`` (so the
@@ -240,11 +241,19 @@ def _encode_block(cmd: RobotCommand, payload_id: int, unit: float) -> bytes:
     return bytes(block)
 
 
+def _unused_block(payload_id: int) -> bytes:
+    """An unused slot as GCtronic's library fills it: address 0, speeds ``speed(0) = 0x80``, the payload id."""
+    block = bytearray(BLOCK_SIZE)
+    block[4] = block[5] = 0x80
+    block[8] = payload_id
+    return bytes(block)
+
+
 def encode_packet(
     commands: Sequence[RobotCommand | None], payload_id: int, *, unit: float = SPEED_UNIT
 ) -> bytes:
-    """The 64-byte PC → base station transfer for up to 4 robots (``None`` = unused slot, all zeros; bytes
-    61..63 zero).
+    """The 64-byte PC → base station transfer for up to 4 robots (``None`` = unused slot: address 0, zero
+    speeds 0x80, the payload id, as ``transferData()`` writes it; bytes 61..63 zero).
 
     Raises ``ValueError`` for more than 4 commands or a payload id outside 0..255.
     """
@@ -255,7 +264,7 @@ def encode_packet(
     out = bytearray([CMD_CHANGE_STATE])
     for k in range(ROBOTS_PER_PACKET):
         cmd = commands[k] if k < len(commands) else None
-        out += _encode_block(cmd, payload_id, unit) if cmd is not None else bytes(BLOCK_SIZE)
+        out += _encode_block(cmd, payload_id, unit) if cmd is not None else _unused_block(payload_id)
     out += bytes(PACKET_SIZE - PACKET_USED)
     return bytes(out)
 
