@@ -117,9 +117,13 @@ class LabDriver(Driver):
         )
         self.radio = RadioLink(
             self.transport, [self._addr[n] for n in names], period=config.radio.period,
-            usb_timeout_ms=config.radio.usb_timeout_ms, clock=clock,
+            usb_timeout_ms=config.radio.usb_timeout_ms, clock=clock, hold_zero_after=config.radio.hold_zero_after,
         )  # fmt: skip
-        mocap_cfg = dataclasses.replace(config.mocap, rigid_bodies={n: self.robots[n].rigid_body for n in names})
+        mocap_cfg = dataclasses.replace(
+            config.mocap,
+            rigid_bodies={n: self.robots[n].rigid_body for n in names if self.robots[n].rigid_body},
+            rigid_body_names={n: self.robots[n].rigid_body_name for n in names if self.robots[n].rigid_body_name},
+        )
         self.mocap = pose_source if pose_source is not None else make_pose_source(mocap_cfg, clock=clock)
         self.estimator: Estimator = make_estimator(
             config.estimator, config=config.ekf if config.estimator == "ekf" else None
@@ -149,7 +153,9 @@ class LabDriver(Driver):
     # ------------------------------------------------------------------ helpers
     def _label(self, name: str) -> str:
         r = self.robots[name]
-        return f"{name} (address {r.address}, rigid body {r.rigid_body})"
+        parts = (str(r.rigid_body) if r.rigid_body else "", repr(r.rigid_body_name) if r.rigid_body_name else "")
+        rb = " ".join(p for p in parts if p)
+        return f"{name} (address {r.address}, rigid body {rb})"
 
     def _outside(self, xy: tuple[float, float], margin: float) -> bool:
         return self.workspace.cell_at(xy, tol=margin) is None  # type: ignore[attr-defined]
@@ -227,6 +233,11 @@ class LabDriver(Driver):
         """Radio link statistics of robot ``name``."""
         return self.radio.stats(self._addr[name])
 
+    def possibly_moving(self) -> list[str]:
+        """Robots that may still be driving: the last command each is known to have received (acked), or
+        one sent since without an ack, is non-zero. A robot the radio cannot reach keeps its last speed."""
+        return [n for n in self.robot_names if self.radio.stats(self._addr[n]).may_be_moving]
+
     def robot_state(self, name: str) -> RobotState:
         """Latest decoded sensors of robot ``name`` (proximity, ground, accelerometer, battery, odometry)."""
         return self.radio.state(self._addr[name])
@@ -265,6 +276,9 @@ class LabDriver(Driver):
         self.radio.set_speeds({a: (0.0, 0.0) for a in self._addr.values()})
         if self.place_robots is not None:
             self.place_robots({n: tuple(poses[n]) for n in self.robot_names}, seed)
+        if self.config.radio.reset_odometry:
+            for a in self._addr.values():
+                self.radio.reset_odometry(a)
         self._start_threads()
         cfg = self.config
         t_start = self.clock()
@@ -286,7 +300,7 @@ class LabDriver(Driver):
             out = []
             for n in self.robot_names:
                 st = self.robot_state(n)
-                if st.battery_adc is None or st.odometry_time is None or st.odometry_time < t_start:
+                if st.battery_adc is None or st.odometry_pose is None or (st.odometry_time or -math.inf) < t_start:
                     out.append(n)  # the odometry origin must come from after the robots were placed
             return out
 
@@ -331,7 +345,7 @@ class LabDriver(Driver):
             self._t0 = self.clock()
             for n in self.robot_names:
                 self._reset_pose[n] = np.asarray(poses[n], dtype=float).copy()
-                self._odom_origin[n] = np.array(self.robot_state(n).odometry.pose)
+                self._odom_origin[n] = np.array(self.robot_state(n).odometry_pose)
                 self._last_valid_pose_time[n] = self.mocap.latest(n).time
         self._heartbeat()
         obs = self._observe()
@@ -343,9 +357,9 @@ class LabDriver(Driver):
 
     # ------------------------------------------------------------- observation
     def _odometry(self, name: str, st: RobotState) -> tuple[np.ndarray, np.ndarray]:
-        if st.odometry is None or name not in self._odom_origin:
+        if st.odometry_pose is None or name not in self._odom_origin:
             return self._reset_pose.get(name, np.zeros(3)).copy(), np.zeros(2)
-        inc = odometry_increment(self._odom_origin[name], np.array(st.odometry.pose))
+        inc = odometry_increment(self._odom_origin[name], np.array(st.odometry_pose))
         odom = compose_increment(self._reset_pose[name], inc)
         speeds = np.zeros(2)
         hist = self.radio.odometry_history(self._addr[name])
@@ -418,7 +432,8 @@ class LabDriver(Driver):
                 est = self.estimate(n)
                 if est is not None:
                     pos = (float(est[0]), float(est[1]))
-            robots[n] = RobotProbe(self._label(n), self._last_valid_pose_time[n], st.last_ack_time, pos)
+            moving = self.radio.stats(self._addr[n]).may_be_moving
+            robots[n] = RobotProbe(self._label(n), self._last_valid_pose_time[n], st.last_ack_time, pos, moving)
         return SafetyProbe(self._last_call, robots, self._t0 if self._t0 is not None else self.clock())
 
     # ---------------------------------------------------------------- commands

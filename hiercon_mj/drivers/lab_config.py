@@ -52,6 +52,7 @@ class SafetyConfig:
     workspace_margin: float = field(0.05, doc="stop when a robot is farther than this outside the workspace [m]")
     fatal_contracts: tuple[str, ...] = field((), doc="contract names whose breach stops the robots ('*' = all)")
     stop_repeats: int = field(10, doc="zero-speed packets each robot must have been sent when stop() returns")
+    min_ack_ratio: float = field(0.8, doc="`hiercon lab check` fails a robot whose radio ack ratio is below this")
 
     def __post_init__(self) -> None:
         for name in ("period", "loop_timeout", "mocap_timeout", "link_timeout"):
@@ -60,6 +61,8 @@ class SafetyConfig:
                 raise ValueError(f"`{name}` must be a positive number of seconds, got {v!r}")
         if not (isinstance(self.workspace_margin, int | float) and self.workspace_margin >= 0):
             raise ValueError(f"`workspace_margin` must be ≥ 0 m, got {self.workspace_margin!r}")
+        if not (isinstance(self.min_ack_ratio, int | float) and 0.0 <= self.min_ack_ratio <= 1.0):
+            raise ValueError(f"`min_ack_ratio` must be in [0, 1], got {self.min_ack_ratio!r}")
         if not (isinstance(self.stop_repeats, int) and self.stop_repeats >= 1):
             raise ValueError(f"`stop_repeats` must be an integer ≥ 1, got {self.stop_repeats!r}")
 
@@ -171,6 +174,9 @@ class MocapConfig:
     data_port: int = field(DATA_PORT, doc="data port to listen on (0 = only the command socket, unicast)")
     natnet_version: str = field("auto", doc="'auto' (ask the server) or 'major.minor', e.g. '4.1'")
     rigid_bodies: dict[str, int] = field(default_factory=dict, doc="robot name → rigid-body id")
+    rigid_body_names: dict[str, str] = field(
+        default_factory=dict, doc="robot name → rigid-body name in Motive (resolved from the model definitions)"
+    )
     transform: MocapTransform = field(default_factory=MocapTransform, doc="mocap → workspace frame")
     extra_latency: float = field(0.0, doc="latency added to the server-reported one [s]")
     keepalive_period: float = field(1.0, doc="unicast keep-alive / reconnect period [s]")
@@ -188,19 +194,29 @@ class MocapConfig:
         ids = list(self.rigid_bodies.values())
         if len(set(ids)) != len(ids):
             raise ValueError(f"rigid-body ids must be unique, got {self.rigid_bodies}")
+        rb_names = list(self.rigid_body_names.values())
+        if len(set(rb_names)) != len(rb_names) or not all(isinstance(n, str) and n for n in rb_names):
+            raise ValueError(f"rigid-body names must be unique non-empty strings, got {self.rigid_body_names}")
 
 
 @dataclasses.dataclass(frozen=True)
 class LabRobotConfig:
-    """One real robot: its name in the experiment, radio address, mocap rigid-body id."""
+    """One real robot: its name in the experiment, radio address, mocap rigid body (by id, by name, or both)."""
 
     name: str = field(doc="robot name (as in [[robots]])")
     address: int = field(doc="radio address: the 4-digit number printed on the robot")
-    rigid_body: int = field(doc="mocap rigid-body (streaming) id")
+    rigid_body: int = field(0, doc="mocap rigid-body (streaming) id (0 = find it by `rigid_body_name`)")
+    rigid_body_name: str = field("", doc="mocap rigid-body name, looked up in the server's model definitions")
 
     def __post_init__(self) -> None:
         if not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
             raise ValueError(f"robot {self.name!r}: `address` must be in 1..65535, got {self.address!r}")
+        if not (isinstance(self.rigid_body, int) and self.rigid_body >= 0):
+            raise ValueError(
+                f"robot {self.name!r}: `rigid_body` must be an id ≥ 1 (0 = by name), got {self.rigid_body!r}"
+            )
+        if self.rigid_body == 0 and not self.rigid_body_name:
+            raise ValueError(f"robot {self.name!r}: give its mocap `rigid_body` id or its `rigid_body_name`")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,6 +229,12 @@ class RadioConfig:
     product_id: int = field(PRODUCT_ID, doc="USB product id of the base station")
     device_index: int = field(0, doc="which base station, when several are plugged in")
     wheel_speed_max: float = field(0.6, doc="commands are saturated to ± this rim speed [m/s]")
+    hold_zero_after: int = field(
+        5, doc="send zero speeds to a robot after this many consecutive unacknowledged packets (0 = never)"
+    )
+    reset_odometry: bool = field(
+        True, doc="reset the on-board odometry at reset() (firmware flags0 bit 4: also recalibrates the sensors)"
+    )
     speed_window: float = field(0.1, doc="window over which wheel speeds are differentiated from odometry [s]")
 
 
@@ -240,8 +262,8 @@ class LabConfig:
         names = [r.name for r in self.robots]
         if len(set(names)) != len(names):
             raise ValueError(f"lab robot names must be unique, got {names}")
-        for what in ("address", "rigid_body"):
-            vals = [getattr(r, what) for r in self.robots]
+        for what in ("address", "rigid_body", "rigid_body_name"):
+            vals = [getattr(r, what) for r in self.robots if getattr(r, what)]
             if len(set(vals)) != len(vals):
                 raise ValueError(f"lab robot `{what}` values must be unique, got {vals}")
         if not 0.0 <= self.battery_min < 1.0:

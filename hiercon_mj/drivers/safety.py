@@ -61,6 +61,7 @@ class RobotProbe:
     last_pose_time: float | None
     last_ack_time: float | None
     position: tuple[float, float] | None
+    may_be_moving: bool = False  # the robot may still run a non-zero speed it received (no ack of a stop)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,9 +148,14 @@ class Watchdog:
                 break
             since = r.last_ack_time if r.last_ack_time is not None else p.armed_time
             if now - since > c.link_timeout:
+                moving = (
+                    ": it MAY STILL BE MOVING at its last speed (the firmware has no command timeout); zero "
+                    "speeds are repeated until it answers — catch it or switch it off"
+                    if r.may_be_moving else ""
+                )
                 event = SafetyEvent(
                     "radio", f"robot {r.label} not answering the radio for {now - since:.2f} s "
-                    f"(limit {c.link_timeout:g} s)", now, name,
+                    f"(limit {c.link_timeout:g} s){moving}", now, name,
                 )  # fmt: skip
                 break
             if self.outside is not None and r.position is not None and self.outside(r.position, c.workspace_margin):
