@@ -8,7 +8,8 @@ with candidate knobs and returns the simulated poses at the observation times.
 
 Multiple shooting: the log is cut into segments of ``segment_s`` seconds. The first starts from the
 logged start pose at rest (as the run did); each later one re-anchors the simulated robot at the
-observed pose (a 5-sample average, which is unbiased on straight motion) keeping its velocities, so an
+observed pose (a 5-sample local quadratic fit, unbiased on smooth motion, see ``_anchor``) keeping
+its velocities, so an
 open-loop drift (motor noise, a wrong guess) does not accumulate over the whole run and the segments are
 (nearly) independent — which the bootstrap in :mod:`hiercon_mj.experiments.calibrate` relies on.
 
@@ -157,17 +158,31 @@ def segments(data: ReplayData, segment_s: float) -> list[tuple[int, int]]:
 
 
 def _anchor(data: ReplayData, i: int) -> np.ndarray | None:
-    """Pose at observation ``i`` from the valid samples i-2..i+2 (mean; circular mean for θ)."""
+    """Pose at observation ``i`` from the valid samples i-2..i+2: a least-squares quadratic in time per
+    coordinate (θ unwrapped), evaluated at t_i — the 5-point Savitzky–Golay smoother, exact for cubic
+    motion at the centre (a plain mean is biased on curves by ~ v²·Δt²/R, 0.5 mm at the 50 ms pose-log
+    period of a run) and still averaging the noise (std × 0.70 for 5 samples). Fewer valid samples give a
+    lower degree (linear for 2, the sample itself for 1).
+
+    The fit is evaluated one physics step after t_i: the simulated pose source reads its sensors at the
+    start of a step, so a simulated robot placed at the pose of t_i + timestep reports, at t_i, what the
+    log reports (without this the anchor is set back by v · timestep, 0.1 mm at 0.1 m/s)."""
     lo, hi = max(0, i - 2), min(len(data.t_obs), i + 3)
     sel = np.arange(lo, hi)
     sel = sel[data.valid[sel]]
     if len(sel) == 0:
         return None
-    if len(sel) % 2 == 0 and len(sel) > 1:  # keep it centred on i
-        sel = sel[np.abs(sel - i) < np.abs(sel - i).max()] if np.abs(sel - i).max() > 0 else sel
-    p = data.obs[sel]
-    th = math.atan2(np.sin(p[:, 2]).mean(), np.cos(p[:, 2]).mean())
-    return np.array([p[:, 0].mean(), p[:, 1].mean(), th])
+    p = data.obs[sel].copy()
+    p[:, 2] = np.unwrap(p[:, 2])
+    if len(sel) == 1:
+        return p[0]
+    dt = data.t_obs[sel] - data.t_obs[i] - float(data.sim.timestep)
+    deg = min(2, len(sel) - 1)
+    A = np.vander(dt, deg + 1)  # columns dt^deg .. dt^0: the constant is the last coefficient
+    coef, *_ = np.linalg.lstsq(A, p, rcond=None)
+    out = coef[-1].copy()
+    out[2] = (out[2] + math.pi) % (2 * math.pi) - math.pi
+    return out
 
 
 @dataclasses.dataclass

@@ -152,17 +152,59 @@ def _solve_stats(outcome: Outcome) -> dict[str, Any]:
             "max": float(s.max() * 1e3), "count": int(len(s)), "failures": int(len(ok) - sum(ok))}
 
 
-def tracking_errors(outcome: Outcome, components: Components) -> dict[str, np.ndarray]:
-    """Per robot ``(t, L∞ distance to T_T(x_m), Euclidean distance to the tracker reference)`` arrays."""
+def tracking_errors(outcome: Outcome, components: Components) -> dict[str, dict[str, Any]]:
+    """Per robot, the P1 signals for the figures and the metrics (lengths in m, times in s).
+
+    Keys: ``t`` ``(n,)`` plant times and ``deviation`` ``(n,)`` L∞ distance to T_T(x_m) (NaN where no
+    mid-level segment covers t); ``trk_t`` / ``ref_error`` ``(k,)`` Euclidean distance to the tracker's
+    reference; ``sample_t`` / ``sample_dev`` ``(s,)`` L∞ distance to x_m at the samples t = kT; ``delta``,
+    ``epsilon`` (floats); ``margin`` (this robot's P1 margin, None if nothing was checked), ``t_worst`` and
+    ``worst`` (the time and the distance where that margin is attained, None likewise).
+    """
     out = {}
-    delta = float(components.experiment.mpc.delta)
+    exp = components.experiment
+    delta = float(exp.mpc.delta)
+    eps = delta if exp.run.p1_epsilon is None else float(exp.run.p1_epsilon)
+    sample_tol = 0.25 * outcome.rates.estimator
     for name, r in outcome.record.robots.items():
         a = r.arrays()
         p1 = check_p1(a["plant_t"], a["plant_xy"], a["mid_t"], a["mid_state"][:, :2], a["mid_piece"],
-                      delta=delta)
+                      delta=delta, epsilon=eps, sample_tol=sample_tol)
         ref_err = np.linalg.norm(a["trk_plant"] - a["ref_p"], axis=1) if len(a["trk_t"]) else np.zeros(0)
-        out[name] = {"t": a["plant_t"], "deviation": p1.deviation, "trk_t": a["trk_t"], "ref_error": ref_err}
+        st, sd = _sample_deviations(a["plant_t"], a["plant_xy"], a["mid_t"], a["mid_state"][:, :2], sample_tol)
+        dev = p1.deviation
+        t_worst = worst = None
+        if p1.verdict.margin is not None:
+            by_dev = delta - (float(np.nanmax(dev)) if np.isfinite(dev).any() else 0.0)
+            by_sample = eps - (float(sd.max()) if len(sd) else 0.0)
+            if by_dev <= by_sample and np.isfinite(dev).any():
+                k = int(np.nanargmax(dev))
+                t_worst, worst = float(a["plant_t"][k]), float(dev[k])
+            elif len(sd):
+                k = int(np.argmax(sd))
+                t_worst, worst = float(st[k]), float(sd[k])
+        out[name] = {"t": a["plant_t"], "deviation": dev, "trk_t": a["trk_t"], "ref_error": ref_err,
+                     "sample_t": st, "sample_dev": sd, "delta": delta, "epsilon": eps,
+                     "margin": p1.verdict.margin, "t_worst": t_worst, "worst": worst}
     return out
+
+
+def _sample_deviations(plant_t: np.ndarray, plant_xy: np.ndarray, mid_t: np.ndarray, mid_xy: np.ndarray,
+                       tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(times (s,), L∞ distances (s,))`` of the plant to each mid-level sample x_m[k] at t_k (the plant
+    sample within ``tol`` s of t_k; samples without one are skipped)."""
+    pt = np.asarray(plant_t, dtype=float)
+    pxy = np.asarray(plant_xy, dtype=float).reshape(-1, 2)
+    ts, ds = [], []
+    if len(pt) == 0:
+        return np.zeros(0), np.zeros(0)
+    for tk, xk in zip(np.asarray(mid_t, dtype=float), np.asarray(mid_xy, dtype=float).reshape(-1, 2), strict=True):
+        j = int(np.clip(np.searchsorted(pt, tk), 1, len(pt) - 1)) if len(pt) > 1 else 0
+        j = j - 1 if len(pt) > 1 and abs(pt[j - 1] - tk) <= abs(pt[j] - tk) else j
+        if abs(pt[j] - tk) <= tol:
+            ts.append(float(tk))
+            ds.append(float(np.max(np.abs(pxy[j] - xk))))
+    return np.asarray(ts), np.asarray(ds)
 
 
 def build_summary(outcome: Outcome, components: Components, *, driver_name: str, wall_total_s: float,

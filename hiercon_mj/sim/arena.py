@@ -17,21 +17,13 @@ import numpy as np
 from dm_control import mjcf
 
 from hiercon_mj.errors import ConfigError
+from hiercon_mj.palette import label_colours as palette_label_colours
+from hiercon_mj.palette import rgba
 from hiercon_mj.planning.workspace import Workspace
 
 #: The packaged robot model.
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "elisa3.xml"
 
-#: Cell colours (RGBA) by label, in sorted label order; unlabelled cells are light grey.
-LABEL_COLOURS: tuple[tuple[float, float, float, float], ...] = (
-    (0.35, 0.65, 0.95, 1.0),
-    (0.40, 0.80, 0.40, 1.0),
-    (0.95, 0.45, 0.40, 1.0),
-    (0.95, 0.80, 0.30, 1.0),
-    (0.70, 0.50, 0.90, 1.0),
-    (0.40, 0.85, 0.85, 1.0),
-)
-UNLABELLED_COLOUR = (0.86, 0.86, 0.84, 1.0)
 #: Gap drawn between neighbouring cells [m] (the floor shows through as a border line).
 CELL_BORDER = 0.004
 #: Height of the cell prisms [m] (visual only).
@@ -41,11 +33,9 @@ _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
 
 def label_colours(workspace: Workspace) -> dict[str | None, tuple[float, float, float, float]]:
-    """Colour of each label (and ``None``) as drawn on the floor."""
-    out: dict[str | None, tuple[float, float, float, float]] = {None: UNLABELLED_COLOUR}
-    for k, label in enumerate(sorted(workspace.labels)):
-        out[label] = LABEL_COLOURS[k % len(LABEL_COLOURS)]
-    return out
+    """RGBA of each label (and ``None``) as drawn on the floor: the one palette of every view
+    (:mod:`hiercon_mj.palette`: b blue, g green, d red, others in turn, unlabelled light grey)."""
+    return {label: rgba(colour) for label, colour in palette_label_colours(workspace.labels).items()}
 
 
 def check_robot_names(robot_names: Sequence[str]) -> tuple[str, ...]:

@@ -31,13 +31,15 @@ import meshcat.geometry as mg
 import mujoco
 import numpy as np
 
+from hiercon_mj import palette
+from hiercon_mj.palette import hex_int
 from hiercon_mj.planning.workspace import Workspace, make_cell
 
 ROOT = "hiercon"
 #: Height [m] at which paths and horizons are drawn (above the cells, below the robots' tops).
 OVERLAY_Z = 0.002
-#: Colours (0xRRGGBB) of per-robot overlays, cycled in robot order.
-ROBOT_COLOURS: tuple[int, ...] = (0xE6194B, 0xF58231, 0x911EB4, 0x3CB44B, 0x4363D8, 0xF032E6)
+#: Colours (0xRRGGBB) of per-robot overlays, cycled in robot order (:data:`hiercon_mj.palette.ROBOT_COLOURS`).
+ROBOT_COLOURS: tuple[int, ...] = tuple(hex_int(c) for c in palette.ROBOT_COLOURS)
 #: MuJoCo's default visible geom groups (``mjvOption.geomgroup``: 0, 1, 2 on).
 VISIBLE_GROUPS: tuple[int, ...] = (0, 1, 2)
 
