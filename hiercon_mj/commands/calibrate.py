@@ -2,7 +2,9 @@
 
 Fits the simulator's sim-to-real knobs (effective wheel gains, command latency, deadband, noise levels)
 to a recorded run (a run directory or its ``log.mcap``) by replaying its wheel commands in MuJoCo and
-minimising the pose error (:mod:`hiercon_mj.experiments.calibrate`). Writes, per robot,
+minimising the pose error (:mod:`hiercon_mj.experiments.calibrate`): 95 % intervals for the gains,
+effects that a test cannot tell from absent written as 0. Refuses (exit status 1, with the reason) a
+log it cannot calibrate: an ideal-driver run, a truncated log, too little excitation. Writes, per robot,
 ``preset.toml`` (use it as ``sim.preset`` or ``robots[].preset``), ``calibration.json``, ``report.md``
 and ``figures/profiles.png`` into ``OUT/<robot>/``.
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,8 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--latency-max", type=float, default=0.06, help="largest command latency tried [s]")
     p.add_argument("--deadband-max", type=float, default=0.04, help="largest deadband tried [m/s]")
     p.add_argument("--segment", type=float, default=2.0, help="multiple-shooting segment length [s]")
-    p.add_argument("--bootstrap", type=int, default=200, help="segment-bootstrap resamples")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.add_argument("--bootstrap", type=int, default=200, help="segment-bootstrap resamples (motor-noise test)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap and the indirect-inference replays")
     p.set_defaults(func=main)
 
 
@@ -39,21 +42,38 @@ def main(args: argparse.Namespace) -> int:
         run = read_run(args.log)
     except FileNotFoundError as exc:
         raise ConfigError(str(exc)) from exc
+    if not run.robots:
+        raise ConfigError(f"run {str(run.path)!r} holds no robot data (a truncated log, or a run stopped before "
+                          "its first message): nothing to calibrate")
+    if args.robot and args.robot not in run.robots:
+        raise ConfigError(f"robot {args.robot!r} is not in run {str(run.path)!r}; robots: {', '.join(run.robots)}")
     robots = [args.robot] if args.robot else run.robots
     out = Path(args.out) if args.out else run.path / "calibration"
     base = resolve_preset(args.base)
+    if run.summary is None or run.summary.get("interrupted"):
+        print(f"  note: run {str(run.path)!r} did not end normally (no summary or interrupted); calibrating "
+              "what its log holds", file=sys.stderr)
     for robot in robots:
         data = load_replay_data(run, robot)
         res = calibrate(data, base=base, latency_max=args.latency_max, deadband_max=args.deadband_max,
                         segment_s=args.segment, bootstrap=args.bootstrap, seed=args.seed)
         paths = write_calibration(res, out / robot, source=str(args.log))
-        g, sb = res.wheel_gain, res.wheel_gain_std_bootstrap
-        print(f"{robot}: wheel_gain = ({g[0]:.4f} ± {sb[0]:.4f}, {g[1]:.4f} ± {sb[1]:.4f}), "
-              f"latency = {res.command_latency * 1e3:.0f} ms, deadband in ({res.deadband_interval[0] * 1e3:g}, "
-              f"{res.deadband_interval[1] * 1e3:g}] mm/s, pose noise = {res.pose_noise * 1e3:.2f} mm, "
-              f"heading noise = {res.pose_heading_noise:.4f} rad, motor noise = {res.motor_noise:.3f}; "
-              f"pose RMS {res.rms_nominal * 1e3:.2f} -> {res.rms_fit * 1e3:.2f} mm")
+        print(format_result(res))
         print(f"  preset: {paths['preset']}", file=sys.stderr)
         for note in res.notes:
             print(f"  note: {note}", file=sys.stderr)
     return 0
+
+
+def format_result(res: Any) -> str:
+    """Two lines of a :class:`~hiercon_mj.experiments.calibrate.CalibrationResult`, rounded, with units."""
+    g, ci = res.wheel_gain, res.wheel_gain_ci95
+    db = (f"{res.deadband * 1e3:.1f} mm/s (in ({res.deadband_interval[0] * 1e3:g}, "
+          f"{res.deadband_interval[1] * 1e3:g}] mm/s)" if res.deadband > 0 else "0 (no evidence of one)")
+    odo = "kept" if res.odometry_noise is None else f"{res.odometry_noise:.3f}"
+    return (f"{res.robot}: wheel_gain {g[0]:.4f} [{ci[0][0]:.4f}, {ci[0][1]:.4f}], {g[1]:.4f} "
+            f"[{ci[1][0]:.4f}, {ci[1][1]:.4f}] (95 %); command latency {res.command_latency * 1e3:.0f} ms, "
+            f"pose latency {res.pose_latency * 1e3:.0f} ms; deadband {db}\n"
+            f"  noise: pose {res.pose_noise * 1e3:.2f} mm, heading {res.pose_heading_noise:.4f} rad, motor "
+            f"{res.motor_noise:.3f}, speed {res.speed_noise * 1e3:.2f} mm/s, odometry {odo}; pose RMS "
+            f"{res.rms_nominal * 1e3:.2f} mm (base) -> {res.rms_fit * 1e3:.2f} mm (fit)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,14 +38,34 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else run_dir / "compare"
     comp = compare_run(run_dir, out, preset=args.preset, faces=faces, closed_loop=not args.no_closed_loop,
                        segment_s=args.segment if args.segment > 0 else None)
-    for face, per in comp.replay.items():
-        for robot, s in per.items():
-            print(f"{face:>10} {robot}: open-loop pose error RMS {s['rms_m'] * 1e3:.2f} mm, final "
-                  f"{s['final_m'] * 1e3:.2f} mm")
-    for face, d in comp.closed_loop.items():
-        print(f"{face:>10} closed loop: {d.get('verdict')}, spec {d.get('spec_satisfied')}, P1 margin "
-              f"{d.get('P1.margin')}, P2 margin {d.get('P2.margin')}, P3 margin {d.get('P3.margin')}")
-    for note in comp.notes:
-        print(f"  note: {note}")
+    for line in format_comparison(comp):
+        print(line)
     print(f"report: {out / 'report.md'}")
     return 0
+
+
+def _mm(v: Any) -> str:
+    return "–" if not isinstance(v, int | float) or isinstance(v, bool) else f"{v * 1e3:+.2f} mm"
+
+
+def _s(v: Any) -> str:
+    return "–" if not isinstance(v, int | float) or isinstance(v, bool) else f"{v:.2f} s"
+
+
+def format_comparison(comp: Any) -> list[str]:
+    """The printed lines of a :class:`~hiercon_mj.experiments.compare.Comparison`: lengths in mm with two
+    decimals, times in s with two decimals, margins signed (< 0: violated)."""
+    lines = []
+    for face, per in comp.replay.items():
+        for robot, st in per.items():
+            seg = st.get("segment_rms_m")
+            lines.append(f"{face:>10} {robot}: open-loop pose error RMS {st['rms_m'] * 1e3:.2f} mm, final "
+                         f"{st['final_m'] * 1e3:.2f} mm" + ("" if seg is None else f", re-anchored RMS "
+                                                              f"{seg * 1e3:.2f} mm"))
+    rows = ([("recorded", comp.recorded)] if comp.recorded else []) + list(comp.closed_loop.items())
+    for face, d in rows:
+        lines.append(f"{face:>10} closed loop: {d.get('verdict')}, spec {d.get('spec_satisfied')}, completion "
+                     f"{_s(d.get('completion_s'))}; margins P1 {_mm(d.get('P1.margin'))}, P2 "
+                     f"{_mm(d.get('P2.margin'))}, P3 {_mm(d.get('P3.margin'))}")
+    lines += [f"  note: {n}" for n in comp.notes]
+    return lines

@@ -1,4 +1,4 @@
-r"""Fitting the simulator's sim-to-real knobs to a recorded run.
+r"""Fitting the simulator's sim-to-real knobs to a recorded run, without overclaiming.
 
 What is fitted, and how (one robot; :class:`~hiercon_mj.sim.RobotKnobs` names):
 
@@ -8,27 +8,47 @@ What is fitted, and how (one robot; :class:`~hiercon_mj.sim.RobotKnobs` names):
   are indistinguishable (both scale the rim speed, and the firmware's measured speed sees neither), so
   the fit gives the *effective* rim-speed factor gain × radius_scale and writes it as ``wheel_gain``
   with ``radius_scale`` = 1.
-* ``command_latency`` and ``pose_latency`` — the pose fit sees only their sum (both delay the observed
-  motion), found on a grid over whole command periods (the radio sends on its ticks, so finer latencies
-  are not identifiable). The measured wheel speeds are not delayed by the pose source, so a second
-  profile over the same grid (wheel-speed residuals) gives the command latency; the pose latency is the
-  rest, in whole observation periods. Both profiles are reported.
+* ``command_latency`` and ``pose_latency`` — the pose fit sees only their sum, the *total delay* (both
+  delay the observed motion), found on a grid over whole command periods (the radio sends on its ticks,
+  so finer latencies are not identifiable). The measured wheel speeds are not delayed by the pose source,
+  so a second profile (wheel-speed residuals of an open-loop replay: the wheel speeds do not depend on
+  where the robot is) gives the command latency; the pose latency is the rest, in whole observation
+  periods.
 * ``deadband`` — a grid over the quantized command levels the log actually contains: the cost is
   piecewise constant in the deadband (commands are whole 5 mm/s radio steps), so only the interval
   between two present levels is identifiable; the interval is reported and its midpoint written.
-* noise levels, from residuals at the fit: ``pose_noise`` / ``pose_heading_noise`` from the first
-  differences of the pose residual (white pose noise has var(Δr) = 2σ², the replay's drift over one
-  observation period is orders of magnitude smaller); ``pose_dropout`` = the invalid fraction;
-  ``motor_noise`` and ``speed_noise`` from the measured wheel speeds: the residual variance is regressed
-  on the squared set-point, var = c·m²·v² + s², with the PI loop's filtering factor c found by
-  simulation (a replay with a known motor noise) — indirect inference.
+* noise levels: ``pose_noise`` / ``pose_heading_noise`` from the first differences of the pose residual
+  (white pose noise has var(Δr) = 2σ²); ``pose_dropout`` = the invalid fraction; ``motor_noise`` and
+  ``speed_noise`` from the measured wheel speeds: the residual variance is regressed on the squared
+  set-point, var = c·m²·v² + s², with the speed loop's filtering factor c found by simulation (a replay
+  with a known motor noise) — indirect inference; ``odometry_noise`` likewise from the logged firmware
+  odometry increments (their residual against a noise-free replay, minus what the fitted motor noise
+  explains, regressed on the squared increment).
 
-Uncertainty of the gains: the Gauss–Newton covariance s²(JᵀJ)⁻¹ at the optimum (J the finite-difference
-Jacobian, s² the residual variance) and a segment bootstrap: segments resampled with replacement, each
-resample's gain from one linearised Gauss–Newton step at the optimum (not a full refit; exact for a
-residual linear in the gains, and the pose residual is nearly linear near the optimum). The bootstrap
-respects the correlation of residuals within a segment, the Jacobian covariance does not (it is a lower
-bound when residuals are correlated).
+**Model selection** (an absent effect is reported as 0, not as the best grid point): the total delay,
+the command latency and the deadband are each kept only when a likelihood-ratio test rejects the
+effect's absence: LR = (SSE₀ − SSE₁) / (σ̂² τ) > χ²₁ quantile at 1 − α/m (α = :data:`ALPHA`, m grid
+candidates, Bonferroni), where σ̂² is the residual variance at the alternative and τ the residuals'
+integrated autocorrelation time (the replay's residuals are correlated in time; τ = 1 is the textbook
+white-noise LR). The motor noise is kept when the regression slope is above zero by more than the
+one-sided 1 − α quantile of its segment-bootstrap distribution.
+
+**Uncertainty of the gains**: the cluster-robust (sandwich) covariance with the multiple-shooting
+segments as clusters, (JᵀJ)⁻¹ (Σₖ JₖᵀrₖrₖᵀJₖ) (JᵀJ)⁻¹ · K/(K − 1), or — when larger, as it can be
+with few segments, whose cluster estimate is noisy — the Gauss–Newton variance times the residuals'
+autocorrelation time τ; and a 95 % interval g ± t₀.₉₇₅,K−1 · se. The segments are nearly
+independent (each re-anchors on the observed pose), the residuals within a segment are not (a
+motor-noise drift accumulates), which the plain Gauss–Newton covariance s²(JᵀJ)⁻¹ ignores (it is
+reported too, as a lower bound). Coverage is validated on seeded synthetic runs with known knobs
+(tests/test_calibrate_coverage.py).
+
+**Refusals** (:class:`~hiercon_mj.errors.ConfigError` with the reason): a log of the ideal driver
+(nothing physical to fit), too short a log (fewer than two segments), too little excitation (under
+:data:`MIN_MOVING_S` of commanded motion, or a 95 % gain interval wider than ±:data:`MAX_GAIN_HALF_WIDTH`).
+
+Not fitted, and said so in the notes: ``wheel_speed_max`` (the top wheel speed is only seen when the
+commands reach it; it is kept from the base preset, with the largest commanded speed named) and
+``odometry_wheel_base`` (kept from the base).
 """
 
 from __future__ import annotations
@@ -41,10 +61,36 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import stats
 from scipy.optimize import least_squares
 
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.experiments.replay import ReplayData, Replayer, pose_residuals
+
+#: Family-wise level of the model-selection tests.
+ALPHA = 0.01
+#: Least commanded motion a log must hold [s] (either wheel at >= 10 mm/s).
+MIN_MOVING_S = 2.0
+#: Widest acceptable 95 % half-width of a wheel gain [-]: wider means the log does not excite the gains.
+MAX_GAIN_HALF_WIDTH = 0.05
+
+
+@dataclasses.dataclass
+class EffectTest:
+    """Model selection for one effect whose absence is the null (see the module docstring).
+
+    ``best``: the best grid value; ``selected``: what is written (``best`` when significant, else 0);
+    ``statistic`` and ``threshold``: the test's (LR or slope / bootstrap quantile); ``tau``: the
+    autocorrelation time used (1 where not applicable).
+    """
+
+    name: str
+    best: float
+    selected: float
+    statistic: float
+    threshold: float
+    significant: bool
+    tau: float = 1.0
 
 
 @dataclasses.dataclass
@@ -52,7 +98,9 @@ class CalibrationResult:
     """The fit (see the module docstring). Lengths in m, times in s, speeds in m/s.
 
     ``knobs`` is the fitted :class:`~hiercon_mj.sim.RobotKnobs` (what :func:`write_preset` saves).
-    ``rms_nominal`` / ``rms_fit``: pose residual RMS [m] (x, y, θ·heading_scale pooled) of the
+    ``wheel_gain_std``: cluster-robust standard error; ``wheel_gain_ci95``: the 95 % interval per wheel;
+    ``wheel_gain_std_jacobian``: the plain Gauss–Newton one (a lower bound); ``tests``: model selection
+    per effect. ``rms_nominal`` / ``rms_fit``: pose residual RMS [m] (x, y, θ·heading_scale pooled) of the
     multiple-shooting replay with the base knobs and with the fit.
     """
 
@@ -60,7 +108,8 @@ class CalibrationResult:
     knobs: Any
     wheel_gain: tuple[float, float]
     wheel_gain_std: tuple[float, float]
-    wheel_gain_std_bootstrap: tuple[float, float]
+    wheel_gain_ci95: tuple[tuple[float, float], tuple[float, float]]
+    wheel_gain_std_jacobian: tuple[float, float]
     command_latency: float
     pose_latency: float
     total_delay: float
@@ -74,12 +123,14 @@ class CalibrationResult:
     pose_dropout: float
     motor_noise: float
     speed_noise: float
+    odometry_noise: float | None
     rms_nominal: float
     rms_fit: float
     segments: int
     samples: int
     replays: int
     wall_s: float
+    tests: dict[str, EffectTest]
     notes: list[str]
 
     def to_json(self) -> dict[str, Any]:
@@ -87,9 +138,8 @@ class CalibrationResult:
         from hiercon_mj.config import to_mapping
 
         d["knobs"] = to_mapping(self.knobs)
-        d["latency_profile"] = {f"{k:g}": v for k, v in self.latency_profile.items()}
-        d["speed_latency_profile"] = {f"{k:g}": v for k, v in self.speed_latency_profile.items()}
-        d["deadband_profile"] = {f"{k:g}": v for k, v in self.deadband_profile.items()}
+        for key in ("latency_profile", "speed_latency_profile", "deadband_profile"):
+            d[key] = {f"{k:g}": v for k, v in getattr(self, key).items()}
         return d
 
 
@@ -121,6 +171,12 @@ class _Problem:
         out = r[self.mask]
         return np.where(np.isfinite(out), out, 0.0)
 
+    def matrix(self, r: np.ndarray) -> np.ndarray:
+        """``(M, 3)`` residuals from the masked vector ``r`` (NaN where masked out)."""
+        out = np.full(self.mask.shape, np.nan)
+        out[self.mask] = r
+        return out
+
 
 def _zero_result(data: ReplayData) -> Any:
     from hiercon_mj.experiments.replay import ReplayResult
@@ -132,9 +188,9 @@ def _zero_result(data: ReplayData) -> Any:
 def deadband_candidates(data: ReplayData, deadband_max: float) -> list[tuple[float, tuple[float, float]]]:
     """``(deadband value, identifiable interval)`` per distinguishable deadband up to ``deadband_max``.
 
-    The first is 0 (nothing zeroed); each further one zeroes every quantized level of the log up to a
-    present level L_k and keeps L_{k+1}: any deadband in (L_k, L_{k+1}] acts the same; the value is the
-    interval's midpoint.
+    The first is 0 (nothing zeroed; any deadband up to the lowest present level acts the same); each
+    further one zeroes every quantized level of the log up to a present level L_k and keeps L_{k+1}: any
+    deadband in (L_k, L_{k+1}] acts the same; the value is the interval's midpoint.
     """
     from hiercon_mj.sim import quantize_speed
 
@@ -148,6 +204,60 @@ def deadband_candidates(data: ReplayData, deadband_max: float) -> list[tuple[flo
         value = 0.5 * (levels[k] + hi) if math.isfinite(hi) else float(levels[k]) + 0.0025
         out.append((float(value), (float(levels[k]), hi)))
     return out
+
+
+def autocorrelation_time(r: np.ndarray, segment_of: np.ndarray, *, max_lag: int = 200) -> float:
+    """Integrated autocorrelation time τ = 1 + 2 Σ ρ_L of residuals ``r (M, c)`` within segments.
+
+    ρ_L is pooled over the columns and the segments (``segment_of (M,)``, -1 = outside; NaN rows are
+    skipped pairwise), not demeaned (a drift within a segment counts as correlation); the sum stops at
+    the first ρ_L below 0.05 (initial positive sequence). τ >= 1.
+    """
+    r = np.asarray(r, float).reshape(len(segment_of), -1)
+    seg = np.asarray(segment_of)
+    ok = np.isfinite(r) & (seg >= 0)[:, None]
+    x = np.where(ok, r, 0.0)
+    denom = float(np.sum(x * x))
+    if denom <= 0:
+        return 1.0
+    tau = 1.0
+    for lag in range(1, min(max_lag, len(seg) - 1) + 1):
+        pair = (seg[lag:] == seg[:-lag]) & (seg[lag:] >= 0)
+        num = float(np.sum((x[lag:] * x[:-lag])[pair]))
+        rho = num / denom
+        if rho < 0.05:
+            break
+        tau += 2.0 * rho
+    return max(1.0, tau)
+
+
+def lr_test(name: str, sse_null: float, sse_alt: float, *, sigma2: float, tau: float, candidates: int,
+            best: float) -> EffectTest:
+    """The likelihood-ratio test of an effect against its absence (module docstring); SSEs in m²."""
+    m = max(1, int(candidates))
+    threshold = float(stats.chi2.ppf(1.0 - ALPHA / m, 1))
+    lr = (sse_null - sse_alt) / (sigma2 * tau) if sigma2 > 0 else (math.inf if sse_null > sse_alt else 0.0)
+    sig = bool(lr > threshold and best != 0.0)
+    return EffectTest(name, float(best), float(best) if sig else 0.0, float(lr), threshold, sig, float(tau))
+
+
+def _check_log(data: ReplayData) -> None:
+    """Refuse logs that cannot be calibrated (module docstring), naming the reason."""
+    driver = str(data.run.info.get("driver") or "")
+    if "ideal" in driver.lower():
+        raise ConfigError(f"run {str(data.run.path)!r} was made with the ideal driver ({driver}): it has no "
+                          "physics to calibrate (its knobs are exact unicycles); calibrate a MuJoCo or lab run")
+    moving = np.any(np.abs(data.cmd) >= 0.01, axis=1)
+    if len(data.t_cmd) > 1:
+        dt = np.diff(np.append(data.t_cmd, data.duration))
+        moving_s = float(np.sum(dt[moving]))
+    else:
+        moving_s = 0.0
+    if moving_s < MIN_MOVING_S:
+        raise ConfigError(f"too little excitation to calibrate robot {data.robot!r}: {moving_s:.1f} s of "
+                          f"commanded motion (|wheel command| >= 10 mm/s) in the log, need >= {MIN_MOVING_S:g} s")
+    if int(np.sum(data.valid)) < 20:
+        raise ConfigError(f"too few valid pose samples to calibrate robot {data.robot!r}: {int(np.sum(data.valid))}")
 
 
 def calibrate(
@@ -166,18 +276,19 @@ def calibrate(
 
     Args:
         data: from :func:`hiercon_mj.experiments.replay.load_replay_data`.
-        base: the knobs the fit starts from and keeps for what it does not fit (top speeds, odometry);
-            default ``preset("nominal")``.
-        latency_max: largest command latency of the grid [s] (the grid step is the command period).
+        base: the knobs the fit starts from and keeps for what it does not fit (top speeds, odometry
+            wheel base); default ``preset("nominal")``.
+        latency_max: largest total delay of the grid [s] (the grid step is the command period).
         deadband_max: largest deadband considered [m/s].
         segment_s: multiple-shooting segment length [s].
         heading_scale: weight of the heading residual [m/rad].
-        bootstrap: segment-bootstrap resamples (0: none).
-        seed: seeds the bootstrap and the motor-noise calibration replay.
+        bootstrap: segment-bootstrap resamples of the motor-noise test (>= 20 when ``noise``).
+        seed: seeds the bootstrap and the indirect-inference replays.
         noise: estimate the noise levels (else they are copied from ``base``).
 
     Raises:
-        ConfigError: too short a log (fewer than two segments' worth of valid samples), bad options.
+        ConfigError: a log that cannot be calibrated (ideal driver, too short, too little excitation;
+            the message says which), bad options.
     """
     from hiercon_mj.sim import preset
 
@@ -188,27 +299,37 @@ def calibrate(
             raise ConfigError(f"`{name}` must be a finite number >= 0, got {v!r}")
     if not (isinstance(bootstrap, int) and bootstrap >= 0):
         raise ConfigError(f"`bootstrap` must be an integer >= 0, got {bootstrap!r}")
+    if noise and bootstrap < 20:
+        raise ConfigError(f"`bootstrap` must be >= 20 to test the motor noise, got {bootstrap!r}")
+    _check_log(data)
     rep = Replayer(data, segment_s=segment_s)
-    try:
-        return _calibrate(data, rep, base=base, latency_max=latency_max, deadband_max=deadband_max,
-                          segment_s=segment_s, heading_scale=heading_scale, bootstrap=bootstrap, seed=seed,
-                          noise=noise, t0=t0)
-    finally:
-        rep.close()
-
-
-def _calibrate(data: ReplayData, rep: Replayer, *, base: Any, latency_max: float, deadband_max: float,
-               segment_s: float, heading_scale: float, bootstrap: int, seed: int, noise: bool,
-               t0: float) -> CalibrationResult:
     if len(rep.segs) < 2:
+        rep.close()
         raise ConfigError(f"the log of robot {data.robot!r} is too short to calibrate: "
                           f"{data.duration:.2f} s gives {len(rep.segs)} segment(s) of {segment_s:g} s (need >= 2)")
+    open_loop = Replayer(data, segment_s=math.inf)
+    try:
+        return _calibrate(data, rep, open_loop, base=base, latency_max=latency_max, deadband_max=deadband_max,
+                          heading_scale=heading_scale, bootstrap=bootstrap, seed=seed, noise=noise, t0=t0)
+    finally:
+        rep.close()
+        open_loop.close()
+
+
+def _segment_sse(prob: _Problem, r: np.ndarray, nseg: int) -> np.ndarray:
+    return np.bincount(prob.row_segment, weights=r * r, minlength=nseg)
+
+
+def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: Any, latency_max: float,
+               deadband_max: float, heading_scale: float, bootstrap: int, seed: int, noise: bool,
+               t0: float) -> CalibrationResult:
     prob = _Problem(data, rep, base, heading_scale)
     cp = float(data.sim.command_period)
     n_lat = int(math.floor(latency_max / cp + 1e-9))
     latencies = [round(k * cp, 12) for k in range(n_lat + 1)]
     dbs = deadband_candidates(data, deadband_max)
     notes: list[str] = []
+    seg_of = rep.segment_of()
 
     def fit(lat: float, db: float, x0: np.ndarray) -> Any:
         return least_squares(prob.residual, x0, args=(lat, db), bounds=([0.3, 0.3], [2.0, 2.0]),
@@ -221,8 +342,8 @@ def _calibrate(data: ReplayData, rep: Replayer, *, base: Any, latency_max: float
     x = np.array(base.wheel_gain, float)
     r_nom = prob.residual(x, float(base.command_latency), float(base.deadband))
     rms_nominal = float(np.sqrt(np.mean(r_nom**2)))
-    # Coordinate descent: gains by least squares at the current (latency, deadband); then each grid's
-    # profile at the current gains (one replay per grid point); repeat until both grid choices are stable.
+    # Coordinate descent: gains by least squares at the current (delay, deadband); then each grid's profile
+    # at the current gains (one replay per grid point); repeat until both grid choices are stable.
     lat_best, db_best = 0.0, 0.0
     best = fit(lat_best, db_best, x)
     x = best.x
@@ -240,86 +361,139 @@ def _calibrate(data: ReplayData, rep: Replayer, *, base: Any, latency_max: float
         if not changed:
             break
     else:
-        notes.append("latency/deadband coordinate descent did not settle in 4 rounds")
+        notes.append("delay/deadband coordinate descent did not settle in 4 rounds")
+
+    # Model selection: each effect against its absence, at the other's selected value.
+    r_alt = prob.residual(x, lat_best, db_best)
+    n = len(r_alt)
+    sigma2 = float(r_alt @ r_alt) / max(1, n - 2)
+    tau = autocorrelation_time(prob.matrix(r_alt), seg_of)
+    sse_alt = float(r_alt @ r_alt)
+    t_delay = lr_test("total_delay", sse(x, 0.0, db_best), sse_alt, sigma2=sigma2, tau=tau,
+                      candidates=len(latencies) - 1, best=lat_best)
+    t_db = lr_test("deadband", sse(x, lat_best, 0.0), sse_alt, sigma2=sigma2, tau=tau, candidates=len(dbs) - 1,
+                   best=db_best)
+    lat_sel, db_sel = t_delay.selected, t_db.selected
+    if (lat_sel, db_sel) != (lat_best, db_best):
+        best = fit(lat_sel, db_sel, x)
     gains = best.x
-    r = prob.residual(gains, lat_best, db_best)
+    r = prob.residual(gains, lat_sel, db_sel)
     fit_result = prob.last
     rms_fit = float(np.sqrt(np.mean(r**2)))
-    db_interval = next(iv for v, iv in dbs if v == db_best)
-    # The pose fit sees the total delay (command latency + pose-source latency: both delay the observed
-    # motion). The measured wheel speeds are not delayed by the pose source, and do not see the gain
-    # (back-EMF measures set-point × (1 + noise)), so their residual picks the command latency alone.
-    total_delay = lat_best
-    speed_profile: dict[float, float] = {}
-    cmd_lat = total_delay
-    pose_lat = 0.0
-    valid_speeds = np.all(np.isfinite(data.speeds), axis=1)
-    if valid_speeds.sum() >= 10:
-        for lat in latencies:
-            sim = rep.run(prob.knobs(gains, lat, db_best), speeds=True)
-            e = (data.speeds - sim.speeds)[valid_speeds]
-            speed_profile[lat] = float(np.sum(e[np.isfinite(e)] ** 2))
-        cmd_lat = min(speed_profile, key=speed_profile.get)
-        obs_dt = float(data.sim.observation_period)
-        pose_lat = max(0.0, round((total_delay - cmd_lat) / obs_dt) * obs_dt)
-        if cmd_lat > total_delay + 1e-9:
-            notes.append(f"wheel speeds say command latency {cmd_lat * 1e3:.0f} ms > the poses' total delay "
-                         f"{total_delay * 1e3:.0f} ms; pose latency set to 0")
-    else:
-        notes.append("no measured wheel speeds: the fitted latency is the total delay (command + pose source)")
-    if db_best == 0.0 and len(dbs) == 1:
+    db_interval = next(iv for v, iv in dbs if v == db_sel)
+    if len(dbs) == 1:
         notes.append("no quantized command level below deadband_max: the deadband is not identifiable")
 
-    # uncertainty: Jacobian covariance and linearised segment bootstrap
+    # Command latency from the measured wheel speeds of an open-loop replay (they do not depend on the
+    # pose, so no re-anchoring is needed and nothing of the anchoring leaks in).
+    total_delay = lat_sel
+    speed_profile: dict[float, float] = {}
+    cmd_lat, pose_lat = total_delay, 0.0
+    tests = {"total_delay": t_delay, "deadband": t_db}
+    valid_speeds = np.all(np.isfinite(data.speeds), axis=1)
+    if valid_speeds.sum() >= 10:
+        spd_res: dict[float, np.ndarray] = {}
+        for lat in latencies:
+            sim = open_loop.run(prob.knobs(gains, lat, db_sel), speeds=True)
+            e = (data.speeds - sim.speeds)
+            e[~valid_speeds] = np.nan
+            spd_res[lat] = e
+            speed_profile[lat] = float(np.nansum(e**2))
+        lat_s = min(speed_profile, key=speed_profile.get)
+        e_alt = spd_res[lat_s]
+        ne = int(np.isfinite(e_alt).sum())
+        seg1 = np.where(valid_speeds, 0, -1)
+        t_cmd = lr_test("command_latency", speed_profile[0.0], speed_profile[lat_s],
+                        sigma2=speed_profile[lat_s] / max(1, ne - 1), tau=autocorrelation_time(e_alt, seg1),
+                        candidates=len(latencies) - 1, best=lat_s)
+        tests["command_latency"] = t_cmd
+        cmd_lat = t_cmd.selected
+        if cmd_lat > total_delay + 1e-9:
+            notes.append(f"wheel speeds say command latency {cmd_lat * 1e3:.0f} ms > the poses' total delay "
+                         f"{total_delay * 1e3:.0f} ms; command latency set to the total delay, pose latency 0")
+            cmd_lat = total_delay
+        obs_dt = float(data.sim.observation_period)
+        pose_lat = max(0.0, round((total_delay - cmd_lat) / obs_dt) * obs_dt)
+    else:
+        notes.append("no measured wheel speeds: the total delay is written as command latency (pose latency 0)")
+
+    # Gains: cluster-robust covariance (segments as clusters) and the plain Gauss-Newton one.
     J = np.asarray(best.jac, float)
     m, p = J.shape
+    nseg = len(rep.segs)
     s2 = float(r @ r) / max(1, m - p)
     JTJ = J.T @ J
-    try:
-        cov = s2 * np.linalg.inv(JTJ)
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    except np.linalg.LinAlgError:
-        std = np.full(2, np.nan)
-        notes.append("the Jacobian at the optimum is singular: a wheel gain is not identifiable from this log")
-    rng = np.random.default_rng(seed)
-    nseg = len(rep.segs)
     rowseg = prob.row_segment
-    Js = [J[rowseg == k] for k in range(nseg)]
-    rs = [r[rowseg == k] for k in range(nseg)]
-    JtJ_s = np.array([a.T @ a for a in Js])
-    Jtr_s = np.array([a.T @ b for a, b in zip(Js, rs, strict=True)])
-    boots = []
-    for _ in range(bootstrap):
-        pick = rng.integers(0, nseg, size=nseg)
-        A = JtJ_s[pick].sum(axis=0)
-        b = Jtr_s[pick].sum(axis=0)
-        try:
-            boots.append(gains + np.linalg.solve(A, b))
-        except np.linalg.LinAlgError:
-            continue
-    std_boot = np.std(np.array(boots), axis=0) if len(boots) > 1 else np.full(2, np.nan)
+    try:
+        inv = np.linalg.inv(JTJ)
+        std_j = np.sqrt(np.clip(np.diag(s2 * inv), 0.0, None))
+        meat = np.zeros((p, p))
+        for k in range(nseg):
+            sk = J[rowseg == k].T @ r[rowseg == k]
+            meat += np.outer(sk, sk)
+        cov = inv @ meat @ inv * nseg / max(1, nseg - 1)
+        # With few segments the cluster estimate is itself noisy (it can come out small by chance); the
+        # Gauss-Newton one scaled by the residuals' autocorrelation time is a second, independent estimate
+        # of the same variance: the larger of the two is used.
+        tau_fit = autocorrelation_time(prob.matrix(r), seg_of)
+        std = np.maximum(np.sqrt(np.clip(np.diag(cov), 0.0, None)), std_j * math.sqrt(tau_fit))
+    except np.linalg.LinAlgError:
+        std_j = std = np.full(2, math.inf)
+    tq = float(stats.t.ppf(0.975, max(1, nseg - 1)))
+    ci = tuple((float(g - tq * s), float(g + tq * s)) for g, s in zip(gains, std, strict=True))
+    half = float(np.max(tq * std)) if np.all(np.isfinite(std)) else math.inf
+    if not half <= MAX_GAIN_HALF_WIDTH:
+        raise ConfigError(f"too little excitation to calibrate robot {data.robot!r}: the 95 % interval of a "
+                          f"wheel gain is ±{half:.3f} (> ±{MAX_GAIN_HALF_WIDTH:g}); the log does not move both "
+                          "wheels enough (drive straight and turn both ways)")
 
     # noise levels
+    odo: float | None = None
     if noise:
         pn, hn = _pose_noise(data, fit_result, rep)
         dropout = float(1.0 - np.mean(data.valid))
-        mn, sn = _wheel_noise(data, rep, prob, gains, cmd_lat, db_best, seed=seed, notes=notes)
+        mn, sn, t_mn = _wheel_noise(data, open_loop, prob, gains, cmd_lat, db_sel, seed=seed, notes=notes,
+                                    segments=seg_of, bootstrap=bootstrap)
+        if t_mn is not None:
+            tests["motor_noise"] = t_mn
+        odo = _odometry_noise(data, open_loop, prob, gains, cmd_lat, db_sel, mn, seed=seed, notes=notes)
     else:
         pn, hn, dropout, mn, sn = (base.pose_noise, base.pose_heading_noise, base.pose_dropout, base.motor_noise,
                                    base.speed_noise)
-    knobs = prob.knobs(gains, cmd_lat, db_best).replace(
+    _top_speed_note(data, open_loop, base, gains, notes)
+    knobs = prob.knobs(gains, cmd_lat, db_sel).replace(
         pose_noise=pn, pose_heading_noise=hn, pose_dropout=min(dropout, 0.999), motor_noise=min(mn, 0.49),
-        speed_noise=sn, odometry_noise=base.odometry_noise, pose_latency=pose_lat)
+        speed_noise=sn, odometry_noise=base.odometry_noise if odo is None else odo, pose_latency=pose_lat)
     return CalibrationResult(
         robot=data.robot, knobs=knobs, wheel_gain=(float(gains[0]), float(gains[1])),
-        wheel_gain_std=(float(std[0]), float(std[1])),
-        wheel_gain_std_bootstrap=(float(std_boot[0]), float(std_boot[1])),
+        wheel_gain_std=(float(std[0]), float(std[1])), wheel_gain_ci95=(ci[0], ci[1]),
+        wheel_gain_std_jacobian=(float(std_j[0]), float(std_j[1])),
         command_latency=float(cmd_lat), pose_latency=float(pose_lat), total_delay=float(total_delay),
-        latency_profile=lat_profile, speed_latency_profile=speed_profile, deadband=float(db_best),
+        latency_profile=lat_profile, speed_latency_profile=speed_profile, deadband=float(db_sel),
         deadband_interval=(float(db_interval[0]), float(db_interval[1])), deadband_profile=db_profile,
         pose_noise=float(pn), pose_heading_noise=float(hn), pose_dropout=float(dropout), motor_noise=float(mn),
-        speed_noise=float(sn), rms_nominal=rms_nominal, rms_fit=rms_fit, segments=nseg, samples=int(m),
-        replays=rep.n_evals, wall_s=time.perf_counter() - t0, notes=notes)
+        speed_noise=float(sn), odometry_noise=odo, rms_nominal=rms_nominal, rms_fit=rms_fit, segments=nseg,
+        samples=int(m), replays=rep.n_evals + open_loop.n_evals, wall_s=time.perf_counter() - t0, tests=tests,
+        notes=notes)
+
+
+def _top_speed_note(data: ReplayData, open_loop: Replayer, base: Any, gains: np.ndarray, notes: list[str]) -> None:
+    """Say why the top wheel speed is not fitted (it is kept from ``base``)."""
+    drv = open_loop._driver
+    vmax = float(np.max(np.abs(data.cmd))) if len(data.cmd) else 0.0
+    kept = ("the model's" if base.wheel_speed_max is None else
+            f"{base.wheel_speed_max[0]:.1f} / {base.wheel_speed_max[1]:.1f} rad/s")
+    if drv is None:
+        notes.append(f"top wheel speed not fitted (kept: {kept})")
+        return
+    rim = drv.wheel_speed_max(data.robot)  # top rim speeds (left, right) [m/s] of the base's knobs
+    reach = min(float(r) / max(float(g), 1e-9) for r, g in zip(rim, gains, strict=True))
+    if vmax < reach:
+        notes.append(f"top wheel speed not fitted (kept: {kept}): the largest command, {vmax * 1e3:.0f} mm/s, is "
+                     f"below the {reach * 1e3:.0f} mm/s where a wheel saturates, so the log does not show it")
+    else:
+        notes.append(f"top wheel speed not fitted (kept: {kept}) although the commands reach {vmax * 1e3:.0f} mm/s, "
+                     f"above the {reach * 1e3:.0f} mm/s where a wheel saturates: check the fit's residuals there")
 
 
 def _robust_std(x: np.ndarray) -> float:
@@ -345,47 +519,116 @@ def _pose_noise(data: ReplayData, sim: Any, rep: Replayer) -> tuple[float, float
     return float(sx), float(sth)
 
 
-def _speed_moments(meas: np.ndarray, pred: np.ndarray, valid: np.ndarray) -> tuple[float, float, float]:
-    """Least-squares (slope, intercept, slope standard error) of e² on v² (e = measured − simulated wheel
-    speed, v = simulated)."""
-    e = (meas - pred)[valid].ravel()
-    v = pred[valid].ravel()
+def _moments(e: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+    """Least-squares (slope, intercept) of e² on v² over finite pairs (NaN if fewer than 10)."""
     ok = np.isfinite(e) & np.isfinite(v)
     e, v = e[ok], v[ok]
     if len(e) < 10:
-        return math.nan, math.nan, math.nan
+        return math.nan, math.nan
     A = np.column_stack([v**2, np.ones_like(v)])
     coef, *_ = np.linalg.lstsq(A, e**2, rcond=None)
-    res = e**2 - A @ coef
-    cov = float(res @ res) / max(1, len(e) - 2) * np.linalg.pinv(A.T @ A)
-    return float(coef[0]), float(coef[1]), float(math.sqrt(max(cov[0, 0], 0.0)))
+    return float(coef[0]), float(coef[1])
 
 
-def _wheel_noise(data: ReplayData, rep: Replayer, prob: _Problem, gains: np.ndarray, lat: float, db: float,
-                 *, seed: int, notes: list[str], m0: float = 0.05) -> tuple[float, float]:
-    """(motor_noise, speed_noise) by indirect inference on the measured wheel speeds.
+def _wheel_noise(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np.ndarray, lat: float, db: float,
+                 *, seed: int, notes: list[str], segments: np.ndarray,
+                 bootstrap: int) -> tuple[float, float, EffectTest | None]:
+    """(motor_noise, speed_noise, the motor-noise test) by indirect inference on the measured wheel speeds.
 
-    When the slope is within two standard errors of zero (the speed noise swamps the motor noise), the
-    motor noise is reported as 0 and a note gives the 2-sigma upper bound.
+    The slope of e² on v² (e = measured − simulated speed, v = simulated) is tested against 0 with a
+    segment bootstrap (blocks = the multiple-shooting segments: residuals within one are correlated): the
+    motor noise is kept when the slope exceeds the bootstrap's one-sided 1 − α spread.
     """
     if not np.isfinite(data.speeds).any():
         notes.append("no measured wheel speeds: motor and speed noise not estimated (0)")
-        return 0.0, 0.0
-    clean = rep.run(prob.knobs(gains, lat, db), speeds=True)
+        return 0.0, 0.0, None
+    clean = open_loop.run(prob.knobs(gains, lat, db), speeds=True)
     valid = np.all(np.isfinite(data.speeds), axis=1)
-    slope, icpt, se = _speed_moments(data.speeds, clean.speeds, valid)
-    noisy = rep.run(prob.knobs(gains, lat, db).replace(motor_noise=m0), seed=seed + 1, speeds=True)
-    slope0, _, _ = _speed_moments(noisy.speeds, clean.speeds, valid)
+    e = np.where(valid[:, None], data.speeds - clean.speeds, np.nan)
+    slope, icpt = _moments(e.ravel(), clean.speeds.ravel())
+    m0 = 0.05
+    noisy = open_loop.run(prob.knobs(gains, lat, db).replace(motor_noise=m0), seed=seed + 1, speeds=True)
+    slope0, _ = _moments(np.where(valid[:, None], noisy.speeds - clean.speeds, np.nan).ravel(), clean.speeds.ravel())
     c = slope0 / m0**2 if slope0 > 0 else math.nan
-    speed = math.sqrt(max(icpt, 0.0))
+    speed = math.sqrt(max(icpt, 0.0)) if math.isfinite(icpt) else 0.0
     if not (math.isfinite(c) and c > 0):
         notes.append("the speed loop filters the motor noise out of the measured speeds: motor noise not estimated")
-        return 0.0, float(speed)
-    if not slope > 2.0 * se:
-        bound = math.sqrt(max(slope + 2.0 * se, 0.0) / c)
-        notes.append(f"motor noise not resolved against the speed noise: < {bound:.3f} (2 sigma); written as 0")
-        return 0.0, float(speed)
-    return float(math.sqrt(slope / c)), float(speed)
+        return 0.0, float(speed), None
+    rng = np.random.default_rng(seed)
+    ids = [k for k in np.unique(segments) if k >= 0]
+    rows = [np.flatnonzero(segments == k) for k in ids]
+    boot = []
+    for _ in range(bootstrap):
+        pick = np.concatenate([rows[i] for i in rng.integers(0, len(rows), size=len(rows))])
+        b, _ = _moments(e[pick].ravel(), clean.speeds[pick].ravel())
+        if math.isfinite(b):
+            boot.append(b)
+    spread = float(np.quantile(np.asarray(boot) - np.mean(boot), 1.0 - ALPHA)) if len(boot) >= 10 else math.inf
+    mn = math.sqrt(max(slope, 0.0) / c)
+    sig = bool(math.isfinite(slope) and slope > spread and spread >= 0)
+    test = EffectTest("motor_noise", float(mn), float(mn) if sig else 0.0, float(slope), float(spread), sig)
+    if not sig:
+        bound = math.sqrt(max(slope + spread, 0.0) / c) if math.isfinite(spread) else math.nan
+        notes.append(f"motor noise not resolved against the speed noise: < {bound:.3f} at level {1 - ALPHA:g}; "
+                     "written as 0")
+    return test.selected, float(speed), test
+
+
+def _odometry_increments(odom: np.ndarray, wheel_base: float) -> np.ndarray:
+    """``(M, 2)`` wheel increments (left, right) [m] between consecutive odometry poses ``(M, 3)`` (row 0 NaN)."""
+    from hiercon_mj.drivers.base import wrap_angle
+
+    out = np.full((len(odom), 2), np.nan)
+    if len(odom) < 2:
+        return out
+    dth = wrap_angle(np.diff(odom[:, 2]))
+    mid = odom[:-1, 2] + 0.5 * dth
+    dc = np.diff(odom[:, 0]) * np.cos(mid) + np.diff(odom[:, 1]) * np.sin(mid)
+    out[1:, 0] = dc - 0.5 * wheel_base * dth
+    out[1:, 1] = dc + 0.5 * wheel_base * dth
+    return out
+
+
+def _odometry_noise(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np.ndarray, lat: float,
+                    db: float, motor_noise: float, *, seed: int, notes: list[str]) -> float | None:
+    """Relative odometry noise per driver sample, or None (with a note) when the log has no odometry.
+
+    The logged odometry's wheel increments minus a noise-free replay's: their variance is
+    σ²·Σ(sub-sample increments²) + what the motor noise adds (measured by a replay with the fitted motor
+    noise, subtracted); a logged increment over m driver samples of equal size has Σ = d²/m.
+    """
+    odom = data.odometry
+    if odom is None or not np.isfinite(odom).any():
+        notes.append("no odometry in the log: odometry noise not fitted (kept from the base)")
+        return None
+    wb = float(data.run.info.get("wheel_base") or 0.041)
+    clean = open_loop.run(prob.knobs(gains, lat, db), speeds=True)
+    if clean.odometry is None:
+        notes.append("the replay gives no odometry: odometry noise not fitted (kept from the base)")
+        return None
+    d_log = _odometry_increments(odom, wb)
+    d_sim = _odometry_increments(clean.odometry, wb)
+    mult = max(1, int(round(float(np.median(np.diff(data.t_obs))) / float(data.sim.observation_period))))
+    slope_log, _ = _moments((d_log - d_sim).ravel(), d_sim.ravel() / math.sqrt(mult))
+    slope_motor = 0.0
+    if motor_noise > 0:
+        noisy = open_loop.run(prob.knobs(gains, lat, db).replace(motor_noise=motor_noise), seed=seed + 2,
+                              speeds=True)
+        if noisy.odometry is not None:
+            d_noisy = _odometry_increments(noisy.odometry, wb)
+            slope_motor, _ = _moments((d_noisy - d_sim).ravel(), d_sim.ravel() / math.sqrt(mult))
+    if not math.isfinite(slope_log):
+        notes.append("too few odometry increments: odometry noise not fitted (kept from the base)")
+        return None
+    return float(math.sqrt(max(slope_log - (slope_motor if math.isfinite(slope_motor) else 0.0), 0.0)))
+
+
+def _effect_row(t: EffectTest | None, unit: str, scale: float) -> str:
+    if t is None:
+        return "not tested"
+    verdict = "kept" if t.significant else "absent (written as 0)"
+    return (f"best grid value {t.best * scale:.3g} {unit}: {verdict}; statistic {t.statistic:.3g} vs "
+            f"{t.threshold:.3g}" + (f", τ = {t.tau:.1f}" if t.tau != 1.0 else ""))
 
 
 def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source: str = "") -> dict[str, Path]:
@@ -397,36 +640,46 @@ def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source:
     (out / "figures").mkdir(parents=True, exist_ok=True)
     paths = {"preset": out / "preset.toml", "json": out / "calibration.json", "report": out / "report.md",
              "figure": out / "figures" / "profiles.png"}
-    g, sg, sb = result.wheel_gain, result.wheel_gain_std, result.wheel_gain_std_bootstrap
+    g, sg, ci = result.wheel_gain, result.wheel_gain_std, result.wheel_gain_ci95
     save_preset(result.knobs, paths["preset"], comment=(
         f"hiercon calibrate: robot {result.robot!r}{' from ' + source if source else ''}\n"
-        f"wheel_gain = effective rim-speed factor (gain x radius scale), +- {sg[0]:.4f} / {sg[1]:.4f} (Jacobian), "
-        f"+- {sb[0]:.4f} / {sb[1]:.4f} (segment bootstrap)\n"
+        f"wheel_gain = effective rim-speed factor (gain x radius scale); 95 % intervals "
+        f"[{ci[0][0]:.4f}, {ci[0][1]:.4f}] / [{ci[1][0]:.4f}, {ci[1][1]:.4f}] (cluster-robust, segments)\n"
         f"deadband identifiable in ({result.deadband_interval[0]:g}, {result.deadband_interval[1]:g}] m/s"))
     paths["json"].write_text(json.dumps(result.to_json(), indent=2, default=float), encoding="utf-8")
     _profiles_figure(result, paths["figure"])
+    t = result.tests
+    odo = ("not fitted (kept from the base)" if result.odometry_noise is None else f"{result.odometry_noise:.4f}")
     lines = [
         f"# Calibration of robot `{result.robot}`", "",
         f"Source: `{source}`" if source else "", "",
-        "| knob | fit | uncertainty (1σ) |", "|---|---|---|",
-        f"| wheel_gain left | {g[0]:.4f} | ±{sg[0]:.4f} (Jacobian), ±{sb[0]:.4f} (bootstrap) |",
-        f"| wheel_gain right | {g[1]:.4f} | ±{sg[1]:.4f} (Jacobian), ±{sb[1]:.4f} (bootstrap) |",
-        f"| command_latency | {result.command_latency * 1e3:.0f} ms | grid step = command period (from wheel speeds) |",
-        f"| pose_latency | {result.pose_latency * 1e3:.0f} ms | total delay {result.total_delay * 1e3:.0f} ms "
-        f"from poses minus command latency |",
+        "| knob | fit | uncertainty / evidence |", "|---|---|---|",
+        f"| wheel_gain left | {g[0]:.4f} | 95 % [{ci[0][0]:.4f}, {ci[0][1]:.4f}] (±{sg[0]:.4f} 1σ cluster-robust; "
+        f"Gauss–Newton ±{result.wheel_gain_std_jacobian[0]:.4f}) |",
+        f"| wheel_gain right | {g[1]:.4f} | 95 % [{ci[1][0]:.4f}, {ci[1][1]:.4f}] (±{sg[1]:.4f} 1σ cluster-robust; "
+        f"Gauss–Newton ±{result.wheel_gain_std_jacobian[1]:.4f}) |",
+        f"| total delay (command + pose) | {result.total_delay * 1e3:.0f} ms | "
+        f"{_effect_row(t.get('total_delay'), 'ms', 1e3)} |",
+        f"| command_latency | {result.command_latency * 1e3:.0f} ms | from wheel speeds: "
+        f"{_effect_row(t.get('command_latency'), 'ms', 1e3)} |",
+        f"| pose_latency | {result.pose_latency * 1e3:.0f} ms | total delay minus command latency |",
         f"| deadband | {result.deadband * 1e3:.1f} mm/s | identifiable in ({result.deadband_interval[0] * 1e3:g}, "
-        f"{result.deadband_interval[1] * 1e3:g}] mm/s |",
+        f"{result.deadband_interval[1] * 1e3:g}] mm/s; {_effect_row(t.get('deadband'), 'mm/s', 1e3)} |",
         f"| pose_noise | {result.pose_noise * 1e3:.2f} mm | from residual differences |",
         f"| pose_heading_noise | {result.pose_heading_noise:.4f} rad | from residual differences |",
         f"| pose_dropout | {result.pose_dropout:.3f} | invalid fraction |",
-        f"| motor_noise | {result.motor_noise:.4f} | indirect inference on measured wheel speeds |",
+        f"| motor_noise | {result.motor_noise:.4f} | indirect inference on measured wheel speeds; "
+        f"{_effect_row(t.get('motor_noise'), '', 1.0)} |",
         f"| speed_noise | {result.speed_noise * 1e3:.2f} mm/s | intercept of the speed residual variance |",
+        f"| odometry_noise | {odo} | logged odometry increments vs a noise-free replay |",
+        "| wheel_speed_max | kept from the base | see the notes |",
         "",
         f"Pose residual RMS (multiple shooting, {result.segments} segments, {result.samples} residuals): "
         f"nominal {result.rms_nominal * 1e3:.2f} mm → fit {result.rms_fit * 1e3:.2f} mm; "
         f"{result.replays} replays in {result.wall_s:.1f} s.", "",
         "Wheel gain and wheel radius cannot be told apart from poses: the gain is the effective rim-speed "
-        "factor and the preset sets radius_scale = 1.", "",
+        "factor and the preset sets radius_scale = 1. Effects whose absence a test at family-wise level "
+        f"{ALPHA:g} does not reject are written as 0.", "",
         "![profiles](figures/profiles.png)", "",
     ]
     lines += [f"- note: {n}" for n in result.notes]
@@ -440,19 +693,34 @@ def _profiles_figure(result: CalibrationResult, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
-    lat = sorted(result.latency_profile)
-    axes[0].plot(np.array(lat) * 1e3, [result.latency_profile[k] for k in lat], "o-")
-    axes[0].set_xlabel("command latency [ms]")
-    axes[0].set_ylabel("residual sum of squares [m²]")
-    axes[0].set_yscale("log")
-    db = sorted(result.deadband_profile)
-    axes[1].plot(np.array(db) * 1e3, [result.deadband_profile[k] for k in db], "o-")
-    axes[1].set_xlabel("deadband [mm/s]")
-    axes[1].set_yscale("log")
-    for ax in axes:
+    panels = [
+        (result.latency_profile, 1e3, "total delay = command + pose latency [ms]",
+         "pose residual sum of squares [m²]", result.total_delay, result.tests.get("total_delay")),
+        (result.speed_latency_profile, 1e3, "command latency [ms]",
+         "wheel-speed residual sum of squares [m²/s²]", result.command_latency, result.tests.get("command_latency")),
+        (result.deadband_profile, 1e3, "deadband (grid: one value per present command level) [mm/s]",
+         "pose residual sum of squares [m²]", result.deadband, result.tests.get("deadband")),
+    ]
+    panels = [pn for pn in panels if pn[0]]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8), squeeze=False)
+    for ax, (prof, scale, xlabel, ylabel, chosen, test) in zip(axes[0], panels, strict=True):
+        keys = sorted(prof)
+        vals = np.array([prof[k] for k in keys])
+        ax.plot(np.array(keys) * scale, vals, "o-", color="#444444", ms=4)
+        kbest = min(prof, key=prof.get)
+        ax.plot([kbest * scale], [prof[kbest]], "o", ms=9, mfc="none", color="#b00020", label="best grid value")
+        if chosen in prof:
+            ax.plot([chosen * scale], [prof[chosen]], "s", ms=7, color="#1a7f37", label="written")
+        if test is not None:
+            verdict = "effect kept" if test.significant else "absent (0 written)"
+            ax.set_title(f"{verdict}: LR {test.statistic:.3g} vs {test.threshold:.3g}", fontsize=9)
+        if np.all(vals > 0):
+            ax.set_yscale("log")
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.set_ylabel(ylabel, fontsize=8)
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"calibration profiles, robot {result.robot} (at the fitted gains)")
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(f"calibration profiles, robot {result.robot} (at the fitted gains)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

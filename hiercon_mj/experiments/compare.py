@@ -204,7 +204,11 @@ def resolve_calibration(run: RunLog, out_dir: Path, *, preset: str | None, calib
             continue
         from hiercon_mj.experiments.calibrate import calibrate, write_calibration
 
-        res = calibrate(load_replay_data(run, robot), **dict(calibrate_options or {}))
+        try:
+            res = calibrate(load_replay_data(run, robot), **dict(calibrate_options or {}))
+        except ConfigError as exc:
+            notes.append(f"{robot}: not calibrated, so no calibrated face: {exc}")
+            continue
         paths = write_calibration(res, out_dir / "calibration" / robot, source=str(run.path))
         out[robot] = str(paths["preset"].resolve())
         notes.append(f"{robot}: calibrated now (pose RMS {res.rms_nominal * 1e3:.2f} → {res.rms_fit * 1e3:.2f} mm)")
@@ -243,6 +247,9 @@ def compare_run(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     run = read_run(log)
+    if not run.robots:
+        raise ConfigError(f"run {str(run.path)!r} holds no robot data (a truncated log, or a run stopped before "
+                          "its first message): nothing to compare")
     notes: list[str] = []
     presets: dict[str, str] = {}
     if "calibrated" in faces:
@@ -346,11 +353,16 @@ def _figures(gaps: Sequence[ReplayGap], recorded: Mapping[str, Any], closed: Map
     return figs
 
 
-def _fmt(v: Any) -> str:
+def _fmt(v: Any, key: str = "") -> str:
+    """A table cell: lengths (keys ending in ``margin`` or ``_m``) in mm, times (``_s``) in s, 2 decimals."""
     if v is None:
         return "–"
     if isinstance(v, bool):
         return "yes" if v else "no"
+    if isinstance(v, int | float) and (key.endswith("margin") or key.endswith("_m")):
+        return f"{v * 1e3:+.2f} mm" if key.endswith("margin") else f"{v * 1e3:.2f} mm"
+    if isinstance(v, int | float) and key.endswith("_s"):
+        return f"{v:.2f} s"
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
@@ -374,7 +386,7 @@ def _report(path: Path, comp: Comparison, figs: Mapping[str, Path]) -> None:
                   "|---|" + "---|" * len(cols)]
         rows = ([comp.recorded] if comp.recorded else []) + [comp.closed_loop[c] for c in comp.closed_loop]
         for k in keys:
-            lines.append(f"| {k} | " + " | ".join(_fmt(r.get(k)) for r in rows) + " |")
+            lines.append(f"| {k} | " + " | ".join(_fmt(r.get(k), k) for r in rows) + " |")
     if figs:
         lines += ["", "## Figures", ""] + [f"![{n}]({p.relative_to(path.parent).as_posix()})" for n, p in figs.items()]
     if comp.notes:

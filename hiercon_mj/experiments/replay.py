@@ -45,6 +45,7 @@ class ReplayData:
             (NaN where invalid); ``valid``: ``(M,)`` bool.
         speeds: ``(M, 2)`` measured wheel speeds reported with each observation [m/s] (NaN if absent).
         truth: ``(M, 3)`` ground-truth poses when the log has them (simulated runs), else None.
+        odometry: ``(M, 3)`` the firmware odometry (x, y, θ) reported with each observation, else None.
         start: ``(3,)`` start pose (x, y, θ).
         sim: the run's :class:`~hiercon_mj.sim.SimConfig` (timestep, observation and command periods).
         workspace: the run's workspace.
@@ -63,6 +64,7 @@ class ReplayData:
     sim: Any
     workspace: Any
     run: RunLog
+    odometry: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -133,8 +135,9 @@ def load_replay_data(source: str | Path | RunLog, robot: str | None = None) -> R
         start = truth[0].copy()
     else:
         start = obs[np.flatnonzero(valid)[0]].copy()
+    odometry = po.stack("odom_x", "odom_y", "odom_theta") if "odom_x" in po.fields else None
     return ReplayData(name, t_cmd, cmd, t_obs, obs, valid, speeds, truth, start, run_sim_config(run),
-                      run_workspace(run), run)
+                      run_workspace(run), run, odometry)
 
 
 def segments(data: ReplayData, segment_s: float) -> list[tuple[int, int]]:
@@ -157,41 +160,58 @@ def segments(data: ReplayData, segment_s: float) -> list[tuple[int, int]]:
     return out
 
 
-def _anchor(data: ReplayData, i: int) -> np.ndarray | None:
-    """Pose at observation ``i`` from the valid samples i-2..i+2: a least-squares quadratic in time per
-    coordinate (θ unwrapped), evaluated at t_i — the 5-point Savitzky–Golay smoother, exact for cubic
-    motion at the centre (a plain mean is biased on curves by ~ v²·Δt²/R, 0.5 mm at the 50 ms pose-log
-    period of a run) and still averaging the noise (std × 0.70 for 5 samples). Fewer valid samples give a
-    lower degree (linear for 2, the sample itself for 1).
+#: Half-width of the anchor's smoothing window [s] (5 samples at the 10 ms pose period).
+ANCHOR_HALF_WINDOW_S = 0.025
 
-    The fit is evaluated one physics step after t_i: the simulated pose source reads its sensors at the
-    start of a step, so a simulated robot placed at the pose of t_i + timestep reports, at t_i, what the
-    log reports (without this the anchor is set back by v · timestep, 0.1 mm at 0.1 m/s)."""
-    lo, hi = max(0, i - 2), min(len(data.t_obs), i + 3)
+
+def _anchor(data: ReplayData, i: int) -> np.ndarray | None:
+    """Pose at observation ``i`` for re-anchoring a segment, evaluated one physics step after t_i.
+
+    Within ±:data:`ANCHOR_HALF_WINDOW_S` of t_i, with 3 or more valid samples: a least-squares quadratic
+    in time per coordinate (θ unwrapped) — the 5-point Savitzky–Golay smoother at the 10 ms pose period,
+    exact for cubic motion at the centre and averaging the noise (std × 0.70); a plain mean would be
+    biased on curves by ~ v²·Δt²/R. With sparser samples (a log written at 50 ms): the sample itself,
+    moved on by the central-difference velocity of its neighbours — no smoothing, no curvature bias.
+
+    One physics step after t_i: the simulated pose source reads its sensors at the start of a step, so
+    a simulated robot placed at the pose of t_i + timestep reports, at t_i, what the log reports (without
+    this the anchor is set back by v · timestep, 0.1 mm at 0.1 m/s).
+    """
+    t = data.t_obs
+    shift = float(data.sim.timestep)
+    lo, hi = max(0, i - 2), min(len(t), i + 3)
     sel = np.arange(lo, hi)
-    sel = sel[data.valid[sel]]
-    if len(sel) == 0:
-        return None
-    p = data.obs[sel].copy()
-    p[:, 2] = np.unwrap(p[:, 2])
-    if len(sel) == 1:
-        return p[0]
-    dt = data.t_obs[sel] - data.t_obs[i] - float(data.sim.timestep)
-    deg = min(2, len(sel) - 1)
-    A = np.vander(dt, deg + 1)  # columns dt^deg .. dt^0: the constant is the last coefficient
-    coef, *_ = np.linalg.lstsq(A, p, rcond=None)
-    out = coef[-1].copy()
+    sel = sel[data.valid[sel] & (np.abs(t[sel] - t[i]) <= ANCHOR_HALF_WINDOW_S + 1e-9)]
+    if len(sel) >= 3:
+        p = data.obs[sel].copy()
+        p[:, 2] = np.unwrap(p[:, 2])
+        A = np.vander(t[sel] - t[i] - shift, 3)  # columns dt², dt, 1: the constant is the last coefficient
+        coef, *_ = np.linalg.lstsq(A, p, rcond=None)
+        out = coef[-1].copy()
+    else:
+        near = [j for j in (i - 1, i, i + 1) if 0 <= j < len(t) and data.valid[j]]
+        if not near:
+            return None
+        p = data.obs[near].copy()
+        p[:, 2] = np.unwrap(p[:, 2])
+        k = near.index(i) if i in near else 0
+        out = p[k].copy()
+        if len(near) >= 2:
+            vel = (p[-1] - p[0]) / (t[near[-1]] - t[near[0]])
+            out = out + vel * (t[i] + shift - t[near[k]])
     out[2] = (out[2] + math.pi) % (2 * math.pi) - math.pi
     return out
 
 
 @dataclasses.dataclass
 class ReplayResult:
-    """Simulated signals at the observation times, as the driver's pose source and wheel-speed
-    measurement report them with noise-free knobs: ``pose (M, 3)``, ``speeds (M, 2)``."""
+    """Simulated signals at the observation times, as the driver's pose source, wheel-speed measurement
+    and firmware odometry report them: ``pose (M, 3)``, ``speeds (M, 2)``, ``odometry (M, 3)`` (the last
+    two NaN / None unless asked for)."""
 
     pose: np.ndarray
     speeds: np.ndarray
+    odometry: np.ndarray | None = None
 
 
 class Replayer:
@@ -232,7 +252,7 @@ class Replayer:
 
     def run(self, knobs: Any, *, seed: int = 0, speeds: bool = False) -> ReplayResult:
         """Replay on a MuJoCo robot with ``knobs`` (a :class:`~hiercon_mj.sim.RobotKnobs`); noise knobs act
-        with ``seed``. ``speeds``: also record the measured wheel speeds (else they are NaN)."""
+        with ``seed``. ``speeds``: also record the measured wheel speeds and the odometry (else NaN / None)."""
         return self.run_driver(self._mujoco(knobs), seed=seed, speeds=speeds)
 
     def _mujoco(self, knobs: Any) -> Any:
@@ -277,6 +297,7 @@ class Replayer:
         M = len(d.t_obs)
         pose = np.full((M, 3), np.nan)
         out_speeds = np.full((M, 2), np.nan)
+        out_odom = np.full((M, 3), np.nan) if speeds else None
         truth = getattr(drv, "true_pose", None)
         k = 0
         K = len(d.t_cmd)
@@ -301,7 +322,8 @@ class Replayer:
                 pose[j] = truth(name)
             if speeds:
                 out_speeds[j] = ro.wheel_speeds
-        return ReplayResult(pose, out_speeds)
+                out_odom[j] = ro.odometry  # type: ignore[index]
+        return ReplayResult(pose, out_speeds, out_odom)
 
 
 def _free_joint(drv: Any, robot: str) -> tuple[int, int]:
@@ -316,16 +338,25 @@ def _free_joint(drv: Any, robot: str) -> tuple[int, int]:
 
 
 def _teleport(drv: Any, qa: int, va: int, pose: np.ndarray) -> None:
-    """Move the robot to ``pose`` keeping its speed in its own frame (wheel speeds untouched)."""
+    """Move the robot to ``pose`` (x, y, yaw), keeping its tilt, height and speed in its own frame.
+
+    The yaw change is a rotation about the world z axis applied to the current orientation, so the
+    chassis' small pitch and roll on its wheels and caster are kept (resetting them to level makes the
+    robot re-settle on its contacts and slip a little, biasing a fit); the world-frame linear velocity
+    is rotated with it, the body-frame angular velocity and the wheels are untouched.
+    """
     m, d = drv.model, drv.data
-    q = d.qpos[qa: qa + 7]
-    w, z = q[3], q[6]
-    th_old = 2.0 * math.atan2(z, w)
+    q = d.qpos[qa + 3: qa + 7].copy()
+    w, x, y, z = q
+    th_old = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     dth = float(pose[2]) - th_old
     c, s = math.cos(dth), math.sin(dth)
+    rot = np.array([math.cos(dth / 2), 0.0, 0.0, math.sin(dth / 2)])
+    q_new = np.zeros(4)
+    mujoco.mju_mulQuat(q_new, rot, q)
     v = d.qvel[va: va + 3].copy()
     d.qpos[qa: qa + 2] = pose[:2]
-    d.qpos[qa + 3: qa + 7] = (math.cos(pose[2] / 2), 0.0, 0.0, math.sin(pose[2] / 2))
+    d.qpos[qa + 3: qa + 7] = q_new
     d.qvel[va] = c * v[0] - s * v[1]
     d.qvel[va + 1] = s * v[0] + c * v[1]
     mujoco.mj_forward(m, d)

@@ -4,8 +4,12 @@ The arena is rebuilt from the log's ``/run/info`` (cells, robots) with :func:`hi
 and the packaged ``models/elisa3.xml``; at each frame every robot's free joint is set to its logged pose
 (:mod:`hiercon_mj.viz.timeline`: true pose, else observed, else estimate), ``mj_forward`` places the
 bodies, and :class:`mujoco.Renderer` draws the ``overview`` camera (straight down, framing the workspace).
-Overlays drawn into the scene: each robot's tracking reference (a sphere) and MPC prediction (small
-beads), in the robot's colour. Wheels are shown at their rest angle (the log has no wheel angles).
+Overlays drawn into the scene: each robot's tracking reference (a sphere), MPC prediction (small
+beads) and a disc on its top plate, in the robot's colour. Annotations drawn on each image: the run
+time, each cell's name (at the cell's upper-left corner, projected with the camera's pinhole model), and
+a legend of the label and robot colours — one palette with the report figures and the 3-D scene
+(:mod:`hiercon_mj.palette`).
+Wheels are shown at their rest angle (the log has no wheel angles).
 
 Rendering needs an OpenGL context: ``MUJOCO_GL=egl`` (or ``osmesa``) must be set before MuJoCo is first
 imported. ``hiercon video`` takes care of it (it re-runs itself in a child process with ``MUJOCO_GL=egl``
@@ -29,13 +33,15 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from hiercon_mj import palette
 from hiercon_mj.runtime.log import RunLog
-from hiercon_mj.viz.scene import ROBOT_COLOURS
 from hiercon_mj.viz.timeline import Timeline, load_timeline
 
 #: Default frame size [px] (16:9, the overview camera's aspect).
 DEFAULT_SIZE = (960, 540)
 _OVERLAY_Z = 0.003
+#: Height of the robot's colour disc [m]: just above the Elisa-3's top plate (models/elisa3.xml `top`, 32.5 mm).
+_TAG_Z = 0.0335
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +67,7 @@ class FrameRenderer:
         width, height: frame size [px] (at most the arena's offscreen buffer, 1920 × 1080).
         camera: camera name of the arena (``"overview"`` or ``"perspective"``).
         overlays: draw references and MPC predictions.
+        annotations: draw the time, cell names and the colour legend on the image (default: as ``overlays``).
         shadows: render shadows (off by default: in a top-down view they add little, and with software
             EGL they cost ~5x the frame time).
 
@@ -70,7 +77,8 @@ class FrameRenderer:
     """
 
     def __init__(self, timeline: Timeline, *, width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1],
-                 camera: str = "overview", overlays: bool = True, shadows: bool = False) -> None:
+                 camera: str = "overview", overlays: bool = True, annotations: bool | None = None,
+                 shadows: bool = False) -> None:
         from dm_control import mjcf
 
         from hiercon_mj.sim.arena import build_arena
@@ -88,6 +96,8 @@ class FrameRenderer:
             raise ValueError(f"unknown camera {camera!r}; the arena has 'overview' and 'perspective'")
         self.camera = camera
         self.overlays = overlays
+        self.annotations = overlays if annotations is None else bool(annotations)
+        self._cam_id = cam
         self.shadows = shadows
         self.width, self.height = width, height
         self._qpos_adr = {}
@@ -117,7 +127,53 @@ class FrameRenderer:
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.shadows
         if self.overlays:
             self._draw_overlays(k)
-        return self._renderer.render().copy()
+        img = self._renderer.render().copy()
+        if self.annotations:
+            img = self._annotate(img, k)
+        return img
+
+    def project(self, x: float, y: float, z: float = 0.0) -> tuple[float, float]:
+        """Pixel (column, row) of the world point (x, y, z) [m] in this renderer's camera (pinhole, MuJoCo's
+        vertical field of view; valid after :meth:`set_frame`)."""
+        cam = self._cam_id
+        pos = np.asarray(self.data.cam_xpos[cam], dtype=float)
+        rot = np.asarray(self.data.cam_xmat[cam], dtype=float).reshape(3, 3)  # columns: camera x, y, z in world
+        pc = rot.T @ (np.array([x, y, z], dtype=float) - pos)
+        f = (self.height / 2) / math.tan(math.radians(float(self.model.cam_fovy[cam])) / 2)
+        depth = max(-pc[2], 1e-9)  # the camera looks along its -z
+        return self.width / 2 + f * pc[0] / depth, self.height / 2 - f * pc[1] / depth
+
+    def _annotate(self, img: np.ndarray, k: int) -> np.ndarray:
+        """Time, cell names and the colour legend, drawn with pillow (sizes scale with the frame height)."""
+        from PIL import Image, ImageDraw, ImageFont
+
+        tl = self.timeline
+        im = Image.fromarray(img)
+        draw = ImageDraw.Draw(im, "RGBA")
+        size = max(8, int(round(self.height / 36)))
+        font = ImageFont.load_default(size=size)
+        small = ImageFont.load_default(size=max(7, int(round(size * 0.8))))
+        for c in tl.workspace.cells:
+            x0, y0 = float(c.vertices[:, 0].min()), float(c.vertices[:, 1].max())
+            u, v = self.project(x0 + 0.01, y0 - 0.01, 0.001)
+            draw.text((u, v), c.name, fill=(40, 40, 40, 230), font=small)
+        pad = max(2, size // 3)
+        draw.rectangle((0, 0, int(size * 6.5), size + 2 * pad), fill=(255, 255, 255, 200))
+        draw.text((pad, pad), f"t = {float(tl.times[k]):6.1f} s", fill=(0, 0, 0, 255), font=font)
+        colours = palette.label_colours(tl.workspace.labels)
+        entries = [(colours[lab], f"{palette.label_text(lab)} cell") for lab in sorted(tl.workspace.labels)]
+        entries += [(palette.robot_colour(i), r) for i, r in enumerate(tl.robots)]
+        if entries:
+            line = size + pad
+            w = int(size * 7.5)
+            x1 = self.width - w - pad
+            draw.rectangle((x1 - pad, pad, self.width - pad, pad + line * len(entries) + pad),
+                           fill=(255, 255, 255, 200))
+            for i, (col, text) in enumerate(entries):
+                yy = 2 * pad + i * line
+                draw.rectangle((x1, yy, x1 + size, yy + size), fill=(*palette.rgb8(col), 255))
+                draw.text((x1 + size + pad, yy), text, fill=(0, 0, 0, 255), font=small)
+        return np.asarray(im.convert("RGB"))
 
     def frames(self) -> Iterator[np.ndarray]:
         for k in range(len(self.timeline.times)):
@@ -137,14 +193,21 @@ class FrameRenderer:
         xmin, ymin, xmax, ymax = self.timeline.workspace.bounds
         scale = max(max(xmax - xmin, ymax - ymin) / 0.75, 0.5)
         for i, r in enumerate(self.timeline.robots):
-            c = ROBOT_COLOURS[i % len(ROBOT_COLOURS)]
-            rgb = np.array([(c >> 16) & 255, (c >> 8) & 255, c & 255], dtype=float) / 255
+            rgb = np.array(palette.rgba(palette.robot_colour(i))[:3])
             tr = self.timeline.tracks[r]
             pts = tr.mpc_at(t)
             if pts is not None:
                 for p in pts:
                     if np.all(np.isfinite(p)):
                         self._add_sphere((float(p[0]), float(p[1]), _OVERLAY_Z), 0.003 * scale, np.append(rgb, 0.7))
+            # A disc in the robot's colour on its top plate: the robots share one model, this tells them apart.
+            x, y, _ = tr.poses[k]
+            scene = self._renderer.scene
+            if scene.ngeom < scene.maxgeom:
+                mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_CYLINDER,
+                                    np.array([0.013, 0.0006, 0.0]), np.array([float(x), float(y), _TAG_Z]),
+                                    np.eye(3).ravel(), np.append(rgb, 1.0).astype(np.float32))
+                scene.ngeom += 1
             if tr.references is not None and np.all(np.isfinite(tr.references[k])):
                 x, y = tr.references[k]
                 self._add_sphere((float(x), float(y), _OVERLAY_Z + 0.001), 0.005 * scale, np.append(rgb, 1.0))
