@@ -61,7 +61,7 @@ def test_cli_compare_and_calibrate(recorded: Path, tmp_path: Path) -> None:
 
     log = synthetic_run(tmp_path / "syn", RobotKnobs(wheel_gain=(0.9, 1.0), command_latency=0.01), duration=3.0)
     assert main(["calibrate", str(log), "--out", str(tmp_path / "k"), "--latency-max", "0.02",
-                 "--deadband-max", "0.0", "--bootstrap", "5", "--segment", "1.0"]) == 0
+                 "--deadband-max", "0.0", "--bootstrap", "20", "--segment", "1.0"]) == 0
     k = load_preset(tmp_path / "k" / "elisa1" / "preset.toml")
     assert k.wheel_gain == pytest.approx((0.9, 1.0), abs=0.01) and k.command_latency == pytest.approx(0.01)
     assert main(["calibrate", str(tmp_path / "nothing")]) == 1

@@ -44,7 +44,8 @@ reported too, as a lower bound). Coverage is validated on seeded synthetic runs 
 
 **Refusals** (:class:`~hiercon_mj.errors.ConfigError` with the reason): a log of the ideal driver
 (nothing physical to fit), too short a log (fewer than two segments), too little excitation (under
-:data:`MIN_MOVING_S` of commanded motion, or a 95 % gain interval wider than ±:data:`MAX_GAIN_HALF_WIDTH`).
+:data:`MIN_MOVING_S` of commanded motion), a log that does not determine the gains (a 95 % interval
+wider than ±:data:`MAX_GAIN_HALF_WIDTH`: too short, too noisy or too little excitation).
 
 Not fitted, and said so in the notes: ``wheel_speed_max`` (the top wheel speed is only seen when the
 commands reach it; it is kept from the base preset, with the largest commanded speed named) and
@@ -443,9 +444,9 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
     ci = tuple((float(g - tq * s), float(g + tq * s)) for g, s in zip(gains, std, strict=True))
     half = float(np.max(tq * std)) if np.all(np.isfinite(std)) else math.inf
     if not half <= MAX_GAIN_HALF_WIDTH:
-        raise ConfigError(f"too little excitation to calibrate robot {data.robot!r}: the 95 % interval of a "
-                          f"wheel gain is ±{half:.3f} (> ±{MAX_GAIN_HALF_WIDTH:g}); the log does not move both "
-                          "wheels enough (drive straight and turn both ways)")
+        raise ConfigError(f"the log does not determine the wheel gains of robot {data.robot!r}: the 95 % interval "
+                          f"of a gain is ±{half:.3f} (> ±{MAX_GAIN_HALF_WIDTH:g}); too short or too noisy a log, or "
+                          "too little excitation (drive straight and turn both ways)")
 
     # noise levels
     odo: float | None = None
@@ -457,6 +458,9 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
         if t_mn is not None:
             tests["motor_noise"] = t_mn
         odo = _odometry_noise(data, open_loop, prob, gains, cmd_lat, db_sel, mn, seed=seed, notes=notes)
+        if odo is not None and t_mn is not None and not t_mn.significant:
+            notes.append(f"odometry noise {odo:.3f} is an upper bound: with the motor noise unresolved (written as "
+                         "0) its share of the odometry increments' scatter is not subtracted")
     else:
         pn, hn, dropout, mn, sn = (base.pose_noise, base.pose_heading_noise, base.pose_dropout, base.motor_noise,
                                    base.speed_noise)
