@@ -146,6 +146,18 @@ def tracking_error_figure(errors: dict[str, dict[str, Any]], path: str | Path) -
     Raises:
         ValueError: no robots in ``errors``.
     """
+    fig = tracking_error_fig(errors)
+    fig.savefig(path, dpi=120)
+    _plt().close(fig)
+    return Path(path)
+
+
+def tracking_error_fig(errors: dict[str, dict[str, Any]]) -> Any:
+    """The matplotlib figure of :func:`tracking_error_figure` (not saved, not closed).
+
+    Raises:
+        ValueError: no robots in ``errors``.
+    """
     if not errors:
         raise ValueError("`errors` names no robots: nothing to draw")
     plt = _plt()
@@ -194,6 +206,4 @@ def tracking_error_figure(errors: dict[str, dict[str, Any]], path: str | Path) -
     fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(4, len(handles)), fontsize=7,
                frameon=False, bbox_to_anchor=(0.5, 0.0))
     fig.tight_layout(rect=(0.0, 0.06 if n > 1 else 0.1, 1.0, 1.0))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return fig
