@@ -46,6 +46,7 @@ class ReplayData:
         speeds: ``(M, 2)`` measured wheel speeds reported with each observation [m/s] (NaN if absent).
         truth: ``(M, 3)`` ground-truth poses when the log has them (simulated runs), else None.
         odometry: ``(M, 3)`` the firmware odometry (x, y, θ) reported with each observation, else None.
+        pose_time: ``(M,)`` when each pose sample was taken [s] (the driver's ``pose_time``), else None.
         start: ``(3,)`` start pose (x, y, θ).
         sim: the run's :class:`~hiercon_mj.sim.SimConfig` (timestep, observation and command periods).
         workspace: the run's workspace.
@@ -65,6 +66,7 @@ class ReplayData:
     workspace: Any
     run: RunLog
     odometry: np.ndarray | None = None
+    pose_time: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -136,8 +138,11 @@ def load_replay_data(source: str | Path | RunLog, robot: str | None = None) -> R
     else:
         start = obs[np.flatnonzero(valid)[0]].copy()
     odometry = po.stack("odom_x", "odom_y", "odom_theta") if "odom_x" in po.fields else None
+    pose_time = None
+    if "pose_time" in po.fields:
+        pose_time = np.array([np.nan if v is None else v for v in po["pose_time"]], dtype=float)
     return ReplayData(name, t_cmd, cmd, t_obs, obs, valid, speeds, truth, start, run_sim_config(run),
-                      run_workspace(run), run, odometry)
+                      run_workspace(run), run, odometry, pose_time)
 
 
 def segments(data: ReplayData, segment_s: float) -> list[tuple[int, int]]:
@@ -164,41 +169,55 @@ def segments(data: ReplayData, segment_s: float) -> list[tuple[int, int]]:
 ANCHOR_HALF_WINDOW_S = 0.025
 
 
+def _sample_times(data: ReplayData, sel: np.ndarray) -> np.ndarray:
+    """Times the pose samples ``sel`` show, up to the pose latency: t_obs minus the sub-period part of
+    their age (t_obs − pose_time modulo the observation period; one physics step without ``pose_time``).
+
+    Whole observation periods of age are the pose latency, which the replay models as command latency
+    (module docstring of :mod:`hiercon_mj.experiments.calibrate`), so they are not taken off.
+    """
+    t = data.t_obs[sel]
+    T = float(data.sim.observation_period)
+    if data.pose_time is None:
+        return t - float(data.sim.timestep)
+    age = t - data.pose_time[sel]
+    age = np.where(np.isfinite(age), age, float(data.sim.timestep))
+    sub = age - T * np.floor(age / T + 1e-6)
+    return t - sub
+
+
 def _anchor(data: ReplayData, i: int) -> np.ndarray | None:
-    """Pose at observation ``i`` for re-anchoring a segment, evaluated one physics step after t_i.
+    """Pose for re-anchoring a segment at observation ``i``: where the robot is at t_i, up to the pose latency.
 
-    Within ±:data:`ANCHOR_HALF_WINDOW_S` of t_i, with 3 or more valid samples: a least-squares quadratic
-    in time per coordinate (θ unwrapped) — the 5-point Savitzky–Golay smoother at the 10 ms pose period,
-    exact for cubic motion at the centre and averaging the noise (std × 0.70); a plain mean would be
-    biased on curves by ~ v²·Δt²/R. With sparser samples (a log written at 50 ms): the sample itself,
-    moved on by the central-difference velocity of its neighbours — no smoothing, no curvature bias.
-
-    One physics step after t_i: the simulated pose source reads its sensors at the start of a step, so
-    a simulated robot placed at the pose of t_i + timestep reports, at t_i, what the log reports (without
-    this the anchor is set back by v · timestep, 0.1 mm at 0.1 m/s).
+    Samples are placed at the times they show (:func:`_sample_times`: a MuJoCo pose sample is one physics
+    step old, or none, depending on where the step boundary falls). Within ±:data:`ANCHOR_HALF_WINDOW_S`
+    of t_i, with 3 or more valid samples: a least-squares quadratic in time per coordinate (θ unwrapped)
+    evaluated at t_i — the 5-point Savitzky–Golay smoother at the 10 ms pose period, exact for cubic
+    motion at the centre and averaging the noise (std × 0.70); a plain mean would be biased on curves by
+    ~ v²·Δt²/R. With sparser samples (a log written at 50 ms): sample i moved to t_i by the velocity of its
+    neighbours — no smoothing, no curvature bias.
     """
     t = data.t_obs
-    shift = float(data.sim.timestep)
     lo, hi = max(0, i - 2), min(len(t), i + 3)
     sel = np.arange(lo, hi)
     sel = sel[data.valid[sel] & (np.abs(t[sel] - t[i]) <= ANCHOR_HALF_WINDOW_S + 1e-9)]
     if len(sel) >= 3:
         p = data.obs[sel].copy()
         p[:, 2] = np.unwrap(p[:, 2])
-        A = np.vander(t[sel] - t[i] - shift, 3)  # columns dt², dt, 1: the constant is the last coefficient
+        A = np.vander(_sample_times(data, sel) - t[i], 3)  # columns dt², dt, 1: the constant is the last
         coef, *_ = np.linalg.lstsq(A, p, rcond=None)
         out = coef[-1].copy()
     else:
-        near = [j for j in (i - 1, i, i + 1) if 0 <= j < len(t) and data.valid[j]]
-        if not near:
+        near = np.array([j for j in (i - 1, i, i + 1) if 0 <= j < len(t) and data.valid[j]], dtype=int)
+        if not len(near):
             return None
         p = data.obs[near].copy()
         p[:, 2] = np.unwrap(p[:, 2])
-        k = near.index(i) if i in near else 0
+        ts = _sample_times(data, near)
+        k = int(np.flatnonzero(near == i)[0]) if i in near else 0
         out = p[k].copy()
         if len(near) >= 2:
-            vel = (p[-1] - p[0]) / (t[near[-1]] - t[near[0]])
-            out = out + vel * (t[i] + shift - t[near[k]])
+            out = out + (p[-1] - p[0]) / (ts[-1] - ts[0]) * (t[i] - ts[k])
     out[2] = (out[2] + math.pi) % (2 * math.pi) - math.pi
     return out
 
@@ -294,6 +313,7 @@ class Replayer:
             raise ConfigError("re-anchored (multiple-shooting) replay needs the MuJoCo driver; use segment_s=inf")
         drv.reset(poses={d.robot: tuple(d.start)}, seed=seed)
         free_q, free_v = _free_joint(drv, d.robot) if anchors else (0, 0)
+        site = mujoco.mj_name2id(drv.model, mujoco.mjtObj.mjOBJ_SITE, f"{d.robot}/pose") if anchors else -1
         M = len(d.t_obs)
         pose = np.full((M, 3), np.nan)
         out_speeds = np.full((M, 2), np.nan)
@@ -313,7 +333,7 @@ class Replayer:
                 k += 1
             drv.wait_until(tj)
             if j in anchors:
-                _teleport(drv, free_q, free_v, anchors[j])
+                _teleport(drv, free_q, free_v, anchors[j], site=site)
             # the pose source's view (sensor path, noise-free knobs), as the log's pose_observed
             ro = drv.observe().robots[name]
             if ro.pose is not None:
@@ -337,8 +357,12 @@ def _free_joint(drv: Any, robot: str) -> tuple[int, int]:
     raise ConfigError(f"robot {robot!r} has no free joint in the replay model")
 
 
-def _teleport(drv: Any, qa: int, va: int, pose: np.ndarray) -> None:
+def _teleport(drv: Any, qa: int, va: int, pose: np.ndarray, *, site: int = -1) -> None:
     """Move the robot to ``pose`` (x, y, yaw), keeping its tilt, height and speed in its own frame.
+
+    ``pose`` is what the pose source sees: the position of the ``site`` (the robot's ``pose`` site, id;
+    -1: the free body's origin). With the chassis tilted the site is not above the free joint's origin,
+    so the position is corrected until the site lands on ``pose``.
 
     The yaw change is a rotation about the world z axis applied to the current orientation, so the
     chassis' small pitch and roll on its wheels and caster are kept (resetting them to level makes the
@@ -359,6 +383,9 @@ def _teleport(drv: Any, qa: int, va: int, pose: np.ndarray) -> None:
     d.qpos[qa + 3: qa + 7] = q_new
     d.qvel[va] = c * v[0] - s * v[1]
     d.qvel[va + 1] = s * v[0] + c * v[1]
+    if site >= 0:
+        mujoco.mj_kinematics(m, d)
+        d.qpos[qa: qa + 2] += np.asarray(pose[:2], dtype=float) - d.site_xpos[site][:2]
     mujoco.mj_forward(m, d)
 
 
