@@ -75,9 +75,44 @@ def test_overlays_draw_the_mpc_prediction(frames):
     bead = tl.tracks["elisa1"].mpc_at(0.0)[2]  # elisa1's prediction for t = 1 s, away from the robot
     rc = project(fr, float(bead[0]), float(bead[1]), 0.003)
     r, g, b = (int(v) for v in over[0][rc])
-    assert r > g + 60 and r > b + 30  # elisa1's overlay colour 0xE6194B
+    assert r > g + 60 and r > b + 30  # elisa1's overlay colour (palette.ROBOT_COLOURS[0], orange)
     r0, g0, b0 = (int(v) for v in imgs[0][rc])
     assert not (r0 > g0 + 60 and r0 > b0 + 30)
+
+
+def test_annotations_time_legend_and_cell_names(run_dir):
+    """The time, the palette legend (label and robot swatches) and the cell names are drawn on the frame;
+    without annotations the same frame has none of them."""
+    from hiercon_mj import palette
+
+    tl = load_timeline(run_dir, fps=2.0)
+    try:
+        with FrameRenderer(tl, width=W, height=H, overlays=False, annotations=True) as ann, \
+                FrameRenderer(tl, width=W, height=H, overlays=False) as plain:
+            a0, a1, p0 = ann.render(0), ann.render(1), plain.render(0)
+            corner = ann.project(float(tl.workspace.cells[0].vertices[:, 0].min()) + 0.01,
+                                 float(tl.workspace.cells[0].vertices[:, 1].max()) - 0.01, 0.001)
+    except Exception as exc:  # no GL context on this machine
+        if "gl" in str(exc).lower():
+            pytest.skip(f"no OpenGL context: {exc}")
+        raise
+
+    def count(img, colour):
+        return int(np.all(img == np.array(palette.rgb8(colour), dtype=np.uint8), axis=2).sum())
+
+    swatch = max(8, round(H / 36)) ** 2 // 2
+    labels = sorted(tl.workspace.labels)
+    for i, r in enumerate(tl.robots):
+        assert count(a0, palette.robot_colour(i)) >= swatch and count(p0, palette.robot_colour(i)) == 0, r
+    for lab in labels:
+        assert count(a0, palette.label_colours(labels)[lab]) >= swatch, lab
+    # the time box (top left) changes from t = 0 to t = 0.5 s; the plain frames there are the same scene
+    box = (slice(0, H // 10), slice(0, W // 6))
+    assert np.any(a0[box] != a1[box]) and np.any(a0[box] != p0[box])
+    # the first cell's name sits at its upper-left corner: dark text pixels there, none in the plain frame
+    u, v = int(corner[0]), int(corner[1])
+    patch = (slice(v, v + 8), slice(u, u + 12))
+    assert (a0[patch].max(axis=2) < 90).any() and not (p0[patch].max(axis=2) < 90).any()
 
 
 def test_mp4_and_gif_files(run_dir, tmp_path):
