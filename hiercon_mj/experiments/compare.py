@@ -320,16 +320,30 @@ def _figures(gaps: Sequence[ReplayGap], recorded: Mapping[str, Any], closed: Map
     out.mkdir(parents=True, exist_ok=True)
     figs: dict[str, Path] = {}
     if gaps:
-        fig, ax = plt.subplots(figsize=(8, 4))
-        for g in gaps:
-            ax.plot(g.t, g.error * 1e3, label=f"{g.face} ({g.robot})")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("position error, recorded − replay [mm]")
-        ax.set_title("open-loop replay of the recorded wheel commands")
-        ax.grid(True, alpha=0.3)
-        ax.legend()
+        from hiercon_mj import palette
+
+        faces = list(dict.fromkeys(g.face for g in gaps))
+        robots = list(dict.fromkeys(g.robot for g in gaps))
+        # one panel per face, each on its own linear scale: the ideal face's drift (hundreds of mm) would
+        # flatten a calibrated face's (tenths of a mm) on a shared axis
+        fig, axes = plt.subplots(len(faces), 1, figsize=(8, 1.2 + 1.9 * len(faces)), sharex=True, squeeze=False)
+        for ax, face in zip(axes[:, 0], faces, strict=True):
+            for g in (g for g in gaps if g.face == face):
+                ax.plot(g.t, g.error * 1e3, color=palette.robot_colour(robots.index(g.robot)), lw=1.0,
+                        label=g.robot)
+            ax.set_ylim(bottom=0.0)
+            rms = ", ".join(f"{g.robot} {g.stats['rms_m'] * 1e3:.2f} mm" for g in gaps if g.face == face)
+            ax.text(0.99, 0.92, f"RMS {rms}", transform=ax.transAxes, ha="right", va="top", fontsize=8,
+                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8})
+            ax.set_ylabel(f"{face}\nerror [mm]")
+            ax.grid(True, alpha=0.3)
+        axes[-1, 0].set_xlabel("t [s]")
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels)), fontsize=8, frameon=False)
+        fig.suptitle("open-loop replay of the recorded wheel commands: ‖p_recorded − p_replay‖", fontsize=10)
+        fig.tight_layout(rect=(0.0, 0.05, 1.0, 1.0))
         path = out / "pose_error.png"
-        fig.savefig(path, dpi=110, bbox_inches="tight")
+        fig.savefig(path, dpi=110)
         plt.close(fig)
         figs["pose_error"] = path
     if closed:
