@@ -631,7 +631,10 @@ def _effect_row(t: EffectTest | None, unit: str, scale: float) -> str:
     if t is None:
         return "not tested"
     verdict = "kept" if t.significant else "absent (written as 0)"
-    return (f"best grid value {t.best * scale:.3g} {unit}: {verdict}; statistic {t.statistic:.3g} vs "
+    if t.name == "motor_noise":
+        return (f"estimate {t.best:.4f}: {verdict}; slope of e² on v² {t.statistic:.3g} vs its bootstrap "
+                f"{1 - ALPHA:g} spread {t.threshold:.3g}")
+    return (f"best grid value {t.best * scale:.3g} {unit}: {verdict}; LR {t.statistic:.3g} vs "
             f"{t.threshold:.3g}" + (f", τ = {t.tau:.1f}" if t.tau != 1.0 else ""))
 
 
@@ -648,7 +651,7 @@ def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source:
     save_preset(result.knobs, paths["preset"], comment=(
         f"hiercon calibrate: robot {result.robot!r}{' from ' + source if source else ''}\n"
         f"wheel_gain = effective rim-speed factor (gain x radius scale); 95 % intervals "
-        f"[{ci[0][0]:.4f}, {ci[0][1]:.4f}] / [{ci[1][0]:.4f}, {ci[1][1]:.4f}] (cluster-robust, segments)\n"
+        f"[{ci[0][0]:.4f}, {ci[0][1]:.4f}] / [{ci[1][0]:.4f}, {ci[1][1]:.4f}]\n"
         f"deadband identifiable in ({result.deadband_interval[0]:g}, {result.deadband_interval[1]:g}] m/s"))
     paths["json"].write_text(json.dumps(result.to_json(), indent=2, default=float), encoding="utf-8")
     _profiles_figure(result, paths["figure"])
@@ -658,9 +661,9 @@ def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source:
         f"# Calibration of robot `{result.robot}`", "",
         f"Source: `{source}`" if source else "", "",
         "| knob | fit | uncertainty / evidence |", "|---|---|---|",
-        f"| wheel_gain left | {g[0]:.4f} | 95 % [{ci[0][0]:.4f}, {ci[0][1]:.4f}] (±{sg[0]:.4f} 1σ cluster-robust; "
+        f"| wheel_gain left | {g[0]:.4f} | 95 % [{ci[0][0]:.4f}, {ci[0][1]:.4f}] (±{sg[0]:.4f} 1σ, correlation-aware; "
         f"Gauss–Newton ±{result.wheel_gain_std_jacobian[0]:.4f}) |",
-        f"| wheel_gain right | {g[1]:.4f} | 95 % [{ci[1][0]:.4f}, {ci[1][1]:.4f}] (±{sg[1]:.4f} 1σ cluster-robust; "
+        f"| wheel_gain right | {g[1]:.4f} | 95 % [{ci[1][0]:.4f}, {ci[1][1]:.4f}] (±{sg[1]:.4f} 1σ, correlation-aware; "
         f"Gauss–Newton ±{result.wheel_gain_std_jacobian[1]:.4f}) |",
         f"| total delay (command + pose) | {result.total_delay * 1e3:.0f} ms | "
         f"{_effect_row(t.get('total_delay'), 'ms', 1e3)} |",
