@@ -204,7 +204,11 @@ def resolve_calibration(run: RunLog, out_dir: Path, *, preset: str | None, calib
             continue
         from hiercon_mj.experiments.calibrate import calibrate, write_calibration
 
-        res = calibrate(load_replay_data(run, robot), **dict(calibrate_options or {}))
+        try:
+            res = calibrate(load_replay_data(run, robot), **dict(calibrate_options or {}))
+        except ConfigError as exc:
+            notes.append(f"{robot}: not calibrated, so no calibrated face: {exc}")
+            continue
         paths = write_calibration(res, out_dir / "calibration" / robot, source=str(run.path))
         out[robot] = str(paths["preset"].resolve())
         notes.append(f"{robot}: calibrated now (pose RMS {res.rms_nominal * 1e3:.2f} → {res.rms_fit * 1e3:.2f} mm)")
@@ -243,6 +247,9 @@ def compare_run(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     run = read_run(log)
+    if not run.robots:
+        raise ConfigError(f"run {str(run.path)!r} holds no robot data (a truncated log, or a run stopped before "
+                          "its first message): nothing to compare")
     notes: list[str] = []
     presets: dict[str, str] = {}
     if "calibrated" in faces:
@@ -313,16 +320,30 @@ def _figures(gaps: Sequence[ReplayGap], recorded: Mapping[str, Any], closed: Map
     out.mkdir(parents=True, exist_ok=True)
     figs: dict[str, Path] = {}
     if gaps:
-        fig, ax = plt.subplots(figsize=(8, 4))
-        for g in gaps:
-            ax.plot(g.t, g.error * 1e3, label=f"{g.face} ({g.robot})")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("position error, recorded − replay [mm]")
-        ax.set_title("open-loop replay of the recorded wheel commands")
-        ax.grid(True, alpha=0.3)
-        ax.legend()
+        from hiercon_mj import palette
+
+        faces = list(dict.fromkeys(g.face for g in gaps))
+        robots = list(dict.fromkeys(g.robot for g in gaps))
+        # one panel per face, each on its own linear scale: the ideal face's drift (hundreds of mm) would
+        # flatten a calibrated face's (tenths of a mm) on a shared axis
+        fig, axes = plt.subplots(len(faces), 1, figsize=(8, 1.2 + 1.9 * len(faces)), sharex=True, squeeze=False)
+        for ax, face in zip(axes[:, 0], faces, strict=True):
+            for g in (g for g in gaps if g.face == face):
+                ax.plot(g.t, g.error * 1e3, color=palette.robot_colour(robots.index(g.robot)), lw=1.0,
+                        label=g.robot)
+            ax.set_ylim(bottom=0.0)
+            rms = ", ".join(f"{g.robot} {g.stats['rms_m'] * 1e3:.2f} mm" for g in gaps if g.face == face)
+            ax.text(0.99, 0.92, f"RMS {rms}", transform=ax.transAxes, ha="right", va="top", fontsize=8,
+                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8})
+            ax.set_ylabel(f"{face}\nerror [mm]")
+            ax.grid(True, alpha=0.3)
+        axes[-1, 0].set_xlabel("t [s]")
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels)), fontsize=8, frameon=False)
+        fig.suptitle("open-loop replay of the recorded wheel commands: ‖p_recorded − p_replay‖", fontsize=10)
+        fig.tight_layout(rect=(0.0, 0.05, 1.0, 1.0))
         path = out / "pose_error.png"
-        fig.savefig(path, dpi=110, bbox_inches="tight")
+        fig.savefig(path, dpi=110)
         plt.close(fig)
         figs["pose_error"] = path
     if closed:
@@ -346,11 +367,16 @@ def _figures(gaps: Sequence[ReplayGap], recorded: Mapping[str, Any], closed: Map
     return figs
 
 
-def _fmt(v: Any) -> str:
+def _fmt(v: Any, key: str = "") -> str:
+    """A table cell: lengths (keys ending in ``margin`` or ``_m``) in mm, times (``_s``) in s, 2 decimals."""
     if v is None:
         return "–"
     if isinstance(v, bool):
         return "yes" if v else "no"
+    if isinstance(v, int | float) and (key.endswith("margin") or key.endswith("_m")):
+        return f"{v * 1e3:+.2f} mm" if key.endswith("margin") else f"{v * 1e3:.2f} mm"
+    if isinstance(v, int | float) and key.endswith("_s"):
+        return f"{v:.2f} s"
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
@@ -374,7 +400,7 @@ def _report(path: Path, comp: Comparison, figs: Mapping[str, Path]) -> None:
                   "|---|" + "---|" * len(cols)]
         rows = ([comp.recorded] if comp.recorded else []) + [comp.closed_loop[c] for c in comp.closed_loop]
         for k in keys:
-            lines.append(f"| {k} | " + " | ".join(_fmt(r.get(k)) for r in rows) + " |")
+            lines.append(f"| {k} | " + " | ".join(_fmt(r.get(k), k) for r in rows) + " |")
     if figs:
         lines += ["", "## Figures", ""] + [f"![{n}]({p.relative_to(path.parent).as_posix()})" for n, p in figs.items()]
     if comp.notes:
