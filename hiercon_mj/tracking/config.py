@@ -24,7 +24,10 @@ class TrackingConfig:
     period: float = field(0.05, doc="tracker period [s] (thesis: 20 Hz)")
     alpha: float = field(1.0, doc="interpolator blend window as a fraction of T (0 < alpha <= 1; thesis: 1)")
     kp: float = field(17.0, doc="feedback linearization position gain [1/s^2]")
-    kd: float = field(1.6, doc="feedback linearization velocity gain [1/s]")
+    kd: float = field(
+        4.0, doc="feedback linearization velocity gain [1/s] (thesis 1.6: damping ratio kd / (2 sqrt(kp)) 0.19; "
+        "4.0 gives 0.49 and keeps P1 on teams and MuJoCo, see README)"
+    )
     sigma: float = field(17.0, doc="backstepping gain on the heading-rate error [1/s]")
     v_min: float = field(
         0.01, doc="|v| floor for the 1/v singularity [m/s] (thesis starts at 0.01); v -> sign(v) v_min below it"
