@@ -152,15 +152,54 @@ def to_mapping(obj: Any) -> Any:
 def read_toml(path: str | Path, *, what: str) -> dict[str, Any]:
     """Parse the TOML file ``path``; ``what`` names the kind of file in errors ("experiment file").
 
+    A UTF-8 byte-order mark at the start is accepted (editors on Windows write one).
+
     Raises:
-        ConfigError: the file cannot be read (with the OS's reason) or is not valid TOML (line and column).
+        ConfigError: the file cannot be read (with the OS's reason), is a directory, is not UTF-8 text
+            (a binary file: the byte offset is named), or is not valid TOML (line and column).
     """
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{what} {str(path)!r} is a directory, not a TOML file")
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"cannot read {what} {str(path)!r}: {exc.strerror}") from exc
+    if b"\x00" in raw[:8192]:
+        raise ConfigError(f"{what} {str(path)!r} is a binary file, not TOML text")
     try:
-        return tomllib.loads(text)
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{what} {str(path)!r} is not UTF-8 text (undecodable byte at offset {exc.start}); "
+            "a TOML file must be UTF-8"
+        ) from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    kind = toml_kind(data)
+    if what in _EXCLUSIVE_KINDS and kind in _EXCLUSIVE_KINDS and kind != what:
+        raise ConfigError(f"{str(path)!r} is {_HINTS[kind]}; it is not {_ARTICLE[what]} {what}")
+    return data
+
+
+#: File kinds whose formats exclude each other (an experiment file is never a valid sweep file).
+_EXCLUSIVE_KINDS = ("experiment file", "sweep file")
+_ARTICLE = {"experiment file": "an", "sweep file": "a"}
+_HINTS = {
+    "experiment file": "an experiment file (it has `robots` and `workspace`/`spec`): run it with `hiercon run "
+    "FILE` or `hiercon plan FILE`, or sweep it from a sweep file whose `base` names it",
+    "sweep file": "a sweep file (it has `parameters`): run it with `hiercon sweep FILE`",
+}
+
+
+def toml_kind(data: Mapping[str, Any]) -> str | None:
+    """Which of the package's file kinds a parsed TOML document looks like, from its top-level keys:
+    ``"sweep file"`` (``parameters``), ``"experiment file"`` (``robots`` with ``workspace`` or ``spec``),
+    or None (anything else: a lab file, a robot preset, an unknown file)."""
+    if "parameters" in data and "robots" not in data:
+        return "sweep file"
+    if "robots" in data and ("workspace" in data or "spec" in data) and "parameters" not in data:
+        return "experiment file"
+    return None
