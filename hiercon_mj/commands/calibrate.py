@@ -29,24 +29,37 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from hiercon_mj.commands.progress import Ticker, bars_enabled
     from hiercon_mj.errors import ConfigError
+    from hiercon_mj.runtime.log import read_run
+    from hiercon_mj.runtime.rundir import require_complete
+
+    run_dir = require_complete(args.log, what="hiercon calibrate")
     from hiercon_mj.experiments.calibrate import calibrate, write_calibration
     from hiercon_mj.experiments.replay import load_replay_data
-    from hiercon_mj.runtime.log import read_run
     from hiercon_mj.sim import resolve_preset
 
-    try:
-        run = read_run(args.log)
-    except FileNotFoundError as exc:
-        raise ConfigError(str(exc)) from exc
+    run = read_run(run_dir)
+    if run.truncated:
+        raise ConfigError(f"hiercon calibrate: the log of {str(run_dir)!r} is truncated (its process was killed); "
+                          "record the run again")
+    if args.robot is not None and args.robot not in run.robots:
+        raise ConfigError(f"--robot {args.robot!r} is not a robot of this run (robots: {', '.join(run.robots)})")
     robots = [args.robot] if args.robot else run.robots
+    if not robots:
+        raise ConfigError(f"hiercon calibrate: the run {str(run_dir)!r} has no robots in its log")
     out = Path(args.out) if args.out else run.path / "calibration"
     base = resolve_preset(args.base)
-    for robot in robots:
-        data = load_replay_data(run, robot)
-        res = calibrate(data, base=base, latency_max=args.latency_max, deadband_max=args.deadband_max,
-                        segment_s=args.segment, bootstrap=args.bootstrap, seed=args.seed)
-        paths = write_calibration(res, out / robot, source=str(args.log))
+    results = []
+    with Ticker("calibrate", total=len(robots), enabled=bars_enabled()) as ticker:
+        for i, robot in enumerate(robots):
+            ticker.stage(i, f"robot {robot}")
+            data = load_replay_data(run, robot)
+            res = calibrate(data, base=base, latency_max=args.latency_max, deadband_max=args.deadband_max,
+                            segment_s=args.segment, bootstrap=args.bootstrap, seed=args.seed)
+            results.append((robot, res, write_calibration(res, out / robot, source=str(args.log))))
+        ticker.stage(len(robots), "done")
+    for robot, res, paths in results:
         g, sb = res.wheel_gain, res.wheel_gain_std_bootstrap
         print(f"{robot}: wheel_gain = ({g[0]:.4f} ± {sb[0]:.4f}, {g[1]:.4f} ± {sb[1]:.4f}), "
               f"latency = {res.command_latency * 1e3:.0f} ms, deadband in ({res.deadband_interval[0] * 1e3:g}, "

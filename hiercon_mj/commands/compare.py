@@ -25,18 +25,21 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from hiercon_mj.commands.progress import Ticker, bars_enabled
     from hiercon_mj.errors import ConfigError
-    from hiercon_mj.experiments.compare import compare_run
-    from hiercon_mj.runtime.log import LOG_NAME
+    from hiercon_mj.runtime.rundir import require_complete
 
-    log = Path(args.log)
-    run_dir = log.parent if log.suffix == ".mcap" else log
-    if not (run_dir / LOG_NAME).is_file():
-        raise ConfigError(f"no run log at {str(run_dir / LOG_NAME)!r}")
+    run_dir = require_complete(args.log, what="hiercon compare")
+    from hiercon_mj.experiments.compare import compare_run
+
     faces = [f.strip() for f in args.faces.split(",") if f.strip()]
+    if not faces:
+        raise ConfigError(f"--faces must name at least one of ideal, nominal, calibrated, got {args.faces!r}")
     out = Path(args.out) if args.out else run_dir / "compare"
-    comp = compare_run(run_dir, out, preset=args.preset, faces=faces, closed_loop=not args.no_closed_loop,
-                       segment_s=args.segment if args.segment > 0 else None)
+    with Ticker("compare", total=1, enabled=bars_enabled()) as ticker:
+        ticker.stage(0, f"faces {', '.join(faces)}")
+        comp = compare_run(run_dir, out, preset=args.preset, faces=faces, closed_loop=not args.no_closed_loop,
+                           segment_s=args.segment if args.segment > 0 else None)
     for face, per in comp.replay.items():
         for robot, s in per.items():
             print(f"{face:>10} {robot}: open-loop pose error RMS {s['rms_m'] * 1e3:.2f} mm, final "

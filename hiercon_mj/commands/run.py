@@ -12,22 +12,28 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from hiercon_mj.commands.exitcodes import EPILOG, ExitCode
 from hiercon_mj.errors import ConfigError
-from hiercon_mj.experiments.config import Experiment
+
+if TYPE_CHECKING:
+    from hiercon_mj.experiments.config import Experiment
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="run an experiment file through the hierarchy and write a run directory")
+    p = sub.add_parser("run", help="run an experiment file through the hierarchy and write a run directory",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", help="experiment TOML file")
     p.add_argument("--driver", choices=("ideal", "mujoco", "lab"), help="driver (default: the file's run.driver)")
-    p.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>)")
+    p.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>); must not exist")
+    p.add_argument("--force", action="store_true", help="replace --out if it already holds a run")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--laps", type=int, help="stop after K completed suffix cycles")
     g.add_argument("--duration", type=float, help="stop after S seconds of driver time")
     p.add_argument("--seed", type=int, help="seed of every random process (default: the file's run.seed)")
     p.add_argument("--no-figures", action="store_true", help="skip the matplotlib figures")
-    p.add_argument("--quiet", action="store_true", help="no status lines")
+    p.add_argument("--quiet", action="store_true", help="no status lines or progress bar")
     p.add_argument("--view", action="store_true",
                    help="live meshcat view of the run (prints its URL); in a terminal the view stays up after "
                         "the run until Ctrl-C")
@@ -39,24 +45,45 @@ def main(args: argparse.Namespace) -> int:
     from hiercon_mj.runtime.log import default_run_dir
     from hiercon_mj.runtime.runner import with_run_options
 
-    if args.laps is not None and args.laps < 0:
-        raise ConfigError(f"`--laps` must be >= 0, got {args.laps!r}")
-    if args.duration is not None and not args.duration > 0:
-        raise ConfigError(f"`--duration` must be positive, got {args.duration!r}")
+    check_run_options(laps=args.laps, duration=args.duration)
     path = Path(args.file)
     exp = load_experiment(path)
     exp = with_run_options(exp, driver=args.driver, laps=args.laps, duration=args.duration, seed=args.seed)
     out = Path(args.out) if args.out else default_run_dir("runs", exp.name, seed=exp.run.seed)
-    return execute(exp, out, figures=not args.no_figures, quiet=args.quiet, base_dir=path.parent, view=args.view)
+    return execute(exp, out, figures=not args.no_figures, quiet=args.quiet, base_dir=path.parent, view=args.view,
+                   force=args.force)
+
+
+def check_run_options(*, laps: int | None, duration: float | None) -> None:
+    """``--laps`` and ``--duration`` checks shared by ``run`` and ``demo``.
+
+    Raises:
+        ConfigError: ``laps`` < 1 (a run of no lap is vacuous) or ``duration`` not a positive finite number.
+    """
+    import math
+
+    if laps is not None and laps < 1:
+        raise ConfigError(f"`--laps` must be at least 1, got {laps!r}")
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise ConfigError(f"`--duration` must be a positive number of seconds, got {duration!r}")
 
 
 def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = False,
-            base_dir: Path | None = None, view: bool = False) -> int:
-    """Run and print the outcome; shared by ``run`` and ``demo``. ``view``: a live meshcat view."""
-    from hiercon_mj.runtime.runner import run_experiment
-    from hiercon_mj.runtime.setup import build_components
+            base_dir: Path | None = None, view: bool = False, force: bool = False) -> int:
+    """Run and print the outcome; shared by ``run`` and ``demo``. ``view``: a live meshcat view;
+    ``force``: replace ``out`` if it holds a run."""
+    from hiercon_mj.commands.progress import RunProgress, bars_enabled
+    from hiercon_mj.runtime.rundir import check_out
 
-    comps = build_components(exp, base_dir=base_dir)
+    check_out(out, overwrite=force)  # refuse before anything is built
+    try:
+        from hiercon_mj.runtime.runner import run_experiment
+        from hiercon_mj.runtime.setup import build_components
+
+        comps = build_components(exp, base_dir=base_dir)
+    except KeyboardInterrupt:
+        print(f"hiercon run: interrupted while setting up; nothing written to {out}", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     live = None
     wrapper = None
     if view:
@@ -65,23 +92,31 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
         live = LiveView(comps.workspace, [r.name for r in exp.robots])
         wrapper = lambda writer: LogTee(writer, live)  # noqa: E731
 
+    bar = RunProgress(exp.name, enabled=bars_enabled(quiet=quiet))
+    stamp = _summary_stamp(out)
+
     def status(line: str) -> None:
-        if not quiet:
+        if not quiet and not bar.enabled:
             print(line, file=sys.stderr, flush=True)
 
     print(f"hiercon run: {exp.name} on {exp.run.driver} ({exp.tracking.mode} mode) -> {out}", file=sys.stderr)
     try:
         res = run_experiment(exp, out_dir=out, components=comps, status=status, figures=figures, base_dir=base_dir,
-                             log_wrapper=wrapper)
-    except KeyboardInterrupt:  # a second Ctrl-C while writing the summary
-        print(f"hiercon run: interrupted; partial results in {out}", file=sys.stderr)
+                             log_wrapper=wrapper, progress=bar, overwrite=force)
+    except KeyboardInterrupt:  # before the loop started (nothing written) or while writing the figures
+        bar.close()
+        done = ("the run directory is complete but some figures are missing" if _summary_stamp(out) != stamp
+                else "nothing written")
+        print(f"hiercon run: interrupted; {done}: {out}", file=sys.stderr)
         if live is not None:
             live.close()
-        return 130
+        return ExitCode.INTERRUPTED
     except BaseException:
+        bar.close()
         if live is not None:
             live.close()
         raise
+    bar.close()
     s = res.summary
     c = s["contracts"]
     m = s["metrics"]
@@ -107,5 +142,13 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
             live.hold()
         live.close()
     if s["verdict"] == "interrupted":
-        return 130
-    return 0 if s["spec_satisfied"] else 3
+        return ExitCode.INTERRUPTED
+    return ExitCode.OK if s["spec_satisfied"] else ExitCode.SPEC_NOT_SATISFIED
+
+
+def _summary_stamp(out: Path) -> int | None:
+    """When ``out/summary.json`` was last written (None: no summary): tells a new run from an old one."""
+    try:
+        return (out / "summary.json").stat().st_mtime_ns
+    except OSError:
+        return None

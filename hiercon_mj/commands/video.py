@@ -44,14 +44,34 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def _render(args: argparse.Namespace) -> int:
+    from hiercon_mj.commands.progress import bars_enabled
+    from hiercon_mj.commands.view import output_file
+    from hiercon_mj.runtime.rundir import require_complete
     from hiercon_mj.viz.video import render_video
 
+    require_complete(args.run_dir, what="hiercon video")
     w, h = _size(args.size)
+    out = output_file(args.out, option="--out") if args.out else None
+    bar = None
+    if bars_enabled():
+        from tqdm import tqdm
+
+        bar = tqdm(desc="video", unit="frame", dynamic_ncols=True, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
     try:
-        res = render_video(args.run_dir, args.out, fps=args.fps, width=w, height=h, source=args.source,
-                           camera=args.camera, speed=args.speed, shadows=args.shadows)
+        res = render_video(args.run_dir, out, fps=args.fps, width=w, height=h, source=args.source,
+                           camera=args.camera, speed=args.speed, shadows=args.shadows, progress=progress)
     except (ValueError, FileNotFoundError) as exc:
         raise HierconError(str(exc)) from exc
+    finally:
+        if bar is not None:
+            bar.close()
     if res.note:
         print(f"hiercon video: {res.note}", file=sys.stderr)
     print(f"wrote {res.path} ({res.format}, {res.frames} frames at {res.fps:g} fps, {res.width}x{res.height}, "
@@ -60,6 +80,9 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _main(args: argparse.Namespace) -> int:
+    from hiercon_mj.runtime.rundir import require_complete
+
+    require_complete(args.run_dir, what="hiercon video")  # before a child process is started
     if os.environ.get("MUJOCO_GL"):
         return _render(args)
     env = dict(os.environ, MUJOCO_GL="egl", PYOPENGL_PLATFORM=os.environ.get("PYOPENGL_PLATFORM", "egl"))
@@ -75,11 +98,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="hiercon video")
     _add_arguments(p)
     args = p.parse_args(argv)
+    from hiercon_mj.commands.exitcodes import ExitCode, for_exception
+
     try:
         return _render(args)
     except HierconError as exc:
         print(f"hiercon video: error: {exc}", file=sys.stderr)
-        return 1
+        return for_exception(exc)
+    except KeyboardInterrupt:
+        print("hiercon video: interrupted", file=sys.stderr)
+        return ExitCode.INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from hiercon_mj.errors import HierconError
 
@@ -29,12 +30,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_main)
 
 
+def output_file(path: str, *, option: str) -> Path:
+    """``path`` for a file a command writes: its folder is created if missing.
+
+    Raises:
+        HierconError: the folder cannot be created (a file is in the way, no permission), naming ``option``.
+    """
+    out = Path(path)
+    if out.is_dir():
+        raise HierconError(f"{option} {path!r} is a directory; give a file name")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise HierconError(f"{option} {path!r}: cannot create its folder {str(out.parent)!r}: "
+                           f"{exc.strerror or exc}") from None
+    return out
+
+
 def _main(args: argparse.Namespace) -> int:
+    from hiercon_mj.runtime.rundir import require_complete
     from hiercon_mj.viz.replay import Replay, export_html
 
+    require_complete(args.run_dir, what="hiercon view")
     try:
         if args.html:
-            path = export_html(args.run_dir, args.html, fps=args.fps, source=args.source)
+            path = export_html(args.run_dir, output_file(args.html, option="--html"), fps=args.fps,
+                               source=args.source)
             print(f"wrote {path}")
             return 0
         with Replay(args.run_dir, fps=args.fps, source=args.source) as rep:

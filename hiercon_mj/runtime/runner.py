@@ -17,6 +17,7 @@ from hiercon_mj.drivers.base import Driver
 from hiercon_mj.experiments.config import Experiment
 from hiercon_mj.runtime.hierarchy import Hierarchy, Outcome
 from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, toml_dumps
+from hiercon_mj.runtime.rundir import AtomicRunDir, deferred_sigint
 from hiercon_mj.runtime.setup import Components, build_components, make_driver
 from hiercon_mj.runtime.summary import build_summary
 
@@ -49,6 +50,11 @@ def with_run_options(exp: Experiment, *, driver: str | None = None, laps: int | 
     return exp.replace(run=dataclasses.replace(run, **changes)) if changes else exp
 
 
+#: ``progress(t, t_goal)``: driver time [s] reached, and the driver time [s] the run is expected to end at
+#: (``run.duration``, or estimated from the plan's progress in laps; None while unknown).
+ProgressFn = Callable[[float, float | None], None]
+
+
 def run_experiment(
     exp: Experiment,
     *,
@@ -58,70 +64,140 @@ def run_experiment(
     events: Sequence[tuple[float, Callable[[Hierarchy], None]]] = (),
     log_wrapper: Callable[[RunLogWriter], Any] | None = None,
     status: Callable[[str], None] | None = None,
+    progress: ProgressFn | None = None,
     figures: bool = True,
     base_dir: str | Path | None = None,
+    overwrite: bool = False,
 ) -> RunResult:
     """Run ``exp`` on the driver ``exp.run.driver`` and write its run directory ``out_dir``.
 
     ``out_dir = None`` runs without writing anything (no log, no files) — benchmarks and quick checks.
     ``components`` (built once, e.g. for a sweep or a benchmark) and ``driver`` (e.g. the lab driver; it is
     closed at the end) replace the ones built from ``exp``; ``log_wrapper(writer)`` may wrap the log writer
-    (a live view's tee); ``events`` are passed to :class:`Hierarchy`.
-    The log is closed properly on every exit (normal end, Ctrl-C, exception); after an exception the
-    summary is still written (verdict ``"error"``) and the exception re-raised.
+    (a live view's tee); ``events`` are passed to :class:`Hierarchy`; ``status(line)`` gets the loop's
+    status lines and ``progress(t, t_goal)`` is called with them (every ``run.status_period`` wall seconds).
+
+    The run directory is atomic (:mod:`hiercon_mj.runtime.rundir`): it is written under a hidden
+    temporary name and renamed to ``out_dir`` once its summary is written, so ``out_dir`` holds a
+    finished run or nothing. A Ctrl-C before the loop starts leaves nothing (the ``KeyboardInterrupt`` is
+    re-raised); during the loop it ends the run with verdict ``"interrupted"``; while the summary is
+    written it is held back until the summary is on disk; during the figures it skips the remaining
+    figures, the run directory is completed and the ``KeyboardInterrupt`` re-raised. After any other
+    exception in the loop the summary is still written (verdict ``"error"``) and the exception re-raised.
 
     Raises:
-        ConfigError: ``out_dir`` already holds a log.
-        ConfigError, RateError, PlanningError, ...: from building the layers and the driver (before the
-            run directory is created and anything runs).
+        ConfigError: ``out_dir`` already holds a run (and not ``overwrite``), or is not a run directory.
+        ConfigError, RateError, PlanningError, ...: from building the layers and the driver (before
+            anything is written and anything runs).
     """
     wall0 = time.perf_counter()
-    if out_dir is not None and RunDirectory(Path(out_dir)).log.exists():
-        RunDirectory(Path(out_dir)).create()  # raises: never overwrite a run
+    atomic = AtomicRunDir(Path(out_dir), overwrite=overwrite) if out_dir is not None else None
     comps = components or build_components(exp, base_dir=base_dir)
     driver = driver if driver is not None else make_driver(exp, comps.workspace, exp.run.driver)
+    rd: RunDirectory | None = None
+    log: Any = None
     try:
-        rd = RunDirectory(Path(out_dir)).create() if out_dir is not None else None
-    except BaseException:
-        driver.close()
+        if atomic is not None:
+            rd = atomic.create()
+            rd.config.write_text(toml_dumps(exp.to_dict()), encoding="utf-8")
+            log = RunLogWriter(rd.log, flush_period_s=exp.run.log_flush_period)
+            if log_wrapper is not None:
+                log = log_wrapper(log)
+        hierarchy = Hierarchy(exp, comps, driver, log=log, events=events,
+                              status=_with_progress(status, progress, exp, driver, lambda: hierarchy))
+    except BaseException:  # nothing has run yet: leave nothing behind
+        with deferred_sigint():
+            driver.close()
+            if log is not None:
+                log.close()
+            if atomic is not None:
+                atomic.discard()
         raise
-    if rd is not None:
-        rd.config.write_text(toml_dumps(exp.to_dict()), encoding="utf-8")
-    log: Any = RunLogWriter(rd.log, flush_period_s=exp.run.log_flush_period) if rd is not None else None
-    if log is not None and log_wrapper is not None:
-        log = log_wrapper(log)
-    hierarchy = Hierarchy(exp, comps, driver, log=log, events=events, status=status)
     error: BaseException | None = None
     outcome: Outcome | None = None
     try:
+        outcome = hierarchy.run()
+    except BaseException as exc:  # the hierarchy has stopped the robots and logged the end; keep going
+        error = exc
+    with deferred_sigint("hiercon: finishing the run directory (log, summary); a moment", reraise=False) as held:
         try:
-            outcome = hierarchy.run()
-        except BaseException as exc:  # the hierarchy has stopped the robots and logged the end; keep going
-            error = exc
-        finally:
             driver.close()
+        except Exception as exc:  # a failing close must not lose the run's summary
+            error = error or exc
+        if outcome is None and isinstance(error, KeyboardInterrupt):
+            # Ctrl-C at the very start of the loop, before the hierarchy's own handler: an interrupted run.
+            outcome = dataclasses.replace(hierarchy.partial_outcome("interrupted before the loop started"),
+                                          verdict="interrupted")
+            error = None
         if outcome is None:
             outcome = hierarchy.partial_outcome(f"{type(error).__name__}: {error}")
-        summary, verdicts = build_summary(outcome, comps, driver_name=exp.run.driver,
-                                          wall_total_s=time.perf_counter() - wall0)
-        if log is not None:
-            write_contract_events(log, verdicts, outcome.t_end)
-    finally:
-        if log is not None:
-            log.close()
-    if rd is not None:
-        rd.summary.write_text(json.dumps(summary, indent=2, default=_json_default), encoding="utf-8")
+        try:
+            summary, verdicts = build_summary(outcome, comps, driver_name=exp.run.driver,
+                                              wall_total_s=time.perf_counter() - wall0)
+            if log is not None:
+                write_contract_events(log, verdicts, outcome.t_end)
+        finally:
+            if log is not None:
+                log.close()
+        if rd is not None:
+            rd.summary.write_text(json.dumps(summary, indent=2, default=_json_default), encoding="utf-8")
+    interrupted_late: KeyboardInterrupt | None = KeyboardInterrupt() if held else None
+    if rd is not None and atomic is not None:
         fig_paths: dict[str, Path] = {}
-        if figures:
-            from hiercon_mj.viz.figures import write_figures
+        if figures and interrupted_late is None:
+            try:
+                from hiercon_mj.viz.figures import write_figures
 
-            fig_paths = write_figures(outcome, comps, rd.figures)
-        from hiercon_mj.runtime.report import write_report
+                fig_paths = write_figures(outcome, comps, rd.figures)
+            except KeyboardInterrupt as exc:  # skip the figures, still complete the directory
+                interrupted_late = exc
+                fig_paths = {p.stem: p for p in sorted(rd.figures.glob("*.png"))}
+        with deferred_sigint():
+            from hiercon_mj.runtime.report import write_report
 
-        write_report(rd.report, summary, fig_paths, rd.root)
+            write_report(rd.report, summary, fig_paths, rd.root)
+            atomic.commit()
+            rd = RunDirectory(atomic.final)
     if error is not None:
         raise error
+    if interrupted_late is not None:
+        raise interrupted_late
     return RunResult(rd.root if rd else None, summary, outcome, comps, verdicts)
+
+
+def _with_progress(status: Callable[[str], None] | None, progress: ProgressFn | None, exp: Experiment,
+                   driver: Driver, hierarchy: Callable[[], Hierarchy]) -> Callable[[str], None] | None:
+    """The ``status`` callback for :class:`Hierarchy`: ``status(line)``, then ``progress(t, t_goal)``."""
+    if progress is None:
+        return status
+
+    def both(line: str) -> None:
+        if status is not None:
+            status(line)
+        t = float(driver.time)
+        progress(t, expected_end(exp, hierarchy(), t))
+
+    return both
+
+
+def expected_end(exp: Experiment, hierarchy: Any, t: float) -> float | None:
+    """The driver time [s] at which the run is expected to end: ``run.duration``, else (laps) ``t`` divided
+    by the fraction of the plan's moves done so far (prefix once, then ``run.laps`` suffix cycles), else
+    None (no estimate yet). Never beyond ``run.max_time``."""
+    run = exp.run
+    if run.duration is not None:
+        return min(float(run.duration), run.max_time)
+    ex = getattr(hierarchy, "executor", None)
+    prefix, suffix = len(getattr(ex, "prefix", ()) or ()), len(getattr(ex, "suffix", ()) or ())
+    if run.laps is None or ex is None or suffix == 0:
+        return None
+    laps_done = int(getattr(hierarchy, "executor_laps", 0))
+    index = int(getattr(ex, "index", 0))
+    done = (prefix + laps_done * suffix + max(index - prefix, 0)) if (laps_done or index >= prefix) else index
+    total = prefix + run.laps * suffix
+    if done <= 0 or t <= 0:
+        return None
+    return min(t * total / done, run.max_time) if done < total else t
 
 
 def write_contract_events(log: Any, verdicts: dict[str, Any], t_end: float) -> None:

@@ -12,7 +12,9 @@ imported. ``hiercon video`` takes care of it (it re-runs itself in a child proce
 when the variable is unset); library callers set it themselves.
 
 Encoding: ``.mp4`` pipes raw RGB frames into ``ffmpeg -c:v libx264 -pix_fmt yuv420p`` (width and height
-rounded down to even numbers); if ffmpeg is missing or fails, the video is written as a GIF next to the
+rounded down to even numbers). The ffmpeg binary is the one shipped by the ``imageio-ffmpeg`` wheel (a
+dependency: no system package needed), else ``ffmpeg`` on PATH, else ``$IMAGEIO_FFMPEG_EXE``; if none is
+found or it fails, the video is written as a GIF next to the
 requested path (``.gif``) with pillow, and the result says so. ``.gif`` asks for a GIF directly.
 """
 
@@ -23,7 +25,7 @@ import math
 import shutil
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import mujoco
@@ -159,11 +161,22 @@ class FrameRenderer:
         self.close()
 
 
+def ffmpeg_executable() -> str | None:
+    """Path of an ffmpeg binary: ``imageio-ffmpeg``'s own (``$IMAGEIO_FFMPEG_EXE`` if set), else ``ffmpeg`` on
+    PATH; None when there is none."""
+    try:
+        import imageio_ffmpeg
+
+        return str(imageio_ffmpeg.get_ffmpeg_exe())
+    except (ImportError, RuntimeError):  # not installed, or its binary is missing for this platform
+        return shutil.which("ffmpeg")
+
+
 def _encode_mp4(frames: Iterator[np.ndarray], path: Path, *, fps: float, width: int, height: int) -> int:
     """Pipe frames into ffmpeg (libx264, yuv420p); returns the frame count. Raises RuntimeError on failure."""
-    ffmpeg = shutil.which("ffmpeg")
+    ffmpeg = ffmpeg_executable()
     if ffmpeg is None:
-        raise RuntimeError("ffmpeg is not installed")
+        raise RuntimeError("no ffmpeg: neither the imageio-ffmpeg package nor an ffmpeg on PATH")
     w, h = width - width % 2, height - height % 2
     cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
            "-r", f"{fps:g}", "-i", "-", "-an", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-movflags", "+faststart",
@@ -197,7 +210,8 @@ def _encode_gif(frames: Iterator[np.ndarray], path: Path, *, fps: float) -> int:
 
 def render_video(run: RunLog | str | Path, out: str | Path | None = None, *, fps: float = 30.0,
                  width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1], source: str = "auto",
-                 camera: str = "overview", speed: float = 1.0, shadows: bool = False) -> VideoResult:
+                 camera: str = "overview", speed: float = 1.0, shadows: bool = False,
+                 progress: Callable[[int, int], None] | None = None) -> VideoResult:
     """Render a run to ``out`` (default ``RUN_DIR/video.mp4``); see the module docstring.
 
     Args:
@@ -209,6 +223,7 @@ def render_video(run: RunLog | str | Path, out: str | Path | None = None, *, fps
         camera: ``"overview"`` (top-down) or ``"perspective"``.
         speed: run seconds per video second (> 0; 2 plays the run twice as fast).
         shadows: render shadows (slower).
+        progress: called as ``progress(frames_done, frames_total)`` after each frame.
 
     Raises:
         ValueError: bad arguments or output suffix; the run's errors (see :func:`load_timeline`).
@@ -228,15 +243,23 @@ def render_video(run: RunLog | str | Path, out: str | Path | None = None, *, fps
     if suffix not in (".mp4", ".gif"):
         raise ValueError(f"video output must end in .mp4 or .gif, got {str(path)!r}")
     note = ""
+    total = len(timeline.times)
+
+    def frames(fr: FrameRenderer) -> Iterator[np.ndarray]:
+        for k, frame in enumerate(fr.frames()):
+            yield frame
+            if progress is not None:
+                progress(k + 1, total)
+
     with FrameRenderer(timeline, width=width, height=height, camera=camera, shadows=shadows) as fr:
         if suffix == ".mp4":
             try:
-                n = _encode_mp4(fr.frames(), path, fps=fps, width=width, height=height)
+                n = _encode_mp4(frames(fr), path, fps=fps, width=width, height=height)
                 return VideoResult(path, "mp4", n, float(fps), width - width % 2, height - height % 2,
                                    time.perf_counter() - t0)
             except RuntimeError as exc:
                 note = f"MP4 not written ({exc}); wrote a GIF instead"
                 path.unlink(missing_ok=True)
                 path = path.with_suffix(".gif")
-        n = _encode_gif(fr.frames(), path, fps=fps)
+        n = _encode_gif(frames(fr), path, fps=fps)
     return VideoResult(path, "gif", n, float(fps), width, height, time.perf_counter() - t0, note)

@@ -1,0 +1,194 @@
+"""Atomic run directories: a run is written under a hidden temporary name and renamed when complete.
+
+A run directory at its final name always has its ``summary.json`` (and the closed log): whatever the
+moment of a Ctrl-C or a crash, ``--out`` either holds a finished run (possibly ``"interrupted"``) or
+nothing. The temporary directory is ``.<name>.partial-<pid>`` beside the final one (same filesystem,
+so the rename is atomic); one left by a killed process (``kill -9``, power loss) is removed by the next
+run into the same ``--out`` once its process is gone.
+
+:func:`check_out` is called before anything runs (refuse or allow a replacement), :func:`require_complete`
+by the commands that read a run (``view``, ``video``, ``calibrate``, ``compare``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+from hiercon_mj.errors import ConfigError
+from hiercon_mj.runtime.log import CONFIG_NAME, LOG_NAME, SUMMARY_NAME, RunDirectory
+
+#: Top-level names a directory may hold and still count as a run directory (which ``--force`` may replace).
+RUN_DIR_NAMES = frozenset({CONFIG_NAME, LOG_NAME, SUMMARY_NAME, "report.md", "figures", "calibration", "compare",
+                           "video.mp4", "video.gif", "replay.html"})
+
+
+def looks_like_run_dir(path: Path) -> bool:
+    """True for an empty directory or one holding a run's files (a log, a summary or a config) and only
+    names a run directory has (:data:`RUN_DIR_NAMES`, plus hidden files)."""
+    names = {p.name for p in path.iterdir() if not p.name.startswith(".")}
+    if not names:
+        return True
+    return bool(names & {CONFIG_NAME, LOG_NAME, SUMMARY_NAME}) and names <= RUN_DIR_NAMES
+
+
+def check_out(out: str | Path, *, overwrite: bool = False) -> Path:
+    """Check that ``out`` may receive a run (before anything is built or run); returns it as a Path.
+
+    ``out`` may be missing or an empty directory; with ``overwrite`` it may also be a run directory
+    (complete or not), which is replaced when the new run is complete.
+
+    Raises:
+        ConfigError: ``out`` is a file; or it is a non-empty directory and ``overwrite`` is false (the
+            message says whether it holds a run and how to replace it); or, with ``overwrite``, it holds
+            files that are not a run's (never deleted).
+    """
+    out = Path(out)
+    if not out.exists():
+        return out
+    if not out.is_dir():
+        raise ConfigError(f"--out {str(out)!r} is a file, not a directory")
+    if not any(p for p in out.iterdir() if not p.name.startswith(".")):
+        return out
+    if not looks_like_run_dir(out):
+        raise ConfigError(f"--out {str(out)!r} is a non-empty directory that does not hold a run; it is never "
+                          "replaced: choose another --out")
+    if overwrite:
+        return out
+    state = "a complete run" if (out / SUMMARY_NAME).is_file() else "an incomplete run (no summary.json)"
+    raise ConfigError(f"--out {str(out)!r} already holds {state}; pass --force to replace it, or choose another "
+                      "--out")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale_partials(final: Path) -> None:
+    """Remove ``.<name>.partial-<pid>`` / ``.<name>.old-<pid>`` siblings left by processes that are gone."""
+    parent = final.parent
+    if not parent.is_dir():
+        return
+    for kind in ("partial", "old"):
+        for p in parent.glob(f".{final.name}.{kind}-*"):
+            pid = p.name.rsplit("-", 1)[-1]
+            if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                shutil.rmtree(p, ignore_errors=True)
+
+
+class AtomicRunDir:
+    """A run directory written at a temporary name and moved to ``final`` by :meth:`commit`.
+
+    Args:
+        final: the run directory's final path (``--out``).
+        overwrite: replace ``final`` if it already holds a run (checked by :func:`check_out`).
+
+    Raises:
+        ConfigError: from :func:`check_out`.
+    """
+
+    def __init__(self, final: str | Path, *, overwrite: bool = False) -> None:
+        self.final = check_out(final, overwrite=overwrite)
+        self.overwrite = overwrite
+        self.temp = self.final.parent / f".{self.final.name}.partial-{os.getpid()}"
+        self.committed = False
+
+    def create(self) -> RunDirectory:
+        """Make the temporary directory (and ``figures/``); returns its :class:`RunDirectory`."""
+        self.final.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_partials(self.final)
+        if self.temp.exists():
+            shutil.rmtree(self.temp)
+        return RunDirectory(self.temp).create()
+
+    def commit(self) -> Path:
+        """Move the finished run to its final name (replacing an old run there with ``overwrite``)."""
+        check_out(self.final, overwrite=self.overwrite)  # nothing appeared there meanwhile
+        old: Path | None = None
+        if self.final.exists():
+            if any(self.final.iterdir()):
+                old = self.final.parent / f".{self.final.name}.old-{os.getpid()}"
+                if old.exists():
+                    shutil.rmtree(old)
+                self.final.rename(old)
+            else:
+                self.final.rmdir()
+        self.temp.rename(self.final)
+        self.committed = True
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return self.final
+
+    def discard(self) -> None:
+        """Remove the temporary directory (a run that never started: nothing is left behind)."""
+        shutil.rmtree(self.temp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def deferred_sigint(note: str | None = None, *, reraise: bool = True) -> Iterator[list[int]]:
+    """Hold back Ctrl-C while the body runs (the end of a run: closing the log, writing the summary).
+
+    Yields the list of signals held back. At the end, the original handler is restored and, with
+    ``reraise``, a held-back Ctrl-C is raised as ``KeyboardInterrupt``. ``note`` is printed to stderr at
+    the first held-back Ctrl-C. Outside the main thread (where signals cannot be handled) it does nothing.
+    """
+    pending: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield pending
+        return
+
+    def hold(signum: int, frame: object) -> None:
+        if not pending and note:
+            print(note, file=sys.stderr, flush=True)
+        pending.append(signum)
+
+    try:
+        previous = signal.signal(signal.SIGINT, hold)
+    except ValueError:  # not the main interpreter
+        yield pending
+        return
+    try:
+        yield pending
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if reraise and pending and previous is signal.default_int_handler:
+        raise KeyboardInterrupt
+
+
+def require_complete(path: str | Path, *, what: str) -> Path:
+    """The run directory of ``path`` (a run directory or its ``log.mcap``), checked to be complete.
+
+    ``what`` names the command in the message (``"hiercon view"``).
+
+    Raises:
+        ConfigError: no such directory, no ``log.mcap`` (not a run directory), a run still being written
+            (a ``.partial`` directory) or one whose process was killed before it finished (no
+            ``summary.json``); the message says which and what to do.
+    """
+    p = Path(path)
+    run_dir = p.parent if p.suffix == ".mcap" else p
+    if not run_dir.exists():
+        raise ConfigError(f"{what}: no run directory {str(run_dir)!r}")
+    if not run_dir.is_dir():
+        raise ConfigError(f"{what}: {str(run_dir)!r} is not a run directory")
+    if ".partial-" in run_dir.name:
+        raise ConfigError(f"{what}: {str(run_dir)!r} is a run still being written (or left by a killed process); "
+                          "use the run directory it becomes")
+    if not (run_dir / LOG_NAME).is_file():
+        raise ConfigError(f"{what}: {str(run_dir)!r} is not a run directory (no {LOG_NAME})")
+    if not (run_dir / SUMMARY_NAME).is_file():
+        raise ConfigError(f"{what}: {str(run_dir)!r} is an incomplete run (no {SUMMARY_NAME}: its process was "
+                          "killed before the run finished); run it again with --force")
+    return run_dir
