@@ -64,4 +64,4 @@ def test_cli_compare_and_calibrate(recorded: Path, tmp_path: Path) -> None:
                  "--deadband-max", "0.0", "--bootstrap", "5", "--segment", "1.0"]) == 0
     k = load_preset(tmp_path / "k" / "elisa1" / "preset.toml")
     assert k.wheel_gain == pytest.approx((0.9, 1.0), abs=0.01) and k.command_latency == pytest.approx(0.01)
-    assert main(["calibrate", str(tmp_path / "nothing")]) == 1
+    assert main(["calibrate", str(tmp_path / "nothing")]) == 2

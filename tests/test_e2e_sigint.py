@@ -1,4 +1,5 @@
-"""A real Ctrl-C (SIGINT) to a running `hiercon run` process: clean exit, log intact, summary says so."""
+"""Real Ctrl-C (SIGINT) to `hiercon run` processes: at any moment a clean exit (130, one line, no traceback),
+and `--out` holds a complete run directory or nothing (runs are written under a temporary name)."""
 
 from __future__ import annotations
 
@@ -13,39 +14,82 @@ from pathlib import Path
 import pytest
 
 from hiercon_mj.runtime.log import read_run
+from hiercon_mj.runtime.rundir import require_complete
 
 ROOT = Path(__file__).resolve().parents[1]
+CH7 = str(ROOT / "experiments" / "thesis_ch7.toml")
+
+
+def _start(out: Path, *extra: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), PYTHONPATH=str(ROOT))
+    return subprocess.Popen(
+        [sys.executable, "-m", "hiercon_mj.cli", "run", CH7, "--out", str(out), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True,
+    )
+
+
+#: Exit statuses of an interrupted run: 130, or death by SIGINT (what a shell also shows as 130). CPython
+#: kills itself with SIGINT at exit when a Ctrl-C once hit code run through PyRun_* (some extension
+#: modules' imports do), even though hiercon caught it and returned 130.
+INTERRUPTED = (130, -signal.SIGINT)
+
+
+def _partials(out: Path) -> list[Path]:
+    return sorted(out.parent.glob(f".{out.name}.partial-*"))
 
 
 @pytest.mark.slow
 def test_sigint_to_hiercon_run_keeps_the_log_and_reports_interrupted(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hiercon_mj.cli", "run", str(ROOT / "experiments" / "thesis_ch7.toml"),
-         "--driver", "mujoco", "--laps", "1000", "--out", str(out), "--no-figures"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True,
-    )
+    proc = _start(out, "--driver", "mujoco", "--laps", "1000", "--no-figures")
     try:
-        # Wait until the run is under way (the log has been created and has grown past its header).
+        # Wait until the run is under way: its log (in the temporary directory) has grown past its header.
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None:
-            log = out / "log.mcap"
-            if log.exists() and log.stat().st_size > 50_000:
+            logs = [p / "log.mcap" for p in _partials(out) if (p / "log.mcap").exists()]
+            if logs and logs[0].stat().st_size > 50_000:
                 break
             time.sleep(0.2)
         assert proc.poll() is None, f"run ended before it could be interrupted:\n{proc.stdout.read()}"
+        assert not out.exists(), "a run in progress is not at its final name"
         proc.send_signal(signal.SIGINT)
         output, _ = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode in (0, 130), output
+    assert proc.returncode in INTERRUPTED, output
+    assert "Traceback" not in output
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and summary["verdict"] == "interrupted"
+    assert (out / "report.md").is_file() and not _partials(out)
     run = read_run(out)
     assert not run.truncated, "the log must be closed properly on Ctrl-C"
     poses = run.robot("elisa1", "pose_true")
     assert len(poses.t) > 100 and poses.t[-1] > 1.0
     wheels = run.robot("elisa1", "wheels")
     assert wheels["left"][-1] == 0.0 and wheels["right"][-1] == 0.0, "robots are stopped at the end"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay", [0.3, 1.0, 2.0, 3.0, 4.5])
+def test_sigint_at_any_moment_leaves_a_complete_run_or_nothing(tmp_path: Path, delay: float) -> None:
+    """Ctrl-C during the imports, the set-up (sets, automaton, MuJoCo model), the run and its end."""
+    out = tmp_path / "run"
+    proc = _start(out, "--driver", "ideal", "--laps", "1000", "--quiet")
+    try:
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode in INTERRUPTED, output
+    assert "Traceback" not in output and "KeyboardInterrupt" not in output, output
+    assert "interrupted" in output
+    assert not _partials(out), "no temporary directory is left behind"
+    if out.exists():  # the loop had started: a complete run directory, summary saying so
+        assert require_complete(out, what="test") == out
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["verdict"] == "interrupted" and (out / "report.md").is_file()
+    else:
+        assert "nothing written" in output or "interrupted" in output

@@ -118,7 +118,7 @@ def test_cli_plan_error_is_clean(tmp_path, capsys):
         'name = "x"\n[workspace]\nlabels = { c11 = "b" }\n[spec]\nformula = "G F zz"\n'
         '[planning]\ncheck_transitions = false\n[[robots]]\nname = "r"\nstart = [0.1, 0.1]\n'
     )
-    assert main(["plan", str(bad)]) == 1
+    assert main(["plan", str(bad)]) == 2
     assert "'zz'" in capsys.readouterr().err
 
 

@@ -183,4 +183,4 @@ def test_cli_sweep(tmp_path: Path) -> None:
         '[[parameters]]\nkey = "tracking.goto_k_v"\nvalues = [1.0, 2.0]\n', encoding="utf-8")
     assert main(["sweep", str(f), "--out", str(tmp_path / "o"), "--workers", "0", "--no-progress"]) == 0
     assert (tmp_path / "o" / "results.csv").read_text().count("\n") == 3
-    assert main(["sweep", str(tmp_path / "missing.toml")]) == 1
+    assert main(["sweep", str(tmp_path / "missing.toml")]) == 2

@@ -102,5 +102,5 @@ def test_view_command_html_and_errors(run_dir, tmp_path, capsys):
     assert out.stat().st_size > 100_000 and "wrote" in capsys.readouterr().out
     assert cli_main(["view", str(run_dir), "--serve-for", "0.2"]) == 0
     assert "127.0.0.1" in capsys.readouterr().out
-    assert cli_main(["view", str(tmp_path / "missing")]) == 1
+    assert cli_main(["view", str(tmp_path / "missing")]) == 2
     assert "no run log" in capsys.readouterr().err

@@ -116,7 +116,7 @@ def test_video_command(run_dir, tmp_path, capsys):
     out = tmp_path / "c.gif"
     assert cli_main(["video", str(run_dir), "--out", str(out), "--fps", "2", "--size", "96x54"]) == 0
     assert out.is_file() and "wrote" in capsys.readouterr().out
-    assert cli_main(["video", str(run_dir), "--size", "big"]) == 1
+    assert cli_main(["video", str(run_dir), "--size", "big"]) == 2
     assert "WIDTHxHEIGHT" in capsys.readouterr().err
 
 

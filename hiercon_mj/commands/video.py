@@ -13,7 +13,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 
-from hiercon_mj.errors import HierconError
+from hiercon_mj.errors import ConfigError, HierconError
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
@@ -39,7 +39,7 @@ def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise HierconError(f"--size must be WIDTHxHEIGHT in pixels (e.g. 960x540), got {text!r}") from None
+        raise ConfigError(f"--size must be WIDTHxHEIGHT in pixels (e.g. 960x540), got {text!r}") from None
     return w, h
 
 

@@ -167,28 +167,50 @@ def deferred_sigint(note: str | None = None, *, reraise: bool = True) -> Iterato
         raise KeyboardInterrupt
 
 
+#: The MCAP magic bytes: a log starts with them and, once properly closed, ends with them.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def log_closed(path: Path) -> bool:
+    """True when the MCAP file ``path`` starts and ends with the MCAP magic (it was closed properly);
+    reads 16 bytes."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+            f.seek(0, 2)
+            if f.tell() < 2 * len(MCAP_MAGIC):
+                return False
+            f.seek(-len(MCAP_MAGIC), 2)
+            tail = f.read(len(MCAP_MAGIC))
+    except OSError:
+        return False
+    return head == MCAP_MAGIC and tail == MCAP_MAGIC
+
+
 def require_complete(path: str | Path, *, what: str) -> Path:
     """The run directory of ``path`` (a run directory or its ``log.mcap``), checked to be complete.
 
-    ``what`` names the command in the message (``"hiercon view"``).
+    Complete: it is not a temporary ``.partial`` directory, and its ``log.mcap`` exists and was closed
+    properly. (A log without ``summary.json``, such as a synthetic calibration log, is complete; a run
+    written by ``hiercon run`` always has both.) ``what`` names the command in the message.
 
     Raises:
-        ConfigError: no such directory, no ``log.mcap`` (not a run directory), a run still being written
-            (a ``.partial`` directory) or one whose process was killed before it finished (no
-            ``summary.json``); the message says which and what to do.
+        ConfigError: no such directory or no log (``no run log at ...``), a run still being written or
+            left by a killed process, or a log that was never closed; the message says which and what
+            to do.
     """
     p = Path(path)
     run_dir = p.parent if p.suffix == ".mcap" else p
-    if not run_dir.exists():
-        raise ConfigError(f"{what}: no run directory {str(run_dir)!r}")
+    log = run_dir / LOG_NAME
     if not run_dir.is_dir():
-        raise ConfigError(f"{what}: {str(run_dir)!r} is not a run directory")
+        raise ConfigError(f"{what}: no run log at {str(log)!r}: no such directory")
     if ".partial-" in run_dir.name:
         raise ConfigError(f"{what}: {str(run_dir)!r} is a run still being written (or left by a killed process); "
                           "use the run directory it becomes")
-    if not (run_dir / LOG_NAME).is_file():
-        raise ConfigError(f"{what}: {str(run_dir)!r} is not a run directory (no {LOG_NAME})")
-    if not (run_dir / SUMMARY_NAME).is_file():
-        raise ConfigError(f"{what}: {str(run_dir)!r} is an incomplete run (no {SUMMARY_NAME}: its process was "
-                          "killed before the run finished); run it again with --force")
+    if not log.is_file():
+        raise ConfigError(f"{what}: no run log at {str(log)!r}: not a run directory")
+    if not log_closed(log):
+        state = "" if (run_dir / SUMMARY_NAME).is_file() else " and it has no summary.json"
+        raise ConfigError(f"{what}: {str(run_dir)!r} is an incomplete run: its log was never closed (the process "
+                          f"was killed while it ran){state}; run it again with --force")
     return run_dir
