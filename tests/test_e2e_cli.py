@@ -29,13 +29,13 @@ def test_run_duration_writes_the_run_directory(tmp_path: Path, capsys: pytest.Ca
 
 
 def test_bad_input_is_a_clean_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["run", str(tmp_path / "nope.toml")]) == 1
+    assert main(["run", str(tmp_path / "nope.toml")]) == 2  # bad input
     assert "nope.toml" in capsys.readouterr().err
-    assert main(["run", CH7, "--laps", "-1"]) == 1
+    assert main(["run", CH7, "--laps", "-1"]) == 2
     assert "--laps" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text((ROOT / "experiments" / "thesis_ch7.toml").read_text() + "\n[run]\nlapz = 2\n")
-    assert main(["run", str(bad)]) == 1
+    assert main(["run", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "error" in err
 

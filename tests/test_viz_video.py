@@ -83,6 +83,12 @@ def test_overlays_draw_the_mpc_prediction(frames):
 def test_mp4_and_gif_files(run_dir, tmp_path):
     res = render_video(run_dir, tmp_path / "v.mp4", fps=5, width=161, height=91)
     assert res.format == "mp4" and res.frames == 11 and (res.width, res.height) == (160, 90)
+    import imageio_ffmpeg  # ships the ffmpeg that wrote it: no system ffmpeg needed
+
+    assert imageio_ffmpeg.count_frames_and_secs(str(res.path))[0] == 11
+    reader = imageio_ffmpeg.read_frames(str(res.path))
+    assert next(reader)["size"] == (160, 90)
+    reader.close()
     if shutil.which("ffprobe"):
         out = subprocess.run(["ffprobe", "-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries",
                               "stream=nb_read_frames,width,height", "-of", "csv=p=0", str(res.path)],
@@ -95,7 +101,7 @@ def test_mp4_and_gif_files(run_dir, tmp_path):
 
 
 def test_gif_fallback_without_ffmpeg(run_dir, tmp_path, monkeypatch):
-    monkeypatch.setattr(video_mod.shutil, "which", lambda name: None)
+    monkeypatch.setattr(video_mod, "ffmpeg_executable", lambda: None)
     res = render_video(run_dir, tmp_path / "v.mp4", fps=2, width=96, height=54)
     assert res.format == "gif" and res.path.suffix == ".gif" and "ffmpeg" in res.note
     assert not (tmp_path / "v.mp4").exists()

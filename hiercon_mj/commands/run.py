@@ -93,6 +93,10 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
         wrapper = lambda writer: LogTee(writer, live)  # noqa: E731
 
     bar = RunProgress(exp.name, enabled=bars_enabled(quiet=quiet))
+    if bar.enabled and exp.run.status_period > 0.5:  # a bar redrawn every 2 s would look stuck
+        import dataclasses
+
+        exp = exp.replace(run=dataclasses.replace(exp.run, status_period=0.5))
     stamp = _summary_stamp(out)
 
     def status(line: str) -> None:

@@ -1,0 +1,143 @@
+"""Atomic run directories (runtime.rundir) and run_experiment at every moment a Ctrl-C can hit it."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+from hiercon_mj.errors import ConfigError
+from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.runtime import runner
+from hiercon_mj.runtime.rundir import AtomicRunDir, check_out, deferred_sigint, log_closed, require_complete
+from hiercon_mj.runtime.runner import expected_end, run_experiment, with_run_options
+
+ROOT = Path(__file__).resolve().parents[1]
+QUIET = {"figures": False, "status": lambda line: None}
+
+
+def _exp(**run: object):
+    exp = with_run_options(load_experiment(ROOT / "experiments" / "thesis_ch7.toml"), driver="ideal",
+                           **{k: v for k, v in run.items() if k in ("laps", "duration")})
+    extra = {k: v for k, v in run.items() if k not in ("laps", "duration")}
+    return exp.replace(run=dataclasses.replace(exp.run, **extra)) if extra else exp
+
+
+def _leftovers(out: Path) -> list[str]:
+    return sorted(p.name for p in out.parent.glob(f".{out.name}.*"))
+
+
+def test_atomic_dir_commit_and_replace(tmp_path: Path) -> None:
+    out = tmp_path / "a" / "run"
+    a = AtomicRunDir(out)
+    rd = a.create()
+    assert rd.root.name.startswith(".run.partial-") and rd.figures.is_dir() and not out.exists()
+    (rd.root / "summary.json").write_text("{}", encoding="utf-8")
+    (rd.root / "log.mcap").write_bytes(b"")
+    assert a.commit() == out and (out / "summary.json").is_file() and _leftovers(out) == []
+    with pytest.raises(ConfigError, match="already holds a complete run; pass --force"):
+        AtomicRunDir(out)
+    b = AtomicRunDir(out, overwrite=True)
+    (b.create().root / "summary.json").write_text('{"new": 1}', encoding="utf-8")
+    b.commit()
+    assert json.loads((out / "summary.json").read_text(encoding="utf-8")) == {"new": 1}
+    assert _leftovers(out) == []
+    c = AtomicRunDir(tmp_path / "b")
+    c.create()
+    c.discard()
+    assert not (tmp_path / "b").exists() and _leftovers(tmp_path / "b") == []
+
+
+def test_check_out_never_replaces_a_foreign_directory(tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    assert check_out(tmp_path / "empty") == tmp_path / "empty"
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "log.mcap").write_bytes(b"")
+    (mine / "thesis.tex").write_text("", encoding="utf-8")
+    with pytest.raises(ConfigError, match="does not hold a run"):
+        check_out(mine, overwrite=True)
+
+
+def test_stale_partials_of_dead_processes_are_removed(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    dead = tmp_path / ".run.partial-999999999"  # no such process
+    alive = tmp_path / f".run.partial-{os.getppid()}"
+    dead.mkdir()
+    alive.mkdir()
+    AtomicRunDir(out).create()
+    assert not dead.exists() and alive.exists()
+
+
+def test_deferred_sigint_holds_and_then_raises() -> None:
+    with pytest.raises(KeyboardInterrupt), deferred_sigint() as held:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert held == [signal.SIGINT]  # still running: the signal was held back
+    with deferred_sigint(reraise=False) as held:
+        os.kill(os.getpid(), signal.SIGINT)
+    assert held and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+@pytest.mark.slow
+def test_ctrl_c_before_the_loop_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    class Boom:
+        def __init__(self, *a: object, **k: object) -> None:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "Hierarchy", Boom)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(_exp(laps=1), out_dir=out, **QUIET)
+    assert not out.exists() and _leftovers(out) == []
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_the_loop_and_in_the_figures(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def ctrl_c(h: object) -> None:
+        raise KeyboardInterrupt
+
+    out = tmp_path / "loop"
+    res = run_experiment(_exp(laps=1), out_dir=out, events=[(3.0, ctrl_c)], **QUIET)
+    assert res.run_dir == out and res.summary["verdict"] == "interrupted"
+    assert require_complete(out, what="test") == out and log_closed(out / "log.mcap")
+
+    import hiercon_mj.viz.figures as figures
+
+    def slow_figures(outcome: object, comps: object, folder: Path) -> dict[str, Path]:
+        (folder / "trajectory.png").write_bytes(b"png")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(figures, "write_figures", slow_figures)
+    out = tmp_path / "figs"
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(_exp(laps=1), out_dir=out, status=lambda line: None)
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert summary["verdict"] == "completed" and (out / "report.md").is_file()
+    assert _leftovers(out) == []
+
+
+@pytest.mark.slow
+def test_progress_gets_driver_time_and_the_expected_end(tmp_path: Path) -> None:
+    calls: list[tuple[float, float | None]] = []
+    run_experiment(_exp(duration=40.0, status_period=1e-4), out_dir=None, progress=lambda t, g: calls.append((t, g)),
+                   **QUIET)
+    assert len(calls) > 5 and all(g == 40.0 for _, g in calls)
+    ts = [t for t, _ in calls]
+    assert ts == sorted(ts) and ts[0] >= 0 and ts[-1] <= 40.0
+    calls.clear()
+    res = run_experiment(_exp(laps=2, status_period=1e-4), out_dir=None, progress=lambda t, g: calls.append((t, g)),
+                         **QUIET)
+    goals = [g for _, g in calls if g is not None]
+    assert goals, "an estimate once the plan has made progress"
+    late = [g for t, g in calls if g is not None and t > res.outcome.t_end / 2]
+    assert all(abs(g - res.outcome.t_end) < 0.5 * res.outcome.t_end for g in late)
+
+
+def test_expected_end_without_a_plan() -> None:
+    exp = _exp(laps=1)
+    assert expected_end(exp, object(), 5.0) is None
+    assert expected_end(_exp(duration=12.0), object(), 5.0) == 12.0
