@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -23,7 +24,19 @@ def test_check_against_the_emulators(capsys: pytest.CaptureFixture[str]) -> None
     assert "[ok] mocap sees robot elisa1 (rigid body 1): at (" in out
 
 
+def test_check_without_pyusb_says_how_to_install_it(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in ("usb", "usb.core", "usb.util"):  # as on a machine without the lab extra
+        monkeypatch.setitem(sys.modules, name, None)
+    f = tmp_path / "lab.toml"
+    f.write_text('[lab]\nrobots = [{ name = "elisa1", address = 3656, rigid_body = 1 }]\n', encoding="utf-8")
+    assert main(["lab", "check", str(f)]) == 1
+    out = capsys.readouterr().out
+    assert "[FAIL] base station: the lab driver needs pyusb: pip install 'hiercon_mj[lab]'" in out
+
+
 def test_check_without_a_dongle_says_how_to_fix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("usb.core", reason="pyusb is not installed (the lab extra); see the test above")
     f = tmp_path / "lab.toml"
     f.write_text('[lab]\nrobots = [{ name = "elisa1", address = 3656, rigid_body = 1 }]\n', encoding="utf-8")
     assert main(["lab", "check", str(f)]) == 1
@@ -95,3 +108,34 @@ def test_fault_during_a_run_ends_in_a_summary_that_says_why(tmp_path: Path) -> N
     summary = json.loads((out_dir / "summary.json").read_text(encoding="utf-8"))
     assert summary["verdict"] == "error" and "mocap lost robot elisa1" in summary["message"]
     assert lab.plant.last_command("elisa1").left == 0.0 and lab.plant.last_command("elisa1").right == 0.0
+
+
+def test_the_shipped_lab_example_is_complete(capsys: pytest.CaptureFixture[str]) -> None:
+    """experiments/lab_example.toml: an experiment whose [lab] section has every part the README names."""
+    from hiercon_mj.experiments.config import load_experiment
+
+    path = EXPERIMENTS / "lab_example.toml"
+    exp = load_experiment(path)
+    assert exp.run.driver == "lab" and exp.lab is not None
+    assert [(r.name, r.address, r.rigid_body) for r in exp.lab.robots] == [("elisa1", 3656, 1)]
+    assert [r.name for r in exp.robots] == [r.name for r in exp.lab.robots]
+    assert exp.lab.mocap.server_address != "127.0.0.1" and exp.lab.mocap.transform.up_axis == "y"
+    assert exp.lab.safety.mocap_timeout == 0.3
+    cfg, names = load_lab_config(str(path))
+    assert cfg == exp.lab and names == ["elisa1"]
+    # Without the hardware, the check gets as far as looking for the dongle (not "no robots to check").
+    assert main(["lab", "check", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert out.startswith("[FAIL] base station") and "no robots" not in out
+    assert main(["lab", "check", str(path), "--emulate", "--wait", "0.3"]) == 0
+    out = capsys.readouterr().out
+    assert "[ok] robot elisa1 (address 3656)" in out and "[ok] mocap sees robot elisa1 (rigid body 1)" in out
+
+
+@pytest.mark.slow
+def test_the_lab_example_runs_on_the_emulators(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out_dir = tmp_path / "run"
+    rc = main(["lab", "run", str(EXPERIMENTS / "lab_example.toml"), "--emulate", "--out", str(out_dir),
+               "--no-figures", "--quiet"])
+    assert rc == 0, capsys.readouterr().out
+    assert json.loads((out_dir / "summary.json").read_text(encoding="utf-8"))["spec_satisfied"] is True

@@ -37,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--lab", help="TOML file with the [lab] table (default: the experiment's own [lab])")
     r.add_argument("--emulate", action="store_true", help="emulated base station + mocap in front of MuJoCo")
     r.add_argument("--realtime", action="store_true", help="emulate in real time with threads (not lock-step)")
-    r.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>)")
+    r.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>); must not exist")
+    r.add_argument("--force", action="store_true", help="replace --out if it already holds a run")
     r.add_argument("--seed", type=int, help="seed (emulation: the simulated robots' noise)")
     r.add_argument("--no-figures", action="store_true", help="skip the matplotlib figures")
     r.add_argument("--quiet", action="store_true", help="no status lines")
@@ -149,11 +150,14 @@ def run_main(args: argparse.Namespace) -> int:
     from hiercon_mj.drivers.lab import make_lab_driver
     from hiercon_mj.experiments.config import load_experiment
     from hiercon_mj.runtime.log import default_run_dir
+    from hiercon_mj.runtime.rundir import check_out
     from hiercon_mj.runtime.runner import run_experiment, with_run_options
     from hiercon_mj.runtime.setup import build_components
 
     path = Path(args.file)
     exp = with_run_options(load_experiment(path), driver="lab", seed=args.seed)
+    if args.out:
+        check_out(args.out, overwrite=args.force)  # before the robots are contacted
     if args.lab:
         lab_cfg, _ = load_lab_config(args.lab)
     elif getattr(exp, "lab", None) is not None:
@@ -168,6 +172,7 @@ def run_main(args: argparse.Namespace) -> int:
     try:
         res = run_experiment(
             exp, out_dir=out, components=comps, driver=driver, figures=not args.no_figures, base_dir=path.parent,
+            overwrite=args.force,
             status=None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True)),
         )  # fmt: skip
     finally:
