@@ -183,3 +183,18 @@ def test_demo_twice_and_run_force(tmp_path: Path, capsys: pytest.CaptureFixture[
                  "--force"]) == ExitCode.SPEC_NOT_SATISFIED
     assert json.loads((out / "summary.json").read_text(encoding="utf-8"))["verdict"] == "duration"
     assert sorted(p.name for p in out.parent.iterdir()) == ["demo"], "no temporary directories left"
+
+
+def test_html_into_a_missing_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hiercon_mj.viz.synthetic import write_synthetic_run
+
+    run_dir = write_synthetic_run(tmp_path / "run", duration=0.5)
+    out = tmp_path / "new" / "folder" / "replay.html"
+    assert main(["view", str(run_dir), "--html", str(out), "--fps", "2"]) == 0
+    assert out.stat().st_size > 10_000
+    capsys.readouterr()
+    blocker = tmp_path / "file"
+    blocker.write_text("", encoding="utf-8")
+    assert main(["view", str(run_dir), "--html", str(blocker / "x.html")]) == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert "--html" in err and "cannot create its folder" in err and "Traceback" not in err

@@ -68,7 +68,7 @@ def _render(args: argparse.Namespace) -> int:
         res = render_video(args.run_dir, out, fps=args.fps, width=w, height=h, source=args.source,
                            camera=args.camera, speed=args.speed, shadows=args.shadows, progress=progress)
     except (ValueError, FileNotFoundError) as exc:
-        raise HierconError(str(exc)) from exc
+        raise ConfigError(str(exc)) from exc
     finally:
         if bar is not None:
             bar.close()

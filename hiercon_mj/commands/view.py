@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from hiercon_mj.errors import HierconError
+from hiercon_mj.errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,16 +34,20 @@ def output_file(path: str, *, option: str) -> Path:
     """``path`` for a file a command writes: its folder is created if missing.
 
     Raises:
-        HierconError: the folder cannot be created (a file is in the way, no permission), naming ``option``.
+        ConfigError: ``path`` is a directory, or its folder cannot be created (a file is in the way, no
+            permission); the message names ``option`` and the path.
     """
     out = Path(path)
     if out.is_dir():
-        raise HierconError(f"{option} {path!r} is a directory; give a file name")
+        raise ConfigError(f"{option} {path!r} is a directory; give a file name")
+    blocker = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
+    if blocker is not None:
+        raise ConfigError(f"{option} {path!r}: cannot create its folder: {str(blocker)!r} is a file")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise HierconError(f"{option} {path!r}: cannot create its folder {str(out.parent)!r}: "
-                           f"{exc.strerror or exc}") from None
+        raise ConfigError(f"{option} {path!r}: cannot create its folder {str(out.parent)!r}: "
+                          f"{exc.strerror or exc}") from None
     return out
 
 
@@ -76,4 +80,4 @@ def _main(args: argparse.Namespace) -> int:
                 print("hiercon view: stopped", file=sys.stderr)
         return 0
     except (ValueError, FileNotFoundError) as exc:
-        raise HierconError(str(exc)) from exc
+        raise ConfigError(str(exc)) from exc
