@@ -94,7 +94,10 @@ def test_mp4_and_gif_files(run_dir, tmp_path):
                               "stream=nb_read_frames,width,height", "-of", "csv=p=0", str(res.path)],
                              capture_output=True, text=True, check=True).stdout.strip()
         assert out == "160,90,11"
-    gif = render_video(run_dir, tmp_path / "v.gif", fps=4, width=120, height=68, speed=2.0)
+    calls = []
+    gif = render_video(run_dir, tmp_path / "v.gif", fps=4, width=120, height=68, speed=2.0,
+                       progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(k, 5) for k in range(1, 6)]  # the video command's progress bar
     with Image.open(gif.path) as im:
         assert im.n_frames == gif.frames == 5  # 2 s of run at 2x speed, 4 fps: frames at 0, 0.5, ... 2 s
         assert im.size == (120, 68)

@@ -10,10 +10,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
-from collections.abc import Iterable, Iterator
-from typing import IO, Any, TypeVar
-
-T = TypeVar("T")
+from typing import IO, Any
 
 
 def bars_enabled(*, quiet: bool = False, stream: IO[str] | None = None) -> bool:
@@ -56,11 +53,19 @@ class RunProgress:
     def __init__(self, desc: str, *, enabled: bool, stream: IO[str] | None = None) -> None:
         self.enabled = enabled
         self.calls = 0
-        self._bar = _tqdm(desc=desc, total=None, unit="s", file=stream or sys.stderr,
-                          bar_format=_OPEN_FORMAT) if enabled else None
+        self._desc = desc
+        self._stream = stream
+        self._bar: Any = None
+
+    def start(self) -> None:
+        """Draw the bar (at ``t = 0``); the first call does it too."""
+        if self.enabled and self._bar is None:
+            self._bar = _tqdm(desc=self._desc, total=None, unit="s", file=self._stream or sys.stderr,
+                              bar_format=_OPEN_FORMAT)
 
     def __call__(self, t: float, t_goal: float | None) -> None:
         self.calls += 1
+        self.start()
         if self._bar is None:
             return
         if t_goal is not None and t_goal > 0:
@@ -70,25 +75,11 @@ class RunProgress:
         self._bar.refresh()
 
     def close(self) -> None:
-        """Remove the bar (call before printing the results)."""
+        """Remove the bar (call before printing the results); a later call draws a new one."""
         if self._bar is not None:
             self._bar.close()
             self._bar = None
-
-
-def iterate(items: Iterable[T], *, desc: str, total: int | None = None, enabled: bool, unit: str = "it",
-            stream: IO[str] | None = None) -> Iterator[T]:
-    """``items`` with a bar (count, ETA) when ``enabled``; the items themselves when not."""
-    if not enabled:
-        yield from items
-        return
-    bar = _tqdm(desc=desc, total=total, unit=unit, file=stream or sys.stderr)
-    try:
-        for item in items:
-            yield item
-            bar.update(1)
-    finally:
-        bar.close()
+        self.enabled = False
 
 
 class Ticker:

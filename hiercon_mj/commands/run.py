@@ -103,7 +103,9 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
         if not quiet and not bar.enabled:
             print(line, file=sys.stderr, flush=True)
 
-    print(f"hiercon run: {exp.name} on {exp.run.driver} ({exp.tracking.mode} mode) -> {out}", file=sys.stderr)
+    print(f"hiercon run: {exp.name} on {exp.run.driver} ({exp.tracking.mode} mode) -> {out}", file=sys.stderr,
+          flush=True)
+    bar.start()
     try:
         res = run_experiment(exp, out_dir=out, components=comps, status=status, figures=figures, base_dir=base_dir,
                              log_wrapper=wrapper, progress=bar, overwrite=force)
