@@ -142,13 +142,13 @@ def test_existing_out_is_refused_with_a_clear_message(tmp_path: Path, capsys: py
     assert main(["run", str(CH7), "--driver", "ideal", "--out", str(stub), "--quiet"]) == ExitCode.USAGE
     err = capsys.readouterr().err
     assert "already holds an incomplete run" in err and "--force" in err
-    mine = tmp_path / "mine"
-    mine.mkdir()
-    (mine / "notes.txt").write_text("precious", encoding="utf-8")
-    for argv in (["run", str(CH7), "--out", str(mine), "--force"], ["demo", "--out", str(mine)]):
+    beside = tmp_path / "beside"  # a run and the user's own file: --force never deletes it
+    _stub_run(beside)
+    (beside / "notes.txt").write_text("precious", encoding="utf-8")
+    for argv in (["run", str(CH7), "--out", str(beside), "--force"], ["demo", "--out", str(beside)]):
         assert main(argv) == ExitCode.USAGE
-        assert "does not hold a run; it is never replaced" in capsys.readouterr().err
-    assert (mine / "notes.txt").read_text(encoding="utf-8") == "precious"
+        assert "holds a run and other files (notes.txt); it is never replaced" in capsys.readouterr().err
+    assert (beside / "notes.txt").read_text(encoding="utf-8") == "precious"
     file_out = tmp_path / "f"
     file_out.write_text("", encoding="utf-8")
     assert main(["run", str(CH7), "--out", str(file_out)]) == ExitCode.USAGE

@@ -52,15 +52,37 @@ def test_atomic_dir_commit_and_replace(tmp_path: Path) -> None:
     assert not (tmp_path / "b").exists() and _leftovers(tmp_path / "b") == []
 
 
-def test_check_out_never_replaces_a_foreign_directory(tmp_path: Path) -> None:
+def test_check_out_never_replaces_foreign_files(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     assert check_out(tmp_path / "empty") == tmp_path / "empty"
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "log.mcap").write_bytes(b"")
     (mine / "thesis.tex").write_text("", encoding="utf-8")
-    with pytest.raises(ConfigError, match="does not hold a run"):
+    with pytest.raises(ConfigError, match=r"holds a run and other files \(thesis.tex\)"):
         check_out(mine, overwrite=True)
+    (mine / "log.mcap").unlink()
+    (mine / "figures").mkdir()
+    (mine / "figures" / "old.png").write_bytes(b"")
+    with pytest.raises(ConfigError, match="holds figures but no run"):
+        check_out(mine)
+
+
+def test_a_run_joins_the_files_already_in_its_folder(tmp_path: Path) -> None:
+    """A sweep writes a point's preset file into the point's folder before the run: it stays there."""
+    out = tmp_path / "point"
+    out.mkdir()
+    (out / "preset_elisa1.toml").write_text("x = 1\n", encoding="utf-8")
+    (out / "figures").mkdir()
+    a = AtomicRunDir(out)
+    rd = a.create()
+    for name in ("config.toml", "log.mcap", "summary.json", "report.md"):
+        (rd.root / name).write_text(name, encoding="utf-8")
+    (rd.figures / "trajectory.png").write_bytes(b"png")
+    assert a.commit() == out
+    assert sorted(p.name for p in out.iterdir()) == ["config.toml", "figures", "log.mcap", "preset_elisa1.toml",
+                                                      "report.md", "summary.json"]
+    assert (out / "figures" / "trajectory.png").is_file() and _leftovers(out) == []
 
 
 def test_stale_partials_of_dead_processes_are_removed(tmp_path: Path) -> None:

@@ -29,41 +29,49 @@ RUN_DIR_NAMES = frozenset({CONFIG_NAME, LOG_NAME, SUMMARY_NAME, "report.md", "fi
                            "video.mp4", "video.gif", "replay.html"})
 
 
-def looks_like_run_dir(path: Path) -> bool:
-    """True for an empty directory or one holding a run's files (a log, a summary or a config) and only
-    names a run directory has (:data:`RUN_DIR_NAMES`, plus hidden files)."""
-    names = {p.name for p in path.iterdir() if not p.name.startswith(".")}
-    if not names:
-        return True
-    return bool(names & {CONFIG_NAME, LOG_NAME, SUMMARY_NAME}) and names <= RUN_DIR_NAMES
+def holds_run(path: Path) -> bool:
+    """True when the directory ``path`` holds (part of) a run: a config, a log or a summary."""
+    return any((path / n).exists() for n in (CONFIG_NAME, LOG_NAME, SUMMARY_NAME))
+
+
+def foreign_names(path: Path) -> list[str]:
+    """The entries of directory ``path`` that are not a run's (:data:`RUN_DIR_NAMES`) nor hidden."""
+    return sorted(p.name for p in path.iterdir() if not p.name.startswith(".") and p.name not in RUN_DIR_NAMES)
 
 
 def check_out(out: str | Path, *, overwrite: bool = False) -> Path:
     """Check that ``out`` may receive a run (before anything is built or run); returns it as a Path.
 
-    ``out`` may be missing or an empty directory; with ``overwrite`` it may also be a run directory
-    (complete or not), which is replaced when the new run is complete.
+    ``out`` may be missing, or a directory that holds no run (its files are kept: a sweep puts a point's
+    preset files there first); with ``overwrite`` it may also hold a run (complete or not), which is
+    replaced when the new run is complete.
 
     Raises:
-        ConfigError: ``out`` is a file; or it is a non-empty directory and ``overwrite`` is false (the
-            message says whether it holds a run and how to replace it); or, with ``overwrite``, it holds
-            files that are not a run's (never deleted).
+        ConfigError: ``out`` is a file; or it holds a run and ``overwrite`` is false (the message says
+            whether the run is complete and how to replace it); or, with ``overwrite``, it holds files
+            that are not a run's beside the run (never deleted).
     """
     out = Path(out)
     if not out.exists():
         return out
     if not out.is_dir():
         raise ConfigError(f"--out {str(out)!r} is a file, not a directory")
-    if not any(p for p in out.iterdir() if not p.name.startswith(".")):
+    if not holds_run(out):
+        leftovers = [n for n in ("report.md", "figures") if (out / n).exists() and not (
+            (out / n).is_dir() and not any((out / n).iterdir()))]
+        if leftovers:
+            raise ConfigError(f"--out {str(out)!r} holds {' and '.join(leftovers)} but no run; remove them or "
+                              "choose another --out")
         return out
-    if not looks_like_run_dir(out):
-        raise ConfigError(f"--out {str(out)!r} is a non-empty directory that does not hold a run; it is never "
-                          "replaced: choose another --out")
-    if overwrite:
-        return out
-    state = "a complete run" if (out / SUMMARY_NAME).is_file() else "an incomplete run (no summary.json)"
-    raise ConfigError(f"--out {str(out)!r} already holds {state}; pass --force to replace it, or choose another "
-                      "--out")
+    if not overwrite:
+        state = "a complete run" if (out / SUMMARY_NAME).is_file() else "an incomplete run (no summary.json)"
+        raise ConfigError(f"--out {str(out)!r} already holds {state}; pass --force to replace it, or choose "
+                          "another --out")
+    foreign = foreign_names(out)
+    if foreign:
+        raise ConfigError(f"--out {str(out)!r} holds a run and other files ({', '.join(foreign[:3])}"
+                          f"{', ...' if len(foreign) > 3 else ''}); it is never replaced: choose another --out")
+    return out
 
 
 def _pid_alive(pid: int) -> bool:
@@ -114,9 +122,24 @@ class AtomicRunDir:
         return RunDirectory(self.temp).create()
 
     def commit(self) -> Path:
-        """Move the finished run to its final name (replacing an old run there with ``overwrite``)."""
+        """Move the finished run to its final name.
+
+        A missing or empty final directory is replaced by one rename; an old run there (``overwrite``) is
+        moved aside first and deleted after. Into a directory that holds other files and no run, the run's
+        entries are moved one by one, ``summary.json`` last (those files are never moved or deleted).
+        """
         check_out(self.final, overwrite=self.overwrite)  # nothing appeared there meanwhile
         old: Path | None = None
+        if self.final.exists() and not holds_run(self.final) and any(self.final.iterdir()):
+            entries = sorted(self.temp.iterdir(), key=lambda p: p.name == SUMMARY_NAME)
+            for entry in entries:
+                target = self.final / entry.name
+                if target.is_dir() and not any(target.iterdir()):
+                    target.rmdir()  # an empty figures/ (check_out refused a full one)
+                entry.rename(target)
+            self.temp.rmdir()
+            self.committed = True
+            return self.final
         if self.final.exists():
             if any(self.final.iterdir()):
                 old = self.final.parent / f".{self.final.name}.old-{os.getpid()}"
