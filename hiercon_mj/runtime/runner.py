@@ -187,11 +187,12 @@ def expected_end(exp: Experiment, hierarchy: Any, t: float) -> float | None:
     run = exp.run
     if run.duration is not None:
         return min(float(run.duration), run.max_time)
-    ex = getattr(hierarchy, "executor", None)
+    top = getattr(hierarchy, "top", None)  # the top layer holds the plan executor
+    ex = getattr(top, "executor", None) if top is not None else getattr(hierarchy, "executor", None)
     prefix, suffix = len(getattr(ex, "prefix", ()) or ()), len(getattr(ex, "suffix", ()) or ())
     if run.laps is None or ex is None or suffix == 0:
         return None
-    laps_done = int(getattr(hierarchy, "executor_laps", 0))
+    laps_done = int(getattr(hierarchy, "laps", getattr(hierarchy, "executor_laps", 0)))
     index = int(getattr(ex, "index", 0))
     done = (prefix + laps_done * suffix + max(index - prefix, 0)) if (laps_done or index >= prefix) else index
     total = prefix + run.laps * suffix
