@@ -141,16 +141,16 @@ def run_experiment(
                 log.close()
         if rd is not None:
             rd.summary.write_text(json.dumps(summary, indent=2, default=_json_default), encoding="utf-8")
-    interrupted_late: KeyboardInterrupt | None = KeyboardInterrupt() if held else None
+    late: BaseException | None = KeyboardInterrupt() if held else None  # raised once the directory is done
     if rd is not None and atomic is not None:
         fig_paths: dict[str, Path] = {}
-        if figures and interrupted_late is None:
+        if figures and late is None:
             try:
                 from hiercon_mj.viz.figures import write_figures
 
                 fig_paths = write_figures(outcome, comps, rd.figures)
-            except KeyboardInterrupt as exc:  # skip the figures, still complete the directory
-                interrupted_late = exc
+            except BaseException as exc:  # Ctrl-C or a figure bug: skip the figures, still complete the directory
+                late = exc
                 fig_paths = {p.stem: p for p in sorted(rd.figures.glob("*.png"))}
         with deferred_sigint():
             from hiercon_mj.runtime.report import write_report
@@ -160,8 +160,8 @@ def run_experiment(
             rd = RunDirectory(atomic.final)
     if error is not None:
         raise error
-    if interrupted_late is not None:
-        raise interrupted_late
+    if late is not None:
+        raise late
     return RunResult(rd.root if rd else None, summary, outcome, comps, verdicts)
 
 
