@@ -3,7 +3,9 @@
 Public API::
 
     run_experiment(exp, *, out_dir, components=None, driver=None, events=(), log_wrapper=None, status=None,
-                   figures=True, base_dir=None) -> RunResult        # what `hiercon run` / `hiercon demo` call
+                   progress=None, figures=True, base_dir=None, overwrite=False) -> RunResult
+                                                                     # what `hiercon run` / `hiercon demo` call
+    AtomicRunDir, check_out, require_complete                        # run directories (runtime.rundir)
     with_run_options(exp, *, driver, laps, duration, seed) -> Experiment
     Hierarchy(exp, components, driver, *, log, events, status).run() -> Outcome   # the loop itself
     build_components(exp) -> Components; make_driver(exp, workspace, kind); loop_rates(exp, driver)
