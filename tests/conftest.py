@@ -2,9 +2,34 @@
 
 from __future__ import annotations
 
+import functools
 import os
+
+import pytest
 
 # MuJoCo picks its GL backend when it first creates a context; EGL works headless on the CI machines
 # (OSMesa via Debian's libosmesa6 is the fallback a user can select with MUJOCO_GL=osmesa).
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+
+@functools.cache
+def gl_unavailable() -> str | None:
+    """Why no OpenGL context can be made here (None: it can): MuJoCo's offscreen renderer on a tiny model."""
+    try:
+        import mujoco
+
+        renderer = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 16, 16)
+        renderer.close()
+    except Exception as exc:
+        return (f"no OpenGL context (MUJOCO_GL={os.environ.get('MUJOCO_GL')}; install libegl1, or libosmesa6 with "
+                f"MUJOCO_GL=osmesa): {type(exc).__name__}: {str(exc)[:200]}")
+    return None
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Tests marked ``gl`` are skipped, with the reason, where no OpenGL context exists."""
+    if item.get_closest_marker("gl") is not None:
+        reason = gl_unavailable()
+        if reason is not None:
+            pytest.skip(reason)
