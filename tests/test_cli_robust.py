@@ -63,13 +63,18 @@ def test_bad_files_through_the_cli_are_one_line_and_exit_2(tmp_path: Path,
         assert "Traceback" not in err
 
 
-def test_laps_and_duration_are_checked(capsys: pytest.CaptureFixture[str]) -> None:
+def test_laps_and_duration_are_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     for argv, key in ((["run", str(CH7), "--laps", "0"], "--laps"), (["demo", "--laps", "0"], "--laps"),
                       (["run", str(CH7), "--duration", "0"], "--duration"),
                       (["run", str(CH7), "--duration", "nan"], "--duration")):
         assert main(argv) == ExitCode.USAGE, argv
         err = capsys.readouterr().err
         assert key in err and "got" in err
+    zero = tmp_path / "zero.toml"
+    zero.write_text(CH7.read_text(encoding="utf-8").replace("\nlaps = 1\n", "\nlaps = 0\n", 1), encoding="utf-8")
+    assert "laps = 0" in zero.read_text(encoding="utf-8")
+    assert main(["run", str(zero), "--driver", "ideal"]) == ExitCode.USAGE
+    assert "`run.laps` must be at least 1" in capsys.readouterr().err
 
 
 # -- exit codes, help, lazy imports --------------------------------------------------------------------

@@ -75,6 +75,9 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
     from hiercon_mj.commands.progress import RunProgress, bars_enabled
     from hiercon_mj.runtime.rundir import check_out
 
+    if exp.run.laps is not None and exp.run.laps < 1 and exp.run.duration is None:
+        raise ConfigError(f"experiment {exp.name!r}: `run.laps` must be at least 1 (a run of no lap is vacuous), "
+                          f"got {exp.run.laps!r}")
     check_out(out, overwrite=force)  # refuse before anything is built
     try:
         from hiercon_mj.runtime.runner import run_experiment
