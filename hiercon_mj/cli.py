@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "run": "run an experiment file through the hierarchy and write a run directory",
     "bench": "run a benchmark (ours vs a baseline in the same run)",
     "sweep": "grid/random search over experiment parameters (resumable, local or Dask)",
+    "envelope": "largest wheel asymmetry / latency at which each contract still holds",
     "calibrate": "fit MuJoCo robot knobs to a recorded run; writes a robot preset",
     "compare": "sim-to-real gap of a recorded run: replay on ideal/nominal/calibrated sims",
     "view": "replay a recorded run in meshcat (or export it as HTML)",

@@ -93,7 +93,7 @@ def test_fault_during_a_run_ends_in_a_summary_that_says_why(tmp_path: Path) -> N
     from hiercon_mj.drivers.emulators import emulated_lab
     from hiercon_mj.drivers.lab import LabConfig
     from hiercon_mj.drivers.safety import SafetyStopError
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.runner import run_experiment, with_run_options
     from hiercon_mj.runtime.setup import build_components, make_driver
 
@@ -112,7 +112,7 @@ def test_fault_during_a_run_ends_in_a_summary_that_says_why(tmp_path: Path) -> N
 
 def test_the_shipped_lab_example_is_complete(capsys: pytest.CaptureFixture[str]) -> None:
     """experiments/lab_example.toml: an experiment whose [lab] section has every part the README names."""
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
 
     path = EXPERIMENTS / "lab_example.toml"
     exp = load_experiment(path)

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from hiercon_mj.errors import ConfigError
-from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.experiment import load_experiment
 from hiercon_mj.runtime import runner
 from hiercon_mj.runtime.rundir import AtomicRunDir, check_out, deferred_sigint, log_closed, require_complete
 from hiercon_mj.runtime.runner import expected_end, run_experiment, with_run_options
@@ -118,7 +118,7 @@ def test_ctrl_c_before_the_loop_leaves_nothing(tmp_path: Path, monkeypatch: pyte
 
 
 @pytest.mark.slow
-def test_ctrl_c_in_the_loop_and_in_the_figures(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_ctrl_c_in_the_loop_and_in_the_figures(tmp_path: Path) -> None:
     def ctrl_c(h: object) -> None:
         raise KeyboardInterrupt
 
@@ -127,16 +127,13 @@ def test_ctrl_c_in_the_loop_and_in_the_figures(tmp_path: Path, monkeypatch: pyte
     assert res.run_dir == out and res.summary["verdict"] == "interrupted"
     assert require_complete(out, what="test") == out and log_closed(out / "log.mcap")
 
-    import hiercon_mj.viz.figures as figures
-
     def slow_figures(outcome: object, comps: object, folder: Path) -> dict[str, Path]:
         (folder / "trajectory.png").write_bytes(b"png")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(figures, "write_figures", slow_figures)
     out = tmp_path / "figs"
     with pytest.raises(KeyboardInterrupt):
-        run_experiment(_exp(laps=1), out_dir=out, status=lambda line: None)
+        run_experiment(_exp(laps=1), out_dir=out, status=lambda line: None, figures=slow_figures)
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["verdict"] == "completed" and (out / "report.md").is_file()
     assert _leftovers(out) == []

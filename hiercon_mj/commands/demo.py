@@ -11,6 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hiercon_mj.drivers.registry import driver_names
+from hiercon_mj.resources import scenario_path
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from hiercon_mj.commands.exitcodes import EPILOG
@@ -19,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", help="run directory (default: runs/thesis_ch7-demo-<time>); a previous run there is "
                                  "replaced")
-    p.add_argument("--driver", choices=("mujoco", "ideal"), default="mujoco")
+    p.add_argument("--driver", choices=driver_names(simulated=True), default="mujoco",
+                   help="a simulated driver (default mujoco)")
     p.add_argument("--laps", type=int, default=1, help="completed suffix cycles (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random process")
     p.add_argument("--quiet", action="store_true", help="no status lines or progress bar")
@@ -27,23 +31,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=main)
 
 
-def scenario_path(name: str = "thesis_ch7") -> Path:
-    """The experiment file ``experiments/<name>.toml`` of the repository (searched from the package up)."""
-    from hiercon_mj.errors import ConfigError
-
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        candidate = parent / "experiments" / f"{name}.toml"
-        if candidate.is_file():
-            return candidate
-    raise ConfigError(f"cannot find experiments/{name}.toml next to the hiercon_mj package")
-
-
 def main(args: argparse.Namespace) -> int:
     import sys
 
     from hiercon_mj.commands.run import check_run_options, execute
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.log import SUMMARY_NAME, default_run_dir
     from hiercon_mj.runtime.runner import with_run_options
 

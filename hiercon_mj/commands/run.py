@@ -15,17 +15,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hiercon_mj.commands.exitcodes import EPILOG, ExitCode
+from hiercon_mj.drivers.registry import driver_names
 from hiercon_mj.errors import ConfigError
 
 if TYPE_CHECKING:
-    from hiercon_mj.experiments.config import Experiment
+    from hiercon_mj.experiment import Experiment
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run an experiment file through the hierarchy and write a run directory",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", help="experiment TOML file")
-    p.add_argument("--driver", choices=("ideal", "mujoco", "lab"), help="driver (default: the file's run.driver)")
+    p.add_argument("--driver", choices=driver_names(), help="driver (default: the file's run.driver)")
     p.add_argument("--out", help="run directory (default: runs/<name>-<time>-s<seed>); must not exist")
     p.add_argument("--force", action="store_true", help="replace --out if it already holds a run")
     g = p.add_mutually_exclusive_group()
@@ -41,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.runtime.log import default_run_dir
     from hiercon_mj.runtime.runner import with_run_options
 
@@ -110,7 +111,10 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
           flush=True)
     bar.start()
     try:
-        res = run_experiment(exp, out_dir=out, components=comps, status=status, figures=figures, base_dir=base_dir,
+        from hiercon_mj.viz.figures import write_figures
+
+        res = run_experiment(exp, out_dir=out, components=comps, status=status,
+                             figures=write_figures if figures else None, base_dir=base_dir,
                              log_wrapper=wrapper, progress=bar, overwrite=force)
     except KeyboardInterrupt:  # before the loop started (nothing written) or while writing the figures
         bar.close()
@@ -137,7 +141,10 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
 
     print(f"verdict: {s['verdict']} - {s['message']}")
     print(f"spec satisfied: {s['spec_satisfied']}  laps: {s['laps_completed']}  replans: {len(s['replans'])}")
-    print(f"P1 {fmt(c['P1'])}  P2 {fmt(c['P2'])}  P3 {fmt(c['P3'])}")
+    if "P1.hw" in c:
+        print(f"P1.hw {fmt(c['P1.hw'])}  P2 {fmt(c['P2'])}  P3 {fmt(c['P3'])}  (thesis P1 {fmt(c['P1'])})")
+    else:
+        print(f"P1 {fmt(c['P1'])}  P2 {fmt(c['P2'])}  P3 {fmt(c['P3'])}")
     if c["blame"]:
         print(f"blame: {c['blame']['contract']} (layer {c['blame']['layer']}) at t = {c['blame']['t']}")
     rms = m["tracking_rms_m"]

@@ -3,7 +3,7 @@
 Public API::
 
     run_experiment(exp, *, out_dir, components=None, driver=None, events=(), log_wrapper=None, status=None,
-                   progress=None, figures=True, base_dir=None, overwrite=False) -> RunResult
+                   progress=None, figures=None, base_dir=None, overwrite=False) -> RunResult
                                                                      # what `hiercon run` / `hiercon demo` call
     AtomicRunDir, check_out, require_complete                        # run directories (runtime.rundir)
     with_run_options(exp, *, driver, laps, duration, seed) -> Experiment

@@ -105,7 +105,8 @@ class Hierarchy:
         self.ws = components.workspace
         self.cells = CellIndex(self.ws, components.sets)
         self.delta = float(exp.mpc.delta)
-        self.truth_fn = getattr(driver, "true_pose", None)
+        # the Driver ABC's true_pose returns None (no ground truth); drivers with truth override it
+        self.truth_fn = driver.true_pose if type(driver).true_pose is not Driver.true_pose else None
         self.has_truth = self.truth_fn is not None
         lab = getattr(exp, "lab", None)  # the lab section's EKF noise model, when the experiment has one
         ekf_cfg = lab.ekf if exp.run.estimator == "ekf" and lab is not None and hasattr(lab, "ekf") else None

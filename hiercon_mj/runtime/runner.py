@@ -13,13 +13,17 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from hiercon_mj.config import toml_dumps
 from hiercon_mj.drivers.base import Driver
-from hiercon_mj.experiments.config import Experiment
+from hiercon_mj.experiment import Experiment
 from hiercon_mj.runtime.hierarchy import Hierarchy, Outcome
-from hiercon_mj.runtime.log import RunDirectory, RunLogWriter, toml_dumps
+from hiercon_mj.runtime.log import RunDirectory, RunLogWriter
 from hiercon_mj.runtime.rundir import AtomicRunDir, deferred_sigint
 from hiercon_mj.runtime.setup import Components, build_components, make_driver
 from hiercon_mj.runtime.summary import build_summary
+
+#: ``(outcome, components, directory) -> {figure name: path}``: draws a run's report figures.
+FigureWriter = Callable[[Any, Any, Path], dict[str, Path]]
 
 
 @dataclasses.dataclass
@@ -65,7 +69,7 @@ def run_experiment(
     log_wrapper: Callable[[RunLogWriter], Any] | None = None,
     status: Callable[[str], None] | None = None,
     progress: ProgressFn | None = None,
-    figures: bool = True,
+    figures: FigureWriter | bool | None = None,
     base_dir: str | Path | None = None,
     overwrite: bool = False,
 ) -> RunResult:
@@ -76,6 +80,9 @@ def run_experiment(
     closed at the end) replace the ones built from ``exp``; ``log_wrapper(writer)`` may wrap the log writer
     (a live view's tee); ``events`` are passed to :class:`Hierarchy`; ``status(line)`` gets the loop's
     status lines and ``progress(t, t_goal)`` is called with them (every ``run.status_period`` wall seconds).
+    ``figures`` draws the report's figures: a writer ``(outcome, components, directory) -> {name: path}``,
+    e.g. :func:`hiercon_mj.viz.figures.write_figures` (the runtime does not import the viz layer above it);
+    ``None`` or ``False``: no figures.
 
     The run directory is atomic (:mod:`hiercon_mj.runtime.rundir`): it is written under a hidden
     temporary name and renamed to ``out_dir`` once its summary is written, so ``out_dir`` holds a
@@ -90,6 +97,9 @@ def run_experiment(
         ConfigError, RateError, PlanningError, ...: from building the layers and the driver (before
             anything is written and anything runs).
     """
+    if figures is True or (figures and not callable(figures)):
+        raise TypeError("`figures` must be a figure writer (e.g. hiercon_mj.viz.figures.write_figures) or None, "
+                        f"got {figures!r}")
     wall0 = time.perf_counter()
     atomic = AtomicRunDir(Path(out_dir), overwrite=overwrite) if out_dir is not None else None
     comps = components or build_components(exp, base_dir=base_dir)
@@ -146,9 +156,7 @@ def run_experiment(
         fig_paths: dict[str, Path] = {}
         if figures and late is None:
             try:
-                from hiercon_mj.viz.figures import write_figures
-
-                fig_paths = write_figures(outcome, comps, rd.figures)
+                fig_paths = figures(outcome, comps, rd.figures)
             except BaseException as exc:  # Ctrl-C or a figure bug: skip the figures, still complete the directory
                 late = exc
                 fig_paths = {p.stem: p for p in sorted(rd.figures.glob("*.png"))}
