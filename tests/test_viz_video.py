@@ -118,19 +118,28 @@ def test_annotations_time_legend_and_cell_names(run_dir):
 def test_mp4_and_gif_files(run_dir, tmp_path):
     res = render_video(run_dir, tmp_path / "v.mp4", fps=5, width=161, height=91)
     assert res.format == "mp4" and res.frames == 11 and (res.width, res.height) == (160, 90)
+    import imageio_ffmpeg  # ships the ffmpeg that wrote it: no system ffmpeg needed
+
+    assert imageio_ffmpeg.count_frames_and_secs(str(res.path))[0] == 11
+    reader = imageio_ffmpeg.read_frames(str(res.path))
+    assert next(reader)["size"] == (160, 90)
+    reader.close()
     if shutil.which("ffprobe"):
         out = subprocess.run(["ffprobe", "-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries",
                               "stream=nb_read_frames,width,height", "-of", "csv=p=0", str(res.path)],
                              capture_output=True, text=True, check=True).stdout.strip()
         assert out == "160,90,11"
-    gif = render_video(run_dir, tmp_path / "v.gif", fps=4, width=120, height=68, speed=2.0)
+    calls = []
+    gif = render_video(run_dir, tmp_path / "v.gif", fps=4, width=120, height=68, speed=2.0,
+                       progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(k, 5) for k in range(1, 6)]  # the video command's progress bar
     with Image.open(gif.path) as im:
         assert im.n_frames == gif.frames == 5  # 2 s of run at 2x speed, 4 fps: frames at 0, 0.5, ... 2 s
         assert im.size == (120, 68)
 
 
 def test_gif_fallback_without_ffmpeg(run_dir, tmp_path, monkeypatch):
-    monkeypatch.setattr(video_mod.shutil, "which", lambda name: None)
+    monkeypatch.setattr(video_mod, "ffmpeg_executable", lambda: None)
     res = render_video(run_dir, tmp_path / "v.mp4", fps=2, width=96, height=54)
     assert res.format == "gif" and res.path.suffix == ".gif" and "ffmpeg" in res.note
     assert not (tmp_path / "v.mp4").exists()
@@ -151,7 +160,7 @@ def test_video_command(run_dir, tmp_path, capsys):
     out = tmp_path / "c.gif"
     assert cli_main(["video", str(run_dir), "--out", str(out), "--fps", "2", "--size", "96x54"]) == 0
     assert out.is_file() and "wrote" in capsys.readouterr().out
-    assert cli_main(["video", str(run_dir), "--size", "big"]) == 1
+    assert cli_main(["video", str(run_dir), "--size", "big"]) == 2
     assert "WIDTHxHEIGHT" in capsys.readouterr().err
 
 
