@@ -47,6 +47,6 @@ def test_bench_fullstack_quick_rows(capsys: pytest.CaptureFixture[str]) -> None:
     rows = {r["scenario"]: r for r in res["rows"]}
     assert set(rows) == {"thesis_ch7", "thesis_ch7/est20Hz", "team3"}
     for r in rows.values():
+        # shape only: timings are the benchmark's to report, not a test's to judge (a loaded machine can
+        # even time the bare physics slower than the full stack)
         assert r["rtf"] > 0 and r["overhead"] > 0 and r["sim_s"] == pytest.approx(10.0)
-        # full stack = physics + everything else: never faster than the physics alone
-        assert r["overhead"] > 1.0

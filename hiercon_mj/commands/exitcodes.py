@@ -40,6 +40,35 @@ MEANINGS: dict[ExitCode, str] = {
 EPILOG = "exit status:\n" + "\n".join(f"  {int(code):>3}  {text}" for code, text in MEANINGS.items())
 
 
+#: Run verdicts that mean the run stopped before its goal (:data:`ExitCode.STOPPED`).
+STOPPED_VERDICTS = ("no_plan", "unrecoverable", "stalled", "timeout")
+
+
+def for_summary(summary: dict) -> ExitCode:
+    """The exit status of a finished run from its ``summary.json`` object.
+
+    Precedence: interrupted (130) > error (1) > stopped early (5) > specification not satisfied (3) > a
+    governing contract or an assumption violated (4) > success (0). In hardware mode the thesis's P1 is
+    reported but not governing (``"governing": false``), so it does not decide the status.
+    """
+    verdict = summary.get("verdict")
+    if summary.get("interrupted") or verdict == "interrupted":
+        return ExitCode.INTERRUPTED
+    if verdict == "error":
+        return ExitCode.ERROR
+    if verdict in STOPPED_VERDICTS:
+        return ExitCode.STOPPED
+    if not summary.get("spec_satisfied"):
+        return ExitCode.SPEC_NOT_SATISFIED
+    c = summary.get("contracts") or {}
+    judged = [v for k, v in c.items() if k not in ("assumptions", "blame") and isinstance(v, dict)
+              and v.get("governing", True)]
+    judged += [v for v in (c.get("assumptions") or {}).values() if isinstance(v, dict)]
+    if any(not v.get("holds", True) for v in judged):
+        return ExitCode.CONTRACT_VIOLATED
+    return ExitCode.OK
+
+
 #: Errors that mean the input (a file, an option value) is bad: exit status 2, not 1.
 INPUT_ERRORS: tuple[type[BaseException], ...] = (ConfigError, SpecError, WorkspaceError)
 

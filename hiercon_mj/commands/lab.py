@@ -215,7 +215,9 @@ def run_main(args: argparse.Namespace) -> int:
     print(f"verdict: {s['verdict']} - {s['message']}")
     print(f"spec satisfied: {s['spec_satisfied']}  laps: {s['laps_completed']}")
     print(f"run directory: {res.run_dir}")
-    return 0 if s["spec_satisfied"] else 3
+    from hiercon_mj.commands.exitcodes import for_summary
+
+    return int(for_summary(s))
 
 
 def soak_main(args: argparse.Namespace) -> int:

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hiercon_mj.commands.exitcodes import EPILOG, ExitCode
+from hiercon_mj.commands.exitcodes import EPILOG, ExitCode, for_summary
 from hiercon_mj.drivers.registry import driver_names
 from hiercon_mj.errors import ConfigError
 
@@ -157,9 +157,7 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
         if sys.stdin is not None and sys.stdin.isatty() and s["verdict"] != "interrupted":
             live.hold()
         live.close()
-    if s["verdict"] == "interrupted":
-        return ExitCode.INTERRUPTED
-    return ExitCode.OK if s["spec_satisfied"] else ExitCode.SPEC_NOT_SATISFIED
+    return for_summary(s)
 
 
 def _summary_stamp(out: Path) -> int | None:

@@ -1,0 +1,67 @@
+"""A run's exit status from its summary: one code per outcome, with a fixed precedence."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hiercon_mj.commands.exitcodes import ExitCode, for_summary
+
+ROOT = Path(__file__).resolve().parents[1]
+
+OK = {
+    "verdict": "completed", "interrupted": False, "spec_satisfied": True,
+    "contracts": {"P1": {"holds": True, "governing": True}, "P2": {"holds": True, "governing": True},
+                  "P3": {"holds": True, "governing": True},
+                  "assumptions": {"A1.reference": {"holds": True}, "A2.start": {"holds": True}}, "blame": None},
+}
+
+
+def _with(**changes) -> dict:
+    s = copy.deepcopy(OK)
+    for path, value in changes.items():
+        node = s
+        keys = path.split("__")
+        for k in keys[:-1]:
+            node = node[k]
+        node[keys[-1]] = value
+    return s
+
+
+@pytest.mark.parametrize(("summary", "code"), [
+    (OK, ExitCode.OK),
+    (_with(contracts__P1__holds=False), ExitCode.CONTRACT_VIOLATED),
+    (_with(**{"contracts__assumptions__A1.reference": {"holds": False}}), ExitCode.CONTRACT_VIOLATED),
+    (_with(spec_satisfied=False), ExitCode.SPEC_NOT_SATISFIED),
+    (_with(spec_satisfied=False, contracts__P2__holds=False), ExitCode.SPEC_NOT_SATISFIED),
+    (_with(verdict="no_plan", spec_satisfied=False), ExitCode.STOPPED),
+    (_with(verdict="stalled", spec_satisfied=False), ExitCode.STOPPED),
+    (_with(verdict="error", spec_satisfied=False), ExitCode.ERROR),
+    (_with(verdict="interrupted", interrupted=True, spec_satisfied=False), ExitCode.INTERRUPTED),
+])
+def test_precedence(summary: dict, code: ExitCode) -> None:
+    assert for_summary(summary) == code
+
+
+def test_a_non_governing_thesis_p1_does_not_decide_in_hardware_mode() -> None:
+    s = _with(contracts__P1={"holds": False, "governing": False})
+    s["contracts"]["P1.hw"] = {"holds": True, "governing": True}
+    assert for_summary(s) == ExitCode.OK
+    s["contracts"]["P1.hw"]["holds"] = False
+    assert for_summary(s) == ExitCode.CONTRACT_VIOLATED
+
+
+@pytest.mark.slow
+def test_hiercon_run_returns_the_code_of_its_summary(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    rc = subprocess.run([sys.executable, "-m", "hiercon_mj.cli", "run", str(ROOT / "experiments" / "lab_case1.toml"),
+                         "--driver", "ideal", "--out", str(out), "--quiet", "--no-figures"],
+                        capture_output=True, text=True, timeout=300).returncode
+    s = json.loads((out / "summary.json").read_text())
+    assert rc == int(for_summary(s)) == 0, (rc, s["verdict"], s["contracts"]["P1.hw"]["holds"])
+    assert not s["contracts"]["P1"]["holds"] and not s["contracts"]["P1"]["governing"]
