@@ -54,6 +54,11 @@ class RunConfig:
     )
     status_period: float = field(2.0, doc="wall seconds between status lines (0: quiet)")
     log_flush_period: float = field(1.0, doc="wall seconds between log chunk flushes")
+    foxglove: bool = field(
+        True, doc="also log the run in Foxglove's well-known schemas (/foxglove/... topics: cells, plan, MPC "
+        "horizon, poses, x_m, reference) for Foxglove's 3-D panel (hiercon_mj.runtime.foxglove)")
+    tables: Literal["parquet", "csv", "none"] = field(
+        "parquet", doc="per-run sample tables written into the run directory (hiercon_mj.runtime.tables)")
 
     def __post_init__(self) -> None:
         if self.laps is not None and (not isinstance(self.laps, int) or self.laps < 0):

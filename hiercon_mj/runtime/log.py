@@ -71,6 +71,9 @@ Topics (``{robot}`` is a robot name, as in ``/run/info``'s ``robots``; units: m,
     /status                      {t, event, wall_s, rtf, lap, step, verdict, message}   periodic status
                                                               ("progress") and the final "end" message
 
+Beside these, ``/foxglove/...`` topics (when ``run.foxglove`` is on) carry the same run in Foxglove's
+well-known schemas for its 3-D panel (:mod:`hiercon_mj.runtime.foxglove`); :func:`read_run` skips them.
+
 Rates: the three pose topics (pose_true, pose_observed, estimate) are written every ``run.pose_log_period``
 (default: the tracker period, 20 Hz in the thesis scenarios); wheels, unicycle and reference every tracker
 period; mpc every T; cell, /plan, /plan/step and /contracts when they happen; /status every
@@ -109,6 +112,9 @@ CONFIG_NAME = "config.toml"
 SUMMARY_NAME = "summary.json"
 REPORT_NAME = "report.md"
 FIGURES_DIR = "figures"
+#: Topics under this prefix carry other tools' schemas (Foxglove's, :mod:`hiercon_mj.runtime.foxglove`);
+#: :func:`read_run` skips them (read them with any MCAP reader).
+FOREIGN_PREFIX = "/foxglove/"
 
 _NUM = {"type": ["number", "null"]}
 _INT = {"type": "integer"}
@@ -313,6 +319,40 @@ class RunLogWriter:
         if now - self._last_flush >= self._flush_period:
             self.flush()
 
+    def write_encoded(self, topic: str, t: float, data: bytes, *, schema_name: str, schema: bytes) -> None:
+        """Append a ready-encoded JSON message on a topic outside this module's list, with its own schema.
+
+        For other consumers' schemas beside the project's topics (Foxglove's well-known schemas:
+        :mod:`hiercon_mj.runtime.foxglove`). The first message on ``topic`` registers its channel with the
+        JSON schema ``schema`` (bytes) named ``schema_name`` (registered once per name). ``t`` [s] is the
+        log/publish time; ``data`` is written as given (it need not carry ``"t"``).
+
+        Raises:
+            ValueError: ``topic`` does not start with :data:`FOREIGN_PREFIX`, or the writer is closed.
+        """
+        if self._closed:
+            raise ValueError(f"run log {str(self.path)!r} is closed")
+        cid = self._channels.get(topic)
+        if cid is None:
+            if not topic.startswith(FOREIGN_PREFIX):
+                raise ValueError(f"topic {topic!r} with a foreign schema must start with {FOREIGN_PREFIX!r}")
+            key = "schema:" + schema_name
+            sid = self._schemas.get(key)
+            if sid is None:
+                sid = self._writer.register_schema(name=schema_name, encoding=SchemaEncoding.JSONSchema, data=schema)
+                self._schemas[key] = sid
+            cid = self._writer.register_channel(topic=topic, message_encoding=MessageEncoding.JSON, schema_id=sid)
+            self._channels[topic] = cid
+            self._seq[cid] = 0
+        stamp = int(round(float(t) * 1e9))
+        self._seq[cid] += 1
+        self._writer.add_message(channel_id=cid, log_time=stamp, publish_time=stamp, data=data,
+                                 sequence=self._seq[cid])
+        self.message_count += 1
+        now = time.monotonic()
+        if now - self._last_flush >= self._flush_period:
+            self.flush()
+
     def write_robot(self, robot: str, kind: str, t: float, message: Mapping[str, Any]) -> None:
         """:meth:`write` on ``/robot/{robot}/{kind}``."""
         key = (robot, kind)
@@ -481,7 +521,7 @@ def _iter_with_state(path: str | Path) -> Iterator[tuple[str, dict[str, Any], bo
                     continue
                 elif isinstance(record, Message):
                     ch = channels.get(record.channel_id)
-                    if ch is None:
+                    if ch is None or ch.topic.startswith(FOREIGN_PREFIX):
                         continue
                     yield ch.topic, json.loads(record.data), False
         except Exception:  # any failure past this point is a truncated or corrupt tail

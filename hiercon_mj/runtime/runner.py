@@ -88,9 +88,20 @@ def run_experiment(
     if rd is not None:
         rd.config.write_text(toml_dumps(exp.to_dict()), encoding="utf-8")
     log: Any = RunLogWriter(rd.log, flush_period_s=exp.run.log_flush_period) if rd is not None else None
+    extra: list[Any] = []
+    if log is not None and exp.run.foxglove:
+        from hiercon_mj.runtime.foxglove import FoxgloveObserver
+
+        extra.append(FoxgloveObserver(log))
+    tables = None
+    if rd is not None and exp.run.tables != "none":
+        from hiercon_mj.runtime.tables import SampleRecorder
+
+        tables = SampleRecorder()
+        extra.append(tables)
     if log is not None and log_wrapper is not None:
         log = log_wrapper(log)
-    hierarchy = Hierarchy(exp, comps, driver, log=log, events=events, status=status)
+    hierarchy = Hierarchy(exp, comps, driver, log=log, events=events, status=status, observers=extra)
     error: BaseException | None = None
     outcome: Outcome | None = None
     try:
@@ -111,6 +122,10 @@ def run_experiment(
             log.close()
     if rd is not None:
         rd.summary.write_text(json.dumps(summary, indent=2, default=_json_default), encoding="utf-8")
+        if tables is not None:
+            from hiercon_mj.runtime.tables import write_tables
+
+            write_tables(rd.root, tables.frames(), exp.run.tables)
         fig_paths: dict[str, Path] = {}
         if figures:
             from hiercon_mj.viz.figures import write_figures

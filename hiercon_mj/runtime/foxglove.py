@@ -1,0 +1,316 @@
+r"""The run in Foxglove's well-known schemas, beside the project's own topics in the same ``log.mcap``.
+
+Foxglove (what robotics users open an MCAP with) draws messages in its 3-D panel when their schema is
+one of its published well-known schemas. :class:`FoxgloveObserver` writes them, JSON-encoded, with the
+published JSON schemas (``hiercon_mj/runtime/foxglove_schemas/``, copied unchanged from
+github.com/foxglove/foxglove-sdk ``schemas/jsonschema``; MIT licence) as each channel's schema:
+
+=================================  ========================  ==========================================
+topic                              schema                    what, when
+=================================  ========================  ==========================================
+``/foxglove/cells``                ``foxglove.SceneUpdate``  the workspace, once at t = 0: each cell a flat
+                                                             cube (axis-aligned rectangle) or a triangle
+                                                             fan (any convex polygon) in its label's colour
+                                                             (the MuJoCo floor's: one colour per label), its
+                                                             name and label as text
+``/foxglove/robots``               ``foxglove.SceneUpdate``  each robot's body (cylinder r = 25 mm, h = 30 mm,
+                                                             an arrow along its heading) in the robot's frame,
+                                                             once at t = 0 (``frame_locked``: it follows the
+                                                             frame)
+``/foxglove/plan``                 ``foxglove.SceneUpdate``  per robot, the plan's path through its cells'
+                                                             centres (prefix, suffix, back to the suffix's
+                                                             first cell; LINE_STRIP), at t = 0 and every
+                                                             successful replan
+``/foxglove/mpc_horizon``          ``foxglove.SceneUpdate``  per robot, the MPC's predicted positions
+                                                             x_m[0..N] (LINE_STRIP), every solve, lifetime T
+``/foxglove/tf``                   ``foxglove.FrameTransform``  ``world`` → robot frame (the true pose where
+                                                             the driver has one, else the estimate), at the
+                                                             pose-log rate
+``/foxglove/{robot}/pose_true``    ``foxglove.PoseInFrame``  driver ground truth (sim/ideal), pose-log rate
+``/foxglove/{robot}/estimate``     ``foxglove.PoseInFrame``  the estimator's output, pose-log rate
+``/foxglove/{robot}/mid_state``    ``foxglove.PoseInFrame``  the mid-level state x_m (position; heading =
+                                                             direction of its velocity, the last one while
+                                                             at rest), every period T
+``/foxglove/{robot}/reference``    ``foxglove.PoseInFrame``  the tracker's reference (position; heading =
+                                                             direction of dp/dt), every tracker period
+=================================  ========================  ==========================================
+
+Frames: ``world`` is the workspace frame (x, y in m, z up; everything lies in z = 0); each robot has a
+frame named after it. Timestamps (``timestamp`` fields and the MCAP log time) are the driver time. Units:
+m, rad (quaternions about z), s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hiercon_mj.runtime.observers import RunObserver
+
+SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
+#: The published schemas this module writes (schema name → file in :data:`SCHEMA_DIR`).
+SCHEMA_FILES: dict[str, str] = {
+    "foxglove.SceneUpdate": "SceneUpdate.json",
+    "foxglove.FrameTransform": "FrameTransform.json",
+    "foxglove.PoseInFrame": "PoseInFrame.json",
+}
+WORLD = "world"
+#: Elisa-3 body: cylinder radius and height [m] (hardware facts: r = 25 mm, h = 30 mm).
+ROBOT_RADIUS = 0.025
+ROBOT_HEIGHT = 0.030
+CELL_ALPHA = 0.55
+LINE_STRIP = 0  # foxglove.LineType
+
+
+@cache
+def schema_bytes(name: str) -> bytes:
+    """The published JSON schema of the well-known type ``name`` (``"foxglove.SceneUpdate"``), as bytes.
+
+    Raises:
+        KeyError: a type this module does not write (the message lists those it does).
+    """
+    if name not in SCHEMA_FILES:
+        raise KeyError(f"no Foxglove schema {name!r} here; known: {', '.join(SCHEMA_FILES)}")
+    return (SCHEMA_DIR / SCHEMA_FILES[name]).read_bytes()
+
+
+def label_colour(label: str | None, labels: Sequence[str]) -> tuple[float, float, float, float]:
+    """RGBA in [0, 1] of a cell label, one colour per label: the MuJoCo floor's colours
+    (:func:`hiercon_mj.sim.arena.label_colours`: labels in sorted order, cycled; unlabelled cells grey)."""
+    from hiercon_mj.sim.arena import LABEL_COLOURS, UNLABELLED_COLOUR
+
+    if label is None:
+        return UNLABELLED_COLOUR
+    ordered = sorted(labels)
+    if label not in ordered:
+        raise ValueError(f"label {label!r} is not one of the workspace's labels {ordered}")
+    return LABEL_COLOURS[ordered.index(label) % len(LABEL_COLOURS)]
+
+
+# -- message builders (plain dicts, as the schemas describe them) -------------------------------------
+
+
+def stamp(t: float) -> dict[str, int]:
+    """``{sec, nsec}`` of a driver time ``t`` [s] (t >= 0)."""
+    ns = max(0, int(round(float(t) * 1e9)))
+    sec, nsec = divmod(ns, 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def yaw_quaternion(theta: float) -> dict[str, float]:
+    """Quaternion ``{x, y, z, w}`` of a rotation by ``theta`` [rad] about z."""
+    return {"x": 0.0, "y": 0.0, "z": math.sin(0.5 * theta), "w": math.cos(0.5 * theta)}
+
+
+def pose(x: float, y: float, theta: float = 0.0, z: float = 0.0) -> dict[str, Any]:
+    """``foxglove.Pose`` at (x, y, z) [m], heading ``theta`` [rad]."""
+    return {"position": {"x": float(x), "y": float(y), "z": float(z)}, "orientation": yaw_quaternion(theta)}
+
+
+def colour(rgba: Sequence[float], alpha: float | None = None) -> dict[str, float]:
+    """``foxglove.Color`` of an RGBA sequence in [0, 1] (``alpha`` replaces its a)."""
+    r, g, b, a = (float(v) for v in rgba)
+    return {"r": r, "g": g, "b": b, "a": float(alpha) if alpha is not None else a}
+
+
+def entity(t: float, eid: str, *, frame_id: str = WORLD, lifetime: float = 0.0, frame_locked: bool = False,
+           metadata: Mapping[str, str] | None = None, **primitives: list[dict[str, Any]]) -> dict[str, Any]:
+    """``foxglove.SceneEntity`` (every primitive list present, empty unless given; lifetime 0 = forever)."""
+    out: dict[str, Any] = {
+        "timestamp": stamp(t), "frame_id": frame_id, "id": eid, "lifetime": stamp(lifetime),
+        "frame_locked": frame_locked, "metadata": [{"key": k, "value": v} for k, v in (metadata or {}).items()],
+    }
+    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
+        out[kind] = primitives.pop(kind, [])
+    if primitives:
+        raise ValueError(f"unknown SceneEntity primitive list(s): {', '.join(primitives)}")
+    return out
+
+
+def line_strip(points: np.ndarray, rgba: Sequence[float], *, thickness: float, z: float) -> dict[str, Any]:
+    """``foxglove.LinePrimitive`` (LINE_STRIP) through ``points`` ``(n, 2)`` [m] at height ``z``."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    return {"type": LINE_STRIP, "pose": pose(0.0, 0.0), "thickness": float(thickness), "scale_invariant": False,
+            "points": [{"x": float(x), "y": float(y), "z": float(z)} for x, y in pts], "color": colour(rgba),
+            "colors": [], "indices": []}
+
+
+def _is_axis_box(v: np.ndarray) -> bool:
+    if len(v) != 4:
+        return False
+    xs, ys = np.unique(np.round(v[:, 0], 12)), np.unique(np.round(v[:, 1], 12))
+    return len(xs) == 2 and len(ys) == 2
+
+
+def cell_entity(t: float, cell: Any, rgba: Sequence[float], *, thickness: float = 0.001) -> dict[str, Any]:
+    """One workspace cell: a flat cube (axis-aligned rectangle) or a triangle fan, name + label as text."""
+    v = np.asarray(cell.vertices, dtype=float).reshape(-1, 2)
+    c = v.mean(axis=0)
+    col = colour(rgba, CELL_ALPHA)
+    prims: dict[str, list[dict[str, Any]]] = {}
+    if _is_axis_box(v):
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        prims["cubes"] = [{"pose": pose(*(0.5 * (lo + hi)), z=-0.5 * thickness),
+                           "size": {"x": float(hi[0] - lo[0]), "y": float(hi[1] - lo[1]), "z": thickness},
+                           "color": col}]
+    else:
+        pts = []
+        for k in range(1, len(v) - 1):  # the vertices are a convex hull in order: a fan from vertex 0
+            pts.extend({"x": float(p[0]), "y": float(p[1]), "z": 0.0} for p in (v[0], v[k], v[k + 1]))
+        prims["triangles"] = [{"pose": pose(0.0, 0.0), "points": pts, "color": col, "colors": [], "indices": []}]
+    text = cell.name if cell.label is None else f"{cell.name} ({cell.label})"
+    prims["texts"] = [{"pose": pose(c[0], c[1], z=0.002), "billboard": True, "font_size": 14.0,
+                       "scale_invariant": True, "color": colour((0.1, 0.1, 0.1, 1.0)), "text": text}]
+    return entity(t, f"cell/{cell.name}", metadata={"cell": cell.name, "label": cell.label or ""}, **prims)
+
+
+def robot_entity(t: float, robot: str, rgba: Sequence[float]) -> dict[str, Any]:
+    """A robot's body in its own frame: a cylinder and an arrow along +x (its heading)."""
+    cyl = {"pose": pose(0.0, 0.0, z=0.5 * ROBOT_HEIGHT),
+           "size": {"x": 2 * ROBOT_RADIUS, "y": 2 * ROBOT_RADIUS, "z": ROBOT_HEIGHT},
+           "bottom_scale": 1.0, "top_scale": 1.0, "color": colour(rgba, 0.9)}
+    arrow = {"pose": pose(0.0, 0.0, z=ROBOT_HEIGHT + 0.002), "shaft_length": 0.8 * ROBOT_RADIUS,
+             "shaft_diameter": 0.004, "head_length": 0.012, "head_diameter": 0.012, "color": colour((1, 1, 1, 1))}
+    return entity(t, f"robot/{robot}", frame_id=robot, frame_locked=True, cylinders=[cyl], arrows=[arrow])
+
+
+def scene_update(entities: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """``foxglove.SceneUpdate`` adding/replacing ``entities`` (no deletions)."""
+    return {"deletions": [], "entities": list(entities)}
+
+
+# -- the hot paths: hand-formatted JSON of the per-tick messages ---------------------------------------
+
+
+def _fmt_stamp(t: float) -> str:
+    ns = max(0, int(round(t * 1e9)))
+    return f'{{"sec":{ns // 1_000_000_000},"nsec":{ns % 1_000_000_000}}}'
+
+
+def pose_in_frame_json(t: float, x: float, y: float, theta: float) -> bytes | None:
+    """``foxglove.PoseInFrame`` in ``world`` as JSON bytes (``None`` when a value is not finite)."""
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
+        return None
+    return (f'{{"timestamp":{_fmt_stamp(t)},"frame_id":"{WORLD}","pose":{{"position":{{"x":{float(x)!r},'
+            f'"y":{float(y)!r},"z":0.0}},"orientation":{{"x":0.0,"y":0.0,"z":{math.sin(0.5 * theta)!r},'
+            f'"w":{math.cos(0.5 * theta)!r}}}}}}}').encode()
+
+
+def frame_transform_json(t: float, child: str, x: float, y: float, theta: float) -> bytes | None:
+    """``foxglove.FrameTransform`` ``world`` → ``child`` as JSON bytes (``None`` when not finite)."""
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
+        return None
+    return (f'{{"timestamp":{_fmt_stamp(t)},"parent_frame_id":"{WORLD}","child_frame_id":{json.dumps(child)},'
+            f'"translation":{{"x":{float(x)!r},"y":{float(y)!r},"z":0.0}},"rotation":{{"x":0.0,"y":0.0,'
+            f'"z":{math.sin(0.5 * theta)!r},"w":{math.cos(0.5 * theta)!r}}}}}').encode()
+
+
+def _heading(vx: float, vy: float, last: float, *, eps: float = 1e-9) -> float:
+    return math.atan2(vy, vx) if vx * vx + vy * vy > eps * eps else last
+
+
+class FoxgloveObserver(RunObserver):
+    """Writes the ``/foxglove/...`` topics (module docstring) into a run log.
+
+    Args:
+        log: the :class:`~hiercon_mj.runtime.log.RunLogWriter` (anything with ``write_encoded``).
+        pose_every: write the pose/transform topics every this many estimator ticks (``None``: the run
+            log's pose rate, ``run.pose_log_period``, default the tracker period).
+
+    The workspace, robots, rates and T come from the run at :meth:`start`.
+    """
+
+    def __init__(self, log: Any, *, pose_every: int | None = None) -> None:
+        from hiercon_mj.viz.scene import ROBOT_COLOURS
+
+        self.log = log
+        self._pose_every = pose_every
+        self.pose_every = 1
+        self._palette = tuple((((c >> 16) & 255) / 255, ((c >> 8) & 255) / 255, (c & 255) / 255, 1.0)
+                              for c in ROBOT_COLOURS)
+        self._schema = {name: schema_bytes(name) for name in SCHEMA_FILES}
+        self.names: tuple[str, ...] = ()
+        self.mpc_period = 0.0
+        self._truth = True
+
+    def _setup(self, run: Any) -> None:
+        exp, rates = run.exp, run.rates
+        every = self._pose_every or round((exp.run.pose_log_period or rates.tracker) / rates.estimator)
+        self.pose_every = max(1, int(every))
+        self.mpc_period = float(exp.mpc.period)
+        self.ws = run.ws
+        self.names = tuple(run.names)
+        self._truth = bool(run.has_truth)
+        labels = sorted(self.ws.labels)
+        self._cell_colours = {c.name: label_colour(c.label, labels) for c in self.ws.cells}
+        self._robot_colours = {n: self._palette[i % len(self._palette)] for i, n in enumerate(self.names)}
+        self._centres = {c.name: np.asarray(c.vertices, dtype=float).mean(axis=0) for c in self.ws.cells}
+        self._topics = {n: {k: f"/foxglove/{n}/{k}" for k in ("pose_true", "estimate", "mid_state", "reference")}
+                        for n in self.names}
+        self._mid_heading = dict.fromkeys(self.names, 0.0)
+        self._ref_heading = dict.fromkeys(self.names, 0.0)
+
+    def _write(self, topic: str, t: float, schema: str, data: bytes | None) -> None:
+        if data is not None:
+            self.log.write_encoded(topic, t, data, schema_name=schema, schema=self._schema[schema])
+
+    def _scene(self, topic: str, t: float, entities: Sequence[dict[str, Any]]) -> None:
+        data = json.dumps(scene_update(entities), separators=(",", ":"), allow_nan=False).encode()
+        self._write(topic, t, "foxglove.SceneUpdate", data)
+
+    def start(self, run: Any) -> None:
+        self._setup(run)
+        self._scene("/foxglove/cells", 0.0, [cell_entity(0.0, c, self._cell_colours[c.name]) for c in self.ws.cells])
+        self._scene("/foxglove/robots", 0.0, [robot_entity(0.0, n, self._robot_colours[n]) for n in self.names])
+
+    def sensed(self, t: float, tick: int, samples: Sequence[tuple[str, Any, np.ndarray, np.ndarray]]) -> None:
+        if tick % self.pose_every:
+            return
+        write = self._write
+        for name, _ro, e, truth in samples:
+            topics = self._topics[name]
+            tx, ty, tth = float(truth[0]), float(truth[1]), float(truth[2])
+            ex, ey, eth = float(e[0]), float(e[1]), float(e[2])
+            write("/foxglove/tf", t, "foxglove.FrameTransform", frame_transform_json(t, name, tx, ty, tth))
+            if self._truth:
+                write(topics["pose_true"], t, "foxglove.PoseInFrame", pose_in_frame_json(t, tx, ty, tth))
+            write(topics["estimate"], t, "foxglove.PoseInFrame", pose_in_frame_json(t, ex, ey, eth))
+
+    def plan(self, t: float, entry: dict[str, Any]) -> None:
+        robots = entry.get("robots")
+        if not entry.get("success") or not robots:
+            return
+        ents = []
+        for name, rp in robots.items():
+            cells = [*rp["prefix"], *rp["suffix"], *rp["suffix"][:1]]
+            pts = np.array([self._centres[c] for c in cells], dtype=float)
+            ents.append(entity(t, f"plan/{name}", metadata={"robot": name},
+                               lines=[line_strip(pts, self._robot_colours[name], thickness=0.004, z=0.003)]))
+        self._scene("/foxglove/plan", t, ents)
+
+    def solved(self, t: float, solve: Any) -> None:
+        res = solve.result
+        if not res.success:
+            return
+        states = np.asarray(res.states, dtype=float).reshape(-1, 4)
+        rgba = self._robot_colours[solve.robot]
+        self._scene("/foxglove/mpc_horizon", t, [entity(
+            t, f"horizon/{solve.robot}", lifetime=self.mpc_period, metadata={"robot": solve.robot},
+            lines=[line_strip(states[:, :2], rgba, thickness=0.002, z=0.004)])])
+
+    def period(self, t: float, stacks: Mapping[str, Any]) -> None:
+        for s in stacks.values():
+            px, py, vx, vy = (float(v) for v in s.mid)
+            th = self._mid_heading[s.name] = _heading(vx, vy, self._mid_heading[s.name])
+            self._write(self._topics[s.name]["mid_state"], t, "foxglove.PoseInFrame", pose_in_frame_json(t, px, py, th))
+
+    def controlled(self, t: float, robot: str, ref: Any, cmd: Any, wheels: Any) -> None:
+        px, py = float(ref.p[0]), float(ref.p[1])
+        th = self._ref_heading[robot] = _heading(float(ref.dp[0]), float(ref.dp[1]), self._ref_heading[robot])
+        self._write(self._topics[robot]["reference"], t, "foxglove.PoseInFrame", pose_in_frame_json(t, px, py, th))
