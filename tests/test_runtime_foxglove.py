@@ -215,3 +215,12 @@ def test_switch_off_and_topic_guard(tmp_path: Path) -> None:
     assert not (tmp_path / "run" / "samples.parquet").exists()
     with RunLogWriter(tmp_path / "x.mcap") as log, pytest.raises(ValueError, match="/robot/a/pose_true"):
         log.write_encoded("/robot/a/pose_true", 0.0, b"{}", schema_name="foxglove.PoseInFrame", schema=b"{}")
+
+
+def test_label_colours_match_the_mujoco_floor() -> None:
+    from hiercon_mj.runtime import foxglove
+    from hiercon_mj.sim import arena
+
+    assert foxglove.LABEL_COLOURS == arena.LABEL_COLOURS and foxglove.UNLABELLED_COLOUR == arena.UNLABELLED_COLOUR
+    with pytest.raises(ValueError, match="'z'"):
+        foxglove.label_colour("z", ["a", "b"])

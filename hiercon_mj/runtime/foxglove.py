@@ -80,11 +80,23 @@ def schema_bytes(name: str) -> bytes:
     return (SCHEMA_DIR / SCHEMA_FILES[name]).read_bytes()
 
 
-def label_colour(label: str | None, labels: Sequence[str]) -> tuple[float, float, float, float]:
-    """RGBA in [0, 1] of a cell label, one colour per label: the MuJoCo floor's colours
-    (:func:`hiercon_mj.sim.arena.label_colours`: labels in sorted order, cycled; unlabelled cells grey)."""
-    from hiercon_mj.sim.arena import LABEL_COLOURS, UNLABELLED_COLOUR
+#: Cell colours (RGBA in [0, 1]) by label, labels in sorted order, cycled; unlabelled cells grey. The same
+#: values as the MuJoCo floor's (:data:`hiercon_mj.sim.arena.LABEL_COLOURS`; a test keeps them equal), kept
+#: here so that logging an ideal-driver run does not import dm_control.
+LABEL_COLOURS: tuple[tuple[float, float, float, float], ...] = (
+    (0.35, 0.65, 0.95, 1.0), (0.40, 0.80, 0.40, 1.0), (0.95, 0.45, 0.40, 1.0),
+    (0.95, 0.80, 0.30, 1.0), (0.70, 0.50, 0.90, 1.0), (0.40, 0.85, 0.85, 1.0),
+)
+UNLABELLED_COLOUR = (0.86, 0.86, 0.84, 1.0)
 
+
+def label_colour(label: str | None, labels: Sequence[str]) -> tuple[float, float, float, float]:
+    """RGBA in [0, 1] of a cell label, one colour per label (:data:`LABEL_COLOURS`, by the label's place
+    in sorted ``labels``; ``None``: :data:`UNLABELLED_COLOUR`).
+
+    Raises:
+        ValueError: ``label`` is not one of ``labels``.
+    """
     if label is None:
         return UNLABELLED_COLOUR
     ordered = sorted(labels)

@@ -1,0 +1,108 @@
+"""The notebook API (hiercon_mj.api, re-exported from hiercon_mj): each wrapper gives what the CLI gives,
+and the example notebook script runs headless."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import io
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import hiercon_mj as hc
+from hiercon_mj.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+CH7 = ROOT / "experiments" / "thesis_ch7.toml"
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> hc.Run:
+    return hc.run(CH7, driver="ideal", duration=3.0, out=tmp_path_factory.mktemp("api") / "run", seed=2)
+
+
+def test_load_experiment_with_overrides_and_errors() -> None:
+    exp = hc.load_experiment(CH7, {"mpc.horizon": 12, "run.seed": 4})
+    assert exp.mpc.horizon == 12 and exp.run.seed == 4
+    with pytest.raises(ConfigError, match="nosuch"):
+        hc.load_experiment(CH7, {"mpc.nosuch": 1})
+    with pytest.raises(ConfigError, match="int 3"):
+        hc.plan(3)  # type: ignore[arg-type]
+
+
+def test_plan_equals_the_cli(capsys: pytest.CaptureFixture[str]) -> None:
+    from hiercon_mj.cli import main
+
+    assert main(["plan", str(CH7), "--json"]) == 0
+    cli = json.loads(capsys.readouterr().out)
+    p = hc.plan(CH7)
+    mine = p.to_json()
+    assert mine["robots"] == cli["robots"] and mine["cost"] == cli["cost"]
+    assert p.robots["elisa1"].prefix == cli["robots"]["elisa1"]["prefix"]
+
+
+def test_run_object(run: hc.Run) -> None:
+    summary = json.loads((run.run_dir / "summary.json").read_text())
+    assert run.summary == summary and run.verdict == "duration" and summary["seed"] == 2
+    c = run.contracts.set_index("contract")
+    assert list(c.index) == ["P1", "P2", "P3", *summary["contracts"]["assumptions"]]
+    for k in ("P1", "P2", "P3"):
+        assert bool(c.loc[k, "holds"]) == summary["contracts"][k]["holds"]
+        assert c.loc[k, "margin"] == pytest.approx(summary["contracts"][k]["margin"])
+    assert c.attrs["blame"] == summary["contracts"]["blame"]
+    assert set(run.figures) == {p.stem for p in (run.run_dir / "figures").glob("*.png")} and run.figures
+    dt = summary["rates"]["estimator"]
+    assert len(run.samples) == round(3.0 / dt) + 1 and run.samples.attrs["units"]["x_true"] == "m"
+    assert len(run.mid) >= 4 and run.log.robots == ["elisa1"]
+    with pytest.raises(ConfigError, match="laps"):
+        hc.run(CH7, laps=1, duration=2.0, out=run.run_dir.parent / "x")
+    with pytest.raises(ConfigError, match="already holds a log"):
+        hc.run(CH7, driver="ideal", duration=1.0, out=run.run_dir)
+
+
+def test_compare_and_calibrate_wrappers(run: hc.Run, tmp_path: Path) -> None:
+    comp = hc.compare(run.run_dir, out=tmp_path / "cmp", faces=("ideal",), closed_loop=False)
+    assert set(comp.replay) == {"ideal"} and (tmp_path / "cmp" / "report.md").is_file()
+    # the ideal driver replayed on the ideal model: the same trajectory
+    assert comp.replay["ideal"]["elisa1"]["rms_m"] < 1e-9
+    res = hc.calibrate(run.run_dir, out=tmp_path / "cal", bootstrap=2)
+    assert set(res) == {"elisa1"} and (tmp_path / "cal" / "elisa1" / "preset.toml").is_file()
+    # a noise-free ideal robot has its wheels' nominal gain (the fit is the calibrator's: 1 % is loose)
+    assert res["elisa1"].wheel_gain == pytest.approx((1.0, 1.0), abs=0.02)
+
+
+def test_sweep_wrapper_runs_the_sweep_module(tmp_path: Path) -> None:
+    from hiercon_mj.experiments.sweep import read_rows
+
+    f = tmp_path / "s.toml"
+    f.write_text(f'name = "tiny"\nbase = {json.dumps(str(CH7))}\nmode = "grid"\nseeds = [0]\ndriver = "ideal"\n'
+                 'objective = "metrics.tracking_rms_m"\n[fixed]\n"run.duration" = 2.0\n'
+                 '[[parameters]]\nkey = "mpc.horizon"\nvalues = [10, 12]\n', encoding="utf-8")
+    with contextlib.redirect_stderr(io.StringIO()):
+        sw = hc.sweep(f, out=tmp_path / "out", workers=0)
+    rows = sw.rows
+    assert len(rows) == 2 and len(read_rows(tmp_path / "out")) == 2
+    assert sorted(rows["param.mpc.horizon"]) == [10, 12] and set(rows["status"]) == {"ok"}
+
+
+@pytest.mark.skipif(importlib.util.find_spec("hiercon_mj.experiments.tune") is not None,
+                    reason="this installation has the tuner")
+def test_tune_without_the_tuner_says_so(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"hiercon_mj\.experiments\.tune"):
+        hc.tune(CH7, out=tmp_path)
+
+
+def test_notebook_example_runs_headless(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+           "MPLBACKEND": "Agg"}
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "notebook_example.py"), str(tmp_path)],
+                          capture_output=True, text=True, env=env, timeout=300, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "worst P1 margin" in proc.stdout and "prefix ['c31', 'c21']" in proc.stdout
+    assert (tmp_path / "margins.png").stat().st_size > 1000
+    assert (tmp_path / "run" / "samples.parquet").is_file() and (tmp_path / "run" / "log.mcap").is_file()
