@@ -50,3 +50,4 @@ def test_bench_fullstack_quick_rows(capsys: pytest.CaptureFixture[str]) -> None:
         assert r["rtf"] > 0 and r["overhead"] > 0 and r["sim_s"] == pytest.approx(10.0)
         # full stack = physics + everything else: never faster than the physics alone
         assert r["overhead"] > 1.0
+        assert r["rtf_logged_base"] > 0 and r["foxglove_tables_cost"] > -1.0

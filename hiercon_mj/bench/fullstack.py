@@ -9,12 +9,14 @@ MPC matrices) before the clock starts.
 
 Rows: ``scenario``, ``robots``, ``sim_s``, ``rtf`` (simulated s per wall s, full stack without a log),
 ``overhead`` (full stack wall / bare physics wall), ``rtf_logged`` / ``overhead_logged`` (the same with the
-MCAP log written, as ``hiercon run`` does), ``bare_rtf``, ``driver_overhead`` (the MuJoCo driver alone,
-driven at the loop's period with constant commands / bare physics), ``layers_overhead`` (full stack /
-driver alone: what the hierarchy adds) and ``repetitions`` (medians over interleaved repetitions: 3;
-``quick``: 1). Goal: ``rtf >= 50`` for one robot and ``overhead <= 2``. The overhead includes the MuJoCo
-driver's own per-tick work (radio byte, latency queue, pose sampling, odometry);
-``overhead ≈ driver_overhead × layers_overhead`` separates the two.
+MCAP log written, as ``hiercon run`` does: with the Foxglove topics and the sample tables),
+``rtf_logged_base`` / ``overhead_logged_base`` (logged without those two: ``run.foxglove = false``,
+``run.tables = "none"``), ``foxglove_tables_cost`` (their share: logged wall / base-logged wall - 1),
+``bare_rtf``, ``driver_overhead`` (the MuJoCo driver alone, driven at the loop's period with constant
+commands / bare physics), ``layers_overhead`` (full stack / driver alone: what the hierarchy adds) and
+``repetitions`` (medians over interleaved repetitions: 3; ``quick``: 1). Goal: ``rtf >= 50`` for one
+robot and ``overhead <= 2``. The overhead includes the MuJoCo driver's own per-tick work (radio byte,
+latency queue, pose sampling, odometry); ``overhead ≈ driver_overhead × layers_overhead`` separates the two.
 """
 
 from __future__ import annotations
@@ -82,10 +84,15 @@ def _driver_only(exp: Experiment, components: Components, sim_s: float, period: 
         drv.close()
 
 
-def _full(exp: Experiment, components: Components, *, log: bool) -> tuple[float, float, str]:
-    """(simulated s, wall s of the loop, verdict) of one full-stack run."""
+def _full(exp: Experiment, components: Components, *, log: bool, extras: bool = True) -> tuple[float, float, str]:
+    """(simulated s, wall s of the loop, verdict) of one full-stack run; ``extras = False`` logs without the
+    Foxglove topics (``run.foxglove``) and the sample tables (``run.tables``)."""
+    import dataclasses
+
     from hiercon_mj.runtime.runner import run_experiment
 
+    if not extras:
+        exp = exp.replace(run=dataclasses.replace(exp.run, foxglove=False, tables="none"))
     if log:
         with tempfile.TemporaryDirectory() as tmp:
             res = run_experiment(exp, out_dir=Path(tmp) / "run", components=components, figures=False,
@@ -110,16 +117,19 @@ def run(*, quick: bool = False) -> BenchResult:
         exp = with_run_options(exp, driver="mujoco", duration=10.0) if quick else with_run_options(
             exp, driver="mujoco", laps=1)
         comps = build_components(exp)
-        walls, walls_l, bares, drivers = [], [], [], []
+        walls, walls_l, walls_b, bares, drivers = [], [], [], [], []
         period = float(exp.run.estimator_period or exp.sim.observation_period)
-        for _ in range(reps):  # interleaved, so a load change on the machine hits all three alike
+        for _ in range(reps):  # interleaved, so a load change on the machine hits all of them alike
             sim_s, wall, verdict = _full(exp, comps, log=False)
             sim_l, wall_l, _ = _full(exp, comps, log=True)
+            sim_b, wall_b, _ = _full(exp, comps, log=True, extras=False)
             walls.append(wall)
             walls_l.append(wall_l)
+            walls_b.append(wall_b)
             bares.append(_bare(exp, comps, sim_s))
             drivers.append(_driver_only(exp, comps, sim_s, period))
-        wall, wall_l, bare, drv = median(walls), median(walls_l), median(bares), median(drivers)
+        wall, wall_l, wall_b = median(walls), median(walls_l), median(walls_b)
+        bare, drv = median(bares), median(drivers)
         rows.append({
             "scenario": name,
             "robots": len(exp.robots),
@@ -129,6 +139,9 @@ def run(*, quick: bool = False) -> BenchResult:
             "overhead": wall / bare,
             "rtf_logged": sim_l / wall_l,
             "overhead_logged": (wall_l / sim_l) / (bare / sim_s),
+            "rtf_logged_base": sim_b / wall_b,
+            "overhead_logged_base": (wall_b / sim_b) / (bare / sim_s),
+            "foxglove_tables_cost": (wall_l / sim_l) / (wall_b / sim_b) - 1.0,
             "bare_rtf": sim_s / bare,
             "driver_overhead": drv / bare,
             "layers_overhead": wall / drv,
