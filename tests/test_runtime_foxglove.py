@@ -21,7 +21,7 @@ from hiercon_mj.runtime.log import RunLogWriter, read_run
 
 ROOT = Path(__file__).resolve().parents[1]
 PUBLISHED = ROOT / "tests" / "data" / "foxglove_schemas"
-SCHEMA_FILE = {"foxglove.SceneUpdate": "SceneUpdate.json", "foxglove.FrameTransform": "FrameTransform.json",
+SCHEMA_FILE = {"foxglove.SceneUpdate": "SceneUpdate.json", "foxglove.FrameTransforms": "FrameTransforms.json",
                "foxglove.PoseInFrame": "PoseInFrame.json"}
 
 
@@ -66,8 +66,8 @@ def test_every_foxglove_message_validates_against_the_published_schema(messages:
     expected = {
         "/foxglove/cells": "foxglove.SceneUpdate", "/foxglove/robots": "foxglove.SceneUpdate",
         "/foxglove/plan": "foxglove.SceneUpdate", "/foxglove/mpc_horizon": "foxglove.SceneUpdate",
-        "/foxglove/tf": "foxglove.FrameTransform", "/foxglove/elisa1/pose_true": "foxglove.PoseInFrame",
-        "/foxglove/elisa1/estimate": "foxglove.PoseInFrame", "/foxglove/elisa1/mid_state": "foxglove.PoseInFrame",
+        "/foxglove/tf": "foxglove.FrameTransforms", "/foxglove/elisa1/estimate": "foxglove.PoseInFrame",
+        "/foxglove/elisa1/mid_state": "foxglove.PoseInFrame",
         "/foxglove/elisa1/reference": "foxglove.PoseInFrame",
     }
     assert {k: v[0][2] for k, v in fox.items()} == expected
@@ -78,10 +78,11 @@ def test_every_foxglove_message_validates_against_the_published_schema(messages:
             validators[name].validate(m)
             # the schema written into the log is the published one, unchanged
             assert json.loads(schema_data) == _published(name), topic
-            if "timestamp" in m:  # the message's own stamp is the log time (driver time)
-                assert m["timestamp"]["sec"] * 10**9 + m["timestamp"]["nsec"] == log_time
+            for stamped in m.get("transforms", [m]):  # the messages' own stamps are the log time (driver time)
+                if "timestamp" in stamped:
+                    assert stamped["timestamp"]["sec"] * 10**9 + stamped["timestamp"]["nsec"] == log_time
             count += 1
-    assert count > 400
+    assert count > 300
 
 
 def test_schema_validation_catches_a_malformed_message() -> None:
@@ -126,29 +127,26 @@ def test_poses_transforms_mid_state_and_reference_equal_the_projects_own_topics(
     log = read_run(run_dir)
     assert not any(k.startswith("/foxglove/") for k in log.topics)  # the project's reader skips them
 
-    def series(topic: str, key: str = "pose") -> tuple[np.ndarray, np.ndarray]:
+    def series(topic: str) -> tuple[np.ndarray, np.ndarray]:
         rows = []
         for lt, m, _, _ in messages[topic]:
-            if key == "pose":
-                p, q = m["pose"]["position"], m["pose"]["orientation"]
+            if "transforms" in m:
+                (tf,) = m["transforms"]  # one robot
+                assert tf["child_frame_id"] == "elisa1" and tf["parent_frame_id"] == "world"
+                p, q = tf["translation"], tf["rotation"]
             else:
-                p, q = m["translation"], m["rotation"]
+                p, q = m["pose"]["position"], m["pose"]["orientation"]
             rows.append((lt * 1e-9, p["x"], p["y"], _yaw(q)))
         a = np.asarray(rows)
         return a[:, 0], a[:, 1:]
 
-    for topic, own in (("/foxglove/elisa1/pose_true", "pose_true"), ("/foxglove/elisa1/estimate", "estimate")):
+    # the robot frame is the true pose; the estimate is a PoseInFrame
+    for topic, own in (("/foxglove/tf", "pose_true"), ("/foxglove/elisa1/estimate", "estimate")):
         t, xyz = series(topic)
         ref = log.robot("elisa1", own)
         np.testing.assert_allclose(t, ref.t, atol=1e-9)
         np.testing.assert_allclose(xyz[:, :2], ref.stack("x", "y"), atol=1e-12)
         np.testing.assert_allclose(_wrap(xyz[:, 2] - ref["theta"]), 0.0, atol=1e-9)
-    t, xyz = series("/foxglove/tf", key="tf")
-    truth = log.robot("elisa1", "pose_true")
-    np.testing.assert_allclose(xyz[:, :2], truth.stack("x", "y"), atol=1e-12)
-    np.testing.assert_allclose(_wrap(xyz[:, 2] - truth["theta"]), 0.0, atol=1e-9)
-    assert all(m["child_frame_id"] == "elisa1" and m["parent_frame_id"] == "world"
-               for _, m, _, _ in messages["/foxglove/tf"])
     # reference: position and heading = direction of dp/dt (the last one while at rest)
     t, xyz = series("/foxglove/elisa1/reference")
     ref = log.robot("elisa1", "reference")
@@ -217,10 +215,40 @@ def test_switch_off_and_topic_guard(tmp_path: Path) -> None:
         log.write_encoded("/robot/a/pose_true", 0.0, b"{}", schema_name="foxglove.PoseInFrame", schema=b"{}")
 
 
-def test_label_colours_match_the_mujoco_floor() -> None:
+def test_colours_match_the_mujoco_floor_and_the_live_view() -> None:
     from hiercon_mj.runtime import foxglove
     from hiercon_mj.sim import arena
+    from hiercon_mj.viz import scene
 
     assert foxglove.LABEL_COLOURS == arena.LABEL_COLOURS and foxglove.UNLABELLED_COLOUR == arena.UNLABELLED_COLOUR
+    assert [round(c * 255) for rgba in foxglove.ROBOT_COLOURS for c in rgba[:3]] == [
+        (h >> s) & 255 for h in scene.ROBOT_COLOURS for s in (16, 8, 0)]
     with pytest.raises(ValueError, match="'z'"):
         foxglove.label_colour("z", ["a", "b"])
+
+
+def test_team_transforms_in_one_message_and_a_colour_per_robot(tmp_path: Path) -> None:
+    from hiercon_mj.runtime.runner import run_experiment, with_run_options
+
+    exp = with_run_options(load_experiment(ROOT / "experiments" / "team3.toml"), driver="ideal", duration=3.0)
+    run_experiment(exp, out_dir=tmp_path / "run", figures=False, status=lambda line: None)
+    msgs: dict[str, list[Any]] = defaultdict(list)
+    with open(tmp_path / "run" / "log.mcap", "rb") as f:
+        for schema, channel, m in make_reader(f).iter_messages():
+            if channel.topic.startswith("/foxglove/"):
+                jsonschema.validate(json.loads(m.data), _published(schema.name))
+            msgs[channel.topic].append(json.loads(m.data))
+    names = [r.name for r in exp.robots]
+    assert len(names) == 3
+    for name in names:
+        truth = msgs[f"/robot/{name}/pose_true"]
+        tfs = [next(tf for tf in m["transforms"] if tf["child_frame_id"] == name) for m in msgs["/foxglove/tf"]]
+        assert len(tfs) == len(truth)
+        np.testing.assert_allclose([[tf["translation"]["x"], tf["translation"]["y"]] for tf in tfs],
+                                   [[p["x"], p["y"]] for p in truth], atol=1e-12)
+    assert all(len(m["transforms"]) == 3 for m in msgs["/foxglove/tf"])
+    (plan,) = msgs["/foxglove/plan"]
+    colours = {e["id"]: tuple(e["lines"][0]["color"].values()) for e in plan["entities"]}
+    assert set(colours) == {f"plan/{n}" for n in names} and len(set(colours.values())) == 3
+    (robots,) = msgs["/foxglove/robots"]
+    assert {e["frame_id"] for e in robots["entities"]} == set(names)

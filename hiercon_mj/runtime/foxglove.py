@@ -23,10 +23,10 @@ topic                              schema                    what, when
                                                              successful replan
 ``/foxglove/mpc_horizon``          ``foxglove.SceneUpdate``  per robot, the MPC's predicted positions
                                                              x_m[0..N] (LINE_STRIP), every solve, lifetime T
-``/foxglove/tf``                   ``foxglove.FrameTransform``  ``world`` → robot frame (the true pose where
-                                                             the driver has one, else the estimate), at the
-                                                             pose-log rate
-``/foxglove/{robot}/pose_true``    ``foxglove.PoseInFrame``  driver ground truth (sim/ideal), pose-log rate
+``/foxglove/tf``                   ``foxglove.FrameTransforms``  ``world`` → each robot's frame: the **true
+                                                             pose** (driver ground truth; the estimate where
+                                                             the driver has none, as in the lab), one message
+                                                             for the team at the pose-log rate
 ``/foxglove/{robot}/estimate``     ``foxglove.PoseInFrame``  the estimator's output, pose-log rate
 ``/foxglove/{robot}/mid_state``    ``foxglove.PoseInFrame``  the mid-level state x_m (position; heading =
                                                              direction of its velocity, the last one while
@@ -57,13 +57,19 @@ SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
 #: The published schemas this module writes (schema name → file in :data:`SCHEMA_DIR`).
 SCHEMA_FILES: dict[str, str] = {
     "foxglove.SceneUpdate": "SceneUpdate.json",
-    "foxglove.FrameTransform": "FrameTransform.json",
+    "foxglove.FrameTransforms": "FrameTransforms.json",
     "foxglove.PoseInFrame": "PoseInFrame.json",
 }
 WORLD = "world"
 #: Elisa-3 body: cylinder radius and height [m] (hardware facts: r = 25 mm, h = 30 mm).
 ROBOT_RADIUS = 0.025
 ROBOT_HEIGHT = 0.030
+#: Robot colours (RGBA in [0, 1]), cycled in robot order: the live view's overlay colours
+#: (:data:`hiercon_mj.viz.scene.ROBOT_COLOURS`; a test keeps them equal), kept here so that logging does
+#: not import meshcat.
+ROBOT_COLOURS: tuple[tuple[float, float, float, float], ...] = tuple(
+    (((c >> 16) & 255) / 255, ((c >> 8) & 255) / 255, (c & 255) / 255, 1.0)
+    for c in (0xE6194B, 0xF58231, 0x911EB4, 0x3CB44B, 0x4363D8, 0xF032E6))
 CELL_ALPHA = 0.55
 LINE_STRIP = 0  # foxglove.LineType
 
@@ -214,13 +220,16 @@ def pose_in_frame_json(t: float, x: float, y: float, theta: float) -> bytes | No
             f'"w":{math.cos(0.5 * theta)!r}}}}}}}').encode()
 
 
-def frame_transform_json(t: float, child: str, x: float, y: float, theta: float) -> bytes | None:
-    """``foxglove.FrameTransform`` ``world`` → ``child`` as JSON bytes (``None`` when not finite)."""
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
-        return None
-    return (f'{{"timestamp":{_fmt_stamp(t)},"parent_frame_id":"{WORLD}","child_frame_id":{json.dumps(child)},'
-            f'"translation":{{"x":{float(x)!r},"y":{float(y)!r},"z":0.0}},"rotation":{{"x":0.0,"y":0.0,'
-            f'"z":{math.sin(0.5 * theta)!r},"w":{math.cos(0.5 * theta)!r}}}}}').encode()
+def frame_transforms_json(t: float, frames: Sequence[tuple[str, float, float, float]]) -> bytes | None:
+    """``foxglove.FrameTransforms``: ``world`` → each ``(child, x, y, theta)`` [m, m, rad], as JSON bytes
+    (a frame with a non-finite value is left out; ``None`` when none is left)."""
+    ts = _fmt_stamp(t)
+    parts = [
+        f'{{"timestamp":{ts},"parent_frame_id":"{WORLD}","child_frame_id":{json.dumps(child)},'
+        f'"translation":{{"x":{float(x)!r},"y":{float(y)!r},"z":0.0}},"rotation":{{"x":0.0,"y":0.0,'
+        f'"z":{math.sin(0.5 * theta)!r},"w":{math.cos(0.5 * theta)!r}}}}}'
+        for child, x, y, theta in frames if math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)]
+    return f'{{"transforms":[{",".join(parts)}]}}'.encode() if parts else None
 
 
 def _heading(vx: float, vy: float, last: float, *, eps: float = 1e-9) -> float:
@@ -239,17 +248,12 @@ class FoxgloveObserver(RunObserver):
     """
 
     def __init__(self, log: Any, *, pose_every: int | None = None) -> None:
-        from hiercon_mj.viz.scene import ROBOT_COLOURS
-
         self.log = log
         self._pose_every = pose_every
         self.pose_every = 1
-        self._palette = tuple((((c >> 16) & 255) / 255, ((c >> 8) & 255) / 255, (c & 255) / 255, 1.0)
-                              for c in ROBOT_COLOURS)
         self._schema = {name: schema_bytes(name) for name in SCHEMA_FILES}
         self.names: tuple[str, ...] = ()
         self.mpc_period = 0.0
-        self._truth = True
 
     def _setup(self, run: Any) -> None:
         exp, rates = run.exp, run.rates
@@ -258,12 +262,11 @@ class FoxgloveObserver(RunObserver):
         self.mpc_period = float(exp.mpc.period)
         self.ws = run.ws
         self.names = tuple(run.names)
-        self._truth = bool(run.has_truth)
         labels = sorted(self.ws.labels)
         self._cell_colours = {c.name: label_colour(c.label, labels) for c in self.ws.cells}
-        self._robot_colours = {n: self._palette[i % len(self._palette)] for i, n in enumerate(self.names)}
+        self._robot_colours = {n: ROBOT_COLOURS[i % len(ROBOT_COLOURS)] for i, n in enumerate(self.names)}
         self._centres = {c.name: np.asarray(c.vertices, dtype=float).mean(axis=0) for c in self.ws.cells}
-        self._topics = {n: {k: f"/foxglove/{n}/{k}" for k in ("pose_true", "estimate", "mid_state", "reference")}
+        self._topics = {n: {k: f"/foxglove/{n}/{k}" for k in ("estimate", "mid_state", "reference")}
                         for n in self.names}
         self._mid_heading = dict.fromkeys(self.names, 0.0)
         self._ref_heading = dict.fromkeys(self.names, 0.0)
@@ -285,14 +288,12 @@ class FoxgloveObserver(RunObserver):
         if tick % self.pose_every:
             return
         write = self._write
+        frames = []
         for name, _ro, e, truth in samples:
-            topics = self._topics[name]
-            tx, ty, tth = float(truth[0]), float(truth[1]), float(truth[2])
-            ex, ey, eth = float(e[0]), float(e[1]), float(e[2])
-            write("/foxglove/tf", t, "foxglove.FrameTransform", frame_transform_json(t, name, tx, ty, tth))
-            if self._truth:
-                write(topics["pose_true"], t, "foxglove.PoseInFrame", pose_in_frame_json(t, tx, ty, tth))
-            write(topics["estimate"], t, "foxglove.PoseInFrame", pose_in_frame_json(t, ex, ey, eth))
+            frames.append((name, float(truth[0]), float(truth[1]), float(truth[2])))
+            write(self._topics[name]["estimate"], t, "foxglove.PoseInFrame",
+                  pose_in_frame_json(t, float(e[0]), float(e[1]), float(e[2])))
+        write("/foxglove/tf", t, "foxglove.FrameTransforms", frame_transforms_json(t, frames))
 
     def plan(self, t: float, entry: dict[str, Any]) -> None:
         robots = entry.get("robots")

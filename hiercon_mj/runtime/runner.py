@@ -125,7 +125,7 @@ def run_experiment(
         if tables is not None:
             from hiercon_mj.runtime.tables import write_tables
 
-            write_tables(rd.root, tables.frames(), exp.run.tables)
+            write_tables(rd.root, tables.columns(), exp.run.tables)
         fig_paths: dict[str, Path] = {}
         if figures:
             from hiercon_mj.viz.figures import write_figures

@@ -120,16 +120,15 @@ class SampleRecorder(RunObserver):
     def controlled(self, t: float, robot: str, ref: Any, cmd: Any, wheels: Any) -> None:
         self.refs[robot].append((t, float(ref.p[0]), float(ref.p[1]), float(ref.dp[0]), float(ref.dp[1])))
 
-    def frames(self) -> dict[str, Any]:
-        """``{"samples": DataFrame, "mid": DataFrame}`` of the run so far (after :meth:`end` for a whole run)."""
-        import pandas as pd
-
+    def columns(self) -> dict[str, dict[str, np.ndarray]]:
+        """table → column → ``(rows,)`` array (:data:`COLUMNS`' order; robots one after another) of the run
+        so far (after :meth:`end`: the whole run). Labels are object arrays (``None`` where none)."""
         run = self._run
         if run is None:
-            return {k: _empty(k) for k in COLUMNS}
+            return {k: {c: np.zeros(0) for c in COLUMNS[k]} for k in COLUMNS}
         record, ws, delta = run.record, run.ws, float(run.delta)
         truth = bool(run.has_truth)
-        samples, mids = [], []
+        parts: dict[str, list[dict[str, np.ndarray]]] = {"samples": [], "mid": []}
         t_all = np.asarray(self.t, dtype=float)
         for name in run.names:
             rec = record.robots[name]
@@ -139,46 +138,40 @@ class SampleRecorder(RunObserver):
             plant = pose[:, 0:2] if truth else pose[:, 3:5]
             a = rec.arrays()
             xm = _interpolate_pieces(a["mid_t"], a["mid_state"], a["mid_piece"], t)
-            dev = np.max(np.abs(plant - xm[:, :2]), axis=1)
+            dev = np.max(np.abs(plant - xm[:, :2]), axis=1) if n else np.zeros(0)
             ref = _hold(np.asarray(self.refs[name], dtype=float).reshape(-1, 5), t)
             p3, src, dst = _command_depth(t, plant, rec.commands, ws)
-            cols = {
+            nan = np.full(n, np.nan)
+            parts["samples"].append({
                 "t": t, "robot": np.full(n, name, dtype=object),
-                "x_true": pose[:, 0] if truth else np.full(n, np.nan),
-                "y_true": pose[:, 1] if truth else np.full(n, np.nan),
-                "theta_true": pose[:, 2] if truth else np.full(n, np.nan),
+                "x_true": pose[:, 0] if truth else nan, "y_true": pose[:, 1] if truth else nan,
+                "theta_true": pose[:, 2] if truth else nan,
                 "x_est": pose[:, 3], "y_est": pose[:, 4], "theta_est": pose[:, 5],
                 "ref_px": ref[:, 0], "ref_py": ref[:, 1], "ref_vx": ref[:, 2], "ref_vy": ref[:, 3],
                 "xm_px": xm[:, 0], "xm_py": xm[:, 1], "xm_vx": xm[:, 2], "xm_vy": xm[:, 3],
                 "p1_deviation": dev, "p1_margin": delta - dev, "p3_margin": p3,
                 "command_source": src, "command_target": dst,
-            }
-            samples.append(pd.DataFrame(cols, columns=list(COLUMNS["samples"])))
+            })
             mt, ms = a["mid_t"], a["mid_state"]
             depth, msrc, mdst = _command_depth(mt, ms[:, :2], rec.commands, ws)
-            mids.append(pd.DataFrame({
+            parts["mid"].append({
                 "t": mt, "robot": np.full(len(mt), name, dtype=object), "px": ms[:, 0], "py": ms[:, 1],
                 "vx": ms[:, 2], "vy": ms[:, 3], "piece": a["mid_piece"].astype(np.int64),
                 "command_source": msrc, "command_target": mdst, "p2_margin": depth - delta,
-            }, columns=list(COLUMNS["mid"])))
-        out = {"samples": _concat(samples, "samples"), "mid": _concat(mids, "mid")}
-        for k, df in out.items():
+            })
+        return {k: {c: np.concatenate([p[c] for p in v]) if v else np.zeros(0) for c in COLUMNS[k]}
+                for k, v in parts.items()}
+
+    def frames(self) -> dict[str, Any]:
+        """:meth:`columns` as pandas DataFrames (units in ``df.attrs["units"]``)."""
+        import pandas as pd
+
+        out = {}
+        for k, cols in self.columns().items():
+            df = pd.DataFrame(cols, columns=list(COLUMNS[k]))
             df.attrs["units"] = units(k)
+            out[k] = df
         return out
-
-
-def _empty(table: str) -> Any:
-    import pandas as pd
-
-    df = pd.DataFrame({c: [] for c in COLUMNS[table]})
-    df.attrs["units"] = units(table)
-    return df
-
-
-def _concat(frames: list[Any], table: str) -> Any:
-    import pandas as pd
-
-    return pd.concat(frames, ignore_index=True) if frames else _empty(table)
 
 
 def _interpolate_pieces(mid_t: np.ndarray, mid_state: np.ndarray, piece: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -221,49 +214,55 @@ def _command_depth(t: np.ndarray, xy: np.ndarray, commands: Sequence[Any], ws: A
 # -- files ----------------------------------------------------------------------------------------------
 
 
-def write_tables(run_dir: str | Path, frames: Mapping[str, Any], fmt: TableFormat = "parquet") -> dict[str, Path]:
-    """Write each DataFrame of ``frames`` (table name → DataFrame with :data:`COLUMNS`' columns) as
-    ``RUN_DIR/<name>.parquet`` (units in the field and schema metadata) or ``.csv``, and ``tables.json``.
+def write_tables(run_dir: str | Path, tables: Mapping[str, Any], fmt: TableFormat = "parquet") -> dict[str, Path]:
+    """Write each table of ``tables`` (name → DataFrame, or column → array as :meth:`SampleRecorder.columns`
+    gives, with :data:`COLUMNS`' columns in order) as ``RUN_DIR/<name>.parquet`` (units in the field and
+    schema metadata; written with pyarrow alone) or ``.csv``, and ``tables.json``.
 
     Raises:
-        ValueError: an unknown format or table name, or a frame whose columns are not the table's.
+        ValueError: an unknown format or table name, or a table whose columns are not the table's.
     """
     if fmt not in ("parquet", "csv"):
         raise ValueError(f"table format must be 'parquet' or 'csv', got {fmt!r}")
     root = Path(run_dir)
     index: dict[str, Any] = {}
     paths: dict[str, Path] = {}
-    for name, df in frames.items():
+    for name, data in tables.items():
         if name not in COLUMNS:
             raise ValueError(f"unknown table {name!r}; known: {', '.join(COLUMNS)}")
-        if list(df.columns) != list(COLUMNS[name]):
-            raise ValueError(f"table {name!r} has columns {list(df.columns)}, expected {list(COLUMNS[name])}")
+        cols = {c: data[c].to_numpy() for c in data.columns} if hasattr(data, "columns") else dict(data)
+        if list(cols) != list(COLUMNS[name]):
+            raise ValueError(f"table {name!r} has columns {list(cols)}, expected {list(COLUMNS[name])}")
         path = root / f"{name}.{fmt}"
+        table = _arrow(cols, name)
         if fmt == "parquet":
-            _write_parquet(df, path, name)
+            import pyarrow.parquet as pq
+
+            pq.write_table(table, path, compression="zstd")
         else:
-            df.to_csv(path, index=False)
+            import pyarrow.csv as pcsv
+
+            pcsv.write_csv(table, path)
         paths[name] = path
-        index[name] = {"file": path.name, "format": fmt, "rows": len(df),
+        index[name] = {"file": path.name, "format": fmt, "rows": table.num_rows,
                        "columns": {c: {"unit": u, "description": d} for c, (u, d) in COLUMNS[name].items()}}
     (root / TABLES_JSON).write_text(json.dumps(index, indent=2), encoding="utf-8")
     return paths
 
 
-def _write_parquet(df: Any, path: Path, name: str) -> None:
+def _arrow(cols: Mapping[str, np.ndarray], name: str) -> Any:
+    """A pyarrow Table of ``cols`` with each field's unit and description, and the table's units."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    table = pa.Table.from_pandas(df, preserve_index=False)
-    fields = []
-    for f in table.schema:
-        unit, desc = COLUMNS[name][f.name]
-        fields.append(f.with_metadata({b"unit": unit.encode(), b"description": desc.encode()}))
-    meta = dict(table.schema.metadata or {})
-    meta[b"hiercon.table"] = name.encode()
-    meta[b"hiercon.units"] = json.dumps(units(name)).encode()
-    table = table.cast(pa.schema(fields, metadata=meta))
-    pq.write_table(table, path, compression="zstd")
+    arrays, fields = [], []
+    for c, values in cols.items():
+        unit, desc = COLUMNS[name][c]
+        v = np.asarray(values)
+        arr = pa.array(v.tolist(), type=pa.string()) if v.dtype == object else pa.array(v)
+        arrays.append(arr)
+        fields.append(pa.field(c, arr.type, metadata={b"unit": unit.encode(), b"description": desc.encode()}))
+    meta = {b"hiercon.table": name.encode(), b"hiercon.units": json.dumps(units(name)).encode()}
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
 
 
 def read_table(run_dir: str | Path, name: str) -> Any:
