@@ -10,6 +10,8 @@ Public API::
     PlanExecutor                                                     # event-time plan stepping
     RunLogWriter, read_run(run_dir) -> RunLog, RunDirectory          # the MCAP log (format: runtime.log)
     build_summary(outcome, components, ...) -> (summary dict, verdicts)
+    tables.samples(run_dir), tables.mid_states(run_dir) -> DataFrame  # per-run sample tables (Parquet)
+    foxglove.FoxgloveObserver(log)                                   # /foxglove/... topics for Foxglove
 
 Imports are lazy (``from hiercon_mj.runtime.runner import run_experiment``) so that reading a log does not
 import the layers.
