@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -67,8 +68,11 @@ def run_experiment(
     ``components`` (built once, e.g. for a sweep or a benchmark) and ``driver`` (e.g. the lab driver; it is
     closed at the end) replace the ones built from ``exp``; ``log_wrapper(writer)`` may wrap the log writer
     (a live view's tee); ``events`` are passed to :class:`Hierarchy`.
-    The log is closed properly on every exit (normal end, Ctrl-C, exception); after an exception the
-    summary is still written (verdict ``"error"``) and the exception re-raised.
+    With a run directory the log also carries the Foxglove topics (``run.foxglove``;
+    :mod:`hiercon_mj.runtime.foxglove`) and the run ends by writing the sample tables (``run.tables``;
+    :mod:`hiercon_mj.runtime.tables`). The log is closed properly on every exit (normal end, Ctrl-C,
+    exception); after an exception the summary is still written (verdict ``"error"``) and the exception
+    re-raised.
 
     Raises:
         ConfigError: ``out_dir`` already holds a log.
@@ -125,7 +129,12 @@ def run_experiment(
         if tables is not None:
             from hiercon_mj.runtime.tables import write_tables
 
-            write_tables(rd.root, tables.columns(), exp.run.tables)
+            try:
+                write_tables(rd.root, tables.columns(), exp.run.tables)
+            except Exception as exc:  # after a failed run, the run's own error is the one to raise
+                if error is None:
+                    raise
+                print(f"hiercon: sample tables not written: {type(exc).__name__}: {exc}", file=sys.stderr)
         fig_paths: dict[str, Path] = {}
         if figures:
             from hiercon_mj.viz.figures import write_figures
