@@ -183,3 +183,28 @@ def test_csv_option_round_trip_and_errors(run_dir: Path, tmp_path: Path) -> None
         write_tables(tmp_path, frames, "xlsx")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="columns"):
         write_tables(tmp_path, {"mid": frames["mid"].drop(columns=["piece"])})
+
+
+def test_a_run_without_ground_truth(tmp_path: Path) -> None:
+    """The emulated lab (radio + mocap in front of MuJoCo) has no ground truth: the truth columns are NaN,
+    the plant is the estimate (P3's depth from it), and Foxglove's robot frames follow the estimate."""
+    from hiercon_mj.cli import main
+    from hiercon_mj.runtime.tables import samples
+
+    out = tmp_path / "lab"
+    assert main(["lab", "run", str(ROOT / "experiments" / "lab_case1.toml"), "--emulate", "--out", str(out),
+                 "--no-figures", "--quiet"]) == 0
+    log: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    with open(out / "log.mcap", "rb") as f:
+        for _, channel, msg in make_reader(f).iter_messages():
+            log[channel.topic].append(json.loads(msg.data))
+    df = samples(out)
+    assert len(df) > 100 and df["x_true"].isna().all() and df["theta_true"].isna().all()
+    robot = log["/run/info"][0]["robots"][0]
+    est = log[f"/robot/{robot}/estimate"]
+    rows = _at(df, np.array([m["t"] for m in est]))
+    np.testing.assert_allclose(rows[["x_est", "y_est"]].to_numpy(), [[m["x"], m["y"]] for m in est], atol=1e-12)
+    tf = [next(x for x in m["transforms"] if x["child_frame_id"] == robot) for m in log["/foxglove/tf"]]
+    np.testing.assert_allclose([[x["translation"]["x"], x["translation"]["y"]] for x in tf],
+                               [[m["x"], m["y"]] for m in est], atol=1e-12)
+    assert f"/robot/{robot}/pose_true" not in log and np.isfinite(df["p3_margin"]).all()
