@@ -5,35 +5,30 @@ one of its published well-known schemas. :class:`FoxgloveObserver` writes them, 
 published JSON schemas (``hiercon_mj/runtime/foxglove_schemas/``, copied unchanged from
 github.com/foxglove/foxglove-sdk ``schemas/jsonschema``; MIT licence) as each channel's schema:
 
-=================================  ========================  ==========================================
-topic                              schema                    what, when
-=================================  ========================  ==========================================
-``/foxglove/cells``                ``foxglove.SceneUpdate``  the workspace, once at t = 0: each cell a flat
-                                                             cube (axis-aligned rectangle) or a triangle
-                                                             fan (any convex polygon) in its label's colour
-                                                             (the MuJoCo floor's: one colour per label), its
-                                                             name and label as text
-``/foxglove/robots``               ``foxglove.SceneUpdate``  each robot's body (cylinder r = 25 mm, h = 30 mm,
-                                                             an arrow along its heading) in the robot's frame,
-                                                             once at t = 0 (``frame_locked``: it follows the
-                                                             frame)
-``/foxglove/plan``                 ``foxglove.SceneUpdate``  per robot, the plan's path through its cells'
-                                                             centres (prefix, suffix, back to the suffix's
-                                                             first cell; LINE_STRIP), at t = 0 and every
-                                                             successful replan
-``/foxglove/mpc_horizon``          ``foxglove.SceneUpdate``  per robot, the MPC's predicted positions
-                                                             x_m[0..N] (LINE_STRIP), every solve, lifetime T
-``/foxglove/tf``                   ``foxglove.FrameTransforms``  ``world`` → each robot's frame: the **true
-                                                             pose** (driver ground truth; the estimate where
-                                                             the driver has none, as in the lab), one message
-                                                             for the team at the pose-log rate
-``/foxglove/{robot}/estimate``     ``foxglove.PoseInFrame``  the estimator's output, pose-log rate
-``/foxglove/{robot}/mid_state``    ``foxglove.PoseInFrame``  the mid-level state x_m (position; heading =
-                                                             direction of its velocity, the last one while
-                                                             at rest), every period T
-``/foxglove/{robot}/reference``    ``foxglove.PoseInFrame``  the tracker's reference (position; heading =
-                                                             direction of dp/dt), every tracker period
-=================================  ========================  ==========================================
+Topics (schema; what; when)::
+
+    /foxglove/cells            SceneUpdate      the workspace: each cell a flat cube (axis-aligned rectangle)
+                                                or a triangle fan (any convex polygon) in its label's colour
+                                                (the MuJoCo floor's: one colour per label), name and label as
+                                                text; once at t = 0
+    /foxglove/robots           SceneUpdate      each robot's body (cylinder r = 25 mm, h = 30 mm, an arrow
+                                                along its heading) in the robot's frame (frame_locked: it
+                                                follows the frame); once at t = 0
+    /foxglove/plan             SceneUpdate      per robot, the plan's path through its cells' centres (prefix,
+                                                suffix, back to the suffix's first cell; LINE_STRIP); at t = 0
+                                                and every successful replan
+    /foxglove/mpc_horizon      SceneUpdate      per robot, the MPC's predicted positions x_m[0..N]
+                                                (LINE_STRIP); every solve, lifetime T
+    /foxglove/tf               FrameTransforms  world → each robot's frame: the TRUE pose (driver ground
+                                                truth; the estimate where the driver has none, as in the
+                                                lab); one message for the team at the pose-log rate
+    /foxglove/{robot}/estimate   PoseInFrame    the estimator's output; pose-log rate
+    /foxglove/{robot}/mid_state  PoseInFrame    the mid-level state x_m (position; heading = direction of its
+                                                velocity, the last one while at rest); every period T
+    /foxglove/{robot}/reference  PoseInFrame    the tracker's reference (position; heading = direction of
+                                                dp/dt); every tracker period
+
+(schema names with the ``foxglove.`` prefix.)
 
 Frames: ``world`` is the workspace frame (x, y in m, z up; everything lies in z = 0); each robot has a
 frame named after it. Timestamps (``timestamp`` fields and the MCAP log time) are the driver time. Units:
