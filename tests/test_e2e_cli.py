@@ -50,3 +50,4 @@ def test_bench_fullstack_quick_rows(capsys: pytest.CaptureFixture[str]) -> None:
         # shape only: timings are the benchmark's to report, not a test's to judge (a loaded machine can
         # even time the bare physics slower than the full stack)
         assert r["rtf"] > 0 and r["overhead"] > 0 and r["sim_s"] == pytest.approx(10.0)
+        assert r["rtf_logged_base"] > 0 and r["foxglove_tables_cost"] > -1.0

@@ -26,7 +26,9 @@ from hiercon_mj.runtime.log import CONFIG_NAME, LOG_NAME, SUMMARY_NAME, RunDirec
 
 #: Top-level names a directory may hold and still count as a run directory (which ``--force`` may replace).
 RUN_DIR_NAMES = frozenset({CONFIG_NAME, LOG_NAME, SUMMARY_NAME, "report.md", "figures", "calibration", "compare",
-                           "video.mp4", "video.gif", "replay.html"})
+                           "video.mp4", "video.gif", "replay.html",
+                           # the sample tables (hiercon_mj.runtime.tables)
+                           "samples.parquet", "mid.parquet", "samples.csv", "mid.csv", "tables.json"})
 
 
 def holds_run(path: Path) -> bool:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -91,6 +92,9 @@ def run_experiment(
     written it is held back until the summary is on disk; during the figures it skips the remaining
     figures, the run directory is completed and the ``KeyboardInterrupt`` re-raised. After any other
     exception in the loop the summary is still written (verdict ``"error"``) and the exception re-raised.
+    With a run directory the log also carries the Foxglove topics (``run.foxglove``;
+    :mod:`hiercon_mj.runtime.foxglove`) and the run writes its sample tables (``run.tables``;
+    :mod:`hiercon_mj.runtime.tables`) before its summary.
 
     Raises:
         ConfigError: ``out_dir`` already holds a run (and not ``overwrite``), or is not a run directory.
@@ -106,14 +110,25 @@ def run_experiment(
     driver = driver if driver is not None else make_driver(exp, comps.workspace, exp.run.driver)
     rd: RunDirectory | None = None
     log: Any = None
+    extra: list[Any] = []
+    tables: Any = None
     try:
         if atomic is not None:
             rd = atomic.create()
             rd.config.write_text(toml_dumps(exp.to_dict()), encoding="utf-8")
             log = RunLogWriter(rd.log, flush_period_s=exp.run.log_flush_period)
+            if exp.run.foxglove:
+                from hiercon_mj.runtime.foxglove import FoxgloveObserver
+
+                extra.append(FoxgloveObserver(log))
+            if exp.run.tables != "none":
+                from hiercon_mj.runtime.tables import SampleRecorder
+
+                tables = SampleRecorder()
+                extra.append(tables)
             if log_wrapper is not None:
                 log = log_wrapper(log)
-        hierarchy = Hierarchy(exp, comps, driver, log=log, events=events,
+        hierarchy = Hierarchy(exp, comps, driver, log=log, events=events, observers=extra,
                               status=_with_progress(status, progress, exp, driver, lambda: hierarchy))
     except BaseException:  # nothing has run yet: leave nothing behind
         with deferred_sigint():
@@ -150,6 +165,15 @@ def run_experiment(
             if log is not None:
                 log.close()
         if rd is not None:
+            if tables is not None:
+                from hiercon_mj.runtime.tables import write_tables
+
+                try:
+                    write_tables(rd.root, tables.columns(), exp.run.tables)
+                except Exception as exc:  # after a failed run, the run's own error is the one to raise
+                    if error is None:
+                        raise
+                    print(f"hiercon: sample tables not written: {type(exc).__name__}: {exc}", file=sys.stderr)
             rd.summary.write_text(json.dumps(summary, indent=2, default=_json_default), encoding="utf-8")
     late: BaseException | None = KeyboardInterrupt() if held else None  # raised once the directory is done
     if rd is not None and atomic is not None:
