@@ -82,7 +82,12 @@ def _product_here(planner: Planner, start):
 
 
 def brute_force_cost(planner: Planner, start) -> float:
-    """min over accepting a, simple paths init → a and simple cycles through a of prefix + β·cycle."""
+    """The planner's objective by enumeration on a product built here (no shortest-path algorithm).
+
+    ``anchor``: min over accepting a, simple paths init → a and simple cycles through a of prefix + β·cycle.
+    ``lasso``: min over entries x, accepting a, simple paths init → x, x → a and a → x of
+    prefix + β·(x → a → x) (for x = a: the cheapest simple cycle through a).
+    """
     g, init = _product_here(planner, start)
     beta = planner.config.beta
     acc = [n for n in g if planner.automaton.accepting(n[1])]
@@ -90,21 +95,32 @@ def brute_force_cost(planner: Planner, start) -> float:
     def wsum(path):
         return sum(g.edges[u, v]["w"] for u, v in itertools.pairwise(path))
 
-    best = np.inf
-    cycles_through: dict = {a: [] for a in acc}
+    def least_path(s, t):
+        if s == t:
+            return 0.0
+        return min((wsum(p) for p in nx.all_simple_paths(g, s, t)), default=np.inf)
+
+    cycles_through: dict = {n: [] for n in g}
     for cyc in nx.simple_cycles(g):
         c = sum(g.edges[u, v]["w"] for u, v in zip(cyc, [*cyc[1:], cyc[0]], strict=False))
         for n in cyc:
-            if n in cycles_through:
-                cycles_through[n].append(c)
-    for a in acc:
-        if not cycles_through[a]:
+            cycles_through[n].append(c)
+    best = np.inf
+    if planner.config.objective == "anchor":
+        for a in acc:
+            if not cycles_through[a]:
+                continue
+            cyc = min(cycles_through[a])
+            for s in init:
+                best = min(best, least_path(s, a) + beta * cyc)
+        return best
+    d0 = {x: min(least_path(s, x) for s in init) for x in g}
+    for x in g:
+        if not np.isfinite(d0[x]):
             continue
-        cyc = min(cycles_through[a])
-        for s in init:
-            paths = [[s]] if s == a else nx.all_simple_paths(g, s, a)
-            for p in paths:
-                best = min(best, wsum(p) + beta * cyc)
+        for a in acc:
+            loop = min(cycles_through[a], default=np.inf) if a == x else least_path(x, a) + least_path(a, x)
+            best = min(best, d0[x] + beta * loop)
     return best
 
 
@@ -116,7 +132,10 @@ def _check_plan(planner: Planner, plan, formula: str) -> None:
         for x, y in zip(a, b, strict=True):
             assert planner.s3.has_edge(x, y)
     assert [planner.valuation(c) for c in plan.team_suffix] == plan.word.cycle
-    assert planner.automaton.accepting(plan.automaton_suffix[0])
+    if planner.config.objective == "anchor":
+        assert planner.automaton.accepting(plan.automaton_suffix[0])
+    else:
+        assert any(planner.automaton.accepting(q) for q in plan.automaton_suffix)
     qs = [*plan.automaton_prefix, *plan.automaton_suffix, plan.automaton_suffix[0]]
     for k, (c, q) in enumerate(zip(run[1:], qs[1:], strict=True)):
         assert q in planner.automaton.successors(qs[k], planner.valuation(c))
@@ -140,12 +159,14 @@ ENGINE_COSTS = [
 ]
 
 
+@pytest.mark.parametrize("objective", ["lasso", "anchor"])
 @pytest.mark.parametrize(("engine", "beta", "cost"), ENGINE_COSTS)
 @pytest.mark.parametrize(("rows", "cols", "labels"), TINY)
 @pytest.mark.parametrize("formula", FORMULAS_1)
-def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, formula, beta, cost):
+def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, formula, beta, cost, objective):
     ws = grid_workspace(rows, cols, labels=labels)
-    planner = Planner(ws, ["r"], formula, config=PlanningConfig(beta=beta, cost=cost), engine=engine)
+    cfg = PlanningConfig(beta=beta, cost=cost, objective=objective)
+    planner = Planner(ws, ["r"], formula, config=cfg, engine=engine)
     start = ("c12",)
     expected = brute_force_cost(planner, start)
     if not np.isfinite(expected):
@@ -160,9 +181,10 @@ def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, fo
 @pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("formula", FORMULAS_2)
 @pytest.mark.parametrize("swaps", [True, False])
-def test_two_robots_optimal_against_brute_force(engine, formula, swaps):
+@pytest.mark.parametrize("objective", ["lasso", "anchor"])
+def test_two_robots_optimal_against_brute_force(engine, formula, swaps, objective):
     ws = grid_workspace(1, 3, labels={"c11": "a", "c13": "b"})
-    cfg = PlanningConfig(forbid_swaps=swaps, check_transitions=False)
+    cfg = PlanningConfig(forbid_swaps=swaps, check_transitions=False, objective=objective)
     planner = Planner(ws, ["r1", "r2"], formula, config=cfg, engine=engine)
     start = ("c12", "c13")
     expected = brute_force_cost(planner, start)

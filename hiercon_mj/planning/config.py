@@ -48,6 +48,11 @@ class PlanningConfig:
 
     beta: float = field(1.0, doc="weight of the suffix cost: cost = prefix + beta * suffix")
     cost: Literal["moves", "distance"] = field("moves", doc="edge cost: 1 per move, or metres between centres")
+    objective: Literal["lasso", "anchor"] = field(
+        "lasso",
+        doc="'lasso': the prefix may enter the cycle anywhere (the spec's optimum); 'anchor': the prefix ends"
+        " at an accepting state where the cycle starts (P_MAS_TG, LOMAP, the thesis)",
+    )
     forbid_collisions: bool = field(True, doc="teams: no two robots in one cell")
     forbid_swaps: bool = field(True, doc="teams: no two robots swapping cells in one move")
     check_transitions: bool = field(True, doc="remove transitions that fail the MPC's N-step reachability check")

@@ -89,7 +89,8 @@ class Planner:
         self.team.check_propositions(self.automaton.aps, formula=self.formula_text)
         table = self.automaton.transition_table(self.team.valuations)
         self.problem = ProductProblem(
-            self.team, table, self.automaton.accepting_states, beta=config.beta, cost=config.cost
+            self.team, table, self.automaton.accepting_states, beta=config.beta, cost=config.cost,
+            objective=config.objective,
         )
 
     # -- queries ---------------------------------------------------------------------------------------

@@ -6,36 +6,48 @@ the initial product states are ``(t0, q)`` for ``q`` in the given automaton stat
 successors of the automaton's initial state on the start valuation), and ``(t, q) → (t', q')`` whenever
 ``t → t'`` is a team move and ``q'`` is a successor of ``q`` on the valuation of ``t'``.
 
-Objective (exact): over every accepting product state ``a`` reachable from an initial state,
+Let ``d`` be the least cost of a path (moves, or metres; a team that stays is a move of 0 m, a real
+edge), ``d0(x)`` the least cost from an initial state to ``x`` and ``A`` the accepting product states.
+Two objectives (``objective``):
 
-    cost(a) = d(init, a) + β · cyc(a),
+* ``"lasso"`` (default; the spec's optimum over product lassos): the prefix may enter the cycle at any
+  state ``x``, the cycle passes through ``x`` and some accepting state::
 
-where ``d`` is the least cost of a path (moves, or metres) and ``cyc(a)`` the least cost of a cycle of at
-least one move from ``a`` back to ``a``; the plan minimises ``cost(a)`` over ``a``. This is the
-prefix–suffix form of the thesis (algorithm 5.1) with both parts optimal jointly: the prefix ends where
-the suffix starts, at an accepting state. Ties are broken by the candidate order (lower ``d(init, a)``,
-then lower product index), so results are deterministic.
+      cost = min over x of  d0(x) + β · C(x),   C(x) = least cost of a closed walk (≥ 1 move) from x
+                                                        through some a ∈ A back to x.
+
+  This does not depend on where Spot's automaton puts its accepting states: equivalent formulas (and
+  deterministic vs non-deterministic automata) give the same cost whenever the team's cheapest accepted
+  lasso word is read by the automaton in one pass of its cycle (tests check equivalent pairs against a
+  brute-force search over team lassos with the automaton-free evaluator).
+* ``"anchor"`` (the literature's: P_MAS_TG, LOMAP, thesis algorithm 5.1): the prefix ends at an accepting
+  state ``a`` and the cycle starts there, ``cost = min over a ∈ A of d0(a) + β · cyc(a)``. Kept for the
+  comparison with the thesis; it is never below the ``"lasso"`` optimum.
+
+Ties are broken by the candidate order (lower bound, then lower ``d0``, then lower product index), so
+results are deterministic.
 
 Three engines compute the same objective (tests check they agree, and agree with brute force):
 
-* :func:`solve_dense` (small products, e.g. one robot): the product over all valid team states as a dense
-  matrix, Floyd–Warshall all-pairs costs, then ``cost(a)`` for every accepting ``a`` at once;
-
-* :func:`solve_explicit` builds the product's edge list with numpy (every valid team state) and runs
-  scipy's Dijkstra from the initial states, with candidates pruned by
-  ``d(init, a) + β · cyc_lb(a) >= best`` and each cycle search bounded by ``(best - d(init, a)) / β``.
+* :func:`solve_dense` (small products, e.g. one robot): Floyd–Warshall all-pairs costs on the product
+  (a sparse matrix, so that 0 m stays remain edges), then every candidate at once;
+* :func:`solve_explicit` builds the product's edge list with numpy and runs scipy's Dijkstra: ``d0``
+  from the initial states, the distances to and from the accepting set (one multi-source search each)
+  give the lower bound ``C(x) >= d(x, A) + d(A, x)``; candidates ``x`` are checked in the order of
+  ``d0(x) + β · bound`` with one bounded search per candidate on a two-layer copy of the product (layer
+  1 = an accepting state was visited), stopping when the bound reaches the best cost found;
 * :func:`solve_tensor` (unit moves only) builds the product on the fly and never lists edges: breadth-first
-  frontiers from the initial states are boolean tensors of shape ``(Q, n, ..., n)``, a team move is one
-  matrix product per robot axis (collisions masked, swaps removed by inclusion–exclusion over matchings
-  of robot pairs, exact because sources are collision-free), the automaton step is a per-valuation
-  successor table indexed by the target's valuation id. The lower bound ``cyc_lb(a)`` = one move plus the
-  backward-BFS distance to the accepting set prunes candidates; the first candidate is usually optimal.
+  frontiers are boolean tensors of shape ``(Q, n, ..., n)``, a team move is one matrix product per robot
+  axis (collisions masked, swaps removed by inclusion–exclusion over matchings of robot pairs, exact
+  because sources are collision-free), the automaton step is a per-valuation successor table indexed by
+  the target's valuation id; the same bounds and candidate order as the explicit engine.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+from collections.abc import Callable
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -43,18 +55,19 @@ from scipy.sparse.csgraph import dijkstra
 
 from hiercon_mj.planning.team import TeamSystem
 
-#: Added to every move's cost in metres mode so that zero-cost moves (a team that stays) remain edges for
-#: scipy's Dijkstra (which drops explicit zeros); ties are then broken toward fewer moves. Reported costs
-#: are recomputed without it.
-_EPS = 1e-9
+#: A map between sets of product states, as ``(Q, n, ..., n)`` bool tensors.
+_SetMap = Callable[[np.ndarray], np.ndarray]
+
+#: Objectives of the lasso search (see the module doc).
+OBJECTIVES: tuple[str, ...] = ("lasso", "anchor")
 
 
 @dataclasses.dataclass
 class LassoSolution:
     """An optimal lasso: ``prefix`` then ``cycle`` (repeated), each a list of ``(team state, q)``.
 
-    ``cycle[0]`` is accepting; the move after ``cycle[-1]`` returns to ``cycle[0]``; the move after
-    ``prefix[-1]`` (if any) enters ``cycle[0]``.
+    The move after ``prefix[-1]`` (if any) enters ``cycle[0]``; the move after ``cycle[-1]`` returns to
+    ``cycle[0]``; some state of ``cycle`` is accepting (``cycle[0]`` with the ``"anchor"`` objective).
     """
 
     prefix: list[tuple[int, int]]
@@ -79,7 +92,7 @@ class NoLasso:
 
 
 class ProductProblem:
-    """The data both engines share.
+    """The data the engines share.
 
     Args:
         team: the team transition system.
@@ -87,22 +100,37 @@ class ProductProblem:
         accepting: ``(Q,)`` bool accepting automaton states.
         beta: weight of the cycle cost (> 0).
         cost: ``"moves"`` or ``"distance"`` (metres).
+        objective: ``"lasso"`` or ``"anchor"`` (module doc).
+
+    Raises:
+        ValueError: a non-positive ``beta``, an unknown ``cost`` or ``objective`` (the value is named).
     """
 
     def __init__(
-        self, team: TeamSystem, table: np.ndarray, accepting: np.ndarray, *, beta: float, cost: str
+        self, team: TeamSystem, table: np.ndarray, accepting: np.ndarray, *, beta: float, cost: str,
+        objective: str = "lasso",
     ) -> None:
         if not beta > 0:
             raise ValueError(f"`beta` must be positive, got {beta!r}")
         if cost not in ("moves", "distance"):
             raise ValueError(f"`cost` must be 'moves' or 'distance', got {cost!r}")
+        if objective not in OBJECTIVES:
+            raise ValueError(f"`objective` must be 'lasso' or 'anchor', got {objective!r}")
         self.team = team
         self.table = np.asarray(table, dtype=bool)
         self.Q = self.table.shape[1]
         self.accepting = np.asarray(accepting, dtype=bool)
         self.beta = float(beta)
         self.cost = cost
+        self.objective = objective
         self._graph: csr_matrix | None = None
+        self._graph_t: csr_matrix | None = None
+        self._layered: csr_matrix | None = None
+
+    @property
+    def accepting_flat(self) -> np.ndarray:
+        """``(T·Q,)`` bool: accepting product states (flat index ``t · Q + q``)."""
+        return np.tile(self.accepting, self.team.T)
 
     def initial_states(self, t0: int, automaton_states: set[int]) -> list[int]:
         """Flat product states ``(t0, q)`` for ``q`` in ``automaton_states`` (states *after* reading t0)."""
@@ -118,9 +146,13 @@ class ProductProblem:
                 out.append((t2 * self.Q + int(q2), self.team.move_cost(t, t2, cost=self.cost)))
         return out
 
-    # -- explicit engine ------------------------------------------------------------------------------------
+    # -- explicit graphs ------------------------------------------------------------------------------------
     def graph(self) -> csr_matrix:
-        """The product's edge matrix (built once): ``(T·Q, T·Q)`` CSR, weights = move costs (+ ε in metres)."""
+        """The product's edge matrix (built once): ``(T·Q, T·Q)`` CSR, weights = move costs [moves or m].
+
+        A move of cost 0 (the whole team stays, in metres) is an *explicitly stored* zero: scipy's csgraph
+        routines treat stored zeros of sparse input as edges (dense input would drop them).
+        """
         if self._graph is None:
             s, d, w = self.team.edges(cost=self.cost)
             vid = self.team.valuation_ids[d]
@@ -132,7 +164,7 @@ class ProductProblem:
                     if m.any():
                         rows.append(s[m] * Q + q)
                         cols.append(d[m] * Q + q2)
-                        data.append(w[m] + (_EPS if self.cost == "distance" else 0.0))
+                        data.append(w[m])
             N = self.team.T * Q
             if rows:
                 r, c, x = np.concatenate(rows), np.concatenate(cols), np.concatenate(data)
@@ -142,6 +174,28 @@ class ProductProblem:
             self._graph = csr_matrix((x, (r, c)), shape=(N, N))
         return self._graph
 
+    def graph_t(self) -> csr_matrix:
+        """The transposed edge matrix (CSR; row ``p`` lists the moves into ``p``)."""
+        if self._graph_t is None:
+            self._graph_t = self.graph().T.tocsr()
+        return self._graph_t
+
+    def layered(self) -> csr_matrix:
+        """``(2N, 2N)`` CSR: layer 0 (no accepting state visited yet) and layer 1 (visited).
+
+        A move into an accepting state goes from layer 0 to layer 1; layer 1 stays in layer 1. A closed walk
+        from ``x`` through ``A`` back to ``x`` is a path from ``x`` (layer 0) to ``x + N`` (layer 1).
+        """
+        if self._layered is None:
+            G = self.graph().tocoo()
+            N = G.shape[0]
+            acc = self.accepting_flat[G.col]
+            r = np.concatenate([G.row, G.row + N])
+            c = np.concatenate([np.where(acc, G.col + N, G.col), G.col + N])
+            x = np.concatenate([G.data, G.data])
+            self._layered = csr_matrix((x, (r, c)), shape=(2 * N, 2 * N))
+        return self._layered
+
 
 def _path(pred: np.ndarray, target: int) -> list[int]:
     out = [target]
@@ -150,21 +204,81 @@ def _path(pred: np.ndarray, target: int) -> list[int]:
     return out[::-1]
 
 
+def _min_in_edge(GT: csr_matrix) -> np.ndarray:
+    """``(N,)`` cheapest move into each state (inf where none)."""
+    N = GT.shape[0]
+    out = np.full(N, np.inf)
+    nz = np.flatnonzero(np.diff(GT.indptr) > 0)
+    if len(nz) and GT.data.size:
+        out[nz] = np.minimum.reduceat(GT.data, GT.indptr[nz])
+    return out
+
+
 def solve_explicit(problem: ProductProblem, init: list[int]) -> LassoSolution | NoLasso:
     """Optimal lasso with scipy's Dijkstra on the explicit product (see the module doc for the objective)."""
     G = problem.graph()
-    GT = G.T.tocsr()
     d0, pred0, _ = dijkstra(G, indices=init, min_only=True, return_predecessors=True)
     reach = np.isfinite(d0)
-    acc_mask = np.tile(problem.accepting, problem.team.T) & reach
-    cand = np.flatnonzero(acc_mask)
+    A = problem.accepting_flat & reach
     n_states = int(reach.sum())
     n_edges = int(G[reach].nnz)
-    if len(cand) == 0:
+    if not A.any():
         return NoLasso(0, n_states, n_edges, "explicit")
-    # lower bound on cyc(a): the cheapest edge into a
-    lb = np.array([GT.data[GT.indptr[a] : GT.indptr[a + 1]].min() if GT.indptr[a + 1] > GT.indptr[a] else np.inf
-                   for a in cand])
+    if problem.objective == "anchor":
+        return _explicit_anchor(problem, d0, pred0, A, n_states, n_edges)
+    GT = problem.graph_t()
+    N = G.shape[0]
+    beta = problem.beta
+    acc_idx = np.flatnonzero(A)
+    # lower bound on C(x): d(x, A) + d(A, x) (reachable A suffices: the cycle's accepting state is reachable)
+    to_acc = np.asarray(dijkstra(GT, indices=acc_idx, min_only=True))
+    from_acc = np.asarray(dijkstra(G, indices=acc_idx, min_only=True))
+    cyc_lb = np.where(A, _min_in_edge(GT), to_acc + from_acc)
+    lb = d0 + beta * cyc_lb
+    cand = np.flatnonzero(reach & np.isfinite(lb))
+    order = cand[np.lexsort((cand, d0[cand], lb[cand]))]
+    L = problem.layered()
+    best, best_x, checked = np.inf, -1, 0
+    for x in order:
+        x = int(x)
+        if lb[x] >= best:
+            break
+        limit = (best - d0[x]) / beta if np.isfinite(best) else np.inf
+        src = x + N if A[x] else x
+        D = dijkstra(L, indices=src, limit=limit)
+        checked += 1
+        if A[x]:
+            preds = GT.indices[GT.indptr[x] : GT.indptr[x + 1]]
+            C = float((D[preds + N] + GT.data[GT.indptr[x] : GT.indptr[x + 1]]).min()) if len(preds) else np.inf
+        else:
+            C = float(D[x + N])
+        total = d0[x] + beta * C
+        if total < best:
+            best, best_x = total, x
+    if best_x < 0:
+        return NoLasso(int(A.sum()), n_states, n_edges, "explicit")
+    x = best_x
+    prefix = _path(pred0, x)[:-1]
+    src = x + N if A[x] else x
+    D, P = dijkstra(L, indices=src, return_predecessors=True)
+    if A[x]:
+        preds = GT.indices[GT.indptr[x] : GT.indptr[x + 1]]
+        vals = D[preds + N] + GT.data[GT.indptr[x] : GT.indptr[x + 1]]
+        last = int(preds[int(np.argmin(vals))]) + N
+        cycle = [x] if last == src else [v % N for v in _path(P, last)]
+    else:
+        cycle = [v % N for v in _path(P, x + N)][:-1]
+    return _finish(problem, prefix, cycle, n_states, n_edges, checked, "explicit")
+
+
+def _explicit_anchor(
+    problem: ProductProblem, d0: np.ndarray, pred0: np.ndarray, A: np.ndarray, n_states: int, n_edges: int
+) -> LassoSolution | NoLasso:
+    """The ``"anchor"`` objective: prefix to an accepting ``a``, the cheapest cycle through ``a``."""
+    G = problem.graph()
+    GT = problem.graph_t()
+    cand = np.flatnonzero(A)
+    lb = _min_in_edge(GT)[cand]  # cyc(a) >= the cheapest move into a
     key = d0[cand] + problem.beta * lb
     order = np.lexsort((cand, d0[cand], key))
     best = np.inf
@@ -172,18 +286,15 @@ def solve_explicit(problem: ProductProblem, init: list[int]) -> LassoSolution | 
     checked = 0
     for idx in order:
         a = int(cand[idx])
-        if not np.isfinite(lb[idx]) or key[idx] >= best:
-            if key[idx] >= best:
-                break
+        if key[idx] >= best:
+            break
+        if not np.isfinite(lb[idx]):
             continue
         limit = (best - d0[a]) / problem.beta if np.isfinite(best) else np.inf
         da = dijkstra(G, indices=a, limit=limit)
         checked += 1
         preds = GT.indices[GT.indptr[a] : GT.indptr[a + 1]]
-        if len(preds) == 0:
-            continue
-        cyc_vals = da[preds] + GT.data[GT.indptr[a] : GT.indptr[a + 1]]
-        cyc = float(cyc_vals.min())
+        cyc = float((da[preds] + GT.data[GT.indptr[a] : GT.indptr[a + 1]]).min())
         total = d0[a] + problem.beta * cyc
         if total < best:
             best, best_a = total, a
@@ -307,6 +418,7 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
     SQ = problem.table[vid]  # (n,)*N + (Q, Q)
     SQ = np.moveaxis(np.moveaxis(SQ, -2, 0), -1, 1)  # (Q, Q, (n,)*N)
     acc = problem.accepting
+    accmask = acc.reshape((Q,) + (1,) * team.R)
 
     def step(F: np.ndarray) -> np.ndarray:
         out = np.zeros_like(F)
@@ -329,47 +441,146 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
                     out[q] |= mv.preimage(m)
         return out
 
-    def bfs(sources: np.ndarray, limit: float = np.inf, target: int | None = None) -> tuple[np.ndarray, int]:
-        """Distances (Q, (n,)*N) (-1 unreached) from the set ``sources``; returns (dist, hit depth)."""
+    def bfs(sources: np.ndarray, fn: _SetMap = step) -> np.ndarray:
+        """Distances ``(Q, (n,)*N)`` (-1 unreached) from the set ``sources`` under ``fn`` (step or back)."""
         dist = np.full(sources.shape, -1, dtype=np.int32)
         dist[sources] = 0
         F = sources.copy()
         k = 0
-        while F.any() and k < limit:
+        while F.any():
             k += 1
-            F = step(F)
-            if target is not None and F.reshape(-1)[target]:
-                return dist, k
-            F &= dist < 0
+            F = fn(F) & (dist < 0)
             dist[F] = k
-        return dist, -1
+        return dist
 
-    def flat(p: int) -> int:
-        t, q = divmod(p, Q)
-        return q * team.T + t  # index into arrays of shape (Q, T)
+    def one(p: int) -> np.ndarray:
+        X = np.zeros((Q, *team.shape), dtype=bool)
+        X.reshape(Q, -1)[p % Q, p // Q] = True
+        return X
 
     src = np.zeros((Q, *team.shape), dtype=bool)
     for p in init:
         src.reshape(Q, -1)[p % Q, p // Q] = True
-    d0, _ = bfs(src)
+    d0 = bfs(src)
     d0f = d0.reshape(Q, -1)
-    acc_reach = (d0f >= 0) & acc[:, None]
-    qs, ts = np.nonzero(acc_reach)
-    n_states = int((d0f >= 0).sum())
-    reach = (d0 >= 0)
+    reach = d0 >= 0
+    n_states = int(reach.sum())
     n_edges = 0
     for q in range(Q):
         if reach[q].any():
             cnt = mv.moves_into(reach[q])
             for q2 in range(Q):
                 n_edges += int(round(float(cnt[SQ[q, q2]].sum())))
-    if len(ts) == 0:
+    A = reach & accmask
+    if not A.any():
         return NoLasso(0, n_states, n_edges, "tensor")
+    if problem.objective == "anchor":
+        return _tensor_anchor(problem, step, back, bfs, one, d0f, A, n_states, n_edges)
+
+    beta = problem.beta
+    to_acc = bfs(A, back).reshape(Q, -1).astype(float)
+    from_acc = bfs(A, step).reshape(Q, -1).astype(float)
+    to_acc[to_acc < 0] = np.inf
+    from_acc[from_acc < 0] = np.inf
+    Af = A.reshape(Q, -1)
+    cyc_lb = np.where(Af, 1.0, to_acc + from_acc)
+    lb = np.where(d0f >= 0, d0f + beta * cyc_lb, np.inf)
+    qs, ts = np.nonzero(np.isfinite(lb))
+    prod = ts * Q + qs
+    order = np.lexsort((prod, d0f[qs, ts], lb[qs, ts]))
+
+    def layered(x: int, limit: float) -> tuple[int, np.ndarray, np.ndarray]:
+        """BFS from ``x`` on the two layers; the depth at which ``(layer 1, x)`` is reached (-1: not)."""
+        F1 = one(x) if acc[x % Q] else np.zeros((Q, *team.shape), dtype=bool)
+        F0 = np.zeros_like(F1) if acc[x % Q] else one(x)
+        dist0 = np.where(F0, 0, -1).astype(np.int32)
+        dist1 = np.where(F1, 0, -1).astype(np.int32)
+        k = 0
+        while (F0.any() or F1.any()) and k < limit:
+            k += 1
+            I0 = step(F0) if F0.any() else np.zeros_like(F0)
+            I1 = step(F1) if F1.any() else np.zeros_like(F1)
+            N1 = (I0 & accmask) | I1
+            N0 = I0 & ~accmask
+            if N1.reshape(Q, -1)[x % Q, x // Q]:
+                return k, dist0, dist1
+            N0 &= dist0 < 0
+            N1 &= dist1 < 0
+            dist0[N0] = k
+            dist1[N1] = k
+            F0, F1 = N0, N1
+        return -1, dist0, dist1
+
+    best, best_x, checked, best_k = np.inf, -1, 0, -1
+    for idx in order:
+        q, t = int(qs[idx]), int(ts[idx])
+        if lb[q, t] >= best:
+            break
+        x = t * Q + q
+        limit = np.floor((best - d0f[q, t]) / beta - 1e-9) if np.isfinite(best) else np.inf
+        hit, _, _ = layered(x, limit)
+        checked += 1
+        if hit > 0:
+            total = d0f[q, t] + beta * hit
+            if total < best:
+                best, best_x, best_k = total, x, hit
+    if best_x < 0:
+        return NoLasso(int(A.sum()), n_states, n_edges, "tensor")
+    x = best_x
+    prefix = _walk_back(problem, d0f, x)
+    _, dist0, dist1 = layered(x, best_k)
+    cycle = _walk_back_layered(problem, dist0.reshape(Q, -1), dist1.reshape(Q, -1), x, best_k)
+    return _finish(problem, prefix, cycle, n_states, n_edges, checked, "tensor")
+
+
+def _walk_back_layered(problem: ProductProblem, dist0: np.ndarray, dist1: np.ndarray, x: int, k: int) -> list[int]:
+    """The cycle ``x, ...`` of ``k`` moves found by the two-layer BFS (without the final return to ``x``)."""
+    Q = problem.Q
+    acc = problem.accepting
+    path: list[int] = []
+    lay, p, want = 1, x, k - 1
+    while True:
+        found = None
+        for p0 in sorted(_predecessors(problem, p)):
+            options = []
+            if lay == 1:
+                options.append((1, p0))
+                if acc[p % Q]:
+                    options.append((0, p0))
+            elif not acc[p % Q]:
+                options.append((0, p0))
+            for l0, pp in options:
+                d = (dist1 if l0 else dist0)[pp % Q, pp // Q]
+                if d == want:
+                    found = (l0, pp)
+                    break
+            if found is not None:
+                break
+        if found is None:  # pragma: no cover - BFS layers guarantee a predecessor
+            raise RuntimeError("broken BFS layers")
+        lay, p = found
+        path.append(p)
+        if want == 0:
+            break
+        want -= 1
+    path.reverse()
+    return path
+
+
+def _tensor_anchor(
+    problem: ProductProblem, step: _SetMap, back: _SetMap, bfs: Callable[[np.ndarray], np.ndarray],
+    one: Callable[[int], np.ndarray], d0f: np.ndarray, A: np.ndarray, n_states: int, n_edges: int,
+) -> LassoSolution | NoLasso:
+    """The ``"anchor"`` objective on tensors: prefix to an accepting ``a``, the shortest cycle through ``a``."""
+    team = problem.team
+    Q = problem.Q
+    acc_reach = A.reshape(Q, -1)
+    qs, ts = np.nonzero(acc_reach)
     # lower bound on cyc(a): one move to a successor, then the distance h to the nearest accepting state.
     # Backward BFS from all accepting states; the pre-image of layer h = k-1 holds every state with a
     # successor at h = k-1, so an accepting state first seen there has lb = k.
     F = np.zeros((Q, *team.shape), dtype=bool)
-    F[acc] = team.valid.reshape(team.shape)
+    F[problem.accepting] = team.valid.reshape(team.shape)
     seen = F.copy()
     lb_arr = np.full((Q, team.T), np.inf)
     pending = acc_reach.copy()
@@ -387,6 +598,20 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
     prod = ts * Q + qs
     key = dcand + problem.beta * lb
     order = np.lexsort((prod, dcand, key))
+
+    def depth_to(a: int, limit: float) -> int:
+        F = one(a)
+        dist = np.where(F, 0, -1).astype(np.int32)
+        k = 0
+        while F.any() and k < limit:
+            k += 1
+            F = step(F)
+            if F.reshape(Q, -1)[a % Q, a // Q]:
+                return k
+            F &= dist < 0
+            dist[F] = k
+        return -1
+
     best, best_a, checked = np.inf, -1, 0
     for idx in order:
         if key[idx] >= best:
@@ -395,9 +620,7 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
             continue
         a = int(prod[idx])
         limit = np.floor((best - dcand[idx]) / problem.beta - 1e-9) if np.isfinite(best) else np.inf
-        one = np.zeros((Q, *team.shape), dtype=bool)
-        one.reshape(Q, -1)[a % Q, a // Q] = True
-        _, hit = bfs(one, limit=limit, target=flat(a))
+        hit = depth_to(a, limit)
         checked += 1
         if hit > 0:
             total = dcand[idx] + problem.beta * hit
@@ -405,12 +628,8 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
                 best, best_a = total, a
     if best_a < 0:
         return NoLasso(len(ts), n_states, n_edges, "tensor")
-    # reconstruct: prefix by walking d0 backwards, cycle by a BFS from best_a and walking back
     prefix = _walk_back(problem, d0f, best_a)
-    one = np.zeros((Q, *team.shape), dtype=bool)
-    one.reshape(Q, -1)[best_a % Q, best_a // Q] = True
-    da, _ = bfs(one)
-    daf = da.reshape(Q, -1)
+    daf = bfs(one(best_a)).reshape(Q, -1)
     # the cycle's last state p has a move into best_a and the least distance from best_a
     last, last_d = -1, None
     for p in sorted(_predecessors(problem, best_a)):
@@ -456,7 +675,7 @@ DENSE_LIMIT = 240
 
 
 def solve_dense(problem: ProductProblem, init: list[int]) -> LassoSolution | NoLasso:
-    """Optimal lasso by all-pairs shortest paths (Floyd–Warshall) on the dense product; small products only."""
+    """Optimal lasso by all-pairs shortest paths (Floyd–Warshall) on the product; small products only."""
     from scipy.sparse.csgraph import floyd_warshall
 
     team = problem.team
@@ -465,43 +684,47 @@ def solve_dense(problem: ProductProblem, init: list[int]) -> LassoSolution | NoL
     S = len(states)
     if S * Q > 4 * DENSE_LIMIT:
         raise ValueError(f"product too large for the dense engine: {S * Q} states")
-    # team moves among valid states, with costs
     src, dst, w = team.edges(cost=problem.cost)
     pos = np.full(team.T, -1)
     pos[states] = np.arange(S)
-    M = np.zeros((S, S))
-    M[pos[src], pos[dst]] = w + (_EPS if problem.cost == "distance" else 0.0)
     Tm = problem.table[team.valuation_ids[states]]  # (S, Q, Q): automaton moves on entering each state
-    # W[s, q, s2, q2] = M[s, s2] if q2 in delta(q, val(s2))
-    W = M[:, None, :, None] * np.moveaxis(Tm, 0, 1)[None, :, :, :]
+    ls, ld = pos[src], pos[dst]
+    # product edges (s, q) -> (s2, q2) for every team move s -> s2 and q2 in delta(q, val(s2))
+    e, q, q2 = np.nonzero(Tm[ld])  # over team edges e
     N = S * Q
-    W = W.reshape(N, N)
-    D, pred = floyd_warshall(W, directed=True, return_predecessors=True)
-    # flat index here: s * Q + q over valid states; map the caller's init (t * Q + q)
+    r = ls[e] * Q + q
+    c = ld[e] * Q + q2
+    Wsp = csr_matrix((w[e], (r, c)), shape=(N, N))  # stored zeros are edges (0 m stays)
+    Wd = np.full((N, N), np.inf)
+    Wd[r, c] = w[e]
+    D, pred = floyd_warshall(Wsp, directed=True, return_predecessors=True)
     init_local = [int(pos[p // Q]) * Q + p % Q for p in init if pos[p // Q] >= 0]
     Dinit = D[init_local]  # Floyd–Warshall leaves 0 on the diagonal
     d0 = Dinit.min(axis=0)
     src_of = np.asarray(init_local)[np.argmin(Dinit, axis=0)]
     reach = np.isfinite(d0)
-    acc = np.tile(problem.accepting, S) & reach
+    A = np.tile(problem.accepting, S) & reach
     n_states = int(reach.sum())
-    n_edges = int((W[reach] > 0).sum())
-    cand = np.flatnonzero(acc)
-    if len(cand) == 0:
+    n_edges = int(np.isfinite(Wd[reach]).sum())
+    if not A.any():
         return NoLasso(0, n_states, n_edges, "dense")
-    # cyc(a) = min over p with an edge p -> a of D[a, p] + W[p, a]   (D[a, a] = 0 for the self-loop)
-    Daa = D.copy()
-    np.fill_diagonal(Daa, 0.0)
-    edge = W > 0
-    cyc_mat = np.where(edge.T[cand], Daa[cand] + W.T[cand], np.inf)  # (K, N): via predecessor p
-    cyc = cyc_mat.min(axis=1)
-    total = d0[cand] + problem.beta * cyc
+    # cyc(x) = min over p with an edge p -> x of D[x, p] + W[p, x]  (D[x, x] = 0: the self-loop)
+    cyc_via = D + Wd.T  # (N, N): [x, p]
+    cyc = cyc_via.min(axis=1)
+    acc_idx = np.flatnonzero(A)
+    if problem.objective == "anchor":
+        C = np.where(A, cyc, np.inf)
+        via = np.full(N, -1)
+    else:
+        through = D[:, acc_idx] + D[acc_idx, :].T  # (N, K): x -> a -> x
+        k_best = np.argmin(through, axis=1)
+        C = np.where(A, cyc, through[np.arange(N), k_best])
+        via = np.where(A, -1, acc_idx[k_best])
+    total = np.where(reach, d0 + problem.beta * C, np.inf)
     if not np.isfinite(total).any():
-        return NoLasso(len(cand), n_states, n_edges, "dense")
-    order = np.lexsort((cand, d0[cand], total))
-    k = int(order[0])
-    a = int(cand[k])
-    p_last = int(np.argmin(cyc_mat[k]))
+        return NoLasso(int(A.sum()), n_states, n_edges, "dense")
+    idx = np.arange(N)
+    x = int(idx[np.lexsort((idx, d0, total))][0])
 
     def walk(i: int, j: int) -> list[int]:
         """Local states of the shortest path i → j, without j."""
@@ -511,9 +734,14 @@ def solve_dense(problem: ProductProblem, init: list[int]) -> LassoSolution | NoL
             out.append(j)
         return out[::-1]
 
-    s0 = int(src_of[a])
-    prefix_local = walk(s0, a) if a != s0 else []
-    cycle_local = [a] if p_last == a else [*walk(a, p_last), p_last]
-    to_global = lambda x: int(states[x // Q]) * Q + x % Q  # noqa: E731
-    return _finish(problem, [to_global(x) for x in prefix_local], [to_global(x) for x in cycle_local],
-                   n_states, n_edges, len(cand), "dense")
+    s0 = int(src_of[x])
+    prefix_local = walk(s0, x) if x != s0 else []
+    if via[x] < 0:
+        p_last = int(np.argmin(cyc_via[x]))
+        cycle_local = [x] if p_last == x else [*walk(x, p_last), p_last]
+    else:
+        a = int(via[x])
+        cycle_local = [*walk(x, a), *walk(a, x)]
+    to_global = lambda v: int(states[v // Q]) * Q + v % Q  # noqa: E731
+    return _finish(problem, [to_global(v) for v in prefix_local], [to_global(v) for v in cycle_local],
+                   n_states, n_edges, len(acc_idx), "dense")
