@@ -230,10 +230,16 @@ def solve_explicit(problem: ProductProblem, init: list[int]) -> LassoSolution | 
     N = G.shape[0]
     beta = problem.beta
     acc_idx = np.flatnonzero(A)
-    # lower bound on C(x): d(x, A) + d(A, x) (reachable A suffices: the cycle's accepting state is reachable)
+    # lower bounds on C(x): d(x, A) + d(A, x) (reachable A suffices: the cycle's accepting state is
+    # reachable), and R(a) = min over moves a -> y of w + d(y, A) for the accepting a on the cycle
     to_acc = np.asarray(dijkstra(GT, indices=acc_idx, min_only=True))
     from_acc = np.asarray(dijkstra(G, indices=acc_idx, min_only=True))
-    cyc_lb = np.where(A, _min_in_edge(GT), to_acc + from_acc)
+    ret = np.full(N, np.inf)
+    rows = np.flatnonzero(np.diff(G.indptr) > 0)
+    if len(rows):
+        ret[rows] = np.minimum.reduceat(G.data + to_acc[G.indices], G.indptr[rows])
+    r_min = float(ret[A].min())
+    cyc_lb = np.where(A, ret, np.maximum(to_acc + from_acc, r_min))
     lb = d0 + beta * cyc_lb
     cand = np.flatnonzero(reach & np.isfinite(lb))
     order = cand[np.lexsort((cand, d0[cand], lb[cand]))]
@@ -478,12 +484,13 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
         return _tensor_anchor(problem, step, back, bfs, one, d0f, A, n_states, n_edges)
 
     beta = problem.beta
-    to_acc = bfs(A, back).reshape(Q, -1).astype(float)
+    to_acc, ret = _back_levels(back, A)
     from_acc = bfs(A, step).reshape(Q, -1).astype(float)
-    to_acc[to_acc < 0] = np.inf
     from_acc[from_acc < 0] = np.inf
     Af = A.reshape(Q, -1)
-    cyc_lb = np.where(Af, 1.0, to_acc + from_acc)
+    # C(x) >= R(a) for the accepting a on the cycle (R = one move, then back to A), so >= min R over A
+    r_min = float(ret[Af].min())
+    cyc_lb = np.where(Af, ret, np.maximum(to_acc + from_acc, r_min))
     lb = np.where(d0f >= 0, d0f + beta * cyc_lb, np.inf)
     qs, ts = np.nonzero(np.isfinite(lb))
     prod = ts * Q + qs
@@ -531,6 +538,29 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
     _, dist0, dist1 = layered(x, best_k)
     cycle = _walk_back_layered(problem, dist0.reshape(Q, -1), dist1.reshape(Q, -1), x, best_k)
     return _finish(problem, prefix, cycle, n_states, n_edges, checked, "tensor")
+
+
+def _back_levels(back: _SetMap, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Backward BFS from the set ``A`` (``(Q, (n,)*N)`` bool): ``(d(x, A), R(x))`` as ``(Q, T)`` floats.
+
+    ``R(x)`` = one move, then the distance to ``A``: ``1 + min over successors y of d(y, A)``, a lower
+    bound on any cycle through an accepting ``x`` (inf where none). The pre-image of the states at
+    distance ``k - 1`` holds every state with a successor there, so a state first found in it has
+    ``R = k``.
+    """
+    Q = A.shape[0]
+    dist = np.full(A.shape, np.inf)
+    dist[A] = 0.0
+    ret = np.full(A.shape, np.inf)
+    F = A.copy()
+    k = 0
+    while F.any():
+        k += 1
+        P = back(F)
+        ret[P & np.isinf(ret)] = k
+        F = P & np.isinf(dist)
+        dist[F] = k
+    return dist.reshape(Q, -1), ret.reshape(Q, -1)
 
 
 def _walk_back_layered(problem: ProductProblem, dist0: np.ndarray, dist1: np.ndarray, x: int, k: int) -> list[int]:
