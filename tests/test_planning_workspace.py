@@ -42,7 +42,8 @@ def test_general_convex_partition():
     assert ws.names == ("t1", "t2", "r")
     g = build_s3(ws)
     assert g.has_edge("t1", "t2") and g.has_edge("t2", "r")
-    assert g.has_edge("t1", "r")  # they share the corner (1, 0)
+    assert not g.has_edge("t1", "r")  # they share only the corner (1, 0): no crossing without leaving both
+    assert build_s3(ws, corners=True).has_edge("t1", "r")  # the thesis's S3 links corners
     assert all(g.has_edge(c, c) for c in ws.names)
     assert ws.label("t1") == "b"
 
@@ -73,12 +74,15 @@ def test_partition_errors_name_cells():
 def test_s3_grid_edges_and_distances():
     ws = grid_workspace(4, 5)
     g = build_s3(ws)
-    # 8-neighbourhood incl. corners plus self-loops: corner cells 4, edge cells 6, interior 9
-    assert g.out_degree("c11") == 4 and g.out_degree("c13") == 6 and g.out_degree("c22") == 9
+    # shared edges (4-neighbourhood) plus self-loops: corner cells 3, border cells 4, interior 5
+    assert g.out_degree("c11") == 3 and g.out_degree("c13") == 4 and g.out_degree("c22") == 5
     assert g.edges["c11", "c12"]["distance"] == pytest.approx(0.25)
-    assert g.edges["c11", "c22"]["distance"] == pytest.approx(0.25 * 2**0.5)
+    assert not g.has_edge("c11", "c22")
     assert g.edges["c11", "c11"]["distance"] == 0.0
     assert not g.has_edge("c11", "c13")
+    gc = build_s3(ws, corners=True)  # 8-neighbourhood
+    assert gc.out_degree("c11") == 4 and gc.out_degree("c13") == 6 and gc.out_degree("c22") == 9
+    assert gc.edges["c11", "c22"]["distance"] == pytest.approx(0.25 * 2**0.5)
 
 
 def test_transition_filter_hook_removes_edges():
@@ -87,8 +91,8 @@ def test_transition_filter_hook_removes_edges():
 
     def keep(ci, cj):
         seen.append((ci, cj))
-        return not (ci == "c11" and cj == "c22")
+        return not (ci == "c11" and cj == "c12")
 
     g = build_s3(ws, transition_filter=keep)
-    assert not g.has_edge("c11", "c22") and g.has_edge("c22", "c11")
+    assert not g.has_edge("c11", "c12") and g.has_edge("c12", "c11")
     assert ("c11", "c11") in seen  # self-loops go through the filter too

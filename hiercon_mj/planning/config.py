@@ -31,6 +31,13 @@ class WorkspaceConfig:
     origin: tuple[float, float] = field((0.0, 0.0), doc="outer corner of c11 [m]")
     labels: dict[str, str] = field(default_factory=dict, doc="cell name → proposition (grid)")
     cells: tuple[CellConfig, ...] = field((), doc="explicit cells (type = 'cells')")
+    region: tuple[tuple[float, float], ...] = field(
+        (), doc="type 'cells': outer boundary vertices [m] in order (concave allowed); empty: the cells' convex hull"
+    )
+    holes: tuple[tuple[tuple[float, float], ...], ...] = field(
+        (), doc="type 'cells': polygons [m] cut out of the region (obstacles), vertices in order"
+    )
+    obstacles: tuple[str, ...] = field((), doc="type 'grid': cells cut out of the grid (walls, pillars, notches)")
 
 
 @dataclasses.dataclass(frozen=True)

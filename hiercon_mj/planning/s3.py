@@ -1,4 +1,4 @@
-"""The top-layer transition system S3 of one robot: cells, transitions between touching cells, self-loops."""
+"""The top-layer transition system S3 of one robot: cells, transitions between neighbours, self-loops."""
 
 from __future__ import annotations
 
@@ -13,12 +13,16 @@ from hiercon_mj.planning.workspace import Workspace
 TransitionFilter = Callable[[str, str], bool]
 
 
-def build_s3(workspace: Workspace, *, transition_filter: TransitionFilter | None = None) -> nx.DiGraph:
+def build_s3(
+    workspace: Workspace, *, transition_filter: TransitionFilter | None = None, corners: bool = False
+) -> nx.DiGraph:
     """S3 as a ``networkx.DiGraph``.
 
     Nodes are cell names with attributes ``label`` (str or None) and ``center`` ((2,) m). Edges
-    ``(ci, cj)`` exist when the closures of the cells touch (corners count) and for every self-loop
-    ``(ci, ci)`` (staying); each edge has ``distance`` = metres between the cells' centres. When
+    ``(ci, cj)`` exist when the cells share a boundary segment of positive length (a robot can cross
+    from one to the other inside the workspace), and for every self-loop ``(ci, ci)`` (staying); each
+    edge has ``distance`` = metres between the cells' centres. ``corners=True`` also links cells that
+    touch in a point only (the thesis's S3 before its middle layer's filter removes those moves). When
     ``transition_filter`` is given, every edge (self-loops included) it returns False for is left out.
     """
     g = nx.DiGraph()
@@ -33,7 +37,7 @@ def build_s3(workspace: Workspace, *, transition_filter: TransitionFilter | None
                 # bounding boxes apart: cannot touch (skips the LP for most pairs)
                 if np.any(lo[a] > hi[b] + 1e-9) or np.any(lo[b] > hi[a] + 1e-9):
                     continue
-                if not workspace.touching(a, b):
+                if not (workspace.touching(a, b) if corners else workspace.shares_edge(a, b)):
                     continue
             d = float(np.linalg.norm(workspace.cell(a).center - workspace.cell(b).center))
             for u, v in ((a, b), (b, a)) if a != b else ((a, a),):

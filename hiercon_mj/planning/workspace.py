@@ -1,9 +1,11 @@
-"""Workspaces: partitions of a planar region into labelled convex cells.
+"""Workspaces: partitions of a polygonal region (with holes) into labelled convex cells.
 
-A :class:`Workspace` is a tuple of :class:`Cell` objects whose interiors are disjoint and whose union is
-the workspace's region (checked on construction). Each cell carries at most one atomic proposition.
-Grid cells follow the thesis's naming: ``c_ij`` is row ``i`` (counted along y from the origin) and
-column ``j`` (along x), both from 1, so ``c11`` has its outer corner at the origin.
+A :class:`Workspace` is a tuple of convex :class:`Cell` objects whose interiors are disjoint and whose
+union is the workspace's region: a simple polygon, concave or not (an L-shaped room), minus holes
+(pillars, obstacles), checked on construction with shapely. Each cell carries at most one atomic
+proposition. Grid cells follow the thesis's naming: ``c_ij`` is row ``i`` (counted along y from the
+origin) and column ``j`` (along x), both from 1, so ``c11`` has its outer corner at the origin; a grid's
+``obstacles`` are cells cut out of it (holes, or notches where they touch the border).
 """
 
 from __future__ import annotations
@@ -15,14 +17,19 @@ from functools import cached_property
 
 import numpy as np
 import polytope as pc
+import shapely
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
+from shapely.geometry import Polygon
+from shapely.geometry.polygon import orient
 
 from hiercon_mj.errors import WorkspaceError
 from hiercon_mj.planning.config import WorkspaceConfig
 
 #: Geometric tolerance [m] for overlap, coverage and touching tests.
 GEOM_TOL = 1e-9
+#: Areas below this [m²] count as zero (overlaps, gaps, cells outside the region).
+AREA_TOL = 1e-10
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -43,6 +50,11 @@ class Cell:
     def polytope(self) -> pc.Polytope:
         """H-representation ``{x : A x <= b}`` (polytope package)."""
         return pc.qhull(self.vertices)
+
+    @cached_property
+    def polygon(self) -> Polygon:
+        """The cell as a shapely polygon."""
+        return Polygon(self.vertices)
 
     @cached_property
     def center(self) -> np.ndarray:
@@ -88,44 +100,91 @@ def make_cell(name: str, vertices: Iterable[Sequence[float]], label: str | None 
 
 
 class Workspace:
-    """A validated partition of the plane into convex labelled cells.
+    """A validated partition of a polygonal region (holes allowed) into convex labelled cells.
 
     Args:
         cells: the cells; names must be unique.
-        region: ``(k, 2)`` vertices of the convex region the cells must cover exactly; default: the
-            convex hull of all cells (so a concave union is reported as a gap).
+        region: ``(k, 2)`` vertices [m] of the region's outer boundary, in order (concave allowed; a simple
+            polygon); default: the convex hull of all cells (so a concave union is reported as a gap).
+        holes: polygons [m] cut out of the region (obstacles, pillars), each ``(k, 2)`` vertices in order.
 
     Raises:
-        WorkspaceError: duplicate names, overlapping cells (names both), or a gap (the uncovered area).
+        WorkspaceError: duplicate names, an invalid region (self-intersecting, a hole outside it), a cell
+            outside the region or in a hole (named, with the area), overlapping cells (both named), or a
+            gap (its area and a point in it).
     """
 
-    def __init__(self, cells: Sequence[Cell], *, region: np.ndarray | None = None) -> None:
+    def __init__(
+        self, cells: Sequence[Cell], *, region: np.ndarray | None = None,
+        holes: Sequence[np.ndarray] = (),
+    ) -> None:
         if not cells:
             raise WorkspaceError("a workspace needs at least one cell")
         names = [c.name for c in cells]
         for n in names:
             if names.count(n) > 1:
                 raise WorkspaceError(f"cell name {n!r} is used twice")
+        for c in cells:
+            if c.label is not None:
+                _check_label(c.label, f"the label of cell {c.name!r}")
         self.cells: tuple[Cell, ...] = tuple(cells)
         self._by_name = {c.name: c for c in self.cells}
-        pts = np.concatenate([c.vertices for c in self.cells]) if region is None else np.asarray(region, float)
-        self.region: np.ndarray = pts[ConvexHull(pts).vertices]
+        self.explicit_region = region is not None or len(holes) > 0
+        if region is None:
+            pts = np.concatenate([c.vertices for c in self.cells])
+            outer = pts[ConvexHull(pts).vertices]
+        else:
+            outer = _ring(region, "`region`")
+        self.holes: tuple[np.ndarray, ...] = tuple(_ring(h, f"`holes[{i}]`") for i, h in enumerate(holes))
+        shape = Polygon(outer, [h for h in self.holes])
+        if not shape.is_valid:
+            raise WorkspaceError(f"the workspace region is not a valid polygon: {shapely.is_valid_reason(shape)}")
+        self.shape: Polygon = orient(shape, sign=1.0)  # exterior counter-clockwise, holes clockwise
+        self.region: np.ndarray = np.asarray(self.shape.exterior.coords)[:-1]
         self._check_partition()
 
     def _check_partition(self) -> None:
-        for i, a in enumerate(self.cells):
-            for b in self.cells[i + 1 :]:
-                inter = a.polytope.intersect(b.polytope)
-                if pc.volume(inter) > 1e-10 if not pc.is_empty(inter) else False:
-                    raise WorkspaceError(
-                        f"cells {a.name!r} and {b.name!r} overlap (shared area {pc.volume(inter):.3g} m²)"
-                    )
-        region_area = Cell("region", self.region).area
-        covered = sum(c.area for c in self.cells)
-        if covered < region_area * (1 - 1e-9) - 1e-12:
+        polys = [c.polygon for c in self.cells]
+        for c, p in zip(self.cells, polys, strict=True):
+            out = p.difference(self.shape).area
+            if out > AREA_TOL:
+                pt = p.difference(self.shape).representative_point()
+                raise WorkspaceError(
+                    f"cell {c.name!r} leaves the workspace region (or lies in a hole): {out:.3g} m² of it is"
+                    f" outside, e.g. at ({pt.x:.4g}, {pt.y:.4g})"
+                )
+        tree = shapely.STRtree(polys)
+        for i, j in zip(*tree.query(polys, predicate="intersects"), strict=True):
+            if i < j:
+                inter = polys[i].intersection(polys[j]).area
+                if inter > AREA_TOL:
+                    a, b = self.cells[i], self.cells[j]
+                    raise WorkspaceError(f"cells {a.name!r} and {b.name!r} overlap (shared area {inter:.3g} m²)")
+        covered = sum(p.area for p in polys)
+        if covered < self.shape.area - max(AREA_TOL, 1e-9 * self.shape.area):
+            gap = self.shape.difference(shapely.union_all(polys))
+            pt = gap.representative_point()
             raise WorkspaceError(
-                f"the cells leave a gap: they cover {covered:.6g} m² of the {region_area:.6g} m² workspace"
+                f"the cells leave a gap: they cover {covered:.6g} m² of the {self.shape.area:.6g} m² workspace"
+                f" (uncovered {gap.area:.3g} m², e.g. at ({pt.x:.4g}, {pt.y:.4g})); a region that is not"
+                " convex or has holes is given as `workspace.region` / `workspace.holes`"
             )
+
+    @property
+    def is_convex(self) -> bool:
+        """Whether the region is convex and has no holes (then no walls are needed inside the floor)."""
+        return not self.holes and self.shape.convex_hull.area - self.shape.area <= AREA_TOL
+
+    def boundary_rings(self) -> list[np.ndarray]:
+        """``(k, 2)`` vertex rings [m] of the region's boundary: the exterior (counter-clockwise), then
+        each hole (clockwise), so the region's interior is always on the left of each edge."""
+        rings = [self.shape.exterior, *self.shape.interiors]
+        return [np.asarray(r.coords)[:-1] for r in rings]
+
+    def shares_edge(self, a: str, b: str, *, tol: float = GEOM_TOL) -> bool:
+        """Whether cells ``a`` and ``b`` share a boundary segment of positive length (more than ``tol`` m)."""
+        inter = self.cell(a).polygon.intersection(self.cell(b).polygon)
+        return bool(inter.length > tol) and inter.area <= AREA_TOL
 
     # -- queries ---------------------------------------------------------------------------------------
     @property
@@ -187,14 +246,18 @@ def grid_workspace(
     cell_size: float = 0.25,
     origin: Sequence[float] = (0.0, 0.0),
     labels: Mapping[str, str] | None = None,
+    obstacles: Sequence[str] = (),
 ) -> Workspace:
     """The thesis's grid: ``rows × cols`` square cells ``c_ij`` of edge ``cell_size`` [m].
 
     ``c_ij`` spans x in origin_x + [(j-1), j]·size and y in origin_y + [(i-1), i]·size. Names use
-    ``c{i}{j}`` for grids below 10 × 10 and ``c{i}_{j}`` otherwise.
+    ``c{i}{j}`` for grids below 10 × 10 and ``c{i}_{j}`` otherwise. ``obstacles`` names cells that are
+    not part of the workspace: the region is the grid's rectangle minus them (holes, or notches on the
+    border, e.g. an L-shaped room).
 
     Raises:
-        WorkspaceError: non-positive sizes, or a label for a cell the grid does not have.
+        WorkspaceError: non-positive sizes, a label or an obstacle for a cell the grid does not have, a
+            labelled obstacle, or obstacles that split the workspace into pieces.
     """
     if rows < 1 or cols < 1:
         raise WorkspaceError(f"grid needs rows, cols >= 1, got rows={rows!r}, cols={cols!r}")
@@ -213,7 +276,25 @@ def grid_workspace(
     if labels:
         bad = sorted(labels)[0]
         raise WorkspaceError(f"label for unknown cell {bad!r} (grid is {rows} x {cols}: c11 .. c{rows}{sep}{cols})")
-    return Workspace(cells)
+    if not obstacles:
+        return Workspace(cells)
+    by_name = {c.name: c for c in cells}
+    for o in obstacles:
+        if o not in by_name:
+            raise WorkspaceError(
+                f"obstacle {o!r} is not a cell of the {rows} x {cols} grid (c11 .. c{rows}{sep}{cols})"
+            )
+        if by_name[o].label is not None:
+            raise WorkspaceError(f"obstacle {o!r} carries label {by_name[o].label!r}; an obstacle is no cell")
+    keep = [c for c in cells if c.name not in set(obstacles)]
+    if not keep:
+        raise WorkspaceError("every cell of the grid is an obstacle")
+    free = shapely.union_all([c.polygon for c in keep]).buffer(0)
+    if free.geom_type != "Polygon":
+        raise WorkspaceError(f"obstacles {list(obstacles)!r} split the grid into {len(free.geoms)} separate pieces")
+    free = shapely.simplify(free, 1e-12)
+    return Workspace(keep, region=np.asarray(free.exterior.coords)[:-1],
+                     holes=[np.asarray(h.coords)[:-1] for h in free.interiors])
 
 
 def workspace_from_config(config: WorkspaceConfig) -> Workspace:
@@ -232,8 +313,12 @@ def workspace_from_config(config: WorkspaceConfig) -> Workspace:
             raise WorkspaceError("`workspace.cells` is only read when `workspace.type` is 'cells', not 'grid'")
         for cell, lab in config.labels.items():
             _check_label(lab, f"`workspace.labels.{cell}`")
+        if config.region or config.holes:
+            raise WorkspaceError("`workspace.region` / `workspace.holes` are for type 'cells'; a grid cuts"
+                                 " `workspace.obstacles` out of its rectangle")
         return grid_workspace(
-            config.rows, config.cols, cell_size=config.cell_size, origin=config.origin, labels=config.labels
+            config.rows, config.cols, cell_size=config.cell_size, origin=config.origin, labels=config.labels,
+            obstacles=config.obstacles,
         )
     if not config.cells:
         raise WorkspaceError("`workspace.type` is 'cells' but `workspace.cells` lists no cells")
@@ -252,14 +337,49 @@ def workspace_from_config(config: WorkspaceConfig) -> Workspace:
         if label is not None:
             _check_label(label, f"`workspace.cells[{i}].label`")
         cells.append(make_cell(cc.name, cc.vertices, label))
-    return Workspace(cells)
+    if config.obstacles:
+        raise WorkspaceError("`workspace.obstacles` is for type 'grid'; explicit cells give `workspace.holes`")
+    return Workspace(cells, region=np.asarray(config.region, float) if config.region else None,
+                     holes=[np.asarray(h, float) for h in config.holes])
 
 
 _LABEL = re.compile(r"^[a-z][a-z0-9]*$")
 
+#: Words Spot reads as constants or operators in a formula (never as a proposition).
+SPOT_RESERVED: tuple[str, ...] = ("true", "false", "xor", "U", "R", "W", "M", "V", "G", "F", "X")
+
+
+def _ring(vertices: object, where: str) -> np.ndarray:
+    """``(k, 2)`` float vertices of a polygon ring given in order; WorkspaceError names ``where``."""
+    v = np.asarray(vertices, dtype=float)
+    if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3:
+        got = np.asarray(vertices).tolist()
+        raise WorkspaceError(f"{where} needs at least 3 vertices (x, y) in order, got {got!r}")
+    return v
+
+
+def _spot_reads_as_proposition(label: str) -> bool:
+    """Whether Spot parses ``label`` and ``label_1`` as atomic propositions inside a formula."""
+    import spot
+
+    try:
+        f = spot.formula(f"({label}) & X ({label}_1)")
+    except SyntaxError:
+        return False
+    return sorted(str(a) for a in spot.atomic_prop_collect(f)) == sorted([label, f"{label}_1"])
+
 
 def _check_label(label: str, where: str) -> None:
-    """Labels are lower-case identifiers without '_' so that ``b_1`` (robot-indexed) stays unambiguous."""
+    """Labels are lower-case identifiers without '_' so that ``b_1`` (robot-indexed) stays unambiguous,
+    and never words Spot reads as constants or operators."""
+    reserved = isinstance(label, str) and (
+        label in SPOT_RESERVED or (_LABEL.match(label) is not None and not _spot_reads_as_proposition(label))
+    )
+    if reserved:
+        raise WorkspaceError(
+            f"{where} = {label!r} cannot be a proposition: Spot reads {label!r} as a constant or an operator"
+            f" ({', '.join(SPOT_RESERVED)}, ...); choose another label"
+        )
     if not isinstance(label, str) or not _LABEL.match(label):
         raise WorkspaceError(
             f"{where} = {label!r} is not a valid proposition name (lower-case letters and digits, starting"

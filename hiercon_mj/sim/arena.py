@@ -4,6 +4,8 @@ Each robot is the MJCF model attached once per name; mjcf namescopes prefix ever
 ``"elisa1"`` has the body ``"elisa1/chassis"``, the joint ``"elisa1/wheel_left"``, the actuator
 ``"elisa1/left_p"``, the sensors ``"elisa1/pose_pos"`` / ``"elisa1/pose_quat"`` (the mocap-like pose
 source) and so on. The cells are thin visual prisms (contype 0: they never collide) coloured by label.
+Where the workspace's region ends inside the floor (a region that is not convex, or has holes), walls
+stand along the boundary, just outside the region: solid boxes that collide with the robots.
 """
 
 from __future__ import annotations
@@ -36,6 +38,10 @@ UNLABELLED_COLOUR = (0.86, 0.86, 0.84, 1.0)
 CELL_BORDER = 0.004
 #: Height of the cell prisms [m] (visual only).
 CELL_THICKNESS = 0.0005
+#: Walls along the region's boundary: thickness and height [m] (an Elisa-3 is about 0.03 m tall).
+WALL_THICKNESS = 0.01
+WALL_HEIGHT = 0.04
+WALL_COLOUR = (0.35, 0.33, 0.30, 1.0)
 
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
@@ -92,6 +98,27 @@ def _cell_prism(vertices: np.ndarray) -> np.ndarray:
     return np.vstack([lo, hi])
 
 
+def wall_boxes(workspace: Workspace) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """One box per boundary edge of the region, just outside it: ``(centre (3,), half sizes (3,), yaw)``.
+
+    Units: metres and radians. The region's interior lies left of every ring edge (exterior
+    counter-clockwise, holes clockwise), so each wall is offset by half its thickness to the right; each
+    box is extended by the thickness at both ends so that corners close.
+    """
+    out = []
+    for ring in workspace.boundary_rings():
+        for p, q in zip(ring, np.roll(ring, -1, axis=0), strict=True):
+            d = q - p
+            length = float(np.linalg.norm(d))
+            if length <= 1e-12:
+                continue
+            right = np.array([d[1], -d[0]]) / length
+            mid = (p + q) / 2 + right * WALL_THICKNESS / 2
+            half = np.array([length / 2 + WALL_THICKNESS, WALL_THICKNESS / 2, WALL_HEIGHT / 2])
+            out.append((np.array([mid[0], mid[1], WALL_HEIGHT / 2]), half, float(math.atan2(d[1], d[0]))))
+    return out
+
+
 def build_arena(
     workspace: Workspace,
     robot_names: Sequence[str],
@@ -99,6 +126,7 @@ def build_arena(
     model_path: str | Path | None = None,
     poses: Mapping[str, tuple[float, float, float]] | None = None,
     timestep: float | None = None,
+    walls: bool | None = None,
 ) -> mjcf.RootElement:
     """An MJCF arena: floor, the workspace's cells coloured by label, and one Elisa-3 per robot name.
 
@@ -108,6 +136,8 @@ def build_arena(
         model_path: robot MJCF; default :data:`DEFAULT_MODEL_PATH`.
         poses: start pose (x [m], y [m], θ [rad]) per robot; default :func:`default_poses`.
         timestep: physics timestep [s]; default the robot model's ``option/timestep``.
+        walls: draw :func:`wall_boxes` (geoms ``wall_<k>``); default: when the region is not convex or
+            has holes (a convex workspace keeps an open floor, as the thesis's lab).
 
     Returns:
         the root element; compile with ``mjcf.Physics.from_mjcf_model(arena)``.
@@ -147,6 +177,11 @@ def build_arena(
         mesh = arena.asset.add("mesh", name=f"cell_{cell.name}", vertex=_cell_prism(cell.vertices).ravel())
         arena.worldbody.add("geom", name=f"cell_{cell.name}", type="mesh", mesh=mesh, contype=0,
                             conaffinity=0, group=0, rgba=colours[cell.label], mass=0)
+    if walls if walls is not None else not workspace.is_convex:
+        for k, (centre, half, yaw) in enumerate(wall_boxes(workspace)):
+            arena.worldbody.add("geom", name=f"wall_{k}", type="box", pos=centre, size=half,
+                                quat=(math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)), rgba=WALL_COLOUR,
+                                friction=(0.5, 0.005, 0.0001))
     # Overview camera: straight down, framing the whole workspace (fovy 45°).
     span = max(xmax - xmin, (ymax - ymin) * 16 / 9) * 1.1
     height = max(0.3, span / 2 / math.tan(math.radians(45) / 2) / (16 / 9))
