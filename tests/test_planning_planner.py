@@ -118,7 +118,7 @@ def test_hoa_spec_in_experiment(tmp_path):
     })
     plan = plan_experiment(exp)
     assert evaluate(THESIS, plan.word.prefix, plan.word.cycle)
-    assert plan.robots["r"].prefix[0] == "c31"
+    assert plan.robots["r"].run[0] == "c31"
 
 
 def test_spec_needs_formula_or_hoa():
@@ -133,11 +133,12 @@ def test_custom_transition_filter_is_used(ws):
         "name": "f", "workspace": {"labels": LABELS}, "spec": {"formula": THESIS},
         "robots": [{"name": "r", "start": [0.2, 0.6]}],
     })
-    only_straight = lambda a, b: a == b or abs(int(a[1]) - int(b[1])) + abs(int(a[2]) - int(b[2])) == 1  # noqa: E731
-    plan = plan_experiment(exp, transition_filter=only_straight)
-    assert plan.cost == 16.0
     free = plan_experiment(exp, transition_filter=lambda a, b: True)
-    assert free.cost < plan.cost  # corner moves shorten the lasso
+    assert free.cost == 14.0  # c31 -> c11 (2) -> c45 (7) -> c31 (5), the start on the cycle
+    no_c21 = lambda a, b: b != "c21" or a == "c21"  # noqa: E731  (no way into c21)
+    plan = plan_experiment(exp, transition_filter=no_c21)
+    assert "c21" not in plan.robots["r"].run[1:]
+    assert plan.cost > free.cost  # the way c31 -> c11 through c21 is gone: around the d cells instead
 
 
 def test_distance_cost_in_metres(ws):

@@ -3,6 +3,7 @@ middle-layer transition filter), the ``hiercon plan`` command and the planning b
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 from pathlib import Path
@@ -63,10 +64,17 @@ def test_thesis_runs_are_valid_here_and_ours_is_no_costlier(planners, name):
 
 def test_thesis_ch7_optimum_is_the_manhattan_lasso(planners):
     exp, planner = planners["thesis_ch7"]
-    plan = planner.plan(planner.experiment_start(exp))
-    # diagonal moves are removed by the middle layer; c31 -> c11 is 2 moves, c11 <-> c45 is 7 each way
-    assert (plan.prefix_cost, plan.suffix_cost) == (2.0, 14.0)
-    assert plan.robots["elisa1"].suffix[0] == "c11"
+    start = planner.experiment_start(exp)
+    # the literature's objective: the prefix ends at the accepting state where the cycle starts (the
+    # thesis's 18 moves, our 16): c31 -> c11 is 2 moves (Manhattan), c11 <-> c45 is 7 each way
+    anchor = Planner.from_config(exp.workspace, exp.spec, dataclasses.replace(exp.planning, objective="anchor"),
+                                 ["elisa1"], transition_filter=planner.transition_filter).plan(start)
+    assert (anchor.prefix_cost, anchor.suffix_cost) == (2.0, 14.0)
+    assert anchor.robots["elisa1"].suffix[0] == "c11"
+    # the spec's optimum: start on the cycle, c31 -> c11 (2) -> c45 (7) -> c31 (5 = |4-3| + |5-1|)
+    plan = planner.plan(start)
+    assert (plan.prefix_cost, plan.suffix_cost) == (0.0, 14.0)
+    assert plan.robots["elisa1"].suffix[0] == "c31"
     assert len(planner.transition_filter.removed) > 0
     assert all(abs(int(a[1]) - int(b[1])) + abs(int(a[2]) - int(b[2])) == 2
                for a, b, _ in planner.transition_filter.removed)
@@ -97,12 +105,51 @@ def test_plan_experiment_matches_planner(planners):
 def test_cli_plan_json(capsys):
     assert main(["plan", str(EXPERIMENTS / "thesis_ch7.toml"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) >= {"robots", "formula", "word", "cost", "automaton_states", "product_states", "time_ms"}
-    assert out["robots"]["elisa1"]["prefix"][0] == "c31"
+    assert set(out) >= {"robots", "formula", "word", "cost", "automaton_states", "product_states", "time_ms",
+                        "setup_ms", "total_ms"}
+    assert out["total_ms"] >= out["setup_ms"] + out["time_ms"] > 0
+    assert [*out["robots"]["elisa1"]["prefix"], *out["robots"]["elisa1"]["suffix"]][0] == "c31"
     assert out["formula"] == "GFb & G(b -> (X!b U Fg)) & G!(b & g) & G!d"
     assert evaluate(out["formula"], [set(x) for x in out["word"]["prefix"]], [set(x) for x in out["word"]["cycle"]])
-    assert out["cost"] == 16.0
+    assert out["cost"] == 14.0
     assert out["removed_transitions"] and len(out["removed_transitions"][0]) == 3
+
+
+def test_cli_plan_into_a_closed_pipe_ends_quietly():
+    """``hiercon plan FILE --json | head``: the reader goes away before the output is written."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(EXPERIMENTS.parent)}
+    p = subprocess.Popen([sys.executable, "-m", "hiercon_mj.cli", "plan", str(EXPERIMENTS / "team3.toml"), "--json",
+                          "--no-check-transitions"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    p.stdout.close()  # nobody reads: every write to stdout fails with EPIPE
+    err = p.stderr.read().decode()
+    p.wait(timeout=120)
+    assert "BrokenPipeError" not in err and "Traceback" not in err, err
+    assert p.returncode == 1
+
+
+def test_planner_from_workspace_spec_and_planning_config(planners):
+    from hiercon_mj.planning import workspace_from_config
+
+    exp, planner = planners["team3"]
+    ws = workspace_from_config(exp.workspace)
+    p2 = Planner.from_config(ws, exp.spec, exp.planning, [r.name for r in exp.robots],
+                             transition_filter=planner.transition_filter)
+    p3 = Planner.from_config(exp.workspace, exp.spec, exp.planning, [r.name for r in exp.robots],
+                             transition_filter=planner.transition_filter)
+    start = planner.experiment_start(exp)
+    expected = planner.plan(start)
+    for p in (p2, p3):
+        plan = p.plan(start)
+        assert plan.cost == expected.cost and plan.team_suffix == expected.team_suffix
+    from hiercon_mj.errors import SpecError
+    from hiercon_mj.planning.config import SpecConfig
+
+    with pytest.raises(SpecError, match="exactly one"):
+        Planner.from_config(ws, SpecConfig(), exp.planning, ["r"])
 
 
 def test_cli_plan_text_prints_removed_transitions(capsys):

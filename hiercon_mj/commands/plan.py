@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
+import sys
 import time
 
 from hiercon_mj.experiments.config import load_experiment
@@ -24,6 +26,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    """Plan and print; a reader that closes the pipe early (``| head``) ends the output quietly."""
+    try:
+        return _plan_and_print(args)
+    except BrokenPipeError:
+        # Python's recipe: point stdout at devnull so that the interpreter's final flush cannot raise again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
+
+
+def _plan_and_print(args: argparse.Namespace) -> int:
+    t_start = time.perf_counter()
     exp = load_experiment(args.file)
     if args.no_check_transitions:
         exp = exp.replace(planning=dataclasses.replace(exp.planning, check_transitions=False))
@@ -32,12 +46,15 @@ def _main(args: argparse.Namespace) -> int:
     t_setup = (time.perf_counter() - t0) * 1e3
     start = planner.experiment_start(exp)
     plan = planner.plan(start)
+    t_total = (time.perf_counter() - t_start) * 1e3
     removed = list(getattr(planner.transition_filter, "removed", []) or [])
     if args.json:
         out = plan.to_json()
         out["setup_ms"] = t_setup
+        out["total_ms"] = t_total
         out["removed_transitions"] = [list(r) for r in removed]
         print(json.dumps(out, indent=2))
+        sys.stdout.flush()
         return 0
     print(f"experiment {exp.name}: formula {plan.formula}")
     if exp.planning.check_transitions:
@@ -49,7 +66,7 @@ def _main(args: argparse.Namespace) -> int:
     print(
         f"automaton: {plan.stats['automaton_states']} states; product: {plan.stats['product_states']} states"
         f" explored ({plan.stats['engine']} engine); plan in {plan.stats['time_ms']:.3g} ms"
-        f" (setup incl. S3 and sets {t_setup:.3g} ms)"
+        f" (setup incl. S3, sets and automaton {t_setup:.3g} ms; total {t_total:.3g} ms)"
     )
     print(
         f"cost {plan.cost:g} = prefix {plan.prefix_cost:g} + {plan.beta:g} * suffix {plan.suffix_cost:g}"
@@ -60,4 +77,5 @@ def _main(args: argparse.Namespace) -> int:
         print(f"  {' ' * len(name)}  suffix {r.suffix}  (repeated)")
     print(f"word: prefix {[sorted(x) for x in plan.word.prefix]}")
     print(f"      cycle  {[sorted(x) for x in plan.word.cycle]}")
+    sys.stdout.flush()
     return 0

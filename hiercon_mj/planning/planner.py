@@ -9,11 +9,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import networkx as nx
 
 from hiercon_mj.errors import PlanningError, SpecError
-from hiercon_mj.planning.config import PlanningConfig
+from hiercon_mj.planning.config import PlanningConfig, SpecConfig, WorkspaceConfig
 from hiercon_mj.planning.plan import Plan, RobotPlan, Word
 from hiercon_mj.planning.s3 import TransitionFilter, build_s3
 from hiercon_mj.planning.search import (
@@ -29,6 +30,9 @@ from hiercon_mj.planning.team import TeamSystem
 from hiercon_mj.planning.workspace import Workspace, workspace_from_config
 from hiercon_mj.spec.automaton import BuchiAutomaton, load_hoa, translate
 from hiercon_mj.spec.formula import format_formula, parse_formula
+
+if TYPE_CHECKING:  # the experiment file imports this package's config sections
+    from hiercon_mj.experiments.config import Experiment
 
 
 class Planner:
@@ -204,8 +208,42 @@ class Planner:
         )
 
     @classmethod
+    def from_config(
+        cls,
+        workspace: Workspace | WorkspaceConfig,
+        spec: SpecConfig,
+        planning: PlanningConfig,
+        robot_names: Sequence[str],
+        *,
+        transition_filter: TransitionFilter | None = None,
+        base_dir: str | Path | None = None,
+        engine: str = "auto",
+    ) -> Planner:
+        """A planner from a workspace (or its ``[workspace]`` section), a ``[spec]`` and a ``[planning]`` section.
+
+        ``transition_filter`` is used as given (``None``: S3 unfiltered; the middle layer's filter is the
+        caller's to build, see :meth:`from_experiment`). ``base_dir`` resolves a relative ``spec.hoa_file``.
+
+        Raises:
+            SpecError: both or neither of ``spec.formula`` and ``spec.hoa_file``; an unreadable HOA file.
+            WorkspaceError / PlanningError: from the workspace and the team (see the class doc).
+        """
+        ws = workspace if isinstance(workspace, Workspace) else workspace_from_config(workspace)
+        if (spec.formula is None) == (spec.hoa_file is None):
+            raise SpecError("`spec` needs exactly one of `formula` and `hoa_file`")
+        if spec.formula is not None:
+            what: object = spec.formula
+        else:
+            path = Path(str(spec.hoa_file))
+            if not path.is_absolute() and base_dir is not None:
+                path = Path(base_dir) / path
+            what = load_hoa(path)
+        return cls(ws, robot_names, what, config=planning, deterministic=spec.deterministic,
+                   transition_filter=transition_filter, engine=engine)
+
+    @classmethod
     def from_experiment(
-        cls, exp: object, *, transition_filter: TransitionFilter | None = None, base_dir: str | Path | None = None
+        cls, exp: Experiment, *, transition_filter: TransitionFilter | None = None, base_dir: str | Path | None = None
     ) -> Planner:
         """A planner for an :class:`~hiercon_mj.experiments.config.Experiment`.
 
@@ -213,37 +251,20 @@ class Planner:
         :func:`hiercon_mj.sets.transition_filter_for` ``(workspace, exp.mpc)``; a failure there is raised,
         never skipped. ``base_dir`` resolves a relative ``spec.hoa_file``.
         """
-        workspace = workspace_from_config(exp.workspace)  # type: ignore[attr-defined]
-        if transition_filter is None and exp.planning.check_transitions:  # type: ignore[attr-defined]
+        workspace = workspace_from_config(exp.workspace)
+        if transition_filter is None and exp.planning.check_transitions:
             from hiercon_mj.sets import transition_filter_for
 
-            transition_filter = transition_filter_for(workspace, exp.mpc)  # type: ignore[attr-defined]
-        spec_cfg = exp.spec  # type: ignore[attr-defined]
-        if (spec_cfg.formula is None) == (spec_cfg.hoa_file is None):
-            raise SpecError("`spec` needs exactly one of `formula` and `hoa_file`")
-        if spec_cfg.formula is not None:
-            spec: object = spec_cfg.formula
-        else:
-            path = Path(spec_cfg.hoa_file)
-            if not path.is_absolute() and base_dir is not None:
-                path = Path(base_dir) / path
-            spec = load_hoa(path)
-        planner = cls(
-            workspace,
-            [r.name for r in exp.robots],  # type: ignore[attr-defined]
-            spec,
-            config=exp.planning,  # type: ignore[attr-defined]
-            deterministic=spec_cfg.deterministic,
-            transition_filter=transition_filter,
-        )
-        return planner
+            transition_filter = transition_filter_for(workspace, exp.mpc)
+        return cls.from_config(workspace, exp.spec, exp.planning, [r.name for r in exp.robots],
+                               transition_filter=transition_filter, base_dir=base_dir)
 
-    def experiment_start(self, exp: object) -> tuple[str, ...]:
+    def experiment_start(self, exp: Experiment) -> tuple[str, ...]:
         """The start cells of an experiment's robots (from their start positions)."""
-        return self.start_cells_at([r.start for r in exp.robots])  # type: ignore[attr-defined]
+        return self.start_cells_at([r.start for r in exp.robots])
 
 
-def plan_experiment(exp: object, *, transition_filter: TransitionFilter | None = None) -> Plan:
+def plan_experiment(exp: Experiment, *, transition_filter: TransitionFilter | None = None) -> Plan:
     """The optimal plan of an experiment from its robots' start positions (see :meth:`Planner.from_experiment`)."""
     planner = Planner.from_experiment(exp, transition_filter=transition_filter)
     return planner.plan(planner.experiment_start(exp))

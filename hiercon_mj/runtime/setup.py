@@ -69,7 +69,8 @@ def build_components(exp: Experiment, *, cache_dir: str | Path | None = None,
     sets = compute_sets(ws, exp.mpc, cache_dir=cache_dir)
     t2 = time.perf_counter()
     tf = _filter_from_sets(sets) if exp.planning.check_transitions else None
-    planner = Planner.from_experiment(exp, transition_filter=tf, base_dir=base_dir)
+    planner = Planner.from_config(ws, exp.spec, exp.planning, [r.name for r in exp.robots],
+                                  transition_filter=tf, base_dir=base_dir)
     start = planner.experiment_start(exp)
     t3 = time.perf_counter()
     plan = planner.plan(start)
