@@ -35,7 +35,8 @@ class Plan:
     ``team_prefix[0]`` is the start configuration (unless the start is already on the cycle: then
     ``team_prefix`` is empty and ``team_suffix[0]`` is the start). After ``team_suffix[-1]`` the team
     moves to ``team_suffix[0]`` again. ``automaton_prefix``/``automaton_suffix`` are the Büchi states
-    *after* reading each configuration's valuation; ``automaton_suffix[0]`` is accepting.
+    *after* reading each configuration's valuation; some state of ``automaton_suffix`` is accepting
+    (``automaton_suffix[0]`` with the ``"anchor"`` objective).
 
     Attributes:
         robots: robot name → its projection.
@@ -45,7 +46,8 @@ class Plan:
         cost: ``prefix_cost + beta * suffix_cost`` (moves, or metres).
         formula: the formula as parsed, in Spot's syntax ('' for an imported automaton).
         stats: ``automaton_states``, ``product_states``, ``product_edges`` (-1: not listed by the engine),
-            ``candidates_checked``, ``engine``, ``time_ms``.
+            ``candidates_checked``, ``engine``, ``time_ms``, ``lower_bound`` (a proven bound on every plan's
+            cost; the cost itself for the exact engines), ``gap`` (cost / lower_bound - 1), ``optimal``.
     """
 
     robots: dict[str, RobotPlan]
@@ -89,4 +91,6 @@ class Plan:
             "product_edges": self.stats.get("product_edges"),
             "engine": self.stats.get("engine"),
             "time_ms": self.stats.get("time_ms"),
+            "lower_bound": self.stats.get("lower_bound"),
+            "gap": self.stats.get("gap"),
         }

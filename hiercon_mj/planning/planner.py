@@ -17,6 +17,7 @@ from hiercon_mj.errors import PlanningError, SpecError
 from hiercon_mj.planning.config import PlanningConfig, SpecConfig, WorkspaceConfig
 from hiercon_mj.planning.plan import Plan, RobotPlan, Word
 from hiercon_mj.planning.s3 import TransitionFilter, build_s3
+from hiercon_mj.planning.scale import ScaleSolution, solve_cpsat
 from hiercon_mj.planning.search import (
     DENSE_LIMIT,
     LassoSolution,
@@ -35,6 +36,12 @@ if TYPE_CHECKING:  # the experiment file imports this package's config sections
     from hiercon_mj.experiments.config import Experiment
 
 
+#: Planner engines (see :class:`Planner`).
+ENGINES: tuple[str, ...] = ("auto", "dense", "explicit", "tensor", "cpsat")
+#: ``auto`` hands a team over to the CP-SAT engine above this many product states (team states × Q).
+EXACT_LIMIT = 3_000_000
+
+
 class Planner:
     """Plans optimal accepting lassos for one team, one workspace and one specification.
 
@@ -46,8 +53,12 @@ class Planner:
         deterministic: ask Spot for a deterministic automaton (formula input only).
         s3: a prebuilt S3 graph (skips :func:`build_s3`); ``transition_filter`` is then ignored.
         transition_filter: ``(ci, cj) -> keep?`` applied when building S3.
-        engine: ``"auto"`` (dense for small products, else tensor for unit moves, explicit for metres),
-            ``"dense"``, ``"explicit"`` or ``"tensor"`` (unit moves only); all compute the same optimum.
+        engine: ``"auto"`` (dense for small products, else tensor for unit moves, explicit for metres, and
+            ``"cpsat"`` when the team has more than :data:`EXACT_LIMIT` states), ``"dense"``,
+            ``"explicit"``, ``"tensor"`` (unit moves only; these three compute the same exact optimum) or
+            ``"cpsat"`` (:mod:`~hiercon_mj.planning.scale`: unit moves, ``"lasso"`` objective, a plan with
+            a certified lower bound within ``cpsat_time_limit_s``; the exact optimum when it proves it).
+        cpsat_time_limit_s: the CP-SAT engine's wall-clock budget [s].
 
     Raises:
         SpecError: a syntax error, or a proposition that no cell (or robot index) can make true.
@@ -65,9 +76,10 @@ class Planner:
         s3: nx.DiGraph | None = None,
         transition_filter: TransitionFilter | None = None,
         engine: str = "auto",
+        cpsat_time_limit_s: float = 10.0,
     ) -> None:
-        if engine not in ("auto", "dense", "explicit", "tensor"):
-            raise ValueError(f"`engine` must be 'auto', 'dense', 'explicit' or 'tensor', got {engine!r}")
+        if engine not in ENGINES:
+            raise ValueError(f"`engine` must be one of {', '.join(map(repr, ENGINES))}, got {engine!r}")
         if not robot_names:
             raise PlanningError("a plan needs at least one robot")
         self.workspace = workspace
@@ -91,11 +103,29 @@ class Planner:
             forbid_swaps=config.forbid_swaps,
         )
         self.team.check_propositions(self.automaton.aps, formula=self.formula_text)
-        table = self.automaton.transition_table(self.team.valuations)
-        self.problem = ProductProblem(
-            self.team, table, self.automaton.accepting_states, beta=config.beta, cost=config.cost,
-            objective=config.objective,
-        )
+        self.cpsat_time_limit_s = float(cpsat_time_limit_s)
+        self._problem: ProductProblem | None = None
+        if self.engine == "auto":
+            self.engine_used = "cpsat" if self.team.size * self.automaton.num_states > EXACT_LIMIT else "exact"
+        else:
+            self.engine_used = "cpsat" if self.engine == "cpsat" else "exact"
+        if self.engine_used == "cpsat" and (config.cost != "moves" or config.objective != "lasso"):
+            raise PlanningError(
+                f"the team has {self.team.size:.3g} states, too many for the exact engines, and the CP-SAT"
+                f" engine needs cost = 'moves' and objective = 'lasso' (got cost = {config.cost!r},"
+                f" objective = {config.objective!r})"
+            )
+
+    @property
+    def problem(self) -> ProductProblem:
+        """The exact engines' product data (transition tables per team valuation; built on first use)."""
+        if self._problem is None:
+            table = self.automaton.transition_table(self.team.valuations)
+            self._problem = ProductProblem(
+                self.team, table, self.automaton.accepting_states, beta=self.config.beta, cost=self.config.cost,
+                objective=self.config.objective,
+            )
+        return self._problem
 
     # -- queries ---------------------------------------------------------------------------------------
     def valuation(self, team_cells: Sequence[str]) -> frozenset[str]:
@@ -146,7 +176,7 @@ class Planner:
         if self.automaton.is_empty():
             raise PlanningError(f"{what} is unsatisfiable: its Büchi automaton accepts no word")
         t0 = self.team.encode(start)
-        if not self.team.valid[t0]:
+        if self.team.forbid_collisions and len(set(start)) < len(start):
             raise PlanningError(f"start cells {list(start)} put two robots in one cell (collisions are forbidden)")
         if automaton_states is None:
             states = self.initial_automaton_states(start)
@@ -160,6 +190,11 @@ class Planner:
                 f"the workspace cannot satisfy {what} from start cells {list(start)}: the start valuation "
                 f"{sorted(self.valuation(start))} already violates it (no automaton state left)"
             )
+        if self.engine_used == "cpsat":
+            scale = solve_cpsat(self.s3, self.automaton, start, states, beta=self.config.beta,
+                                forbid_collisions=self.team.forbid_collisions, forbid_swaps=self.team.forbid_swaps,
+                                time_limit_s=self.cpsat_time_limit_s)
+            return self._scale_to_plan(scale, (time.perf_counter() - t_start) * 1e3)
         init = self.problem.initial_states(t0, states)
         sol = self._solver()(self.problem, init)
         if not isinstance(sol, LassoSolution):
@@ -174,6 +209,25 @@ class Planner:
             )
         elapsed = (time.perf_counter() - t_start) * 1e3
         return self._to_plan(sol, elapsed)
+
+    def _scale_to_plan(self, sol: ScaleSolution, elapsed_ms: float) -> Plan:
+        cells = self.team.cells
+        tp = [tuple(cells[c] for c in conf) for conf in sol.prefix]
+        ts = [tuple(cells[c] for c in conf) for conf in sol.cycle]
+        robots = {
+            name: RobotPlan(name, [c[i] for c in tp], [c[i] for c in ts]) for i, name in enumerate(self.robot_names)
+        }
+        word = Word([self.team.valuation(c) for c in tp], [self.team.valuation(c) for c in ts])
+        return Plan(
+            robots=robots, team_prefix=tp, team_suffix=ts, automaton_prefix=list(sol.prefix_states),
+            automaton_suffix=list(sol.cycle_states), word=word, cost=sol.cost, prefix_cost=float(len(tp)),
+            suffix_cost=float(len(ts)), beta=self.config.beta, cost_kind=self.config.cost, formula=self.formula_text,
+            stats={
+                "automaton_states": self.automaton.num_states, "product_states": -1, "product_edges": -1,
+                "candidates_checked": 0, "engine": "cpsat", "time_ms": elapsed_ms, "lower_bound": sol.lower_bound,
+                "gap": sol.gap, "optimal": sol.optimal, "horizon": sol.horizon, "cpsat_status": sol.status,
+            },
+        )
 
     def _to_plan(self, sol: LassoSolution, elapsed_ms: float) -> Plan:
         team = self.team
@@ -204,6 +258,9 @@ class Planner:
                 "candidates_checked": sol.candidates_checked,
                 "engine": sol.engine,
                 "time_ms": elapsed_ms,
+                "lower_bound": sol.cost,
+                "gap": 0.0,
+                "optimal": True,
             },
         )
 

@@ -129,8 +129,27 @@ class TeamSystem:
         return out
 
     def valuation(self, cells: Sequence[str | int]) -> frozenset[str]:
-        """Propositions true in a team configuration (cell names or indices, team order)."""
-        return self.valuations[int(self.valuation_ids[self.encode(cells)])]
+        """Propositions true in a team configuration (cell names or indices, team order).
+
+        Computed from the cells' labels (no table over all team states, so it works for any team size).
+        """
+        if len(cells) != self.R:
+            raise PlanningError(f"a team state needs {self.R} cells, got {len(cells)}: {list(cells)!r}")
+        props: set[str] = set()
+        for i, c in enumerate(cells):
+            if isinstance(c, str):
+                if c not in self.index:
+                    raise PlanningError(f"unknown cell {c!r}; cells: {', '.join(self.cells)}")
+                c = self.index[c]
+            k = int(self.cell_label[int(c)])
+            if k:
+                props.update((self.labels[k - 1], robot_ap(self.labels[k - 1], i + 1)))
+        return frozenset(props)
+
+    @property
+    def size(self) -> int:
+        """``n^N``: the number of team states (a Python int; it may exceed any array size)."""
+        return self.n**self.R
 
     def check_propositions(self, aps: Sequence[str], *, formula: str = "") -> None:
         """Raise :class:`SpecError` naming the first proposition no cell (or no robot) can make true."""

@@ -1,0 +1,379 @@
+"""Teams at scale: a bounded-horizon lasso encoding solved with OR-Tools CP-SAT, with a certified bound.
+
+The exact engines (:mod:`hiercon_mj.planning.search`) enumerate team states, ``n^N`` of them: 10 robots
+on a 10 × 10 grid are 10^20. This engine never does. It encodes "a lasso of at most ``H + 1`` team moves
+whose word the Büchi automaton accepts" as a CP-SAT model and lets CP-SAT minimise the same objective as
+the exact engines (``"lasso"``: the prefix may enter the cycle anywhere, unit moves)::
+
+    x[r, t, c]   robot r in cell c at step t = 0 .. H + 1 (one-hot; only cells within t moves of its start)
+    moves        x[r, t+1, c'] -> OR of x[r, t, c] over the S3 predecessors c of c' (and the converse)
+    collisions   at most one robot per cell and step; swaps: no robots r, r' with c -> c' and c' -> c
+    automaton    z[t, q] one-hot; for an active step t (t <= j) exactly one (edge, cube of its guard) whose
+                 literals hold on the valuation of step t + 1, from z[t] to z[t + 1]; z[0] in the given states
+    lasso        loop start k, last step j (k <= j), the configuration and automaton state at j + 1 equal
+                 those at k, and some z[t] with k <= t <= j accepting
+    cost         k + β (j + 1 - k)  (prefix moves + β · cycle moves)
+
+Guards come from Spot's BDDs as sums of cubes over robot-indexed (``b_i``) and team-level (``b``)
+propositions; ``b_i`` is the sum of x over robot i's b-cells, ``b`` the OR over robots.
+
+**The bound.** CP-SAT reports a lower bound on the objective *within the horizon*. Every lasso longer
+than the horizon has ``j + 1 >= H + 2`` moves and so costs at least ``min(1, β) · (H + 2)``. The bound
+reported for *all* plans is the smaller of the two, so it is valid for every plan; the engine chooses
+``H`` such that the second term is not the smaller one whenever it can (a horizon that cannot hold any
+lasso proves ``cost >= min(1, β) · (H + 2)`` and the horizon grows).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import time
+from collections.abc import Sequence
+from fractions import Fraction
+
+import networkx as nx
+import numpy as np
+import spot
+
+from hiercon_mj.errors import PlanningError
+from hiercon_mj.spec.automaton import BuchiAutomaton
+
+_INDEXED = re.compile(r"^(?P<label>[a-z][a-z0-9]*)_(?P<index>[0-9]+)$")
+
+
+@dataclasses.dataclass
+class ScaleSolution:
+    """A lasso found by :func:`solve_cpsat` with its certificate.
+
+    Attributes:
+        prefix, cycle: team configurations (cell indices per robot); the move after ``cycle[-1]``
+            returns to ``cycle[0]``.
+        prefix_states, cycle_states: automaton states after reading each configuration.
+        cost: ``len(prefix) + β · len(cycle)`` [moves].
+        lower_bound: a lower bound on the cost of *every* lasso of the team (module doc) [moves].
+        optimal: CP-SAT proved the optimum within the horizon and the horizon bound is not smaller.
+        horizon: ``H`` of the last model (configurations 0 .. H + 1).
+        solve_ms: wall time of the CP-SAT solves; ``build_ms``: of building the models.
+    """
+
+    prefix: list[tuple[int, ...]]
+    cycle: list[tuple[int, ...]]
+    prefix_states: list[int]
+    cycle_states: list[int]
+    cost: float
+    lower_bound: float
+    optimal: bool
+    horizon: int
+    solve_ms: float
+    build_ms: float
+    status: str
+
+    @property
+    def gap(self) -> float:
+        """``cost / lower_bound - 1`` (0 when proved optimal)."""
+        if self.cost <= self.lower_bound + 1e-9:
+            return 0.0
+        return self.cost / self.lower_bound - 1.0 if self.lower_bound > 0 else math.inf
+
+
+def guard_cubes(automaton: BuchiAutomaton) -> list[tuple[int, int, list[tuple[str, bool]]]]:
+    """Every automaton edge as ``(src, dst, cube)`` with one entry per cube of its guard (sum of products).
+
+    A cube is a list of ``(proposition, polarity)``; an empty cube is ``true``.
+    """
+    aut = automaton.aut
+    d = aut.get_dict()
+    out = []
+    for q in range(aut.num_states()):
+        for e in aut.out(q):
+            f = spot.bdd_to_formula(e.cond, d)
+            terms = list(f) if f.kind() == spot.op_Or else [f]
+            for term in terms:
+                if term.kind() == spot.op_ff:
+                    continue
+                lits = list(term) if term.kind() == spot.op_And else ([] if term.kind() == spot.op_tt else [term])
+                cube = []
+                for lit in lits:
+                    if lit.kind() == spot.op_ap:
+                        cube.append((lit.ap_name(), True))
+                    elif lit.kind() == spot.op_Not and lit[0].kind() == spot.op_ap:
+                        cube.append((lit[0].ap_name(), False))
+                    else:  # pragma: no cover - Spot's bdd_to_formula gives sums of cubes
+                        raise PlanningError(f"unexpected guard {f} on edge {q} -> {e.dst}")
+                out.append((q, int(e.dst), cube))
+    return out
+
+
+def _possible(cube: list[tuple[str, bool]], labels: set[str], num_robots: int) -> bool:
+    """False for cubes no configuration meets: a robot with two labels, a label no cell carries."""
+    pos: dict[int, str] = {}
+    for ap, val in cube:
+        m = _INDEXED.match(ap)
+        label, idx = (m.group("label"), int(m.group("index"))) if m else (ap, 0)
+        if val and (label not in labels or idx > num_robots):
+            return False
+        if val and idx:
+            if idx in pos and pos[idx] != label:
+                return False
+            pos[idx] = label
+    return True
+
+
+@dataclasses.dataclass
+class _Encoding:
+    """One CP-SAT model of horizon ``H`` and the variables needed to read a solution."""
+
+    model: object
+    X: list[list[dict[int, object]]]
+    Z: list[list[object]]
+    L: list[object]
+    E: list[object]
+    den: int
+
+
+def _encode(
+    H: int, *, R: int, n: int, s: list[int], hop: np.ndarray, succ: list[list[int]], pred: list[list[int]],
+    label_of: list[str | None], cubes: list[tuple[int, int, list[tuple[str, bool]]]], Q: int, acc: np.ndarray,
+    initial_states: set[int], frac: Fraction, forbid_collisions: bool, forbid_swaps: bool, best_cost: float | None,
+) -> _Encoding:
+    """The model of the module doc for horizon ``H`` (configurations 0 .. H + 1)."""
+    from ortools.sat.python import cp_model
+
+    model = cp_model.CpModel()
+    T = H + 2  # configurations 0 .. H + 1
+    X: list[list[dict[int, object]]] = []
+    for r in range(R):
+        rows = []
+        for t in range(T):
+            dom = np.flatnonzero(hop[s[r]] <= t)
+            row = {int(c): model.NewBoolVar("") for c in dom}
+            model.AddExactlyOne(row.values())
+            rows.append(row)
+        X.append(rows)
+    for r in range(R):
+        model.Add(X[r][0][s[r]] == 1)
+        for t in range(T - 1):
+            a, b = X[r][t], X[r][t + 1]
+            for c2, v in b.items():
+                model.AddBoolOr([v.Not(), *[a[c] for c in pred[c2] if c in a]])
+            for c, v in a.items():
+                model.AddBoolOr([v.Not(), *[b[c2] for c2 in succ[c] if c2 in b]])
+    if forbid_collisions and R > 1:
+        for t in range(T):
+            for c in range(n):
+                vs = [X[r][t][c] for r in range(R) if c in X[r][t]]
+                if len(vs) > 1:
+                    model.AddAtMostOne(vs)
+    if forbid_swaps and R > 1:
+        for t in range(T - 1):
+            for c in range(n):
+                for c2 in succ[c]:
+                    if c2 <= c or c not in succ[c2]:
+                        continue
+                    fwd = [(X[r][t][c], X[r][t + 1][c2]) for r in range(R) if c in X[r][t] and c2 in X[r][t + 1]]
+                    bwd = [(X[r][t][c2], X[r][t + 1][c]) for r in range(R) if c2 in X[r][t] and c in X[r][t + 1]]
+                    if not fwd or not bwd:
+                        continue
+                    mf, mb = model.NewBoolVar(""), model.NewBoolVar("")
+                    for u, v in fwd:
+                        model.AddBoolOr([u.Not(), v.Not(), mf])
+                    for u, v in bwd:
+                        model.AddBoolOr([u.Not(), v.Not(), mb])
+                    model.AddBoolOr([mf.Not(), mb.Not()])
+    # propositions, made on demand
+    props: dict[tuple[str, int], object] = {}
+
+    def prop(ap: str, t: int) -> object:
+        key = (ap, t)
+        if key in props:
+            return props[key]
+        m = _INDEXED.match(ap)
+        if m is not None:
+            label, r = m.group("label"), int(m.group("index")) - 1
+            terms = [v for c, v in X[r][t].items() if label_of[c] == label]
+            v = model.NewBoolVar("")
+            model.Add(v == sum(terms)) if terms else model.Add(v == 0)
+        else:
+            per = [prop(f"{ap}_{r + 1}", t) for r in range(R)]
+            v = model.NewBoolVar("")
+            model.AddMaxEquality(v, per)
+        props[key] = v
+        return v
+
+    Z = [[model.NewBoolVar("") for _ in range(Q)] for _ in range(T)]
+    for t in range(T):
+        model.AddExactlyOne(Z[t])
+    for q in range(Q):
+        if q not in initial_states:
+            model.Add(Z[0][q] == 0)
+    L = [model.NewBoolVar("") for _ in range(H + 1)]  # loop start k
+    E = [model.NewBoolVar("") for _ in range(H + 1)]  # last step j
+    model.AddExactlyOne(L)
+    model.AddExactlyOne(E)
+    kk = sum(k * L[k] for k in range(H + 1))
+    jj = sum(j * E[j] for j in range(H + 1))
+    model.Add(kk <= jj)
+    for t in range(H + 1):
+        act = sum(E[t:])  # step t -> t + 1 is part of the lasso
+        sel = [model.NewBoolVar("") for _ in cubes]
+        model.Add(sum(sel) == act)
+        for v, (q, q2, cube) in zip(sel, cubes, strict=True):
+            model.AddImplication(v, Z[t][q])
+            model.AddImplication(v, Z[t + 1][q2])
+            for ap, val in cube:
+                p = prop(ap, t + 1)
+                model.AddImplication(v, p if val else p.Not())
+    # closing: configuration and automaton state at j + 1 equal those at k
+    pos = [[sum(c * v for c, v in X[r][t].items()) for t in range(T)] for r in range(R)]
+    zint = [sum(q * Z[t][q] for q in range(Q)) for t in range(T)]
+    loop_pos = [model.NewIntVar(0, n - 1, "") for _ in range(R)]
+    loop_q = model.NewIntVar(0, Q - 1, "")
+    for k in range(H + 1):
+        for r in range(R):
+            model.Add(pos[r][k] == loop_pos[r]).OnlyEnforceIf(L[k])
+            model.Add(pos[r][k + 1] == loop_pos[r]).OnlyEnforceIf(E[k])
+        model.Add(zint[k] == loop_q).OnlyEnforceIf(L[k])
+        model.Add(zint[k + 1] == loop_q).OnlyEnforceIf(E[k])
+    # acceptance: an accepting automaton state at some t in [k, j]
+    W = []
+    for t in range(H + 1):
+        w = model.NewBoolVar("")
+        model.Add(sum(L[: t + 1]) - sum(E[:t]) >= 1).OnlyEnforceIf(w)
+        model.Add(sum(Z[t][q] for q in range(Q) if acc[q]) >= 1).OnlyEnforceIf(w)
+        W.append(w)
+    model.AddBoolOr(W)
+    # cost · denominator: β (j + 1) + (1 - β) k
+    num, den = frac.numerator, frac.denominator
+    model.Minimize(num * (jj + 1) + (den - num) * kk)
+    if best_cost is not None:  # only a cheaper lasso is of interest
+        model.Add(num * (jj + 1) + (den - num) * kk <= int(round(best_cost * den)) - 1)
+    return _Encoding(model, X, Z, L, E, den)
+
+
+def solve_cpsat(
+    s3: nx.DiGraph,
+    automaton: BuchiAutomaton,
+    start: Sequence[str],
+    initial_states: set[int],
+    *,
+    beta: float = 1.0,
+    forbid_collisions: bool = True,
+    forbid_swaps: bool = True,
+    time_limit_s: float = 10.0,
+    horizon: int | None = None,
+    workers: int = 8,
+    gap_goal: float = 0.0,
+) -> ScaleSolution:
+    """The team's cheapest accepted lasso (unit moves) by CP-SAT, with a lower bound valid for all plans.
+
+    Args:
+        s3: the cell graph (nodes with ``label``; self-loops = stays).
+        automaton: the Büchi automaton over robot-indexed and team-level propositions.
+        start: one cell name per robot.
+        initial_states: automaton states after reading the start configuration.
+        beta: weight of the cycle (> 0).
+        time_limit_s: wall-clock budget for all models [s] (building included).
+        horizon: first horizon ``H`` to try; default: from the start's distances to the labelled cells.
+        workers: CP-SAT search workers.
+        gap_goal: stop once ``cost / bound - 1 <= gap_goal`` (0: prove optimality or run out of time).
+
+    Raises:
+        PlanningError: no lasso found within the time limit (the bound is in the message), or a proof
+            that none exists within any horizon tried and the time ran out.
+    """
+    from ortools.sat.python import cp_model
+
+    if not beta > 0:
+        raise ValueError(f"`beta` must be positive, got {beta!r}")
+    t_begin = time.perf_counter()
+    cells = list(s3.nodes)
+    n = len(cells)
+    index = {c: i for i, c in enumerate(cells)}
+    R = len(start)
+    s = [index[c] for c in start]
+    succ = [sorted(index[v] for v in s3.successors(c)) for c in cells]
+    pred = [sorted(index[u] for u in s3.predecessors(c)) for c in cells]
+    label_of = [s3.nodes[c].get("label") for c in cells]
+    labels = {lab for lab in label_of if lab is not None}
+    cubes = [(q, q2, cube) for q, q2, cube in guard_cubes(automaton) if _possible(cube, labels, R)]
+    Q = automaton.num_states
+    acc = automaton.accepting_states
+    dist = nx.all_pairs_shortest_path_length(nx.DiGraph(s3))
+    hop = np.full((n, n), n + 1, dtype=np.int64)
+    for c, dd in dist:
+        for c2, k in dd.items():
+            hop[index[c], index[c2]] = k
+    frac = Fraction(beta).limit_denominator(1000)
+    m_beta = min(1.0, float(beta))
+    if horizon is None:  # a short first horizon: proving it empty is quick and already bounds the cost
+        near = [int(hop[s[r], [i for i, lab in enumerate(label_of) if lab is not None]].min()) for r in range(R)]
+        horizon = max(2, max(near, default=2))
+    H = int(horizon)
+    solve_ms = build_ms = 0.0
+    bound_all = 0.0  # from horizons proved empty: every lasso costs at least this
+    lo: int | None = None  # largest horizon proved to hold no lasso
+    best: ScaleSolution | None = None
+    status_name = "UNKNOWN"
+    while True:
+        remaining = time_limit_s - (time.perf_counter() - t_begin)
+        if remaining <= 0.05:
+            break
+        t0 = time.perf_counter()
+        t0 = time.perf_counter()
+        enc = _encode(H, R=R, n=n, s=s, hop=hop, succ=succ, pred=pred, label_of=label_of, cubes=cubes, Q=Q,
+                      acc=acc, initial_states=initial_states, frac=frac, forbid_collisions=forbid_collisions,
+                      forbid_swaps=forbid_swaps, best_cost=None if best is None else best.cost)
+        model, X, Z, L, E, den = enc.model, enc.X, enc.Z, enc.L, enc.E, enc.den
+        build_ms += (time.perf_counter() - t0) * 1e3
+        solver = cp_model.CpSolver()
+        solver.parameters.max_time_in_seconds = max(0.05, time_limit_s - (time.perf_counter() - t_begin))
+        solver.parameters.num_workers = workers
+        solver.parameters.stop_after_first_solution = True  # the horizon search does the minimising
+        t1 = time.perf_counter()
+        st = solver.Solve(model)
+        solve_ms += (time.perf_counter() - t1) * 1e3
+        status_name = solver.StatusName(st)
+        if st == cp_model.INFEASIBLE:
+            # no lasso of at most H + 1 moves (with a best one known: none cheaper); longer ones cost more
+            beyond = m_beta * (H + 2)
+            bound_all = max(bound_all, beyond if best is None else min(best.cost, beyond))
+            lo = H
+            if best is None:
+                H = int(math.ceil(H * 1.5)) + 1
+                continue
+        elif st in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+            cost = solver.ObjectiveValue() / den
+            k = int(round(sum(k * solver.Value(L[k]) for k in range(H + 1))))
+            j = int(round(sum(j * solver.Value(E[j]) for j in range(H + 1))))
+            confs = [tuple(next(c for c, v in X[r][t].items() if solver.Value(v)) for r in range(R))
+                     for t in range(j + 1)]
+            qs = [next(q for q in range(Q) if solver.Value(Z[t][q])) for t in range(j + 1)]
+            if best is None or cost < best.cost:
+                best = ScaleSolution(
+                    prefix=confs[:k], cycle=confs[k:], prefix_states=qs[:k], cycle_states=qs[k:], cost=cost,
+                    lower_bound=0.0, optimal=False, horizon=H, solve_ms=0.0, build_ms=0.0, status=status_name,
+                )
+        else:
+            break
+        if best is None:
+            break
+        best.lower_bound = min(best.cost, bound_all)
+        if best.gap <= gap_goal:
+            break
+        # the next horizon: halfway between the last empty one and the shortest that can beat the best
+        top = int(math.ceil(best.cost / m_beta)) - 2  # a cheaper lasso has at most this many moves - 1
+        bottom = lo if lo is not None else -1
+        if top <= bottom:
+            best.lower_bound = best.cost  # every horizon that could hold a cheaper lasso is empty
+            break
+        H = max(bottom + 1, (bottom + top + 1) // 2)
+    if best is None:
+        raise PlanningError(
+            f"the CP-SAT engine found no lasso within {time_limit_s:g} s (status {status_name}, horizon {H});"
+            f" every lasso costs at least {bound_all:g} moves"
+        )
+    best.solve_ms, best.build_ms, best.status = solve_ms, build_ms, status_name
+    best.optimal = best.lower_bound >= best.cost - 1e-9
+    return best
