@@ -175,3 +175,4 @@ def test_bench_planning_quick_runs():
     res = run_benchmark("planning", quick=True)
     assert res.median_ms > 0 and res.baseline_median_ms > 0
     assert [r["robots"] for r in res.rows] == [1, 1, 2, 3]
+    assert all(r["gap"] == 0.0 and r["lower_bound"] == r["cost"] and r["grid"] == "4x5" for r in res.rows[1:])

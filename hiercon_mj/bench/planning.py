@@ -1,14 +1,21 @@
 """``hiercon bench planning``: formula → optimal plan, ours vs the thesis-style NetworkX planner.
 
 Rows: the single-robot thesis scenario (ch. 7) end to end (Spot translation, transition tables, search;
-S3 with the middle layer's transition filter is built once beforehand, as both planners need it), then
-teams of 1–4 robots on the 4 × 5 grid with one coupled formula. The baseline (``planning.baseline``:
-full product as a ``networkx.DiGraph`` + ``nx`` shortest paths) runs for the sizes where it finishes in
-reasonable time; both must agree on the optimal cost (checked, the benchmark fails otherwise).
+S3 with the middle layer's transition filter is built once beforehand, as both planners need it), timed
+with the literature's ``"anchor"`` objective against the baseline (``planning.baseline``: full product as
+a ``networkx.DiGraph`` + ``nx`` shortest paths, the thesis's way; both must agree on the cost, checked)
+and with the default ``"lasso"`` objective; then teams with one coupled formula on 4 × 5, 6 × 6 and
+10 × 10 grids: ``robots``, ``grid``, ``engine``, ``time_ms`` (search), ``total_ms`` (workspace, S3,
+automaton and search), ``cost``, ``lower_bound`` (proven, for every plan), ``gap`` (cost / lower_bound
+- 1, 0 when exact), ``product_states`` (exact engines) and ``explicit_ms`` (the explicit engine on the same
+problem, up to 3 robots). Each team row runs in a child process capped at 120 s. The default run has the
+rows that finish in about a minute; ``HIERCON_BENCH_FULL=1`` adds every team size up to 10 on every grid.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import time
 from pathlib import Path
 
@@ -47,9 +54,12 @@ def _thesis_rows(quick: bool) -> tuple[dict, float, float]:
     formula = exp.spec.formula
     start = Planner(workspace, ["r"], formula, s3=s3).start_cells_at([exp.robots[0].start])
 
-    def ours():
+    anchor = dataclasses.replace(exp.planning, objective="anchor")
+    lasso = dataclasses.replace(exp.planning, objective="lasso")
+
+    def ours(config=anchor):
         return Planner(workspace, ["r"], formula, s3=s3, deterministic=exp.spec.deterministic,
-                       config=exp.planning).plan(start)
+                       config=config).plan(start)
 
     def base():
         return baseline_plan(s3, formula, start, deterministic=exp.spec.deterministic, beta=exp.planning.beta)
@@ -58,16 +68,20 @@ def _thesis_rows(quick: bool) -> tuple[dict, float, float]:
     bcost = base()[0]
     if abs(plan.cost - bcost) > 1e-9:
         raise RuntimeError(f"thesis scenario: ours cost {plan.cost} != baseline cost {bcost}")
+    best = ours(lasso)
+    if best.cost > plan.cost + 1e-9:
+        raise RuntimeError(f"thesis scenario: the lasso optimum {best.cost} is above the anchor's {plan.cost}")
     reps = 20 if quick else 200
     t_ours = time_calls(ours, repeat=reps, warmup=3)
+    t_lasso = time_calls(lambda: ours(lasso), repeat=reps, warmup=3)
     t_base = time_calls(base, repeat=max(5, reps // 10), warmup=1)
     aut = translate(formula, deterministic=exp.spec.deterministic)
     t_translate = time_calls(lambda: translate(formula, deterministic=exp.spec.deterministic), repeat=reps, warmup=3)
     t_search = time_calls(
-        lambda: Planner(workspace, ["r"], aut, s3=s3, config=exp.planning).plan(start), repeat=reps, warmup=3
+        lambda: Planner(workspace, ["r"], aut, s3=s3, config=anchor).plan(start), repeat=reps, warmup=3
     )
     row = {
-        "case": "thesis_ch7 (1 robot, filtered S3)",
+        "case": "thesis_ch7 (1 robot, filtered S3), anchor objective as the baseline",
         "spot_translate_median_ms": median(t_translate),
         "ours_without_translation_median_ms": median(t_search),
         "robots": 1,
@@ -78,43 +92,123 @@ def _thesis_rows(quick: bool) -> tuple[dict, float, float]:
         "ours_median_ms": median(t_ours),
         "ours_p95_ms": p95(t_ours),
         "baseline_median_ms": median(t_base),
+        "lasso_cost": best.cost,
+        "lasso_median_ms": median(t_lasso),
+        "lasso_p95_ms": p95(t_lasso),
     }
     return row, median(t_ours), median(t_base)
 
 
+def team_layout(rows: int, cols: int, n: int) -> tuple[dict[str, str], tuple[str, ...], str]:
+    """Labels, start cells and the coupled formula of the ``n``-robot team benchmark on a grid.
+
+    The 4 × 5 grid with up to 4 robots keeps :data:`TEAM_LABELS` / :data:`TEAM_STARTS` (home b and goal g
+    of 4 cells each, danger d). Otherwise home b is the ``n`` cells nearest ``c11`` and goal g the ``n``
+    cells nearest the opposite corner; the robots start on the ``n`` other cells nearest the centre (on b
+    or g cells when the grid has no others); the formula is :func:`team_formula` without ``G !d``.
+    """
+    if (rows, cols) == (4, 5) and n <= len(TEAM_STARTS):
+        return dict(TEAM_LABELS), TEAM_STARTS[:n], team_formula(n)
+    if 2 * n > rows * cols:
+        raise ValueError(f"{n} robots need 2n <= {rows * cols} cells for disjoint home and goal areas")
+    sep = "" if rows < 10 and cols < 10 else "_"
+    cells = [(i, j) for i in range(1, rows + 1) for j in range(1, cols + 1)]
+    name = lambda c: f"c{c[0]}{sep}{c[1]}"  # noqa: E731
+    home = sorted(cells, key=lambda c: (c[0] + c[1], c[0]))[:n]
+    goal = sorted((c for c in cells if c not in home), key=lambda c: (rows - c[0] + cols - c[1], -c[0]))[:n]
+    labels = {name(c): "b" for c in home} | {name(c): "g" for c in goal}
+    mid = ((rows + 1) / 2, (cols + 1) / 2)
+    centre = lambda c: (abs(c[0] - mid[0]) + abs(c[1] - mid[1]), c)  # noqa: E731
+    by_centre = sorted((c for c in cells if name(c) not in labels), key=centre)
+    by_centre += sorted((c for c in cells if c not in by_centre), key=centre)
+    starts = tuple(name(c) for c in by_centre[:n])
+    f = team_formula(n).replace(" & G !d", "")
+    return labels, starts, f
+
+
+def _team_row(rows: int, cols: int, n: int, with_explicit: bool) -> dict:
+    """One team row (run in a child process, so that a cap can stop it)."""
+    labels, starts, formula = team_layout(rows, cols, n)
+    t0 = time.perf_counter()
+    workspace = grid_workspace(rows, cols, labels=labels)
+    s3 = build_s3(workspace)  # cells that share an edge: 4-neighbourhood plus stays
+    names = [f"r{i + 1}" for i in range(n)]
+    planner = Planner(workspace, names, formula, s3=s3)
+    plan = planner.plan(starts)
+    total = (time.perf_counter() - t0) * 1e3
+    row = {
+        "case": f"team of {n}, {rows}x{cols} grid, all home together and all at the goal together",
+        "robots": n,
+        "grid": f"{rows}x{cols}",
+        "engine": plan.stats["engine"],
+        "time_ms": plan.stats["time_ms"],
+        "total_ms": total,
+        "cost": plan.cost,
+        "lower_bound": plan.stats["lower_bound"],
+        "gap": plan.stats["gap"],
+        "product_states": plan.stats["product_states"] if plan.stats["product_states"] >= 0 else None,
+        "automaton_states": plan.stats["automaton_states"],
+        "explicit_ms": None,
+    }
+    if with_explicit and plan.stats["engine"] != "cpsat":
+        t1 = time.perf_counter()
+        other = Planner(workspace, names, formula, s3=s3, engine="explicit").plan(starts)
+        row["explicit_ms"] = (time.perf_counter() - t1) * 1e3
+        if abs(other.cost - plan.cost) > 1e-9:
+            raise RuntimeError(f"team of {n} on {rows}x{cols}: explicit cost {other.cost} != {plan.cost}")
+    return row
+
+
+def _child(queue: object, args: tuple) -> None:
+    try:
+        queue.put(("ok", _team_row(*args)))  # type: ignore[attr-defined]
+    except Exception as exc:  # reported in the row, the benchmark goes on
+        queue.put(("error", f"{type(exc).__name__}: {exc}"))  # type: ignore[attr-defined]
+
+
+def _capped_row(rows: int, cols: int, n: int, *, with_explicit: bool, cap_s: float) -> dict:
+    """:func:`_team_row` in a child process, stopped after ``cap_s`` seconds (the row then says so)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(queue, (rows, cols, n, with_explicit)))
+    t0 = time.perf_counter()
+    proc.start()
+    try:
+        kind, value = queue.get(timeout=cap_s)
+    except Exception:
+        kind, value = "timeout", None
+    proc.join(timeout=1.0)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+    if kind == "ok":
+        return value
+    base = {"case": f"team of {n}, {rows}x{cols} grid", "robots": n, "grid": f"{rows}x{cols}", "engine": None,
+            "time_ms": None, "total_ms": (time.perf_counter() - t0) * 1e3, "cost": None, "lower_bound": None,
+            "gap": None, "product_states": None, "explicit_ms": None}
+    base["error"] = f"stopped at the {cap_s:g} s cap" if kind == "timeout" else value
+    return base
+
+
+#: Team rows: (rows, cols, team sizes) by mode. ``full`` is what the README table reports.
+TEAM_SIZES = {
+    "quick": ((4, 5, (1, 2, 3)),),
+    "default": ((4, 5, (1, 2, 3, 4)), (6, 6, (1, 2, 3)), (10, 10, (1, 2))),
+    "full": ((4, 5, tuple(range(1, 11))), (6, 6, tuple(range(1, 11))), (10, 10, tuple(range(1, 11)))),
+}
+
+
 def _team_rows(quick: bool) -> list[dict]:
-    workspace = grid_workspace(4, 5, labels=TEAM_LABELS)
-    s3 = build_s3(workspace)  # unfiltered: corner neighbours included (denser, harder product)
-    sizes = (1, 2, 3) if quick else (1, 2, 3, 4)
+    mode = "quick" if quick else ("full" if os.environ.get("HIERCON_BENCH_FULL") else "default")
     rows = []
-    for n in sizes:
-        formula = team_formula(n)
-        start = TEAM_STARTS[:n]
-        names = [f"r{i + 1}" for i in range(n)]
-
-        def ours(formula=formula, start=start, names=names):
-            return Planner(workspace, names, formula, s3=s3).plan(start)
-
-        plan = ours()
-        reps = 1 if n >= 4 else (3 if quick else 10)
-        t_ours = time_calls(ours, repeat=reps, warmup=0)
-        row = {
-            "case": f"team of {n}, 4x5 grid with corner moves",
-            "robots": n,
-            "cost": plan.cost,
-            "automaton_states": plan.stats["automaton_states"],
-            "product_states": plan.stats["product_states"],
-            "product_edges": plan.stats["product_edges"],
-            "ours_median_ms": median(t_ours),
-            "baseline_median_ms": None,
-        }
-        if n <= 2:
-            t0 = time.perf_counter()
-            bcost = baseline_plan(s3, formula, start)[0]
-            row["baseline_median_ms"] = (time.perf_counter() - t0) * 1e3
-            if abs(bcost - plan.cost) > 1e-9:
-                raise RuntimeError(f"team of {n}: ours cost {plan.cost} != baseline cost {bcost}")
-        rows.append(row)
+    for r, c, sizes in TEAM_SIZES[mode]:
+        for n in sizes:
+            if quick:
+                rows.append(_team_row(r, c, n, n <= 2))
+            else:
+                rows.append(_capped_row(r, c, n, with_explicit=n <= 3, cap_s=120.0))
     return rows
 
 
@@ -128,5 +222,6 @@ def run(*, quick: bool = False) -> BenchResult:
         baseline_median_ms=base_ms,
         rows=rows,
         baseline="thesis-style: full product as networkx DiGraph + nx shortest paths",
-        extra={"goal_single_robot_ms": 2.0, "goal_three_robots_ms": 1000.0},
+        extra={"goal_single_robot_ms": 2.0, "goal_three_robots_4x5_ms": 50.0, "goal_ten_robots_10x10_ms": 10000.0,
+               "goal_gap": 0.05},
     )
