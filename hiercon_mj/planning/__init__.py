@@ -2,11 +2,14 @@
 
 Public API::
 
-    Workspace, Cell, make_cell, grid_workspace, workspace_from_config(WorkspaceConfig)
-    build_s3(workspace, *, transition_filter=None) -> nx.DiGraph
+    Workspace(cells, *, region=None, holes=()), Cell, make_cell, grid_workspace(..., obstacles=()),
+        workspace_from_config(WorkspaceConfig)
+    build_s3(workspace, *, transition_filter=None, corners=False) -> nx.DiGraph  (shared edges)
     TeamSystem (robot-indexed propositions: b_i = robot i in a b cell; b = some robot in a b cell)
-    Planner(workspace, robot_names, spec, *, config, ...) with .plan(start_cells, automaton_states=None),
-        .valuation(team_cells), .automaton (BuchiAutomaton: .step(states, valuation))
+    Planner(workspace, robot_names, spec, *, config, engine="auto", ...) with .plan(start_cells,
+        automaton_states=None), .valuation(team_cells), .automaton (BuchiAutomaton: .step(states, valuation))
+    Planner.from_config(workspace | WorkspaceConfig, SpecConfig, PlanningConfig, robot_names, *,
+        transition_filter=None, base_dir=None), Planner.from_experiment(exp, ...)
     plan_experiment(exp, *, transition_filter=None) -> Plan
     Plan (.robots[name].prefix/.suffix, .team_prefix/.team_suffix, .automaton_prefix/.automaton_suffix,
         .word.prefix/.word.cycle, .cost, .formula, .stats), RobotPlan, Word
