@@ -181,3 +181,22 @@ def test_arena_walls_stand_where_the_region_ends_and_stop_a_robot():
     plain = mjcf.Physics.from_mjcf_model(build_arena(grid_workspace(2, 2), ["r"])).model.ptr
     assert not any((mujoco.mj_id2name(plain, mujoco.mjtObj.mjOBJ_GEOM, i) or "").startswith("wall_")
                    for i in range(plain.ngeom))
+
+
+def test_room_l_pillar_experiment_plans_around_the_pillar_and_has_walls():
+    from pathlib import Path
+
+    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.sim.arena import wall_boxes
+    from hiercon_mj.spec import evaluate
+
+    exp = load_experiment(Path(__file__).resolve().parents[1] / "experiments" / "room_l_pillar.toml")
+    ws = workspace_from_config(exp.workspace)
+    assert not ws.is_convex and len(ws.shape.interiors) == 1  # the pillar c33
+    assert ws.shape.area == pytest.approx(0.25**2 * (25 - 5))
+    assert len(wall_boxes(ws)) == 6 + 4  # the L's six sides, the pillar's four
+    planner = Planner.from_config(ws, exp.spec, exp.planning, [r.name for r in exp.robots])
+    plan = planner.plan(planner.experiment_start(exp))
+    assert evaluate(plan.formula, plan.word.prefix, plan.word.cycle)
+    used = {c for r in plan.robots.values() for c in r.run}
+    assert not used & {"c33", "c44", "c45", "c54", "c55"}
