@@ -89,3 +89,60 @@ def test_auto_hands_large_teams_to_cpsat_without_tables():
     cells = [f"c5_{j}" for j in range(1, 11)]
     assert planner.valuation(cells) == frozenset()
     assert planner.valuation(["c1_1", *cells[1:]]) == {"b", "b_1"}
+
+
+# -- the decomposition engine -----------------------------------------------------------------------------
+DEC_CASES = [
+    # rows, cols, labels, robots, start
+    (3, 4, {"c11": "b", "c12": "b", "c33": "g", "c34": "g", "c23": "d"}, 2, ("c11", "c12")),
+    (3, 4, {"c11": "b", "c12": "b", "c33": "g", "c34": "g", "c23": "d"}, 2, ("c21", "c31")),
+    (3, 3, {"c11": "b", "c12": "b", "c13": "b", "c31": "g", "c32": "g", "c33": "g"}, 3, ("c21", "c22", "c23")),
+    (2, 4, {"c11": "b", "c12": "b", "c23": "g", "c24": "g", "c14": "k", "c21": "k"}, 2, ("c13", "c22")),
+]
+
+
+def _goal_formula(labels, n):
+    goals = sorted({lab for lab in labels.values() if lab != "d"})
+    parts = [f"G F ({' & '.join(f'{g}_{i}' for i in range(1, n + 1))})" for g in goals]
+    if "d" in labels.values():
+        parts.append("G !d")
+    return " & ".join(parts)
+
+
+@pytest.mark.parametrize(("rows", "cols", "labels", "n", "start"), DEC_CASES)
+def test_decomposition_bound_is_below_the_exact_optimum_and_the_plan_is_valid(rows, cols, labels, n, start):
+    ws = grid_workspace(rows, cols, labels=labels)
+    f = _goal_formula(labels, n)
+    names = [f"r{i}" for i in range(n)]
+    exact = Planner(ws, names, f, engine="explicit").plan(start)
+    planner = Planner(ws, names, f, engine="decompose", cpsat_time_limit_s=60)
+    plan = planner.plan(start)
+    _check(planner, plan)
+    assert plan.stats["lower_bound"] <= exact.cost <= plan.cost
+    if plan.stats["optimal"]:
+        assert plan.cost == exact.cost
+
+
+def test_decomposition_plan_and_bound_on_a_shuttle():
+    """Home and goal columns of an open 3 x 4 room: the pair shuttles in lockstep, 6 moves a lap; the bound
+    is 2 M = 2 * 3 (closed form). Spot's automaton, read from the start at home, needs one move of prefix
+    before its accepting cycle: the product optimum is 7 (exact engine), the plan's too."""
+    labels = {"c11": "b", "c21": "b", "c14": "g", "c24": "g"}
+    ws = grid_workspace(3, 4, labels=labels)
+    f = _goal_formula(labels, 2)
+    exact = Planner(ws, ["a", "b"], f, engine="explicit").plan(("c11", "c21"))
+    plan = Planner(ws, ["a", "b"], f, engine="decompose").plan(("c11", "c21"))
+    assert exact.cost == 7.0 and plan.cost == exact.cost
+    assert plan.stats["lower_bound"] == 6.0 and plan.stats["gap"] == pytest.approx(1 / 6)
+    assert len(plan.team_suffix) == 6  # the lockstep lap
+
+
+def test_decomposition_refuses_other_formulas_and_auto_falls_back_to_cpsat():
+    ws = grid_workspace(10, 10, labels={"c1_1": "b", "c1_2": "b", "c10_10": "g", "c10_9": "g"})
+    with pytest.raises(PlanningError, match="decomposition engine needs"):
+        Planner(ws, ["a", "b"], "G F b_1 & F G g_2", engine="decompose")
+    big = [f"r{i}" for i in range(5)]
+    assert Planner(ws, big, "G F b_1 & G (b_1 -> F g_2)").engine_used == "cpsat"
+    home = " & ".join(f"b_{i}" for i in range(1, 6))
+    ws2 = grid_workspace(10, 10, labels={f"c1_{j}": "b" for j in range(1, 6)} | {f"c10_{j}": "g" for j in range(1, 6)})
+    assert Planner(ws2, big, f"G F ({home}) & G F ({home.replace('b', 'g')})").engine_used == "decompose"

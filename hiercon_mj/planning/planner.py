@@ -15,6 +15,7 @@ import networkx as nx
 
 from hiercon_mj.errors import PlanningError, SpecError
 from hiercon_mj.planning.config import PlanningConfig, SpecConfig, WorkspaceConfig
+from hiercon_mj.planning.decompose import lasso_run, match_goal_formula, solve_decomposed
 from hiercon_mj.planning.plan import Plan, RobotPlan, Word
 from hiercon_mj.planning.s3 import TransitionFilter, build_s3
 from hiercon_mj.planning.scale import ScaleSolution, solve_cpsat
@@ -37,7 +38,7 @@ if TYPE_CHECKING:  # the experiment file imports this package's config sections
 
 
 #: Planner engines (see :class:`Planner`).
-ENGINES: tuple[str, ...] = ("auto", "dense", "explicit", "tensor", "cpsat")
+ENGINES: tuple[str, ...] = ("auto", "dense", "explicit", "tensor", "decompose", "cpsat")
 #: ``auto`` hands a team over to the CP-SAT engine above this many product states (team states × Q).
 EXACT_LIMIT = 3_000_000
 
@@ -105,11 +106,19 @@ class Planner:
         self.team.check_propositions(self.automaton.aps, formula=self.formula_text)
         self.cpsat_time_limit_s = float(cpsat_time_limit_s)
         self._problem: ProductProblem | None = None
+        f = self.automaton.formula
+        self.goal_formula = match_goal_formula(f, self.team.R) if f is not None else None
         if self.engine == "auto":
-            self.engine_used = "cpsat" if self.team.size * self.automaton.num_states > EXACT_LIMIT else "exact"
+            big = self.team.size * self.automaton.num_states > EXACT_LIMIT
+            self.engine_used = ("decompose" if self.goal_formula is not None else "cpsat") if big else "exact"
         else:
-            self.engine_used = "cpsat" if self.engine == "cpsat" else "exact"
-        if self.engine_used == "cpsat" and (config.cost != "moves" or config.objective != "lasso"):
+            self.engine_used = self.engine if self.engine in ("cpsat", "decompose") else "exact"
+        if self.engine_used == "decompose" and self.goal_formula is None:
+            raise PlanningError(
+                f"the decomposition engine needs a formula of the form G !d & ... & GF(l_1 & ... & l_N) & ...,"
+                f" got {self.formula_text!r}"
+            )
+        if self.engine_used != "exact" and (config.cost != "moves" or config.objective != "lasso"):
             raise PlanningError(
                 f"the team has {self.team.size:.3g} states, too many for the exact engines, and the CP-SAT"
                 f" engine needs cost = 'moves' and objective = 'lasso' (got cost = {config.cost!r},"
@@ -190,6 +199,26 @@ class Planner:
                 f"the workspace cannot satisfy {what} from start cells {list(start)}: the start valuation "
                 f"{sorted(self.valuation(start))} already violates it (no automaton state left)"
             )
+        if self.engine_used == "decompose":
+            goal = self.goal_formula
+            if goal is None:  # pragma: no cover - refused in __init__
+                raise PlanningError("the decomposition engine needs a goal formula")
+            dec = solve_decomposed(self.s3, goal, start, beta=self.config.beta,
+                                   forbid_swaps=self.team.forbid_swaps, time_limit_s=self.cpsat_time_limit_s)
+            tp, ts, qp, qs = lasso_run(self.automaton, self.valuation, dec.prefix, dec.cycle, states,
+                                       beta=self.config.beta)
+            cost = len(tp) + self.config.beta * len(ts)
+            if cost < dec.lower_bound - 1e-9:  # pragma: no cover - the bound would be wrong
+                raise RuntimeError(f"decomposition: plan cost {cost} below its lower bound {dec.lower_bound}")
+            scale = ScaleSolution(
+                prefix=[tuple(self.team.index[c] for c in x) for x in tp],
+                cycle=[tuple(self.team.index[c] for c in x) for x in ts], prefix_states=qp, cycle_states=qs,
+                cost=cost, lower_bound=dec.lower_bound, optimal=cost <= dec.lower_bound + 1e-9,
+                horizon=-1, solve_ms=dec.legs_ms, build_ms=0.0, status="decomposed",
+            )
+            plan = self._scale_to_plan(scale, (time.perf_counter() - t_start) * 1e3)
+            plan.stats["engine"] = "decompose"
+            return plan
         if self.engine_used == "cpsat":
             scale = solve_cpsat(self.s3, self.automaton, start, states, beta=self.config.beta,
                                 forbid_collisions=self.team.forbid_collisions, forbid_swaps=self.team.forbid_swaps,

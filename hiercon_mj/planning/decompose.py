@@ -1,0 +1,373 @@
+"""Teams at scale by decomposing the formula: joint goals visited forever, forbidden cells avoided.
+
+For formulas of the class ::
+
+    φ = G !d_1 & ... & G !d_m  &  GF γ_1 & ... & GF γ_K,     γ_k = (l_k)_1 & (l_k)_2 & ... & (l_k)_N
+
+(every robot in an ``l_k`` cell at the same time, for each goal k; ``d`` labels never entered by any
+robot), a lasso ``u v^ω`` satisfies φ iff no configuration has a robot on a ``d`` cell and each goal
+holds at some configuration of the cycle. No automaton product is needed:
+
+* **Plan (upper bound).** A cycle through goal configurations ``X_1 → X_2 → ... → X_1`` built leg by leg:
+  each leg is a multi-robot path problem (collisions and swaps excluded, stays allowed) from one
+  configuration to *any* configuration with every robot in the next goal's cells, solved with CP-SAT at
+  the least makespan it finds (horizons from the leg's lower bound upward); the way back from the last
+  goal to ``X_1`` is the first legs reversed when S3 is symmetric. The prefix is the leg from the start to
+  the first goal, or empty when the start already meets it.
+* **Lower bound (valid for every plan).** Any cycle holds configurations ``X ⊨ γ_a`` and ``Y ⊨ γ_b``; each
+  robot walks from its cell in X to its cell in Y (distinct cells), so going there and back takes at least
+  ``2 M`` moves with ``M`` the bottleneck matching distance between the two label areas (robots →
+  distinct cells, in S3 without the ``d`` cells; threshold + bipartite matching, exact). With the start
+  s: ``cost >= max(2 β M, min(1, β) · B(s) + β M)`` where ``B(s)`` is the bottleneck assignment of the
+  start cells to the nearest goal area (K = 1: ``cost >= β · 1`` and the prefix bound).
+
+The plan's automaton states come from the lasso's own small product with the Büchi automaton (so the
+plan is checked against Spot's automaton too); :func:`solve_decomposed` raises when the formula is not of
+the class, and the caller falls back to another engine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import re
+from collections.abc import Sequence
+
+import networkx as nx
+import numpy as np
+import spot
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import maximum_bipartite_matching
+
+from hiercon_mj.errors import PlanningError
+
+_INDEXED = re.compile(r"^(?P<label>[a-z][a-z0-9]*)_(?P<index>[0-9]+)$")
+
+
+@dataclasses.dataclass
+class GoalFormula:
+    """The class of the module doc: ``goals`` (one label per goal k, all robots), ``forbidden`` labels."""
+
+    goals: tuple[str, ...]
+    forbidden: tuple[str, ...]
+
+
+def match_goal_formula(formula: spot.formula, num_robots: int) -> GoalFormula | None:
+    """The goals and forbidden labels of ``formula`` if it is of the class, else ``None``."""
+    parts = list(formula) if formula.kind() == spot.op_And else [formula]
+    bodies = []
+    for p in parts:  # G(a & F b) is G a & G F b: distribute G over a conjunction
+        if p.kind() != spot.op_G:
+            return None
+        bodies.extend(list(p[0]) if p[0].kind() == spot.op_And else [p[0]])
+    goals, forbidden = [], []
+    for body in bodies:
+        if body.kind() == spot.op_F:
+            inner = body[0]
+            lits = list(inner) if inner.kind() == spot.op_And else [inner]
+            labels = set()
+            robots = set()
+            for lit in lits:
+                m = _INDEXED.match(lit.ap_name()) if lit.kind() == spot.op_ap else None
+                if m is None:
+                    return None
+                labels.add(m.group("label"))
+                robots.add(int(m.group("index")))
+            if len(labels) != 1 or robots != set(range(1, num_robots + 1)):
+                return None
+            goals.append(labels.pop())
+        elif body.kind() == spot.op_Not and body[0].kind() == spot.op_ap and not _INDEXED.match(body[0].ap_name()):
+            forbidden.append(body[0].ap_name())
+        else:
+            return None
+    if not goals:
+        return None
+    return GoalFormula(tuple(goals), tuple(forbidden))
+
+
+@dataclasses.dataclass
+class DecomposedPlan:
+    """A lasso of team configurations (cell names per robot) with its certificate [moves]."""
+
+    prefix: list[tuple[str, ...]]
+    cycle: list[tuple[str, ...]]
+    cost: float
+    lower_bound: float
+    legs_ms: float
+
+
+def _bottleneck(dist: np.ndarray, rows: Sequence[int], cols: Sequence[int], need: int) -> float:
+    """Least τ such that ``need`` rows can be matched to distinct cols with ``dist[row, col] <= τ``."""
+    sub = dist[np.ix_(list(rows), list(cols))]
+    values = np.unique(sub[np.isfinite(sub)])
+    lo, hi = 0, len(values) - 1
+    if hi < 0:
+        return math.inf
+
+    def ok(tau: float) -> bool:
+        m = maximum_bipartite_matching(csr_matrix(sub <= tau), perm_type="column")
+        return int((m >= 0).sum()) >= need
+
+    if not ok(values[hi]):
+        return math.inf
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if ok(values[mid]):
+            hi = mid
+        else:
+            lo = mid + 1
+    return float(values[lo])
+
+
+def _leg(
+    succ: list[list[int]], dist: np.ndarray, start: Sequence[int], goals: Sequence[set[int]], *, t_min: int,
+    t_max: int, forbid_swaps: bool, time_limit_s: float,
+) -> list[tuple[int, ...]] | None:
+    """Configurations from ``start`` to one with robot r in ``goals[r]``, least makespan found in
+    ``t_min .. t_max`` (CP-SAT feasibility per makespan; collisions and swaps excluded)."""
+    import time
+
+    from ortools.sat.python import cp_model
+
+    R = len(start)
+    n = len(succ)
+    to_goal = [dist[:, sorted(g)].min(axis=1) if g else np.full(n, np.inf) for g in goals]
+    t_begin = time.perf_counter()
+    for T in range(t_min, t_max + 1):
+        left = time_limit_s - (time.perf_counter() - t_begin)
+        if left <= 0:
+            return None
+        model = cp_model.CpModel()
+        X = []
+        for r in range(R):
+            rows = []
+            for t in range(T + 1):
+                dom = np.flatnonzero((dist[start[r]] <= t) & (to_goal[r] <= T - t))
+                row = {int(c): model.NewBoolVar("") for c in dom}
+                if not row:
+                    break
+                model.AddExactlyOne(row.values())
+                rows.append(row)
+            X.append(rows)
+        if any(len(rows) < T + 1 for rows in X):
+            continue
+        for r in range(R):
+            for t in range(T):
+                a, b = X[r][t], X[r][t + 1]
+                for c, v in a.items():
+                    model.AddBoolOr([v.Not(), *[b[c2] for c2 in succ[c] if c2 in b]])
+        for t in range(T + 1):
+            occ: dict[int, list] = {}
+            for r in range(R):
+                for c, v in X[r][t].items():
+                    occ.setdefault(c, []).append(v)
+            for vs in occ.values():
+                if len(vs) > 1:
+                    model.AddAtMostOne(vs)
+        if forbid_swaps:
+            for t in range(T):
+                for c in range(n):
+                    for c2 in succ[c]:
+                        if c2 <= c or c not in succ[c2]:
+                            continue
+                        fwd = [(X[r][t][c], X[r][t + 1][c2]) for r in range(R) if c in X[r][t] and c2 in X[r][t + 1]]
+                        bwd = [(X[r][t][c2], X[r][t + 1][c]) for r in range(R) if c2 in X[r][t] and c in X[r][t + 1]]
+                        if fwd and bwd:
+                            mf, mb = model.NewBoolVar(""), model.NewBoolVar("")
+                            for u, v in fwd:
+                                model.AddBoolOr([u.Not(), v.Not(), mf])
+                            for u, v in bwd:
+                                model.AddBoolOr([u.Not(), v.Not(), mb])
+                            model.AddBoolOr([mf.Not(), mb.Not()])
+        solver = cp_model.CpSolver()
+        solver.parameters.max_time_in_seconds = max(0.05, left)
+        solver.parameters.num_workers = 8
+        st = solver.Solve(model)
+        if st in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+            return [tuple(next(c for c, v in X[r][t].items() if solver.Value(v)) for r in range(R))
+                    for t in range(T + 1)]
+        if st != cp_model.INFEASIBLE:
+            return None
+    return None
+
+
+def solve_decomposed(
+    s3: nx.DiGraph, goal: GoalFormula, start: Sequence[str], *, beta: float = 1.0, forbid_swaps: bool = True,
+    time_limit_s: float = 10.0,
+) -> DecomposedPlan:
+    """A lasso for a formula of the class (module doc) with a lower bound valid for every plan.
+
+    Raises:
+        PlanningError: a goal area with fewer cells than robots, a start on a forbidden cell, or no leg
+            found within the time limit.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    cells = list(s3.nodes)
+    index = {c: i for i, c in enumerate(cells)}
+    label_of = [s3.nodes[c].get("label") for c in cells]
+    banned = {i for i, lab in enumerate(label_of) if lab in goal.forbidden}
+    R = len(start)
+    s = [index[c] for c in start]
+    if banned & set(s):
+        raise PlanningError(f"start cells {list(start)} include a forbidden cell ({', '.join(goal.forbidden)})")
+    g = nx.DiGraph()
+    g.add_nodes_from(i for i in range(len(cells)) if i not in banned)
+    g.add_edges_from((index[u], index[v]) for u, v in s3.edges if index[u] not in banned and index[v] not in banned)
+    succ = [sorted(g.successors(i)) if i in g else [] for i in range(len(cells))]
+    n = len(cells)
+    dist = np.full((n, n), np.inf)
+    for i, dd in nx.all_pairs_shortest_path_length(g):
+        for j, k in dd.items():
+            dist[i, j] = k
+    areas = [{i for i, lab in enumerate(label_of) if lab == lab_k and i not in banned} for lab_k in goal.goals]
+    for lab_k, area in zip(goal.goals, areas, strict=True):
+        if len(area) < R:
+            raise PlanningError(f"goal area {lab_k!r} has {len(area)} cells for {R} robots")
+    m_beta = min(1.0, beta)
+    K = len(areas)
+    # lower bound
+    reach_first = [_bottleneck(dist, s, sorted(a), R) for a in areas]
+    symmetric = all(s3.has_edge(v, u) for u, v in s3.edges)
+    if K >= 2:
+        M = min(_bottleneck(dist, sorted(a), sorted(b), R) for a, b in itertools.combinations(areas, 2))
+        lower = max(2 * beta * M, m_beta * min(reach_first) + beta * M)
+        if symmetric:  # plans reverse in time: p + c >= max over the goal areas of B(s, area) + M
+            lower = max(lower, m_beta * (max(reach_first) + M))
+    else:
+        lower = m_beta * reach_first[0] + beta * 1.0
+    best: DecomposedPlan | None = None
+
+    def consider(prefix: list[tuple[int, ...]], cycle: list[tuple[int, ...]]) -> None:
+        nonlocal best
+        if len(cycle) > 1 and cycle[-1] == cycle[0]:
+            cycle = cycle[:-1]
+        cost = len(prefix) + beta * len(cycle)
+        if best is None or cost < best.cost:
+            best = DecomposedPlan([tuple(cells[c] for c in x) for x in prefix],
+                                  [tuple(cells[c] for c in x) for x in cycle], cost, lower, 0.0)
+
+    # the start on the cycle: s -> goal areas in order -> back to s (each robot to its own cell)
+    if K >= 2:
+        for order in itertools.permutations(range(K)):
+            cycle = [tuple(s)]
+            for k in order:
+                left = time_limit_s - (time.perf_counter() - t0)
+                t_lb = int(_bottleneck(dist, list(cycle[-1]), sorted(areas[k]), R))
+                leg = _leg(succ, dist, cycle[-1], [areas[k]] * R, t_min=t_lb, t_max=4 * n,
+                           forbid_swaps=forbid_swaps, time_limit_s=left)
+                if leg is None:
+                    break
+                cycle = cycle + leg[1:]
+            else:
+                left = time_limit_s - (time.perf_counter() - t0)
+                t_cfg = int(max(dist[a, b] for a, b in zip(cycle[-1], s, strict=True)))
+                back = _leg(succ, dist, cycle[-1], [{c} for c in s], t_min=max(1, t_cfg), t_max=t_cfg + 4 * R,
+                            forbid_swaps=forbid_swaps, time_limit_s=left)
+                if back is not None:
+                    consider([], cycle + back[1:])
+    for order in itertools.permutations(range(K)):
+        left = time_limit_s - (time.perf_counter() - t0)
+        if left <= 0:
+            break
+        in_first = all(c in areas[order[0]] for c in s)
+        prefix: list[tuple[int, ...]] = []
+        here = tuple(s)
+        if not in_first:
+            leg = _leg(succ, dist, here, [areas[order[0]]] * R, t_min=int(reach_first[order[0]]), t_max=4 * n,
+                       forbid_swaps=forbid_swaps, time_limit_s=left)
+            if leg is None:
+                continue
+            prefix, here = leg[:-1], leg[-1]
+        cycle: list[tuple[int, ...]] = [here]
+        ok = True
+        for k in (*order[1:], order[0]) if K > 1 else ():
+            left = time_limit_s - (time.perf_counter() - t0)
+            if k == order[0] and symmetric and K == 2:
+                cycle = cycle + cycle[-2:0:-1]  # back along the same way (S3 symmetric): X ... Y ... X
+                break
+            t_lb = int(_bottleneck(dist, list(cycle[-1]), sorted(areas[k]), R)) if k != order[0] else 1
+            if k == order[0]:  # back to the cycle's first configuration, each robot to its own cell
+                t_cfg = int(max(dist[a, b] for a, b in zip(cycle[-1], cycle[0], strict=True)))
+                leg = _leg(succ, dist, cycle[-1], [{c} for c in cycle[0]], t_min=max(1, t_cfg), t_max=t_cfg + 4 * R,
+                           forbid_swaps=forbid_swaps, time_limit_s=left)
+            else:
+                leg = _leg(succ, dist, cycle[-1], [areas[k]] * R, t_min=t_lb, t_max=4 * n, forbid_swaps=forbid_swaps,
+                           time_limit_s=left)
+            if leg is None:
+                ok = False
+                break
+            cycle = cycle + leg[1:]
+        if not ok:
+            continue
+        if K == 1:
+            cycle = [here]  # stay: the goal holds at every configuration of the cycle
+        consider(prefix, cycle)
+        if best is not None and best.cost <= lower + 1e-9:
+            break
+    if best is None:
+        raise PlanningError(f"the decomposition found no plan within {time_limit_s:g} s (lower bound {lower:g})")
+    best.legs_ms = (time.perf_counter() - t0) * 1e3
+    return best
+
+
+
+def lasso_run(
+    automaton: object, valuation: object, prefix: list[tuple[str, ...]], cycle: list[tuple[str, ...]],
+    initial_states: set[int], *, beta: float = 1.0,
+) -> tuple[list[tuple[str, ...]], list[tuple[str, ...]], list[int], list[int]]:
+    """The cheapest accepting run of ``automaton`` along the team lasso ``prefix · cycle^ω``.
+
+    Builds the lasso's own product (positions × automaton states; the position after the last cycle
+    configuration is the first cycle configuration) and picks, like the exact engines' ``"lasso"``
+    objective, the entry ``x`` and the accepting cycle through it of least ``d0(x) + β · C(x)``. Returns
+    ``(prefix configs, cycle configs, prefix states, cycle states)``; the cycle is the team cycle repeated
+    as often as the automaton needs (usually once).
+
+    Raises:
+        PlanningError: the automaton accepts no run along the lasso (the lasso violates the formula).
+    """
+    P, C = len(prefix), len(cycle)
+    confs = [*prefix, *cycle]
+    vals = [valuation(c) for c in confs]  # type: ignore[operator]
+    g = nx.DiGraph()
+    for i in range(P + C):
+        j = i + 1 if i + 1 < P + C else P
+        for q in range(automaton.num_states):  # type: ignore[attr-defined]
+            for q2 in automaton.successors(q, vals[j]):  # type: ignore[attr-defined]
+                g.add_edge((i, q), (j, q2))
+    init = [(0, q) for q in sorted(initial_states) if (0, q) in g]
+    d0: dict = {}
+    for s in init:
+        for node, k in nx.single_source_shortest_path_length(g, s).items():
+            d0[node] = min(d0.get(node, math.inf), k)
+    acc = [v for v in g if v in d0 and automaton.accepting(v[1])]  # type: ignore[attr-defined]
+    best = None
+    for a in acc:
+        to_a = nx.single_source_shortest_path_length(g.reverse(copy=False), a)
+        from_a = nx.single_source_shortest_path_length(g, a)
+        cyc_a = min((from_a[p] + 1 for p in g.predecessors(a) if p in from_a), default=math.inf)
+        for x, dx in d0.items():
+            if x == a:
+                c = cyc_a
+            elif x in to_a and x in from_a:
+                c = to_a[x] + from_a[x]
+            else:
+                continue
+            key = (dx + beta * c, dx, x, a)
+            if best is None or key < best:
+                best = key
+    if best is None:
+        raise PlanningError("the automaton accepts no run along the decomposed lasso (it violates the formula)")
+    _, _, x, a = best
+    src = min((s for s in init if nx.has_path(g, s, x)), key=lambda s: nx.shortest_path_length(g, s, x))
+    pre = nx.shortest_path(g, src, x)[:-1]
+    if x == a:
+        last = min((p for p in g.predecessors(a) if nx.has_path(g, a, p)),
+                   key=lambda p: nx.shortest_path_length(g, a, p))
+        cyc = nx.shortest_path(g, a, last)
+    else:
+        cyc = nx.shortest_path(g, x, a)[:-1] + nx.shortest_path(g, a, x)[:-1]
+    return ([confs[i] for i, _ in pre], [confs[i] for i, _ in cyc], [q for _, q in pre], [q for _, q in cyc])
