@@ -104,8 +104,8 @@ def team_layout(rows: int, cols: int, n: int) -> tuple[dict[str, str], tuple[str
 
     The 4 × 5 grid with up to 4 robots keeps :data:`TEAM_LABELS` / :data:`TEAM_STARTS` (home b and goal g
     of 4 cells each, danger d). Otherwise home b is the ``n`` cells nearest ``c11`` and goal g the ``n``
-    cells nearest the opposite corner; the robots start on the ``n`` other cells nearest the centre (on b
-    or g cells when the grid has no others); the formula is :func:`team_formula` without ``G !d``.
+    cells nearest the opposite corner; the robots start at home (robot i on the i-th home cell: the team
+    shuttles between its dock and the goal); the formula is :func:`team_formula` without ``G !d``.
     """
     if (rows, cols) == (4, 5) and n <= len(TEAM_STARTS):
         return dict(TEAM_LABELS), TEAM_STARTS[:n], team_formula(n)
@@ -117,11 +117,7 @@ def team_layout(rows: int, cols: int, n: int) -> tuple[dict[str, str], tuple[str
     home = sorted(cells, key=lambda c: (c[0] + c[1], c[0]))[:n]
     goal = sorted((c for c in cells if c not in home), key=lambda c: (rows - c[0] + cols - c[1], -c[0]))[:n]
     labels = {name(c): "b" for c in home} | {name(c): "g" for c in goal}
-    mid = ((rows + 1) / 2, (cols + 1) / 2)
-    centre = lambda c: (abs(c[0] - mid[0]) + abs(c[1] - mid[1]), c)  # noqa: E731
-    by_centre = sorted((c for c in cells if name(c) not in labels), key=centre)
-    by_centre += sorted((c for c in cells if c not in by_centre), key=centre)
-    starts = tuple(name(c) for c in by_centre[:n])
+    starts = tuple(name(c) for c in home)
     f = team_formula(n).replace(" & G !d", "")
     return labels, starts, f
 
