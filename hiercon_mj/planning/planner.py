@@ -54,12 +54,15 @@ class Planner:
         deterministic: ask Spot for a deterministic automaton (formula input only).
         s3: a prebuilt S3 graph (skips :func:`build_s3`); ``transition_filter`` is then ignored.
         transition_filter: ``(ci, cj) -> keep?`` applied when building S3.
-        engine: ``"auto"`` (dense for small products, else tensor for unit moves, explicit for metres, and
-            ``"cpsat"`` when the team has more than :data:`EXACT_LIMIT` states), ``"dense"``,
-            ``"explicit"``, ``"tensor"`` (unit moves only; these three compute the same exact optimum) or
-            ``"cpsat"`` (:mod:`~hiercon_mj.planning.scale`: unit moves, ``"lasso"`` objective, a plan with
-            a certified lower bound within ``cpsat_time_limit_s``; the exact optimum when it proves it).
-        cpsat_time_limit_s: the CP-SAT engine's wall-clock budget [s].
+        engine: ``"auto"`` (dense for small products, else tensor for unit moves, explicit for metres; above
+            :data:`EXACT_LIMIT` product states ``"decompose"`` for joint-goal formulas, else ``"cpsat"``),
+            ``"dense"``, ``"explicit"``, ``"tensor"`` (unit moves only; these three compute the same exact
+            optimum), ``"decompose"`` (:mod:`~hiercon_mj.planning.decompose`: ``G !d & GF(all in l_1) &
+            ...`` formulas, CP-SAT legs, a bottleneck-matching lower bound) or ``"cpsat"``
+            (:mod:`~hiercon_mj.planning.scale`: any formula, a bounded-horizon lasso model). The last two
+            need unit moves and the ``"lasso"`` objective, and report ``lower_bound`` (valid for every
+            plan) and ``gap`` in ``Plan.stats``.
+        cpsat_time_limit_s: the wall-clock budget of the ``"decompose"`` and ``"cpsat"`` engines [s].
 
     Raises:
         SpecError: a syntax error, or a proposition that no cell (or robot index) can make true.
