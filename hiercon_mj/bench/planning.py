@@ -129,7 +129,7 @@ def _team_row(rows: int, cols: int, n: int, with_explicit: bool) -> dict:
     workspace = grid_workspace(rows, cols, labels=labels)
     s3 = build_s3(workspace)  # cells that share an edge: 4-neighbourhood plus stays
     names = [f"r{i + 1}" for i in range(n)]
-    planner = Planner(workspace, names, formula, s3=s3)
+    planner = Planner(workspace, names, formula, s3=s3, gap_goal=0.05)  # large teams: stop at a 5 % certificate
     plan = planner.plan(starts)
     total = (time.perf_counter() - t0) * 1e3
     row = {

@@ -194,9 +194,12 @@ def _leg(
 
 def solve_decomposed(
     s3: nx.DiGraph, goal: GoalFormula, start: Sequence[str], *, beta: float = 1.0, forbid_swaps: bool = True,
-    time_limit_s: float = 10.0,
+    time_limit_s: float = 10.0, gap_goal: float = 0.0,
 ) -> DecomposedPlan:
     """A lasso for a formula of the class (module doc) with a lower bound valid for every plan.
+
+    Lasso shapes are tried in turn (a prefix to each goal first, the way back the way there reversed; then
+    the start on the cycle); the search stops early once ``cost <= (1 + gap_goal) · lower bound``.
 
     Raises:
         PlanningError: a goal area with fewer cells than robots, a start on a forbidden cell, or no leg
@@ -249,28 +252,12 @@ def solve_decomposed(
             best = DecomposedPlan([tuple(cells[c] for c in x) for x in prefix],
                                   [tuple(cells[c] for c in x) for x in cycle], cost, lower, 0.0)
 
-    # the start on the cycle: s -> goal areas in order -> back to s (each robot to its own cell)
-    if K >= 2:
-        for order in itertools.permutations(range(K)):
-            cycle = [tuple(s)]
-            for k in order:
-                left = time_limit_s - (time.perf_counter() - t0)
-                t_lb = int(_bottleneck(dist, list(cycle[-1]), sorted(areas[k]), R))
-                leg = _leg(succ, dist, cycle[-1], [areas[k]] * R, t_min=t_lb, t_max=4 * n,
-                           forbid_swaps=forbid_swaps, time_limit_s=left)
-                if leg is None:
-                    break
-                cycle = cycle + leg[1:]
-            else:
-                left = time_limit_s - (time.perf_counter() - t0)
-                t_cfg = int(max(dist[a, b] for a, b in zip(cycle[-1], s, strict=True)))
-                back = _leg(succ, dist, cycle[-1], [{c} for c in s], t_min=max(1, t_cfg), t_max=t_cfg + 4 * R,
-                            forbid_swaps=forbid_swaps, time_limit_s=left)
-                if back is not None:
-                    consider([], cycle + back[1:])
+    def good_enough() -> bool:
+        return best is not None and best.cost <= lower * (1 + gap_goal) + 1e-9
+
     for order in itertools.permutations(range(K)):
         left = time_limit_s - (time.perf_counter() - t0)
-        if left <= 0:
+        if left <= 0 or good_enough():
             break
         in_first = all(c in areas[order[0]] for c in s)
         prefix: list[tuple[int, ...]] = []
@@ -305,8 +292,27 @@ def solve_decomposed(
         if K == 1:
             cycle = [here]  # stay: the goal holds at every configuration of the cycle
         consider(prefix, cycle)
-        if best is not None and best.cost <= lower + 1e-9:
-            break
+    # the start on the cycle: s -> goal areas in order -> back to s (each robot to its own cell)
+    if K >= 2:
+        for order in itertools.permutations(range(K)):
+            if good_enough():
+                break
+            cycle = [tuple(s)]
+            for k in order:
+                left = time_limit_s - (time.perf_counter() - t0)
+                t_lb = int(_bottleneck(dist, list(cycle[-1]), sorted(areas[k]), R))
+                leg = _leg(succ, dist, cycle[-1], [areas[k]] * R, t_min=t_lb, t_max=4 * n,
+                           forbid_swaps=forbid_swaps, time_limit_s=left)
+                if leg is None:
+                    break
+                cycle = cycle + leg[1:]
+            else:
+                left = time_limit_s - (time.perf_counter() - t0)
+                t_cfg = int(max(dist[a, b] for a, b in zip(cycle[-1], s, strict=True)))
+                back = _leg(succ, dist, cycle[-1], [{c} for c in s], t_min=max(1, t_cfg), t_max=t_cfg + 4 * R,
+                            forbid_swaps=forbid_swaps, time_limit_s=left)
+                if back is not None:
+                    consider([], cycle + back[1:])
     if best is None:
         raise PlanningError(f"the decomposition found no plan within {time_limit_s:g} s (lower bound {lower:g})")
     best.legs_ms = (time.perf_counter() - t0) * 1e3

@@ -63,6 +63,7 @@ class Planner:
             need unit moves and the ``"lasso"`` objective, and report ``lower_bound`` (valid for every
             plan) and ``gap`` in ``Plan.stats``.
         cpsat_time_limit_s: the wall-clock budget of the ``"decompose"`` and ``"cpsat"`` engines [s].
+        gap_goal: ``"decompose"`` stops once ``cost / lower_bound - 1 <= gap_goal`` (0: try every shape).
 
     Raises:
         SpecError: a syntax error, or a proposition that no cell (or robot index) can make true.
@@ -81,6 +82,7 @@ class Planner:
         transition_filter: TransitionFilter | None = None,
         engine: str = "auto",
         cpsat_time_limit_s: float = 10.0,
+        gap_goal: float = 0.0,
     ) -> None:
         if engine not in ENGINES:
             raise ValueError(f"`engine` must be one of {', '.join(map(repr, ENGINES))}, got {engine!r}")
@@ -108,6 +110,9 @@ class Planner:
         )
         self.team.check_propositions(self.automaton.aps, formula=self.formula_text)
         self.cpsat_time_limit_s = float(cpsat_time_limit_s)
+        if not gap_goal >= 0:
+            raise ValueError(f"`gap_goal` must be >= 0, got {gap_goal!r}")
+        self.gap_goal = float(gap_goal)
         self._problem: ProductProblem | None = None
         f = self.automaton.formula
         self.goal_formula = match_goal_formula(f, self.team.R) if f is not None else None
@@ -207,7 +212,8 @@ class Planner:
             if goal is None:  # pragma: no cover - refused in __init__
                 raise PlanningError("the decomposition engine needs a goal formula")
             dec = solve_decomposed(self.s3, goal, start, beta=self.config.beta,
-                                   forbid_swaps=self.team.forbid_swaps, time_limit_s=self.cpsat_time_limit_s)
+                                   forbid_swaps=self.team.forbid_swaps, time_limit_s=self.cpsat_time_limit_s,
+                                   gap_goal=self.gap_goal)
             tp, ts, qp, qs = lasso_run(self.automaton, self.valuation, dec.prefix, dec.cycle, states,
                                        beta=self.config.beta)
             cost = len(tp) + self.config.beta * len(ts)
