@@ -70,7 +70,8 @@ def _plan_and_print(args: argparse.Namespace) -> int:
     )
     print(
         f"cost {plan.cost:g} = prefix {plan.prefix_cost:g} + {plan.beta:g} * suffix {plan.suffix_cost:g}"
-        f" ({plan.cost_kind})"
+        f" ({plan.cost_kind}); lower bound {plan.stats['lower_bound']:g}, gap {plan.stats['gap']:.3g}"
+        f" ({'optimal' if plan.stats.get('optimal') else 'certified bound'})"
     )
     for name, r in plan.robots.items():
         print(f"  {name}: prefix {r.prefix}")
