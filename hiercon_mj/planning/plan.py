@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
+
+
+def _finite(x: Any) -> Any:
+    """``x``, or None for an infinite float (a gap with a zero lower bound): JSON has no infinity."""
+    return None if isinstance(x, float) and not math.isfinite(x) else x
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,5 +98,5 @@ class Plan:
             "engine": self.stats.get("engine"),
             "time_ms": self.stats.get("time_ms"),
             "lower_bound": self.stats.get("lower_bound"),
-            "gap": self.stats.get("gap"),
+            "gap": _finite(self.stats.get("gap")),
         }
