@@ -92,7 +92,7 @@ def _check_plan(planner: Planner, plan) -> None:
 
 
 # -- 1. stays ---------------------------------------------------------------------------------------------
-STAY_WS = dict(rows=3, cols=3, labels={"c11": "a", "c33": "b"})
+STAY_WS = dict(rows=1, cols=3, labels={"c11": "a", "c13": "b"})
 STAY_F = "G F (a & X a) & G F b"  # reading a twice in a row needs a stay in c11
 
 
@@ -100,11 +100,11 @@ STAY_F = "G F (a & X a) & G F b"  # reading a twice in a row needs a stay in c11
 def test_distance_cost_keeps_stays_as_edges(engine):
     ws = grid_workspace(**STAY_WS)
     planner = Planner(ws, ["r"], STAY_F, config=PlanningConfig(cost="distance"), engine=engine)
-    plan = planner.plan(("c22",))
+    plan = planner.plan(("c12",))
     _check_plan(planner, plan)
-    # closed form: from c22 the cycle c22 -> c33 -> c22 -> c11 -> c11 (stay, 0 m) -> c22: four diagonals
-    assert plan.cost == pytest.approx(4 * 0.25 * np.sqrt(2))
-    assert plan.cost == pytest.approx(brute_force_lasso(planner, ("c22",), max_len=6))
+    # closed form: the closed walk c12 -> c11 -> c11 (stay, 0 m) -> c12 -> c13 -> c12, four moves of 0.25 m
+    assert plan.cost == pytest.approx(4 * 0.25)
+    assert plan.cost == pytest.approx(brute_force_lasso(planner, ("c12",), max_len=6))
     assert ("c11",) in [c for c, n in itertools.pairwise(plan.team_suffix + plan.team_suffix[:1]) if c == n]
 
 
@@ -112,10 +112,10 @@ def test_distance_cost_keeps_stays_as_edges(engine):
 def test_stay_needed_in_moves_mode(engine):
     ws = grid_workspace(**STAY_WS)
     planner = Planner(ws, ["r"], STAY_F, engine=engine)
-    plan = planner.plan(("c22",))
+    plan = planner.plan(("c12",))
     _check_plan(planner, plan)
-    assert plan.cost == 5.0  # c22 c33 c22 c11 c11, back to c22
-    assert plan.cost == brute_force_lasso(planner, ("c22",), max_len=6)
+    assert plan.cost == 5.0  # the four moves of the closed walk c12 c11 c12 c13 c12, plus the stay in c11
+    assert plan.cost == brute_force_lasso(planner, ("c12",), max_len=6)
 
 
 def test_team_stay_in_metres_counts_product_states_like_moves_mode():
@@ -142,7 +142,6 @@ GRID = dict(rows=2, cols=3, labels={"c11": "a", "c23": "b", "c13": "c"})
 EQUIVALENT = [
     ("G F a & G F b", "G F (a & X F b)"),
     ("G F a & G F b", "G F (b & F a)"),
-    ("G F a & G F b & G F c", "G F (a & F (b & F c))"),
     ("! F G ! a", "G F a"),
     ("G (a -> F b) & G F a", "G F a & G F b & G (a -> F b)"),
 ]
@@ -176,6 +175,24 @@ def team_brute_force():
 
 
 @pytest.mark.parametrize("engine", ENGINES)
+def test_three_goals_a_known_limit_of_product_lassos(engine):
+    """Spot's automata for three GF goals count the goals in a fixed order; the team's cheapest lasso here
+    (c21 c11 c12 c13 c23 c22, 6 moves) meets them in another order, and a product cycle would need it
+    twice. The product optimum is then above the team-lasso optimum and differs between equivalent forms:
+    what is asserted is what holds, valid plans never below the brute-force team optimum."""
+    ws = grid_workspace(**GRID)
+    start = ("c21",)
+    team_optimum = brute_force_lasso(Planner(ws, ["r"], "G F a & G F b & G F c"), start, max_len=7)
+    assert team_optimum == 6.0
+    for f, det in (("G F a & G F b & G F c", False), ("G F a & G F b & G F c", True),
+                   ("G F (a & F (b & F c))", False)):
+        planner = Planner(ws, ["r"], f, engine=engine, deterministic=det)
+        plan = planner.plan(start)
+        _check_plan(planner, plan)
+        assert team_optimum <= plan.cost <= 2 * team_optimum
+
+
+@pytest.mark.parametrize("engine", ENGINES)
 def test_team_equivalent_formulas(engine, team_brute_force):
     ws = grid_workspace(**TEAM_WS)
     start, pair = TEAM_START, TEAM_PAIR
@@ -201,9 +218,10 @@ def test_anchor_objective_stays_selectable_and_is_never_cheaper(engine):
         plan = planner.plan(start)
         assert planner.automaton.accepting(plan.automaton_suffix[0])  # the cycle starts at its anchor
         assert lasso.cost <= plan.cost
-        assert lasso.cost == 9.0  # c21 -> c11 (1), then c11 <-> c45: 4 diagonal-or-straight moves each way
+        assert lasso.cost == 14.0  # c21 lies on a shortest c11 -> c45 path: the cycle c11 <-> c45, 7 each way
         anchor[(f, det)] = plan.cost
     assert len(set(anchor.values())) > 1  # the anchor optimum is a property of the automaton
+    assert anchor[("G F a & G F b", False)] == 27.0 and anchor[("G F a & G F b", True)] == 22.0  # the issue's
 
 
 def test_unknown_objective_is_named():

@@ -16,12 +16,16 @@ Two objectives (``objective``):
       cost = min over x of  d0(x) + β · C(x),   C(x) = least cost of a closed walk (≥ 1 move) from x
                                                         through some a ∈ A back to x.
 
-  The cost no longer depends on where Spot's automaton puts its accepting states: equivalent formulas
-  and deterministic vs non-deterministic automata give equal costs in every pair tested, each equal to a
-  brute-force search over *team* lassos with the automaton-free evaluator. It is still the cost of a
-  product lasso: when the automaton, read from the start, reaches the state its cycle needs only part-way
-  around the team's cycle, that part counts as prefix (a team starting at home that shuttles home ↔ goal
-  pays one extra move: 7 instead of the team lasso's 6 on the 3 × 4 shuttle of the tests).
+  The cost no longer depends on where Spot's automaton puts its accepting states: for the equivalent
+  pairs tested (``GF a & GF b`` / ``GF(a & XF b)`` / ``GF(b & F a)``, ``!FG!a`` / ``GFa``, ...,
+  deterministic and not) the costs are equal, and equal to a brute-force search over *team* lassos with
+  the automaton-free evaluator. It is still the cost of a *product* lasso, so two effects of the
+  automaton remain: when the automaton, read from the start, reaches the state its cycle needs only
+  part-way around the team's cycle, that part counts as prefix (a team starting at home that shuttles
+  home ↔ goal pays one extra move: 7 instead of 6 on the 3 × 4 shuttle of the tests); and Spot's
+  automata for three or more GF goals count them in a fixed order, so a team cycle meeting them in
+  another order must be walked twice in the product (6 vs 7–9 in the tests). Removing both needs a
+  generalized Büchi product (one acceptance set per goal, visited in any order); not done.
 * ``"anchor"`` (the literature's: P_MAS_TG, LOMAP, thesis algorithm 5.1): the prefix ends at an accepting
   state ``a`` and the cycle starts there, ``cost = min over a ∈ A of d0(a) + β · cyc(a)``. Kept for the
   comparison with the thesis; it is never below the ``"lasso"`` optimum.
