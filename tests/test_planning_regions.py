@@ -186,7 +186,7 @@ def test_arena_walls_stand_where_the_region_ends_and_stop_a_robot():
 def test_room_l_pillar_experiment_plans_around_the_pillar_and_has_walls():
     from pathlib import Path
 
-    from hiercon_mj.experiments.config import load_experiment
+    from hiercon_mj.experiment import load_experiment
     from hiercon_mj.sim.arena import wall_boxes
     from hiercon_mj.spec import evaluate
 

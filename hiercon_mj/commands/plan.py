@@ -9,7 +9,7 @@ import os
 import sys
 import time
 
-from hiercon_mj.experiments.config import load_experiment
+from hiercon_mj.experiment import load_experiment
 from hiercon_mj.planning.planner import Planner
 
 

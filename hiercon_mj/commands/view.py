@@ -12,8 +12,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
-from hiercon_mj.errors import HierconError
+from hiercon_mj.errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,12 +30,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_main)
 
 
+def output_file(path: str, *, option: str) -> Path:
+    """``path`` for a file a command writes: its folder is created if missing.
+
+    Raises:
+        ConfigError: ``path`` is a directory, or its folder cannot be created (a file is in the way, no
+            permission); the message names ``option`` and the path.
+    """
+    out = Path(path)
+    if out.is_dir():
+        raise ConfigError(f"{option} {path!r} is a directory; give a file name")
+    blocker = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
+    if blocker is not None:
+        raise ConfigError(f"{option} {path!r}: cannot create its folder: {str(blocker)!r} is a file")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{option} {path!r}: cannot create its folder {str(out.parent)!r}: "
+                          f"{exc.strerror or exc}") from None
+    return out
+
+
 def _main(args: argparse.Namespace) -> int:
+    from hiercon_mj.runtime.rundir import require_complete
     from hiercon_mj.viz.replay import Replay, export_html
 
+    require_complete(args.run_dir, what="hiercon view")
     try:
         if args.html:
-            path = export_html(args.run_dir, args.html, fps=args.fps, source=args.source)
+            path = export_html(args.run_dir, output_file(args.html, option="--html"), fps=args.fps,
+                               source=args.source)
             print(f"wrote {path}")
             return 0
         with Replay(args.run_dir, fps=args.fps, source=args.source) as rep:
@@ -55,4 +80,4 @@ def _main(args: argparse.Namespace) -> int:
                 print("hiercon view: stopped", file=sys.stderr)
         return 0
     except (ValueError, FileNotFoundError) as exc:
-        raise HierconError(str(exc)) from exc
+        raise ConfigError(str(exc)) from exc

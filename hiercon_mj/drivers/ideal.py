@@ -189,10 +189,29 @@ class IdealDriver(Driver):
         self._closed = True
 
     # -- extras -----------------------------------------------------------------------------------------
+    @property
+    def physics_period(self) -> float:
+        """The clock's resolution [s] (``integration_step``): the layers' periods are checked against it."""
+        return self.integration_step
+
     def true_pose(self, name: str) -> np.ndarray:
         """The pose ``(3,)`` = (x, y, θ ∈ (-π, π]) of robot ``name`` right now (between observation ticks too)."""
         p = self._pose[name]
         return np.array([p[0], p[1], wrap_angle(p[2])])
+
+    def set_pose(self, name: str, pose: tuple[float, float, float]) -> None:
+        """Teleport robot ``name`` to (x [m], y [m], θ [rad]) (forced-deviation tests; the MuJoCo driver has
+        the same member). The next observation sees it; the wheels keep their commanded speeds.
+
+        Raises:
+            KeyError: an unknown robot (named).
+        """
+        if name not in self._pose:
+            raise KeyError(f"unknown robot {name!r}; robots: {', '.join(self.robot_names)}")
+        if len(pose) != 3 or not all(math.isfinite(float(v)) for v in pose):
+            raise ValueError(f"`pose` must be 3 finite numbers (x, y, theta), got {pose!r}")
+        self._pose[name] = [float(pose[0]), float(pose[1]), float(wrap_angle(float(pose[2])))]
+        self._sample()
 
     def _sample(self) -> Observation:
         t = self.time

@@ -27,24 +27,21 @@ import threading
 import time
 import weakref
 from collections.abc import Callable, Mapping, Sequence
-from typing import Literal
 
 import numpy as np
 
-from hiercon_mj.config import field
 from hiercon_mj.drivers.base import Driver, Observation, RobotObservation, WheelSpeeds, check_rates, wrap_angle
-from hiercon_mj.drivers.estimator import EkfConfig, Estimator, compose_increment, make_estimator, odometry_increment
-from hiercon_mj.drivers.natnet import MocapConfig, PoseSource, make_pose_source
+from hiercon_mj.drivers.estimator import Estimator, compose_increment, make_estimator, odometry_increment
+from hiercon_mj.drivers.lab_config import LabConfig, LabRobotConfig, RadioConfig
+from hiercon_mj.drivers.natnet import PoseSource, make_pose_source
 from hiercon_mj.drivers.radio import (
-    PRODUCT_ID,
-    VENDOR_ID,
     LinkStats,
     RadioLink,
     RobotState,
     Transport,
     find_base_station,
 )
-from hiercon_mj.drivers.safety import RobotProbe, SafetyConfig, SafetyEvent, SafetyProbe, SafetyStopError, Watchdog
+from hiercon_mj.drivers.safety import RobotProbe, SafetyEvent, SafetyProbe, SafetyStopError, Watchdog
 from hiercon_mj.errors import ConfigError, DriverError
 
 __all__ = ["LabConfig", "LabDriver", "LabRobotConfig", "RadioConfig", "make_lab_driver"]
@@ -52,72 +49,6 @@ __all__ = ["LabConfig", "LabDriver", "LabRobotConfig", "RadioConfig", "make_lab_
 log = logging.getLogger("hiercon_mj.lab")
 
 Pose = tuple[float, float, float]
-
-
-@dataclasses.dataclass(frozen=True)
-class LabRobotConfig:
-    """One real robot: its name in the experiment, radio address, mocap rigid-body id."""
-
-    name: str = field(doc="robot name (as in [[robots]])")
-    address: int = field(doc="radio address: the 4-digit number printed on the robot")
-    rigid_body: int = field(doc="mocap rigid-body (streaming) id")
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
-            raise ValueError(f"robot {self.name!r}: `address` must be in 1..65535, got {self.address!r}")
-
-
-@dataclasses.dataclass(frozen=True)
-class RadioConfig:
-    """The USB base station and the transfer thread."""
-
-    period: float = field(0.004, doc="seconds between packets (≥ 0.004, the base station's cadence)")
-    usb_timeout_ms: int = field(20, doc="USB read/write timeout [ms]")
-    vendor_id: int = field(VENDOR_ID, doc="USB vendor id of the base station")
-    product_id: int = field(PRODUCT_ID, doc="USB product id of the base station")
-    device_index: int = field(0, doc="which base station, when several are plugged in")
-    wheel_speed_max: float = field(0.6, doc="commands are saturated to ± this rim speed [m/s]")
-    speed_window: float = field(0.1, doc="window over which wheel speeds are differentiated from odometry [s]")
-
-
-@dataclasses.dataclass(frozen=True)
-class LabConfig:
-    """Config of the lab driver (the experiment's ``[lab]`` section)."""
-
-    robots: tuple[LabRobotConfig, ...] = field((), doc="the real robots (name, radio address, rigid body)")
-    radio: RadioConfig = field(default_factory=RadioConfig, doc="base station and transfer thread")
-    mocap: MocapConfig = field(
-        default_factory=MocapConfig, doc="motion capture (its rigid_bodies map is filled from robots)"
-    )
-    safety: SafetyConfig = field(default_factory=SafetyConfig, doc="watchdog limits")
-    estimator: Literal["passthrough", "ekf"] = field("ekf", doc="estimator behind the watchdog's workspace check")
-    ekf: EkfConfig = field(default_factory=EkfConfig, doc="EKF noise model (estimator = 'ekf')")
-    observation_period: float = field(0.01, doc="mocap period the controller may rely on [s]")
-    command_period: float = field(0.01, doc="command period [s] (the radio repeats the latched command)")
-    pose_timeout: float = field(0.05, doc="a pose sample older than this is reported as missing (None) [s]")
-    startup_timeout: float = field(3.0, doc="how long reset() waits for radio answers and mocap [s]")
-    battery_min: float = field(0.15, doc="refuse to start / flag health below this state of charge [0..1]")
-    pose_tolerance: float = field(0.05, doc="reset(): max distance between mocap and the expected start [m]")
-    heading_tolerance: float = field(0.35, doc="reset(): max heading error at the start [rad]")
-
-    def __post_init__(self) -> None:
-        names = [r.name for r in self.robots]
-        if len(set(names)) != len(names):
-            raise ValueError(f"lab robot names must be unique, got {names}")
-        for what in ("address", "rigid_body"):
-            vals = [getattr(r, what) for r in self.robots]
-            if len(set(vals)) != len(vals):
-                raise ValueError(f"lab robot `{what}` values must be unique, got {vals}")
-        if not 0.0 <= self.battery_min < 1.0:
-            raise ValueError(f"`battery_min` must be in [0, 1), got {self.battery_min!r}")
-        check_rates(observation=self.observation_period, command=self.command_period)
-
-    def robot(self, name: str) -> LabRobotConfig:
-        """The entry of robot ``name``. Raises ``KeyError`` naming the known robots."""
-        for r in self.robots:
-            if r.name == name:
-                return r
-        raise KeyError(f"robot {name!r} is not in the lab config (known: {[r.name for r in self.robots]})")
 
 
 _LIVE: weakref.WeakSet[LabDriver] = weakref.WeakSet()
@@ -186,9 +117,13 @@ class LabDriver(Driver):
         )
         self.radio = RadioLink(
             self.transport, [self._addr[n] for n in names], period=config.radio.period,
-            usb_timeout_ms=config.radio.usb_timeout_ms, clock=clock,
+            usb_timeout_ms=config.radio.usb_timeout_ms, clock=clock, hold_zero_after=config.radio.hold_zero_after,
         )  # fmt: skip
-        mocap_cfg = dataclasses.replace(config.mocap, rigid_bodies={n: self.robots[n].rigid_body for n in names})
+        mocap_cfg = dataclasses.replace(
+            config.mocap,
+            rigid_bodies={n: self.robots[n].rigid_body for n in names if self.robots[n].rigid_body},
+            rigid_body_names={n: self.robots[n].rigid_body_name for n in names if self.robots[n].rigid_body_name},
+        )
         self.mocap = pose_source if pose_source is not None else make_pose_source(mocap_cfg, clock=clock)
         self.estimator: Estimator = make_estimator(
             config.estimator, config=config.ekf if config.estimator == "ekf" else None
@@ -218,7 +153,9 @@ class LabDriver(Driver):
     # ------------------------------------------------------------------ helpers
     def _label(self, name: str) -> str:
         r = self.robots[name]
-        return f"{name} (address {r.address}, rigid body {r.rigid_body})"
+        parts = (str(r.rigid_body) if r.rigid_body else "", repr(r.rigid_body_name) if r.rigid_body_name else "")
+        rb = " ".join(p for p in parts if p)
+        return f"{name} (address {r.address}, rigid body {rb})"
 
     def _outside(self, xy: tuple[float, float], margin: float) -> bool:
         return self.workspace.cell_at(xy, tol=margin) is None  # type: ignore[attr-defined]
@@ -296,6 +233,11 @@ class LabDriver(Driver):
         """Radio link statistics of robot ``name``."""
         return self.radio.stats(self._addr[name])
 
+    def possibly_moving(self) -> list[str]:
+        """Robots that may still be driving: the last command each is known to have received (acked), or
+        one sent since without an ack, is non-zero. A robot the radio cannot reach keeps its last speed."""
+        return [n for n in self.robot_names if self.radio.stats(self._addr[n]).may_be_moving]
+
     def robot_state(self, name: str) -> RobotState:
         """Latest decoded sensors of robot ``name`` (proximity, ground, accelerometer, battery, odometry)."""
         return self.radio.state(self._addr[name])
@@ -334,6 +276,9 @@ class LabDriver(Driver):
         self.radio.set_speeds({a: (0.0, 0.0) for a in self._addr.values()})
         if self.place_robots is not None:
             self.place_robots({n: tuple(poses[n]) for n in self.robot_names}, seed)
+        if self.config.radio.reset_odometry:
+            for a in self._addr.values():
+                self.radio.reset_odometry(a)
         self._start_threads()
         cfg = self.config
         t_start = self.clock()
@@ -355,7 +300,7 @@ class LabDriver(Driver):
             out = []
             for n in self.robot_names:
                 st = self.robot_state(n)
-                if st.battery_adc is None or st.odometry_time is None or st.odometry_time < t_start:
+                if st.battery_adc is None or st.odometry_pose is None or (st.odometry_time or -math.inf) < t_start:
                     out.append(n)  # the odometry origin must come from after the robots were placed
             return out
 
@@ -400,7 +345,7 @@ class LabDriver(Driver):
             self._t0 = self.clock()
             for n in self.robot_names:
                 self._reset_pose[n] = np.asarray(poses[n], dtype=float).copy()
-                self._odom_origin[n] = np.array(self.robot_state(n).odometry.pose)
+                self._odom_origin[n] = np.array(self.robot_state(n).odometry_pose)
                 self._last_valid_pose_time[n] = self.mocap.latest(n).time
         self._heartbeat()
         obs = self._observe()
@@ -412,9 +357,9 @@ class LabDriver(Driver):
 
     # ------------------------------------------------------------- observation
     def _odometry(self, name: str, st: RobotState) -> tuple[np.ndarray, np.ndarray]:
-        if st.odometry is None or name not in self._odom_origin:
+        if st.odometry_pose is None or name not in self._odom_origin:
             return self._reset_pose.get(name, np.zeros(3)).copy(), np.zeros(2)
-        inc = odometry_increment(self._odom_origin[name], np.array(st.odometry.pose))
+        inc = odometry_increment(self._odom_origin[name], np.array(st.odometry_pose))
         odom = compose_increment(self._reset_pose[name], inc)
         speeds = np.zeros(2)
         hist = self.radio.odometry_history(self._addr[name])
@@ -487,7 +432,8 @@ class LabDriver(Driver):
                 est = self.estimate(n)
                 if est is not None:
                     pos = (float(est[0]), float(est[1]))
-            robots[n] = RobotProbe(self._label(n), self._last_valid_pose_time[n], st.last_ack_time, pos)
+            moving = self.radio.stats(self._addr[n]).may_be_moving
+            robots[n] = RobotProbe(self._label(n), self._last_valid_pose_time[n], st.last_ack_time, pos, moving)
         return SafetyProbe(self._last_call, robots, self._t0 if self._t0 is not None else self.clock())
 
     # ---------------------------------------------------------------- commands
@@ -612,9 +558,9 @@ def make_lab_driver(
             )
         return LabDriver(cfg, names, workspace=workspace)
     from hiercon_mj.drivers.emulators import emulated_lab
-    from hiercon_mj.runtime.setup import make_driver
+    from hiercon_mj.drivers.registry import make_driver
 
-    sim = make_driver(exp, workspace, "mujoco")  # type: ignore[arg-type]
+    sim = make_driver("mujoco", exp, workspace)  # type: ignore[arg-type]
     if missing:
         addr = max([3000, *(r.address for r in cfg.robots)])
         rb = max([0, *(r.rigid_body for r in cfg.robots)])

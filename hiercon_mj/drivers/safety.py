@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable, Mapping
 
-from hiercon_mj.config import field
+from hiercon_mj.drivers.lab_config import SafetyConfig
 from hiercon_mj.errors import DriverError
+from hiercon_mj.worker import Worker
 
 __all__ = ["RobotProbe", "SafetyConfig", "SafetyEvent", "SafetyProbe", "SafetyStopError", "Watchdog"]
 
@@ -40,29 +40,6 @@ class SafetyStopError(DriverError):
     def __init__(self, event: SafetyEvent) -> None:
         super().__init__(f"safety stop: {event.message}")
         self.event = event
-
-
-@dataclasses.dataclass(frozen=True)
-class SafetyConfig:
-    """Watchdog limits (seconds unless noted)."""
-
-    period: float = field(0.02, doc="watchdog check period [s]")
-    loop_timeout: float = field(0.5, doc="stop when the control loop has not called the driver for this long [s]")
-    mocap_timeout: float = field(0.3, doc="stop when a robot has no valid mocap pose for this long [s]")
-    link_timeout: float = field(0.5, doc="stop when a robot has not acknowledged a radio packet for this long [s]")
-    workspace_margin: float = field(0.05, doc="stop when a robot is farther than this outside the workspace [m]")
-    fatal_contracts: tuple[str, ...] = field((), doc="contract names whose breach stops the robots ('*' = all)")
-    stop_repeats: int = field(10, doc="zero-speed packets each robot must have been sent when stop() returns")
-
-    def __post_init__(self) -> None:
-        for name in ("period", "loop_timeout", "mocap_timeout", "link_timeout"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"`{name}` must be a positive number of seconds, got {v!r}")
-        if not (isinstance(self.workspace_margin, int | float) and self.workspace_margin >= 0):
-            raise ValueError(f"`workspace_margin` must be ≥ 0 m, got {self.workspace_margin!r}")
-        if not (isinstance(self.stop_repeats, int) and self.stop_repeats >= 1):
-            raise ValueError(f"`stop_repeats` must be an integer ≥ 1, got {self.stop_repeats!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +61,7 @@ class RobotProbe:
     last_pose_time: float | None
     last_ack_time: float | None
     position: tuple[float, float] | None
+    may_be_moving: bool = False  # the robot may still run a non-zero speed it received (no ack of a stop)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,8 +103,8 @@ class Watchdog:
         self._tripped: SafetyEvent | None = None
         self._lock = threading.Lock()
         self._breach: SafetyEvent | None = None
-        self._running = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker = Worker(self._run, name="hiercon-watchdog")
+        self._running = self._worker.keep_running
         self.armed = True  # checks run only while armed (the lab driver disarms it during reset)
 
     @property
@@ -170,9 +148,14 @@ class Watchdog:
                 break
             since = r.last_ack_time if r.last_ack_time is not None else p.armed_time
             if now - since > c.link_timeout:
+                moving = (
+                    ": it MAY STILL BE MOVING at its last speed (the firmware has no command timeout); zero "
+                    "speeds are repeated until it answers — catch it or switch it off"
+                    if r.may_be_moving else ""
+                )
                 event = SafetyEvent(
                     "radio", f"robot {r.label} not answering the radio for {now - since:.2f} s "
-                    f"(limit {c.link_timeout:g} s)", now, name,
+                    f"(limit {c.link_timeout:g} s){moving}", now, name,
                 )  # fmt: skip
                 break
             if self.outside is not None and r.position is not None and self.outside(r.position, c.workspace_margin):
@@ -198,11 +181,7 @@ class Watchdog:
 
     def start(self) -> None:
         """Start the watchdog thread (idempotent)."""
-        if self._thread is not None and self._thread.is_alive():
-            return
-        self._running.set()
-        self._thread = threading.Thread(target=self._run, name="hiercon-watchdog", daemon=True)
-        self._thread.start()
+        self._worker.start()
 
     def _run(self) -> None:
         while self._running.is_set():
@@ -214,7 +193,4 @@ class Watchdog:
 
     def close(self) -> None:
         """Stop the watchdog thread. Idempotent."""
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._worker.stop(timeout=1.0)

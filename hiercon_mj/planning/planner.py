@@ -34,7 +34,7 @@ from hiercon_mj.spec.automaton import BuchiAutomaton, load_hoa, translate
 from hiercon_mj.spec.formula import format_formula, parse_formula
 
 if TYPE_CHECKING:  # the experiment file imports this package's config sections
-    from hiercon_mj.experiments.config import Experiment
+    from hiercon_mj.experiment import Experiment
 
 
 #: Planner engines (see :class:`Planner`).
@@ -340,7 +340,7 @@ class Planner:
     def from_experiment(
         cls, exp: Experiment, *, transition_filter: TransitionFilter | None = None, base_dir: str | Path | None = None
     ) -> Planner:
-        """A planner for an :class:`~hiercon_mj.experiments.config.Experiment`.
+        """A planner for an :class:`~hiercon_mj.experiment.Experiment`.
 
         When ``transition_filter`` is None and ``exp.planning.check_transitions`` is true, the filter is
         :func:`hiercon_mj.sets.transition_filter_for` ``(workspace, exp.mpc)``; a failure there is raised,
