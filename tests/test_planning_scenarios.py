@@ -128,7 +128,7 @@ def test_cli_plan_into_a_closed_pipe_ends_quietly():
     err = p.stderr.read().decode()
     p.wait(timeout=120)
     assert "BrokenPipeError" not in err and "Traceback" not in err, err
-    assert p.returncode == 1
+    assert p.returncode == 141  # ExitCode.BROKEN_PIPE
 
 
 def test_planner_from_workspace_spec_and_planning_config(planners):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
 import time
 
@@ -26,17 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    """Plan and print; a reader that closes the pipe early (``| head``) ends the output quietly."""
-    try:
-        return _plan_and_print(args)
-    except BrokenPipeError:
-        # Python's recipe: point stdout at devnull so that the interpreter's final flush cannot raise again.
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        return 1
-
-
-def _plan_and_print(args: argparse.Namespace) -> int:
+    """Plan and print. The output is flushed here, so that a reader that went away (``| head``) raises
+    inside the CLI's guard (exit 141, no traceback) rather than at the interpreter's exit."""
     t_start = time.perf_counter()
     exp = load_experiment(args.file)
     if args.no_check_transitions:
