@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 
 from hiercon_mj.experiment import load_experiment
@@ -24,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    """Plan and print. The output is flushed here, so that a reader that went away (``| head``) raises
+    inside the CLI's guard (exit 141, no traceback) rather than at the interpreter's exit."""
+    t_start = time.perf_counter()
     exp = load_experiment(args.file)
     if args.no_check_transitions:
         exp = exp.replace(planning=dataclasses.replace(exp.planning, check_transitions=False))
@@ -32,12 +36,15 @@ def _main(args: argparse.Namespace) -> int:
     t_setup = (time.perf_counter() - t0) * 1e3
     start = planner.experiment_start(exp)
     plan = planner.plan(start)
+    t_total = (time.perf_counter() - t_start) * 1e3
     removed = list(getattr(planner.transition_filter, "removed", []) or [])
     if args.json:
         out = plan.to_json()
         out["setup_ms"] = t_setup
+        out["total_ms"] = t_total
         out["removed_transitions"] = [list(r) for r in removed]
         print(json.dumps(out, indent=2))
+        sys.stdout.flush()
         return 0
     print(f"experiment {exp.name}: formula {plan.formula}")
     if exp.planning.check_transitions:
@@ -49,15 +56,17 @@ def _main(args: argparse.Namespace) -> int:
     print(
         f"automaton: {plan.stats['automaton_states']} states; product: {plan.stats['product_states']} states"
         f" explored ({plan.stats['engine']} engine); plan in {plan.stats['time_ms']:.3g} ms"
-        f" (setup incl. S3 and sets {t_setup:.3g} ms)"
+        f" (setup incl. S3, sets and automaton {t_setup:.3g} ms; total {t_total:.3g} ms)"
     )
     print(
         f"cost {plan.cost:g} = prefix {plan.prefix_cost:g} + {plan.beta:g} * suffix {plan.suffix_cost:g}"
-        f" ({plan.cost_kind})"
+        f" ({plan.cost_kind}); lower bound {plan.stats['lower_bound']:g}, gap {plan.stats['gap']:.3g}"
+        f" ({'optimal' if plan.stats.get('optimal') else 'certified bound'})"
     )
     for name, r in plan.robots.items():
         print(f"  {name}: prefix {r.prefix}")
         print(f"  {' ' * len(name)}  suffix {r.suffix}  (repeated)")
     print(f"word: prefix {[sorted(x) for x in plan.word.prefix]}")
     print(f"      cycle  {[sorted(x) for x in plan.word.cycle]}")
+    sys.stdout.flush()
     return 0

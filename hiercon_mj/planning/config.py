@@ -31,6 +31,13 @@ class WorkspaceConfig:
     origin: tuple[float, float] = field((0.0, 0.0), doc="outer corner of c11 [m]")
     labels: dict[str, str] = field(default_factory=dict, doc="cell name → proposition (grid)")
     cells: tuple[CellConfig, ...] = field((), doc="explicit cells (type = 'cells')")
+    region: tuple[tuple[float, float], ...] = field(
+        (), doc="type 'cells': outer boundary vertices [m] in order (concave allowed); empty: the cells' convex hull"
+    )
+    holes: tuple[tuple[tuple[float, float], ...], ...] = field(
+        (), doc="type 'cells': polygons [m] cut out of the region (obstacles), vertices in order"
+    )
+    obstacles: tuple[str, ...] = field((), doc="type 'grid': cells cut out of the grid (walls, pillars, notches)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +55,11 @@ class PlanningConfig:
 
     beta: float = field(1.0, doc="weight of the suffix cost: cost = prefix + beta * suffix")
     cost: Literal["moves", "distance"] = field("moves", doc="edge cost: 1 per move, or metres between centres")
+    objective: Literal["lasso", "anchor"] = field(
+        "lasso",
+        doc="'lasso': the prefix may enter the cycle anywhere (the spec's optimum); 'anchor': the prefix ends"
+        " at an accepting state where the cycle starts (P_MAS_TG, LOMAP, the thesis)",
+    )
     forbid_collisions: bool = field(True, doc="teams: no two robots in one cell")
     forbid_swaps: bool = field(True, doc="teams: no two robots swapping cells in one move")
     check_transitions: bool = field(True, doc="remove transitions that fail the MPC's N-step reachability check")

@@ -9,13 +9,16 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import networkx as nx
 
 from hiercon_mj.errors import PlanningError, SpecError
-from hiercon_mj.planning.config import PlanningConfig
+from hiercon_mj.planning.config import PlanningConfig, SpecConfig, WorkspaceConfig
+from hiercon_mj.planning.decompose import lasso_run, match_goal_formula, solve_decomposed
 from hiercon_mj.planning.plan import Plan, RobotPlan, Word
 from hiercon_mj.planning.s3 import TransitionFilter, build_s3
+from hiercon_mj.planning.scale import ScaleSolution, solve_cpsat
 from hiercon_mj.planning.search import (
     DENSE_LIMIT,
     LassoSolution,
@@ -30,6 +33,15 @@ from hiercon_mj.planning.workspace import Workspace, workspace_from_config
 from hiercon_mj.spec.automaton import BuchiAutomaton, load_hoa, translate
 from hiercon_mj.spec.formula import format_formula, parse_formula
 
+if TYPE_CHECKING:  # the experiment file imports this package's config sections
+    from hiercon_mj.experiment import Experiment
+
+
+#: Planner engines (see :class:`Planner`).
+ENGINES: tuple[str, ...] = ("auto", "dense", "explicit", "tensor", "decompose", "cpsat")
+#: ``auto`` hands a team over to the CP-SAT engine above this many product states (team states × Q).
+EXACT_LIMIT = 3_000_000
+
 
 class Planner:
     """Plans optimal accepting lassos for one team, one workspace and one specification.
@@ -42,8 +54,16 @@ class Planner:
         deterministic: ask Spot for a deterministic automaton (formula input only).
         s3: a prebuilt S3 graph (skips :func:`build_s3`); ``transition_filter`` is then ignored.
         transition_filter: ``(ci, cj) -> keep?`` applied when building S3.
-        engine: ``"auto"`` (dense for small products, else tensor for unit moves, explicit for metres),
-            ``"dense"``, ``"explicit"`` or ``"tensor"`` (unit moves only); all compute the same optimum.
+        engine: ``"auto"`` (dense for small products, else tensor for unit moves, explicit for metres; above
+            :data:`EXACT_LIMIT` product states ``"decompose"`` for joint-goal formulas, else ``"cpsat"``),
+            ``"dense"``, ``"explicit"``, ``"tensor"`` (unit moves only; these three compute the same exact
+            optimum), ``"decompose"`` (:mod:`~hiercon_mj.planning.decompose`: ``G !d & GF(all in l_1) &
+            ...`` formulas, CP-SAT legs, a bottleneck-matching lower bound) or ``"cpsat"``
+            (:mod:`~hiercon_mj.planning.scale`: any formula, a bounded-horizon lasso model). The last two
+            need unit moves and the ``"lasso"`` objective, and report ``lower_bound`` (valid for every
+            plan) and ``gap`` in ``Plan.stats``.
+        cpsat_time_limit_s: the wall-clock budget of the ``"decompose"`` and ``"cpsat"`` engines [s].
+        gap_goal: ``"decompose"`` stops once ``cost / lower_bound - 1 <= gap_goal`` (0: try every shape).
 
     Raises:
         SpecError: a syntax error, or a proposition that no cell (or robot index) can make true.
@@ -61,9 +81,11 @@ class Planner:
         s3: nx.DiGraph | None = None,
         transition_filter: TransitionFilter | None = None,
         engine: str = "auto",
+        cpsat_time_limit_s: float = 10.0,
+        gap_goal: float = 0.0,
     ) -> None:
-        if engine not in ("auto", "dense", "explicit", "tensor"):
-            raise ValueError(f"`engine` must be 'auto', 'dense', 'explicit' or 'tensor', got {engine!r}")
+        if engine not in ENGINES:
+            raise ValueError(f"`engine` must be one of {', '.join(map(repr, ENGINES))}, got {engine!r}")
         if not robot_names:
             raise PlanningError("a plan needs at least one robot")
         self.workspace = workspace
@@ -87,10 +109,40 @@ class Planner:
             forbid_swaps=config.forbid_swaps,
         )
         self.team.check_propositions(self.automaton.aps, formula=self.formula_text)
-        table = self.automaton.transition_table(self.team.valuations)
-        self.problem = ProductProblem(
-            self.team, table, self.automaton.accepting_states, beta=config.beta, cost=config.cost
-        )
+        self.cpsat_time_limit_s = float(cpsat_time_limit_s)
+        if not gap_goal >= 0:
+            raise ValueError(f"`gap_goal` must be >= 0, got {gap_goal!r}")
+        self.gap_goal = float(gap_goal)
+        self._problem: ProductProblem | None = None
+        f = self.automaton.formula
+        self.goal_formula = match_goal_formula(f, self.team.R) if f is not None else None
+        if self.engine == "auto":
+            big = self.team.size * self.automaton.num_states > EXACT_LIMIT
+            self.engine_used = ("decompose" if self.goal_formula is not None else "cpsat") if big else "exact"
+        else:
+            self.engine_used = self.engine if self.engine in ("cpsat", "decompose") else "exact"
+        if self.engine_used == "decompose" and self.goal_formula is None:
+            raise PlanningError(
+                f"the decomposition engine needs a formula of the form G !d & ... & GF(l_1 & ... & l_N) & ...,"
+                f" got {self.formula_text!r}"
+            )
+        if self.engine_used != "exact" and (config.cost != "moves" or config.objective != "lasso"):
+            raise PlanningError(
+                f"the team has {self.team.size:.3g} states, too many for the exact engines, and the CP-SAT"
+                f" engine needs cost = 'moves' and objective = 'lasso' (got cost = {config.cost!r},"
+                f" objective = {config.objective!r})"
+            )
+
+    @property
+    def problem(self) -> ProductProblem:
+        """The exact engines' product data (transition tables per team valuation; built on first use)."""
+        if self._problem is None:
+            table = self.automaton.transition_table(self.team.valuations)
+            self._problem = ProductProblem(
+                self.team, table, self.automaton.accepting_states, beta=self.config.beta, cost=self.config.cost,
+                objective=self.config.objective,
+            )
+        return self._problem
 
     # -- queries ---------------------------------------------------------------------------------------
     def valuation(self, team_cells: Sequence[str]) -> frozenset[str]:
@@ -141,7 +193,7 @@ class Planner:
         if self.automaton.is_empty():
             raise PlanningError(f"{what} is unsatisfiable: its Büchi automaton accepts no word")
         t0 = self.team.encode(start)
-        if not self.team.valid[t0]:
+        if self.team.forbid_collisions and len(set(start)) < len(start):
             raise PlanningError(f"start cells {list(start)} put two robots in one cell (collisions are forbidden)")
         if automaton_states is None:
             states = self.initial_automaton_states(start)
@@ -155,6 +207,32 @@ class Planner:
                 f"the workspace cannot satisfy {what} from start cells {list(start)}: the start valuation "
                 f"{sorted(self.valuation(start))} already violates it (no automaton state left)"
             )
+        if self.engine_used == "decompose":
+            goal = self.goal_formula
+            if goal is None:  # pragma: no cover - refused in __init__
+                raise PlanningError("the decomposition engine needs a goal formula")
+            dec = solve_decomposed(self.s3, goal, start, beta=self.config.beta,
+                                   forbid_swaps=self.team.forbid_swaps, time_limit_s=self.cpsat_time_limit_s,
+                                   gap_goal=self.gap_goal)
+            tp, ts, qp, qs = lasso_run(self.automaton, self.valuation, dec.prefix, dec.cycle, states,
+                                       beta=self.config.beta)
+            cost = len(tp) + self.config.beta * len(ts)
+            if cost < dec.lower_bound - 1e-9:  # pragma: no cover - the bound would be wrong
+                raise RuntimeError(f"decomposition: plan cost {cost} below its lower bound {dec.lower_bound}")
+            scale = ScaleSolution(
+                prefix=[tuple(self.team.index[c] for c in x) for x in tp],
+                cycle=[tuple(self.team.index[c] for c in x) for x in ts], prefix_states=qp, cycle_states=qs,
+                cost=cost, lower_bound=dec.lower_bound, optimal=cost <= dec.lower_bound + 1e-9,
+                horizon=-1, solve_ms=dec.legs_ms, build_ms=0.0, status="decomposed",
+            )
+            plan = self._scale_to_plan(scale, (time.perf_counter() - t_start) * 1e3)
+            plan.stats["engine"] = "decompose"
+            return plan
+        if self.engine_used == "cpsat":
+            scale = solve_cpsat(self.s3, self.automaton, start, states, beta=self.config.beta,
+                                forbid_collisions=self.team.forbid_collisions, forbid_swaps=self.team.forbid_swaps,
+                                time_limit_s=self.cpsat_time_limit_s)
+            return self._scale_to_plan(scale, (time.perf_counter() - t_start) * 1e3)
         init = self.problem.initial_states(t0, states)
         sol = self._solver()(self.problem, init)
         if not isinstance(sol, LassoSolution):
@@ -169,6 +247,25 @@ class Planner:
             )
         elapsed = (time.perf_counter() - t_start) * 1e3
         return self._to_plan(sol, elapsed)
+
+    def _scale_to_plan(self, sol: ScaleSolution, elapsed_ms: float) -> Plan:
+        cells = self.team.cells
+        tp = [tuple(cells[c] for c in conf) for conf in sol.prefix]
+        ts = [tuple(cells[c] for c in conf) for conf in sol.cycle]
+        robots = {
+            name: RobotPlan(name, [c[i] for c in tp], [c[i] for c in ts]) for i, name in enumerate(self.robot_names)
+        }
+        word = Word([self.team.valuation(c) for c in tp], [self.team.valuation(c) for c in ts])
+        return Plan(
+            robots=robots, team_prefix=tp, team_suffix=ts, automaton_prefix=list(sol.prefix_states),
+            automaton_suffix=list(sol.cycle_states), word=word, cost=sol.cost, prefix_cost=float(len(tp)),
+            suffix_cost=float(len(ts)), beta=self.config.beta, cost_kind=self.config.cost, formula=self.formula_text,
+            stats={
+                "automaton_states": self.automaton.num_states, "product_states": -1, "product_edges": -1,
+                "candidates_checked": 0, "engine": "cpsat", "time_ms": elapsed_ms, "lower_bound": sol.lower_bound,
+                "gap": sol.gap, "optimal": sol.optimal, "horizon": sol.horizon, "cpsat_status": sol.status,
+            },
+        )
 
     def _to_plan(self, sol: LassoSolution, elapsed_ms: float) -> Plan:
         team = self.team
@@ -199,12 +296,49 @@ class Planner:
                 "candidates_checked": sol.candidates_checked,
                 "engine": sol.engine,
                 "time_ms": elapsed_ms,
+                "lower_bound": sol.cost,
+                "gap": 0.0,
+                "optimal": True,
             },
         )
 
     @classmethod
+    def from_config(
+        cls,
+        workspace: Workspace | WorkspaceConfig,
+        spec: SpecConfig,
+        planning: PlanningConfig,
+        robot_names: Sequence[str],
+        *,
+        transition_filter: TransitionFilter | None = None,
+        base_dir: str | Path | None = None,
+        engine: str = "auto",
+    ) -> Planner:
+        """A planner from a workspace (or its ``[workspace]`` section), a ``[spec]`` and a ``[planning]`` section.
+
+        ``transition_filter`` is used as given (``None``: S3 unfiltered; the middle layer's filter is the
+        caller's to build, see :meth:`from_experiment`). ``base_dir`` resolves a relative ``spec.hoa_file``.
+
+        Raises:
+            SpecError: both or neither of ``spec.formula`` and ``spec.hoa_file``; an unreadable HOA file.
+            WorkspaceError / PlanningError: from the workspace and the team (see the class doc).
+        """
+        ws = workspace if isinstance(workspace, Workspace) else workspace_from_config(workspace)
+        if (spec.formula is None) == (spec.hoa_file is None):
+            raise SpecError("`spec` needs exactly one of `formula` and `hoa_file`")
+        if spec.formula is not None:
+            what: object = spec.formula
+        else:
+            path = Path(str(spec.hoa_file))
+            if not path.is_absolute() and base_dir is not None:
+                path = Path(base_dir) / path
+            what = load_hoa(path)
+        return cls(ws, robot_names, what, config=planning, deterministic=spec.deterministic,
+                   transition_filter=transition_filter, engine=engine)
+
+    @classmethod
     def from_experiment(
-        cls, exp: object, *, transition_filter: TransitionFilter | None = None, base_dir: str | Path | None = None
+        cls, exp: Experiment, *, transition_filter: TransitionFilter | None = None, base_dir: str | Path | None = None
     ) -> Planner:
         """A planner for an :class:`~hiercon_mj.experiment.Experiment`.
 
@@ -212,37 +346,20 @@ class Planner:
         :func:`hiercon_mj.sets.transition_filter_for` ``(workspace, exp.mpc)``; a failure there is raised,
         never skipped. ``base_dir`` resolves a relative ``spec.hoa_file``.
         """
-        workspace = workspace_from_config(exp.workspace)  # type: ignore[attr-defined]
-        if transition_filter is None and exp.planning.check_transitions:  # type: ignore[attr-defined]
+        workspace = workspace_from_config(exp.workspace)
+        if transition_filter is None and exp.planning.check_transitions:
             from hiercon_mj.sets import transition_filter_for
 
-            transition_filter = transition_filter_for(workspace, exp.mpc)  # type: ignore[attr-defined]
-        spec_cfg = exp.spec  # type: ignore[attr-defined]
-        if (spec_cfg.formula is None) == (spec_cfg.hoa_file is None):
-            raise SpecError("`spec` needs exactly one of `formula` and `hoa_file`")
-        if spec_cfg.formula is not None:
-            spec: object = spec_cfg.formula
-        else:
-            path = Path(spec_cfg.hoa_file)
-            if not path.is_absolute() and base_dir is not None:
-                path = Path(base_dir) / path
-            spec = load_hoa(path)
-        planner = cls(
-            workspace,
-            [r.name for r in exp.robots],  # type: ignore[attr-defined]
-            spec,
-            config=exp.planning,  # type: ignore[attr-defined]
-            deterministic=spec_cfg.deterministic,
-            transition_filter=transition_filter,
-        )
-        return planner
+            transition_filter = transition_filter_for(workspace, exp.mpc)
+        return cls.from_config(workspace, exp.spec, exp.planning, [r.name for r in exp.robots],
+                               transition_filter=transition_filter, base_dir=base_dir)
 
-    def experiment_start(self, exp: object) -> tuple[str, ...]:
+    def experiment_start(self, exp: Experiment) -> tuple[str, ...]:
         """The start cells of an experiment's robots (from their start positions)."""
-        return self.start_cells_at([r.start for r in exp.robots])  # type: ignore[attr-defined]
+        return self.start_cells_at([r.start for r in exp.robots])
 
 
-def plan_experiment(exp: object, *, transition_filter: TransitionFilter | None = None) -> Plan:
+def plan_experiment(exp: Experiment, *, transition_filter: TransitionFilter | None = None) -> Plan:
     """The optimal plan of an experiment from its robots' start positions (see :meth:`Planner.from_experiment`)."""
     planner = Planner.from_experiment(exp, transition_filter=transition_filter)
     return planner.plan(planner.experiment_start(exp))
