@@ -13,7 +13,9 @@ def test_short_soak_under_load_reports_everything() -> None:
     assert rep.ended_at >= 4.0 or rep.watchdog_trips  # ran to the end unless the watchdog stopped it
     assert rep.ticks >= 0.5 * 4.0 / 0.01
     assert rep.link_min_write_interval >= 0.004 - 1e-9  # the transfer thread never wrote twice within 4 ms
-    assert rep.min_write_interval >= 0.0035  # the device's view adds thread jitter (as with GCtronic's busy wait)
+    # the base station's own view too: the thread paces from the moment each write returned, so a preemption
+    # between stamping and writing cannot squeeze two packets together (it did: 0.16 ms in a 30-min soak)
+    assert rep.min_write_interval >= 0.004 - 1e-9
     assert rep.exchanges > 0.4 * 4.0 / 0.004
     for s in rep.links.values():
         assert s["sent"] > 0 and s["ack_ratio"] > 0.95  # the emulated radio loses nothing

@@ -695,7 +695,8 @@ class RadioLink:
         self.exchanges = 0
         self.errors: collections.deque[str] = collections.deque(maxlen=20)
         self.late = 0  # exchanges that started more than one period late
-        #: clock time of the last writes (for cadence checks)
+        #: clock times at which the last writes returned (the thread paces from these, so the base station
+        #: sees ≥ ``period`` between two packets even when the thread is preempted mid-exchange)
         self.write_times: collections.deque[float] = collections.deque([-math.inf], maxlen=1000)
 
     # ---------------------------------------------------------------- commands
@@ -789,8 +790,10 @@ class RadioLink:
             self._payload_id = (self._payload_id + 1) & 0xFF
             self._group = (self._group + 1) % self.groups
         try:
-            self.write_times.append(self.clock())
-            written = self.transport.write(ENDPOINT_OUT, packet, self.usb_timeout_ms)
+            try:
+                written = self.transport.write(ENDPOINT_OUT, packet, self.usb_timeout_ms)
+            finally:  # stamped when the write returned: pacing from here keeps ≥ period at the device too
+                self.write_times.append(self.clock())
             if written is not None and written != len(packet):
                 raise DriverError(f"short USB write to the base station: {written} of {len(packet)} bytes")
             raw = self.transport.read(ENDPOINT_IN, REPLY_SIZE, self.usb_timeout_ms)
