@@ -187,6 +187,15 @@ def test_a_4_0_frame_without_the_precision_timestamp_is_refused() -> None:
         parse_frame(cut, (4, 0))
 
 
+def test_bytes_after_the_suffix_are_reported_not_fatal() -> None:
+    payload = _hand_frame((4, 1), FrameContent())[4:]
+    assert "trailing_bytes" not in parse_frame(payload, (4, 1)).counts  # the int32 end tag is expected
+    assert parse_frame(payload + bytes(8), (4, 1)).counts["trailing_bytes"] == 12
+    client = NatNetClient(MocapConfig(natnet_version="4.1", rigid_bodies={"r": 1}))
+    client.handle_datagram(struct.pack("<HH", 7, len(payload) + 8) + payload + bytes(8))
+    assert client.frames == 1 and "12 bytes after the frame suffix" in client.last_error
+
+
 def test_byte_count_mismatch_is_an_error() -> None:
     payload = bytearray(_hand_frame((4, 1), FrameContent())[4:])
     struct.pack_into("<i", payload, 4 + 8 + 8 + 4, 37)  # rigid-body byte count 76 → 37

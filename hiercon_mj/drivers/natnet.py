@@ -285,8 +285,8 @@ def parse_frame(payload: bytes, version: tuple[int, int]) -> MocapFrame:
     if version[0] >= 4:
         r.unpack("<II")  # precision timestamp: seconds, fraction
     (params,) = r.unpack("<h")
-    if r.remaining not in (0, 4):  # an int32 end-of-data tag may follow
-        raise ValueError(f"NatNet frame: {r.remaining} unexpected bytes after the frame suffix (version {version})")
+    if r.remaining not in (0, 4):  # an int32 end-of-data tag may follow; more is reported, not fatal
+        counts["trailing_bytes"] = r.remaining
     return MocapFrame(
         frame_number, rigid, timestamp, stamps[0], stamps[1], stamps[2], params, counts  # type: ignore[arg-type]
     )
@@ -827,6 +827,11 @@ class NatNetClient:
             return
         if body.params & 0x02:  # tracked models changed: names may now map to other ids
             self.request_model_definitions()
+        if body.counts.get("trailing_bytes"):
+            self.last_error = (
+                f"NatNet frame {body.frame_number}: {body.counts['trailing_bytes']} bytes after the frame suffix "
+                f"(is the NatNet version {self._version} right?)"
+            )
         freq = self.server_info.clock_frequency if self.server_info else None
         latency = (body.latency(freq) or 0.0) + self.config.extra_latency
         t_sample = t_rx - latency
