@@ -23,6 +23,14 @@ def test_check_against_the_emulators(capsys: pytest.CaptureFixture[str]) -> None
     assert "[ok] mocap sees robot elisa1 (rigid body 1): at (" in out
 
 
+def test_check_fails_a_weak_link(capsys: pytest.CaptureFixture[str]) -> None:
+    # 40 % of the packets lost (independently): the ack ratio is far below the 80 % minimum
+    assert main(["lab", "check", "--emulate", "--wait", "0.5", "--emulate-loss", "0.4"]) == 1
+    out = capsys.readouterr().out
+    assert "[FAIL] robot elisa1" in out and "link quality below the 80% minimum" in out
+    assert "failed" in out and "longest gap" in out
+
+
 def test_check_without_a_dongle_says_how_to_fix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     f = tmp_path / "lab.toml"
     f.write_text('[lab]\nrobots = [{ name = "elisa1", address = 3656, rigid_body = 1 }]\n', encoding="utf-8")

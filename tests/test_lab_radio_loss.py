@@ -133,3 +133,17 @@ def test_robots_found_by_rigid_body_name() -> None:
         assert d.mocap.rigid_body_id("r1") == 100  # the emulator's id for a robot given by name
     with pytest.raises(ValueError, match="rigid_body_name"):
         LabRobotConfig("r1", 3001)
+
+
+def test_random_packet_loss_is_counted_and_ridden_out() -> None:
+    lab = _lab()
+    lab.base_station.loss_rate = 0.1
+    d = lab.driver
+    with d:
+        d.reset(poses=START, seed=0)
+        _drive(lab, 2.0, WheelSpeeds(0.05, 0.05))
+        s = d.link_stats("r1")
+        assert s.sent > 400 and s.failed / s.sent == pytest.approx(0.1, abs=0.03)  # status 2 = lost
+        assert s.acked + s.failed + s.no_ack + s.empty_acks == s.sent
+        assert d.safety_events == []
+        assert lab.plant.true_pose("r1")[0] - START["r1"][0] == pytest.approx(0.1, abs=0.02)

@@ -33,6 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("file", nargs="?", help="experiment or lab TOML file with a [lab] table")
     c.add_argument("--emulate", action="store_true", help="check against the emulated base station and mocap")
     c.add_argument("--wait", type=float, default=1.0, help="seconds to listen to radio and mocap (default 1)")
+    c.add_argument("--emulate-loss", type=float, default=0.0, help=argparse.SUPPRESS)  # tests: emulated packet loss
     c.set_defaults(func=check_main)
     r = lab_sub.add_parser("run", help="run an experiment on the lab driver")
     r.add_argument("file", help="experiment TOML file (with a [lab] table for real robots)")
@@ -50,6 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--hog", type=int, default=1, help="CPU-burning processes alongside (default 1)")
     s.add_argument("--hog-nice", type=int, default=0, help="niceness of the hog processes (default 0)")
     s.add_argument("--seed", type=int, default=0, help="seed of the simulated robots' noise")
+    s.add_argument("--loss", type=float, default=0.0, help="probability the emulated radio loses a packet")
     s.add_argument("--json", action="store_true", help="print the report as JSON")
     s.set_defaults(func=soak_main)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -104,6 +106,7 @@ def check_main(args: argparse.Namespace) -> int:
             )
         ws = grid_workspace(3, 3)
         emulated = emulated_lab(MujocoDriver(ws, names), workspace=ws, config=cfg, robot_names=names)
+        emulated.base_station.loss_rate = args.emulate_loss
         driver = emulated.driver
         print("(emulated base station and NatNet server on 127.0.0.1)")
     else:
@@ -220,7 +223,7 @@ def soak_main(args: argparse.Namespace) -> int:
     from hiercon_mj.drivers.emulators.soak import run_soak
 
     report = run_soak(
-        args.duration, robots=args.robots, hog=args.hog, hog_nice=args.hog_nice, seed=args.seed,
+        args.duration, robots=args.robots, hog=args.hog, hog_nice=args.hog_nice, seed=args.seed, loss_rate=args.loss,
         progress=None if args.json else (lambda line: print(line, file=sys.stderr, flush=True)),
     )  # fmt: skip
     if args.json:

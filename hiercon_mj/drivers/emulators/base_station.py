@@ -17,7 +17,8 @@ side), not from the client code in :mod:`hiercon_mj.drivers.radio`:
   (C casts truncate toward zero; the 16-bit store wraps).
 
 Fault injection: :attr:`EmulatedBaseStation.ack_loss` (payloads delivered, acks lost: status 0),
-:attr:`EmulatedBaseStation.unreachable` (nothing delivered: status 2), per-robot battery ADC,
+:attr:`EmulatedBaseStation.unreachable` (nothing delivered: status 2), :attr:`EmulatedBaseStation.loss_rate`
+(each payload independently not delivered with this probability, status 2; seeded), per-robot battery ADC,
 :attr:`EmulatedBaseStation.imu` (robots that report heading and gyro bytes, Elisa-3.5).
 """
 
@@ -26,6 +27,7 @@ from __future__ import annotations
 import array
 import dataclasses
 import math
+import random
 import threading
 from collections.abc import Mapping
 
@@ -102,6 +104,7 @@ class EmulatedBaseStation:
         battery_adc: battery ADC reported per robot name (default 900 ≈ 78 %).
         imu: robot names whose firmware reports the heading (packet 6 byte 15) and gyro Z (packet 7 byte 15)
             from the simulation (Elisa-3.5); the others report 0 there.
+        loss_seed: seed of the random packet loss (:attr:`loss_rate`).
     """
 
     idVendor = 0x1915
@@ -114,6 +117,7 @@ class EmulatedBaseStation:
         *,
         battery_adc: Mapping[str, int] | None = None,
         imu: set[str] | None = None,
+        loss_seed: int = 0,
     ) -> None:
         unknown = sorted(set(addresses.values()) - set(plant.robot_names))
         if unknown:
@@ -124,6 +128,8 @@ class EmulatedBaseStation:
         self.imu = set(imu or ())
         self.ack_loss: set[int] = set()
         self.unreachable: set[int] = set()
+        self.loss_rate = 0.0
+        self._rng = random.Random(loss_seed)
         self._fw = {a: _Firmware(n) for a, n in self.addresses.items()}
         self._reply: bytes | None = None
         self._lock = threading.Lock()
@@ -166,7 +172,8 @@ class EmulatedBaseStation:
                     reply[out] = STATUS_NO_ACK  # unused slot
                     continue
                 fw = self._fw.get(address)
-                if fw is None or address in self.unreachable or now < fw.asleep_until:
+                lost = self.loss_rate > 0 and self._rng.random() < self.loss_rate
+                if fw is None or address in self.unreachable or now < fw.asleep_until or lost:
                     reply[out] = STATUS_FAILED
                     continue
                 payload = data[base : base + ELISA3_BLOCK_STRIDE - 2]  # rfData[0..12]

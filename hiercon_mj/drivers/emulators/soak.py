@@ -47,6 +47,7 @@ class SoakReport:
     robots: int
     hog: int
     hog_nice: int
+    loss_rate: float = 0.0
     ticks: int = 0
     deadline_misses: int = 0
     lateness_p50: float = 0.0
@@ -77,7 +78,8 @@ class SoakReport:
         """Human-readable summary lines."""
         out = [
             f"soak: {self.ended_at:.0f} of {self.duration:.0f} s, {self.robots} robot(s), "
-            f"{self.hog} CPU hog process(es) at nice {self.hog_nice}, load average {self.load_average[0]:.2f}",
+            f"{self.hog} CPU hog process(es) at nice {self.hog_nice}, radio loss {self.loss_rate:.0%}, "
+            f"load average {self.load_average[0]:.2f}",
             f"control loop: {self.ticks} ticks, {self.deadline_misses} deadline misses (> 1 period late); "
             f"lateness p50 {1e3 * self.lateness_p50:.2f} ms, p99 {1e3 * self.lateness_p99:.2f} ms, "
             f"max {1e3 * self.lateness_max:.1f} ms",
@@ -108,9 +110,11 @@ def run_soak(
     hog: int = 1,
     hog_nice: int = 0,
     seed: int = 0,
+    loss_rate: float = 0.0,
     progress: Any = None,
 ) -> SoakReport:
-    """Run the emulated lab for ``duration`` wall seconds with ``hog`` CPU-burning processes (see module doc).
+    """Run the emulated lab for ``duration`` wall seconds with ``hog`` CPU-burning processes (see module doc);
+    ``loss_rate``: probability that the emulated radio loses a packet (independently, seeded).
 
     Raises ``ValueError`` for a non-positive duration or robot count, or a negative hog count.
     """
@@ -125,6 +129,8 @@ def run_soak(
         raise ValueError(f"soak `duration` must be positive, got {duration!r}")
     if not (isinstance(robots, int) and 1 <= robots <= 8):
         raise ValueError(f"soak `robots` must be 1..8, got {robots!r}")
+    if not 0.0 <= loss_rate < 1.0:
+        raise ValueError(f"soak `loss_rate` must be in [0, 1), got {loss_rate!r}")
     if not (isinstance(hog, int) and hog >= 0):
         raise ValueError(f"soak `hog` must be ≥ 0 processes, got {hog!r}")
     ws = grid_workspace(4, 4)  # 1 m × 1 m
@@ -132,13 +138,14 @@ def run_soak(
     centres = [(0.25 + 0.5 * (i % 2), 0.25 + 0.5 * ((i // 2) % 2)) for i in range(robots)]
     radius, omega = 0.08, 0.4  # target circle [m], angular rate [rad/s] → 0.032 m/s
     starts = {n: (c[0] + radius, c[1], math.pi / 2) for n, c in zip(names, centres, strict=True)}
-    report = SoakReport(duration, robots, hog, hog_nice)
+    report = SoakReport(duration, robots, hog, hog_nice, float(loss_rate))
     ctx = multiprocessing.get_context("spawn")
     hogs = [ctx.Process(target=_hog, args=(hog_nice, os.getpid()), daemon=True) for _ in range(hog)]
     for p in hogs:
         p.start()
     cfg = LabConfig(safety=SafetyConfig(loop_timeout=0.5, mocap_timeout=0.3, link_timeout=0.5), pose_timeout=0.1)
     lab = emulated_lab(MujocoDriver(ws, names), workspace=ws, config=cfg, robot_names=names, lockstep=False)
+    lab.base_station.loss_rate = float(loss_rate)
     d = lab.driver
     lateness: list[float] = []
     gaps = {n: 0.0 for n in names}
