@@ -20,7 +20,7 @@
     wheels (their own bodies)                 2 x 1 g  spheres r 4.5 mm at y +-20 mm
   MuJoCo composes the body inertia (solid parts, parallel-axis theorem); tests recompute it in closed
   form and check the physical bounds (I_zz <= m r^2 for r = 25 mm, triangle inequalities). Result:
-  I_zz ~ 8.7e-6 kg m^2 for the chassis, ~ 0.7 of a uniform 37 g disc of r = 25 mm (the battery and motors
+  I_zz ~ 8.7e-6 kg m^2 for the chassis, ~ 0.75 of a uniform 37 g disc of r = 25 mm (the battery and motors
   sit near the axis). The individual masses are not measured: treat them as a plausible distribution,
   not as data.
   Every physical constant the Python side needs is read from the compiled model, never duplicated:
