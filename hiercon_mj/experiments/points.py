@@ -2,7 +2,7 @@
 
 A *point* is a mapping of dotted keys to values plus a seed. Keys address the experiment file's sections
 (``tracking.kp``, ``mpc.q``, ``run.duration`` — applied with
-:func:`hiercon_mj.experiments.config.apply_overrides`) or, under the virtual section ``knobs.``, the
+:func:`hiercon_mj.experiment.apply_overrides`) or, under the virtual section ``knobs.``, the
 MuJoCo robots' sim-to-real knobs (:class:`hiercon_mj.sim.RobotKnobs`), applied to every robot on top of
 its preset:
 
@@ -122,7 +122,7 @@ def apply_knob_overrides(base: Any, knob_overrides: Mapping[str, Any]) -> Any:
 
 def build_point_experiment(base: Mapping[str, Any], overrides: Mapping[str, Any], *, seed: int,
                            run_dir: Path | None, driver: str | None = None) -> Any:
-    """The :class:`~hiercon_mj.experiments.config.Experiment` of one point.
+    """The :class:`~hiercon_mj.experiment.Experiment` of one point.
 
     ``base`` is the base experiment's plain dict (``Experiment.to_dict()``). Knob overrides need
     ``run_dir`` (the preset file is written there).
@@ -130,7 +130,7 @@ def build_point_experiment(base: Mapping[str, Any], overrides: Mapping[str, Any]
     Raises:
         ConfigError: an unknown key or a bad value (named).
     """
-    from hiercon_mj.experiments.config import apply_overrides, experiment_from_dict
+    from hiercon_mj.experiment import apply_overrides, experiment_from_dict
     from hiercon_mj.runtime.runner import with_run_options
     from hiercon_mj.sim import resolve_preset, save_preset
 
@@ -206,6 +206,7 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
     ``param.<key>`` per swept parameter, ``run_dir`` and :func:`summary_row`'s columns.
     """
     from hiercon_mj.runtime.runner import run_experiment
+    from hiercon_mj.viz.figures import write_figures
 
     t0 = time.perf_counter()
     params = dict(task["params"])
@@ -218,7 +219,7 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
         exp = build_point_experiment(task["base"], {**task.get("fixed", {}), **params}, seed=task["seed"],
                                      run_dir=run_dir, driver=task.get("driver"))
         exp = exp.replace(run=dataclasses.replace(exp.run, status_period=0.0))
-        result = run_experiment(exp, out_dir=run_dir, figures=bool(task.get("figures", False)),
+        result = run_experiment(exp, out_dir=run_dir, figures=write_figures if task.get("figures", False) else None,
                                 status=lambda _line: None, base_dir=task.get("base_dir"))
         row.update(summary_row(result.summary))
         # a run stopped by Ctrl-C is not a finished point: the sweep does not store it (it runs again)
