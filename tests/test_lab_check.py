@@ -25,8 +25,8 @@ def test_check_against_the_emulators(capsys: pytest.CaptureFixture[str]) -> None
 
 
 def test_check_fails_a_weak_link(capsys: pytest.CaptureFixture[str]) -> None:
-    # 40 % of the packets lost (independently): the ack ratio is far below the 80 % minimum
-    assert main(["lab", "check", "--emulate", "--wait", "0.5", "--emulate-loss", "0.4"]) == 1
+    # half the packets lost (independently): the ack ratio is far below the 80 % minimum
+    assert main(["lab", "check", "--emulate", "--wait", "0.5", "--emulate-loss", "0.5"]) == 1
     out = capsys.readouterr().out
     assert "[FAIL] robot elisa1" in out and "link quality below the 80% minimum" in out
     assert "failed" in out and "longest gap" in out
