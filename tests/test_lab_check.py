@@ -24,6 +24,14 @@ def test_check_against_the_emulators(capsys: pytest.CaptureFixture[str]) -> None
     assert "[ok] mocap sees robot elisa1 (rigid body 1): at (" in out
 
 
+def test_check_fails_a_weak_link(capsys: pytest.CaptureFixture[str]) -> None:
+    # half the packets lost (independently): the ack ratio is far below the 80 % minimum
+    assert main(["lab", "check", "--emulate", "--wait", "0.5", "--emulate-loss", "0.5"]) == 1
+    out = capsys.readouterr().out
+    assert "[FAIL] robot elisa1" in out and "link quality below the 80% minimum" in out
+    assert "failed" in out and "longest gap" in out
+
+
 def test_check_without_pyusb_says_how_to_install_it(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     for name in ("usb", "usb.core", "usb.util"):  # as on a machine without the lab extra
