@@ -39,7 +39,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "hiercon_mj"
 #: (``hiercon_mj.experiment``); the modules in NEUTRAL are units of their own.
 FLOORS: dict[str, int] = {
     "hiercon_mj": 0, "hiercon_mj.errors": 0, "hiercon_mj.config": 0, "hiercon_mj.wheels": 0,
-    "hiercon_mj.worker": 0, "hiercon_mj.resources": 0,
+    "hiercon_mj.worker": 0, "hiercon_mj.resources": 0, "hiercon_mj.palette": 0,
     "hiercon_mj.planning.workspace": 0, "hiercon_mj.planning.config": 0,
     "hiercon_mj.spec": 1, "hiercon_mj.sets": 1,
     "hiercon_mj.planning": 2, "hiercon_mj.mpc": 2, "hiercon_mj.tracking": 2, "hiercon_mj.contracts": 2,
@@ -47,7 +47,7 @@ FLOORS: dict[str, int] = {
     "hiercon_mj.experiment": 4,
     "hiercon_mj.runtime": 5,
     "hiercon_mj.experiments": 6, "hiercon_mj.viz": 6,
-    "hiercon_mj.commands": 7, "hiercon_mj.bench": 7, "hiercon_mj.cli": 7,
+    "hiercon_mj.commands": 7, "hiercon_mj.bench": 7, "hiercon_mj.cli": 7, "hiercon_mj.api": 7,
 }
 #: Modules that live inside a subpackage but sit on the neutral floor (their own unit).
 NEUTRAL = ("hiercon_mj.planning.workspace", "hiercon_mj.planning.config")
@@ -61,6 +61,10 @@ FORBIDDEN: dict[tuple[str, str], str] = {
 #: What the experiment schema may take from the drivers (no driver code).
 SCHEMA_FROM_DRIVERS = ("hiercon_mj.drivers", "hiercon_mj.drivers.lab_config", "hiercon_mj.drivers.registry",
                        "hiercon_mj.drivers.base")
+
+#: The package root re-exports the notebook API (the top floor) through a PEP 562 ``__getattr__``: imported on
+#: first attribute use only, never by ``import hiercon_mj`` or by any layer.
+FACADE: tuple[tuple[str, str], ...] = (("hiercon_mj", "hiercon_mj.api"),)
 
 #: Known violations another change removes; each must still exist (a fixed one must leave this list).
 PENDING: dict[tuple[str, str], str] = {
@@ -160,7 +164,7 @@ def violations(edges: list[Edge]) -> list[str]:
         if a not in FLOORS or b not in FLOORS:
             out.append(f"{e}: unit {a if a not in FLOORS else b!r} has no floor in tests/test_architecture.py")
             continue
-        if (e.module, b) in PENDING:
+        if (e.module, b) in PENDING or (e.module, b) in FACADE:
             continue
         if FLOORS[b] > FLOORS[a]:
             out.append(f"{e}: upward import (floor {FLOORS[a]} {a} -> floor {FLOORS[b]} {b})")

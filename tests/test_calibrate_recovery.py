@@ -150,16 +150,16 @@ def test_refuses_ideal_driver_and_truncated_logs(tmp_path: Path, capsys: pytest.
     run_experiment(exp, out_dir=tmp_path / "ideal", figures=False, status=lambda _line: None)
     with pytest.raises(ConfigError, match="ideal driver"):
         calibrate(load_replay_data(tmp_path / "ideal"))
-    assert main(["calibrate", str(tmp_path / "ideal"), "--out", str(tmp_path / "k")]) == 1
+    assert main(["calibrate", str(tmp_path / "ideal"), "--out", str(tmp_path / "k")]) == 2  # a run it cannot calibrate is bad input (exit status 2)
     assert "ideal driver" in capsys.readouterr().err
     # a stub log (a run stopped before its first message): refused, not "done" with nothing written
     rd = RunDirectory(tmp_path / "stub").create()
     with RunLogWriter(rd.log):
         pass
-    assert main(["calibrate", str(tmp_path / "stub"), "--out", str(tmp_path / "k2")]) == 1
+    assert main(["calibrate", str(tmp_path / "stub"), "--out", str(tmp_path / "k2")]) == 2  # a run it cannot calibrate is bad input (exit status 2)
     assert "no robot data" in capsys.readouterr().err
     assert not (tmp_path / "k2").exists()
-    assert main(["compare", str(tmp_path / "stub"), "--out", str(tmp_path / "c2")]) == 1
+    assert main(["compare", str(tmp_path / "stub"), "--out", str(tmp_path / "c2")]) == 2  # a run it cannot calibrate is bad input (exit status 2)
     assert "no robot data" in capsys.readouterr().err
 
 

@@ -74,9 +74,11 @@ class RobotStack:
     """
 
     #: x_m counts as at rest below this speed [m/s] (|v|∞); the held step brakes it to exactly 0.
-    REST_SPEED = 2e-3
+    REST_SPEED = 4e-3
     #: park when x_m's next sample moves at most this much [m] and the plant is this close to x_m (L∞) [m]
     PARK_STEP = 5e-4
+    #: below this x_m speed [m/s] (|v|∞), with the plant under v_min, a move's direction is re-chosen
+    SLOW_SPEED = 0.02
     PARK_RADIUS = 2.5e-3
 
     def __init__(self, name: str, index: int, *, mpc: Any, tracker: Any, tracking: Any, period: float,
@@ -179,6 +181,18 @@ class RobotStack:
                    and abs(self.vw[0]) <= self._v_min)  # x_m and the plant: a moving robot keeps tracking
         was_parked = self.parked
         self.parked = False
+        slow = (psi is not None and not at_rest and abs(self.vw[0]) <= self._v_min
+                and abs(float(v[0])) <= self.SLOW_SPEED and abs(float(v[1])) <= self.SLOW_SPEED)
+        if slow and gate.target is None:
+            # x_m creeps (it cannot be held without a jump) and the plant all but stands: no turn first, but
+            # the tracker restarts in the direction that needs less turning instead of crossing v = 0
+            decision = gate.decide(float(self.est[2]), psi)
+            e = self.est
+            v0 = -self._v_min if decision.reverse else self._v_min
+            if was_parked or (self.tracker_direction() < 0) != decision.reverse:
+                self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, self.vw[1]))
+                self.reversed_moves += bool(decision.reverse)
+            return False
         if psi is None or not at_rest:
             # park: x_m rests and stays (its next sample within PARK_STEP), the plant rests within PARK_RADIUS
             # of it: the bottom layer holds still instead of running the feedback law at its v → 0 floor
@@ -212,6 +226,11 @@ class RobotStack:
         self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, self.vw[1]))
         self.reversed_moves += bool(decision.reverse)
         return False
+
+    def tracker_direction(self) -> int:
+        """+1 when the tracker's speed state drives forwards (or it has none), -1 backwards."""
+        vel = getattr(self.tracker, "velocity", None)
+        return -1 if vel is not None and vel[0] < 0 else 1
 
     # -- bottom layer (every tracker period) -------------------------------------------------------------
     def control(self, t: float) -> tuple[Reference, UnicycleCommand, Any]:
