@@ -196,7 +196,7 @@ def test_sampled_tracker_on_the_dynamic_unicycle_follows_a_circle():
 
 
 def test_dynamic_extension_integrates_a_and_alpha():
-    cfg = TrackingConfig()
+    cfg = TrackingConfig(kd=1.6)  # the thesis's gains: the step's alpha stays inside the integrator's clamp
     tracker = FeedbackLinearizationTracker(cfg)
     s = UnicycleState(0.0, 0.0, 0.0, 0.05, 0.1)
     tracker.reset(s)
@@ -268,8 +268,11 @@ class _RecedingHorizon:
 
 @pytest.mark.parametrize("theta0", [0.0, 1.0, 2.5, -2.0])
 def test_streaming_closed_loop_from_rest(theta0):
-    """The thesis's start: at rest (v seeded at v_min) on the first point, any heading, pushes every T."""
-    cfg = TrackingConfig()
+    """The thesis's start: at rest (v seeded at v_min) on the first point, any heading, pushes every T.
+
+    With the thesis's gains (Kd = 1.6): the bare tracker, no heading gate (the runtime's default Kd = 4.0 is
+    chosen for the whole hierarchy with its gate, see the README)."""
+    cfg = TrackingConfig(kd=1.6)
     tracker = FeedbackLinearizationTracker(cfg)
     errors, commands = _run_pipeline(tracker, _RecedingHorizon(cfg.alpha), UnicycleState(0.2, 0.6, theta0),
                                      30.0, cfg)

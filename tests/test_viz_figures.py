@@ -132,7 +132,9 @@ def test_run_figures_and_margins_of_a_team_run(tmp_path: Path) -> None:
     from hiercon_mj.runtime.summary import tracking_errors
 
     exp = with_run_options(load_experiment(ROOT / "experiments" / "team3.toml"), driver="ideal", duration=8.0)
-    res = run_experiment(exp, out_dir=tmp_path / "run", status=lambda _line: None)
+    from hiercon_mj.viz.figures import write_figures
+
+    res = run_experiment(exp, out_dir=tmp_path / "run", status=lambda _line: None, figures=write_figures)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     errs = tracking_errors(res.outcome, res.components)
     assert list(errs) == ["elisa1", "elisa2", "elisa3"]
