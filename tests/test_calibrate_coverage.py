@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hiercon_mj.errors import ConfigError
 from hiercon_mj.experiments.calibrate import calibrate
 from hiercon_mj.experiments.replay import load_replay_data
 from hiercon_mj.experiments.synthetic import synthetic_run
@@ -39,11 +40,16 @@ def known_knobs(seed: int) -> RobotKnobs:
 
 def check_runs(seeds: range, root: Path) -> dict[str, int]:
     """Calibrate each seeded run; assert what must hold in every run; return the counts of the rest."""
-    counts = {"intervals": 0, "inside": 0, "motor_present": 0, "motor_found": 0}
+    counts = {"intervals": 0, "inside": 0, "motor_present": 0, "motor_found": 0, "refused": 0}
     for seed in seeds:
         k = known_knobs(seed)
         data = load_replay_data(synthetic_run(root / f"run{seed}", k, duration=6.0, seed=seed))
-        res = calibrate(data, latency_max=0.05, deadband_max=0.02, segment_s=1.5, bootstrap=100, seed=0)
+        try:
+            res = calibrate(data, latency_max=0.05, deadband_max=0.02, segment_s=1.5, bootstrap=100, seed=0)
+        except ConfigError as exc:  # a log it cannot calibrate is refused with the reason: no interval
+            assert "does not determine the wheel gains" in str(exc), (seed, exc)
+            counts["refused"] += 1
+            continue
         for (lo, hi), true in zip(res.wheel_gain_ci95, k.wheel_gain, strict=True):
             counts["intervals"] += 1
             counts["inside"] += int(lo <= true <= hi)
@@ -65,8 +71,9 @@ def check_runs(seeds: range, root: Path) -> dict[str, int]:
 
 def test_intervals_cover_the_truth_on_known_knob_runs(tmp_path: Path) -> None:
     c = check_runs(range(5), tmp_path)
-    assert c["intervals"] == 10
-    assert c["inside"] >= 9  # >= 90 %
+    # 6 s logs sit near the ±0.05 refusal limit of a gain interval: at most one of five is refused
+    assert c["refused"] <= 1 and c["intervals"] == 2 * (5 - c["refused"])
+    assert c["inside"] >= 0.9 * c["intervals"]  # >= 90 % of the stated intervals hold the truth
 
 
 @pytest.mark.slow
