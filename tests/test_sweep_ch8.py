@@ -59,7 +59,7 @@ def test_rollout_bench_runs_quick() -> None:
 
 def test_figures_for_one_two_and_many_parameters(tmp_path: Path) -> None:
     from hiercon_mj.experiments.sweep import best_configurations
-    from hiercon_mj.experiments.sweep_figures import aggregate, sweep_figures
+    from hiercon_mj.experiments.sweep.figures import aggregate, sweep_figures
 
     params = [{"key": "a", "values": [1.0, 2.0]}, {"key": "b", "values": ["x", "y"]},
               {"key": "c", "values": [[1, 2], [3, 4]]}]

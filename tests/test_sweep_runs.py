@@ -16,6 +16,7 @@ from hiercon_mj.experiments.sweep import (
     read_rows,
     run_sweep,
     sweep_from_mapping,
+    sweep_results,
 )
 from hiercon_mj.sim import RobotKnobs
 
@@ -118,7 +119,9 @@ def test_process_pool_and_dask_give_the_same_table(tmp_path: Path) -> None:
                                   dashboard_address=None) as cluster:
         dask = run_sweep(d, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
     _same(pool.rows, dask.rows)
-    assert (tmp_path / "pool" / "results.csv").read_text().count("\n") == 5
+    assert not (tmp_path / "pool" / "results.csv").exists()  # Parquet is the default table
+    df = sweep_results(tmp_path / "pool")
+    assert len(df) == 4 and sorted(df["point"]) == sorted(r["point"] for r in pool.rows)
     assert (tmp_path / "pool" / "figures" / "objective.png").stat().st_size > 1000
     assert pool.best[0]["objective"] == min(b["objective"] for b in pool.best)
 
@@ -181,6 +184,8 @@ def test_cli_sweep(tmp_path: Path) -> None:
         f'name = "cli"\nbase = "{(EXPERIMENTS / "lab_case1.toml").as_posix()}"\ndriver = "ideal"\n'
         '[fixed]\n"run.duration" = 1.0\n"tracking.mode" = "hardware"\n'
         '[[parameters]]\nkey = "tracking.goto_k_v"\nvalues = [1.0, 2.0]\n', encoding="utf-8")
-    assert main(["sweep", str(f), "--out", str(tmp_path / "o"), "--workers", "0", "--no-progress"]) == 0
+    assert main(["sweep", str(f), "--out", str(tmp_path / "o"), "--workers", "0", "--no-progress",
+                 "--table", "both"]) == 0
     assert (tmp_path / "o" / "results.csv").read_text().count("\n") == 3
+    assert len(sweep_results(tmp_path / "o")) == 2
     assert main(["sweep", str(tmp_path / "missing.toml")]) == 1

@@ -2,9 +2,10 @@
 
 Runs a sweep file (grid or random search over dotted experiment keys and robot knobs; format in
 :mod:`hiercon_mj.experiments.sweep`) headless, on a local process pool (default) or a Dask distributed
-cluster, and writes ``results.csv``, ``best.json``, ``report.md`` and ``figures/``. Running it again with
-the same ``--out`` resumes: finished points are kept, the rest run. A ``kind = "wheel_step"`` file sweeps
-wheel knobs with batched speed-step responses (one ``mujoco.rollout`` call) instead of full runs.
+cluster, and writes ``results.parquet`` (or ``--table csv``), ``best.json``, ``report.md`` and ``figures/``.
+Running it again with the same ``--out`` resumes: finished points are kept, the rest run. A
+``kind = "wheel_step"`` file sweeps wheel knobs with batched speed-step responses (one ``mujoco.rollout``
+call) instead of full runs.
 """
 
 from __future__ import annotations
@@ -21,18 +22,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, help="local processes (default: CPU count; 0 = in this process)")
     g.add_argument("--scheduler", metavar="ADDRESS", help="Dask distributed scheduler address (tcp://host:8786)")
+    p.add_argument("--table", choices=("parquet", "csv", "both"),
+                   help="results table format (default: the file's `table`, else parquet)")
     p.add_argument("--retry-failed", action="store_true", help="run again the points that ended in an error")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from hiercon_mj.errors import ConfigError
     from hiercon_mj.experiments.sweep import load_sweep, run_sweep
+    from hiercon_mj.experiments.sweep.report import best_line
 
     if args.workers is not None and args.workers < 0:
         raise ConfigError(f"`--workers` must be >= 0, got {args.workers!r}")
     defn = load_sweep(args.file)
+    if args.table:
+        defn = dataclasses.replace(defn, table=args.table)
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{defn.name}"
     res = run_sweep(defn, out, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress,
                     retry_failed=args.retry_failed)
@@ -40,9 +48,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"hiercon sweep: {len(res.ran)} run, {len(res.skipped)} resumed, {errors} failed, "
           f"{res.wall_s:.1f} s -> {res.table}", file=sys.stderr)
     for i, b in enumerate(res.best[:3], 1):
-        extra = (f"  (spec satisfied {b['spec_satisfied']}, P1-P3 hold {b['contracts_hold']})"
-                 if defn.kind == "run" else "")
-        print(f"  best {i}: {b['params']}  {defn.objective} = {b['objective']}{extra}")
+        print(f"  best {i}: {best_line(defn, b)}")
     if res.interrupted:
         print("hiercon sweep: interrupted; run the same command again to resume", file=sys.stderr)
         return 130

@@ -5,9 +5,8 @@ Modules (import them directly; nothing heavy is imported here):
 * :mod:`~hiercon_mj.experiments.config` — the experiment file (``Experiment``, ``load_experiment``,
   ``apply_overrides``).
 * :mod:`~hiercon_mj.experiments.sweep` — ``hiercon sweep``: grid / random search, resumable, local process
-  pool or Dask (:mod:`~hiercon_mj.experiments.points` runs one point, :mod:`~hiercon_mj.experiments.sweep_figures`
-  draws heat maps, parallel coordinates and line panels). ``experiments/ch8_asymmetry.toml`` is the
-  thesis ch. 8 study.
+  pool or Dask; a package (spec, table, figures, run; :mod:`~hiercon_mj.experiments.points` runs one point).
+  ``experiments/ch8_asymmetry.toml`` is the thesis ch. 8 study.
 * :mod:`~hiercon_mj.experiments.wheels` — batched wheel step responses with ``mujoco.rollout``.
 * :mod:`~hiercon_mj.experiments.replay` — replaying a recorded run's wheel commands in MuJoCo.
 * :mod:`~hiercon_mj.experiments.calibrate` — ``hiercon calibrate``: sim-to-real knobs from a recorded run.

@@ -1,0 +1,82 @@
+"""The sweep's ``report.md`` and its one-line summaries of the best configurations (rounded, with units)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from hiercon_mj.experiments.sweep.spec import SweepDefinition
+from hiercon_mj.experiments.sweep.table import plot_series
+from hiercon_mj.experiments.sweep.units import column_unit, fmt, fmt_params, label
+
+
+def _units(defn: SweepDefinition) -> dict[str, str | None]:
+    return {p.key: p.unit for p in defn.parameters if p.unit is not None}
+
+
+def _param_cell(defn: SweepDefinition, key: str, value: Any) -> str:
+    return fmt_params({key: value}, _units(defn)).split(" = ", 1)[1]
+
+
+def best_line(defn: SweepDefinition, entry: Mapping[str, Any]) -> str:
+    """One best configuration as text: parameters, objective mean ± std over seeds (with units), fractions,
+    e.g. ``tracking.kp = 12.5 1/s^2  contracts.P1.margin = 2.1 mm ± 0.3 mm (std over 3 seeds)  (...)``."""
+    u = column_unit(defn.objective)
+    obj = fmt(entry.get("objective"), u)
+    std = entry.get("objective_std")
+    n = entry.get("runs", 0)
+    spread = f" ± {fmt(std, u)} (std over {n} seed{'s' if n != 1 else ''})" if std is not None and n > 1 else ""
+    text = f"{fmt_params(entry['params'], _units(defn))}  {defn.objective} = {obj}{spread}"
+    if defn.kind == "run":
+        text += (f"  (spec satisfied in {fmt(entry.get('spec_satisfied'), '1')} of runs, "
+                 f"P1-P3 hold in {fmt(entry.get('contracts_hold'), '1')})")
+    return text
+
+
+def write_report(path: Path, defn: SweepDefinition, rows: Sequence[Mapping[str, Any]],
+                 best: Sequence[Mapping[str, Any]], figs: Mapping[str, Path], *, interrupted: bool,
+                 table_name: str) -> None:
+    """Write ``report.md``: what ran, the best configurations (rounded, with units), figures."""
+    n_ok = sum(r.get("status") == "ok" for r in rows)
+    what = (f"Base experiment `{defn.base.name}`" if defn.base is not None
+            else "Wheel speed-step responses (mujoco.rollout)")
+    u = column_unit(defn.objective)
+    keys = [label(k, _units(defn).get(k) or column_unit(f"param.{k}")) for k in defn.keys]
+    lines = [f"# Sweep `{defn.name}`", "",
+             f"{what}, {defn.mode} over {', '.join(f'`{k}`' for k in defn.keys)}; "
+             f"seeds {list(defn.seeds)}; {len(rows)} runs ({n_ok} ok, {len(rows) - n_ok} failed)"
+             + (" — **interrupted** (run again to resume)" if interrupted else "") + ".", "",
+             f"Objective: `{label(defn.objective, u)}` ({'max' if defn.maximize else 'min'}), mean over seeds "
+             "(std over seeds beside it).", "",
+             "## Best configurations", "",
+             "| rank | " + " | ".join(keys) + " | objective | std | spec satisfied | P1–P3 hold | runs |",
+             "|---|" + "---|" * len(defn.keys) + "---|---|---|---|---|"]
+    for i, b in enumerate(best, 1):
+        vals = " | ".join(_param_cell(defn, k, b["params"][k]) for k in defn.keys)
+        lines.append(f"| {i} | {vals} | {fmt(b['objective'], u)} | {fmt(b['objective_std'], u)} | "
+                     f"{fmt(b['spec_satisfied'], '1')} | {fmt(b['contracts_hold'], '1')} | {b['runs']} |")
+    if defn.plot:
+        lines += ["", plot_table(defn, rows)]
+    if figs:
+        lines += ["", "## Figures", ""]
+        for name, p in figs.items():
+            lines.append(f"![{name}]({p.relative_to(path.parent).as_posix()})")
+    lines += ["", f"Full table: `{table_name}`.", ""]
+    path.write_text("\n".join(lines), encoding="utf-8")
+
+
+def plot_table(defn: SweepDefinition, rows: Sequence[Mapping[str, Any]]) -> str:
+    """The ``plot`` section's data as a markdown table (mean ± std over seeds, with units)."""
+    series = plot_series(rows, defn)
+    ys = list(defn.plot["y"])
+    head = (f"| {defn.plot.get('group') or ''} | {defn.plot['x']} | "
+            + " | ".join(f"{c} (mean ± std over seeds)" for c in ys) + " | runs |")
+    lines = ["## Results by " + defn.plot["x"], "", head, "|---|---|" + "---|" * len(ys) + "---|"]
+    for gv, s in series.items():
+        for i, xv in enumerate(s["x"]):
+            cells = [f"{fmt(float(s[c][0][i]), column_unit(c))} ± {fmt(float(s[c][1][i]), column_unit(c))}"
+                     for c in ys]
+            lines.append(f"| {gv} | {_param_cell(defn, defn.plot['x'], xv)} | " + " | ".join(cells)
+                         + f" | {int(s[ys[0]][2][i])} |")
+    return "\n".join(lines)
