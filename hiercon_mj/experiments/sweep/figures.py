@@ -168,9 +168,9 @@ def _draw(plt: Any, defn: SweepDefinition, points: list[dict[str, Any]], stats: 
         xs, cats = _coords([p[key] for p in points])
         order = np.argsort(xs)
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        err = stats[:, 1] * factor if n_seeds > 1 else None
+        err = stats[:, 1] * factor if n_seeds > 1 and unit != "1" else None
         ax.errorbar(xs[order], means[order], yerr=None if err is None else err[order], fmt="o-", capsize=3,
-                    label="mean ± 1 std over seeds" if n_seeds > 1 else "one seed")
+                    label="mean ± 1 std over seeds" if err is not None else "mean over seeds")
         if cats is not None:
             _category_ticks(ax, "x", cats)
         elif is_log(defn, key, list(xs)):
@@ -179,8 +179,10 @@ def _draw(plt: Any, defn: SweepDefinition, points: list[dict[str, Any]], stats: 
             ax.axhline(0.0, color="k", lw=0.8)
         ax.set_xlabel(label(key, _param_unit(defn, key)))
         ax.set_ylabel(cbar_label)
-        ax.set_title(_seed_note(n_seeds, what) + (" (bars: ±1 std over seeds)" if n_seeds > 1 else ""),
+        ax.set_title(_seed_note(n_seeds, what) + (" (bars: ±1 std over seeds)" if err is not None else ""),
                      fontsize=10)
+        if unit == "1":
+            ax.set_ylim(-0.05, 1.05)
         ax.grid(True, alpha=0.3)
         return fig
     return _draw_parallel(plt, defn, points, means, cbar_label, unit, n_seeds, what)
@@ -259,8 +261,9 @@ def _draw_parallel(plt: Any, defn: SweepDefinition, points: list[dict[str, Any]]
         ax.plot(range(len(keys)), scaled[i], color=c, alpha=0.85, lw=1.2)
     for j, (tlo, thi) in enumerate(texts):
         ax.axvline(j, color="k", lw=0.8)
-        ax.text(j, -0.05, tlo, ha="center", va="top", fontsize=7)
-        ax.text(j, 1.05, thi, ha="center", va="bottom", fontsize=7)
+        box = {"facecolor": "white", "edgecolor": "none", "pad": 1.0}
+        ax.text(j, -0.05, tlo, ha="center", va="top", fontsize=7, bbox=box)
+        ax.text(j, 1.05, thi, ha="center", va="bottom", fontsize=7, bbox=box)
     ax.set_xticks(range(len(keys)), names, rotation=20, ha="right", fontsize=8)
     ax.set_yticks([])
     ax.set_ylim(-0.18, 1.18)
@@ -286,21 +289,25 @@ def line_panels(rows: Sequence[Mapping[str, Any]], defn: SweepDefinition, path: 
     fig, axes = plt.subplots(1, len(ys), figsize=(4.4 * len(ys), 3.9), squeeze=False)
     for ax, c in zip(axes[0], ys, strict=True):
         factor, shown = _display(column_unit(c))
+        fraction = column_unit(c) == "1"  # a fraction of seeds: no ±std bars (they would leave [0, 1])
         for gv, s in series.items():
             xs = np.array([_num(v) for v in s["x"]], float)
             mean, std, _ = s[c]
-            ax.errorbar(xs, mean * factor, yerr=std * factor if n > 1 else None, marker="o", capsize=3,
-                        label=str(gv))
+            ax.errorbar(xs, mean * factor, yerr=std * factor if n > 1 and not fraction else None, marker="o",
+                        capsize=3, label=str(gv))
+        if fraction:
+            ax.set_ylim(-0.05, 1.05)
         if "margin" in c:
             ax.axhline(0.0, color="k", lw=0.8)
         if is_log(defn, kx):
             ax.set_xscale("log")
         ax.set_xlabel(label(kx, _param_unit(defn, kx)))
-        ax.set_ylabel(label(c, shown) if column_unit(c) != "1" else f"{c} [fraction]")
+        ax.set_ylabel(label(c, shown) if not fraction else f"{c} [fraction of seeds]")
         ax.set_title(c, fontsize=10)
         ax.grid(True, alpha=0.3)
     axes[0][0].legend(title=defn.plot.get("group") or None, fontsize=8)
-    fig.suptitle(f"mean over {n} seed{'s' if n != 1 else ''}" + (", bars ±1 std over seeds" if n > 1 else ""),
+    fig.suptitle(f"mean over {n} seed{'s' if n != 1 else ''}" + (", bars ±1 std over seeds" if n > 1 else "")
+                 + " (fractions: share of seeds, no bars)" * any(column_unit(c) == "1" for c in ys),
                  fontsize=9)
     fig.tight_layout()
     path = Path(path)

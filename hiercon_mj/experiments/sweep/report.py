@@ -15,8 +15,9 @@ def _units(defn: SweepDefinition) -> dict[str, str | None]:
     return {p.key: p.unit for p in defn.parameters if p.unit is not None}
 
 
-def _param_cell(defn: SweepDefinition, key: str, value: Any) -> str:
-    return fmt_params({key: value}, _units(defn)).split(" = ", 1)[1]
+def _param_cell(value: Any) -> str:
+    """A parameter value in a table cell whose header carries the unit (4 significant digits)."""
+    return f"{float(value):.4g}" if isinstance(value, int | float) and not isinstance(value, bool) else str(value)
 
 
 def best_line(defn: SweepDefinition, entry: Mapping[str, Any]) -> str:
@@ -53,7 +54,7 @@ def write_report(path: Path, defn: SweepDefinition, rows: Sequence[Mapping[str, 
              "| rank | " + " | ".join(keys) + " | objective | std | spec satisfied | P1–P3 hold | runs |",
              "|---|" + "---|" * len(defn.keys) + "---|---|---|---|---|"]
     for i, b in enumerate(best, 1):
-        vals = " | ".join(_param_cell(defn, k, b["params"][k]) for k in defn.keys)
+        vals = " | ".join(_param_cell(b["params"][k]) for k in defn.keys)
         lines.append(f"| {i} | {vals} | {fmt(b['objective'], u)} | {fmt(b['objective_std'], u)} | "
                      f"{fmt(b['spec_satisfied'], '1')} | {fmt(b['contracts_hold'], '1')} | {b['runs']} |")
     if defn.plot:
@@ -77,6 +78,6 @@ def plot_table(defn: SweepDefinition, rows: Sequence[Mapping[str, Any]]) -> str:
         for i, xv in enumerate(s["x"]):
             cells = [f"{fmt(float(s[c][0][i]), column_unit(c))} ± {fmt(float(s[c][1][i]), column_unit(c))}"
                      for c in ys]
-            lines.append(f"| {gv} | {_param_cell(defn, defn.plot['x'], xv)} | " + " | ".join(cells)
+            lines.append(f"| {gv} | {_param_cell(xv)} | " + " | ".join(cells)
                          + f" | {int(s[ys[0]][2][i])} |")
     return "\n".join(lines)

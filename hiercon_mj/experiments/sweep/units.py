@@ -122,6 +122,8 @@ def fmt(value: Any, unit: str | None = None, *, digits: int = 3) -> str:
     '28 mm'
     >>> fmt(4.6000000000000005, "s")
     '4.6 s'
+    >>> fmt(0.5, "1")
+    '50 %'
     """
     if value is None:
         return "–"
@@ -137,7 +139,7 @@ def fmt(value: Any, unit: str | None = None, *, digits: int = 3) -> str:
     if unit == "s" and 0 < abs(v) < 1.0:
         return f"{v * 1e3:.{digits}g} ms"
     if unit == "1":
-        return f"{v:.{digits}g}"
+        return f"{v * 100:.0f} %"
     num = f"{v:.{digits}g}"
     return num if unit in (None, "-") else f"{num} {unit}"
 
