@@ -23,6 +23,7 @@ COMMANDS: tuple[str, ...] = (
     "run",
     "bench",
     "sweep",
+    "tune",
     "calibrate",
     "compare",
     "view",

@@ -50,6 +50,11 @@ class TaskBuilder:
         self._base_dir = str(defn.base.parent.resolve())
         self._context = {"base": self._base, "fixed": dict(defn.fixed), "driver": defn.driver}
 
+    @property
+    def context(self) -> dict[str, Any]:
+        """Everything besides (parameters, seed) that decides a run (hashed into every point key)."""
+        return dict(self._context)
+
     def validate(self, params: Mapping[str, Any]) -> None:
         """Build the point's experiment (or wheel step) without running it.
 

@@ -1,0 +1,181 @@
+"""`hiercon tune`: the objective by hand, the exact pruner, a tiny resumable study (ideal driver), Dask, CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hiercon_mj.errors import ConfigError
+from hiercon_mj.experiments.sweep import read_rows, sweep_from_mapping, sweep_results
+from hiercon_mj.experiments.tune import TuneSettings, score, tune_settings
+
+optuna = pytest.importorskip("optuna")
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def _row(margin: float | None, spec: bool = True, status: str = "ok") -> dict:
+    return {"status": status, "spec_satisfied": spec, "contracts.P1.margin": margin}
+
+
+def test_objective_by_hand() -> None:
+    s = TuneSettings(infeasible_penalty=0.5)
+    a = score([_row(0.004), _row(0.002)], s)
+    assert a.feasible and a.value == 0.002 and a.worst == 0.002
+    b = score([_row(0.004), _row(0.003, spec=False)], s)
+    assert not b.feasible and b.unsatisfied == 1 and b.value == pytest.approx(0.003 - 0.5)
+    c = score([_row(0.004), _row(None, status="error")], s)  # a failed run counts as −penalty
+    assert not c.feasible and c.failed == 1 and c.worst == -0.5 and c.value == pytest.approx(-1.0)
+    d = score([_row(0.004, spec=False)], dataclasses.replace(s, require_spec=False))
+    assert d.feasible and d.value == 0.004
+    two = TuneSettings(margins=("contracts.P1.margin", "contracts.P2.margin"))
+    e = score([{**_row(0.004), "contracts.P2.margin": 0.001}], two)
+    assert e.value == 0.001 and e.per_margin == {"contracts.P1.margin": 0.004, "contracts.P2.margin": 0.001}
+    with pytest.raises(ValueError, match="without runs"):
+        score([], s)
+
+
+def test_objective_only_falls_as_seeds_are_added() -> None:
+    # what makes the hopeless pruner exact
+    rng = np.random.default_rng(1)
+    s = TuneSettings()
+    for _ in range(200):
+        rows = [_row(float(rng.normal(0, 0.01)) if rng.random() > 0.1 else None, spec=bool(rng.random() > 0.2),
+                     status="ok" if rng.random() > 0.1 else "error") for _ in range(5)]
+        vals = [score(rows[:k], s).value for k in range(1, 6)]
+        assert all(b <= a for a, b in itertools.pairwise(vals)), vals
+
+
+def test_hopeless_pruner() -> None:
+    from hiercon_mj.experiments.tune.study import HopelessPruner
+
+    study = optuna.create_study(direction="maximize", pruner=HopelessPruner())
+    dist = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
+    for v in (0.002, 0.005):
+        study.add_trial(optuna.trial.create_trial(params={"x": 0.5}, distributions=dist, value=v))
+    low = study.ask(dist)
+    low.report(0.004, step=0)
+    assert low.should_prune()  # 4 mm so far can only fall: never above the best 5 mm
+    high = study.ask(dist)
+    high.report(0.006, step=0)
+    assert not high.should_prune()
+    fresh = optuna.create_study(direction="maximize", pruner=HopelessPruner())
+    t = fresh.ask(dist)
+    t.report(-1.0, step=0)
+    assert not t.should_prune()  # nothing finished yet
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"colour": 1}, "unknown key 'colour'"),
+    ({"sampler": "bayes"}, "sampler"),
+    ({"runs": 0}, "runs"),
+    ({"margins": []}, "margins"),
+    ({"infeasible_penalty": -1.0}, "infeasible_penalty"),
+    ({"trials": 0}, "trials"),
+])
+def test_bad_tune_sections_name_the_problem(bad: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        tune_settings(bad, source="f.toml")
+
+
+def tiny(**extra) -> object:
+    data = {
+        "name": "tiny-tune", "base": "thesis_ch7.toml", "driver": "ideal", "seeds": [0, 1],
+        "fixed": {"run.duration": 80.0},
+        "parameters": [{"key": "tracking.kp", "low": 4.0, "high": 40.0, "scale": "log"},
+                       {"key": "tracking.kd", "low": 0.5, "high": 8.0, "scale": "log"}],
+        "objective": "contracts.P1.margin", "maximize": True,
+        "tune": {"trials": 3, "startup_trials": 2, "sampler_seed": 3},
+    }
+    data.update(extra)
+    return sweep_from_mapping(data, base_dir=EXPERIMENTS)
+
+
+def _worst_by_hand(rows: list[dict], params: dict, seeds: list[int]) -> tuple[float, bool]:
+    mine = [r for r in rows if r["seed"] in seeds
+            and all(r[f"param.{k}"] == pytest.approx(v, rel=1e-9) for k, v in params.items())]
+    assert len(mine) == len(seeds)
+    return min(r["contracts.P1.margin"] for r in mine), all(r["spec_satisfied"] for r in mine)
+
+
+def test_tiny_study_prunes_exactly_reruns_and_resumes(tmp_path: Path) -> None:
+    from hiercon_mj.experiments.tune.study import run_tune
+
+    d = tiny()
+    res = run_tune(d, tmp_path, workers=0, progress=False)
+    assert (tmp_path / "study.db").is_file() and not res.interrupted
+    assert len(res.trials) == 3 and {t["state"] for t in res.trials} <= {"COMPLETE", "PRUNED"}
+    rows = read_rows(tmp_path)
+    complete = [t for t in res.trials if t["state"] == "COMPLETE"]
+    for t in complete:
+        worst, spec = _worst_by_hand(rows, t["params"], [0, 1])
+        assert t["runs"] == 2 and t["worst"] == pytest.approx(worst) and t["feasible"] == spec
+        assert t["value"] == pytest.approx(worst if spec else worst - 1.0)
+    for t in res.trials:  # pruned only when already below the best trial finished before it
+        if t["state"] == "PRUNED":
+            earlier = [c["value"] for c in complete if c["number"] < t["number"]]
+            assert t["runs"] == 1 and earlier and t["value"] < max(earlier)
+    assert res.best["value"] == max(t["value"] for t in complete)
+    worst, spec = _worst_by_hand(rows, res.best["params"], [1000, 1001])  # the re-run on fresh seeds
+    assert res.fresh["seeds"] == [1000, 1001] and res.fresh["worst"] == pytest.approx(worst)
+    assert (tmp_path / "figures" / "history.png").stat().st_size > 1000
+    df = sweep_results(tmp_path)
+    assert len(df) == len(rows) and df.attrs["units"]["contracts.P1.margin"] == "m"
+
+    again = run_tune(d, tmp_path, settings=dataclasses.replace(res.settings, trials=4), workers=0, progress=False)
+    assert [t["number"] for t in again.trials[:3]] == [t["number"] for t in res.trials]
+    assert [t["value"] for t in again.trials[:3]] == [t["value"] for t in res.trials]
+    assert len(again.trials) == 4 and again.ran <= 2  # one new trial; the fresh re-run was stored
+    with pytest.raises(ConfigError, match="different"):
+        run_tune(tiny(seeds=[0]), tmp_path, workers=0, progress=False)
+
+
+def test_run_budget_is_never_exceeded(tmp_path: Path) -> None:
+    from hiercon_mj.experiments.tune.study import run_tune
+
+    d = tiny(tune={"trials": 10, "runs": 5, "sampler": "random", "pruner": "none"})
+    res = run_tune(d, tmp_path, workers=0, progress=False, rerun_best=False, figures=False)
+    assert res.runs_used <= 5 and len(res.trials) == 2  # 2 seeds per trial: a third would need 6 runs
+
+
+def test_dask_and_pool_give_the_same_trials(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+    from hiercon_mj.experiments.tune.study import run_tune
+
+    d = tiny(seeds=[0], tune={"trials": 2, "sampler": "random", "pruner": "none"})
+    inline = run_tune(d, tmp_path / "inline", workers=0, progress=False, rerun_best=False, figures=False)
+    pool = run_tune(d, tmp_path / "pool", workers=2, progress=False, rerun_best=False, figures=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster:
+        dask = run_tune(d, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False,
+                        rerun_best=False, figures=False)
+    for other in (pool, dask):
+        got = sorted((t["params"]["tracking.kp"], t["value"]) for t in other.trials)
+        want = sorted((t["params"]["tracking.kp"], t["value"]) for t in inline.trials)
+        assert got == want and not math.isnan(got[0][1])
+
+
+def test_cli_tune_against_a_sweep(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hiercon_mj.cli import main
+
+    f = tmp_path / "t.toml"
+    f.write_text(
+        f'name = "cli-tune"\nbase = "{(EXPERIMENTS / "thesis_ch7.toml").as_posix()}"\ndriver = "ideal"\n'
+        'mode = "random"\nsamples = 2\nseeds = [0]\nobjective = "contracts.P1.margin"\nmaximize = true\n'
+        '[fixed]\n"run.duration" = 80.0\n'
+        '[[parameters]]\nkey = "tracking.kp"\nlow = 4.0\nhigh = 40.0\nscale = "log"\n'
+        '[tune]\ntrials = 2\nruns = 2\n', encoding="utf-8")
+    assert main(["sweep", str(f), "--out", str(tmp_path / "s"), "--workers", "0", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["tune", str(f), "--out", str(tmp_path / "t"), "--workers", "0", "--no-progress",
+                 "--against", str(tmp_path / "s")]) == 0
+    out = capsys.readouterr().out
+    assert "best trial" in out and "re-run on fresh seeds [1000]" in out and "against" in out
+    assert " mm" in out and "000000" not in out  # rounded, with units
+    with pytest.raises(SystemExit):
+        main(["tune", str(f), "--sampler", "nope"])
