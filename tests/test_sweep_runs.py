@@ -189,3 +189,82 @@ def test_cli_sweep(tmp_path: Path) -> None:
     assert (tmp_path / "o" / "results.csv").read_text().count("\n") == 3
     assert len(sweep_results(tmp_path / "o")) == 2
     assert main(["sweep", str(tmp_path / "missing.toml")]) == 1
+
+
+@pytest.mark.parametrize("where", ["pool", "dask"])
+def test_ctrl_c_starts_nothing_more_and_keeps_the_running_points(where: str, tmp_path: Path) -> None:
+    d = small_sweep(parameters=[{"key": "tracking.goto_k_v", "values": [1.0, 1.5, 2.0, 2.5, 3.0, 3.5]}])
+
+    def ctrl_c_at_first_row(row: dict) -> None:
+        raise KeyboardInterrupt  # as if Ctrl-C landed in the parent while it stored the first row
+
+    if where == "pool":
+        res = run_sweep(d, tmp_path, workers=2, progress=False, on_row=ctrl_c_at_first_row)
+    else:
+        distributed = pytest.importorskip("distributed")
+        with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                      dashboard_address=None) as cluster:
+            res = run_sweep(d, tmp_path, scheduler=cluster.scheduler_address, progress=False,
+                            on_row=ctrl_c_at_first_row)
+    assert res.interrupted
+    # two points were running (capacity 2): both finished and were kept, none other started
+    assert len(res.rows) == 2 and all(r["status"] == "ok" for r in res.rows)
+    assert {p.name for p in (tmp_path / "runs").iterdir()} == {r["point"] for r in res.rows}
+    again = run_sweep(d, tmp_path, workers=0, progress=False)
+    assert sorted(again.skipped) == sorted(r["point"] for r in res.rows) and len(again.ran) == 4
+
+
+def test_parquet_table_has_units_and_matches_the_rows(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    from hiercon_mj.experiments.sweep import write_parquet
+
+    rows = [{"point": "a", "seed": 0, "status": "ok", "param.tracking.kp": 12.0, "param.mpc.q": "[1, 2]",
+             "contracts.P1.margin": 0.002, "spec_satisfied": True, "metrics.wall_s": 1.5, "laps_completed": 1},
+            {"point": "b", "seed": 1, "status": "error", "param.tracking.kp": 3.0, "param.mpc.q": "[3, 4]",
+             "contracts.P1.margin": float("nan"), "spec_satisfied": None, "metrics.wall_s": 0.1}]
+    path = tmp_path / "t.parquet"
+    write_parquet(rows, path, units={"tracking.kp": "1/s^2"})
+    table = pq.read_table(path)
+    unit = {f.name: (f.metadata or {}).get(b"unit", b"").decode() for f in table.schema}
+    # units from the tracking config's field docs and the summary's naming, written by hand here
+    assert unit["param.tracking.kp"] == "1/s^2" and unit["contracts.P1.margin"] == "m"
+    assert unit["metrics.wall_s"] == "s" and unit["spec_satisfied"] == "1" and unit["point"] == ""
+    df = table.to_pandas()
+    assert list(df["point"]) == ["a", "b"] and df["contracts.P1.margin"].iloc[0] == 0.002
+    assert df["contracts.P1.margin"].isna().iloc[1] and df["spec_satisfied"].iloc[0] == True  # noqa: E712
+    assert str(df["laps_completed"].dtype) in ("Int64", "float64", "int64") and df["param.mpc.q"].iloc[1] == "[3, 4]"
+
+
+def test_sweep_json_base_is_null_for_wheel_steps_and_numbers_are_rounded(tmp_path: Path) -> None:
+    import json
+
+    from hiercon_mj.experiments.sweep.report import best_line
+    from hiercon_mj.experiments.sweep.units import fmt
+
+    d = sweep_from_mapping({"name": "w", "kind": "wheel_step", "objective": "step.left_ratio",
+                            "parameters": [{"key": "knobs.asymmetry", "values": [0.0, 0.1]}]})
+    run_sweep(d, tmp_path, workers=0, progress=False, figures=False)
+    assert json.loads((tmp_path / "sweep.json").read_text())["base"] is None
+    assert fmt(0.028000000000000004, "m") == "28 mm" and fmt(4.6000000000000005, "s") == "4.6 s"
+    line = best_line(d, {"params": {"knobs.asymmetry": 0.30000000000000004}, "objective": 0.028000000000000004,
+                         "objective_std": 0.0, "runs": 1})
+    assert "0.3," not in line and "knobs.asymmetry = 0.3 " in line + " " and "0.028" in line
+    assert "000000" not in line
+
+
+def test_an_experiment_file_is_named_as_such() -> None:
+    from hiercon_mj.experiments.sweep import load_sweep
+
+    with pytest.raises(ConfigError, match="experiment file, not a sweep file"):
+        load_sweep(EXPERIMENTS / "thesis_ch7.toml")
+
+
+@pytest.mark.slow
+def test_sweep_bench_runs_quick() -> None:
+    from hiercon_mj.bench.sweep import run
+
+    r = run(quick=True)
+    assert [row["executor"] for row in r.rows][:4] == ["python loop", "run_sweep in-process", "process pool",
+                                                       "process pool"]
+    assert all(row["runs_per_min"] > 0 for row in r.rows)

@@ -85,10 +85,10 @@ def test_bad_tune_sections_name_the_problem(bad: dict, match: str) -> None:
 
 def tiny(**extra) -> object:
     data = {
-        "name": "tiny-tune", "base": "thesis_ch7.toml", "driver": "ideal", "seeds": [0, 1],
-        "fixed": {"run.duration": 80.0},
-        "parameters": [{"key": "tracking.kp", "low": 4.0, "high": 40.0, "scale": "log"},
-                       {"key": "tracking.kd", "low": 0.5, "high": 8.0, "scale": "log"}],
+        "name": "tiny-tune", "base": "lab_case1.toml", "driver": "ideal", "seeds": [0, 1],
+        "fixed": {"run.duration": 30.0},
+        "parameters": [{"key": "tracking.goto_k_v", "low": 1.0, "high": 4.0, "scale": "log"},
+                       {"key": "tracking.goto_k_omega", "low": 2.0, "high": 10.0}],
         "objective": "contracts.P1.margin", "maximize": True,
         "tune": {"trials": 3, "startup_trials": 2, "sampler_seed": 3},
     }
@@ -107,6 +107,11 @@ def test_tiny_study_prunes_exactly_reruns_and_resumes(tmp_path: Path) -> None:
     from hiercon_mj.experiments.tune.study import run_tune
 
     d = tiny()
+    # queue a good point, then a worse one (slow and sluggish): the second must be pruned after one seed
+    study = optuna.create_study(storage=f"sqlite:///{tmp_path / 'study.db'}", study_name=d.name,
+                                direction="maximize")
+    study.enqueue_trial({"tracking.goto_k_v": 3.0, "tracking.goto_k_omega": 6.0})
+    study.enqueue_trial({"tracking.goto_k_v": 1.0, "tracking.goto_k_omega": 2.0})
     res = run_tune(d, tmp_path, workers=0, progress=False)
     assert (tmp_path / "study.db").is_file() and not res.interrupted
     assert len(res.trials) == 3 and {t["state"] for t in res.trials} <= {"COMPLETE", "PRUNED"}
@@ -116,6 +121,12 @@ def test_tiny_study_prunes_exactly_reruns_and_resumes(tmp_path: Path) -> None:
         worst, spec = _worst_by_hand(rows, t["params"], [0, 1])
         assert t["runs"] == 2 and t["worst"] == pytest.approx(worst) and t["feasible"] == spec
         assert t["value"] == pytest.approx(worst if spec else worst - 1.0)
+    first_seed = {}
+    for t in res.trials[:2]:
+        mine = [r for r in rows if r["seed"] == 0 and r["param.tracking.goto_k_v"] == t["params"]["tracking.goto_k_v"]]
+        first_seed[t["number"]] = mine[0]["contracts.P1.margin"]
+    assert res.trials[0]["state"] == "COMPLETE" and first_seed[1] < res.trials[0]["value"]
+    assert res.trials[1]["state"] == "PRUNED" and res.trials[1]["runs"] == 1
     for t in res.trials:  # pruned only when already below the best trial finished before it
         if t["state"] == "PRUNED":
             earlier = [c["value"] for c in complete if c["number"] < t["number"]]
@@ -135,29 +146,20 @@ def test_tiny_study_prunes_exactly_reruns_and_resumes(tmp_path: Path) -> None:
         run_tune(tiny(seeds=[0]), tmp_path, workers=0, progress=False)
 
 
-def test_run_budget_is_never_exceeded(tmp_path: Path) -> None:
-    from hiercon_mj.experiments.tune.study import run_tune
-
-    d = tiny(tune={"trials": 10, "runs": 5, "sampler": "random", "pruner": "none"})
-    res = run_tune(d, tmp_path, workers=0, progress=False, rerun_best=False, figures=False)
-    assert res.runs_used <= 5 and len(res.trials) == 2  # 2 seeds per trial: a third would need 6 runs
-
-
 def test_dask_and_pool_give_the_same_trials(tmp_path: Path) -> None:
     distributed = pytest.importorskip("distributed")
     from hiercon_mj.experiments.tune.study import run_tune
 
+    # two trials at once on each; the random sampler asks in the same order, the ideal runs are deterministic
     d = tiny(seeds=[0], tune={"trials": 2, "sampler": "random", "pruner": "none"})
-    inline = run_tune(d, tmp_path / "inline", workers=0, progress=False, rerun_best=False, figures=False)
     pool = run_tune(d, tmp_path / "pool", workers=2, progress=False, rerun_best=False, figures=False)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster:
         dask = run_tune(d, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False,
                         rerun_best=False, figures=False)
-    for other in (pool, dask):
-        got = sorted((t["params"]["tracking.kp"], t["value"]) for t in other.trials)
-        want = sorted((t["params"]["tracking.kp"], t["value"]) for t in inline.trials)
-        assert got == want and not math.isnan(got[0][1])
+    got = sorted((t["params"]["tracking.goto_k_v"], t["value"]) for t in dask.trials)
+    want = sorted((t["params"]["tracking.goto_k_v"], t["value"]) for t in pool.trials)
+    assert got == want and len(got) == 2 and not math.isnan(got[0][1]) and got[0][0] != got[1][0]
 
 
 def test_cli_tune_against_a_sweep(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -165,16 +167,17 @@ def test_cli_tune_against_a_sweep(tmp_path: Path, capsys: pytest.CaptureFixture[
 
     f = tmp_path / "t.toml"
     f.write_text(
-        f'name = "cli-tune"\nbase = "{(EXPERIMENTS / "thesis_ch7.toml").as_posix()}"\ndriver = "ideal"\n'
+        f'name = "cli-tune"\nbase = "{(EXPERIMENTS / "lab_case1.toml").as_posix()}"\ndriver = "ideal"\n'
         'mode = "random"\nsamples = 2\nseeds = [0]\nobjective = "contracts.P1.margin"\nmaximize = true\n'
-        '[fixed]\n"run.duration" = 80.0\n'
-        '[[parameters]]\nkey = "tracking.kp"\nlow = 4.0\nhigh = 40.0\nscale = "log"\n'
-        '[tune]\ntrials = 2\nruns = 2\n', encoding="utf-8")
+        '[fixed]\n"run.duration" = 30.0\n'
+        '[[parameters]]\nkey = "tracking.goto_k_v"\nlow = 1.0\nhigh = 4.0\nscale = "log"\n'
+        '[tune]\ntrials = 5\nruns = 2\n', encoding="utf-8")  # the run budget ends the study at 2 trials
     assert main(["sweep", str(f), "--out", str(tmp_path / "s"), "--workers", "0", "--no-progress"]) == 0
     capsys.readouterr()
     assert main(["tune", str(f), "--out", str(tmp_path / "t"), "--workers", "0", "--no-progress",
                  "--against", str(tmp_path / "s")]) == 0
     out = capsys.readouterr().out
+    assert out.lstrip().startswith("2 trials") and "2 runs" in out  # never more than the budget
     assert "best trial" in out and "re-run on fresh seeds [1000]" in out and "against" in out
     assert " mm" in out and "000000" not in out  # rounded, with units
     with pytest.raises(SystemExit):

@@ -15,7 +15,8 @@ from collections.abc import Callable
 from typing import Any
 
 #: Known benchmark names (each a module in this package).
-BENCHMARKS: tuple[str, ...] = ("planning", "mpc", "tracker", "physics", "fullstack", "liveview", "rollout")
+BENCHMARKS: tuple[str, ...] = ("planning", "mpc", "tracker", "physics", "fullstack", "liveview", "rollout",
+                                 "sweep")
 
 
 @dataclasses.dataclass

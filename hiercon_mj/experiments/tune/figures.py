@@ -27,23 +27,27 @@ def history_figure(trials: Sequence[Mapping[str, Any]], path: str | Path, *, set
                    label: str | None = None, against_label: str = "random sweep") -> Path:
     """Draw the history: x = runs used (trial × seed) when the trial ended, y = objective [mm].
 
-    Feasible complete trials are dots, pruned ones crosses (at their value when stopped, an upper bound),
-    infeasible ones (below −penalty/2) are drawn at the bottom edge; lines are the best value so far.
+    Feasible complete trials are dots, pruned ones crosses (at their value when stopped, an upper bound);
+    the axis spans the best-so-far lines, and trials below it (infeasible ones: triangles; feasible ones:
+    open circles; pruned ones: crosses) sit on its bottom edge; lines are the best value so far.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.2, 4.4))
+    fig, ax = plt.subplots(figsize=(9.6, 4.4))
     label = label or f"{settings.sampler} (Optuna)"
     series = [(trials, label, "C0")] + ([(against, against_label, "C1")] if against else [])
     feasible_vals = [1e3 * float(h["value"]) for s, _, _ in series for h in s
                      if h["value"] is not None and h["feasible"] and h["state"] == "COMPLETE"]
     if feasible_vals:
-        lo, hi = min(feasible_vals), max(feasible_vals)
-        pad = max(0.1 * (hi - lo), 0.2)
-        ylo, yhi = lo - pad, hi + pad
+        # focus on where the best-so-far lines run: from the first trial's value up to the best one
+        firsts = [1e3 * _best_so_far(h)[1][0] for h, _, _ in series if h and np.isfinite(_best_so_far(h)[1][0])]
+        hi = max(feasible_vals)
+        lo = min([*firsts, hi - 1.0]) if firsts else min(feasible_vals)
+        span = max(hi - lo, 0.5)
+        ylo, yhi = lo - 0.8 * span, hi + 0.3 * span
     else:
         ylo, yhi = -1e3 * settings.infeasible_penalty, 0.0
     for hist, name, colour in series:
@@ -52,10 +56,15 @@ def history_figure(trials: Sequence[Mapping[str, Any]], path: str | Path, *, set
         feas = np.array([bool(h["feasible"]) for h in hist])
         pruned = np.array([h["state"] == "PRUNED" for h in hist])
         ok = feas & ~pruned
-        ax.plot(end[ok], vals[ok], "o", color=colour, ms=5, alpha=0.8, label=f"{name}: feasible trial")
+        inside = ok & (vals >= ylo)
+        ax.plot(end[inside], vals[inside], "o", color=colour, ms=5, alpha=0.8, label=f"{name}: feasible trial")
         if pruned.any():
-            ax.plot(end[pruned], np.clip(vals[pruned], ylo, yhi), "x", color=colour, ms=6,
+            ax.plot(end[pruned], np.clip(vals[pruned], ylo, yhi), "x", color=colour, ms=6, clip_on=False,
                     label=f"{name}: pruned (value when stopped)")
+        below = ok & (vals < ylo)
+        if below.any():
+            ax.plot(end[below], np.full(below.sum(), ylo), "o", color=colour, ms=5, mfc="none", clip_on=False,
+                    label=f"{name}: feasible, below the axis")
         bad = ~feas & ~pruned
         if bad.any():
             ax.plot(end[bad], np.full(bad.sum(), ylo), "v", color=colour, ms=6, alpha=0.6, clip_on=False,
@@ -70,10 +79,9 @@ def history_figure(trials: Sequence[Mapping[str, Any]], path: str | Path, *, set
                   "margin over seeds [mm]")
     ax.set_title(title or "trial history", fontsize=10)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
