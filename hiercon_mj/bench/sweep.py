@@ -16,6 +16,7 @@ the machine's free cores: on a shared machine it is noisy.
 
 from __future__ import annotations
 
+import logging
 import tempfile
 import time
 from pathlib import Path
@@ -59,12 +60,12 @@ def run(*, quick: bool = False) -> BenchResult:
         rows.append({"executor": "python loop", "workers": 0, "wall_s": loop_s, "runs_per_min": 60 * n / loop_s,
                      "ratio": 1.0})
 
-        def timed(name: str, workers: int, **kw: Any) -> None:
+        def timed(name: str, n_workers: int, **kw: Any) -> None:
             t0 = time.perf_counter()
-            res = run_sweep(defn, root / name, progress=False, figures=False, **kw)
+            res = run_sweep(defn, root / f"{name}-{n_workers}", progress=False, figures=False, **kw)
             wall = time.perf_counter() - t0
             assert len(res.ran) == n, (name, len(res.ran))
-            rows.append({"executor": name, "workers": workers, "wall_s": wall, "runs_per_min": 60 * n / wall,
+            rows.append({"executor": name, "workers": n_workers, "wall_s": wall, "runs_per_min": 60 * n / wall,
                          "ratio": loop_s / wall})
 
         timed("run_sweep in-process", 0, workers=0)
@@ -76,7 +77,8 @@ def run(*, quick: bool = False) -> BenchResult:
             extra["dask"] = "not installed"
         else:
             t0 = time.perf_counter()
-            with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+            with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                              silence_logs=logging.WARNING) as cl:
                 extra["dask_cluster_start_s"] = time.perf_counter() - t0
                 timed("dask LocalCluster", 2, scheduler=cl.scheduler_address)
     best = min(r["wall_s"] for r in rows[1:])
