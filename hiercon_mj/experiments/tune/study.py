@@ -330,7 +330,9 @@ def run_tune(
 
         figs["history"] = history_figure(trials, out / "figures" / "history.png", settings=settings,
                                          against=score_sweep(against, defn, settings) if against else None,
-                                         title=f"{defn.name}: {settings.sampler} vs runs")
+                                         title=f"{defn.name}: Optuna {settings.sampler}, pruner {settings.pruner}"
+                                         + (" vs a sweep of the same file" if against else "")
+                                         + f"; seeds {list(defn.seeds)}")
     result = TuneResult(out, storage, defn.name, trials, best, fresh, sum(t["runs"] for t in trials), ran,
                         interrupted, time.perf_counter() - t0, figs, settings)
     (out / BEST_NAME).write_text(json.dumps(json_safe({"best": best, "fresh": fresh}), indent=2), encoding="utf-8")
