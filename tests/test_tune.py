@@ -83,6 +83,27 @@ def test_bad_tune_sections_name_the_problem(bad: dict, match: str) -> None:
         tune_settings(bad, source="f.toml")
 
 
+def test_shipped_tuning_problem_matches_its_random_sweep() -> None:
+    from hiercon_mj.experiments.sweep import load_sweep, plan_tasks
+
+    d = load_sweep(EXPERIMENTS / "tune_thesis_gains.toml")
+    s = tune_settings(d.tune)
+    assert s.sampler == "tpe" and s.runs == d.samples * len(d.seeds) and len(d.seeds) >= 3
+    assert set(s.fresh(d.seeds)).isdisjoint(d.seeds)
+    assert d.fixed["sim.preset"] in ("lab", "worn")
+    assert len(plan_tasks(d, "/nonexistent-not-written")) == s.runs  # every point of the sweep validates
+
+
+def test_an_invalid_suggested_point_fails_and_is_not_queued_again(tmp_path: Path) -> None:
+    from hiercon_mj.experiments.tune.study import run_tune
+
+    d = tiny(parameters=[{"key": "tracking.goto_k_v", "low": -2.0, "high": -1.0}])  # gains must be positive
+    with pytest.raises(ConfigError, match="goto_k_v"):
+        run_tune(d, tmp_path, workers=0, progress=False)
+    study = optuna.load_study(study_name=d.name, storage=f"sqlite:///{tmp_path / 'study.db'}")
+    assert [t.state.name for t in study.trials] == ["FAIL"]
+
+
 def tiny(**extra) -> object:
     data = {
         "name": "tiny-tune", "base": "lab_case1.toml", "driver": "ideal", "seeds": [0, 1],

@@ -274,7 +274,11 @@ def run_tune(
     def start_trial() -> None:
         trial = study.ask(fixed_distributions={k: dist for k, (_p, dist) in dists.items()})
         params = {k: _decode(p, trial.params[k]) for k, (p, _d) in dists.items()}
-        builder.validate(params)
+        try:
+            builder.validate(params)
+        except ConfigError:
+            study.tell(trial, state=TrialState.FAIL)  # not queued again: the point itself is invalid
+            raise
         a = _Active(trial, params, list(defn.seeds))
         active[trial.number] = a
         advance(a)
