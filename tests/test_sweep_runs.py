@@ -268,3 +268,26 @@ def test_sweep_bench_runs_quick() -> None:
     assert [row["executor"] for row in r.rows][:4] == ["python loop", "run_sweep in-process", "process pool",
                                                        "process pool"]
     assert all(row["runs_per_min"] > 0 for row in r.rows)
+
+
+def test_sweep_and_tune_packages_have_no_import_cycle() -> None:
+    import ast
+
+    import networkx as nx
+
+    pkg_root = Path(__file__).resolve().parents[1] / "hiercon_mj" / "experiments"
+    graph = nx.DiGraph()
+    for pkg in ("sweep", "tune"):
+        for f in (pkg_root / pkg).glob("*.py"):
+            mod = f"hiercon_mj.experiments.{pkg}.{f.stem}".removesuffix(".__init__")
+            graph.add_node(mod)
+            for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):  # function-level imports too
+                if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith(
+                        ("hiercon_mj.experiments.sweep", "hiercon_mj.experiments.tune")):
+                    graph.add_edge(mod, node.module)
+    cycles = list(nx.simple_cycles(graph))  # an edge into a package is one into its __init__, which imports all
+    assert not cycles, cycles
+    assert not any(graph.has_edge(f"hiercon_mj.experiments.sweep.{m}", "hiercon_mj.experiments.sweep.run")
+                   for m in ("spec", "units", "table", "figures", "report", "tasks", "executors"))
+    assert not any(n.startswith("hiercon_mj.experiments.tune") for n in graph.successors(
+        "hiercon_mj.experiments.sweep.run"))
