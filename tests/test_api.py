@@ -102,6 +102,6 @@ def test_notebook_example_runs_headless(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "notebook_example.py"), str(tmp_path)],
                           capture_output=True, text=True, env=env, timeout=300, stdin=subprocess.DEVNULL)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "worst P1 margin" in proc.stdout and "prefix ['c31', 'c21']" in proc.stdout
+    assert "worst P1 margin" in proc.stdout and "suffix ['c31', 'c21'" in proc.stdout
     assert (tmp_path / "margins.png").stat().st_size > 1000
     assert (tmp_path / "run" / "samples.parquet").is_file() and (tmp_path / "run" / "log.mcap").is_file()
