@@ -158,4 +158,9 @@ def build_arena(
     arena.option.timestep = float(timestep) if timestep is not None else robot_proto.option.timestep or 0.002
     arena.option.integrator = robot_proto.option.integrator or "implicitfast"
     arena.option.cone = robot_proto.option.cone or "elliptic"
+    # Constraint islands as the robot model says (models/elisa3.xml turns them off: measured faster, same
+    # results to solver tolerance); MuJoCo's default (on) for a robot model that does not say.
+    island = robot_proto.option.flag.island if robot_proto.option.flag is not None else None
+    if island is not None:
+        arena.option.flag.island = island
     return arena
