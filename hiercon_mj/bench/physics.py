@@ -6,7 +6,10 @@ the "lab" preset so latency, noise and dropouts are all being processed; baselin
 ``mujoco.mj_step(model, data, nstep)`` call over the same simulated time on the same compiled model with
 constant controls (pure physics, no Python per step), in the same process. Rows: ``robots``, ``rtf``
 (simulated s per wall s, ours), ``bare_rtf``, ``overhead`` (our wall time / bare wall time),
-``steps_per_s`` (ours).
+``steps_per_s`` (ours), ``bare_rtf_islands`` (bare physics with MuJoCo's constraint islands on, the
+setting before models/elisa3.xml turned them off, same process) and ``profile``: where bare ``mj_step``
+spends its time, as fractions of the step from MuJoCo's own timers (``data.timer``; the median over
+chunks of 100 steps, so that a chunk preempted on a loaded machine does not count).
 """
 
 from __future__ import annotations
@@ -23,6 +26,11 @@ from hiercon_mj.planning.workspace import grid_workspace
 from hiercon_mj.sim.knobs import preset
 
 ROBOTS: tuple[int, ...] = (1, 3, 10)
+
+#: Stages of ``mj_step`` reported by :func:`profile` (MuJoCo timer names, lower case, without ``mjTIMER_``).
+STAGES: tuple[str, ...] = ("pos_kinematics", "pos_inertia", "pos_collision", "pos_make", "pos_project",
+                           "velocity", "actuation", "constraint", "advance")
+_ISLAND = int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
 
 
 def _ours(drv: MujocoDriver, duration: float) -> float:
@@ -52,6 +60,30 @@ def _bare(drv: MujocoDriver, duration: float) -> float:
     return time.perf_counter() - t0
 
 
+def profile(model: mujoco.MjModel, data: mujoco.MjData, *, chunks: int = 20, chunk: int = 100) -> dict[str, float]:
+    """Fractions of bare ``mj_step`` per stage (:data:`STAGES`, plus ``step_us``: µs per step, wall).
+
+    Each stage's time per step is the median over ``chunks`` runs of ``chunk`` steps (from a copy of
+    ``data``, constant controls); fractions are of the median whole step.
+    """
+    d = mujoco.MjData(model)
+    mujoco.mj_copyData(d, model, data)
+    d.ctrl[:] = 10.0
+    per: dict[str, list[float]] = {k: [] for k in (*STAGES, "step")}
+    timers = {k: int(getattr(mujoco.mjtTimer, "mjTIMER_" + k.upper())) for k in per}
+    for _ in range(chunks):
+        for i in range(int(mujoco.mjtTimer.mjNTIMER)):
+            d.timer[i].duration = 0.0
+            d.timer[i].number = 0
+        mujoco.mj_step(model, d, nstep=chunk)
+        for k, i in timers.items():
+            per[k].append(d.timer[i].duration / chunk)
+    step = median(per["step"])
+    out = {k: median(per[k]) / step for k in STAGES}
+    out["step_us"] = step * 1e6
+    return out
+
+
 def run(*, quick: bool = False) -> BenchResult:
     """Run the benchmark; ``quick`` simulates 0.2 s once per size instead of 2 s five times."""
     duration, repeat = (0.2, 1) if quick else (2.0, 5)
@@ -63,10 +95,16 @@ def run(*, quick: bool = False) -> BenchResult:
         drv = MujocoDriver(ws, names, knobs={name: preset("lab") for name in names})
         _ours(drv, min(duration, 0.05))  # warm-ups
         _bare(drv, min(duration, 0.05))
-        ours, bare = [], []
-        for _ in range(repeat):  # interleaved, so load changes on a shared machine hit both alike
+        ours, bare, islands = [], [], []
+        m = drv.model
+        for _ in range(repeat):  # interleaved, so load changes on a shared machine hit all alike
             ours.append(_ours(drv, duration))
             bare.append(_bare(drv, duration))
+            flags = m.opt.disableflags
+            m.opt.disableflags = flags & ~_ISLAND
+            islands.append(_bare(drv, duration))
+            m.opt.disableflags = flags
+        prof = profile(m, drv.data, chunks=3 if quick else 20)
         drv.close()
         o, b = median(ours), median(bare)
         rows.append({
@@ -75,6 +113,8 @@ def run(*, quick: bool = False) -> BenchResult:
             "bare_rtf": duration / b,
             "overhead": o / b,
             "steps_per_s": duration / drv.timestep / o,
+            "bare_rtf_islands": duration / median(islands),
+            "profile": prof,
         })
         if n == 1:
             ours_ms_1, bare_ms_1 = o / duration * 1e3, b / duration * 1e3
