@@ -54,9 +54,11 @@
   <compiler angle="radian" autolimits="true"/>
   <!-- Constraint islands off (measured, `hiercon bench physics`): every robot is an island of its own with
        2-4 contacts, so the per-island bookkeeping costs more than it saves; one Newton solve over all of
-       them is 1.05x / 1.02x / 1.18x faster for 1 / 3 / 10 robots (median CPU time, same process). Results:
-       bit-identical for one robot; for several, equal to the solver's tolerance, which a violent
-       robot-robot push can amplify chaotically (tests/test_sim_physics_settings.py). Timestep 1 ms stays:
+       them is 1.04-1.08x / 1.01-1.06x / 1.17-1.19x faster for 1 / 3 / 10 robots (median CPU time, same
+       process, three sessions). Results:
+       bit-identical for one robot; for several, equal to the solver's tolerance, which contacts
+       making and breaking amplify to ~0.2 mm over 3 s of random wheel steps, as much as a change of the
+       solver tolerance does (tests/test_sim_physics_settings.py). Timestep 1 ms stays:
        2 ms would be 2x faster but rolls 0.1 % slower (the 3 ms wheel contacts are clamped to 2 timesteps). -->
   <option timestep="0.001" integrator="implicitfast" cone="elliptic">
     <flag island="disable"/>
