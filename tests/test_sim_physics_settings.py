@@ -101,7 +101,7 @@ def test_three_robots_within_the_solver_noise_of_islands_on() -> None:
 
     One global Newton solve and per-island solves agree to the solver's tolerance, and the wheels' and
     sliders' contacts, making and breaking, turn that into ~0.2 mm / 4 mrad here (measured); changing the
-    solver tolerance from 1e-8 to 1e-6 with islands on moves the same kind of trace by 0.1 mm.
+    solver tolerance from 1e-8 to 1e-6 with islands on moves a one-robot trace of 6 s of such steps by 0.1 mm.
     """
     names = ("a", "b", "c")
     poses = {"a": (0.3, 0.3, 0.0), "b": (1.0, 0.6, 1.0), "c": (0.5, 1.2, -2.0)}
