@@ -59,7 +59,8 @@
        bit-identical for one robot; for several, equal to the solver's tolerance, which contacts
        making and breaking amplify to ~0.2 mm over 3 s of random wheel steps, as much as a change of the
        solver tolerance does (tests/test_sim_physics_settings.py). Timestep 1 ms stays:
-       2 ms would be 2x faster but rolls 0.1 % slower (the 3 ms wheel contacts are clamped to 2 timesteps). -->
+       2 ms would be 2x faster but rolls 0.1 % slower (the 3 ms wheel contacts are clamped to 2 timesteps;
+       with the wheels' solimp d0 0.94 it is within 0.01 %: README, "What bounds the bare physics"). -->
   <option timestep="0.001" integrator="implicitfast" cone="elliptic">
     <flag island="disable"/>
   </option>
