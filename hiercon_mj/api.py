@@ -65,10 +65,10 @@ def _resolve(exp: ExperimentLike) -> tuple[Experiment, Path | None]:
 def plan(exp: ExperimentLike) -> Any:
     """The optimal accepting run of an experiment (``hiercon plan``): a :class:`hiercon_mj.planning.Plan`
     (``.robots[name].prefix/.suffix``, ``.cost``, ``.stats``, ``.to_json()``)."""
-    from hiercon_mj.planning.planner import Planner
+    from hiercon_mj.runtime.setup import planner_for
 
     e, base = _resolve(exp)
-    planner = Planner.from_experiment(e, base_dir=base)
+    planner = planner_for(e, base_dir=base)
     return planner.plan(planner.experiment_start(e))
 
 

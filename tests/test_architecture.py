@@ -68,9 +68,6 @@ FACADE: tuple[tuple[str, str], ...] = (("hiercon_mj", "hiercon_mj.api"),)
 
 #: Known violations another change removes; each must still exist (a fixed one must leave this list).
 PENDING: dict[tuple[str, str], str] = {
-    ("hiercon_mj.planning.planner", "hiercon_mj.sets"):
-        "Planner.from_experiment builds the filter from exp.mpc; issue 14 builds the Planner from a workspace, "
-        "a spec and a planning config, and the runtime passes the filter",
 }
 
 

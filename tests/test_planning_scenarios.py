@@ -12,7 +12,8 @@ import pytest
 
 from hiercon_mj.cli import main
 from hiercon_mj.experiment import load_experiment
-from hiercon_mj.planning import Planner, plan_experiment
+from hiercon_mj.planning import Planner
+from hiercon_mj.runtime.setup import plan_experiment, planner_for
 from hiercon_mj.spec import evaluate
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
@@ -33,7 +34,7 @@ def planners():
     out = {}
     for name in [*REPORTED, "team3"]:
         exp = load_experiment(EXPERIMENTS / f"{name}.toml")
-        out[name] = (exp, Planner.from_experiment(exp))
+        out[name] = (exp, planner_for(exp))
     return out
 
 

@@ -256,7 +256,7 @@ def test_sweep_json_base_is_null_for_wheel_steps_and_numbers_are_rounded(tmp_pat
 def test_an_experiment_file_is_named_as_such() -> None:
     from hiercon_mj.experiments.sweep import load_sweep
 
-    with pytest.raises(ConfigError, match="is an experiment file .*it is not a sweep file"):
+    with pytest.raises(ConfigError, match=r"is an experiment file .*it is not a sweep file"):
         load_sweep(EXPERIMENTS / "thesis_ch7.toml")
 
 

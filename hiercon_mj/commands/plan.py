@@ -7,9 +7,10 @@ import dataclasses
 import json
 import sys
 import time
+from pathlib import Path
 
 from hiercon_mj.experiment import load_experiment
-from hiercon_mj.planning.planner import Planner
+from hiercon_mj.runtime.setup import planner_for
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,7 +33,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.no_check_transitions:
         exp = exp.replace(planning=dataclasses.replace(exp.planning, check_transitions=False))
     t0 = time.perf_counter()
-    planner = Planner.from_experiment(exp)
+    planner = planner_for(exp, base_dir=Path(args.file).parent)
     t_setup = (time.perf_counter() - t0) * 1e3
     start = planner.experiment_start(exp)
     plan = planner.plan(start)

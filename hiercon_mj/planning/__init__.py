@@ -9,14 +9,14 @@ Public API::
     Planner(workspace, robot_names, spec, *, config, engine="auto", ...) with .plan(start_cells,
         automaton_states=None), .valuation(team_cells), .automaton (BuchiAutomaton: .step(states, valuation))
     Planner.from_config(workspace | WorkspaceConfig, SpecConfig, PlanningConfig, robot_names, *,
-        transition_filter=None, base_dir=None), Planner.from_experiment(exp, ...)
-    plan_experiment(exp, *, transition_filter=None) -> Plan
+        transition_filter=None, base_dir=None)
+    (an experiment's planner, with the N-step reachability filter from sets: hiercon_mj.runtime.setup.planner_for)
     Plan (.robots[name].prefix/.suffix, .team_prefix/.team_suffix, .automaton_prefix/.automaton_suffix,
         .word.prefix/.word.cycle, .cost, .formula, .stats), RobotPlan, Word
 """
 
 from hiercon_mj.planning.plan import Plan, RobotPlan, Word
-from hiercon_mj.planning.planner import Planner, plan_experiment
+from hiercon_mj.planning.planner import Planner
 from hiercon_mj.planning.s3 import TransitionFilter, build_s3
 from hiercon_mj.planning.team import TeamSystem, robot_ap
 from hiercon_mj.planning.workspace import Cell, Workspace, grid_workspace, make_cell, workspace_from_config
@@ -33,7 +33,6 @@ __all__ = [
     "build_s3",
     "grid_workspace",
     "make_cell",
-    "plan_experiment",
     "robot_ap",
     "workspace_from_config",
 ]

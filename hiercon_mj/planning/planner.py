@@ -336,30 +336,6 @@ class Planner:
         return cls(ws, robot_names, what, config=planning, deterministic=spec.deterministic,
                    transition_filter=transition_filter, engine=engine)
 
-    @classmethod
-    def from_experiment(
-        cls, exp: Experiment, *, transition_filter: TransitionFilter | None = None, base_dir: str | Path | None = None
-    ) -> Planner:
-        """A planner for an :class:`~hiercon_mj.experiment.Experiment`.
-
-        When ``transition_filter`` is None and ``exp.planning.check_transitions`` is true, the filter is
-        :func:`hiercon_mj.sets.transition_filter_for` ``(workspace, exp.mpc)``; a failure there is raised,
-        never skipped. ``base_dir`` resolves a relative ``spec.hoa_file``.
-        """
-        workspace = workspace_from_config(exp.workspace)
-        if transition_filter is None and exp.planning.check_transitions:
-            from hiercon_mj.sets import transition_filter_for
-
-            transition_filter = transition_filter_for(workspace, exp.mpc)
-        return cls.from_config(workspace, exp.spec, exp.planning, [r.name for r in exp.robots],
-                               transition_filter=transition_filter, base_dir=base_dir)
-
     def experiment_start(self, exp: Experiment) -> tuple[str, ...]:
         """The start cells of an experiment's robots (from their start positions)."""
         return self.start_cells_at([r.start for r in exp.robots])
-
-
-def plan_experiment(exp: Experiment, *, transition_filter: TransitionFilter | None = None) -> Plan:
-    """The optimal plan of an experiment from its robots' start positions (see :meth:`Planner.from_experiment`)."""
-    planner = Planner.from_experiment(exp, transition_filter=transition_filter)
-    return planner.plan(planner.experiment_start(exp))

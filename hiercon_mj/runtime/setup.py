@@ -77,6 +77,33 @@ def build_components(exp: Experiment, *, cache_dir: str | Path | None = None,
     return Components(exp, ws, sets, tf, planner, plan, tuple(start), times)
 
 
+def planner_for(exp: Experiment, *, transition_filter: Any = None, base_dir: str | Path | None = None) -> Any:
+    """The :class:`~hiercon_mj.planning.Planner` of an experiment, with the transition filter of the N-step
+    reachability check (:func:`hiercon_mj.sets.transition_filter_for` on the experiment's MPC parameters)
+    when ``planning.check_transitions`` is on and no ``transition_filter`` is given. The runtime is where
+    sets and planning meet: planning takes the allowed transitions as an input. ``base_dir`` resolves a
+    relative ``spec.hoa_file``.
+
+    Raises:
+        WorkspaceError / SpecError / PlanningError: from the layers, naming what is wrong.
+    """
+    from hiercon_mj.planning import Planner
+
+    ws = workspace_from_config(exp.workspace)
+    if transition_filter is None and exp.planning.check_transitions:
+        from hiercon_mj.sets import transition_filter_for
+
+        transition_filter = transition_filter_for(ws, exp.mpc)
+    return Planner.from_config(ws, exp.spec, exp.planning, [r.name for r in exp.robots],
+                               transition_filter=transition_filter, base_dir=base_dir)
+
+
+def plan_experiment(exp: Experiment, *, transition_filter: Any = None, base_dir: str | Path | None = None) -> Any:
+    """The optimal plan of an experiment from its robots' start positions (:func:`planner_for`)."""
+    planner = planner_for(exp, transition_filter=transition_filter, base_dir=base_dir)
+    return planner.plan(planner.experiment_start(exp))
+
+
 def _filter_from_sets(sets: Any) -> Any:
     from hiercon_mj.sets import TransitionFilter
 
