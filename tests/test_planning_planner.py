@@ -8,8 +8,9 @@ import pytest
 
 from hiercon_mj.errors import PlanningError, SpecError
 from hiercon_mj.experiment import experiment_from_dict
-from hiercon_mj.planning import Planner, grid_workspace, plan_experiment
+from hiercon_mj.planning import Planner, grid_workspace
 from hiercon_mj.planning.config import PlanningConfig
+from hiercon_mj.runtime.setup import plan_experiment
 from hiercon_mj.spec import evaluate, translate
 
 THESIS = "G F b & G(b -> X !b U F g) & G !(b & g) & G !d"
