@@ -45,7 +45,7 @@ def test_bench_fullstack_quick_rows(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "fullstack", "--quick", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     rows = {r["scenario"]: r for r in res["rows"]}
-    assert set(rows) == {"thesis_ch7", "thesis_ch7/est20Hz", "team3"}
+    assert set(rows) == {"thesis_ch7", "thesis_ch7/est20Hz", "team3", "team5", "team10"}
     for r in rows.values():
         # shape only: timings are the benchmark's to report, not a test's to judge (a loaded machine can
         # even time the bare physics slower than the full stack)

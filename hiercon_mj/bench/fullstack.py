@@ -1,6 +1,7 @@
 """``hiercon bench fullstack``: real-time factor of the whole hierarchy on MuJoCo vs bare physics.
 
-For ``thesis_ch7`` (one robot; also with the estimator at 20 Hz) and ``team3`` (three robots): ours = the
+For ``thesis_ch7`` (one robot; also with the estimator at 20 Hz), ``team3``, ``team5`` and ``team10`` (three,
+five and ten robots: the cost as the team grows): ours = the
 full stack — planner events, MPC every T, interpolator + tracker every tracker period, estimator,
 contract signal recording, MuJoCo driver — over one lap (``quick``: 10 s of simulated time); baseline =
 bare ``mujoco.mj_step(model, data, nstep)`` on the same compiled arena (same robots, same timestep) over
@@ -38,6 +39,8 @@ SCENARIOS: tuple[tuple[str, str, dict[str, object]], ...] = (
     ("thesis_ch7", "thesis_ch7", {}),
     ("thesis_ch7/est20Hz", "thesis_ch7", {"run.estimator_period": 0.05}),
     ("team3", "team3", {}),
+    ("team5", "team5", {}),
+    ("team10", "team10", {}),
 )
 
 
