@@ -257,8 +257,13 @@ class LabConfig:
     battery_min: float = field(0.15, doc="refuse to start / flag health below this state of charge [0..1]")
     pose_tolerance: float = field(0.05, doc="reset(): max distance between mocap and the expected start [m]")
     heading_tolerance: float = field(0.35, doc="reset(): max heading error at the start [rad]")
+    compensation: tuple[str, ...] = field(
+        (), doc="compensation presets (wheel maps, one per robot; each names its robot and radio address); () = off")
+    wheel_loop: str = field("off", doc="PC-side wheel-speed loop on mocap: 'off', 'pi' or 'p'; needs presets")
 
     def __post_init__(self) -> None:
+        if self.wheel_loop not in ("off", "pi", "p"):
+            raise ValueError(f"`wheel_loop` must be 'off', 'pi' or 'p', got {self.wheel_loop!r}")
         names = [r.name for r in self.robots]
         if len(set(names)) != len(names):
             raise ValueError(f"lab robot names must be unique, got {names}")

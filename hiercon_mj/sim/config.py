@@ -17,9 +17,14 @@ class SimConfig:
     command_period: float = field(0.01, doc="command (radio) period [s]; a multiple of timestep")
     preset: str = field("nominal", doc="robot preset: 'nominal', 'webots', 'lab', 'worn', or a preset TOML file")
     model_path: str | None = field(None, doc="robot MJCF file; None = the packaged models/elisa3.xml")
+    compensation: tuple[str, ...] = field(
+        (), doc="compensation presets (wheel maps, one per robot, written by `hiercon calibrate`); () = off")
+    wheel_loop: str = field("off", doc="PC-side wheel-speed loop: 'off', 'pi' or 'p' (the thesis's); needs presets")
 
     def __post_init__(self) -> None:
         for name in ("timestep", "observation_period", "command_period"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"`{name}` must be a positive number of seconds, got {v!r}")
+        if self.wheel_loop not in ("off", "pi", "p"):
+            raise ValueError(f"`wheel_loop` must be 'off', 'pi' or 'p', got {self.wheel_loop!r}")
