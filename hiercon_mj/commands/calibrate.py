@@ -7,6 +7,12 @@ effects that a test cannot tell from absent written as 0. Refuses (exit status 1
 log it cannot calibrate: an ideal-driver run, a truncated log, too little excitation. Writes, per robot,
 ``preset.toml`` (use it as ``sim.preset`` or ``robots[].preset``), ``calibration.json``, ``report.md``
 and ``figures/profiles.png`` into ``OUT/<robot>/``.
+
+``hiercon calibrate --manoeuvre FILE [--driver mujoco|lab] [--robot R] [--out DIR]`` first drives the
+documented excitation sequence (:mod:`hiercon_mj.experiments.manoeuvre`: straight segments, turns, speed
+steps, a deadband probe) on each robot of the experiment, with compensation off, logs it, fits it, and
+also writes ``compensation.toml`` (the wheel map; name it in ``[sim] compensation`` or
+``[lab] compensation``). The robot starts from the workspace's centre (MuJoCo) or where it stands (lab).
 """
 
 from __future__ import annotations
@@ -19,7 +25,10 @@ from typing import Any
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="fit MuJoCo robot knobs to a recorded run; writes a robot preset")
-    p.add_argument("log", help="run directory or log.mcap")
+    p.add_argument("log", nargs="?", help="run directory or log.mcap (not with --manoeuvre)")
+    p.add_argument("--manoeuvre", metavar="FILE", help="experiment file: drive the calibration manoeuvre on its "
+                   "robots, then fit (writes compensation.toml too)")
+    p.add_argument("--driver", help="with --manoeuvre: the driver (default: the experiment's run.driver)")
     p.add_argument("--robot", help="robot to calibrate (default: every robot of the run)")
     p.add_argument("--out", help="output directory (default: LOG_DIR/calibration)")
     p.add_argument("--base", default="nominal", help="preset the fit starts from (name or .toml; default nominal)")
@@ -38,6 +47,12 @@ def main(args: argparse.Namespace) -> int:
     from hiercon_mj.runtime.log import read_run
     from hiercon_mj.sim import resolve_preset
 
+    if args.manoeuvre:
+        if args.log:
+            raise ConfigError("give either a recorded run (LOG) or --manoeuvre FILE, not both")
+        return _manoeuvre(args)
+    if not args.log:
+        raise ConfigError("nothing to calibrate: give a recorded run (LOG) or --manoeuvre FILE")
     try:
         run = read_run(args.log)
     except FileNotFoundError as exc:
@@ -60,6 +75,54 @@ def main(args: argparse.Namespace) -> int:
         paths = write_calibration(res, out / robot, source=str(args.log))
         print(format_result(res))
         print(f"  preset: {paths['preset']}", file=sys.stderr)
+        for note in res.notes:
+            print(f"  note: {note}", file=sys.stderr)
+    return 0
+
+
+def _manoeuvre(args: argparse.Namespace) -> int:
+    """Drive the manoeuvre on each robot of the experiment (compensation off), fit, write presets."""
+    import dataclasses
+
+    from hiercon_mj.errors import ConfigError
+    from hiercon_mj.experiment import load_experiment
+    from hiercon_mj.experiments.manoeuvre import calibrate_by_manoeuvre
+    from hiercon_mj.planning.workspace import workspace_from_config
+    from hiercon_mj.runtime.setup import make_driver
+    from hiercon_mj.sim import resolve_preset
+
+    exp = load_experiment(args.manoeuvre)
+    exp = exp.replace(sim=dataclasses.replace(exp.sim, compensation=(), wheel_loop="off"))
+    if exp.lab is not None:
+        exp = exp.replace(lab=dataclasses.replace(exp.lab, compensation=(), wheel_loop="off"))
+    kind = args.driver or exp.run.driver
+    names = [r.name for r in exp.robots]
+    if args.robot and args.robot not in names:
+        raise ConfigError(f"robot {args.robot!r} is not in {args.manoeuvre!r}; robots: {', '.join(names)}")
+    ws = workspace_from_config(exp.workspace)
+    out = Path(args.out) if args.out else Path("runs") / f"calibration_{exp.name}"
+    base = resolve_preset(args.base)
+    x0, y0, x1, y1 = ws.bounds
+    for r in exp.robots:
+        if args.robot and r.name != args.robot:
+            continue
+        drv = make_driver(exp, ws, kind)
+        try:
+            if kind == "lab":
+                est = drv.observe().robots[r.name].pose
+                if est is None:
+                    raise ConfigError(f"robot {r.name!r}: no mocap pose, cannot start the manoeuvre")
+                start = (float(est[0]), float(est[1]), float(est[2]))
+            else:
+                start = (0.5 * (x0 + x1), 0.5 * (y0 + y1), float(r.heading))
+            address = exp.lab.robot(r.name).address if (kind == "lab" and exp.lab is not None) else None
+            m, res, paths = calibrate_by_manoeuvre(drv, r.name, ws, start, out / r.name, seed=exp.run.seed,
+                                                   base=base, address=address, bootstrap=args.bootstrap)
+        finally:
+            drv.close()
+        print(format_result(res))
+        print(f"  preset: {paths['preset']}\n  compensation: {paths['compensation']} (wheel gains "
+              f"{m.wheel_gain[0]:.4f}, {m.wheel_gain[1]:.4f}; {m.excitation_s:.1f} s of excitation)", file=sys.stderr)
         for note in res.notes:
             print(f"  note: {note}", file=sys.stderr)
     return 0

@@ -148,6 +148,10 @@ def build_point_experiment(base: Mapping[str, Any], overrides: Mapping[str, Any]
             save_preset(knobs, path, comment=f"sweep point knobs for robot {robot['name']!r}: {knob_o}")
             data["robots"][i]["preset"] = str(path.resolve())
         exp = experiment_from_dict(data)
+    if run_dir is not None:  # `sim.compensation = ["manoeuvre"]`: fit the point's robot on its own run first
+        from hiercon_mj.experiments.manoeuvre import resolve_manoeuvre_compensation
+
+        exp = resolve_manoeuvre_compensation(exp, run_dir)
     return exp
 
 
