@@ -400,13 +400,17 @@ class CompensatedDriver(Driver):
         wheel_base: L [m] (the wheel loop's mocap speeds).
         loop: wheel-loop design, or ``None`` for the map alone.
         dither: carry the quantization error (sigma-delta); ``False`` rounds each command alone.
+        predict: latency-aware observations: each mapped robot's pose and odometry are moved forward, from
+            the pose sample's time to now + the command latency, by the wheel speeds commanded over that
+            span (the commands already on their way, as the map makes the wheels do them): what the
+            next command will act on (a Smith predictor in the driver layer; :meth:`_predict`).
 
     Raises:
         ConfigError: a map for a robot the driver does not have, a map checked for another robot.
     """
 
     def __init__(self, inner: Driver, maps: Mapping[str, WheelMap], *, speed_max: float, wheel_base: float,
-                 loop: LoopGains | None = None, dither: bool = True) -> None:
+                 loop: LoopGains | None = None, dither: bool = True, predict: bool = False) -> None:
         unknown = sorted(set(maps) - set(inner.robot_names))
         if unknown:
             raise ConfigError(f"compensation preset for robot {unknown[0]!r}, which is not in this experiment "
@@ -426,6 +430,9 @@ class CompensatedDriver(Driver):
         self.loops = {n: WheelLoop(loop, wheel_base=wheel_base, delay=m.command_latency)
                       for n, m in self.maps.items()} if loop is not None else {}
         self.wheel_base = float(wheel_base)
+        self.predict = predict
+        self._wanted: dict[str, collections.deque[tuple[float, float, float]]] = {n: collections.deque()
+                                                                                  for n in self.maps}
         self.sent: dict[str, WheelSpeeds] = {}
         self._odo_reported: dict[str, np.ndarray] = {}
         self._odo: dict[str, np.ndarray] = {}
@@ -443,6 +450,8 @@ class CompensatedDriver(Driver):
         self.sent = {}
         self._odo_reported = {}
         self._odo = {}
+        for h in self._wanted.values():
+            h.clear()
         return self._feed(self.inner.reset(poses=poses, seed=seed))
 
     def _feed(self, obs: Observation) -> Observation:
@@ -458,8 +467,40 @@ class CompensatedDriver(Driver):
                 continue
             odo = self._odometry(name, m, np.asarray(ro.odometry, float))
             speeds = np.asarray(ro.wheel_speeds, float) * np.asarray(m.wheel_gain)
-            robots[name] = dataclasses.replace(ro, odometry=odo, wheel_speeds=speeds)
+            pose = ro.pose
+            if self.predict:
+                ds, dn, dth = self._predict(name, m, ro.pose_time, obs.t)
+                if pose is not None:
+                    pose = _moved(np.asarray(pose, float), ds, dn, dth)
+                dso, dno, dtho = self._predict(name, m, obs.t, obs.t)
+                odo = _moved(odo, dso, dno, dtho)
+            robots[name] = dataclasses.replace(ro, pose=pose, odometry=odo, wheel_speeds=speeds)
         return Observation(obs.t, robots)
+
+    def _predict(self, name: str, m: WheelMap, t_from: float, now: float) -> tuple[float, float, float]:
+        """Body-frame motion (forward [m], left [m], heading [rad]) from ``t_from`` to ``now + latency`` [s]:
+        the wheels at time τ do what was commanded at τ − latency (piecewise constant, exact arcs)."""
+        L = m.command_latency
+        hist = self._wanted[name]
+        x = y = th = 0.0
+        items = list(hist)
+        for i, (t, vl, vr) in enumerate(items):
+            a = max(t + L, t_from)
+            b = min(items[i + 1][0] + L if i + 1 < len(items) else math.inf, now + L)
+            if b <= a:
+                continue
+            dt = b - a
+            v, om = 0.5 * (vl + vr), (vr - vl) / self.wheel_base
+            dth = om * dt
+            if abs(dth) < 1e-9:
+                dx, dy = v * dt, 0.0
+            else:
+                dx, dy = v / om * math.sin(dth), v / om * (1.0 - math.cos(dth))
+            c, s = math.cos(th), math.sin(th)
+            x += c * dx - s * dy
+            y += s * dx + c * dy
+            th += dth
+        return x, y, th
 
     def _odometry(self, name: str, m: WheelMap, reported: np.ndarray) -> np.ndarray:
         """Firmware odometry with each wheel's increment × its fitted gain (the firmware counts commanded
@@ -505,6 +546,11 @@ class CompensatedDriver(Driver):
                 lp.reference(t, ws)
                 want = lp.correct(ws)
             sent = map_wheels(m, want, self._state[name], speed_max=self.speed_max, dither=self.dither)
+            hist = self._wanted[name]
+            true_l, true_r = sent.left * m.wheel_gain[0], sent.right * m.wheel_gain[1]
+            hist.append((t, true_l, true_r))  # what the wheels will do (the map's model), from t + latency
+            while len(hist) > 1 and hist[1][0] < t - 1.0:
+                hist.popleft()
             if lp is not None:
                 raw = max(abs(want.left / m.wheel_gain[0]), abs(want.right / m.wheel_gain[1]))
                 lp.saturated = raw > self.speed_max
@@ -533,9 +579,16 @@ class CompensatedDriver(Driver):
         self.inner.close()
 
 
+def _moved(pose: np.ndarray, dx: float, dy: float, dth: float) -> np.ndarray:
+    """``pose`` (x, y, θ) moved by a body-frame displacement (forward dx, left dy [m], turn dth [rad])."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.array([pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy,
+                     math.remainder(float(pose[2]) + dth, 2.0 * math.pi)])
+
+
 def wrap_with_compensation(inner: Driver, paths: Sequence[str], *, wheel_loop: str, speed_max: float,
                            wheel_base: float, addresses: Mapping[str, int] | None = None,
-                           base_dir: str | Path | None = None) -> Driver:
+                           base_dir: str | Path | None = None, predict: bool = False) -> Driver:
     """``inner`` behind the compensation presets at ``paths`` (each names its robot), or ``inner`` unchanged
     when ``paths`` is empty and ``wheel_loop`` is "off".
 
@@ -568,4 +621,4 @@ def wrap_with_compensation(inner: Driver, paths: Sequence[str], *, wheel_loop: s
             raise ConfigError(f"{p}: {exc}") from exc
         maps[m.robot] = m
     loop = None if wheel_loop == "off" else (LoopGains() if wheel_loop == "pi" else LoopGains(mode="p", kp=1.0))
-    return CompensatedDriver(inner, maps, speed_max=speed_max, wheel_base=wheel_base, loop=loop)
+    return CompensatedDriver(inner, maps, speed_max=speed_max, wheel_base=wheel_base, loop=loop, predict=predict)

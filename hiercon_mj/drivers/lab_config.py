@@ -260,6 +260,8 @@ class LabConfig:
     compensation: tuple[str, ...] = field(
         (), doc="compensation presets (wheel maps, one per robot; each names its robot and radio address); () = off")
     wheel_loop: str = field("off", doc="PC-side wheel-speed loop on mocap: 'off', 'pi' or 'p'; needs presets")
+    compensation_predict: bool = field(
+        False, doc="latency-aware observations: poses moved forward by the commands in flight (needs presets)")
 
     def __post_init__(self) -> None:
         if self.wheel_loop not in ("off", "pi", "p"):

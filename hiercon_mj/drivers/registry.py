@@ -119,18 +119,19 @@ def _mujoco(exp: Any, workspace: Any) -> Driver:
 
     knobs = {r.name: resolve_preset(r.preset) for r in exp.robots if r.preset is not None}
     inner = MujocoDriver(workspace, [r.name for r in exp.robots], sim=exp.sim, knobs=knobs or None)
-    return _compensated(inner, exp, exp.sim.compensation, exp.sim.wheel_loop, None)
+    return _compensated(inner, exp, exp.sim.compensation, exp.sim.wheel_loop, None, exp.sim.compensation_predict)
 
 
 def _compensated(inner: Driver, exp: Any, paths: tuple[str, ...], wheel_loop: str,
-                 addresses: dict[str, int] | None) -> Driver:
+                 addresses: dict[str, int] | None, predict: bool = False) -> Driver:
     """``inner`` behind the named compensation presets (:mod:`hiercon_mj.drivers.compensation`); closes
     ``inner`` when a preset is refused."""
     from hiercon_mj.drivers.compensation import wrap_with_compensation
 
     try:
         return wrap_with_compensation(inner, paths, wheel_loop=wheel_loop, speed_max=exp.tracking.wheel_speed_max,
-                                      wheel_base=exp.tracking.wheel_base, addresses=addresses)
+                                      wheel_base=exp.tracking.wheel_base, addresses=addresses,
+                                      predict=predict)
     except Exception:
         inner.close()
         raise
@@ -144,7 +145,8 @@ def _lab(exp: Any, workspace: Any) -> Driver:
     lab = exp.lab
     if lab is None or not (lab.compensation or lab.wheel_loop != "off"):
         return inner
-    return _compensated(inner, exp, lab.compensation, lab.wheel_loop, {r.name: r.address for r in lab.robots})
+    return _compensated(inner, exp, lab.compensation, lab.wheel_loop, {r.name: r.address for r in lab.robots},
+                        lab.compensation_predict)
 
 
 register_driver("ideal", _ideal, simulated=True, doc="exact unicycle model (closed form)")

@@ -20,6 +20,8 @@ class SimConfig:
     compensation: tuple[str, ...] = field(
         (), doc="compensation presets (wheel maps, one per robot, written by `hiercon calibrate`); () = off")
     wheel_loop: str = field("off", doc="PC-side wheel-speed loop: 'off', 'pi' or 'p' (the thesis's); needs presets")
+    compensation_predict: bool = field(
+        False, doc="latency-aware observations: poses moved forward by the commands in flight (needs presets)")
 
     def __post_init__(self) -> None:
         for name in ("timestep", "observation_period", "command_period"):
