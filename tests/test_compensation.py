@@ -107,8 +107,8 @@ def test_saturation_keeps_the_curvature_of_the_true_speeds() -> None:
 
 
 @pytest.mark.parametrize(("changes", "reason"), [
-    ({"wheel_gain": (0.45, 1.0)}, "implausible fitted left wheel gain 0.45"),
-    ({"wheel_gain": (1.0, 1.6)}, "implausible fitted right wheel gain 1.6"),
+    ({"wheel_gain": (0.45, 1.0)}, r"implausible fitted left wheel gain 0\.45"),
+    ({"wheel_gain": (1.0, 1.6)}, r"implausible fitted right wheel gain 1\.6"),
     ({"excitation_s": 1.5}, "too little excitation"),
     ({"deadband": -0.01}, "`deadband`"),
 ])
@@ -199,3 +199,31 @@ def test_pi_loop_removes_a_gain_error_the_map_missed_on_the_motor_model() -> Non
     assert drifts["off"] > 0.2  # ≈ 0.24 v / L · ... the uncorrected loss
     assert drifts["p"] < 0.8 * drifts["off"]
     assert drifts["pi"] < 0.25 * drifts["off"]
+
+
+def test_latency_aware_observation_predicts_where_the_next_command_acts() -> None:
+    knobs = RobotKnobs(command_latency=0.04, pose_latency=0.02)
+    m = WheelMap(robot="r", wheel_gain=(1.0, 1.0), command_latency=0.04, pose_latency=0.02, excitation_s=20.0)
+    errs = {}
+    for predict in (False, True):
+        drv = CompensatedDriver(MujocoDriver(WS, ["r"], knobs={"r": knobs}), {"r": m}, speed_max=0.6,
+                                wheel_base=0.041, predict=predict)
+        drv.reset(poses={"r": START}, seed=0)
+        t, e = 0.0, []
+        while t < 2.0 - 1e-9:
+            drv.command({"r": WheelSpeeds(0.06, 0.10 + 0.04 * math.sin(3 * t))})  # a varying arc
+            t += 0.05
+            drv.wait_until(t)
+            obs = drv.observe()
+            future = None
+            if t > 0.5:
+                seen = obs.robots["r"].pose.copy()
+                # what the command sent now acts on: the truth one command latency later, same commands
+                drv.wait_until(t + 0.04)
+                future = drv.true_pose("r")
+                e.append(np.linalg.norm(seen[:2] - future[:2]))
+                t += 0.04
+        errs[predict] = float(np.mean(e))
+        drv.close()
+    assert errs[False] > 0.004  # 60 ms of motion at ~8 cm/s
+    assert errs[True] < 0.25 * errs[False]

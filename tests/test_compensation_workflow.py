@@ -93,7 +93,7 @@ def test_manoeuvre_is_documented_excitation_and_short_logs_are_refused() -> None
     with pytest.raises(ConfigError, match="too little excitation"):
         wheel_map_from_calibration(Res(), excitation_s=2.0)
     Res.wheel_gain = (0.4, 1.0)
-    with pytest.raises(ConfigError, match="implausible fitted left wheel gain 0.4"):
+    with pytest.raises(ConfigError, match=r"implausible fitted left wheel gain 0\.4"):
         wheel_map_from_calibration(Res(), excitation_s=20.0)
 
 

@@ -1,0 +1,131 @@
+"""The ch. 8 asymmetry study's columns side by side (issue 19): the asymmetry up to which P1 holds and the
+spec is kept, per bottom layer, from the sweeps' ``results.csv``.
+
+A column is a bottom-layer configuration: ``tracking.mode`` (hardware = the go-to-point fallback, thesis =
+interpolator + feedback linearization), compensation (``sim.compensation`` = manoeuvre-fitted presets),
+``sim.compensation_predict`` and ``sim.wheel_loop``. "Holds up to a" means every seed of every swept
+asymmetry a' <= a holds (P1 for thesis mode; P1.hw, the governing bottom contract, for the fallback).
+
+    python -m hiercon_mj.experiments.ch8_columns OUT_DIR RESULTS.csv [RESULTS.csv ...]
+
+writes ``OUT_DIR/columns.md`` (the table) and ``OUT_DIR/columns.png`` (P1 margin against a per column).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+__all__ = ["column_of", "summarize", "write_columns"]
+
+
+def _truthy(v: Any) -> bool:
+    return str(v).strip().lower() in ("true", "1")
+
+
+def column_of(row: dict[str, str], fixed: dict[str, Any]) -> str:
+    """The column label of one results row (``fixed`` = the sweep's fixed overrides)."""
+    mode = row.get("param.tracking.mode") or str(fixed.get("tracking.mode", "thesis"))
+    if mode == "hardware":
+        return "go-to-point fallback"
+    comp = fixed.get("sim.compensation") or []
+    if not comp:
+        return "thesis mode"
+    label = "thesis + compensation"
+    if _truthy(row.get("param.sim.compensation_predict", fixed.get("sim.compensation_predict", False))):
+        label += " (latency-aware)"
+    loop = row.get("param.sim.wheel_loop") or fixed.get("sim.wheel_loop", "off")
+    if loop != "off":
+        label += f" + {loop.upper()} wheel loop"
+    return label
+
+
+def summarize(rows: list[dict[str, str]], fixed: dict[str, Any]) -> dict[str, dict[float, dict[str, Any]]]:
+    """column → asymmetry → {p1_holds (all seeds), spec (all seeds), margin (worst over seeds) [m], n}."""
+    out: dict[str, dict[float, dict[str, Any]]] = defaultdict(dict)
+    for r in rows:
+        if r.get("status") != "ok":
+            continue
+        col = column_of(r, fixed)
+        a = round(float(r["param.knobs.asymmetry"]), 6)
+        hw = col == "go-to-point fallback"
+        key = "contracts.P1.hw" if hw else "contracts.P1"
+        holds = _truthy(r.get(f"{key}.holds"))
+        margin = float(r.get(f"{key}.margin") or "nan")
+        cell = out[col].setdefault(a, {"p1_holds": True, "spec": True, "margin": math.inf, "n": 0})
+        cell["p1_holds"] &= holds
+        cell["spec"] &= _truthy(r.get("spec_satisfied"))
+        cell["margin"] = min(cell["margin"], margin)
+        cell["n"] += 1
+    return out
+
+
+def _holds_up_to(cells: dict[float, dict[str, Any]], what: str) -> float | None:
+    best = None
+    for a in sorted(cells):
+        if not cells[a][what]:
+            break
+        best = a
+    return best
+
+
+def _fmt(v: float | None) -> str:
+    return "never" if v is None else f"{v:.3g}"
+
+
+def write_columns(out_dir: Path, results: list[Path]) -> Path:
+    """Table and figure of the columns in ``results`` (module docstring). Returns the table's path."""
+    import json
+
+    merged: dict[str, dict[float, dict[str, Any]]] = {}
+    presets: dict[str, str] = {}
+    for path in results:
+        sweep = json.loads((path.parent / "sweep.json").read_text()) if (path.parent / "sweep.json").exists() else {}
+        fixed = dict(sweep.get("fixed") or sweep.get("spec", {}).get("fixed") or {})
+        with path.open() as f:
+            rows = list(csv.DictReader(f))
+        preset = str(fixed.get("sim.preset", "?"))
+        for col, cells in summarize(rows, fixed).items():
+            label = f"{col} [{preset}]"
+            merged[label] = cells
+            presets[label] = preset
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines = ["| preset | bottom layer | P1 holds up to a = | spec kept up to a = | worst P1 margin per a [mm] |",
+             "|---|---|---|---|---|"]
+    for label in sorted(merged, key=lambda s: (presets[s], s)):
+        cells = merged[label]
+        p1, spec = _holds_up_to(cells, "p1_holds"), _holds_up_to(cells, "spec")
+        margins = ", ".join(f"{cells[a]['margin'] * 1e3:+.1f}" for a in sorted(cells))
+        lines.append(f"| {presets[label]} | {label.rsplit(' [', 1)[0]} | {_fmt(p1)} | {_fmt(spec)} | {margins} |")
+    table = out_dir / "columns.md"
+    table.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(set(presets.values())), figsize=(11, 4), squeeze=False, sharey=True)
+    for ax, preset in zip(axes[0], sorted(set(presets.values())), strict=True):
+        for label in sorted(k for k in merged if presets[k] == preset):
+            cells = merged[label]
+            a = sorted(cells)
+            ax.plot([100 * x for x in a], [cells[x]["margin"] * 1e3 for x in a], marker="o",
+                    label=label.rsplit(" [", 1)[0])
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_title(f"{preset} preset: worst P1 margin over seeds")
+        ax.set_xlabel("wheel asymmetry a [%]")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("P1 margin [mm] (< 0: violated; fallback: P1.hw)")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "columns.png", dpi=110)
+    plt.close(fig)
+    return table
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(write_columns(Path(sys.argv[1]), [Path(p) for p in sys.argv[2:]]).read_text())
