@@ -149,7 +149,7 @@ def test_interrupted_sweep_resumes_without_redoing_points(tmp_path: Path) -> Non
     assert third.ran == [] and len(third.skipped) == 3
 
 
-@pytest.mark.parametrize("path", [*sorted(EXPERIMENTS.glob("sweep_*.toml")), EXPERIMENTS / "ch8_asymmetry.toml"],
+@pytest.mark.parametrize("path", [*sorted(EXPERIMENTS.glob("sweep_*.toml")), *sorted(EXPERIMENTS.glob("ch8_*.toml"))],
                          ids=lambda p: p.name)
 def test_shipped_sweep_files_validate_every_point(path: Path, tmp_path: Path) -> None:
     from hiercon_mj.experiments.sweep import load_sweep, plan_tasks
