@@ -108,3 +108,12 @@ def test_experiment_names_the_presets_and_a_bad_one_is_refused(tmp_path: Path) -
                                                    "run.duration": 1.0}})
     assert row["status"] == "error"
     assert "robot 'elisa2', which is not in this experiment" in row["error"]
+
+
+def test_calibrate_cli_needs_a_log_or_a_manoeuvre(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hiercon_mj.cli import main
+
+    assert main(["calibrate"]) == 1
+    assert "give a recorded run (LOG) or --manoeuvre FILE" in capsys.readouterr().err
+    assert main(["calibrate", str(tmp_path), "--manoeuvre", str(scenario_path("lab_case1"))]) == 1
+    assert "not both" in capsys.readouterr().err
