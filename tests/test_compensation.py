@@ -227,3 +227,29 @@ def test_latency_aware_observation_predicts_where_the_next_command_acts() -> Non
         drv.close()
     assert errs[False] > 0.004  # 60 ms of motion at ~8 cm/s
     assert errs[True] < 0.25 * errs[False]
+
+
+def test_the_same_compensation_drives_the_lab_driver_over_the_emulated_radio() -> None:
+    from hiercon_mj.drivers.emulators import emulated_lab
+    from hiercon_mj.drivers.lab import LabConfig
+
+    start = {"r1": (0.15, 0.375, 0.0)}
+    drifts = {}
+    for compensated in (False, True):
+        lab = emulated_lab(MujocoDriver(WS, ["r1"], knobs={"r1": HIDDEN}), workspace=WS, config=LabConfig(),
+                           lockstep=True)
+        addr = lab.driver.config.robot("r1").address
+        d = lab.driver
+        if compensated:
+            d = CompensatedDriver(d, {"r1": _map(robot="r1", address=addr)}, speed_max=0.6, wheel_base=0.041)
+        with d:
+            d.reset(poses=start, seed=0)
+            th0 = lab.plant.true_pose("r1")[2]
+            t = d.time
+            while d.time < t + 1.5:
+                d.observe()
+                d.command({"r1": WheelSpeeds(0.08, 0.08)})
+                d.wait_until(d.time + 0.02)
+            drifts[compensated] = abs(math.remainder(lab.plant.true_pose("r1")[2] - th0, 2 * math.pi))
+    assert drifts[False] > 0.4
+    assert drifts[True] < 0.1 * drifts[False]

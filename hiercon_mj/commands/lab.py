@@ -192,6 +192,17 @@ def run_main(args: argparse.Namespace) -> int:
         lab_cfg, _ = load_lab_config(None)
     comps = build_components(exp, base_dir=path.parent)
     driver = make_lab_driver(exp, comps.workspace, lab=lab_cfg, emulate=args.emulate, lockstep=not args.realtime)
+    if lab_cfg.compensation or lab_cfg.wheel_loop != "off":  # [lab] compensation presets (issue 19)
+        from hiercon_mj.drivers.compensation import wrap_with_compensation
+
+        try:
+            driver = wrap_with_compensation(
+                driver, lab_cfg.compensation, wheel_loop=lab_cfg.wheel_loop, speed_max=exp.tracking.wheel_speed_max,
+                wheel_base=exp.tracking.wheel_base, addresses={r.name: r.address for r in lab_cfg.robots},
+                base_dir=path.parent, predict=lab_cfg.compensation_predict)
+        except Exception:
+            driver.close()
+            raise
     out = Path(args.out) if args.out else default_run_dir("runs", exp.name, seed=exp.run.seed)
     print(f"hiercon lab run: {exp.name} on the lab driver{' (emulated)' if args.emulate else ''} -> {out}",
           file=sys.stderr)
