@@ -12,7 +12,8 @@ and ``figures/profiles.png`` into ``OUT/<robot>/``.
 documented excitation sequence (:mod:`hiercon_mj.experiments.manoeuvre`: straight segments, turns, speed
 steps, a deadband probe) on each robot of the experiment, with compensation off, logs it, fits it, and
 also writes ``compensation.toml`` (the wheel map; name it in ``[sim] compensation`` or
-``[lab] compensation``). The robot starts from the workspace's centre (MuJoCo) or where it stands (lab).
+``[lab] compensation``). The robot starts at the experiment's start pose (in the lab: place it there,
+facing its heading, with 0.25 m free in front of it; every leg of the manoeuvre is retraced).
 """
 
 from __future__ import annotations
@@ -102,19 +103,13 @@ def _manoeuvre(args: argparse.Namespace) -> int:
     ws = workspace_from_config(exp.workspace)
     out = Path(args.out) if args.out else Path("runs") / f"calibration_{exp.name}"
     base = resolve_preset(args.base)
-    x0, y0, x1, y1 = ws.bounds
     for r in exp.robots:
         if args.robot and r.name != args.robot:
             continue
         drv = make_driver(exp, ws, kind)
         try:
-            if kind == "lab":
-                est = drv.observe().robots[r.name].pose
-                if est is None:
-                    raise ConfigError(f"robot {r.name!r}: no mocap pose, cannot start the manoeuvre")
-                start = (float(est[0]), float(est[1]), float(est[2]))
-            else:
-                start = (0.5 * (x0 + x1), 0.5 * (y0 + y1), float(r.heading))
+            # the experiment's start pose: the lab user places the robot there, as for the run itself
+            start = (float(r.start[0]), float(r.start[1]), float(r.heading))
             address = exp.lab.robot(r.name).address if (kind == "lab" and exp.lab is not None) else None
             m, res, paths = calibrate_by_manoeuvre(drv, r.name, ws, start, out / r.name, seed=exp.run.seed,
                                                    base=base, address=address, bootstrap=args.bootstrap)
