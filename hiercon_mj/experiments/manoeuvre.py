@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -160,7 +161,8 @@ def resolve_manoeuvre_compensation(exp: Any, run_dir: Path, *, seed_offset: int 
     another); other experiments unchanged.
 
     Fits are cached next to ``run_dir`` (``../_calibrations/<hash of knobs, seed>``), so the sweep
-    points of one robot share one fit.
+    points of one robot share one fit (one writer at a time: two sweep workers that need the same fit
+    at once would both fit it; the last one wins, the fits being identical).
     """
     if tuple(exp.sim.compensation) != (MANOEUVRE,):
         if MANOEUVRE in exp.sim.compensation:
@@ -183,6 +185,7 @@ def resolve_manoeuvre_compensation(exp: Any, run_dir: Path, *, seed_offset: int 
         cache = run_dir.parent / "_calibrations" / key
         comp = cache / "compensation.toml"
         if not comp.exists():
+            shutil.rmtree(cache / "tmp", ignore_errors=True)  # a fit interrupted before it wrote its preset
             sim = dataclasses.replace(exp.sim, compensation=(), wheel_loop="off")
             drv = MujocoDriver(ws, [r.name], sim=sim, knobs={r.name: knobs})
             try:
