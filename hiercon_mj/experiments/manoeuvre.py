@@ -162,7 +162,7 @@ def resolve_manoeuvre_compensation(exp: Any, run_dir: Path, *, seed_offset: int 
 
     Fits are cached next to ``run_dir`` (``../_calibrations/<hash of knobs, seed>``), so the sweep
     points of one robot share one fit (one writer at a time: two sweep workers that need the same fit
-    at once would both fit it; the last one wins, the fits being identical).
+    at once collide, and the later point fails as an error row that a resumed sweep retries).
     """
     if tuple(exp.sim.compensation) != (MANOEUVRE,):
         if MANOEUVRE in exp.sim.compensation:
