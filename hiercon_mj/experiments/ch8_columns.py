@@ -108,19 +108,22 @@ def write_columns(out_dir: Path, results: list[Path]) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(set(presets.values())), figsize=(11, 4), squeeze=False, sharey=True)
+    names = sorted({k.rsplit(" [", 1)[0] for k in merged})
+    colour = {n: plt.get_cmap("tab10")(i % 10) for i, n in enumerate(names)}  # one colour per column, all panels
+    fig, axes = plt.subplots(1, len(set(presets.values())), figsize=(12, 4.5), squeeze=False, sharey=True)
     for ax, preset in zip(axes[0], sorted(set(presets.values())), strict=True):
         for label in sorted(k for k in merged if presets[k] == preset):
             cells = merged[label]
             a = sorted(cells)
-            ax.plot([100 * x for x in a], [cells[x]["margin"] * 1e3 for x in a], marker="o",
-                    label=label.rsplit(" [", 1)[0])
+            name = label.rsplit(" [", 1)[0]
+            ax.plot([100 * x for x in a], [cells[x]["margin"] * 1e3 for x in a], marker="o", color=colour[name],
+                    label=name)
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_title(f"{preset} preset: worst P1 margin over seeds")
         ax.set_xlabel("wheel asymmetry a [%]")
         ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
     axes[0][0].set_ylabel("P1 margin [mm] (< 0: violated; fallback: P1.hw)")
-    axes[0][-1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out_dir / "columns.png", dpi=110)
     plt.close(fig)
