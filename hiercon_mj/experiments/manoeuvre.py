@@ -2,7 +2,7 @@ r"""The calibration manoeuvre: drive a documented excitation sequence on a robot
 
 ``hiercon calibrate --manoeuvre FILE`` runs it on the experiment's driver (MuJoCo here, the lab there),
 with compensation off. The sequence (:func:`manoeuvre_commands`, wheel rim speeds at 20 Hz; every pair
-of legs retraces itself, so the robot ends near its start and stays within ≈ 0.15 m of it):
+of legs retraces itself, so the robot ends near its start and stays within ≈ 0.2 m of it, mostly ahead):
 
 ====  =====================================================  =====================================
  leg  what                                                    excites
