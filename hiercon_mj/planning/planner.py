@@ -317,7 +317,8 @@ class Planner:
         """A planner from a workspace (or its ``[workspace]`` section), a ``[spec]`` and a ``[planning]`` section.
 
         ``transition_filter`` is used as given (``None``: S3 unfiltered; the middle layer's filter is the
-        caller's to build, see :func:`hiercon_mj.runtime.setup.planner_for`). ``base_dir`` resolves a relative ``spec.hoa_file``.
+        caller's to build, see :func:`hiercon_mj.runtime.setup.planner_for`). ``base_dir`` resolves a
+        relative ``spec.hoa_file``.
 
         Raises:
             SpecError: both or neither of ``spec.formula`` and ``spec.hoa_file``; an unreadable HOA file.
