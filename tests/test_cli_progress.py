@@ -58,7 +58,13 @@ def test_ticker_keeps_the_clock_moving() -> None:
 @pytest.mark.slow
 def test_hiercon_run_draws_a_bar_only_when_asked(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    argv = ["run", CH7, "--driver", "mujoco", "--duration", "30", "--no-figures"]
+    # status (and so bar) updates every run.status_period wall seconds: a short period, so that the bar
+    # moves however fast the machine runs the 30 simulated seconds
+    fast = tmp_path / "ch7.toml"
+    text = Path(CH7).read_text(encoding="utf-8")
+    assert text.rstrip().splitlines()[-1].startswith("laps") and "\n[run]\n" in text  # [run] is the last table
+    fast.write_text(text + "status_period = 0.02\n", encoding="utf-8")
+    argv = ["run", str(fast), "--driver", "mujoco", "--duration", "30", "--no-figures"]
     monkeypatch.setenv("HIERCON_PROGRESS", "1")  # stands for a terminal
     assert main([*argv, "--out", str(tmp_path / "a")]) == 3
     err = capsys.readouterr().err

@@ -60,10 +60,13 @@ def _shot_of(timeline, out: Path, *, play: bool = False, draw: bool = True) -> n
     return img
 
 
-def _green(img: np.ndarray) -> np.ndarray:
-    """Pixels of the label-b cell's green (0.4, 0.8, 0.4): nothing else in the scene or background is green."""
-    r, g, b = (img[..., i].astype(int) for i in range(3))
-    return (g > r + 40) & (g > b + 40)
+def _label_a(img: np.ndarray) -> np.ndarray:
+    """Pixels near the label-a cell's colour of the one palette (yellow #eeca3b for the synthetic run's
+    labels a, b): neither the sky-blue background nor a robot or the b cell (blue) is near it."""
+    from hiercon_mj import palette
+
+    want = np.array(palette.rgb8(palette.label_colour("a", ["a", "b"])), dtype=int)
+    return np.all(np.abs(img.astype(int) - want) < 40, axis=-1)
 
 
 def test_page_shows_the_arena(run_dir, tmp_path):
@@ -78,8 +81,8 @@ def test_page_shows_the_arena(run_dir, tmp_path):
     assert (diff[centre] > 60).mean() > 0.8
     # the background around it is untouched (top band, above the arena)
     assert (diff[: h // 10] > 30).mean() < 0.05
-    # the label colours reach the page: the green cell (c23) is drawn, the empty page has no green
-    assert _green(scene).sum() > 2000 and _green(empty).sum() == 0
+    # the label colours reach the page: the a cell (c11) is drawn in its palette colour, the empty page has none
+    assert _label_a(scene).sum() > 2000 and _label_a(empty).sum() == 0
 
 
 def test_replay_animation_ends_at_the_logs_last_poses(run_dir, tmp_path):

@@ -167,10 +167,15 @@ def deferred_sigint(note: str | None = None, *, reraise: bool = True) -> Iterato
 
     Yields the list of signals held back. At the end, the original handler is restored and, with
     ``reraise``, a held-back Ctrl-C is raised as ``KeyboardInterrupt``. ``note`` is printed to stderr at
-    the first held-back Ctrl-C. Outside the main thread (where signals cannot be handled) it does nothing.
+    the first held-back Ctrl-C. Outside the main thread (where signals cannot be handled), and in a process
+    that ignores SIGINT, it does nothing.
     """
     pending: list[int] = []
     if threading.current_thread() is not threading.main_thread():
+        yield pending
+        return
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        # a process that ignores Ctrl-C (a sweep's pool worker: its parent decides) has nothing to hold
         yield pending
         return
 
