@@ -4,7 +4,6 @@ and the example notebook script runs headless."""
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import io
 import json
 import os
@@ -89,13 +88,6 @@ def test_sweep_wrapper_runs_the_sweep_module(tmp_path: Path) -> None:
     assert sorted(rows["param.mpc.horizon"]) == [10, 12] and set(rows["status"]) == {"ok"}
 
 
-@pytest.mark.skipif(importlib.util.find_spec("hiercon_mj.experiments.tune") is not None,
-                    reason="this installation has the tuner")
-def test_tune_without_the_tuner_says_so(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match=r"hiercon_mj\.experiments\.tune"):
-        hc.tune(CH7, out=tmp_path)
-
-
 def test_notebook_example_runs_headless(tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
            "MPLBACKEND": "Agg"}
@@ -105,3 +97,19 @@ def test_notebook_example_runs_headless(tmp_path: Path) -> None:
     assert "worst P1 margin" in proc.stdout and "suffix ['c31', 'c21'" in proc.stdout
     assert (tmp_path / "margins.png").stat().st_size > 1000
     assert (tmp_path / "run" / "samples.parquet").is_file() and (tmp_path / "run" / "log.mcap").is_file()
+
+
+def test_tune_wrapper_runs_a_tiny_study(tmp_path: Path) -> None:
+    """hc.tune on a 2-trial, 1-seed study (ideal driver): the same trials the tuner's own result records,
+    and the study file that lets it resume."""
+    f = tmp_path / "t.toml"
+    f.write_text(
+        f'name = "tiny-api"\nbase = {json.dumps(str(ROOT / "experiments" / "lab_case1.toml"))}\n'
+        'driver = "ideal"\nseeds = [0]\nobjective = "contracts.P1.margin"\nmaximize = true\n'
+        '[fixed]\n"run.duration" = 10.0\n'
+        '[[parameters]]\nkey = "tracking.goto_k_v"\nlow = 1.0\nhigh = 4.0\n'
+        '[tune]\ntrials = 2\nstartup_trials = 2\nsampler_seed = 1\n', encoding="utf-8")
+    with contextlib.redirect_stderr(io.StringIO()):
+        res = hc.tune(f, out=tmp_path / "out", workers=0)
+    assert len(res.trials) == 2 and (tmp_path / "out" / "study.db").is_file()
+    assert all(1.0 <= t["params"]["tracking.goto_k_v"] <= 4.0 for t in res.trials)

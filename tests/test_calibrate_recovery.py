@@ -178,3 +178,26 @@ def test_reused_driver_replays_like_a_fresh_one(synthetic: Path) -> None:
         np.testing.assert_array_equal(a.speeds, b.speeds)
     reused.close()
     fresh.close()
+
+
+def test_calibration_table_is_parquet_with_units(synthetic: Path, tmp_path: Path) -> None:
+    """calibration.parquet holds every fitted knob as written in calibration.json, with units."""
+    import json
+
+    from hiercon_mj.experiments.calibrate import calibration_table
+
+    data = load_replay_data(synthetic)
+    res = calibrate(data, latency_max=0.05, deadband_max=0.02, segment_s=1.5, bootstrap=30, seed=0)
+    paths = write_calibration(res, tmp_path / "cal", source=str(synthetic))
+    df = calibration_table(tmp_path / "cal")
+    saved = json.loads(paths["json"].read_text())
+    by = {(r.knob, r.wheel if isinstance(r.wheel, str) else None): r for r in df.itertuples()}
+    for i, side in enumerate(("left", "right")):
+        r = by[("wheel_gain", side)]
+        assert r.value == pytest.approx(saved["wheel_gain"][i]) and r.unit == "1"
+        assert (r.ci95_low, r.ci95_high) == pytest.approx(tuple(saved["wheel_gain_ci95"][i]))
+    assert by[("command_latency", None)].value == pytest.approx(saved["command_latency"])
+    assert by[("command_latency", None)].unit == "s"
+    assert by[("deadband", None)].unit == "m/s" and by[("pose_noise", None)].unit == "m"
+    assert bool(by[("deadband", None)].significant) == saved["tests"]["deadband"]["significant"]
+    assert df.attrs["units"]["value"] == "see `unit`" and df.attrs["units"]["knob"] is None

@@ -638,9 +638,81 @@ def _effect_row(t: EffectTest | None, unit: str, scale: float) -> str:
             f"{t.threshold:.3g}" + (f", τ = {t.tau:.1f}" if t.tau != 1.0 else ""))
 
 
+#: Columns of the calibration table and their units (``unit`` holds each row's value unit).
+CALIBRATION_COLUMNS: dict[str, str | None] = {
+    "robot": None, "knob": None, "wheel": None, "value": "see `unit`", "ci95_low": "see `unit`",
+    "ci95_high": "see `unit`", "std": "see `unit`", "unit": None, "significant": None, "evidence": None,
+}
+
+
+def calibration_rows(result: CalibrationResult) -> list[dict[str, Any]]:
+    """One row per fitted knob (wheel gains per wheel): value in SI units, its 95 % interval and standard
+    error where the fit states one, the model-selection verdict where a test decided it."""
+    t = result.tests
+    rows: list[dict[str, Any]] = []
+
+    def row(knob: str, value: float | None, unit: str, *, wheel: str | None = None, ci: Any = None,
+            std: float | None = None, test: str | None = None, evidence: str = "") -> None:
+        tt = t.get(test) if test else None
+        rows.append({"robot": result.robot, "knob": knob, "wheel": wheel,
+                     "value": None if value is None else float(value),
+                     "ci95_low": None if ci is None else float(ci[0]),
+                     "ci95_high": None if ci is None else float(ci[1]),
+                     "std": None if std is None else float(std), "unit": unit,
+                     "significant": None if tt is None else bool(tt.significant), "evidence": evidence})
+
+    for i, side in enumerate(("left", "right")):
+        row("wheel_gain", result.wheel_gain[i], "1", wheel=side, ci=result.wheel_gain_ci95[i],
+            std=result.wheel_gain_std[i], evidence="segment-cluster-robust")
+    row("total_delay", result.total_delay, "s", test="total_delay", evidence="likelihood-ratio test")
+    row("command_latency", result.command_latency, "s", test="command_latency", evidence="likelihood-ratio test")
+    row("pose_latency", result.pose_latency, "s", evidence="total delay minus command latency")
+    row("deadband", result.deadband, "m/s", ci=result.deadband_interval, test="deadband",
+        evidence="identifiable interval; likelihood-ratio test")
+    row("pose_noise", result.pose_noise, "m", evidence="residual differences")
+    row("pose_heading_noise", result.pose_heading_noise, "rad", evidence="residual differences")
+    row("pose_dropout", result.pose_dropout, "1", evidence="invalid fraction")
+    row("motor_noise", result.motor_noise, "1", test="motor_noise", evidence="segment bootstrap")
+    row("speed_noise", result.speed_noise, "m/s", evidence="speed residual variance")
+    row("odometry_noise", result.odometry_noise, "1", evidence="odometry increments vs a noise-free replay")
+    return rows
+
+
+def write_calibration_table(result: CalibrationResult, path: str | Path) -> Path:
+    """``calibration.parquet``: :func:`calibration_rows` with each column's unit in its Parquet field
+    metadata (pyarrow)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rows = calibration_rows(result)
+    fields, arrays = [], []
+    for c, unit in CALIBRATION_COLUMNS.items():
+        arr = pa.array([r[c] for r in rows])
+        fields.append(pa.field(c, arr.type, metadata={"unit": unit} if unit else None))
+        arrays.append(arr)
+    out = Path(path)
+    pq.write_table(pa.Table.from_arrays(arrays, schema=pa.schema(fields)), out)
+    return out
+
+
+def calibration_table(path: str | Path) -> Any:
+    """The calibration table of a ``calibration.parquet`` (or of the directory holding it) as a pandas
+    DataFrame, with ``df.attrs["units"]`` = column → unit."""
+    import pyarrow.parquet as pq
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / "calibration.parquet"
+    table = pq.read_table(p)
+    df = table.to_pandas()
+    df.attrs["units"] = {f.name: (f.metadata or {}).get(b"unit", b"").decode() or None for f in table.schema}
+    return df
+
+
 def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source: str = "") -> dict[str, Path]:
     """Write ``preset.toml`` (usable as ``sim.preset`` / ``robots[].preset``), ``calibration.json``,
-    ``report.md`` and ``figures/profiles.png`` into ``out_dir``; returns name → path."""
+    ``calibration.parquet`` (:func:`write_calibration_table`), ``report.md`` and ``figures/profiles.png`` into
+    ``out_dir``; returns name → path."""
     from hiercon_mj.sim import save_preset
 
     out = Path(out_dir)
@@ -654,6 +726,7 @@ def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source:
         f"[{ci[0][0]:.4f}, {ci[0][1]:.4f}] / [{ci[1][0]:.4f}, {ci[1][1]:.4f}]\n"
         f"deadband identifiable in ({result.deadband_interval[0]:g}, {result.deadband_interval[1]:g}] m/s"))
     paths["json"].write_text(json.dumps(result.to_json(), indent=2, default=float), encoding="utf-8")
+    paths["table"] = write_calibration_table(result, out / "calibration.parquet")
     _profiles_figure(result, paths["figure"])
     t = result.tests
     odo = ("not fitted (kept from the base)" if result.odometry_noise is None else f"{result.odometry_noise:.4f}")
