@@ -113,7 +113,7 @@ def test_experiment_names_the_presets_and_a_bad_one_is_refused(tmp_path: Path) -
 def test_calibrate_cli_needs_a_log_or_a_manoeuvre(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from hiercon_mj.cli import main
 
-    assert main(["calibrate"]) == 1
+    assert main(["calibrate"]) == 2  # bad usage
     assert "give a recorded run (LOG) or --manoeuvre FILE" in capsys.readouterr().err
-    assert main(["calibrate", str(tmp_path), "--manoeuvre", str(scenario_path("lab_case1"))]) == 1
+    assert main(["calibrate", str(tmp_path), "--manoeuvre", str(scenario_path("lab_case1"))]) == 2
     assert "not both" in capsys.readouterr().err

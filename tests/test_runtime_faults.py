@@ -143,3 +143,20 @@ def test_leaving_the_workspace_names_the_robot_and_where(tmp_path: Path) -> None
     m = re.search(r"outside the workspace \(elisa1 at \((-?[0-9.]+), (-?[0-9.]+)\) m\)", s["message"])
     assert m, s["message"]
     assert float(m.group(1)) < 0.0  # where it is at the boundary (the grid starts at x = 0), not a stale cell
+
+
+def test_a_sample_cut_in_half_by_ctrl_c_is_dropped_not_misaligned() -> None:
+    """Ctrl-C can land between the appends of one sample: the arrays the monitors read stay aligned."""
+    from hiercon_mj.runtime.record import RobotRecord
+
+    r = RobotRecord("elisa1")
+    r.plant_t += [0.0, 0.01, 0.02]
+    r.plant_xy += [(0.0, 0.0), (0.1, 0.0)]  # the third sample's position never arrived
+    r.est_xy += [(0.0, 0.0), (0.1, 0.0)]
+    r.mid_t += [0.0, 1.0]
+    r.mid_state += [np.zeros(4)]
+    r.mid_piece += [0, 0]
+    a = r.arrays()
+    assert len(a["plant_t"]) == len(a["plant_xy"]) == len(a["est_xy"]) == 2
+    assert len(a["mid_t"]) == len(a["mid_state"]) == len(a["mid_piece"]) == 1
+    assert a["plant_t"].tolist() == [0.0, 0.01]

@@ -44,12 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     from hiercon_mj.commands.progress import Ticker, bars_enabled
     from hiercon_mj.errors import ConfigError
-    from hiercon_mj.runtime.log import read_run
-    from hiercon_mj.runtime.rundir import require_complete
-
-    run_dir = require_complete(args.log, what="hiercon calibrate")
     from hiercon_mj.experiments.calibrate import calibrate, write_calibration
     from hiercon_mj.experiments.replay import load_replay_data
+    from hiercon_mj.runtime.log import read_run
+    from hiercon_mj.runtime.rundir import require_complete
     from hiercon_mj.sim import resolve_preset
 
     if args.manoeuvre:
@@ -58,6 +56,7 @@ def main(args: argparse.Namespace) -> int:
         return _manoeuvre(args)
     if not args.log:
         raise ConfigError("nothing to calibrate: give a recorded run (LOG) or --manoeuvre FILE")
+    run_dir = require_complete(args.log, what="hiercon calibrate")
     try:
         run = read_run(args.log)
     except FileNotFoundError as exc:

@@ -65,22 +65,32 @@ class RobotRecord:
     pose_samples: int = 0
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """The signals as arrays. Parallel lists are cut to their common length: a Ctrl-C can land between
+        two appends of one sample (the interrupted sample is dropped, never misaligned)."""
+        n_p = min(len(self.plant_t), len(self.plant_xy), len(self.est_xy))
+        n_t = min(len(self.trk_t), len(self.ref_p), len(self.ref_dp), len(self.trk_plant), len(self.cmd_v),
+                  len(self.cmd_w))
+        n_m = min(len(self.mid_t), len(self.mid_state), len(self.mid_piece))
+
         def xy(v: list[Any]) -> np.ndarray:
             return np.asarray(v, dtype=float).reshape(-1, 2)
 
+        return self._arrays(n_p, n_t, n_m, xy)
+
+    def _arrays(self, n_p: int, n_t: int, n_m: int, xy: Any) -> dict[str, np.ndarray]:
         return {
-            "plant_t": np.asarray(self.plant_t, dtype=float),
-            "plant_xy": xy(self.plant_xy),
-            "est_xy": xy(self.est_xy),
-            "trk_t": np.asarray(self.trk_t, dtype=float),
-            "ref_p": xy(self.ref_p),
-            "ref_dp": xy(self.ref_dp),
-            "trk_plant": xy(self.trk_plant),
-            "cmd_v": np.asarray(self.cmd_v, dtype=float),
-            "cmd_w": np.asarray(self.cmd_w, dtype=float),
-            "mid_t": np.asarray(self.mid_t, dtype=float),
-            "mid_state": np.asarray(self.mid_state, dtype=float).reshape(-1, 4),
-            "mid_piece": np.asarray(self.mid_piece, dtype=int),
+            "plant_t": np.asarray(self.plant_t[:n_p], dtype=float),
+            "plant_xy": xy(self.plant_xy[:n_p]),
+            "est_xy": xy(self.est_xy[:n_p]),
+            "trk_t": np.asarray(self.trk_t[:n_t], dtype=float),
+            "ref_p": xy(self.ref_p[:n_t]),
+            "ref_dp": xy(self.ref_dp[:n_t]),
+            "trk_plant": xy(self.trk_plant[:n_t]),
+            "cmd_v": np.asarray(self.cmd_v[:n_t], dtype=float),
+            "cmd_w": np.asarray(self.cmd_w[:n_t], dtype=float),
+            "mid_t": np.asarray(self.mid_t[:n_m], dtype=float),
+            "mid_state": np.asarray(self.mid_state[:n_m], dtype=float).reshape(-1, 4),
+            "mid_piece": np.asarray(self.mid_piece[:n_m], dtype=int),
             "solve_s": np.asarray(self.solve_s, dtype=float),
         }
 
