@@ -33,9 +33,10 @@ from typing import Any
 import numpy as np
 
 from hiercon_mj.config import to_mapping, toml_dumps
-from hiercon_mj.drivers.base import Driver, WheelSpeeds
+from hiercon_mj.drivers.base import Driver
 from hiercon_mj.drivers.compensation import WheelMap, save_wheel_map
 from hiercon_mj.errors import ConfigError
+from hiercon_mj.experiments.synthetic import log_open_loop
 from hiercon_mj.runtime.log import RunDirectory, RunLogWriter
 
 __all__ = ["calibrate_by_manoeuvre", "drive_and_log", "manoeuvre_commands", "moving_seconds",
@@ -91,27 +92,8 @@ def drive_and_log(driver: Driver, robot: str, workspace: Any, start: tuple[float
             "cells": [{"name": c.name, "vertices": c.vertices.tolist(), "label": c.label} for c in workspace.cells],
             "start_poses": {robot: list(start)}, "truth": driver.true_pose(robot) is not None,
         })
-        n_obs = int(round(duration / obs_dt))
-        k = 0
-        for i in range(n_obs + 1):
-            t = i * obs_dt
-            if i:
-                driver.wait_until(t)
-                ob = driver.observe()
-            ro = ob.robots[robot]
-            p = ro.pose
-            truth = driver.true_pose(robot)
-            if truth is not None:
-                log.write_robot(robot, "pose_true", t, {"x": truth[0], "y": truth[1], "theta": truth[2]})
-            log.write_robot(robot, "pose_observed", t, {
-                "valid": p is not None, "x": None if p is None else p[0], "y": None if p is None else p[1],
-                "theta": None if p is None else p[2], "pose_time": ro.pose_time,
-                "odom_x": ro.odometry[0], "odom_y": ro.odometry[1], "odom_theta": ro.odometry[2],
-                "wheel_left": ro.wheel_speeds[0], "wheel_right": ro.wheel_speeds[1]})
-            while k < len(t_cmd) and t_cmd[k] <= t + 1e-9:
-                driver.command({robot: WheelSpeeds(float(wheels[k, 0]), float(wheels[k, 1]))})
-                log.write_robot(robot, "wheels", float(t_cmd[k]), {"left": wheels[k, 0], "right": wheels[k, 1]})
-                k += 1
+        log_open_loop(driver, robot, log, ob, n_obs=int(round(duration / obs_dt)), obs_dt=obs_dt, t_cmd=t_cmd,
+                      wheels=wheels)
         driver.stop()
     return rd.root
 

@@ -84,25 +84,36 @@ def synthetic_run(out_dir: str | Path, knobs: Any, *, duration: float = 10.0, se
             "start_poses": {robot: list(start)}, "truth": True,
         })
         ob = drv.reset(poses={robot: start}, seed=seed)
-        n_obs = int(round(duration / obs_dt))
-        k = 0
-        for i in range(n_obs + 1):
-            t = i * obs_dt
-            if i:
-                drv.wait_until(t)
-                ob = drv.observe()
-            ro = ob.robots[robot]
-            p = ro.pose
-            truth = drv.true_pose(robot)
-            log.write_robot(robot, "pose_true", t, {"x": truth[0], "y": truth[1], "theta": truth[2]})
-            log.write_robot(robot, "pose_observed", t, {
-                "valid": p is not None, "x": None if p is None else p[0], "y": None if p is None else p[1],
-                "theta": None if p is None else p[2], "pose_time": ro.pose_time,
-                "odom_x": ro.odometry[0], "odom_y": ro.odometry[1], "odom_theta": ro.odometry[2],
-                "wheel_left": ro.wheel_speeds[0], "wheel_right": ro.wheel_speeds[1]})
-            while k < len(t_cmd) and t_cmd[k] <= t + 1e-9:
-                drv.command({robot: WheelSpeeds(float(wheels[k, 0]), float(wheels[k, 1]))})
-                log.write_robot(robot, "wheels", float(t_cmd[k]), {"left": wheels[k, 0], "right": wheels[k, 1]})
-                k += 1
+        log_open_loop(drv, robot, log, ob, n_obs=int(round(duration / obs_dt)), obs_dt=obs_dt, t_cmd=t_cmd,
+                      wheels=wheels)
     drv.close()
     return rd.root
+
+
+def log_open_loop(driver: Any, robot: str, log: Any, first: Any, *, n_obs: int, obs_dt: float, t_cmd: np.ndarray,
+                  wheels: np.ndarray) -> None:
+    """Drive ``robot`` open loop through the wheel schedule ``(t_cmd (K,), wheels (K, 2))`` [s, m/s] and log
+    it as a run log does: ``pose_true`` (when the driver has truth), ``pose_observed`` at every observation
+    ``k * obs_dt`` for ``k = 0 .. n_obs`` (``first``: the observation at t = 0), and each command on
+    ``wheels`` at its own time."""
+    ob = first
+    k = 0
+    for i in range(n_obs + 1):
+        t = i * obs_dt
+        if i:
+            driver.wait_until(t)
+            ob = driver.observe()
+        ro = ob.robots[robot]
+        p = ro.pose
+        truth = driver.true_pose(robot)
+        if truth is not None:
+            log.write_robot(robot, "pose_true", t, {"x": truth[0], "y": truth[1], "theta": truth[2]})
+        log.write_robot(robot, "pose_observed", t, {
+            "valid": p is not None, "x": None if p is None else p[0], "y": None if p is None else p[1],
+            "theta": None if p is None else p[2], "pose_time": ro.pose_time,
+            "odom_x": ro.odometry[0], "odom_y": ro.odometry[1], "odom_theta": ro.odometry[2],
+            "wheel_left": ro.wheel_speeds[0], "wheel_right": ro.wheel_speeds[1]})
+        while k < len(t_cmd) and t_cmd[k] <= t + 1e-9:
+            driver.command({robot: WheelSpeeds(float(wheels[k, 0]), float(wheels[k, 1]))})
+            log.write_robot(robot, "wheels", float(t_cmd[k]), {"left": wheels[k, 0], "right": wheels[k, 1]})
+            k += 1
