@@ -309,16 +309,7 @@ class RunLogWriter:
         """
         if self._closed:
             raise ValueError(f"run log {str(self.path)!r} is closed")
-        cid = self._channel(topic)
-        data = _encode(t, message)
-        stamp = int(round(float(t) * 1e9))
-        self._seq[cid] += 1
-        self._writer.add_message(channel_id=cid, log_time=stamp, publish_time=stamp, data=data,
-                                 sequence=self._seq[cid])
-        self.message_count += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self._flush_period:
-            self.flush()
+        self._append(self._channel(topic), t, _encode(t, message))
 
     def write_encoded(self, topic: str, t: float, data: bytes, *, schema_name: str, schema: bytes) -> None:
         """Append a ready-encoded JSON message on a topic outside this module's list, with its own schema.
@@ -345,6 +336,10 @@ class RunLogWriter:
             cid = self._writer.register_channel(topic=topic, message_encoding=MessageEncoding.JSON, schema_id=sid)
             self._channels[topic] = cid
             self._seq[cid] = 0
+        self._append(cid, t, data)
+
+    def _append(self, cid: int, t: float, data: bytes) -> None:
+        """One MCAP message on channel ``cid`` at ``t`` [s] (log and publish time), flushed on schedule."""
         stamp = int(round(float(t) * 1e9))
         self._seq[cid] += 1
         self._writer.add_message(channel_id=cid, log_time=stamp, publish_time=stamp, data=data,
