@@ -121,7 +121,7 @@ def run_sweep(
         if on_row is not None:
             on_row(row)
 
-    bar = _progress(len(tasks), len(skipped), progress, defn.name)
+    bar = progress_bar(len(tasks), len(skipped), progress, defn.name)
     stopped = False
     try:
         if todo and defn.kind == "wheel_step":
@@ -164,9 +164,11 @@ class _NoBar:
         pass
 
 
-def _progress(total: int, done: int, enabled: bool, name: str) -> Any:
+def progress_bar(total: int, done: int, enabled: bool, name: str, *, what: str = "sweep", unit: str = "run") -> Any:
+    """A tqdm bar ``"{what} {name}"`` counting ``unit``s from ``done`` to ``total`` (a no-op when not enabled);
+    the sweep's and the tuner's."""
     if not enabled:
         return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=done, desc=f"sweep {name}", unit="run", dynamic_ncols=True)
+    return tqdm(total=total, initial=done, desc=f"{what} {name}", unit=unit, dynamic_ncols=True)

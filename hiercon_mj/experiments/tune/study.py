@@ -40,6 +40,7 @@ from hiercon_mj.experiments.sweep import (
     read_rows,
 )
 from hiercon_mj.experiments.sweep.executors import drain, open_executor
+from hiercon_mj.experiments.sweep.run import progress_bar
 from hiercon_mj.experiments.sweep.table import append_row, json_safe, write_tables
 from hiercon_mj.experiments.tune.objective import Score, score
 from hiercon_mj.experiments.tune.settings import TuneSettings, tune_settings
@@ -231,7 +232,7 @@ def run_tune(
     runs_used = sum(int(t.user_attrs.get("runs", 0)) for t in finished_trials())
     ran = 0
     active: dict[int, _Active] = {}
-    bar = _progress(settings.trials, n_done, progress, defn.name)
+    bar = progress_bar(settings.trials, n_done, progress, defn.name, what="tune", unit="trial")
 
     def committed() -> int:  # runs used, plus every seed the running trials may still use
         return runs_used + sum(len(a.seeds) for a in active.values())
@@ -421,19 +422,3 @@ def _write_trials(trials: Sequence[Mapping[str, Any]], path: Path) -> None:
              "value_m": t["value"], "worst_m": t["worst"], "runs": t["runs"], "runs_before": t["runs_before"],
              "feasible": t["feasible"], **{f"param.{k}": v for k, v in t["params"].items()}} for t in trials]
     write_parquet(rows, path, units={}, metadata={"what": "trials"})
-
-
-class _NoBar:
-    def update(self, n: int) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(total: int, done: int, enabled: bool, name: str) -> Any:
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=done, desc=f"tune {name}", unit="trial", dynamic_ncols=True)
