@@ -41,6 +41,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import maximum_bipartite_matching
 
 from hiercon_mj.errors import PlanningError
+from hiercon_mj.planning.scale import add_swap_exclusion
 
 _INDEXED = re.compile(r"^(?P<label>[a-z][a-z0-9]*)_(?P<index>[0-9]+)$")
 
@@ -166,20 +167,7 @@ def _leg(
                 if len(vs) > 1:
                     model.AddAtMostOne(vs)
         if forbid_swaps:
-            for t in range(T):
-                for c in range(n):
-                    for c2 in succ[c]:
-                        if c2 <= c or c not in succ[c2]:
-                            continue
-                        fwd = [(X[r][t][c], X[r][t + 1][c2]) for r in range(R) if c in X[r][t] and c2 in X[r][t + 1]]
-                        bwd = [(X[r][t][c2], X[r][t + 1][c]) for r in range(R) if c2 in X[r][t] and c in X[r][t + 1]]
-                        if fwd and bwd:
-                            mf, mb = model.NewBoolVar(""), model.NewBoolVar("")
-                            for u, v in fwd:
-                                model.AddBoolOr([u.Not(), v.Not(), mf])
-                            for u, v in bwd:
-                                model.AddBoolOr([u.Not(), v.Not(), mb])
-                            model.AddBoolOr([mf.Not(), mb.Not()])
+            add_swap_exclusion(model, X, succ, steps=T)
         solver = cp_model.CpSolver()
         solver.parameters.max_time_in_seconds = max(0.05, left)
         solver.parameters.num_workers = 8

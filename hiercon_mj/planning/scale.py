@@ -167,21 +167,7 @@ def _encode(
                 if len(vs) > 1:
                     model.AddAtMostOne(vs)
     if forbid_swaps and R > 1:
-        for t in range(T - 1):
-            for c in range(n):
-                for c2 in succ[c]:
-                    if c2 <= c or c not in succ[c2]:
-                        continue
-                    fwd = [(X[r][t][c], X[r][t + 1][c2]) for r in range(R) if c in X[r][t] and c2 in X[r][t + 1]]
-                    bwd = [(X[r][t][c2], X[r][t + 1][c]) for r in range(R) if c2 in X[r][t] and c in X[r][t + 1]]
-                    if not fwd or not bwd:
-                        continue
-                    mf, mb = model.NewBoolVar(""), model.NewBoolVar("")
-                    for u, v in fwd:
-                        model.AddBoolOr([u.Not(), v.Not(), mf])
-                    for u, v in bwd:
-                        model.AddBoolOr([u.Not(), v.Not(), mb])
-                    model.AddBoolOr([mf.Not(), mb.Not()])
+        add_swap_exclusion(model, X, succ, steps=T - 1)
     # propositions, made on demand
     props: dict[tuple[str, int], object] = {}
 
@@ -377,3 +363,29 @@ def solve_cpsat(
     best.solve_ms, best.build_ms, best.status = solve_ms, build_ms, status_name
     best.optimal = best.lower_bound >= best.cost - 1e-9
     return best
+
+
+def add_swap_exclusion(model: object, X: Sequence[Sequence[dict[int, object]]], succ: Sequence[Sequence[int]], *,
+                       steps: int) -> None:
+    """CP-SAT constraints: no two robots swap cells between time t and t + 1, for t < ``steps``.
+
+    ``X[r][t]``: robot r's cell → Boolean "r is in that cell at t"; ``succ[c]``: the cells reachable from c.
+    For each edge pair c ↔ c2 one literal says "some robot goes c → c2", another "some robot goes c2 → c";
+    not both (the engines' shared swap rule).
+    """
+    R = len(X)
+    for t in range(steps):
+        for c in range(len(succ)):
+            for c2 in succ[c]:
+                if c2 <= c or c not in succ[c2]:
+                    continue
+                fwd = [(X[r][t][c], X[r][t + 1][c2]) for r in range(R) if c in X[r][t] and c2 in X[r][t + 1]]
+                bwd = [(X[r][t][c2], X[r][t + 1][c]) for r in range(R) if c2 in X[r][t] and c in X[r][t + 1]]
+                if not fwd or not bwd:
+                    continue
+                mf, mb = model.NewBoolVar(""), model.NewBoolVar("")  # type: ignore[attr-defined]
+                for u, v in fwd:
+                    model.AddBoolOr([u.Not(), v.Not(), mf])  # type: ignore[attr-defined]
+                for u, v in bwd:
+                    model.AddBoolOr([u.Not(), v.Not(), mb])  # type: ignore[attr-defined]
+                model.AddBoolOr([mf.Not(), mb.Not()])  # type: ignore[attr-defined]
