@@ -82,6 +82,18 @@ def _silence_stdout() -> None:
         pass
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in the cause/context chain of ``exc``."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hiercon`` console script; returns the process exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -102,6 +114,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"hiercon {name}: error: {exc}", file=sys.stderr)
         return for_exception(exc)
     except KeyboardInterrupt:
+        print(f"hiercon {name}: interrupted", file=sys.stderr)
+        return ExitCode.INTERRUPTED
+    except ImportError as exc:
+        # Ctrl-C inside a native extension's initialisation (scipy's HiGHS) surfaces as an ImportError
+        # raised from the KeyboardInterrupt: it is still an interrupt, not an error
+        if not _caused_by_interrupt(exc):
+            raise
         print(f"hiercon {name}: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED
     except BrokenPipeError:

@@ -65,3 +65,27 @@ def test_hiercon_run_returns_the_code_of_its_summary(tmp_path: Path) -> None:
     s = json.loads((out / "summary.json").read_text())
     assert rc == int(for_summary(s)) == 0, (rc, s["verdict"], s["contracts"]["P1.hw"]["holds"])
     assert not s["contracts"]["P1"]["holds"] and not s["contracts"]["P1"]["governing"]
+
+
+def test_ctrl_c_inside_an_extension_import_is_an_interrupt(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ctrl-C during a native extension's import comes out as ImportError from KeyboardInterrupt (seen
+    with scipy under a real SIGINT): the CLI still says interrupted and exits 130; a plain ImportError
+    still propagates."""
+    from hiercon_mj import cli
+    from hiercon_mj.commands import plan
+
+    def boom(args: object) -> int:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as ki:
+            raise ImportError("initialization failed") from ki
+
+    monkeypatch.setattr(plan, "_main", boom)
+    assert cli.main(["plan", str(ROOT / "experiments" / "thesis_ch7.toml")]) == ExitCode.INTERRUPTED
+
+    def plain(args: object) -> int:
+        raise ImportError("no module named x")
+
+    monkeypatch.setattr(plan, "_main", plain)
+    with pytest.raises(ImportError, match="no module named x"):
+        cli.main(["plan", str(ROOT / "experiments" / "thesis_ch7.toml")])
