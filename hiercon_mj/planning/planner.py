@@ -64,6 +64,12 @@ class Planner:
             plan) and ``gap`` in ``Plan.stats``.
         cpsat_time_limit_s: the wall-clock budget of the ``"decompose"`` and ``"cpsat"`` engines [s].
         gap_goal: ``"decompose"`` stops once ``cost / lower_bound - 1 <= gap_goal`` (0: try every shape).
+        generalized: with the ``"lasso"`` objective and an exact engine, plan on Spot's transition-based
+            generalized Büchi automaton when it has two or more acceptance marks (one per GF goal, met in
+            any order: the optimum is then the spec's for G/GF formulas, see
+            :mod:`~hiercon_mj.planning.search`); :attr:`automaton` is that automaton (the runtime tracks
+            its states). Otherwise, or with ``False``, the state-based Büchi automaton. A given
+            :class:`BuchiAutomaton` is used as it is.
 
     Raises:
         SpecError: a syntax error, or a proposition that no cell (or robot index) can make true.
@@ -83,6 +89,7 @@ class Planner:
         engine: str = "auto",
         cpsat_time_limit_s: float = 10.0,
         gap_goal: float = 0.0,
+        generalized: bool = True,
     ) -> None:
         if engine not in ENGINES:
             raise ValueError(f"`engine` must be one of {', '.join(map(repr, ENGINES))}, got {engine!r}")
@@ -95,19 +102,25 @@ class Planner:
         self.engine = engine
         self.transition_filter = transition_filter
         self.s3 = s3 if s3 is not None else build_s3(workspace, transition_filter=transition_filter)
-        if isinstance(spec, BuchiAutomaton):
-            self.automaton = spec
-            self.formula_text = format_formula(spec.formula) if spec.formula is not None else ""
-        else:
-            f = parse_formula(spec) if isinstance(spec, str) else spec
-            self.formula_text = format_formula(f)
-            self.automaton = translate(f, deterministic=deterministic)
         self.team = TeamSystem(
             self.s3,
             len(self.robot_names),
             forbid_collisions=config.forbid_collisions,
             forbid_swaps=config.forbid_swaps,
         )
+        if isinstance(spec, BuchiAutomaton):
+            self.automaton = spec
+            self.formula_text = format_formula(spec.formula) if spec.formula is not None else ""
+        else:
+            f = parse_formula(spec) if isinstance(spec, str) else spec
+            self.formula_text = format_formula(f)
+            aut = None
+            if generalized and config.objective == "lasso" and engine in ("auto", "dense", "explicit", "tensor"):
+                aut = translate(f, deterministic=deterministic, generalized=True)
+                too_big = engine == "auto" and self.team.size * aut.num_states > EXACT_LIMIT
+                if aut.num_sets < 2 or too_big:
+                    aut = None
+            self.automaton = aut if aut is not None else translate(f, deterministic=deterministic)
         self.team.check_propositions(self.automaton.aps, formula=self.formula_text)
         self.cpsat_time_limit_s = float(cpsat_time_limit_s)
         if not gap_goal >= 0:
@@ -126,6 +139,11 @@ class Planner:
                 f"the decomposition engine needs a formula of the form G !d & ... & GF(l_1 & ... & l_N) & ...,"
                 f" got {self.formula_text!r}"
             )
+        if self.automaton.generalized and (self.engine_used != "exact" or config.objective != "lasso"):
+            raise PlanningError(
+                "a generalized Büchi automaton needs an exact engine and objective = 'lasso' (got engine"
+                f" {self.engine_used!r}, objective = {config.objective!r})"
+            )
         if self.engine_used != "exact" and (config.cost != "moves" or config.objective != "lasso"):
             raise PlanningError(
                 f"the team has {self.team.size:.3g} states, too many for the exact engines, and the CP-SAT"
@@ -137,10 +155,12 @@ class Planner:
     def problem(self) -> ProductProblem:
         """The exact engines' product data (transition tables per team valuation; built on first use)."""
         if self._problem is None:
-            table = self.automaton.transition_table(self.team.valuations)
+            aut = self.automaton
+            marks = aut.mark_table(self.team.valuations) if aut.generalized else None
+            table = (marks >= 0).any(axis=-1) if marks is not None else aut.transition_table(self.team.valuations)
             self._problem = ProductProblem(
-                self.team, table, self.automaton.accepting_states, beta=self.config.beta, cost=self.config.cost,
-                objective=self.config.objective,
+                self.team, table, aut.accepting_states, beta=self.config.beta, cost=self.config.cost,
+                objective=self.config.objective, marks=marks, num_sets=aut.num_sets,
             )
         return self._problem
 

@@ -107,14 +107,19 @@ class ProductProblem:
         beta: weight of the cycle cost (> 0).
         cost: ``"moves"`` or ``"distance"`` (metres).
         objective: ``"lasso"`` or ``"anchor"`` (module doc).
+        marks: ``(V, Q, Q, J)`` int, generalized acceptance (:meth:`BuchiAutomaton.mark_table`): the mark
+            bitmasks of the edges ``q -> q2`` on entering a state of valuation ``v`` (-1: none); then
+            ``accepting`` is ignored and a cycle must collect all ``num_sets`` marks (module doc).
+        num_sets: the number of marks (with ``marks``).
 
     Raises:
-        ValueError: a non-positive ``beta``, an unknown ``cost`` or ``objective`` (the value is named).
+        ValueError: a non-positive ``beta``, an unknown ``cost`` or ``objective`` (the value is named), or
+            ``marks`` with the ``"anchor"`` objective (it needs state-based acceptance).
     """
 
     def __init__(
         self, team: TeamSystem, table: np.ndarray, accepting: np.ndarray, *, beta: float, cost: str,
-        objective: str = "lasso",
+        objective: str = "lasso", marks: np.ndarray | None = None, num_sets: int = 1,
     ) -> None:
         if not beta > 0:
             raise ValueError(f"`beta` must be positive, got {beta!r}")
@@ -132,6 +137,25 @@ class ProductProblem:
         self._graph: csr_matrix | None = None
         self._graph_t: csr_matrix | None = None
         self._layered: csr_matrix | None = None
+        self.marks = None if marks is None else np.asarray(marks, dtype=np.int64)
+        self.num_sets = int(num_sets)
+        if self.marks is not None:
+            if objective != "lasso":
+                raise ValueError("the 'anchor' objective needs a state-based automaton (no marks)")
+            if self.num_sets < 1:
+                raise ValueError(f"`num_sets` must be >= 1 with marks, got {num_sets!r}")
+            self.table = (self.marks >= 0).any(axis=-1)
+        self._marked: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._gen_layered: csr_matrix | None = None
+
+    @property
+    def generalized(self) -> bool:
+        """Whether acceptance is by marks on edges (generalized Büchi)."""
+        return self.marks is not None
+
+    @property
+    def full_mask(self) -> int:
+        return (1 << self.num_sets) - 1
 
     @property
     def accepting_flat(self) -> np.ndarray:
@@ -203,6 +227,66 @@ class ProductProblem:
         return self._layered
 
 
+    # -- generalized acceptance ----------------------------------------------------------------------------
+    def marked_edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Product edges with marks ``(src, dst, weight, mask)`` (flat product indices; built once).
+
+        Parallel automaton edges with incomparable marks give parallel product edges.
+        """
+        if self._marked is None:
+            if self.marks is None:
+                raise ValueError("no marks: the automaton is state-based")
+            s, d, w = self.team.edges(cost=self.cost)
+            vid = self.team.valuation_ids[d]
+            Q = self.Q
+            out: list[list[np.ndarray]] = [[], [], [], []]
+            for q in range(Q):
+                for q2 in range(Q):
+                    for j in range(self.marks.shape[-1]):
+                        m = self.marks[vid, q, q2, j]
+                        ok = m >= 0
+                        if ok.any():
+                            out[0].append(s[ok] * Q + q)
+                            out[1].append(d[ok] * Q + q2)
+                            out[2].append(w[ok])
+                            out[3].append(m[ok])
+            if out[0]:
+                self._marked = tuple(np.concatenate(x) for x in out)  # type: ignore[assignment]
+            else:
+                z = np.zeros(0, dtype=np.int64)
+                self._marked = (z, z, np.zeros(0), z)
+        return self._marked  # type: ignore[return-value]
+
+    def heads(self) -> np.ndarray:
+        """``(num_sets, T·Q)`` bool: the product states entered by an edge carrying each mark."""
+        _, d, _, m = self.marked_edges()
+        out = np.zeros((self.num_sets, self.team.T * self.Q), dtype=bool)
+        for i in range(self.num_sets):
+            out[i, d[(m >> i) & 1 == 1]] = True
+        return out
+
+    def gen_layered(self) -> csr_matrix:
+        """``(L·N, L·N)`` CSR, ``L = 2**num_sets`` layers: layer ``M`` = the marks collected so far.
+
+        A product edge ``p -> p2`` with marks ``m`` goes from ``(M, p)`` to ``(M | m, p2)`` (index
+        ``M · N + p``). A closed walk from ``x`` collecting every mark is a path from ``(0, x)`` to
+        ``(full, x)``; it has at least one move.
+        """
+        if self._gen_layered is None:
+            s, d, w, m = self.marked_edges()
+            N = self.team.T * self.Q
+            L = 1 << self.num_sets
+            Ms = np.arange(L)
+            r = (Ms[:, None] * N + s[None, :]).ravel()
+            c = ((Ms[:, None] | m[None, :]) * N + d[None, :]).ravel()
+            x = np.tile(w, L)
+            # parallel edges may land on one layered edge: keep one (same team move, same weight), as
+            # a COO -> CSR conversion would add duplicates up
+            _, first = np.unique(r * (L * N) + c, return_index=True)
+            self._gen_layered = csr_matrix((x[first], (r[first], c[first])), shape=(L * N, L * N))
+        return self._gen_layered
+
+
 def _path(pred: np.ndarray, target: int) -> list[int]:
     out = [target]
     while pred[out[-1]] >= 0:
@@ -228,6 +312,8 @@ def solve_explicit(problem: ProductProblem, init: list[int]) -> LassoSolution | 
     A = problem.accepting_flat & reach
     n_states = int(reach.sum())
     n_edges = int(G[reach].nnz)
+    if problem.generalized:
+        return _generalized_dijkstra(problem, d0, pred0, reach, n_states, n_edges, "explicit")
     if not A.any():
         return NoLasso(0, n_states, n_edges, "explicit")
     if problem.objective == "anchor":
@@ -281,6 +367,73 @@ def solve_explicit(problem: ProductProblem, init: list[int]) -> LassoSolution | 
     else:
         cycle = [v % N for v in _path(P, x + N)][:-1]
     return _finish(problem, prefix, cycle, n_states, n_edges, checked, "explicit")
+
+
+def _generalized_dijkstra(
+    problem: ProductProblem, d0: np.ndarray, pred0: np.ndarray, reach: np.ndarray, n_states: int, n_edges: int,
+    engine: str,
+) -> LassoSolution | NoLasso:
+    """Generalized acceptance on the explicit product: ``min over x of d0(x) + β · C(x)`` where ``C(x)``
+    is the least cost of a path ``(0, x) -> (full, x)`` in :meth:`ProductProblem.gen_layered`.
+
+    ``engine == "dense"``: one Dijkstra from every reachable ``(0, x)`` at once, every ``C(x)`` exactly.
+    ``"explicit"``: candidates in the order of ``d0(x) + β · lb(x)``, ``lb(x) = max over marks i of
+    d(x, H_i) + d(H_i, x)`` (``H_i`` = states entered by an edge carrying ``i``; a cycle collecting ``i``
+    passes through one), one bounded Dijkstra per candidate, stopping when the bound reaches the best.
+    """
+    G = problem.graph()
+    N = G.shape[0]
+    beta = problem.beta
+    full = problem.full_mask
+    H = problem.heads() & reach[None, :]
+    if not H.any(axis=1).all():
+        return NoLasso(0, n_states, n_edges, engine)
+    n_acc = int(H.any(axis=0).sum())
+    L = problem.gen_layered()
+    checked = 0
+    if engine == "dense":
+        xs = np.flatnonzero(reach)
+        C = np.full(N, np.inf)
+        chunk = max(1, 4_000_000 // L.shape[0])  # rows of distances held at once
+        for k in range(0, len(xs), chunk):
+            part = xs[k : k + chunk]
+            D = np.asarray(dijkstra(L, indices=part)).reshape(len(part), -1)
+            C[part] = D[np.arange(len(part)), full * N + part]
+        total = np.where(reach, d0 + beta * C, np.inf)
+        checked = len(xs)
+        if not np.isfinite(total).any():
+            return NoLasso(n_acc, n_states, n_edges, engine)
+        idx = np.arange(N)
+        best_x = int(idx[np.lexsort((idx, d0, total))][0])
+    else:
+        GT = problem.graph_t()
+        lb_c = np.zeros(N)
+        for i in range(problem.num_sets):
+            hi = np.flatnonzero(H[i])
+            to_i = np.asarray(dijkstra(GT, indices=hi, min_only=True))
+            from_i = np.asarray(dijkstra(G, indices=hi, min_only=True))
+            lb_c = np.maximum(lb_c, to_i + from_i)
+        lb = d0 + beta * lb_c
+        cand = np.flatnonzero(reach & np.isfinite(lb))
+        order = cand[np.lexsort((cand, d0[cand], lb[cand]))]
+        best, best_x = np.inf, -1
+        for x in order:
+            x = int(x)
+            if lb[x] >= best:
+                break
+            limit = (best - d0[x]) / beta if np.isfinite(best) else np.inf
+            D = dijkstra(L, indices=x, limit=limit)
+            checked += 1
+            total_x = d0[x] + beta * float(D[full * N + x])
+            if total_x < best:
+                best, best_x = total_x, x
+        if best_x < 0:
+            return NoLasso(n_acc, n_states, n_edges, engine)
+    x = best_x
+    prefix = _path(pred0, x)[:-1]
+    _, P = dijkstra(L, indices=x, return_predecessors=True)
+    cycle = [v % N for v in _path(P, full * N + x)][:-1]
+    return _finish(problem, prefix, cycle, n_states, n_edges, checked, engine)
 
 
 def _explicit_anchor(
@@ -483,6 +636,8 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
             cnt = mv.moves_into(reach[q])
             for q2 in range(Q):
                 n_edges += int(round(float(cnt[SQ[q, q2]].sum())))
+    if problem.generalized:
+        return _tensor_generalized(problem, mv, step, back, bfs, one, d0f, reach, n_states, n_edges)
     A = reach & accmask
     if not A.any():
         return NoLasso(0, n_states, n_edges, "tensor")
@@ -544,6 +699,127 @@ def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | No
     _, dist0, dist1 = layered(x, best_k)
     cycle = _walk_back_layered(problem, dist0.reshape(Q, -1), dist1.reshape(Q, -1), x, best_k)
     return _finish(problem, prefix, cycle, n_states, n_edges, checked, "tensor")
+
+
+def _tensor_generalized(
+    problem: ProductProblem, mv: TensorMoves, step: _SetMap, back: _SetMap, bfs: Callable[..., np.ndarray],
+    one: Callable[[int], np.ndarray], d0f: np.ndarray, reach: np.ndarray, n_states: int, n_edges: int,
+) -> LassoSolution | NoLasso:
+    """Generalized acceptance on tensors: a breadth-first search per candidate entry ``x`` over the layers
+    ``M`` (marks collected), frontiers ``(L, Q, (n,)*N)``; one image per nonempty ``(M, q)``, split by the
+    marks of the automaton edge. Bounds and candidate order as in :func:`_generalized_dijkstra`."""
+    team = problem.team
+    Q = problem.Q
+    K = problem.num_sets
+    full = problem.full_mask
+    beta = problem.beta
+    vid = team.valuation_ids.reshape(team.shape)
+    marks = problem.marks[vid]  # (n,)*N + (Q, Q, J)
+    # out[q] = [(q2, mask, targets)]: team states entered by an edge q -> q2 carrying exactly ``mask``
+    out: list[list[tuple[int, int, np.ndarray]]] = [[] for _ in range(Q)]
+    heads = np.zeros((K, Q, *team.shape), dtype=bool)
+    for q in range(Q):
+        for q2 in range(Q):
+            mq = marks[..., q, q2, :]
+            for m in np.unique(mq[mq >= 0]):
+                tgt = (mq == m).any(axis=-1)
+                out[q].append((q2, int(m), tgt))
+                for i in range(K):
+                    if (int(m) >> i) & 1:
+                        heads[i, q2] |= tgt
+    heads &= reach[None]
+    if not heads.reshape(K, -1).any(axis=1).all():
+        return NoLasso(0, n_states, n_edges, "tensor")
+    n_acc = int(heads.any(axis=0).sum())
+    lb_c = np.zeros((Q, team.T))
+    for i in range(K):
+        to_i = bfs(heads[i], back).reshape(Q, -1).astype(float)
+        from_i = bfs(heads[i], step).reshape(Q, -1).astype(float)
+        to_i[to_i < 0] = np.inf
+        from_i[from_i < 0] = np.inf
+        lb_c = np.maximum(lb_c, to_i + from_i)
+    lb_c = np.maximum(lb_c, 1.0)  # a cycle has at least one move
+    lb = np.where(d0f >= 0, d0f + beta * lb_c, np.inf)
+    qs, ts = np.nonzero(np.isfinite(lb))
+    prod = ts * Q + qs
+    order = np.lexsort((prod, d0f[qs, ts], lb[qs, ts]))
+    L = 1 << K
+
+    def layered(x: int, limit: float) -> tuple[int, np.ndarray]:
+        """BFS from ``(0, x)``; the depth at which ``(full, x)`` is reached (-1: not), and the distances."""
+        F = np.zeros((L, Q, *team.shape), dtype=bool)
+        F[0] = one(x)
+        dist = np.where(F, 0, -1).astype(np.int32)
+        k = 0
+        while F.any() and k < limit:
+            k += 1
+            NF = np.zeros_like(F)
+            for M in range(L):
+                for q in range(Q):
+                    if not F[M, q].any():
+                        continue
+                    img = mv.image(F[M, q])
+                    for q2, m, tgt in out[q]:
+                        NF[M | m, q2] |= img & tgt
+            if NF[full].reshape(Q, -1)[x % Q, x // Q]:
+                return k, dist
+            NF &= dist < 0
+            dist[NF] = k
+            F = NF
+        return -1, dist
+
+    best, best_x, checked, best_k = np.inf, -1, 0, -1
+    for idx in order:
+        q, t = int(qs[idx]), int(ts[idx])
+        if lb[q, t] >= best:
+            break
+        x = t * Q + q
+        limit = np.floor((best - d0f[q, t]) / beta - 1e-9) if np.isfinite(best) else np.inf
+        hit, _ = layered(x, limit)
+        checked += 1
+        if hit > 0:
+            total = d0f[q, t] + beta * hit
+            if total < best:
+                best, best_x, best_k = total, x, hit
+    if best_x < 0:
+        return NoLasso(n_acc, n_states, n_edges, "tensor")
+    x = best_x
+    prefix = _walk_back(problem, d0f, x)
+    _, dist = layered(x, best_k)
+    dist = dist.reshape(L, Q, -1)
+    # walk back from (full, x) at depth best_k along layered edges to (0, x) at depth 0
+    path: list[int] = []
+    M, p, want = full, x, best_k - 1
+    while want >= 0:
+        found = None
+        for p0, m in sorted(_marked_predecessors(problem, p)):
+            for M0 in range(L):
+                if M0 | m == M and dist[M0, p0 % Q, p0 // Q] == want:
+                    found = (M0, p0)
+                    break
+            if found is not None:
+                break
+        if found is None:  # pragma: no cover - BFS layers guarantee a predecessor
+            raise RuntimeError("broken BFS layers")
+        M, p = found
+        path.append(p)
+        want -= 1
+    path.reverse()
+    return _finish(problem, prefix, path, n_states, n_edges, checked, "tensor")
+
+
+def _marked_predecessors(problem: ProductProblem, p: int) -> list[tuple[int, int]]:
+    """``(p0, mask)`` for every product edge ``p0 -> p`` (generalized acceptance)."""
+    Q = problem.Q
+    t, q = divmod(p, Q)
+    v = problem.team.valuation_ids[t]
+    out = []
+    for t0 in problem.team.moves_to(t):
+        for q0 in range(Q):
+            for m in problem.marks[v, q0, q]:
+                if m >= 0:
+                    out.append((t0 * Q + q0, int(m)))
+    return out
 
 
 def _back_levels(back: _SetMap, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -720,6 +996,11 @@ def solve_dense(problem: ProductProblem, init: list[int]) -> LassoSolution | NoL
     S = len(states)
     if S * Q > 4 * DENSE_LIMIT:
         raise ValueError(f"product too large for the dense engine: {S * Q} states")
+    if problem.generalized:
+        G = problem.graph()
+        d0, pred0, _ = dijkstra(G, indices=init, min_only=True, return_predecessors=True)
+        reach = np.isfinite(d0)
+        return _generalized_dijkstra(problem, d0, pred0, reach, int(reach.sum()), int(G[reach].nnz), "dense")
     src, dst, w = team.edges(cost=problem.cost)
     pos = np.full(team.T, -1)
     pos[states] = np.arange(S)

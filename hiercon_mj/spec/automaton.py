@@ -1,4 +1,14 @@
-"""State-based Büchi automata from Spot, with guards evaluated as BDDs of valuation cubes.
+"""Büchi automata from Spot (state-based, or transition-based generalized), guards evaluated as BDDs of cubes.
+
+Two acceptance forms:
+
+* state-based Büchi (the default, the literature's): a run is accepting iff it visits an accepting state
+  infinitely often (:meth:`BuchiAutomaton.accepting`);
+* transition-based generalized Büchi (``generalized=True``, Spot's TGBA): every edge carries a set of
+  acceptance *marks* ``0 .. num_sets - 1`` (a bitmask, :meth:`BuchiAutomaton.edges`); a run is accepting
+  iff it takes, for every mark, an edge carrying it infinitely often. A conjunction of ``k`` GF goals is
+  one state with ``k`` marks, so the goals may be met in any order (a state-based automaton counts them
+  in a fixed order).
 
 A *valuation* is the ``frozenset`` of atomic propositions that are true; propositions the automaton does
 not mention are ignored, propositions it mentions but the valuation lacks are false. A guard ``cond`` is
@@ -21,23 +31,35 @@ from hiercon_mj.spec.formula import as_formula
 
 
 class BuchiAutomaton:
-    """A state-based Büchi automaton (one initial state) over the propositions :attr:`aps`.
+    """A Büchi automaton (one initial state) over the propositions :attr:`aps`.
 
     Args:
-        aut: a ``spot.twa_graph`` with state-based Büchi acceptance (``Inf(0)``, or ``t``/``f``).
+        aut: a ``spot.twa_graph``; any other acceptance is converted by ``spot.postprocess`` (to
+            state-based Büchi, or to generalized Büchi with ``generalized``).
         formula: the formula it was made from, if any (kept for messages).
+        generalized: keep (or make) transition-based generalized Büchi acceptance (module doc).
 
     Raises:
-        SpecError: alternating (universal) edges, or an acceptance condition other than Büchi.
+        SpecError: alternating (universal) edges.
     """
 
-    def __init__(self, aut: spot.twa_graph, *, formula: spot.formula | None = None) -> None:
+    def __init__(self, aut: spot.twa_graph, *, formula: spot.formula | None = None, generalized: bool = False) -> None:
         if not aut.is_existential():
             raise SpecError("alternating automata (universal edges) are not supported")
-        if not (aut.acc().is_buchi() or aut.acc().is_t() or aut.acc().is_f()) or not aut.prop_state_acc().is_true():
+        acc = aut.acc()
+        if generalized:
+            if not (acc.is_generalized_buchi() or acc.is_t() or acc.is_f()):
+                aut = spot.postprocess(aut, "GeneralizedBuchi")
+        elif not (acc.is_buchi() or acc.is_t() or acc.is_f()) or not aut.prop_state_acc().is_true():
             aut = spot.postprocess(aut, "Buchi", "SBAcc")
         self.aut: spot.twa_graph = aut
         self.formula = formula
+        #: whether acceptance is transition-based generalized Büchi (marks on edges)
+        self.generalized: bool = bool(generalized)
+        #: number of acceptance marks (generalized; 0: every infinite run accepts, ``t``); 1 if state-based
+        self.num_sets: int = int(aut.num_sets()) if generalized else 1
+        if generalized and aut.acc().is_f():
+            self.num_sets = 1  # no edge carries the mark: nothing is accepted
         self._dict = aut.get_dict()
         self.aps: tuple[str, ...] = tuple(str(ap) for ap in aut.ap())
         self._vars = [self._dict.varnum(spot.formula.ap(ap)) for ap in self.aps]
@@ -45,11 +67,15 @@ class BuchiAutomaton:
         self.num_states: int = int(aut.num_states())
         acc_all = aut.acc().is_t()
         self._accepting = np.array(
-            [acc_all or (not aut.acc().is_f() and aut.state_is_accepting(q)) for q in range(self.num_states)],
+            [not generalized and (acc_all or (not aut.acc().is_f() and aut.state_is_accepting(q)))
+             for q in range(self.num_states)],
             dtype=bool,
         )
         self._edges: list[list[tuple[object, int]]] = [
             [(e.cond, int(e.dst)) for e in aut.out(q)] for q in range(self.num_states)
+        ]
+        self._marks: list[list[int]] = [
+            [sum(1 << int(m) for m in e.acc.sets()) for e in aut.out(q)] for q in range(self.num_states)
         ]
         self._cubes: dict[frozenset[str], object] = {}
         self._apset = frozenset(self.aps)
@@ -61,8 +87,41 @@ class BuchiAutomaton:
         return self._accepting.copy()
 
     def accepting(self, q: int) -> bool:
-        """Whether state ``q`` is accepting."""
-        return bool(self._accepting[q])
+        """Whether state ``q`` is accepting (state-based acceptance; always False when generalized)."""
+        return bool(self._accepting[q]) and not self.generalized
+
+    @property
+    def full_mask(self) -> int:
+        """The bitmask of every acceptance mark (``2**num_sets - 1``)."""
+        return (1 << self.num_sets) - 1
+
+    def edge_marks(self, q: int, valuation: Iterable[str], q2: int) -> list[int]:
+        """Marks (bitmasks) of the enabled edges ``q -> q2`` reading ``valuation`` (generalized acceptance)."""
+        cube = self.cube(valuation)
+        return sorted({m for (cond, dst), m in zip(self._edges[q], self._marks[q], strict=True)
+                       if dst == q2 and (cond & cube) != buddy.bddfalse})
+
+    def accepting_cycle(self, states: Sequence[int], valuations: Sequence[Iterable[str]]) -> bool:
+        """Whether the closed run ``states[0] -> states[1] -> ... -> states[0]`` is accepting.
+
+        ``states[j]`` is the state after reading ``valuations[j]``; the move into ``states[j]`` reads
+        ``valuations[j]`` (the closing move into ``states[0]`` reads ``valuations[0]``). State-based: some
+        state is accepting. Generalized: some choice of enabled edges carries every mark. False if a move is
+        not an edge.
+        """
+        n = len(states)
+        if n == 0 or len(valuations) != n:
+            return False
+        reach = {0}  # mark sets collected so far, over the choices of parallel edges
+        for j in range(n):
+            src, dst = states[j - 1], states[j]
+            if dst not in self.successors(src, valuations[j]):
+                return False
+            ms = self.edge_marks(src, valuations[j], dst)
+            reach = {r | m for r in reach for m in ms}
+        if not self.generalized:
+            return any(self.accepting(q) for q in states)
+        return self.full_mask in reach
 
     def is_empty(self) -> bool:
         """Whether the automaton accepts no word at all (Spot's emptiness check)."""
@@ -102,6 +161,27 @@ class BuchiAutomaton:
             out.append(cur)
         return out
 
+    def mark_table(self, valuations: Sequence[Iterable[str]]) -> np.ndarray:
+        """``(V, Q, Q, J)`` int: the marks of the edges ``q -> q2`` under ``valuations[v]``, -1 padded.
+
+        Only the maximal mark sets are kept (an edge whose marks are a subset of a parallel edge's is never
+        better); ``J`` is the most alternatives any ``(v, q, q2)`` has (1 for deterministic automata).
+        """
+        alts: dict[tuple[int, int, int], set[int]] = {}
+        for v, val in enumerate(valuations):
+            cube = self.cube(val)
+            for q in range(self.num_states):
+                for (cond, dst), m in zip(self._edges[q], self._marks[q], strict=True):
+                    if (cond & cube) != buddy.bddfalse:
+                        alts.setdefault((v, q, dst), set()).add(m)
+        for key, ms in alts.items():
+            alts[key] = {m for m in ms if not any(m2 != m and m2 & m == m for m2 in ms)}
+        J = max((len(ms) for ms in alts.values()), default=1)
+        table = np.full((len(valuations), self.num_states, self.num_states, J), -1, dtype=np.int64)
+        for (v, q, q2), ms in alts.items():
+            table[v, q, q2, : len(ms)] = sorted(ms)
+        return table
+
     def transition_table(self, valuations: Sequence[Iterable[str]]) -> np.ndarray:
         """``(V, Q, Q)`` bool: ``T[v, q, q2]`` iff ``q2`` is a successor of ``q`` under ``valuations[v]``."""
         table = np.zeros((len(valuations), self.num_states, self.num_states), dtype=bool)
@@ -119,18 +199,25 @@ class BuchiAutomaton:
         return str(self.aut.to_str("hoa"))
 
     def __repr__(self) -> str:
-        return f"BuchiAutomaton({self.num_states} states, aps={list(self.aps)})"
+        kind = f", {self.num_sets} marks" if self.generalized else ""
+        return f"BuchiAutomaton({self.num_states} states{kind}, aps={list(self.aps)})"
 
 
-def translate(formula: str | spot.formula, *, deterministic: bool = False) -> BuchiAutomaton:
+def translate(formula: str | spot.formula, *, deterministic: bool = False, generalized: bool = False) -> BuchiAutomaton:
     """Translate ``formula`` with ``spot.translate(f, 'Buchi', 'SBAcc'[, 'deterministic'])``.
+
+    ``generalized``: Spot's transition-based generalized Büchi automaton instead,
+    ``spot.translate(f, 'TGBA', 'Medium'[, 'deterministic'])`` (the medium optimisation level: the same
+    automata as the default level on the project's formulas, in a third of the time).
 
     Raises:
         SpecError: the formula text does not parse.
     """
     f = as_formula(formula)
-    opts = ("Buchi", "SBAcc", "deterministic") if deterministic else ("Buchi", "SBAcc")
-    return BuchiAutomaton(spot.translate(f, *opts), formula=f)
+    det = ("deterministic",) if deterministic else ()
+    if generalized:
+        return BuchiAutomaton(spot.translate(f, "TGBA", "Medium", *det), formula=f, generalized=True)
+    return BuchiAutomaton(spot.translate(f, "Buchi", "SBAcc", *det), formula=f)
 
 
 def automaton_from_hoa(text: str) -> BuchiAutomaton:
