@@ -85,7 +85,7 @@ def _check_plan(planner: Planner, plan) -> None:
     for a, b in itertools.pairwise(run):
         for x, y in zip(a, b, strict=True):
             assert planner.s3.has_edge(x, y)
-    assert any(planner.automaton.accepting(q) for q in plan.automaton_suffix)
+    assert planner.automaton.accepting_cycle(plan.automaton_suffix, plan.word.cycle)
     qs = [*plan.automaton_prefix, *plan.automaton_suffix, plan.automaton_suffix[0]]
     for k, (c, q) in enumerate(zip(run[1:], qs[1:], strict=True)):
         assert q in planner.automaton.successors(qs[k], planner.valuation(c))
@@ -174,22 +174,150 @@ def team_brute_force():
     return brute_force_lasso(Planner(grid_workspace(**TEAM_WS), ["r1", "r2"], TEAM_PAIR[0]), TEAM_START, max_len=6)
 
 
+def spot_accepts(formula: str, prefix, cycle) -> bool:
+    """Spot's own check that the lasso word is in the language of ``formula`` and not of its negation
+    (a fresh translation and Spot's product with the word's automaton; no code of the project's)."""
+    import spot
+
+    f = spot.formula(formula)
+    aps = sorted(str(a) for a in spot.atomic_prop_collect(f))
+
+    def letter(val):
+        return " & ".join(a if a in val else f"!{a}" for a in aps) if aps else "1"
+
+    text = "; ".join([*(letter(v) for v in prefix), "cycle{" + "; ".join(letter(v) for v in cycle) + "}"])
+    word = spot.parse_word(text).as_automaton()
+    return bool(spot.translate(f).intersects(word)) and not spot.translate(spot.formula.Not(f)).intersects(word)
+
+
+# -- 3. three or more GF goals: the generalized Büchi product ---------------------------------------------
+#: Equivalent to ``G F a & G F b & G F c`` (Spot confirms), written so that Spot's automata differ: the
+#: state-based ones count the goals in different orders, the last is a nondeterministic 3-state TGBA.
+THREE_GOALS = [
+    "G F a & G F b & G F c",
+    "G F (a & X F (b & X F c))",
+    "G F (c & X F (a & X F b))",
+    "G (F a & F b & F c)",
+    "G F a & G F b & G F c & (F G e | G F ! e)",
+]
+GRID3 = dict(rows=2, cols=3, labels={"c11": "a", "c23": "b", "c13": "c", "c22": "e"})
+GRID4 = dict(rows=2, cols=4, labels={"c11": "a", "c24": "b", "c14": "c", "c21": "d", "c13": "e"})
+
+
+@pytest.fixture(scope="module")
+def goal_optima():
+    """Brute-force physical-lasso optima (independent evaluator), per (grid, formula, start, beta)."""
+    cache: dict = {}
+
+    def get(grid, formula, start, beta, max_len):
+        key = (id(grid), formula, start, beta)
+        if key not in cache:
+            planner = Planner(grid_workspace(**grid), ["r" + str(i) for i in range(len(start))], formula,
+                              config=PlanningConfig(beta=beta))
+            cache[key] = brute_force_lasso(planner, start, max_len=max_len)
+        return cache[key]
+
+    return get
+
+
+def _check_spec_plan(planner: Planner, plan) -> None:
+    _check_plan(planner, plan)
+    assert spot_accepts(planner.formula_text, plan.word.prefix, plan.word.cycle)
+
+
 @pytest.mark.parametrize("engine", ENGINES)
-def test_three_goals_a_known_limit_of_product_lassos(engine):
-    """Spot's automata for three GF goals count the goals in a fixed order; the team's cheapest lasso here
-    (c21 c11 c12 c13 c23 c22, 6 moves) meets them in another order, and a product cycle would need it
-    twice. The product optimum is then above the team-lasso optimum and differs between equivalent forms:
-    what is asserted is what holds, valid plans never below the brute-force team optimum."""
-    ws = grid_workspace(**GRID)
-    start = ("c21",)
-    team_optimum = brute_force_lasso(Planner(ws, ["r"], "G F a & G F b & G F c"), start, max_len=7)
-    assert team_optimum == 6.0
-    for f, det in (("G F a & G F b & G F c", False), ("G F a & G F b & G F c", True),
-                   ("G F (a & F (b & F c))", False)):
-        planner = Planner(ws, ["r"], f, engine=engine, deterministic=det)
-        plan = planner.plan(start)
-        _check_plan(planner, plan)
-        assert team_optimum <= plan.cost <= 2 * team_optimum
+@pytest.mark.parametrize(("start", "beta"), [(("c21",), 1.0), (("c12",), 2.0), (("c23",), 0.5)])
+def test_three_goals_equivalent_formulas_reach_the_physical_optimum(engine, start, beta, goal_optima):
+    """Every equivalent form, deterministic or not, gives the brute-force physical-lasso optimum (the
+    state-based product gave 7–9 where the optimum is 6, and differed between the forms)."""
+    expected = goal_optima(GRID3, THREE_GOALS[0], start, beta, 7)
+    ws = grid_workspace(**GRID3)
+    for f in THREE_GOALS:
+        for det in (False, True):
+            planner = Planner(ws, ["r"], f, engine=engine, deterministic=det, config=PlanningConfig(beta=beta))
+            assert planner.automaton.generalized and planner.automaton.num_sets >= 3
+            plan = planner.plan(start)
+            _check_spec_plan(planner, plan)
+            assert plan.cost == pytest.approx(expected), (f, det)
+
+
+def test_three_goals_closed_form_and_the_state_based_overestimate():
+    """c21 c11 c12 c13 c23 c22 (6 moves) meets a, c, b; a state-based automaton counting a, b, c needs two
+    laps of some product cycle: its optimum is above 6 (a known property of the literature's product)."""
+    ws = grid_workspace(**GRID3)
+    f = THREE_GOALS[0]
+    plan = Planner(ws, ["r"], f).plan(("c21",))
+    assert plan.cost == 6.0 and plan.team_prefix == [] and len(plan.team_suffix) == 6
+    old = Planner(ws, ["r"], f, generalized=False).plan(("c21",))
+    assert old.cost > 6.0
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_four_goals_equivalent_formulas(engine, goal_optima):
+    start = ("c12",)
+    expected = goal_optima(GRID4, "G F a & G F b & G F c & G F d", start, 1.0, 8)
+    ws = grid_workspace(**GRID4)
+    for f in ("G F a & G F b & G F c & G F d", "G F (d & X F (c & X F (b & X F a)))",
+              "G F a & G (F b & F c & F d) & (F G e | G F ! e)"):
+        for det in (False, True):
+            planner = Planner(ws, ["r"], f, engine=engine, deterministic=det)
+            plan = planner.plan(start)
+            _check_spec_plan(planner, plan)
+            assert plan.cost == expected, (f, det)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_start_in_the_right_automaton_state(engine):
+    """A robot at home shuttling home <-> goal on a 1 x 4 corridor: the lap c11 c12 c13 c14 c13 c12 is 6
+    moves and starts at once (closed form); the state-based automaton, read from the start, needed one more
+    move (7)."""
+    ws = grid_workspace(1, 4, labels={"c11": "b", "c14": "g"})
+    f = "G F b & G F g"
+    planner = Planner(ws, ["r"], f, engine=engine)
+    plan = planner.plan(("c11",))
+    _check_spec_plan(planner, plan)
+    assert plan.cost == 6.0 and plan.team_prefix == []
+    assert plan.cost == brute_force_lasso(planner, ("c11",), max_len=7)
+    assert Planner(ws, ["r"], f, engine=engine, generalized=False).plan(("c11",)).cost == 7.0
+
+
+TEAM3_WS = dict(rows=2, cols=2, labels={"c11": "a", "c22": "b", "c12": "c"})
+TEAM3 = ["G F (a_1 & b_2) & G F (b_1 & a_2) & G F c_1",
+         "G F ((a_1 & b_2) & X F ((b_1 & a_2) & X F c_1))",
+         "G F (c_1 & X F ((b_1 & a_2) & X F (a_1 & b_2)))"]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_team_three_goals_equivalent_formulas(engine, goal_optima):
+    start = ("c21", "c12")
+    expected = goal_optima(TEAM3_WS, TEAM3[0], start, 1.0, 6)
+    ws = grid_workspace(**TEAM3_WS)
+    for f in TEAM3:
+        for det in (False, True):
+            planner = Planner(ws, ["r1", "r2"], f, engine=engine, deterministic=det)
+            plan = planner.plan(start)
+            _check_spec_plan(planner, plan)
+            assert plan.cost == expected, (f, det)
+
+
+def test_replanning_with_the_generalized_automaton_history():
+    """The runtime tracks the planner's automaton (here the TGBA) along the run and replans from its
+    states: every replan continues an accepting run and is no costlier than following the old plan."""
+    ws = grid_workspace(**GRID3)
+    f = THREE_GOALS[1]
+    planner = Planner(ws, ["r"], f)
+    plan = planner.plan(("c22",))
+    run = [*plan.team_prefix, *plan.team_suffix, *plan.team_suffix]
+    states = {planner.automaton.initial}
+    for k, cells in enumerate(run):
+        states = planner.automaton.step(states, planner.valuation(cells))
+        again = planner.plan(cells, states)
+        hist = [planner.valuation(c) for c in run[:k]]
+        assert evaluate(f, hist + again.word.prefix, again.word.cycle)
+        n_pre, n_suf = len(plan.team_prefix), len(plan.team_suffix)
+        j = (k - n_pre) % n_suf
+        cont = (n_pre - k) + plan.beta * n_suf if k < n_pre else (n_suf - j if j else 0) + plan.beta * n_suf
+        assert again.cost <= cont
 
 
 @pytest.mark.parametrize("engine", ENGINES)

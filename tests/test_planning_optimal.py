@@ -135,7 +135,7 @@ def _check_plan(planner: Planner, plan, formula: str) -> None:
     if planner.config.objective == "anchor":
         assert planner.automaton.accepting(plan.automaton_suffix[0])
     else:
-        assert any(planner.automaton.accepting(q) for q in plan.automaton_suffix)
+        assert planner.automaton.accepting_cycle(plan.automaton_suffix, plan.word.cycle)
     qs = [*plan.automaton_prefix, *plan.automaton_suffix, plan.automaton_suffix[0]]
     for k, (c, q) in enumerate(zip(run[1:], qs[1:], strict=True)):
         assert q in planner.automaton.successors(qs[k], planner.valuation(c))
@@ -166,7 +166,7 @@ ENGINE_COSTS = [
 def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, formula, beta, cost, objective):
     ws = grid_workspace(rows, cols, labels=labels)
     cfg = PlanningConfig(beta=beta, cost=cost, objective=objective)
-    planner = Planner(ws, ["r"], formula, config=cfg, engine=engine)
+    planner = Planner(ws, ["r"], formula, config=cfg, engine=engine, generalized=False)  # the oracle's product
     start = ("c12",)
     expected = brute_force_cost(planner, start)
     if not np.isfinite(expected):
@@ -185,7 +185,7 @@ def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, fo
 def test_two_robots_optimal_against_brute_force(engine, formula, swaps, objective):
     ws = grid_workspace(1, 3, labels={"c11": "a", "c13": "b"})
     cfg = PlanningConfig(forbid_swaps=swaps, check_transitions=False, objective=objective)
-    planner = Planner(ws, ["r1", "r2"], formula, config=cfg, engine=engine)
+    planner = Planner(ws, ["r1", "r2"], formula, config=cfg, engine=engine, generalized=False)
     start = ("c12", "c13")
     expected = brute_force_cost(planner, start)
     if not np.isfinite(expected):
@@ -307,7 +307,7 @@ def test_swaps_forbidden_collisions_allowed_uses_a_correct_engine():
     f = "G F (a_1 & b_2) & G F (b_1 & a_2)"
     start = ("c12", "c12")
     for engine in ("auto", "explicit", "dense"):
-        planner = Planner(ws, ["r1", "r2"], f, config=cfg, engine=engine)
+        planner = Planner(ws, ["r1", "r2"], f, config=cfg, engine=engine, generalized=False)
         plan = planner.plan(start)
         _check_plan(planner, plan, f)
         assert plan.cost == pytest.approx(brute_force_cost(planner, start))

@@ -58,7 +58,7 @@ def test_automaton_states_default_reads_the_start_label(ws):
     plan = planner.plan(("c11",))  # starting on b: the accepting state is entered at once
     assert plan.team_prefix == []
     assert plan.team_suffix[0] == ("c11",)
-    assert planner.automaton.accepting(plan.automaton_suffix[0])
+    assert planner.automaton.accepting_cycle(plan.automaton_suffix, plan.word.cycle)
     assert planner.initial_automaton_states(("c11",)) == planner.automaton.step(
         {planner.automaton.initial}, {"b", "b_1"})
 

@@ -38,7 +38,7 @@ def _check(planner: Planner, plan) -> None:
     qs = [*plan.automaton_prefix, *plan.automaton_suffix, plan.automaton_suffix[0]]
     for k, (c, q) in enumerate(zip(run[1:], qs[1:], strict=True)):
         assert q in planner.automaton.successors(qs[k], planner.valuation(c))
-    assert any(planner.automaton.accepting(q) for q in plan.automaton_suffix)
+    assert planner.automaton.accepting_cycle(plan.automaton_suffix, plan.word.cycle)
 
 
 @pytest.mark.parametrize(("rows", "cols", "labels", "formula", "start"), CASES)

@@ -14,7 +14,7 @@ from hiercon_mj.cli import main
 from hiercon_mj.experiment import load_experiment
 from hiercon_mj.planning import Planner
 from hiercon_mj.runtime.setup import plan_experiment, planner_for
-from hiercon_mj.spec import evaluate
+from hiercon_mj.spec import evaluate, translate
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
@@ -60,7 +60,9 @@ def test_thesis_runs_are_valid_here_and_ours_is_no_costlier(planners, name):
     assert plan.robots["elisa1"].run[0] == prefix[0]
     assert evaluate(plan.formula, plan.word.prefix, plan.word.cycle)
     assert plan.cost <= reported_cost
-    assert planner.automaton.num_states == 3  # deterministic, as the thesis reports
+    # the thesis's state-based automaton: deterministic, 3 states, as the thesis reports (the planner plans
+    # on Spot's generalized Büchi automaton, 2 states with 2 marks, for the lasso objective)
+    assert translate(planner.formula_text, deterministic=True).num_states == 3
 
 
 def test_thesis_ch7_optimum_is_the_manhattan_lasso(planners):

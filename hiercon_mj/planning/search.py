@@ -407,13 +407,9 @@ def _generalized_dijkstra(
         best_x = int(idx[np.lexsort((idx, d0, total))][0])
     else:
         GT = problem.graph_t()
-        lb_c = np.zeros(N)
-        for i in range(problem.num_sets):
-            hi = np.flatnonzero(H[i])
-            to_i = np.asarray(dijkstra(GT, indices=hi, min_only=True))
-            from_i = np.asarray(dijkstra(G, indices=hi, min_only=True))
-            lb_c = np.maximum(lb_c, to_i + from_i)
-        lb = d0 + beta * lb_c
+        to = np.array([dijkstra(GT, indices=np.flatnonzero(h), min_only=True) for h in H])
+        frm = np.array([dijkstra(G, indices=np.flatnonzero(h), min_only=True) for h in H])
+        lb = d0 + beta * _visit_order_bound(to, frm, H)
         cand = np.flatnonzero(reach & np.isfinite(lb))
         order = cand[np.lexsort((cand, d0[cand], lb[cand]))]
         best, best_x = np.inf, -1
@@ -434,6 +430,34 @@ def _generalized_dijkstra(
     _, P = dijkstra(L, indices=x, return_predecessors=True)
     cycle = [v % N for v in _path(P, full * N + x)][:-1]
     return _finish(problem, prefix, cycle, n_states, n_edges, checked, engine)
+
+
+def _visit_order_bound(to: np.ndarray, frm: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """A lower bound on the closed walks from each state collecting every mark.
+
+    ``to[i]``/``frm[i]``: ``(N,)`` distances to / from ``H[i]`` (the states entered by an edge carrying mark
+    ``i``). Such a walk from ``x`` first enters ``H_i`` for each ``i`` in some order ``π``; the parts between
+    these first entries are disjoint, so its cost is at least ``d(x, H_π1) + Σ d(H_πj, H_πj+1) +
+    d(H_πk, x)``, with ``d(H_i, H_j) = min over H_j of frm[i]``; the minimum over orders by dynamic
+    programming over the sets of marks met (Held–Karp, vectorised over ``x``).
+    """
+    K = to.shape[0]
+    if K > 8:  # 2^K · K^2 · N gets large: the best single mark instead
+        return (to + frm).max(axis=0)
+    D = np.array([[frm[i][H[j]].min() if H[j].any() else np.inf for j in range(K)] for i in range(K)])
+    f: dict[tuple[int, int], np.ndarray] = {(1 << j, j): to[j] for j in range(K)}
+    for S in range(1, 1 << K):
+        for j in range(K):
+            cur = f.get((S, j))
+            if cur is None:
+                continue
+            for m in range(K):
+                if not (S >> m) & 1:
+                    key = (S | 1 << m, m)
+                    val = cur + D[j, m]
+                    f[key] = np.minimum(f[key], val) if key in f else val
+    full = (1 << K) - 1
+    return np.min([f[(full, j)] + frm[j] for j in range(K)], axis=0)
 
 
 def _explicit_anchor(
@@ -731,14 +755,12 @@ def _tensor_generalized(
     if not heads.reshape(K, -1).any(axis=1).all():
         return NoLasso(0, n_states, n_edges, "tensor")
     n_acc = int(heads.any(axis=0).sum())
-    lb_c = np.zeros((Q, team.T))
-    for i in range(K):
-        to_i = bfs(heads[i], back).reshape(Q, -1).astype(float)
-        from_i = bfs(heads[i], step).reshape(Q, -1).astype(float)
-        to_i[to_i < 0] = np.inf
-        from_i[from_i < 0] = np.inf
-        lb_c = np.maximum(lb_c, to_i + from_i)
-    lb_c = np.maximum(lb_c, 1.0)  # a cycle has at least one move
+    to = np.array([bfs(heads[i], back).reshape(-1) for i in range(K)], dtype=float)
+    frm = np.array([bfs(heads[i], step).reshape(-1) for i in range(K)], dtype=float)
+    to[to < 0] = np.inf
+    frm[frm < 0] = np.inf
+    # flat index q · T + t here (the tensors' order); a cycle has at least one move
+    lb_c = np.maximum(_visit_order_bound(to, frm, heads.reshape(K, -1)), 1.0).reshape(Q, team.T)
     lb = np.where(d0f >= 0, d0f + beta * lb_c, np.inf)
     qs, ts = np.nonzero(np.isfinite(lb))
     prod = ts * Q + qs
