@@ -125,16 +125,20 @@ def test_decomposition_bound_is_below_the_exact_optimum_and_the_plan_is_valid(ro
 
 def test_decomposition_plan_and_bound_on_a_shuttle():
     """Home and goal columns of an open 3 x 4 room: the pair shuttles in lockstep, 6 moves a lap; the bound
-    is 2 M = 2 * 3 (closed form). Spot's automaton, read from the start at home, needs one move of prefix
-    before its accepting cycle: the product optimum is 7 (exact engine), the plan's too."""
+    is 2 M = 2 * 3 (closed form). On Spot's generalized Büchi automaton (one state, a mark per goal) the
+    lap starts at once: exact engine, decomposition and bound all 6. The state-based automaton, read from
+    the start at home, needed one move of prefix before its accepting cycle (7, gap 1/6)."""
     labels = {"c11": "b", "c21": "b", "c14": "g", "c24": "g"}
     ws = grid_workspace(3, 4, labels=labels)
     f = _goal_formula(labels, 2)
     exact = Planner(ws, ["a", "b"], f, engine="explicit").plan(("c11", "c21"))
     plan = Planner(ws, ["a", "b"], f, engine="decompose").plan(("c11", "c21"))
-    assert exact.cost == 7.0 and plan.cost == exact.cost
-    assert plan.stats["lower_bound"] == 6.0 and plan.stats["gap"] == pytest.approx(1 / 6)
+    assert exact.cost == 6.0 and plan.cost == exact.cost
+    assert plan.stats["lower_bound"] == 6.0 and plan.stats["gap"] == 0.0 and plan.stats["optimal"]
     assert len(plan.team_suffix) == 6  # the lockstep lap
+    old = Planner(ws, ["a", "b"], f, engine="decompose", generalized=False).plan(("c11", "c21"))
+    assert old.cost == 7.0 and old.stats["gap"] == pytest.approx(1 / 6)
+    assert Planner(ws, ["a", "b"], f, engine="explicit", generalized=False).plan(("c11", "c21")).cost == 7.0
 
 
 def test_decomposition_refuses_other_formulas_and_auto_falls_back_to_cpsat():

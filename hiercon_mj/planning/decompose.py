@@ -326,6 +326,8 @@ def lasso_run(
     P, C = len(prefix), len(cycle)
     confs = [*prefix, *cycle]
     vals = [valuation(c) for c in confs]  # type: ignore[operator]
+    if getattr(automaton, "generalized", False):
+        return _lasso_run_generalized(automaton, vals, confs, P, initial_states, beta)
     g = nx.DiGraph()
     for i in range(P + C):
         j = i + 1 if i + 1 < P + C else P
@@ -364,4 +366,71 @@ def lasso_run(
         cyc = nx.shortest_path(g, a, last)
     else:
         cyc = nx.shortest_path(g, x, a)[:-1] + nx.shortest_path(g, a, x)[:-1]
+    return ([confs[i] for i, _ in pre], [confs[i] for i, _ in cyc], [q for _, q in pre], [q for _, q in cyc])
+
+
+def _lasso_run_generalized(
+    automaton: object, vals: list, confs: list[tuple[str, ...]], P: int, initial_states: set[int], beta: float,
+) -> tuple[list[tuple[str, ...]], list[tuple[str, ...]], list[int], list[int]]:
+    """:func:`lasso_run` for generalized Büchi acceptance: the accepting cycle through the entry ``x`` is
+    a shortest path ``(x, no marks) -> (x, all marks)`` over (lasso position, state, marks collected)."""
+    n = len(confs)
+    aut = automaton
+    full = aut.full_mask  # type: ignore[attr-defined]
+    succ: dict[tuple[int, int], list[tuple[tuple[int, int], int]]] = {}
+    for i in range(n):
+        j = i + 1 if i + 1 < n else P
+        for q in range(aut.num_states):  # type: ignore[attr-defined]
+            succ[(i, q)] = [((j, q2), m) for q2 in aut.successors(q, vals[j])  # type: ignore[attr-defined]
+                            for m in aut.edge_marks(q, vals[j], q2)]  # type: ignore[attr-defined]
+    init = [(0, q) for q in sorted(initial_states)]
+    pred0: dict = {s: None for s in init}
+    order = list(init)
+    for v in order:  # breadth first: d0 in moves
+        for w, _ in succ[v]:
+            if w not in pred0:
+                pred0[w] = v
+                order.append(w)
+    depth = {}
+    for v in order:
+        depth[v] = 0 if pred0[v] is None else depth[pred0[v]] + 1
+    best = None
+    for x in order:
+        start = (x, 0)
+        prev: dict = {start: None}
+        frontier, k, hit = [start], 0, None
+        while frontier and hit is None:
+            k += 1
+            nxt = []
+            for v, M in frontier:
+                for w, m in succ[v]:
+                    node = (w, M | m)
+                    if node == (x, full):
+                        hit = (v, M)
+                        break
+                    if node not in prev:
+                        prev[node] = (v, M)
+                        nxt.append(node)
+                if hit is not None:
+                    break
+            frontier = nxt
+        if hit is None:
+            continue
+        key = (depth[x] + beta * k, depth[x], x)
+        if best is None or key < best[0]:
+            cyc = []
+            node = hit
+            while node is not None:
+                cyc.append(node[0])
+                node = prev[node]
+            best = (key, cyc[::-1])
+    if best is None:
+        raise PlanningError("the automaton accepts no run along the decomposed lasso (it violates the formula)")
+    (_, _, x), cyc = best
+    pre = []
+    v = pred0[x]
+    while v is not None:
+        pre.append(v)
+        v = pred0[v]
+    pre.reverse()
     return ([confs[i] for i, _ in pre], [confs[i] for i, _ in cyc], [q for _, q in pre], [q for _, q in cyc])

@@ -64,7 +64,8 @@ class Planner:
             plan) and ``gap`` in ``Plan.stats``.
         cpsat_time_limit_s: the wall-clock budget of the ``"decompose"`` and ``"cpsat"`` engines [s].
         gap_goal: ``"decompose"`` stops once ``cost / lower_bound - 1 <= gap_goal`` (0: try every shape).
-        generalized: with the ``"lasso"`` objective and an exact engine, plan on Spot's transition-based
+        generalized: with the ``"lasso"`` objective and an exact or the ``"decompose"`` engine (not
+            ``"cpsat"``, whose model is state-based), plan on Spot's transition-based
             generalized Büchi automaton when it has two or more acceptance marks (one per GF goal, met in
             any order: the optimum is then the spec's for G/GF formulas, see
             :mod:`~hiercon_mj.planning.search`); :attr:`automaton` is that automaton (the runtime tracks
@@ -115,10 +116,11 @@ class Planner:
             f = parse_formula(spec) if isinstance(spec, str) else spec
             self.formula_text = format_formula(f)
             aut = None
-            if generalized and config.objective == "lasso" and engine in ("auto", "dense", "explicit", "tensor"):
+            if generalized and config.objective == "lasso" and engine != "cpsat":
                 aut = translate(f, deterministic=deterministic, generalized=True)
-                too_big = engine == "auto" and self.team.size * aut.num_states > EXACT_LIMIT
-                if aut.num_sets < 2 or too_big:
+                to_cpsat = (engine == "auto" and self.team.size * aut.num_states > EXACT_LIMIT
+                            and match_goal_formula(f, self.team.R) is None)
+                if aut.num_sets < 2 or to_cpsat:
                     aut = None
             self.automaton = aut if aut is not None else translate(f, deterministic=deterministic)
         self.team.check_propositions(self.automaton.aps, formula=self.formula_text)
@@ -139,9 +141,10 @@ class Planner:
                 f"the decomposition engine needs a formula of the form G !d & ... & GF(l_1 & ... & l_N) & ...,"
                 f" got {self.formula_text!r}"
             )
-        if self.automaton.generalized and (self.engine_used != "exact" or config.objective != "lasso"):
+        if self.automaton.generalized and (self.engine_used == "cpsat" or config.objective != "lasso"):
             raise PlanningError(
-                "a generalized Büchi automaton needs an exact engine and objective = 'lasso' (got engine"
+                "a generalized Büchi automaton needs an exact or the decomposition engine and objective ="
+                f" 'lasso' (got engine"
                 f" {self.engine_used!r}, objective = {config.objective!r})"
             )
         if self.engine_used != "exact" and (config.cost != "moves" or config.objective != "lasso"):
