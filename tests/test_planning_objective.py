@@ -366,3 +366,84 @@ def test_no_plan_is_still_an_error_under_both_objectives():
     for obj in ("lasso", "anchor"):
         with pytest.raises(PlanningError, match="cannot satisfy"):
             Planner(ws, ["r"], "G a & F b", config=PlanningConfig(objective=obj)).plan(("c11",))
+
+
+def _random_goal_instances(n: int):
+    rng = np.random.default_rng(7)
+    out = []
+    for _ in range(n):
+        rows, cols = int(rng.integers(2, 4)), int(rng.integers(3, 5))
+        cells = [f"c{i}{j}" for i in range(1, rows + 1) for j in range(1, cols + 1)]
+        picks = rng.choice(len(cells), size=4, replace=False)
+        labels = {cells[picks[k]]: lab for k, lab in enumerate("abc")}
+        out.append((rows, cols, labels, (cells[picks[3]],), float(rng.choice([0.5, 1.0, 2.0, 3.0]))))
+    return out
+
+
+@pytest.mark.parametrize(("rows", "cols", "labels", "start", "beta"), _random_goal_instances(12))
+def test_bounded_engines_agree_with_the_unbounded_dense_search(rows, cols, labels, start, beta):
+    """The explicit and tensor engines prune candidates with a visit-order lower bound; the dense engine
+    computes every entry's cycle exactly. Equal costs on random three-goal instances (an invalid bound would
+    prune the optimum), each plan checked by the evaluator and Spot."""
+    ws = grid_workspace(rows, cols, labels=labels)
+    cfg = PlanningConfig(beta=beta)
+    costs = {}
+    for engine in ENGINES:
+        planner = Planner(ws, ["r"], THREE_GOALS[0], engine=engine, config=cfg)
+        plan = planner.plan(start)
+        _check_spec_plan(planner, plan)
+        costs[engine] = plan.cost
+    assert costs["explicit"] == pytest.approx(costs["dense"]) and costs["tensor"] == pytest.approx(costs["dense"])
+
+
+@pytest.mark.parametrize("formula", [THREE_GOALS[0], THREE_GOALS[4], "G F a & G F b & G F c & G F d"])
+def test_visit_order_bound_is_below_every_closed_walk(formula):
+    """The pruning bound against exact cycles computed here: a product built from S3 moves and the
+    automaton's edges (networkx), breadth-first search over (state, marks collected) from every entry."""
+    import networkx as nx
+
+    from hiercon_mj.planning.search import _visit_order_bound
+
+    labels = {"c11": "a", "c24": "b", "c14": "c", "c21": "d", "c13": "e"}
+    ws = grid_workspace(2, 4, labels=labels)
+    planner = Planner(ws, ["r"], formula)
+    aut, team = planner.automaton, planner.team
+    K, full = aut.num_sets, aut.full_mask
+    nodes = [(int(t), q) for t in np.flatnonzero(team.valid) for q in range(aut.num_states)]
+    succ = {}
+    for t, q in nodes:
+        out = []
+        for t2 in team.moves_from(t):
+            val = team.valuations[team.valuation_ids[t2]]
+            out += [((int(t2), q2), m) for q2 in aut.successors(q, val) for m in aut.edge_marks(q, val, q2)]
+        succ[(t, q)] = out
+    g = nx.DiGraph([(v, w) for v in nodes for w, _ in succ[v]])
+    g.add_nodes_from(nodes)
+    heads = [{w for v in nodes for w, m in succ[v] if (m >> i) & 1} for i in range(K)]
+    index = {v: k for k, v in enumerate(nodes)}
+    to = np.full((K, len(nodes)), np.inf)
+    frm = np.full((K, len(nodes)), np.inf)
+    for i in range(K):
+        for v, d in nx.multi_source_dijkstra_path_length(g.reverse(), heads[i]).items():
+            to[i, index[v]] = d
+        for v, d in nx.multi_source_dijkstra_path_length(g, heads[i]).items():
+            frm[i, index[v]] = d
+    H = np.array([[v in heads[i] for v in nodes] for i in range(K)])
+    bound = _visit_order_bound(to, frm, H)
+    tight = 0
+    for x in nodes:
+        dist, frontier, k, cyc = {(x, 0)}, [(x, 0)], 0, np.inf
+        while frontier and not np.isfinite(cyc):
+            k += 1
+            nxt = []
+            for v, M in frontier:
+                for w, m in succ[v]:
+                    if (w, M | m) == (x, full):
+                        cyc = k
+                    elif (w, M | m) not in dist:
+                        dist.add((w, M | m))
+                        nxt.append((w, M | m))
+            frontier = nxt
+        assert bound[index[x]] <= cyc, (x, bound[index[x]], cyc)
+        tight += bool(bound[index[x]] == cyc)
+    assert tight > 0
