@@ -19,13 +19,36 @@ Two objectives (``objective``):
   The cost no longer depends on where Spot's automaton puts its accepting states: for the equivalent
   pairs tested (``GF a & GF b`` / ``GF(a & XF b)`` / ``GF(b & F a)``, ``!FG!a`` / ``GFa``, ...,
   deterministic and not) the costs are equal, and equal to a brute-force search over *team* lassos with
-  the automaton-free evaluator. It is still the cost of a *product* lasso, so two effects of the
-  automaton remain: when the automaton, read from the start, reaches the state its cycle needs only
-  part-way around the team's cycle, that part counts as prefix (a team starting at home that shuttles
-  home ↔ goal pays one extra move: 7 instead of 6 on the 3 × 4 shuttle of the tests); and Spot's
-  automata for three or more GF goals count them in a fixed order, so a team cycle meeting them in
-  another order must be walked twice in the product (6 vs 7–9 in the tests). Removing both needs a
-  generalized Büchi product (one acceptance set per goal, visited in any order); not done.
+  the automaton-free evaluator.
+
+  **Generalized Büchi acceptance** (``marks``; the planner's default for formulas whose TGBA has two or
+  more acceptance marks, e.g. one per GF goal). A state-based automaton for ``GF a & GF b & GF c``
+  counts the goals in a fixed order, so a team cycle meeting them in another order closes a product
+  cycle only after two laps (6 vs 7–9 in the tests), and an automaton read from the start may reach the
+  state its cycle needs only part-way round (a shuttle starting at home: 7 vs 6). With marks on edges,
+  ``C(x)`` is the least cost of a path from ``(x, ∅)`` to ``(x, all marks)`` in the layered product
+  ``(product state, set of marks collected)``, ``2**k`` layers for ``k`` marks; an edge carrying marks
+  ``m`` goes from layer ``M`` to ``M | m``. The prefix stays in the plain product, so it may still join
+  the cycle anywhere.
+
+  Exactness (the optimum over *physical* lassos ``u · v^ω ⊨ φ`` of ``cost(u) + β · cost(v)``): every
+  product lasso projects to a physical lasso of the same cost whose word the automaton accepts, so the
+  product optimum is never below it. Conversely, let ``u · v^ω`` be optimal and suppose the automaton
+  has an accepting run on it of the form ``ρ_u · ρ_v^ω`` (*lap-periodic*: the same edges on every lap
+  of ``v``, from a state ``q`` reached after ``u`` and the first letter of ``v``). Then ``(v_0, q)`` is
+  reachable in the product at cost ``cost(u)``, and ``ρ_v`` is a closed walk through it carrying every
+  mark (each mark occurs infinitely often, and every lap is ``ρ_v``), so the product optimum is at most
+  ``cost(u) + β · cost(v)``: equal. Spot's TGBA for ``G p & GF g_1 & ... & GF g_k`` (``p``, ``g_i``
+  propositional; also the forms Spot simplifies to it: ``GF(a & XF(b & XF c))``, ``G(F a & F b & F
+  c)``, ...) is deterministic with one state, so the run on any word is lap-periodic: exact, for every
+  start. (The tests also find the brute-force optimum with a nondeterministic 3-state TGBA of an
+  equivalent formula.) Limits: an automaton whose accepting runs
+  on the optimal ``v^ω`` change state from lap to lap (e.g. one that remembers the parity of laps), or
+  need a transient part of ``v`` before settling (``F a & GF b``: the walk to the first ``a`` counts
+  as prefix, although the physical lasso could start its cycle there), can still give a cost above the
+  physical optimum; removing that needs the automaton's behaviour over whole laps (a product with maps
+  ``Q → 2^Q`` along the cycle), not done. The ``"anchor"`` objective and the CP-SAT engine keep the
+  state-based automaton.
 * ``"anchor"`` (the literature's: P_MAS_TG, LOMAP, thesis algorithm 5.1): the prefix ends at an accepting
   state ``a`` and the cycle starts there, ``cost = min over a ∈ A of d0(a) + β · cyc(a)``. Kept for the
   comparison with the thesis; it is never below the ``"lasso"`` optimum.
@@ -33,20 +56,24 @@ Two objectives (``objective``):
 Ties are broken by the candidate order (lower bound, then lower ``d0``, then lower product index), so
 results are deterministic.
 
-Three engines compute the same objective (tests check they agree, and agree with brute force):
+Three engines compute the same objective (tests check they agree, and agree with brute force), each
+with state-based and with generalized acceptance:
 
 * :func:`solve_dense` (small products, e.g. one robot): Floyd–Warshall all-pairs costs on the product
-  (a sparse matrix, so that 0 m stays remain edges), then every candidate at once;
+  (a sparse matrix, so that 0 m stays remain edges), then every candidate at once (generalized: one
+  Dijkstra on the layered product from every entry ``(x, ∅)`` at once, no pruning);
 * :func:`solve_explicit` builds the product's edge list with numpy and runs scipy's Dijkstra: ``d0``
   from the initial states, the distances to and from the accepting set (one multi-source search each)
   give the lower bound ``C(x) >= d(x, A) + d(A, x)``; candidates ``x`` are checked in the order of
   ``d0(x) + β · bound`` with one bounded search per candidate on a two-layer copy of the product (layer
-  1 = an accepting state was visited), stopping when the bound reaches the best cost found;
+  1 = an accepting state was visited), stopping when the bound reaches the best cost found
+  (generalized: the layered product, and the bound of :func:`_visit_order_bound`);
 * :func:`solve_tensor` (unit moves only) builds the product on the fly and never lists edges: breadth-first
   frontiers are boolean tensors of shape ``(Q, n, ..., n)``, a team move is one matrix product per robot
   axis (collisions masked, swaps removed by inclusion–exclusion over matchings of robot pairs, exact
   because sources are collision-free), the automaton step is a per-valuation successor table indexed by
-  the target's valuation id; the same bounds and candidate order as the explicit engine.
+  the target's valuation id; the same bounds and candidate order as the explicit engine (generalized:
+  frontiers ``(2**k, Q, n, ..., n)``, one image per nonempty layer and automaton state).
 """
 
 from __future__ import annotations
