@@ -3,8 +3,9 @@
 Public API::
 
     parse_formula(text) -> spot.formula          # SpecError with column and offending text
-    translate(formula, *, deterministic=False) -> BuchiAutomaton
+    translate(formula, *, deterministic=False, generalized=False) -> BuchiAutomaton  # generalized: TGBA, marks
     BuchiAutomaton: .initial .num_states .aps .accepting(q) .successors(q, valuation) .step(states, valuation)
+        .generalized .num_sets .edge_marks(q, valuation, q2) .accepting_cycle(states, valuations)
     automaton_from_hoa(text) / load_hoa(path) / save_hoa(aut, path) / aut.to_hoa()
     evaluate(formula, prefix, cycle) -> bool     # u·v^ω semantics, no Spot
 """
