@@ -39,8 +39,15 @@ if TYPE_CHECKING:  # the experiment file imports this package's config sections
 
 #: Planner engines (see :class:`Planner`).
 ENGINES: tuple[str, ...] = ("auto", "dense", "explicit", "tensor", "decompose", "cpsat")
-#: ``auto`` hands a team over to the CP-SAT engine above this many product states (team states × Q).
+#: ``auto`` hands a team over to the CP-SAT engine above this many product states (team states × Q; with
+#: ``k`` acceptance marks × ``2**(k-1)``, the layers of the cycle search relative to a state-based one's 2).
 EXACT_LIMIT = 3_000_000
+
+
+def search_size(team_size: float, automaton: BuchiAutomaton) -> float:
+    """The product size :data:`EXACT_LIMIT` is compared with."""
+    layers = 2 ** (automaton.num_sets - 1) if automaton.generalized and automaton.num_sets > 1 else 1
+    return team_size * automaton.num_states * layers
 
 
 class Planner:
@@ -118,7 +125,7 @@ class Planner:
             aut = None
             if generalized and config.objective == "lasso" and engine != "cpsat":
                 aut = translate(f, deterministic=deterministic, generalized=True)
-                to_cpsat = (engine == "auto" and self.team.size * aut.num_states > EXACT_LIMIT
+                to_cpsat = (engine == "auto" and search_size(self.team.size, aut) > EXACT_LIMIT
                             and match_goal_formula(f, self.team.R) is None)
                 if aut.num_sets < 2 or to_cpsat:
                     aut = None
@@ -132,7 +139,7 @@ class Planner:
         f = self.automaton.formula
         self.goal_formula = match_goal_formula(f, self.team.R) if f is not None else None
         if self.engine == "auto":
-            big = self.team.size * self.automaton.num_states > EXACT_LIMIT
+            big = search_size(self.team.size, self.automaton) > EXACT_LIMIT
             self.engine_used = ("decompose" if self.goal_formula is not None else "cpsat") if big else "exact"
         else:
             self.engine_used = self.engine if self.engine in ("cpsat", "decompose") else "exact"

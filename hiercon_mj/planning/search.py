@@ -164,6 +164,7 @@ class ProductProblem:
         self._graph: csr_matrix | None = None
         self._graph_t: csr_matrix | None = None
         self._layered: csr_matrix | None = None
+        self._team_edges: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.marks = None if marks is None else np.asarray(marks, dtype=np.int64)
         self.num_sets = int(num_sets)
         if self.marks is not None:
@@ -204,6 +205,12 @@ class ProductProblem:
         return out
 
     # -- explicit graphs ------------------------------------------------------------------------------------
+    def team_edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The team's moves ``(src, dst, cost)`` (built once)."""
+        if self._team_edges is None:
+            self._team_edges = self.team.edges(cost=self.cost)
+        return self._team_edges
+
     def graph(self) -> csr_matrix:
         """The product's edge matrix (built once): ``(T·Q, T·Q)`` CSR, weights = move costs [moves or m].
 
@@ -211,7 +218,7 @@ class ProductProblem:
         routines treat stored zeros of sparse input as edges (dense input would drop them).
         """
         if self._graph is None:
-            s, d, w = self.team.edges(cost=self.cost)
+            s, d, w = self.team_edges()
             vid = self.team.valuation_ids[d]
             rows, cols, data = [], [], []
             Q = self.Q
@@ -263,7 +270,7 @@ class ProductProblem:
         if self._marked is None:
             if self.marks is None:
                 raise ValueError("no marks: the automaton is state-based")
-            s, d, w = self.team.edges(cost=self.cost)
+            s, d, w = self.team_edges()
             vid = self.team.valuation_ids[d]
             Q = self.Q
             out: list[list[np.ndarray]] = [[], [], [], []]
@@ -307,10 +314,12 @@ class ProductProblem:
             r = (Ms[:, None] * N + s[None, :]).ravel()
             c = ((Ms[:, None] | m[None, :]) * N + d[None, :]).ravel()
             x = np.tile(w, L)
-            # parallel edges may land on one layered edge: keep one (same team move, same weight), as
-            # a COO -> CSR conversion would add duplicates up
-            _, first = np.unique(r * (L * N) + c, return_index=True)
-            self._gen_layered = csr_matrix((x[first], (r[first], c[first])), shape=(L * N, L * N))
+            if self.marks is not None and self.marks.shape[-1] > 1:
+                # parallel edges may land on one layered edge: keep one (same team move, same weight), as
+                # a COO -> CSR conversion would add duplicates up
+                _, first = np.unique(r * (L * N) + c, return_index=True)
+                r, c, x = r[first], c[first], x[first]
+            self._gen_layered = csr_matrix((x, (r, c)), shape=(L * N, L * N))
         return self._gen_layered
 
 
