@@ -347,9 +347,10 @@ def solve_explicit(problem: ProductProblem, init: list[int]) -> LassoSolution | 
     reach = np.isfinite(d0)
     A = problem.accepting_flat & reach
     n_states = int(reach.sum())
-    n_edges = int(G[reach].nnz)
+    n_edges = int(np.diff(G.indptr)[reach].sum())  # = G[reach].nnz, without the slice
     if problem.generalized:
-        return _generalized_dijkstra(problem, d0, pred0, reach, n_states, n_edges, "explicit")
+        return _generalized_dijkstra(problem, d0, lambda x: _path(pred0, x)[:-1], reach, n_states, n_edges,
+                                     "explicit")
     if not A.any():
         return NoLasso(0, n_states, n_edges, "explicit")
     if problem.objective == "anchor":
@@ -406,19 +407,19 @@ def solve_explicit(problem: ProductProblem, init: list[int]) -> LassoSolution | 
 
 
 def _generalized_dijkstra(
-    problem: ProductProblem, d0: np.ndarray, pred0: np.ndarray, reach: np.ndarray, n_states: int, n_edges: int,
-    engine: str,
+    problem: ProductProblem, d0: np.ndarray, prefix_of: Callable[[int], list[int]], reach: np.ndarray,
+    n_states: int, n_edges: int, engine: str,
 ) -> LassoSolution | NoLasso:
     """Generalized acceptance on the explicit product: ``min over x of d0(x) + β · C(x)`` where ``C(x)``
-    is the least cost of a path ``(0, x) -> (full, x)`` in :meth:`ProductProblem.gen_layered`.
+    is the least cost of a path ``(0, x) -> (full, x)`` in :meth:`ProductProblem.gen_layered`;
+    ``prefix_of(x)``: the product states of a least-cost path from an initial state to ``x``, without ``x``.
 
     ``engine == "dense"``: one Dijkstra from every reachable ``(0, x)`` at once, every ``C(x)`` exactly.
-    ``"explicit"``: candidates in the order of ``d0(x) + β · lb(x)``, ``lb(x) = max over marks i of
-    d(x, H_i) + d(H_i, x)`` (``H_i`` = states entered by an edge carrying ``i``; a cycle collecting ``i``
-    passes through one), one bounded Dijkstra per candidate, stopping when the bound reaches the best.
+    ``"explicit"``: candidates in the order of ``d0(x) + β · lb(x)`` (``lb``: :func:`_visit_order_bound`
+    on the distances to and from the states ``H_i`` entered by an edge carrying mark ``i``), one bounded
+    Dijkstra per candidate, stopping when the bound reaches the best.
     """
-    G = problem.graph()
-    N = G.shape[0]
+    N = problem.team.T * problem.Q
     beta = problem.beta
     full = problem.full_mask
     H = problem.heads() & reach[None, :]
@@ -442,6 +443,7 @@ def _generalized_dijkstra(
         idx = np.arange(N)
         best_x = int(idx[np.lexsort((idx, d0, total))][0])
     else:
+        G = problem.graph()
         GT = problem.graph_t()
         to = np.array([dijkstra(GT, indices=np.flatnonzero(h), min_only=True) for h in H])
         frm = np.array([dijkstra(G, indices=np.flatnonzero(h), min_only=True) for h in H])
@@ -462,7 +464,7 @@ def _generalized_dijkstra(
         if best_x < 0:
             return NoLasso(n_acc, n_states, n_edges, engine)
     x = best_x
-    prefix = _path(pred0, x)[:-1]
+    prefix = prefix_of(x)
     _, P = dijkstra(L, indices=x, return_predecessors=True)
     cycle = [v % N for v in _path(P, full * N + x)][:-1]
     return _finish(problem, prefix, cycle, n_states, n_edges, checked, engine)
@@ -1055,10 +1057,27 @@ def solve_dense(problem: ProductProblem, init: list[int]) -> LassoSolution | NoL
     if S * Q > 4 * DENSE_LIMIT:
         raise ValueError(f"product too large for the dense engine: {S * Q} states")
     if problem.generalized:
-        G = problem.graph()
-        d0, pred0, _ = dijkstra(G, indices=init, min_only=True, return_predecessors=True)
+        # the layered product only: every product path lifts to one from layer 0, so d0 is the least
+        # distance over the layers from (0, init), and its predecessors project onto product paths
+        L = problem.gen_layered()
+        N = team.T * Q
+        DL, PL, _ = dijkstra(L, indices=init, min_only=True, return_predecessors=True)
+        DL = DL.reshape(-1, N)
+        layer = np.argmin(DL, axis=0)
+        d0 = DL[layer, np.arange(N)]
         reach = np.isfinite(d0)
-        return _generalized_dijkstra(problem, d0, pred0, reach, int(reach.sum()), int(G[reach].nnz), "dense")
+        cnt = np.diff(L.indptr[: N + 1])  # layer 0 holds one copy of every product edge
+        if problem.marks is not None and problem.marks.shape[-1] > 1:  # parallel edges: count pairs once
+            rows = np.repeat(np.arange(N), cnt)
+            pairs = np.unique(rows * N + L.indices[: L.indptr[N]] % N)
+            n_edges = int(reach[pairs // N].sum())
+        else:
+            n_edges = int(cnt[reach].sum())
+
+        def prefix_dense(x: int) -> list[int]:
+            return [v % N for v in _path(PL, int(layer[x]) * N + x)][:-1]
+
+        return _generalized_dijkstra(problem, d0, prefix_dense, reach, int(reach.sum()), n_edges, "dense")
     src, dst, w = team.edges(cost=problem.cost)
     pos = np.full(team.T, -1)
     pos[states] = np.arange(S)
