@@ -100,3 +100,44 @@ State: 1 {0}
 """)
     with pytest.raises(SpecError, match="alternating"):
         BuchiAutomaton(aut)
+
+
+def test_generalized_translation_keeps_one_mark_per_goal():
+    a = translate("G F a & G F b & G F c", generalized=True)
+    assert a.generalized and a.num_sets == 3 and a.num_states == 1 and a.full_mask == 0b111
+    vals = [frozenset(), frozenset({"a"}), frozenset({"a", "c"}), frozenset({"a", "b", "c"})]
+    marks = a.mark_table(vals)
+    assert marks.shape == (4, 1, 1, 1)
+    # one mark per goal, in Spot's numbering: each goal's mark is on exactly the letters with that goal
+    single = {m for m in (int(x) for x in marks[:, 0, 0, 0]) if bin(m).count("1") == 1}
+    assert len(single) == 1 and int(marks[3, 0, 0, 0]) == 0b111 and int(marks[0, 0, 0, 0]) == 0
+    assert a.accepting_cycle([0, 0, 0], [{"a"}, {"c"}, {"b"}])  # any order
+    assert not a.accepting_cycle([0, 0], [{"a"}, {"c"}])
+    assert not a.accepting(0)
+    sba = translate("G F a & G F b & G F c")
+    assert not sba.generalized and sba.num_sets == 1 and sba.num_states == 4
+
+
+def test_accepting_cycle_state_based_and_invalid_moves():
+    a = translate("G F a")
+    q = sorted(a.step({a.initial}, {"a"}))[0]
+    assert a.accepting_cycle([q], [{"a"}]) == a.accepting(q)
+    assert not a.accepting_cycle([], [])
+    g = translate("G !d & G F a & G F b", generalized=True)
+    assert not g.accepting_cycle([0, 0], [{"a"}, {"b", "d"}])  # a d-letter is no edge
+
+
+def test_generalized_automaton_refused_where_state_based_acceptance_is_needed():
+    from hiercon_mj.errors import PlanningError
+    from hiercon_mj.planning import Planner, grid_workspace
+    from hiercon_mj.planning.config import PlanningConfig
+
+    ws = grid_workspace(1, 3, labels={"c11": "a", "c13": "b"})
+    aut = translate("G F a & G F b", generalized=True)
+    with pytest.raises(PlanningError, match="generalized Büchi"):
+        Planner(ws, ["r"], aut, config=PlanningConfig(objective="anchor"))
+    with pytest.raises(PlanningError, match="generalized Büchi"):
+        Planner(ws, ["r"], aut, engine="cpsat")
+    # a formula with the anchor objective plans on the state-based automaton
+    assert not Planner(ws, ["r"], "G F a & G F b", config=PlanningConfig(objective="anchor")).automaton.generalized
+    assert Planner(ws, ["r"], aut).plan(("c12",)).cost == 4.0  # c12 c11 c12 c13, closed form
