@@ -273,6 +273,8 @@ def solve_cpsat(
 
     if not beta > 0:
         raise ValueError(f"`beta` must be positive, got {beta!r}")
+    if getattr(automaton, "generalized", False):
+        raise ValueError("the CP-SAT lasso model needs a state-based Büchi automaton")
     t_begin = time.perf_counter()
     cells = list(s3.nodes)
     n = len(cells)
