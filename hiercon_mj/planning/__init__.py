@@ -6,8 +6,10 @@ Public API::
         workspace_from_config(WorkspaceConfig)
     build_s3(workspace, *, transition_filter=None, corners=False) -> nx.DiGraph  (shared edges)
     TeamSystem (robot-indexed propositions: b_i = robot i in a b cell; b = some robot in a b cell)
-    Planner(workspace, robot_names, spec, *, config, engine="auto", ...) with .plan(start_cells,
-        automaton_states=None), .valuation(team_cells), .automaton (BuchiAutomaton: .step(states, valuation))
+    Planner(workspace, robot_names, spec, *, config, engine="auto", generalized=True, ...) with
+        .plan(start_cells, automaton_states=None), .valuation(team_cells), .automaton (BuchiAutomaton:
+        .step(states, valuation); Spot's generalized Büchi automaton for the lasso objective when it has
+        several acceptance marks, else state-based)
     Planner.from_config(workspace | WorkspaceConfig, SpecConfig, PlanningConfig, robot_names, *,
         transition_filter=None, base_dir=None)
     (an experiment's planner, with the N-step reachability filter from sets: hiercon_mj.runtime.setup.planner_for)
