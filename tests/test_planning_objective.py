@@ -447,3 +447,17 @@ def test_visit_order_bound_is_below_every_closed_walk(formula):
         assert bound[index[x]] <= cyc, (x, bound[index[x]], cyc)
         tight += bool(bound[index[x]] == cyc)
     assert tight > 0
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_known_limit_a_transient_part_counts_as_prefix(engine):
+    """``F a & GF b`` with β = 0.5 on a 1 x 4 corridor from c12: the physical optimum is the lap c12 c11
+    c12 c13 c14 c13 from the start (6 moves · 0.5 = 3), its first a met on the way. The product cycle must
+    be in the automaton's state after a, so the walk to c11 counts as prefix: 1 + 3 = 4. Asserted as it
+    holds (the module doc's limit of lap-periodic runs); the plan is valid and never below the optimum."""
+    ws = grid_workspace(1, 4, labels={"c11": "a", "c14": "b"})
+    planner = Planner(ws, ["r"], "F a & G F b", engine=engine, config=PlanningConfig(beta=0.5))
+    plan = planner.plan(("c12",))
+    _check_spec_plan(planner, plan)
+    assert brute_force_lasso(planner, ("c12",), max_len=7) == 3.0
+    assert plan.cost == 4.0
