@@ -103,6 +103,9 @@ class RobotStack:
         self._accept_hold = accept_hold
         self._v_min = float(getattr(tracking, "v_min", 0.01))
         self.park = bool(getattr(tracking, "park", True))
+        self.align_start = bool(getattr(tracking, "align_start", True))
+        self._start_reverse = False  # the held-back start (align_start) drives backwards
+        self.start_periods = 0  # periods the tracker's start waited for x_m's first move (align_start)
         self.parked = False
         self.parked_periods = 0
         self.turn_periods = 0  # periods the gate held x_m while the robot turned
@@ -205,12 +208,16 @@ class RobotStack:
                 return False
             if gate.target is not None or was_parked:  # a turn or a park ends: the tracker takes over from rest
                 gate.target = None
-                self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), 0.0, 0.0))
+                v0 = -self._v_min if self._start_reverse else 0.0  # a held-back start keeps its direction
+                self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, 0.0))
+                self.reversed_moves += self._start_reverse
+            self._start_reverse = False
             return False
         self.parked = False
         decision = gate.decide(float(self.est[2]), psi)
         braked = np.array([self.mid[0] + self.period * v[0], self.mid[1] + self.period * v[1], 0.0, 0.0])
         may_hold = self._accept_hold is None or self._accept_hold(self.effective[0], braked)
+        self._start_reverse = False
         if decision.align and may_hold and self.n < self.horizon:
             gate.target = decision.heading
             self.last = _Held(np.array([self.mid, braked]))
@@ -219,6 +226,16 @@ class RobotStack:
             self.n += 1
             self.turn_periods += 1
             return True
+        if self.align_start and float(np.max(np.abs(res.states[1, :2] - res.states[0, :2]))) <= self.PARK_STEP:
+            # heading-consistent restart: x_m's first predicted step does not move (p[1] = p[0] + T v[0], v[0] = 0
+            # after a hold), so the move begins at t + T. The feedback law would spend this period at its v_min
+            # floor, where a lateral error of a millimetre (x_m's creep in the held step) asks for ω_d = Kp e / v_min
+            # of several rad/s and spins the robot off the heading just set; instead the gate keeps turning to
+            # the motion direction, and the tracker starts at t + T, when x_m moves (the branch above).
+            gate.target = decision.heading
+            self._start_reverse = bool(decision.reverse)
+            self.start_periods += 1
+            return False
         # the move starts from rest: the tracker's dynamic extension restarts in the chosen direction
         gate.target = None
         e = self.est

@@ -55,6 +55,11 @@ class TrackingConfig:
     align_min_travel: float = field(
         0.01, doc="the predicted motion's direction is taken at its first point this far from x_m [m]"
     )
+    align_start: bool = field(
+        True, doc="thesis mode: when a move from rest begins one period later (x_m's first predicted step is "
+        "flat), keep turning to the motion direction and start the feedback law when x_m moves, instead of "
+        "running it at its v_min floor through the flat period (hiercon_mj.runtime.stack)"
+    )
     park: bool = field(
         True, doc="thesis mode: while x_m rests and the plant is within 2.5 mm of it, hold still instead of "
         "running the feedback law at its v -> 0 floor"
