@@ -31,7 +31,7 @@ import numpy as np
 
 from hiercon_mj.tracking import UnicycleCommand, UnicycleState, wheels_from_unicycle
 from hiercon_mj.tracking.align import HeadingGate
-from hiercon_mj.tracking.interpolator import Reference
+from hiercon_mj.tracking.interpolator import PEAK_FRACTION, Reference
 from hiercon_mj.tracking.reference import make_reference
 
 Transition = tuple[str, str]
@@ -104,7 +104,10 @@ class RobotStack:
         self._v_min = float(getattr(tracking, "v_min", 0.01))
         self.park = bool(getattr(tracking, "park", True))
         self.align_start = bool(getattr(tracking, "align_start", True))
-        self._start_reverse = False  # the held-back start (align_start) drives backwards
+        # the interpolator's rounding before the first knot of a move from rest is at rest at u* w before it
+        self._start_lead = PEAK_FRACTION * 0.5 * float(tracking.alpha) * self.period
+        self._start_at: float | None = None  # when the held-back start hands over to the tracker (align_start)
+        self._start_reverse = False  # the held-back start drives backwards
         self.start_periods = 0  # periods the tracker's start waited for x_m's first move (align_start)
         self.parked = False
         self.parked_periods = 0
@@ -145,6 +148,7 @@ class RobotStack:
     def reinit(self, t: float, xy: np.ndarray) -> None:
         """x_m ← (xy, 0) [m, m/s]: a new mid-level piece; the reference restarts there."""
         self.mid = np.array([xy[0], xy[1], 0.0, 0.0], dtype=float)
+        self._start_at = None
         self.piece += 1
         self.last = None
         self.reference.restart(t, self.mid[:2])
@@ -178,6 +182,7 @@ class RobotStack:
         """The heading gate at a period boundary (x_m at rest, the prediction moves it): hold and turn
         (returns True), or start the move now in the direction that needs less turning (returns False)."""
         gate = self.gate
+        self._start_at = None  # a held-back start not handed over by now is decided again (below)
         v = self.mid[2:]
         psi = gate.direction(res.states[:, :2])
         at_rest = (abs(float(v[0])) <= self.REST_SPEED and abs(float(v[1])) <= self.REST_SPEED
@@ -227,13 +232,12 @@ class RobotStack:
             self.turn_periods += 1
             return True
         if self.align_start and float(np.max(np.abs(res.states[1, :2] - res.states[0, :2]))) <= self.PARK_STEP:
-            # heading-consistent restart: x_m's first predicted step does not move (p[1] = p[0] + T v[0], v[0] = 0
-            # after a hold), so the move begins at t + T. The feedback law would spend this period at its v_min
-            # floor, where a lateral error of a millimetre (x_m's creep in the held step) asks for ω_d = Kp e / v_min
-            # of several rad/s and spins the robot off the heading just set; instead the gate keeps turning to
-            # the motion direction, and the tracker starts at t + T, when x_m moves (the branch above).
+            # heading-consistent restart: x_m's first predicted step is flat (p[1] = p[0] + T v[0], v[0] = 0 after
+            # a hold), so the move begins at t + T. The gate keeps turning to the motion direction, and the
+            # feedback law starts (control()) at t + T - START_LEAD, where the reference is at rest (see there)
             gate.target = decision.heading
             self._start_reverse = bool(decision.reverse)
+            self._start_at = t + self.period - self._start_lead
             self.start_periods += 1
             return False
         # the move starts from rest: the tracker's dynamic extension restarts in the chosen direction
@@ -255,10 +259,19 @@ class RobotStack:
         ref = self.reference.evaluate(t)
         e = self.est
         vw = self.vw
+        gate = self.gate
+        if self._start_at is not None and t >= self._start_at - 1e-9 and gate is not None:
+            # the held-back start hands over: the robot faces the move and stands still, the reference is at rest
+            self._start_at = None
+            gate.target = None
+            v0 = -self._v_min if self._start_reverse else self._v_min
+            self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, vw[1]))
+            self.reversed_moves += self._start_reverse
+            self._start_reverse = False
         if self.parked:
             cmd = UnicycleCommand(0.0, 0.0)  # parked: x_m rests and the plant is at it
-        elif self.gate is not None and self.gate.target is not None:
-            cmd = self.gate.turn(float(e[2]))  # turning in place while x_m rests
+        elif gate is not None and gate.target is not None:
+            cmd = gate.turn(float(e[2]))  # turning in place while x_m rests
         else:
             state = UnicycleState(float(e[0]), float(e[1]), float(e[2]), vw[0], vw[1])
             cmd = self.tracker.step(state, ref, t)
