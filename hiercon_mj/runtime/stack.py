@@ -17,6 +17,13 @@ Decisions (documented where they act):
 * **Heading gate** (thesis mode, ``tracking.align``): a move from rest whose direction is far off the
   heading first turns in place while x_m is held at rest, or is driven in reverse
   (:mod:`hiercon_mj.tracking.align`); a held period counts against the transition's N.
+* **Heading-consistent restart** (``tracking.align_start``): when the move's first predicted step is flat
+  (x_m at rest: p[1] = p[0] + T v[0], always so after a held period), the move begins at t + T; the gate keeps
+  turning to the motion direction through this period and hands over to the feedback law at
+  t + T - u* αT/2, where the interpolator's rounding before that knot is at rest (u* = PEAK_FRACTION), with
+  the plant at rest too. Running the law through the flat period instead, at its v_min floor, turned a
+  millimetre of error beside the heading (x_m's braked step moves it T v while the robot turns in place)
+  into ω_d = Kp e / v_min of several rad/s and spun the robot off the heading just set.
 * **Re-initialisation** (:meth:`RobotStack.reinit`): x_m ← (p, 0) with p the estimate projected into
   p ⊖ B_δ — rest is invariant, so x_m ∈ C_p — a new piece of the mid-level signal starts, and the reference
   restarts at p (it never sweeps from the old x_m to the new one).

@@ -22,6 +22,16 @@ position more than ``min_travel`` away) with the estimated heading θ̂:
 
 The plant's position does not move while it turns (ideal plant; a few 0.1 mm on MuJoCo), so P1's tube
 around the resting x_m holds through the turn.
+
+The restart (:class:`hiercon_mj.runtime.stack.RobotStack`, ``tracking.align_start``). After a held period
+x_m is at rest, so the next prediction's first step is flat (``p[1] = p[0] + T v[0]``) and the move only
+begins at the next boundary t_k. The gate keeps turning through that period and hands over to the tracker
+at ``t_k - u* αT/2``, where the interpolator's rounding before t_k is at rest (``h'(u*) = 0``). Why: the
+held step brakes x_m by ``T v`` (up to ``T · REST_SPEED`` = 4 mm) while the robot turns in place, so the
+plant ends up beside the path it now faces; the feedback law run through the flat period at its
+``v_min`` floor answers 2 mm of that with ``ω_d = Kp e / v_min ≈ 3.4 rad/s`` and turned the team robots
+2–3 rad off the new heading before the move began (P1: 9.3–9.8 mm of δ = 10 mm). Handed over at the
+reference's rest point, the same 2 mm are corrected while the robot drives along the heading.
 """
 
 from __future__ import annotations
