@@ -241,7 +241,8 @@ class RobotStack:
         if self.align_start and float(np.max(np.abs(res.states[1, :2] - res.states[0, :2]))) <= self.PARK_STEP:
             # heading-consistent restart: x_m's first predicted step is flat (p[1] = p[0] + T v[0], v[0] = 0 after
             # a hold), so the move begins at t + T. The gate keeps turning to the motion direction, and the
-            # feedback law starts (control()) at t + T - START_LEAD, where the reference is at rest (see there)
+            # feedback law starts (control()) at t + T - u* αT/2, where the reference is at rest. A move whose
+            # heading error exceeds the threshold but may not be held turns here too: x_m does not move yet
             gate.target = decision.heading
             self._start_reverse = bool(decision.reverse)
             self._start_at = t + self.period - self._start_lead

@@ -57,8 +57,9 @@ class TrackingConfig:
     )
     align_start: bool = field(
         True, doc="thesis mode: when a move from rest begins one period later (x_m's first predicted step is "
-        "flat), keep turning to the motion direction and start the feedback law when x_m moves, instead of "
-        "running it at its v_min floor through the flat period (hiercon_mj.runtime.stack)"
+        "flat, as after every held period), keep turning to the motion direction and start the feedback law "
+        "u* alpha T / 2 before x_m moves, where the reference is at rest, instead of running it at its v_min "
+        "floor through the flat period (hiercon_mj.runtime.stack)"
     )
     park: bool = field(
         True, doc="thesis mode: while x_m rests and the plant is within 2.5 mm of it, hold still instead of "
