@@ -17,6 +17,13 @@ Decisions (documented where they act):
 * **Heading gate** (thesis mode, ``tracking.align``): a move from rest whose direction is far off the
   heading first turns in place while x_m is held at rest, or is driven in reverse
   (:mod:`hiercon_mj.tracking.align`); a held period counts against the transition's N.
+* **Heading-consistent restart** (``tracking.align_start``): when the move's first predicted step is flat
+  (x_m at rest: p[1] = p[0] + T v[0], always so after a held period), the move begins at t + T; the gate keeps
+  turning to the motion direction through this period and hands over to the feedback law at
+  t + T - u* αT/2, where the interpolator's rounding before that knot is at rest (u* = PEAK_FRACTION), with
+  the plant at rest too. Running the law through the flat period instead, at its v_min floor, turned a
+  millimetre of error beside the heading (x_m's braked step moves it T v while the robot turns in place)
+  into ω_d = Kp e / v_min of several rad/s and spun the robot off the heading just set.
 * **Re-initialisation** (:meth:`RobotStack.reinit`): x_m ← (p, 0) with p the estimate projected into
   p ⊖ B_δ — rest is invariant, so x_m ∈ C_p — a new piece of the mid-level signal starts, and the reference
   restarts at p (it never sweeps from the old x_m to the new one).
@@ -31,7 +38,7 @@ import numpy as np
 
 from hiercon_mj.tracking import UnicycleCommand, UnicycleState, wheels_from_unicycle
 from hiercon_mj.tracking.align import HeadingGate
-from hiercon_mj.tracking.interpolator import Reference
+from hiercon_mj.tracking.interpolator import PEAK_FRACTION, Reference
 from hiercon_mj.tracking.reference import make_reference
 
 Transition = tuple[str, str]
@@ -103,6 +110,12 @@ class RobotStack:
         self._accept_hold = accept_hold
         self._v_min = float(getattr(tracking, "v_min", 0.01))
         self.park = bool(getattr(tracking, "park", True))
+        self.align_start = bool(getattr(tracking, "align_start", True))
+        # the interpolator's rounding before the first knot of a move from rest is at rest at u* w before it
+        self._start_lead = PEAK_FRACTION * 0.5 * float(tracking.alpha) * self.period
+        self._start_at: float | None = None  # when the held-back start hands over to the tracker (align_start)
+        self._start_reverse = False  # the held-back start drives backwards
+        self.start_periods = 0  # periods the tracker's start waited for x_m's first move (align_start)
         self.parked = False
         self.parked_periods = 0
         self.turn_periods = 0  # periods the gate held x_m while the robot turned
@@ -142,6 +155,7 @@ class RobotStack:
     def reinit(self, t: float, xy: np.ndarray) -> None:
         """x_m ← (xy, 0) [m, m/s]: a new mid-level piece; the reference restarts there."""
         self.mid = np.array([xy[0], xy[1], 0.0, 0.0], dtype=float)
+        self._start_at = None
         self.piece += 1
         self.last = None
         self.reference.restart(t, self.mid[:2])
@@ -175,6 +189,7 @@ class RobotStack:
         """The heading gate at a period boundary (x_m at rest, the prediction moves it): hold and turn
         (returns True), or start the move now in the direction that needs less turning (returns False)."""
         gate = self.gate
+        self._start_at = None  # a held-back start not handed over by now is decided again (below)
         v = self.mid[2:]
         psi = gate.direction(res.states[:, :2])
         at_rest = (abs(float(v[0])) <= self.REST_SPEED and abs(float(v[1])) <= self.REST_SPEED
@@ -205,12 +220,16 @@ class RobotStack:
                 return False
             if gate.target is not None or was_parked:  # a turn or a park ends: the tracker takes over from rest
                 gate.target = None
-                self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), 0.0, 0.0))
+                v0 = -self._v_min if self._start_reverse else 0.0  # a held-back start keeps its direction
+                self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, 0.0))
+                self.reversed_moves += self._start_reverse
+            self._start_reverse = False
             return False
         self.parked = False
         decision = gate.decide(float(self.est[2]), psi)
         braked = np.array([self.mid[0] + self.period * v[0], self.mid[1] + self.period * v[1], 0.0, 0.0])
         may_hold = self._accept_hold is None or self._accept_hold(self.effective[0], braked)
+        self._start_reverse = False
         if decision.align and may_hold and self.n < self.horizon:
             gate.target = decision.heading
             self.last = _Held(np.array([self.mid, braked]))
@@ -219,6 +238,16 @@ class RobotStack:
             self.n += 1
             self.turn_periods += 1
             return True
+        if self.align_start and float(np.max(np.abs(res.states[1, :2] - res.states[0, :2]))) <= self.PARK_STEP:
+            # heading-consistent restart: x_m's first predicted step is flat (p[1] = p[0] + T v[0], v[0] = 0 after
+            # a hold), so the move begins at t + T. The gate keeps turning to the motion direction, and the
+            # feedback law starts (control()) at t + T - u* αT/2, where the reference is at rest. A move whose
+            # heading error exceeds the threshold but may not be held turns here too: x_m does not move yet
+            gate.target = decision.heading
+            self._start_reverse = bool(decision.reverse)
+            self._start_at = t + self.period - self._start_lead
+            self.start_periods += 1
+            return False
         # the move starts from rest: the tracker's dynamic extension restarts in the chosen direction
         gate.target = None
         e = self.est
@@ -238,10 +267,19 @@ class RobotStack:
         ref = self.reference.evaluate(t)
         e = self.est
         vw = self.vw
+        gate = self.gate
+        if self._start_at is not None and t >= self._start_at - 1e-9 and gate is not None:
+            # the held-back start hands over: the robot faces the move and stands still, the reference is at rest
+            self._start_at = None
+            gate.target = None
+            v0 = -self._v_min if self._start_reverse else self._v_min
+            self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, vw[1]))
+            self.reversed_moves += self._start_reverse
+            self._start_reverse = False
         if self.parked:
             cmd = UnicycleCommand(0.0, 0.0)  # parked: x_m rests and the plant is at it
-        elif self.gate is not None and self.gate.target is not None:
-            cmd = self.gate.turn(float(e[2]))  # turning in place while x_m rests
+        elif gate is not None and gate.target is not None:
+            cmd = gate.turn(float(e[2]))  # turning in place while x_m rests
         else:
             state = UnicycleState(float(e[0]), float(e[1]), float(e[2]), vw[0], vw[1])
             cmd = self.tracker.step(state, ref, t)
