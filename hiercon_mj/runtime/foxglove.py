@@ -233,6 +233,8 @@ class FoxgloveObserver(RunObserver):
     The workspace, robots, rates and T come from the run at :meth:`start`.
     """
 
+    timing_stage = "log"
+
     def __init__(self, log: Any, *, pose_every: int | None = None) -> None:
         self.log = log
         self._pose_every = pose_every

@@ -50,6 +50,7 @@ from hiercon_mj.runtime.observers import (
 from hiercon_mj.runtime.record import RunRecord
 from hiercon_mj.runtime.setup import Components, Rates, loop_rates, start_poses
 from hiercon_mj.runtime.stack import RobotStack
+from hiercon_mj.runtime.timing import LoopTimer
 from hiercon_mj.runtime.top import StopRunError, TopLayer
 from hiercon_mj.tracking import UnicycleState, make_tracker, unicycle_from_wheels
 
@@ -88,13 +89,16 @@ class Hierarchy:
         status: called with a status line every ``run.status_period`` wall seconds (``None``: stderr when
             ``status_period > 0``).
         observers: more :class:`~hiercon_mj.runtime.observers.RunObserver`\ s, notified after the built-in ones.
+        timer: a :class:`~hiercon_mj.runtime.timing.LoopTimer` to split the loop's wall time into stages
+            (``hiercon bench fullstack``); ``None`` (default): nothing is timed and nothing is wrapped.
     """
 
     def __init__(self, exp: Any, components: Components, driver: Driver, *,
                  log: RunLogWriter | None = None,
                  events: Sequence[tuple[float, Callable[[Hierarchy], None]]] = (),
                  status: Callable[[str], None] | None = None,
-                 observers: Sequence[RunObserver] = ()) -> None:
+                 observers: Sequence[RunObserver] = (),
+                 timer: LoopTimer | None = None) -> None:
         self.exp = exp
         self.c = components
         self.driver = driver
@@ -123,7 +127,10 @@ class Hierarchy:
             pose_every = max(1, round((exp.run.pose_log_period or self.rates.tracker) / self.rates.estimator))
             built.append(LogObserver(log, pose_every=pose_every, wheel_base=exp.tracking.wheel_base))
         built.append(StatusPrinter(status, self.live, self.recorder))
-        self.notify = Observers([*built, *observers])
+        self.timer = timer
+        self.notify = Observers([*built, *observers], wrap=timer.observer_hook if timer is not None else None)
+        if timer is not None:
+            timer.instrument(self)
         # one MPC per robot (warm starts stay per robot), built before the clock starts
         self._mpcs = [components.make_mpc() for _ in self.names]
         self._prewarm(components.plan)
@@ -219,6 +226,8 @@ class Hierarchy:
     def _finish(self, t: float, verdict: str, message: str, wall0: float) -> Outcome:
         self._safe_stop()
         self._t_end, self._wall = t, time.perf_counter() - wall0
+        if self.timer is not None:
+            self.timer.finish(self._wall)
         self.notify.end(t, verdict, message, self._wall)
         return self._outcome(verdict, message)
 
@@ -273,6 +282,8 @@ class Hierarchy:
             stack.cell_est = self.cells.cell_of(float(stack.est[0]), float(stack.est[1]), (cell,))
             self.stacks[name] = stack
         self.top.observe_cells(tuple(s.cell_est for s in self.stacks.values()))
+        if self.timer is not None:
+            self.timer.instrument_stacks(self.stacks)
         self.notify.start(self)
         self.notify.plan(0.0, self._plan_entry(0.0, "initial", "start", self.c.plan, start_cells, None))
         for s in self.stacks.values():

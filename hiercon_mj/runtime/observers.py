@@ -42,6 +42,9 @@ from hiercon_mj.tracking import unicycle_from_wheels
 class RunObserver:
     """The observer protocol: every hook is a no-op here (see the module docstring for the order)."""
 
+    #: the stage a loop timer counts this observer's hooks under (:mod:`hiercon_mj.runtime.timing`)
+    timing_stage = "monitors"
+
     def start(self, run: Any) -> None: ...
     def sensed(self, t: float, tick: int, samples: Sequence[tuple[str, Any, np.ndarray, np.ndarray]]) -> None: ...
     def cell(self, t: float, robot: str, previous: str | None, cell: str | None, commanded: bool,
@@ -61,13 +64,17 @@ class RunObserver:
 
 
 class Observers(RunObserver):
-    """Fans every hook out to a list of observers, in order."""
+    """Fans every hook out to a list of observers, in order; ``wrap(observer, bound_hook)`` (optional)
+    replaces each bound hook first (the loop timer, :mod:`hiercon_mj.runtime.timing`)."""
 
-    def __init__(self, observers: Sequence[RunObserver]) -> None:
+    def __init__(self, observers: Sequence[RunObserver],
+                 wrap: Callable[[RunObserver, Callable[..., None]], Callable[..., None]] | None = None) -> None:
         self.items = list(observers)
         for hook in ("start", "sensed", "cell", "team_cells", "plan", "step", "episode", "reinit", "solved",
                      "period", "controlled", "stopped", "status", "end"):
             targets = [getattr(o, hook) for o in self.items if getattr(type(o), hook) is not getattr(RunObserver, hook)]
+            if wrap is not None:
+                targets = [wrap(f.__self__, f) for f in targets]
             setattr(self, hook, _fan(targets))
 
 
@@ -215,6 +222,8 @@ class LogObserver(RunObserver):
         pose_every: write the pose topics every this many estimator ticks.
         wheel_base: L [m] (the estimate's (v, ω) from the measured wheel speeds).
     """
+
+    timing_stage = "log"
 
     def __init__(self, log: Any, *, pose_every: int, wheel_base: float) -> None:
         self.log = log

@@ -73,6 +73,7 @@ def run_experiment(
     figures: FigureWriter | bool | None = None,
     base_dir: str | Path | None = None,
     overwrite: bool = False,
+    timer: Any = None,
 ) -> RunResult:
     """Run ``exp`` on the driver ``exp.run.driver`` and write its run directory ``out_dir``.
 
@@ -83,7 +84,8 @@ def run_experiment(
     status lines and ``progress(t, t_goal)`` is called with them (every ``run.status_period`` wall seconds).
     ``figures`` draws the report's figures: a writer ``(outcome, components, directory) -> {name: path}``,
     e.g. :func:`hiercon_mj.viz.figures.write_figures` (the runtime does not import the viz layer above it);
-    ``None`` or ``False``: no figures.
+    ``None`` or ``False``: no figures. ``timer``: a :class:`~hiercon_mj.runtime.timing.LoopTimer` that splits
+    the loop's wall time into stages (``hiercon bench fullstack``; default none, nothing timed).
 
     The run directory is atomic (:mod:`hiercon_mj.runtime.rundir`): it is written under a hidden
     temporary name and renamed to ``out_dir`` once its summary is written, so ``out_dir`` holds a
@@ -128,7 +130,7 @@ def run_experiment(
                 extra.append(tables)
             if log_wrapper is not None:
                 log = log_wrapper(log)
-        hierarchy = Hierarchy(exp, comps, driver, log=log, events=events, observers=extra,
+        hierarchy = Hierarchy(exp, comps, driver, log=log, events=events, observers=extra, timer=timer,
                               status=_with_progress(status, progress, exp, driver, lambda: hierarchy))
     except BaseException:  # nothing has run yet: leave nothing behind
         with deferred_sigint():
