@@ -40,7 +40,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping, Sequence
-from functools import cache
+from functools import cache, lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -192,6 +192,7 @@ def scene_update(entities: Sequence[dict[str, Any]]) -> dict[str, Any]:
 # -- the hot paths: hand-formatted JSON of the per-tick messages ---------------------------------------
 
 
+@lru_cache(maxsize=64)  # every robot's messages of a tick share t
 def _fmt_stamp(t: float) -> str:
     ns = max(0, int(round(t * 1e9)))
     return f'{{"sec":{ns // 1_000_000_000},"nsec":{ns % 1_000_000_000}}}'

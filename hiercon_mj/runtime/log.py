@@ -25,7 +25,8 @@ Log format (``log.mcap``)
 * Non-finite floats are written as ``null`` (JSON has no NaN); the reader turns ``null`` back into NaN
   in numeric arrays.
 * Chunks are zstd-compressed, at most ~256 KiB, and the writer flushes a chunk to disk at least every
-  ``flush_period_s`` (default 1 s) of wall time, so a killed process loses at most that much. On a normal
+  ``flush_period_s`` (default 1 s) of wall time, so a killed process loses at most that much (the chunks
+  are compressed and written on a worker thread: a moment more). On a normal
   end, Ctrl-C or an exception the runtime closes the file properly (summary section + footer).
 
 Topics (``{robot}`` is a robot name, as in ``/run/info``'s ``robots``; units: m, rad, s, m/s)::
@@ -100,13 +101,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
 
 from hiercon_mj.config import toml_dumps  # noqa: F401 - re-exported (callers of runtime.log.toml_dumps)
 from hiercon_mj.errors import ConfigError
+from hiercon_mj.runtime.mcap_writer import McapWriter
 
 LOG_NAME = "log.mcap"
 CONFIG_NAME = "config.toml"
@@ -229,32 +231,29 @@ def _clean(value: Any) -> Any:
     return str(value)
 
 
-_FLOAT_TYPES = (float, np.float64, np.float32)
+_ORJSON_OPTS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+
+
+def _orjson_default(value: Any) -> Any:
+    """What orjson does not encode itself: sets (sorted), other numpy values, anything else as str."""
+    if isinstance(value, set | frozenset):
+        return sorted(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
 
 
 def _encode(t: float, message: Mapping[str, Any]) -> bytes:
-    """UTF-8 JSON of ``{"t": t, **message}``: a hand-rolled fast path for flat messages (finite floats,
-    ints, bools, None, str); anything nested goes through :func:`_clean` and :func:`json.dumps`."""
-    parts = [f'"t":{float(t)!r}']
-    for k, v in message.items():
-        tv = type(v)
-        if tv in _FLOAT_TYPES:
-            f = float(v)
-            parts.append(f'"{k}":{f!r}' if f - f == 0.0 else f'"{k}":null')
-        elif tv is bool:
-            parts.append(f'"{k}":{"true" if v else "false"}')
-        elif tv is int:
-            parts.append(f'"{k}":{v}')
-        elif v is None:
-            parts.append(f'"{k}":null')
-        elif tv is str:
-            parts.append(f'"{k}":{_json_str(v)}')
-        else:
-            parts.append(f'"{k}":{json.dumps(_clean(v), separators=(",", ":"), allow_nan=False)}')
-    return ("{" + ",".join(parts) + "}").encode()
-
-
-_json_str = json.encoder.encode_basestring_ascii  # type: ignore[attr-defined]
+    """UTF-8 JSON of ``{"t": t, **message}`` (orjson: numpy scalars and arrays natively, non-finite floats
+    as ``null``); anything orjson refuses (a non-contiguous array, a huge int) goes through :func:`_clean`
+    and :func:`json.dumps`."""
+    msg = {"t": float(t), **message}
+    try:
+        return orjson.dumps(msg, default=_orjson_default, option=_ORJSON_OPTS)
+    except (TypeError, orjson.JSONEncodeError):
+        return json.dumps(_clean(msg), separators=(",", ":"), allow_nan=False).encode()
 
 
 class RunLogWriter:
@@ -264,21 +263,23 @@ class RunLogWriter:
         path: the ``.mcap`` file to create (its parent directory must exist).
         flush_period_s: longest wall time [s] between chunk flushes to disk.
         chunk_size: chunk size [bytes] at which a chunk is compressed and written.
+        threaded: compress and write the chunks on a worker thread (:class:`~hiercon_mj.runtime.mcap_writer.McapWriter`;
+            zstd releases the GIL), so the loop only encodes and appends; :meth:`close` waits for it.
 
     Use as a context manager or call :meth:`close` (idempotent); after close, writes raise ``ValueError``.
     """
 
-    def __init__(self, path: str | Path, *, flush_period_s: float = 1.0, chunk_size: int = 256 * 1024) -> None:
+    def __init__(self, path: str | Path, *, flush_period_s: float = 1.0, chunk_size: int = 256 * 1024,
+                 threaded: bool = True) -> None:
         if not flush_period_s > 0:
             raise ValueError(f"`flush_period_s` must be positive, got {flush_period_s!r}")
         self.path = Path(path)
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="hiercon_mj")
+        self._writer = McapWriter(self._file, chunk_size=chunk_size, library="hiercon_mj", threaded=threaded)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
-        self._robot_topics: dict[tuple[str, str], str] = {}
+        self._robot_channels: dict[tuple[str, str], int] = {}
         self._flush_period = float(flush_period_s)
         self._last_flush = time.monotonic()
         self._closed = False
@@ -292,11 +293,10 @@ class RunLogWriter:
         sid = self._schemas.get(key)
         if sid is None:
             schema = SCHEMAS[key]
-            sid = self._writer.register_schema(
-                name=schema["title"], encoding=SchemaEncoding.JSONSchema, data=json.dumps(schema).encode()
-            )
+            sid = self._writer.register_schema(schema["title"], json.dumps(schema).encode(),
+                                               SchemaEncoding.JSONSchema)
             self._schemas[key] = sid
-        cid = self._writer.register_channel(topic=topic, message_encoding=MessageEncoding.JSON, schema_id=sid)
+        cid = self._writer.register_channel(topic, sid, MessageEncoding.JSON)
         self._channels[topic] = cid
         self._seq[cid] = 0
         return cid
@@ -331,31 +331,30 @@ class RunLogWriter:
             key = "schema:" + schema_name
             sid = self._schemas.get(key)
             if sid is None:
-                sid = self._writer.register_schema(name=schema_name, encoding=SchemaEncoding.JSONSchema, data=schema)
+                sid = self._writer.register_schema(schema_name, schema, SchemaEncoding.JSONSchema)
                 self._schemas[key] = sid
-            cid = self._writer.register_channel(topic=topic, message_encoding=MessageEncoding.JSON, schema_id=sid)
+            cid = self._writer.register_channel(topic, sid, MessageEncoding.JSON)
             self._channels[topic] = cid
             self._seq[cid] = 0
         self._append(cid, t, data)
 
     def _append(self, cid: int, t: float, data: bytes) -> None:
         """One MCAP message on channel ``cid`` at ``t`` [s] (log and publish time), flushed on schedule."""
-        stamp = int(round(float(t) * 1e9))
-        self._seq[cid] += 1
-        self._writer.add_message(channel_id=cid, log_time=stamp, publish_time=stamp, data=data,
-                                 sequence=self._seq[cid])
+        seq = self._seq[cid] = self._seq[cid] + 1
+        self._writer.add_message(cid, round(float(t) * 1e9), data, seq)
         self.message_count += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self._flush_period:
+        if time.monotonic() - self._last_flush >= self._flush_period:
             self.flush()
 
     def write_robot(self, robot: str, kind: str, t: float, message: Mapping[str, Any]) -> None:
         """:meth:`write` on ``/robot/{robot}/{kind}``."""
+        if self._closed:
+            raise ValueError(f"run log {str(self.path)!r} is closed")
         key = (robot, kind)
-        topic = self._robot_topics.get(key)
-        if topic is None:
-            topic = self._robot_topics[key] = robot_topic(robot, kind)
-        self.write(topic, t, message)
+        cid = self._robot_channels.get(key)
+        if cid is None:
+            cid = self._robot_channels[key] = self._channel(robot_topic(robot, kind))
+        self._append(cid, t, _encode(t, message))
 
     def flush(self) -> None:
         """Write the open chunk to disk now (the file stays readable up to here if the process dies)."""
