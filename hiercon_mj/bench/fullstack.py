@@ -18,13 +18,23 @@ commands / bare physics), ``layers_overhead`` (full stack / driver alone: what t
 ``repetitions`` (medians over interleaved repetitions: 3; ``quick``: 1). Goal: ``rtf >= 50`` for one
 robot and ``overhead <= 2``. The overhead includes the MuJoCo driver's own per-tick work (radio byte,
 latency queue, pose sampling, odometry); ``overhead ≈ driver_overhead × layers_overhead`` separates the two.
+
+Where the time goes: ``time_fractions`` {physics, driver, sense, top, middle, bottom, monitors, log, other}
+are the shares of the loop's wall time of one more logged run per repetition, timed by a
+:class:`~hiercon_mj.runtime.timing.LoopTimer` (stages in :mod:`hiercon_mj.runtime.timing`; medians per
+stage, so they need not add up to exactly 1); ``timer_cost`` is that run's wall over the untimed logged
+one, minus 1 (what the timers themselves cost). The bench also reports the machine's load average before
+and after (``load_average``). ``hiercon bench fullstack --figure PATH`` draws rtf (full stack, logged,
+bare physics) against the number of robots (:func:`figure`).
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import mujoco
 
@@ -87,9 +97,11 @@ def _driver_only(exp: Experiment, components: Components, sim_s: float, period: 
         drv.close()
 
 
-def _full(exp: Experiment, components: Components, *, log: bool, extras: bool = True) -> tuple[float, float, str]:
+def _full(exp: Experiment, components: Components, *, log: bool, extras: bool = True,
+          timer: Any = None) -> tuple[float, float, str]:
     """(simulated s, wall s of the loop, verdict) of one full-stack run; ``extras = False`` logs without the
-    Foxglove topics (``run.foxglove``) and the sample tables (``run.tables``)."""
+    Foxglove topics (``run.foxglove``) and the sample tables (``run.tables``); ``timer``: a
+    :class:`~hiercon_mj.runtime.timing.LoopTimer` splitting the loop's time into stages."""
     import dataclasses
 
     from hiercon_mj.runtime.runner import run_experiment
@@ -99,9 +111,10 @@ def _full(exp: Experiment, components: Components, *, log: bool, extras: bool = 
     if log:
         with tempfile.TemporaryDirectory() as tmp:
             res = run_experiment(exp, out_dir=Path(tmp) / "run", components=components, figures=False,
-                                 status=lambda line: None)
+                                 status=lambda line: None, timer=timer)
     else:
-        res = run_experiment(exp, out_dir=None, components=components, figures=False, status=lambda line: None)
+        res = run_experiment(exp, out_dir=None, components=components, figures=False, status=lambda line: None,
+                             timer=timer)
     return res.outcome.t_end, res.outcome.wall_s, res.outcome.verdict
 
 
@@ -111,7 +124,9 @@ def run(*, quick: bool = False) -> BenchResult:
     from hiercon_mj.resources import scenario_path
     from hiercon_mj.runtime.runner import with_run_options
     from hiercon_mj.runtime.setup import build_components
+    from hiercon_mj.runtime.timing import STAGES, LoopTimer
 
+    load0 = _load()
     rows = []
     ours_ms, base_ms = [], []
     reps = 1 if quick else 3
@@ -120,7 +135,8 @@ def run(*, quick: bool = False) -> BenchResult:
         exp = with_run_options(exp, driver="mujoco", duration=10.0) if quick else with_run_options(
             exp, driver="mujoco", laps=1)
         comps = build_components(exp)
-        walls, walls_l, walls_b, bares, drivers = [], [], [], [], []
+        walls, walls_l, walls_b, bares, drivers, walls_t = [], [], [], [], [], []
+        fractions: dict[str, list[float]] = {k: [] for k in STAGES}
         period = float(exp.run.estimator_period or exp.sim.observation_period)
         for _ in range(reps):  # interleaved, so a load change on the machine hits all of them alike
             sim_s, wall, verdict = _full(exp, comps, log=False)
@@ -131,6 +147,11 @@ def run(*, quick: bool = False) -> BenchResult:
             walls_b.append(wall_b)
             bares.append(_bare(exp, comps, sim_s))
             drivers.append(_driver_only(exp, comps, sim_s, period))
+            timer = LoopTimer()
+            sim_t, wall_t, _ = _full(exp, comps, log=True, timer=timer)
+            walls_t.append((wall_t / sim_t) / (wall_l / sim_l))
+            for k, v in timer.fractions().items():
+                fractions[k].append(v)
         wall, wall_l, wall_b = median(walls), median(walls_l), median(walls_b)
         bare, drv = median(bares), median(drivers)
         rows.append({
@@ -148,6 +169,8 @@ def run(*, quick: bool = False) -> BenchResult:
             "bare_rtf": sim_s / bare,
             "driver_overhead": drv / bare,
             "layers_overhead": wall / drv,
+            "time_fractions": {k: median(v) for k, v in fractions.items()},
+            "timer_cost": median(walls_t) - 1.0,
             "repetitions": reps,
         })
         ours_ms.append(1e3 * wall / sim_s)
@@ -158,5 +181,55 @@ def run(*, quick: bool = False) -> BenchResult:
         baseline_median_ms=base_ms[0],
         rows=rows,
         baseline="bare mujoco.mj_step on the same arena (ms of wall time per simulated second)",
-        extra={"unit": "wall ms per simulated second (thesis_ch7)"},
+        extra={"unit": "wall ms per simulated second (thesis_ch7)", "load_average": [load0, _load()]},
     )
+
+
+def _load() -> list[float] | None:
+    """The 1, 5 and 15 min load averages (``None`` where the platform has none)."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
+    """rtf of the full stack (without / with the log) and of bare physics against the number of robots,
+    from a fullstack result (the rows at the 100 Hz estimator: thesis_ch7, team3, team5, team10), with
+    the real-time line and the issue's goals; log-log axes. Writes ``path`` (PNG) and returns it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = result.to_json() if isinstance(result, BenchResult) else result
+    rows = sorted((r for r in data["rows"] if "/" not in r["scenario"]), key=lambda r: r["robots"])
+    n = [r["robots"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=150)
+    for key, label, style in (("bare_rtf", "bare physics (mj_step, same arena)", "s--"),
+                              ("rtf", "full stack, no log", "o-"),
+                              ("rtf_logged", "full stack + MCAP log, Foxglove topics, tables", "^-")):
+        ys = [r[key] for r in rows]
+        ax.plot(n, ys, style, label=label)
+        for x, y in zip(n, ys, strict=True):
+            ax.annotate(f"{y:.0f}", (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.text(n[0], 1.08, "real time", fontsize=7)
+    ax.plot([3], [50], marker="*", color="tab:red", ms=10, ls="none", label="goal: logged rtf ≥ 50 at 3 robots")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xticks(n, [str(v) for v in n])
+    ax.set_xlabel("robots")
+    ax.set_ylabel("real-time factor (simulated s / wall s)")
+    load = data.get("load_average")
+    sim_s = rows[0]["sim_s"] if rows else 0.0
+    note = f"; load average {load[0][0]:.1f} → {load[1][0]:.1f}" if load and load[0] and load[1] else ""
+    ax.set_title(f"hiercon bench fullstack: MuJoCo, {sim_s:g} s simulated per run{note}", fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out

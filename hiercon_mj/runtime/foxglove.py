@@ -37,7 +37,6 @@ m, rad (quaternions about z), s.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from functools import cache, lru_cache
@@ -45,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
 from hiercon_mj import palette
 from hiercon_mj.runtime.observers import RunObserver
@@ -189,34 +189,33 @@ def scene_update(entities: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {"deletions": [], "entities": list(entities)}
 
 
-# -- the hot paths: hand-formatted JSON of the per-tick messages ---------------------------------------
+# -- the hot paths: the per-tick messages, encoded by orjson from plain dicts -------------------------
 
 
 @lru_cache(maxsize=64)  # every robot's messages of a tick share t
-def _fmt_stamp(t: float) -> str:
-    ns = max(0, int(round(t * 1e9)))
-    return f'{{"sec":{ns // 1_000_000_000},"nsec":{ns % 1_000_000_000}}}'
+def _stamp_cached(t: float) -> dict[str, int]:
+    return stamp(t)
 
 
 def pose_in_frame_json(t: float, x: float, y: float, theta: float) -> bytes | None:
     """``foxglove.PoseInFrame`` in ``world`` as JSON bytes (``None`` when a value is not finite)."""
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
         return None
-    return (f'{{"timestamp":{_fmt_stamp(t)},"frame_id":"{WORLD}","pose":{{"position":{{"x":{float(x)!r},'
-            f'"y":{float(y)!r},"z":0.0}},"orientation":{{"x":0.0,"y":0.0,"z":{math.sin(0.5 * theta)!r},'
-            f'"w":{math.cos(0.5 * theta)!r}}}}}}}').encode()
+    return orjson.dumps({"timestamp": _stamp_cached(t), "frame_id": WORLD, "pose": {
+        "position": {"x": float(x), "y": float(y), "z": 0.0},
+        "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(0.5 * theta), "w": math.cos(0.5 * theta)}}})
 
 
 def frame_transforms_json(t: float, frames: Sequence[tuple[str, float, float, float]]) -> bytes | None:
     """``foxglove.FrameTransforms``: ``world`` → each ``(child, x, y, theta)`` [m, m, rad], as JSON bytes
     (a frame with a non-finite value is left out; ``None`` when none is left)."""
-    ts = _fmt_stamp(t)
-    parts = [
-        f'{{"timestamp":{ts},"parent_frame_id":"{WORLD}","child_frame_id":{json.dumps(child)},'
-        f'"translation":{{"x":{float(x)!r},"y":{float(y)!r},"z":0.0}},"rotation":{{"x":0.0,"y":0.0,'
-        f'"z":{math.sin(0.5 * theta)!r},"w":{math.cos(0.5 * theta)!r}}}}}'
+    ts = _stamp_cached(t)
+    transforms = [
+        {"timestamp": ts, "parent_frame_id": WORLD, "child_frame_id": child,
+         "translation": {"x": float(x), "y": float(y), "z": 0.0},
+         "rotation": {"x": 0.0, "y": 0.0, "z": math.sin(0.5 * theta), "w": math.cos(0.5 * theta)}}
         for child, x, y, theta in frames if math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)]
-    return f'{{"transforms":[{",".join(parts)}]}}'.encode() if parts else None
+    return orjson.dumps({"transforms": transforms}) if transforms else None
 
 
 def _heading(vx: float, vy: float, last: float, *, eps: float = 1e-9) -> float:
@@ -265,7 +264,7 @@ class FoxgloveObserver(RunObserver):
             self.log.write_encoded(topic, t, data, schema_name=schema, schema=self._schema[schema])
 
     def _scene(self, topic: str, t: float, entities: Sequence[dict[str, Any]]) -> None:
-        data = json.dumps(scene_update(entities), separators=(",", ":"), allow_nan=False).encode()
+        data = orjson.dumps(scene_update(entities), option=orjson.OPT_SERIALIZE_NUMPY)
         self._write(topic, t, "foxglove.SceneUpdate", data)
 
     def start(self, run: Any) -> None:
