@@ -196,7 +196,8 @@ def _load() -> list[float] | None:
 def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
     """rtf of the full stack (without / with the log) and of bare physics against the number of robots,
     from a fullstack result (the rows at the 100 Hz estimator: thesis_ch7, team3, team5, team10), with
-    the real-time line and the issue's goals; log-log axes. Writes ``path`` (PNG) and returns it."""
+    the real-time line and the goals (logged rtf ≥ 50 at 3 robots; logged ≤ 1.3 × bare); log-log axes.
+    Writes ``path`` (PNG) and returns it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -213,8 +214,10 @@ def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
         ax.plot(n, ys, style, label=label)
         for x, y in zip(n, ys, strict=True):
             ax.annotate(f"{y:.0f}", (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
+    ax.plot(n, [r["bare_rtf"] / 1.3 for r in rows], ":", color="grey",
+            label="goal for the logged stack: bare / 1.3 (overhead_logged ≤ 1.3)")
     ax.axhline(1.0, color="k", lw=0.8)
-    ax.text(n[0], 1.08, "real time", fontsize=7)
+    ax.text(n[-1], 1.08, "real time", fontsize=7, ha="right")
     ax.plot([3], [50], marker="*", color="tab:red", ms=10, ls="none", label="goal: logged rtf ≥ 50 at 3 robots")
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -226,7 +229,8 @@ def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
     note = f"; load average {load[0][0]:.1f} → {load[1][0]:.1f}" if load and load[0] and load[1] else ""
     ax.set_title(f"hiercon bench fullstack: MuJoCo, {sim_s:g} s simulated per run{note}", fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.set_ylim(0.7, None)
+    ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
