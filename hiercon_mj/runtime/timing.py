@@ -37,7 +37,8 @@ class LoopTimer:
     """Exclusive wall time [s] per stage of one run (module docstring); :meth:`fractions` after the run."""
 
     def __init__(self) -> None:
-        self.seconds: dict[str, float] = dict.fromkeys(STAGES, 0.0)
+        self._acc: dict[str, float] = dict.fromkeys(STAGES, 0.0)  # what the wrappers add to
+        self.seconds: dict[str, float] = self._acc  # frozen at finish (later calls, e.g. the log's close, don't count)
         self.calls: dict[str, int] = dict.fromkeys(STAGES, 0)
         self.wall = 0.0
         self._nested = 0.0
@@ -45,7 +46,7 @@ class LoopTimer:
 
     def wrap(self, fn: Callable[..., Any], stage: str) -> Callable[..., Any]:
         """``fn`` timed under ``stage`` (exclusive of the timed calls it makes)."""
-        seconds, calls, clock = self.seconds, self.calls, time.perf_counter
+        seconds, calls, clock = self._acc, self.calls, time.perf_counter
 
         def timed(*args: Any, **kwargs: Any) -> Any:
             saved = self._nested
@@ -92,6 +93,7 @@ class LoopTimer:
     def finish(self, wall: float) -> None:
         """The loop's wall time ``wall`` [s]: split the physics out of the driver and the rest into ``other``."""
         self.wall = float(wall)
+        self.seconds = dict(self._acc)
         physics = 0.0
         data = getattr(self._driver, "data", None)
         if data is not None:
