@@ -19,6 +19,10 @@ commands / bare physics), ``layers_overhead`` (full stack / driver alone: what t
 robot and ``overhead <= 2``. The overhead includes the MuJoCo driver's own per-tick work (radio byte,
 latency queue, pose sampling, odometry); ``overhead ≈ driver_overhead × layers_overhead`` separates the two.
 
+On a shared machine the wall clock also counts the time the process waited for a core: ``rtf_cpu``,
+``rtf_logged_cpu``, ``bare_rtf_cpu``, ``overhead_cpu`` and ``overhead_logged_cpu`` are the same figures
+from the process's CPU time (every thread: the log's writer thread too) over the loop / the bare stepping.
+
 Where the time goes: ``time_fractions`` {physics, driver, sense, top, middle, bottom, monitors, log, other}
 are the shares of the loop's wall time of one more logged run per repetition, timed by a
 :class:`~hiercon_mj.runtime.timing.LoopTimer` (stages in :mod:`hiercon_mj.runtime.timing`; medians per
@@ -54,8 +58,8 @@ SCENARIOS: tuple[tuple[str, str, dict[str, object]], ...] = (
 )
 
 
-def _bare(exp: Experiment, components: Components, sim_s: float) -> float:
-    """Wall seconds of bare mj_step over ``sim_s`` on the scenario's arena."""
+def _bare(exp: Experiment, components: Components, sim_s: float) -> tuple[float, float]:
+    """(wall s, CPU s) of bare mj_step over ``sim_s`` on the scenario's arena."""
     from hiercon_mj.runtime.setup import make_driver, start_poses
 
     drv = make_driver(exp, components.workspace, "mujoco")
@@ -65,13 +69,13 @@ def _bare(exp: Experiment, components: Components, sim_s: float) -> float:
         d.ctrl[:] = 0.5 * (m.actuator_ctrlrange[:, 0] + m.actuator_ctrlrange[:, 1]) if m.nu else 0.0
         nstep = max(1, round(sim_s / m.opt.timestep))
         chunk = 1000
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         done = 0
         while done < nstep:
             k = min(chunk, nstep - done)
             mujoco.mj_step(m, d, nstep=k)
             done += k
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
     finally:
         drv.close()
 
@@ -98,9 +102,9 @@ def _driver_only(exp: Experiment, components: Components, sim_s: float, period: 
 
 
 def _full(exp: Experiment, components: Components, *, log: bool, extras: bool = True,
-          timer: Any = None) -> tuple[float, float, str]:
-    """(simulated s, wall s of the loop, verdict) of one full-stack run; ``extras = False`` logs without the
-    Foxglove topics (``run.foxglove``) and the sample tables (``run.tables``); ``timer``: a
+          timer: Any = None) -> tuple[float, float, str, float]:
+    """(simulated s, wall s of the loop, verdict, CPU s of the loop) of one full-stack run; ``extras = False``
+    logs without the Foxglove topics (``run.foxglove``) and the sample tables (``run.tables``); ``timer``: a
     :class:`~hiercon_mj.runtime.timing.LoopTimer` splitting the loop's time into stages."""
     import dataclasses
 
@@ -115,7 +119,7 @@ def _full(exp: Experiment, components: Components, *, log: bool, extras: bool = 
     else:
         res = run_experiment(exp, out_dir=None, components=components, figures=False, status=lambda line: None,
                              timer=timer)
-    return res.outcome.t_end, res.outcome.wall_s, res.outcome.verdict
+    return res.outcome.t_end, res.outcome.wall_s, res.outcome.verdict, res.outcome.cpu_s
 
 
 def run(*, quick: bool = False) -> BenchResult:
@@ -136,19 +140,24 @@ def run(*, quick: bool = False) -> BenchResult:
             exp, driver="mujoco", laps=1)
         comps = build_components(exp)
         walls, walls_l, walls_b, bares, drivers, walls_t = [], [], [], [], [], []
+        cpus, cpus_l, cpus_bare = [], [], []
         fractions: dict[str, list[float]] = {k: [] for k in STAGES}
         period = float(exp.run.estimator_period or exp.sim.observation_period)
         for _ in range(reps):  # interleaved, so a load change on the machine hits all of them alike
-            sim_s, wall, verdict = _full(exp, comps, log=False)
-            sim_l, wall_l, _ = _full(exp, comps, log=True)
-            sim_b, wall_b, _ = _full(exp, comps, log=True, extras=False)
+            sim_s, wall, verdict, cpu = _full(exp, comps, log=False)
+            sim_l, wall_l, _, cpu_l = _full(exp, comps, log=True)
+            sim_b, wall_b, _, _ = _full(exp, comps, log=True, extras=False)
+            cpus.append(cpu / sim_s)
+            cpus_l.append(cpu_l / sim_l)
             walls.append(wall)
             walls_l.append(wall_l)
             walls_b.append(wall_b)
-            bares.append(_bare(exp, comps, sim_s))
+            bare_wall, bare_cpu = _bare(exp, comps, sim_s)
+            bares.append(bare_wall)
+            cpus_bare.append(bare_cpu / sim_s)
             drivers.append(_driver_only(exp, comps, sim_s, period))
             timer = LoopTimer()
-            sim_t, wall_t, _ = _full(exp, comps, log=True, timer=timer)
+            sim_t, wall_t, _, _ = _full(exp, comps, log=True, timer=timer)
             walls_t.append((wall_t / sim_t) / (wall_l / sim_l))
             for k, v in timer.fractions().items():
                 fractions[k].append(v)
@@ -169,6 +178,11 @@ def run(*, quick: bool = False) -> BenchResult:
             "bare_rtf": sim_s / bare,
             "driver_overhead": drv / bare,
             "layers_overhead": wall / drv,
+            "rtf_cpu": 1.0 / median(cpus),
+            "rtf_logged_cpu": 1.0 / median(cpus_l),
+            "bare_rtf_cpu": 1.0 / median(cpus_bare),
+            "overhead_cpu": median(cpus) / median(cpus_bare),
+            "overhead_logged_cpu": median(cpus_l) / median(cpus_bare),
             "time_fractions": {k: median(v) for k, v in fractions.items()},
             "timer_cost": median(walls_t) - 1.0,
             "repetitions": reps,
@@ -197,7 +211,8 @@ def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
     """rtf of the full stack (without / with the log) and of bare physics against the number of robots,
     from a fullstack result (the rows at the 100 Hz estimator: thesis_ch7, team3, team5, team10), with
     the real-time line and the goals (logged rtf ≥ 50 at 3 robots; logged ≤ 1.3 × bare); log-log axes.
-    Writes ``path`` (PNG) and returns it."""
+    Left: by the wall clock; right (when the rows have them): by the process's CPU time (what a loaded
+    machine does not distort). Writes ``path`` (PNG) and returns it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -206,31 +221,34 @@ def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
     data = result.to_json() if isinstance(result, BenchResult) else result
     rows = sorted((r for r in data["rows"] if "/" not in r["scenario"]), key=lambda r: r["robots"])
     n = [r["robots"] for r in rows]
-    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=150)
-    for key, label, style in (("bare_rtf", "bare physics (mj_step, same arena)", "s--"),
-                              ("rtf", "full stack, no log", "o-"),
-                              ("rtf_logged", "full stack + MCAP log, Foxglove topics, tables", "^-")):
-        ys = [r[key] for r in rows]
-        ax.plot(n, ys, style, label=label)
-        for x, y in zip(n, ys, strict=True):
-            ax.annotate(f"{y:.0f}", (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
-    ax.plot(n, [r["bare_rtf"] / 1.3 for r in rows], ":", color="grey",
-            label="goal for the logged stack: bare / 1.3 (overhead_logged ≤ 1.3)")
-    ax.axhline(1.0, color="k", lw=0.8)
-    ax.text(n[-1], 1.08, "real time", fontsize=7, ha="right")
-    ax.plot([3], [50], marker="*", color="tab:red", ms=10, ls="none", label="goal: logged rtf ≥ 50 at 3 robots")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xticks(n, [str(v) for v in n])
-    ax.set_xlabel("robots")
-    ax.set_ylabel("real-time factor (simulated s / wall s)")
+    panels = [("", "wall")] + ([("_cpu", "CPU")] if rows and "rtf_cpu" in rows[0] else [])
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.4), dpi=150, sharey=True, squeeze=False)
+    for ax, (suffix, clock) in zip(axes[0], panels, strict=True):
+        for key, label, style in (("bare_rtf", "bare physics (mj_step, same arena)", "s--"),
+                                  ("rtf", "full stack, no log", "o-"),
+                                  ("rtf_logged", "full stack + MCAP log, Foxglove topics, tables", "^-")):
+            ys = [r[key + suffix] for r in rows]
+            ax.plot(n, ys, style, label=label)
+            for x, y in zip(n, ys, strict=True):
+                ax.annotate(f"{y:.0f}", (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
+        ax.plot(n, [r["bare_rtf" + suffix] / 1.3 for r in rows], ":", color="grey",
+                label="goal for the logged stack: bare / 1.3")
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.text(n[-1], 1.08, "real time", fontsize=7, ha="right")
+        ax.plot([3], [50], marker="*", color="tab:red", ms=10, ls="none", label="goal: logged rtf ≥ 50 at 3 robots")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xticks(n, [str(v) for v in n])
+        ax.set_xlabel("robots")
+        ax.set_ylabel(f"real-time factor (simulated s / {clock} s)")
+        ax.set_title(f"by the {clock} clock", fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_ylim(0.7, None)
+        ax.legend(fontsize=6.5, loc="lower left")
     load = data.get("load_average")
     sim_s = rows[0]["sim_s"] if rows else 0.0
     note = f"; load average {load[0][0]:.1f} → {load[1][0]:.1f}" if load and load[0] and load[1] else ""
-    ax.set_title(f"hiercon bench fullstack: MuJoCo, {sim_s:g} s simulated per run{note}", fontsize=8)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.set_ylim(0.7, None)
-    ax.legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"hiercon bench fullstack: MuJoCo, {sim_s:g} s simulated per run{note}", fontsize=9)
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)

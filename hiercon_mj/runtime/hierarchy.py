@@ -74,6 +74,9 @@ class Outcome:
     plan_final: Any
     executor: PlanExecutor | None
     history_states: set[int]
+    #: CPU seconds of the process (every thread) over the loop: with ``wall_s``, what a loaded machine
+    #: took away (``hiercon bench fullstack`` reports both)
+    cpu_s: float = 0.0
 
 
 class Hierarchy:
@@ -185,6 +188,7 @@ class Hierarchy:
         run, rates, driver = self.exp.run, self.rates, self.driver
         dt, mpc_every, tracker_every = rates.estimator, rates.mpc_every, rates.tracker_every
         wall0 = time.perf_counter()
+        self._cpu0 = time.process_time()
         next_status = wall0 + run.status_period if run.status_period > 0 else math.inf
         verdict, message, t, tick, ev = "completed", "", 0.0, 0, 0
         try:
@@ -226,6 +230,7 @@ class Hierarchy:
     def _finish(self, t: float, verdict: str, message: str, wall0: float) -> Outcome:
         self._safe_stop()
         self._t_end, self._wall = t, time.perf_counter() - wall0
+        self._cpu = time.process_time() - self._cpu0
         if self.timer is not None:
             self.timer.finish(self._wall)
         self.notify.end(t, verdict, message, self._wall)
@@ -236,7 +241,7 @@ class Hierarchy:
         return Outcome(verdict, message, getattr(self, "_t_end", 0.0), getattr(self, "_wall", 0.0), self.laps,
                        self.steps, self.record, self.rates, self.has_truth,
                        top.plan if top is not None else self.c.plan, top.executor if top is not None else None,
-                       set(top.history_states) if top is not None else set())
+                       set(top.history_states) if top is not None else set(), getattr(self, "_cpu", 0.0))
 
     def partial_outcome(self, message: str) -> Outcome:
         """The :class:`Outcome` of a run that ended with an exception (verdict ``"error"``)."""
