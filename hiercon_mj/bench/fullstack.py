@@ -6,7 +6,8 @@ full stack — planner events, MPC every T, interpolator + tracker every tracker
 contract signal recording, MuJoCo driver — over one lap (``quick``: 10 s of simulated time); baseline =
 bare ``mujoco.mj_step(model, data, nstep)`` on the same compiled arena (same robots, same timestep) over
 the same simulated time, constant controls, in the same process. The layers are built (sets, planner,
-MPC matrices) before the clock starts.
+MPC matrices) before the clock starts, and one untimed logged run per scenario warms up what they build
+lazily on their first run (without it the first timed run, the unlogged one, paid for it).
 
 Rows: ``scenario``, ``robots``, ``sim_s``, ``rtf`` (simulated s per wall s, full stack without a log),
 ``overhead`` (full stack wall / bare physics wall), ``rtf_logged`` / ``overhead_logged`` (the same with the
@@ -143,6 +144,7 @@ def run(*, quick: bool = False) -> BenchResult:
         cpus, cpus_l, cpus_bare = [], [], []
         fractions: dict[str, list[float]] = {k: [] for k in STAGES}
         period = float(exp.run.estimator_period or exp.sim.observation_period)
+        _full(exp, comps, log=True)  # warm-up, untimed: what the layers build lazily on their first run
         for _ in range(reps):  # interleaved, so a load change on the machine hits all of them alike
             sim_s, wall, verdict, cpu = _full(exp, comps, log=False)
             sim_l, wall_l, _, cpu_l = _full(exp, comps, log=True)
