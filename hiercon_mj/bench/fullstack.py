@@ -225,14 +225,15 @@ def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
     n = [r["robots"] for r in rows]
     panels = [("", "wall")] + ([("_cpu", "CPU")] if rows and "rtf_cpu" in rows[0] else [])
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.4), dpi=150, sharey=True, squeeze=False)
+    top = 1.6 * max([50.0] + [r[k + sfx] for r in rows for k in ("bare_rtf", "rtf", "rtf_logged") for sfx, _ in panels])
     for ax, (suffix, clock) in zip(axes[0], panels, strict=True):
-        for key, label, style in (("bare_rtf", "bare physics (mj_step, same arena)", "s--"),
-                                  ("rtf", "full stack, no log", "o-"),
-                                  ("rtf_logged", "full stack + MCAP log, Foxglove topics, tables", "^-")):
+        for key, label, style, dy in (("bare_rtf", "bare physics (mj_step, same arena)", "s--", 4),
+                                      ("rtf", "full stack, no log", "o-", 4),
+                                      ("rtf_logged", "full stack + MCAP log, Foxglove topics, tables", "^-", -10)):
             ys = [r[key + suffix] for r in rows]
             ax.plot(n, ys, style, label=label)
             for x, y in zip(n, ys, strict=True):
-                ax.annotate(f"{y:.0f}", (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
+                ax.annotate(f"{y:.0f}", (x, y), textcoords="offset points", xytext=(5, dy), fontsize=7)
         ax.plot(n, [r["bare_rtf" + suffix] / 1.3 for r in rows], ":", color="grey",
                 label="goal for the logged stack: bare / 1.3")
         ax.axhline(1.0, color="k", lw=0.8)
@@ -245,7 +246,7 @@ def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
         ax.set_ylabel(f"real-time factor (simulated s / {clock} s)")
         ax.set_title(f"by the {clock} clock", fontsize=8)
         ax.grid(True, which="both", alpha=0.3)
-        ax.set_ylim(0.7, None)
+        ax.set_ylim(0.7, top)
         ax.legend(fontsize=6.5, loc="lower left")
     load = data.get("load_average")
     sim_s = rows[0]["sim_s"] if rows else 0.0
