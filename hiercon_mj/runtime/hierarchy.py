@@ -50,6 +50,7 @@ from hiercon_mj.runtime.observers import (
 from hiercon_mj.runtime.record import RunRecord
 from hiercon_mj.runtime.setup import Components, Rates, loop_rates, start_poses
 from hiercon_mj.runtime.stack import RobotStack
+from hiercon_mj.runtime.timing import LoopTimer
 from hiercon_mj.runtime.top import StopRunError, TopLayer
 from hiercon_mj.tracking import UnicycleState, make_tracker, unicycle_from_wheels
 
@@ -73,6 +74,9 @@ class Outcome:
     plan_final: Any
     executor: PlanExecutor | None
     history_states: set[int]
+    #: CPU seconds of the process (every thread) over the loop: with ``wall_s``, what a loaded machine
+    #: took away (``hiercon bench fullstack`` reports both)
+    cpu_s: float = 0.0
 
 
 class Hierarchy:
@@ -88,13 +92,16 @@ class Hierarchy:
         status: called with a status line every ``run.status_period`` wall seconds (``None``: stderr when
             ``status_period > 0``).
         observers: more :class:`~hiercon_mj.runtime.observers.RunObserver`\ s, notified after the built-in ones.
+        timer: a :class:`~hiercon_mj.runtime.timing.LoopTimer` to split the loop's wall time into stages
+            (``hiercon bench fullstack``); ``None`` (default): nothing is timed and nothing is wrapped.
     """
 
     def __init__(self, exp: Any, components: Components, driver: Driver, *,
                  log: RunLogWriter | None = None,
                  events: Sequence[tuple[float, Callable[[Hierarchy], None]]] = (),
                  status: Callable[[str], None] | None = None,
-                 observers: Sequence[RunObserver] = ()) -> None:
+                 observers: Sequence[RunObserver] = (),
+                 timer: LoopTimer | None = None) -> None:
         self.exp = exp
         self.c = components
         self.driver = driver
@@ -123,7 +130,10 @@ class Hierarchy:
             pose_every = max(1, round((exp.run.pose_log_period or self.rates.tracker) / self.rates.estimator))
             built.append(LogObserver(log, pose_every=pose_every, wheel_base=exp.tracking.wheel_base))
         built.append(StatusPrinter(status, self.live, self.recorder))
-        self.notify = Observers([*built, *observers])
+        self.timer = timer
+        self.notify = Observers([*built, *observers], wrap=timer.observer_hook if timer is not None else None)
+        if timer is not None:
+            timer.instrument(self)
         # one MPC per robot (warm starts stay per robot), built before the clock starts
         self._mpcs = [components.make_mpc() for _ in self.names]
         self._prewarm(components.plan)
@@ -178,6 +188,7 @@ class Hierarchy:
         run, rates, driver = self.exp.run, self.rates, self.driver
         dt, mpc_every, tracker_every = rates.estimator, rates.mpc_every, rates.tracker_every
         wall0 = time.perf_counter()
+        self._cpu0 = time.process_time()
         next_status = wall0 + run.status_period if run.status_period > 0 else math.inf
         verdict, message, t, tick, ev = "completed", "", 0.0, 0, 0
         try:
@@ -219,6 +230,9 @@ class Hierarchy:
     def _finish(self, t: float, verdict: str, message: str, wall0: float) -> Outcome:
         self._safe_stop()
         self._t_end, self._wall = t, time.perf_counter() - wall0
+        self._cpu = time.process_time() - self._cpu0
+        if self.timer is not None:
+            self.timer.finish(self._wall)
         self.notify.end(t, verdict, message, self._wall)
         return self._outcome(verdict, message)
 
@@ -227,7 +241,7 @@ class Hierarchy:
         return Outcome(verdict, message, getattr(self, "_t_end", 0.0), getattr(self, "_wall", 0.0), self.laps,
                        self.steps, self.record, self.rates, self.has_truth,
                        top.plan if top is not None else self.c.plan, top.executor if top is not None else None,
-                       set(top.history_states) if top is not None else set())
+                       set(top.history_states) if top is not None else set(), getattr(self, "_cpu", 0.0))
 
     def partial_outcome(self, message: str) -> Outcome:
         """The :class:`Outcome` of a run that ended with an exception (verdict ``"error"``)."""
@@ -273,6 +287,8 @@ class Hierarchy:
             stack.cell_est = self.cells.cell_of(float(stack.est[0]), float(stack.est[1]), (cell,))
             self.stacks[name] = stack
         self.top.observe_cells(tuple(s.cell_est for s in self.stacks.values()))
+        if self.timer is not None:
+            self.timer.instrument_stacks(self.stacks)
         self.notify.start(self)
         self.notify.plan(0.0, self._plan_entry(0.0, "initial", "start", self.c.plan, start_cells, None))
         for s in self.stacks.values():
