@@ -43,11 +43,17 @@ def test_sigint_to_hiercon_run_keeps_the_log_and_reports_interrupted(tmp_path: P
     out = tmp_path / "run"
     proc = _start(out, "--driver", "mujoco", "--laps", "1000", "--no-figures")
     try:
-        # Wait until the run is under way: its log (in the temporary directory) has grown past its header.
+        # Wait until the run is under way: its log (in the temporary directory) has grown past its header and
+        # then grown again. The log is flushed once per second of wall time, so on a loaded machine the first
+        # flush can hold less than a second of simulated time; the second one comes after at least one more.
         deadline = time.monotonic() + 120
+        first_size = 0
         while time.monotonic() < deadline and proc.poll() is None:
             logs = [p / "log.mcap" for p in _partials(out) if (p / "log.mcap").exists()]
-            if logs and logs[0].stat().st_size > 50_000:
+            size = logs[0].stat().st_size if logs else 0
+            if not first_size and size > 50_000:
+                first_size = size
+            elif first_size and size > first_size:
                 break
             time.sleep(0.2)
         assert proc.poll() is None, f"run ended before it could be interrupted:\n{proc.stdout.read()}"
