@@ -10,6 +10,7 @@ import pytest
 
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.experiments.calibrate import (
+    STAGE_WEIGHTS,
     autocorrelation_time,
     calibrate,
     deadband_candidates,
@@ -85,7 +86,14 @@ def test_absent_effects_are_written_as_zero(tmp_path: Path) -> None:
     point (which a noisy log always has somewhere above 0)."""
     knobs = RobotKnobs(wheel_gain=(0.96, 1.03), pose_noise=0.001, pose_heading_noise=0.01, speed_noise=0.003)
     data = load_replay_data(synthetic_run(tmp_path / "r", knobs, duration=6.0, seed=7))
-    res = calibrate(data, latency_max=0.05, deadband_max=0.02, segment_s=1.5, bootstrap=100, seed=0)
+    seen: list[tuple[float, str]] = []
+    res = calibrate(data, latency_max=0.05, deadband_max=0.02, segment_s=1.5, bootstrap=100, seed=0,
+                    progress=lambda f, stage: seen.append((f, stage)))
+    # the progress (the bar of `hiercon calibrate`) goes through the fit's stages, from 0 to 1, never back
+    fractions = [f for f, _ in seen]
+    assert fractions[0] == 0.0 and seen[-1] == (1.0, "done") and fractions == sorted(fractions)
+    assert list(dict.fromkeys(s for _, s in seen)) == [*STAGE_WEIGHTS, "done"]
+    assert len({f for f, s in seen if s == "delay/deadband"}) > 3  # it moves within the grid profiles
     assert res.total_delay == 0.0 and res.command_latency == 0.0 and res.pose_latency == 0.0
     assert res.deadband == 0.0 and res.deadband_interval[0] == 0.0
     assert res.motor_noise == 0.0 and not res.tests["motor_noise"].significant

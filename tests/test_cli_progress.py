@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from hiercon_mj.cli import main
-from hiercon_mj.commands.progress import RunProgress, Ticker, bars_enabled
+from hiercon_mj.commands.progress import WORK_FORMAT, RunProgress, Ticker, bars_enabled
 
 CH7 = str(Path(__file__).resolve().parents[1] / "experiments" / "thesis_ch7.toml")
 
@@ -53,6 +53,54 @@ def test_ticker_keeps_the_clock_moving() -> None:
         time.sleep(0.1)
         t.stage(1, "robot b")
     assert "robot a" in term.getvalue() and "1/2" in term.getvalue()
+
+
+def test_work_bar_reports_its_total_and_an_eta() -> None:
+    """The calibrate/compare bar: weighted work (floats), percent and tqdm's [elapsed<remaining]."""
+    term = Terminal()
+    with Ticker("compare", total=8.0, enabled=True, interval=10.0, stream=term, bar_format=WORK_FORMAT) as t:
+        t.stage(1.0, "replay nominal")
+        time.sleep(0.02)
+        t.stage(2.0, "closed loop nominal")
+        t.set_total(4.0)  # a corrected estimate
+        assert (t.total, t.done) == (4.0, 2.0)
+        t.stage(3.0, "closed loop nominal")
+    text = term.getvalue()
+    assert "compare:  12%|" in text and "compare:  75%|" in text and ", closed loop nominal]" in text
+    last = text.rsplit("compare:", 1)[1]
+    assert "<" in last and "<?" not in last  # an ETA once the work has moved
+    quiet = io.StringIO()
+    with Ticker("compare", total=8.0, enabled=False, stream=quiet, bar_format=WORK_FORMAT) as t:
+        t.stage(4.0, "replay")
+    assert quiet.getvalue() == "" and t.done == 4.0
+
+
+class _StopError(Exception):
+    pass
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_sweep_and_tune_bars_only_on_a_terminal(command: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`hiercon sweep`/`tune` hand their bar switch to the runner: off when stderr is no terminal."""
+    import hiercon_mj.experiments.sweep as sweep
+    import hiercon_mj.experiments.tune.study as study
+
+    seen: list[bool] = []
+
+    def fake(*_a: object, progress: bool, **_k: object) -> None:
+        seen.append(progress)
+        raise _StopError
+
+    monkeypatch.setattr(sweep, "run_sweep", fake)
+    monkeypatch.setattr(study, "run_tune", fake)
+    file = str(Path(CH7).parent / "tune_thesis_gains.toml")
+    monkeypatch.delenv("HIERCON_PROGRESS", raising=False)
+    for env, extra, expect in ((None, [], False), ("1", [], True), ("1", ["--no-progress"], False)):
+        if env is not None:
+            monkeypatch.setenv("HIERCON_PROGRESS", env)
+        with pytest.raises(_StopError):
+            main([command, file, "--out", "unused", *extra])
+        assert seen.pop() is expect, (env, extra)
 
 
 @pytest.mark.slow

@@ -9,6 +9,7 @@ import pytest
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.experiment import experiment_from_dict, load_experiment
 from hiercon_mj.experiments.compare import compare_run
+from hiercon_mj.experiments.replay import load_replay_data
 from hiercon_mj.runtime.runner import run_experiment, with_run_options
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
@@ -43,6 +44,37 @@ def test_the_true_preset_closes_the_gap(recorded: Path, tmp_path: Path) -> None:
     assert "Closed-loop re-run" in report and "| calibrated | elisa1 |" in report
     assert (tmp_path / "cmp" / "figures" / "pose_error.png").stat().st_size > 1000
     assert (tmp_path / "cmp" / "figures" / "margins.png").stat().st_size > 1000
+
+
+def test_progress_has_its_total_up_front(recorded: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """The work (replays, closed-loop re-run) is counted in simulated seconds, its total known before
+    anything runs: the bar of `hiercon compare` has an ETA."""
+    from hiercon_mj.experiments.compare import REPLAY_COST
+    from hiercon_mj.runtime.log import read_run
+
+    calls: list[tuple[float, float, str]] = []
+    compare_run(recorded, tmp_path / "p", preset="worn", faces=("nominal",), segment_s=1.0,
+                progress=lambda done, total, stage: calls.append((done, total, stage)))
+    run = read_run(recorded)
+    replay_s = load_replay_data(run, "elisa1").duration
+    expected = 2 * REPLAY_COST * replay_s + run.summary["metrics"]["sim_s"]  # replay + re-anchored, re-run
+    assert len({t for _, t, _ in calls}) == 1 and calls[0][1] == pytest.approx(expected)
+    done = [d for d, _, _ in calls]
+    assert done == sorted(done) and done[0] == 0.0 and calls[-1][0] == pytest.approx(expected)
+    stages = [s for _, _, s in calls]
+    assert "replay nominal elisa1" in stages and "closed loop nominal" in stages and stages[-1] == "done"
+
+    from hiercon_mj.cli import main
+
+    argv = ["compare", str(recorded), "--preset", "worn", "--no-closed-loop", "--faces", "nominal"]
+    monkeypatch.setenv("HIERCON_PROGRESS", "1")  # stands for a terminal
+    assert main([*argv, "--out", str(tmp_path / "bar")]) == 0
+    err = capsys.readouterr().err
+    assert "compare: 100%|" in err and "<" in err
+    monkeypatch.delenv("HIERCON_PROGRESS")  # pytest's stderr is not a terminal: no bar
+    assert main([*argv, "--out", str(tmp_path / "nobar")]) == 0
+    assert "%|" not in capsys.readouterr().err
 
 
 def test_unknown_face_is_named(recorded: Path, tmp_path: Path) -> None:

@@ -42,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hiercon_mj.commands.progress import Ticker, bars_enabled
+    from hiercon_mj.commands.progress import WORK_FORMAT, Ticker, bars_enabled
     from hiercon_mj.errors import ConfigError
     from hiercon_mj.experiments.calibrate import calibrate, write_calibration
     from hiercon_mj.experiments.replay import load_replay_data
@@ -78,12 +78,14 @@ def main(args: argparse.Namespace) -> int:
         print(f"  note: run {str(run.path)!r} did not end normally (no summary or interrupted); calibrating "
               "what its log holds", file=sys.stderr)
     results = []
-    with Ticker("calibrate", total=len(robots), enabled=bars_enabled()) as ticker:
+    # one unit of work per robot, each advanced through the fit's stages (weighted by their typical cost)
+    with Ticker("calibrate", total=len(robots), enabled=bars_enabled(), bar_format=WORK_FORMAT) as ticker:
         for i, robot in enumerate(robots):
             ticker.stage(i, f"robot {robot}")
             data = load_replay_data(run, robot)
             res = calibrate(data, base=base, latency_max=args.latency_max, deadband_max=args.deadband_max,
-                            segment_s=args.segment, bootstrap=args.bootstrap, seed=args.seed)
+                            segment_s=args.segment, bootstrap=args.bootstrap, seed=args.seed,
+                            progress=_robot_stage(ticker, i, robot, len(robots)))
             results.append((robot, res, write_calibration(res, out / robot, source=str(args.log))))
         ticker.stage(len(robots), "done")
     for _robot, res, paths in results:
@@ -94,10 +96,16 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robot_stage(ticker: Any, i: int, robot: str, n: int) -> Any:
+    """The calibration's ``progress(fraction, stage)`` for robot ``i`` of ``n`` on ``ticker``."""
+    return lambda fraction, text: ticker.stage(i + fraction, f"{robot} ({i + 1}/{n}): {text}")
+
+
 def _manoeuvre(args: argparse.Namespace) -> int:
     """Drive the manoeuvre on each robot of the experiment (compensation off), fit, write presets."""
     import dataclasses
 
+    from hiercon_mj.commands.progress import WORK_FORMAT, Ticker, bars_enabled
     from hiercon_mj.errors import ConfigError
     from hiercon_mj.experiment import load_experiment
     from hiercon_mj.experiments.manoeuvre import calibrate_by_manoeuvre
@@ -116,18 +124,21 @@ def _manoeuvre(args: argparse.Namespace) -> int:
     ws = workspace_from_config(exp.workspace)
     out = Path(args.out) if args.out else Path("runs") / f"calibration_{exp.name}"
     base = resolve_preset(args.base)
-    for r in exp.robots:
-        if args.robot and r.name != args.robot:
-            continue
-        drv = make_driver(exp, ws, kind)
-        try:
-            # the experiment's start pose: the lab user places the robot there, as for the run itself
-            start = (float(r.start[0]), float(r.start[1]), float(r.heading))
-            address = exp.lab.robot(r.name).address if (kind == "lab" and exp.lab is not None) else None
-            m, res, paths = calibrate_by_manoeuvre(drv, r.name, ws, start, out / r.name, seed=exp.run.seed,
-                                                   base=base, address=address, bootstrap=args.bootstrap)
-        finally:
-            drv.close()
+    todo = [r for r in exp.robots if not args.robot or r.name == args.robot]
+    lines: list[tuple[Any, Any, Any]] = []
+    with Ticker("calibrate", total=len(todo), enabled=bars_enabled(), bar_format=WORK_FORMAT) as ticker:
+        for i, r in enumerate(todo):
+            drv = make_driver(exp, ws, kind)
+            try:
+                # the experiment's start pose: the lab user places the robot there, as for the run itself
+                start = (float(r.start[0]), float(r.start[1]), float(r.heading))
+                address = exp.lab.robot(r.name).address if (kind == "lab" and exp.lab is not None) else None
+                lines.append(calibrate_by_manoeuvre(drv, r.name, ws, start, out / r.name, seed=exp.run.seed,
+                                                    base=base, address=address, bootstrap=args.bootstrap,
+                                                    progress=_robot_stage(ticker, i, r.name, len(todo))))
+            finally:
+                drv.close()
+    for m, res, paths in lines:
         print(format_result(res))
         print(f"  preset: {paths['preset']}\n  compensation: {paths['compensation']} (wheel gains "
               f"{m.wheel_gain[0]:.4f}, {m.wheel_gain[1]:.4f}; {m.excitation_s:.1f} s of excitation)", file=sys.stderr)

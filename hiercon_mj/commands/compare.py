@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hiercon_mj.commands.progress import Ticker, bars_enabled
+    from hiercon_mj.commands.progress import WORK_FORMAT, Ticker, bars_enabled
     from hiercon_mj.errors import ConfigError
     from hiercon_mj.runtime.rundir import require_complete
 
@@ -37,10 +37,18 @@ def main(args: argparse.Namespace) -> int:
     if not faces:
         raise ConfigError(f"--faces must name at least one of ideal, nominal, calibrated, got {args.faces!r}")
     out = Path(args.out) if args.out else run_dir / "compare"
-    with Ticker("compare", total=1, enabled=bars_enabled()) as ticker:
-        ticker.stage(0, f"faces {', '.join(faces)}")
+    # the work is counted in simulated seconds (replays, calibration, closed-loop re-runs), total known up front
+    enabled = bars_enabled()
+    with Ticker("compare", total=1.0, enabled=enabled, bar_format=WORK_FORMAT) as ticker:
+
+        def progress(done: float, total: float, stage: str) -> None:
+            if total != ticker.total:
+                ticker.set_total(total)
+            ticker.stage(done, stage)
+
         comp = compare_run(run_dir, out, preset=args.preset, faces=faces, closed_loop=not args.no_closed_loop,
-                           segment_s=args.segment if args.segment > 0 else None)
+                           segment_s=args.segment if args.segment > 0 else None,
+                           progress=progress if enabled else None)
     for line in format_comparison(comp):
         print(line)
     print(f"report: {out / 'report.md'}")

@@ -82,16 +82,27 @@ class RunProgress:
         self.enabled = False
 
 
+#: A bar over weighted work (a fraction of the total, no unit worth showing): percent, elapsed and ETA.
+WORK_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}{postfix}]"
+
+
 class Ticker:
-    """A bar for a task whose steps cannot be counted from outside: ``stage(i, n, text)`` sets the step
+    """A bar for a task whose steps cannot be counted from outside: ``stage(done, text)`` sets the work done
     and its label, and a background thread redraws it every ``interval`` seconds so the elapsed time (and,
-    from the second step on, tqdm's ETA) keep moving while a step runs. A context manager.
+    from the second update on, tqdm's ETA) keep moving while a step runs. A context manager.
+
+    ``total`` is the work in any unit (steps, or estimated seconds of simulation: ``done`` may be a float);
+    ``bar_format`` a tqdm format (:data:`WORK_FORMAT` for percent-only bars); ``set_total`` corrects an
+    estimated total on the way.
     """
 
-    def __init__(self, desc: str, *, total: int, enabled: bool, interval: float = 0.5,
-                 stream: IO[str] | None = None) -> None:
+    def __init__(self, desc: str, *, total: float, enabled: bool, interval: float = 0.5,
+                 stream: IO[str] | None = None, bar_format: str | None = None) -> None:
         self.enabled = enabled
-        self._bar = _tqdm(desc=desc, total=total, unit="step", file=stream or sys.stderr) if enabled else None
+        self.total = total
+        self.done = 0.0
+        self._bar = (_tqdm(desc=desc, total=total, unit="step", file=stream or sys.stderr, bar_format=bar_format)
+                     if enabled else None)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         if self._bar is not None:
@@ -105,11 +116,19 @@ class Ticker:
             if bar is not None:
                 bar.refresh()
 
-    def stage(self, done: int, text: str) -> None:
-        """``done`` steps finished; ``text`` says what runs now."""
+    def stage(self, done: float, text: str) -> None:
+        """``done`` of the work finished; ``text`` says what runs now."""
+        self.done = done
         if self._bar is not None:
             self._bar.n = done
             self._bar.set_postfix_str(text, refresh=True)
+
+    def set_total(self, total: float) -> None:
+        """Correct the total (an estimate that turned out too small or too large)."""
+        self.total = total
+        if self._bar is not None:
+            self._bar.total = total
+            self._bar.refresh()
 
     def close(self) -> None:
         self._stop.set()

@@ -25,13 +25,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--table", choices=("parquet", "csv", "both"),
                    help="results table format (default: the file's `table`, else parquet)")
     p.add_argument("--retry-failed", action="store_true", help="run again the points that ended in an error")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (there is none when stderr is not a terminal)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from hiercon_mj.commands.progress import bars_enabled
     from hiercon_mj.errors import ConfigError
     from hiercon_mj.experiments.sweep import load_sweep, run_sweep
     from hiercon_mj.experiments.sweep.report import best_line
@@ -42,8 +44,8 @@ def main(args: argparse.Namespace) -> int:
     if args.table:
         defn = dataclasses.replace(defn, table=args.table)
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{defn.name}"
-    res = run_sweep(defn, out, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress,
-                    retry_failed=args.retry_failed)
+    res = run_sweep(defn, out, workers=args.workers, scheduler=args.scheduler,
+                    progress=bars_enabled(quiet=args.no_progress), retry_failed=args.retry_failed)
     errors = sum(r.get("status") != "ok" for r in res.rows)
     print(f"hiercon sweep: {len(res.ran)} run, {len(res.skipped)} resumed, {errors} failed, "
           f"{res.wall_s:.1f} s -> {res.table}", file=sys.stderr)

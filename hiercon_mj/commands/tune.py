@@ -30,11 +30,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--scheduler", metavar="ADDRESS", help="Dask distributed scheduler address (tcp://host:8786)")
     p.add_argument("--against", metavar="SWEEP_DIR", help="a sweep of the same file to compare with")
     p.add_argument("--no-rerun", action="store_true", help="skip the re-run of the best trial on fresh seeds")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (there is none when stderr is not a terminal)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
+    from hiercon_mj.commands.progress import bars_enabled
     from hiercon_mj.errors import ConfigError
     from hiercon_mj.experiments.sweep import load_sweep, read_rows
     from hiercon_mj.experiments.tune import tune_settings
@@ -58,7 +60,7 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError(f"`--against`: no sweep rows in {args.against!r}")
     out = Path(args.out) if args.out else Path("runs") / f"tune-{defn.name}"
     res = run_tune(defn, out, settings=settings, workers=args.workers, scheduler=args.scheduler,
-                   progress=not args.no_progress, rerun_best=not args.no_rerun, against=against)
+                   progress=bars_enabled(quiet=args.no_progress), rerun_best=not args.no_rerun, against=against)
     print(f"hiercon tune: {res.ran} runs in this call, {res.wall_s:.1f} s -> {out / 'report.md'}", file=sys.stderr)
     for line in summary_lines(defn, res):
         print("  " + line)

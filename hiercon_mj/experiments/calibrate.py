@@ -58,6 +58,7 @@ import dataclasses
 import json
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -272,6 +273,7 @@ def calibrate(
     bootstrap: int = 200,
     seed: int = 0,
     noise: bool = True,
+    progress: Callable[[float, str], None] | None = None,
 ) -> CalibrationResult:
     """Fit wheel gains, command latency, deadband and noise levels to one robot's recorded run.
 
@@ -286,6 +288,9 @@ def calibrate(
         bootstrap: segment-bootstrap resamples of the motor-noise test (>= 20 when ``noise``).
         seed: seeds the bootstrap and the indirect-inference replays.
         noise: estimate the noise levels (else they are copied from ``base``).
+        progress: called as ``progress(fraction, stage)`` when a fit stage starts (``fraction`` of the
+            calibration's work done, in [0, 1], weighted by each stage's typical share of the replays;
+            ``stage`` names what runs now) and with ``(1.0, "done")`` at the end.
 
     Raises:
         ConfigError: a log that cannot be calibrated (ideal driver, too short, too little excitation;
@@ -311,10 +316,42 @@ def calibrate(
     open_loop = Replayer(data, segment_s=math.inf)
     try:
         return _calibrate(data, rep, open_loop, base=base, latency_max=latency_max, deadband_max=deadband_max,
-                          heading_scale=heading_scale, bootstrap=bootstrap, seed=seed, noise=noise, t0=t0)
+                          heading_scale=heading_scale, bootstrap=bootstrap, seed=seed, noise=noise, t0=t0,
+                          stage=_Stages(progress, noise=noise))
     finally:
         rep.close()
         open_loop.close()
+
+
+#: The fit stages of :func:`calibrate`, in order, with their typical share of its wall time (measured on a
+#: 20 s synthetic log and the 20 s manoeuvre: the first gain fit 15–30 %, one or two delay/deadband rounds
+#: 40–55 %, model selection 4 %, the speed-based command latency 6–20 %, the noise levels 4 %).
+STAGE_WEIGHTS: dict[str, float] = {"gains": 0.25, "delay/deadband": 0.5, "model selection": 0.05,
+                                   "command latency": 0.15, "noise levels": 0.05}
+
+
+class _Stages:
+    """Reports :func:`calibrate`'s progress: ``stage(name, within)`` = stage ``name`` starts (or is
+    ``within`` ∈ [0, 1) done); the fraction passed on is the weight of the stages before it plus ``within``
+    of its own, normalised over the stages that run (no noise levels when ``noise`` is off)."""
+
+    def __init__(self, progress: Callable[[float, str], None] | None, *, noise: bool) -> None:
+        self.progress = progress
+        self.weights = {k: w for k, w in STAGE_WEIGHTS.items() if noise or k != "noise levels"}
+        self.total = sum(self.weights.values())
+
+    def __call__(self, name: str, within: float = 0.0) -> None:
+        if self.progress is None:
+            return
+        if name == "done":
+            self.progress(1.0, "done")
+            return
+        before = 0.0
+        for k, w in self.weights.items():
+            if k == name:
+                break
+            before += w
+        self.progress(min(1.0, (before + within * self.weights[name]) / self.total), name)
 
 
 def _segment_sse(prob: _Problem, r: np.ndarray, nseg: int) -> np.ndarray:
@@ -323,7 +360,7 @@ def _segment_sse(prob: _Problem, r: np.ndarray, nseg: int) -> np.ndarray:
 
 def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: Any, latency_max: float,
                deadband_max: float, heading_scale: float, bootstrap: int, seed: int, noise: bool,
-               t0: float) -> CalibrationResult:
+               t0: float, stage: _Stages) -> CalibrationResult:
     prob = _Problem(data, rep, base, heading_scale)
     cp = float(data.sim.command_period)
     n_lat = int(math.floor(latency_max / cp + 1e-9))
@@ -340,6 +377,7 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
         r = prob.residual(gains, lat, db)
         return float(r @ r)
 
+    stage("gains")
     x = np.array(base.wheel_gain, float)
     r_nom = prob.residual(x, float(base.command_latency), float(base.deadband))
     rms_nominal = float(np.sqrt(np.mean(r_nom**2)))
@@ -350,11 +388,23 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
     x = best.x
     lat_profile: dict[float, float] = {}
     db_profile: dict[float, float] = {}
-    for _ in range(4):
-        lat_profile = {lat: sse(x, lat, db_best) for lat in latencies}
+    n_grid = len(latencies) + len(dbs)
+    for k in range(4):
+        # progress: round k spans [1 − 2^−k, 1 − 2^−(k+1)) of the stage (most logs settle in one or two
+        # rounds); within it a grid replay counts one and the gain fit about as much as the whole grid
+        def within(j: int, k: int = k) -> None:
+            stage("delay/deadband", 1.0 - 0.5**k + 0.5 ** (k + 1) * j / (2 * n_grid))
+
+        lat_profile, db_profile = {}, {}
+        for lat in latencies:
+            within(len(lat_profile))
+            lat_profile[lat] = sse(x, lat, db_best)
         new_lat = min(lat_profile, key=lat_profile.get)
-        db_profile = {db: sse(x, new_lat, db) for db, _ in dbs}
+        for db, _ in dbs:
+            within(len(latencies) + len(db_profile))
+            db_profile[db] = sse(x, new_lat, db)
         new_db = min(db_profile, key=db_profile.get)
+        within(n_grid)
         best = fit(new_lat, new_db, x)
         x = best.x
         changed = (new_lat, new_db) != (lat_best, db_best)
@@ -365,6 +415,7 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
         notes.append("delay/deadband coordinate descent did not settle in 4 rounds")
 
     # Model selection: each effect against its absence, at the other's selected value.
+    stage("model selection")
     r_alt = prob.residual(x, lat_best, db_best)
     n = len(r_alt)
     sigma2 = float(r_alt @ r_alt) / max(1, n - 2)
@@ -387,6 +438,7 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
 
     # Command latency from the measured wheel speeds of an open-loop replay (they do not depend on the
     # pose, so no re-anchoring is needed and nothing of the anchoring leaks in).
+    stage("command latency")
     total_delay = lat_sel
     speed_profile: dict[float, float] = {}
     cmd_lat, pose_lat = total_delay, 0.0
@@ -394,7 +446,8 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
     valid_speeds = np.all(np.isfinite(data.speeds), axis=1)
     if valid_speeds.sum() >= 10:
         spd_res: dict[float, np.ndarray] = {}
-        for lat in latencies:
+        for j, lat in enumerate(latencies):
+            stage("command latency", j / len(latencies))
             sim = open_loop.run(prob.knobs(gains, lat, db_sel), speeds=True)
             e = (data.speeds - sim.speeds)
             e[~valid_speeds] = np.nan
@@ -451,6 +504,7 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
     # noise levels
     odo: float | None = None
     if noise:
+        stage("noise levels")
         pn, hn = _pose_noise(data, fit_result, rep)
         dropout = float(1.0 - np.mean(data.valid))
         mn, sn, t_mn = _wheel_noise(data, open_loop, prob, gains, cmd_lat, db_sel, seed=seed, notes=notes,
@@ -465,6 +519,7 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
         pn, hn, dropout, mn, sn = (base.pose_noise, base.pose_heading_noise, base.pose_dropout, base.motor_noise,
                                    base.speed_noise)
     _top_speed_note(data, open_loop, base, gains, notes)
+    stage("done")
     knobs = prob.knobs(gains, cmd_lat, db_sel).replace(
         pose_noise=pn, pose_heading_noise=hn, pose_dropout=min(dropout, 0.999), motor_noise=min(mn, 0.49),
         speed_noise=sn, odometry_noise=base.odometry_noise if odo is None else odo, pose_latency=pose_lat)

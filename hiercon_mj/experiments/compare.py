@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,15 @@ from hiercon_mj.runtime.log import RunLog, read_run
 
 FACES: tuple[str, ...] = ("ideal", "nominal", "calibrated")
 _CONTRACTS = ("P1", "P2", "P3")
+
+#: For :func:`compare_run`'s progress, the work is counted in simulated seconds of a closed-loop run
+#: (planner, MPC, tracker, MuJoCo); an open-loop replay's simulated second costs about REPLAY_COST of one,
+#: and a calibration replays the log about CALIBRATION_REPLAYS times (measured: 116 replays).
+REPLAY_COST = 0.25
+CALIBRATION_REPLAYS = 110
+
+#: ``progress(done, total, stage)``: work done and the (estimated) total, in closed-loop simulated seconds.
+CompareProgress = Callable[[float, float, str], None]
 
 
 def _noise_free(knobs: Any) -> Any:
@@ -178,9 +187,11 @@ def _difference(face: Mapping[str, Any], rec: Mapping[str, Any]) -> dict[str, An
 
 
 def resolve_calibration(run: RunLog, out_dir: Path, *, preset: str | None, calibrate_missing: bool = True,
-                        calibrate_options: Mapping[str, Any] | None = None) -> tuple[dict[str, str], list[str]]:
+                        calibrate_options: Mapping[str, Any] | None = None,
+                        progress: Callable[[str, float], None] | None = None) -> tuple[dict[str, str], list[str]]:
     """robot → calibrated preset file: ``preset`` for every robot when given (a name is written to a file),
-    else ``LOG/calibration/<robot>/preset.toml`` when present, else a fresh calibration into ``out_dir``."""
+    else ``LOG/calibration/<robot>/preset.toml`` when present, else a fresh calibration into ``out_dir``
+    (``progress(robot, fraction)`` follows it)."""
     from hiercon_mj.sim import resolve_preset, save_preset
 
     notes: list[str] = []
@@ -204,8 +215,11 @@ def resolve_calibration(run: RunLog, out_dir: Path, *, preset: str | None, calib
             continue
         from hiercon_mj.experiments.calibrate import calibrate, write_calibration
 
+        options = dict(calibrate_options or {})
+        if progress is not None:
+            options["progress"] = lambda f, _stage, robot=robot: progress(robot, f)
         try:
-            res = calibrate(load_replay_data(run, robot), **dict(calibrate_options or {}))
+            res = calibrate(load_replay_data(run, robot), **options)
         except ConfigError as exc:
             notes.append(f"{robot}: not calibrated, so no calibrated face: {exc}")
             continue
@@ -224,6 +238,7 @@ def compare_run(
     closed_loop: bool = True,
     segment_s: float | None = 2.0,
     calibrate_options: Mapping[str, Any] | None = None,
+    progress: CompareProgress | None = None,
 ) -> Comparison:
     """Compare a recorded run with its simulation on each face; write the report into ``out_dir``.
 
@@ -234,6 +249,9 @@ def compare_run(
         faces: any of ``ideal``, ``nominal``, ``calibrated``.
         closed_loop: also re-run the experiment on each face (needs the run's ``config.toml``).
         segment_s: also report the re-anchored replay error with this segment length (None: skip).
+        progress: called as ``progress(done, total, stage)`` as the work goes on (a calibration made now,
+            the replays, the closed-loop re-runs), counted in simulated seconds of a closed-loop run
+            (:data:`REPLAY_COST`, :data:`CALIBRATION_REPLAYS`); ``total`` is known from the first call on.
 
     Raises:
         ConfigError: an unknown face; a log without commands/observations; FileNotFoundError: no log.
@@ -251,15 +269,19 @@ def compare_run(
         raise ConfigError(f"run {str(run.path)!r} holds no robot data (a truncated log, or a run stopped before "
                           "its first message): nothing to compare")
     notes: list[str] = []
+    datas = {robot: load_replay_data(run, robot) for robot in run.robots}
+    work = _Work(progress, run, datas, faces, preset=preset, closed_loop=closed_loop, segment_s=segment_s)
     presets: dict[str, str] = {}
     if "calibrated" in faces:
-        presets, n = resolve_calibration(run, out, preset=preset, calibrate_options=calibrate_options)
+        presets, n = resolve_calibration(run, out, preset=preset, calibrate_options=calibrate_options,
+                                         progress=work.calibration)
         notes += n
     replay: dict[str, dict[str, dict[str, float]]] = {f: {} for f in faces}
     gaps: list[ReplayGap] = []
     for robot in run.robots:
-        data = load_replay_data(run, robot)
+        data = datas[robot]
         for face in faces:
+            work.start(f"replay {face} {robot}", work.replay_cost(data, face))
             if face == "calibrated" and robot not in presets:
                 continue
             knobs = None
@@ -279,6 +301,7 @@ def compare_run(
         from hiercon_mj.runtime.runner import run_experiment
 
         for face in faces:
+            work.start(f"closed loop {face}", work.run_s)
             if face == "calibrated" and len(presets) < len(run.robots):
                 notes.append("closed loop on the calibrated face skipped: not every robot has a preset")
                 continue
@@ -287,21 +310,75 @@ def compare_run(
             except ConfigError as exc:
                 notes.append(f"closed loop skipped: {exc}")
                 break
+            if progress is not None:  # status (and so progress) every half wall second, not written anywhere
+                exp = exp.replace(run=dataclasses.replace(exp.run, status_period=0.5))
             rd = out / "runs" / face
             if rd.exists():
                 import shutil
 
                 shutil.rmtree(rd)
-            res = run_experiment(exp, out_dir=rd, figures=False, status=lambda _l: None)
+            res = run_experiment(exp, out_dir=rd, figures=False, status=lambda _l: None,
+                                 progress=None if progress is None else work.closed)
             closed[face] = summary_digest(res.summary)
             if recorded:
                 diffs[face] = _difference(closed[face], recorded)
+    work.finish()
     figs = _figures(gaps, recorded, closed, out / "figures")
     comp = Comparison(str(log), run.robots, presets, replay, recorded, closed, diffs, notes,
                       {k: str(v) for k, v in figs.items()})
     (out / "comparison.json").write_text(json.dumps(comp.to_json(), indent=2, default=_json), encoding="utf-8")
     _report(out / "report.md", comp, figs)
     return comp
+
+
+class _Work:
+    """:func:`compare_run`'s progress: the total estimated up front, then each part started in order, with
+    the calibrations and the closed-loop runs advancing within their part."""
+
+    def __init__(self, progress: CompareProgress | None, run: RunLog, datas: Mapping[str, ReplayData],
+                 faces: Sequence[str], *, preset: str | None, closed_loop: bool, segment_s: float | None) -> None:
+        self.progress = progress
+        self.segment_s = segment_s
+        sim_s = ((run.summary or {}).get("metrics") or {}).get("sim_s")
+        self.run_s = float(sim_s) if isinstance(sim_s, int | float) and sim_s > 0 else max(
+            (d.duration for d in datas.values()), default=0.0)
+        need_cal = ("calibrated" in faces and preset is None
+                    and [r for r in run.robots if not (run.path / "calibration" / r / "preset.toml").is_file()])
+        self.cal = {r: CALIBRATION_REPLAYS * REPLAY_COST * datas[r].duration for r in (need_cal or [])}
+        self.total = (sum(self.cal.values()) + sum(self.replay_cost(d, f) for d in datas.values() for f in faces)
+                      + (self.run_s * len(faces) if closed_loop else 0.0))
+        self.base = 0.0  # work done before the current part
+        self.part = sum(self.cal.values())  # the current part's size: first the calibrations
+        self.text = ""
+        self._emit(0.0, "starting")
+
+    def replay_cost(self, data: ReplayData, face: str) -> float:
+        again = self.segment_s is not None and face != "ideal"  # the re-anchored replay
+        return REPLAY_COST * data.duration * (2.0 if again else 1.0)
+
+    def _emit(self, done: float, text: str) -> None:
+        if self.progress is not None:
+            self.progress(min(done, self.total), self.total, text)
+
+    def start(self, text: str, size: float) -> None:
+        self.base += self.part
+        self.part, self.text = size, text
+        self._emit(self.base, text)
+
+    def calibration(self, robot: str, fraction: float) -> None:
+        """A calibration made now (the first part, before every :meth:`start`) is ``fraction`` done."""
+        if robot in self.cal:
+            names = list(self.cal)
+            before = sum(self.cal[r] for r in names[:names.index(robot)])
+            self._emit(before + fraction * self.cal[robot], f"calibrating {robot}")
+
+    def closed(self, t: float, _t_goal: float | None) -> None:
+        self._emit(self.base + min(float(t), self.part), self.text)
+
+    def finish(self) -> None:
+        self.base += self.part
+        self.part = 0.0
+        self._emit(self.total, "done")
 
 
 def _json(x: Any) -> Any:

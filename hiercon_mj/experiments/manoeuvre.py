@@ -27,6 +27,7 @@ import dataclasses
 import hashlib
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,10 @@ from hiercon_mj.runtime.log import RunDirectory, RunLogWriter
 
 __all__ = ["calibrate_by_manoeuvre", "drive_and_log", "manoeuvre_commands", "moving_seconds",
            "resolve_manoeuvre_compensation", "wheel_map_from_calibration"]
+
+#: The manoeuvre's drive as a share of :func:`calibrate_by_manoeuvre`'s work, for its progress (MuJoCo:
+#: the drive takes a few per cent of the fit's time; in the lab it runs in real time, longer).
+DRIVE_SHARE = 0.1
 
 MANOEUVRE = "manoeuvre"  # the `compensation` value that asks a sweep point to calibrate first
 
@@ -112,12 +117,15 @@ def wheel_map_from_calibration(res: Any, *, excitation_s: float, address: int | 
 
 def calibrate_by_manoeuvre(driver: Driver, robot: str, workspace: Any, start: tuple[float, float, float],
                            out_dir: str | Path, *, seed: int = 0, base: Any = None, address: int | None = None,
-                           noise: bool = False, bootstrap: int = 200) -> tuple[WheelMap, Any, dict[str, Path]]:
+                           noise: bool = False, bootstrap: int = 200,
+                           progress: Callable[[float, str], None] | None = None,
+                           ) -> tuple[WheelMap, Any, dict[str, Path]]:
     """Manoeuvre, fit, write: ``out_dir/log`` (the run), ``out_dir/preset.toml`` + report
     (:func:`~hiercon_mj.experiments.calibrate.write_calibration`) and ``out_dir/compensation.toml``.
 
     ``noise=False`` skips the noise levels (the compensation does not use them; the preset keeps the
-    base's). Returns (wheel map, calibration result, paths).
+    base's). ``progress(fraction, stage)`` as in :func:`~hiercon_mj.experiments.calibrate.calibrate`, the
+    drive counted as the first :data:`DRIVE_SHARE` of the work. Returns (wheel map, calibration result, paths).
 
     Raises:
         ConfigError: the calibration's refusals, or the wheel map's (implausible gains, excitation).
@@ -127,9 +135,13 @@ def calibrate_by_manoeuvre(driver: Driver, robot: str, workspace: Any, start: tu
 
     out = Path(out_dir)
     t_cmd, wheels = manoeuvre_commands()
+    if progress is not None:
+        progress(0.0, "driving the manoeuvre")
     run = drive_and_log(driver, robot, workspace, start, (t_cmd, wheels), out / "log", seed=seed)
     data = load_replay_data(run, robot)
-    res = calibrate(data, base=base, noise=noise, bootstrap=bootstrap, seed=seed)
+    fit_progress = (None if progress is None else
+                    lambda f, text: progress(DRIVE_SHARE + (1.0 - DRIVE_SHARE) * f, text))
+    res = calibrate(data, base=base, noise=noise, bootstrap=bootstrap, seed=seed, progress=fit_progress)
     paths = write_calibration(res, out, source=str(run))
     m = wheel_map_from_calibration(res, excitation_s=moving_seconds(data.t_cmd, data.cmd, data.duration),
                                    address=address, source=f"manoeuvre {run}")
