@@ -8,7 +8,17 @@ from pathlib import Path
 import pytest
 
 from hiercon_mj.errors import ConfigError
-from hiercon_mj.experiments.envelope import _bisect, contract_envelope
+from hiercon_mj.experiments.envelope import (
+    CONTRACTS,
+    Edge,
+    Envelope,
+    EnvelopeError,
+    _bisect,
+    _bisect_all,
+    _Evaluator,
+    contract_envelope,
+    rounds,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,6 +40,96 @@ def test_bisection_brackets_a_known_edge(edge: float) -> None:
     assert len(calls) <= 2 + math.ceil(math.log2(0.3 / 0.01))
 
 
+@pytest.mark.parametrize("edge", [0.0, 0.0007, 0.0227, 0.08, 0.1311, 0.159])
+def test_latency_is_bisected_on_the_physics_step(edge: float) -> None:
+    """A latency must be a whole number of physics steps (the MuJoCo driver refuses 0.01875 s): every
+    value tried lies on the grid, and the round count of the progress's total is exact."""
+    calls: list[float] = []
+
+    def holds(x: float) -> bool:
+        calls.append(x)
+        return x <= edge
+
+    up, fail = _bisect(holds, 0.0, 0.16, 0.005, grid=0.001)
+    assert all(abs(x * 1000 - round(x * 1000)) < 1e-9 for x in calls), calls
+    assert up is not None and fail is not None and up <= edge < fail and fail - up <= 0.005 + 1e-12
+    assert len(calls) == 2 + rounds(0.0, 0.16, 0.005, 0.001) == 7
+    # a grid coarser than tol: the bracket ends one step wide
+    up, fail = _bisect(lambda x: x <= 0.0227, 0.0, 0.16, 0.0001, grid=0.001)
+    assert (up, fail) == (0.022, 0.023)
+
+
+def test_contracts_are_bisected_together_and_share_their_midpoints() -> None:
+    edges = {"P1": 0.1, "P2": 0.1, "P3": 0.2, "spec": 0.5}
+    batches: list[list[float]] = []
+    seen: dict[float, dict[str, bool]] = {}
+
+    def prefetch(xs: list[float]) -> None:
+        batches.append(sorted(set(xs)))
+        for x in xs:
+            seen[x] = {c: x <= e for c, e in edges.items()}
+
+    out = _bisect_all(lambda x: seen[x], prefetch, CONTRACTS, 0.0, 0.3, 0.0125)
+    assert out["spec"] == (0.3, None)
+    for c in ("P1", "P2", "P3"):
+        up, fail = out[c]
+        assert up is not None and fail is not None and up <= edges[c] < fail
+    assert len(batches) == 1 + rounds(0.0, 0.3, 0.0125) and batches[0] == [0.0, 0.3]
+    assert all(len(b) <= 2 for b in batches[1:])  # P1 and P2 share every midpoint
+
+
+def test_a_crashed_run_is_no_verdict(tmp_path: Path) -> None:
+    ev = _Evaluator({}, None, "thesis", "knobs.command_latency", (0,), {}, "mujoco", tmp_path, executor=None)
+    with pytest.raises(EnvelopeError, match=r"knobs.command_latency = 0.01875 \(seed 0\) failed: RateError: no"):
+        ev._done({"status": "error", "seed": 0, "param.knobs.command_latency": 0.01875,
+                  "error": "Traceback ...\nRateError: not a whole multiple"})
+
+
+def test_the_result_says_what_fails_first() -> None:
+    edges = {"P1": Edge("P1", 0.15, 0.1875, True), "P2": Edge("P2", 0.3, None, True),
+             "P3": Edge("P3", 0.15, 0.1875, True), "spec": Edge("spec", 0.3, None, True)}
+    env = Envelope("ch7", "thesis", "knobs.asymmetry", 0.0, 0.3, 0.0125, (0,), edges, {})
+    j = env.to_json()
+    assert j["first_to_fail"] == ["P1", "P3"] and j["first_failure_at"] == 0.1875
+    none = Envelope("ch7", "thesis", "knobs.asymmetry", 0.0, 0.3, 0.0125, (0,),
+                    {"P2": Edge("P2", 0.3, None, True)}, {})
+    assert none.to_json()["first_to_fail"] == [] and none.first_failure_at is None
+    from hiercon_mj.commands.envelope import format_envelope
+    from hiercon_mj.experiments.envelope_table import markdown_table
+
+    assert "  first to fail: P1, P3 at 0.1875" in format_envelope(j)
+    hw = {**j, "mode": "hardware"}
+    assert "  P1.hw  holds up to 0.15, fails at 0.1875" in format_envelope(hw)
+    table = markdown_table([j, hw]).splitlines()
+    assert table[2] == ("| ch7 | thesis | asymmetry | 15 % (fails 18.75 %) | ≥ 30 % | 15 % (fails 18.75 %) | ≥ 30 % "
+                        "| P1, P3 at 18.75 % |")
+    assert table[3].endswith("| P1.hw, P3 at 18.75 % |")
+
+
+def test_envelope_command_draws_a_bar_only_on_a_terminal(monkeypatch: pytest.MonkeyPatch,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    import hiercon_mj.experiments.envelope as envelope
+    from hiercon_mj.cli import main
+
+    def fake(_file: str, *, mode: str, run_progress: object = None, **_k: object) -> Envelope:
+        if run_progress is not None:
+            run_progress(0, 14, "start")  # type: ignore[operator]
+            run_progress(4, 10, "knobs.asymmetry = 0.15, seed 0")  # type: ignore[operator]
+        return Envelope("ch7", mode, "knobs.asymmetry", 0.0, 0.3, 0.0125, (0,),
+                        {"P2": Edge("P2", 0.3, None, True)}, {})
+
+    monkeypatch.setattr(envelope, "contract_envelope", fake)
+    argv = ["envelope", str(ROOT / "experiments" / "thesis_ch7.toml"), "--mode", "thesis"]
+    monkeypatch.setenv("HIERCON_PROGRESS", "1")  # stands for a terminal
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "envelope thesis:" in err and "4/10" in err and "<" in err
+    monkeypatch.delenv("HIERCON_PROGRESS")  # pytest's stderr is not a terminal
+    assert main(argv) == 0
+    out = capsys.readouterr()
+    assert out.err == "" and "first to fail: none in the interval" in out.out
+
+
 def test_a_contract_broken_at_low_has_no_lower_edge() -> None:
     assert _bisect(lambda x: False, 0.0, 0.3, 0.01) == (None, 0.0)
 
@@ -41,6 +141,10 @@ def test_bad_requests_are_named() -> None:
         contract_envelope(ROOT / "experiments" / "thesis_ch7.toml", mode="thesis", key="tracking.kp")
     with pytest.raises(ConfigError, match="low"):
         contract_envelope(ROOT / "experiments" / "thesis_ch7.toml", mode="thesis", low=0.3, high=0.1)
+    with pytest.raises(ConfigError, match="high < 1"):
+        contract_envelope(ROOT / "experiments" / "thesis_ch7.toml", mode="thesis", high=1.0)
+    with pytest.raises(ConfigError, match="workers"):
+        contract_envelope(ROOT / "experiments" / "thesis_ch7.toml", mode="thesis", workers=0)
 
 
 @pytest.mark.slow

@@ -97,11 +97,11 @@ class Ticker:
     """
 
     def __init__(self, desc: str, *, total: float, enabled: bool, interval: float = 0.5,
-                 stream: IO[str] | None = None, bar_format: str | None = None) -> None:
+                 stream: IO[str] | None = None, bar_format: str | None = None, unit: str = "step") -> None:
         self.enabled = enabled
         self.total = total
         self.done = 0.0
-        self._bar = (_tqdm(desc=desc, total=total, unit="step", file=stream or sys.stderr, bar_format=bar_format)
+        self._bar = (_tqdm(desc=desc, total=total, unit=unit, file=stream or sys.stderr, bar_format=bar_format)
                      if enabled else None)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
