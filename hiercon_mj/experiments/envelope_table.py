@@ -88,6 +88,7 @@ def run_table(out: Path, *, scenarios: Sequence[str] = SCENARIOS, modes: Sequenc
     from hiercon_mj.experiments.envelope import contract_envelope
 
     out.mkdir(parents=True, exist_ok=True)
+    measured_on = commit()  # once, at the start: the code that runs (later edits do not change it)
     fixed: dict[str, Any] = {"run.laps": 1, **({"sim.preset": preset} if preset else {})}
     results = []
     for scenario in scenarios:
@@ -102,7 +103,7 @@ def run_table(out: Path, *, scenarios: Sequence[str] = SCENARIOS, modes: Sequenc
                 t0 = time.perf_counter()
                 env = contract_envelope(experiments / f"{scenario}.toml", mode=mode, key=key, seeds=seeds,
                                         fixed=fixed, workers=workers)
-                r = {**env.to_json(), "commit": commit(), "wall_s": round(time.perf_counter() - t0, 1),
+                r = {**env.to_json(), "commit": measured_on, "wall_s": round(time.perf_counter() - t0, 1),
                      "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
                 path.write_text(json.dumps(r, indent=2) + "\n", encoding="utf-8")
                 if log is not None:
