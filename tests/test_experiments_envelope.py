@@ -163,3 +163,31 @@ def test_thesis_ch7_p1_envelope_on_mujoco_agrees_with_direct_runs(tmp_path: Path
                          "fixed": {"run.laps": 1}, "driver": "mujoco", "run_dir": str(tmp_path / f"p{x}"),
                          "base_dir": str(ROOT / "experiments")})
         assert row["status"] == "ok" and bool(row["contracts.P1.holds"]) is expect, (x, row["contracts.P1.margin"])
+
+
+def test_envelope_table_writes_json_and_markdown_and_reuses_them(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    import json
+
+    import hiercon_mj.experiments.envelope as envelope
+    from hiercon_mj.experiments.envelope_table import INTERVALS, TABLE_NAME, run_table
+
+    calls: list[tuple[str, str, str, float]] = []
+
+    def fake(file: Path, *, mode: str, key: str, low: float, high: float, tol: float, seeds: tuple[int, ...],
+             fixed: dict[str, object], workers: int) -> Envelope:
+        calls.append((Path(file).stem, mode, key, high))
+        edges = {c: Edge(c, high, None, True) for c in CONTRACTS}
+        return Envelope(Path(file).stem, mode, key, low, high, tol, tuple(seeds), edges, {}, None, dict(fixed), 3)
+
+    monkeypatch.setattr(envelope, "contract_envelope", fake)
+    first = run_table(tmp_path, scenarios=("thesis_ch7",), seeds=(0, 1))
+    assert len(first) == len(calls) == 4 and {c[3] for c in calls} == {INTERVALS[k][1] for k in INTERVALS}
+    saved = json.loads((tmp_path / "thesis_ch7_hardware_command_latency.json").read_text())
+    assert saved["mode"] == "hardware" and saved["commit"] and saved["seeds"] == [0, 1]
+    table = (tmp_path / TABLE_NAME).read_text()
+    assert "| thesis_ch7 | hardware | command_latency | ≥ 160 ms |" in table and "measured on commit" in table
+    calls.clear()
+    assert run_table(tmp_path, scenarios=("thesis_ch7",), seeds=(0, 1)) == first and calls == []  # reused
+    run_table(tmp_path, scenarios=("thesis_ch7",), seeds=(0,))  # other seeds: measured again
+    assert len(calls) == 4

@@ -25,6 +25,12 @@ SCENARIOS: tuple[str, ...] = ("thesis_ch7", "team3")
 MODES: tuple[str, ...] = ("thesis", "hardware")
 KEYS: tuple[str, ...] = ("knobs.asymmetry", "knobs.command_latency")
 TABLE_NAME = "envelope.md"
+#: The table's intervals, key → (low, high, tol): wider than the envelope command's default for the
+#: asymmetry, since the go-to-point fallback (hardware mode) holds beyond 30 %.
+INTERVALS: dict[str, tuple[float, float, float]] = {
+    "knobs.asymmetry": (0.0, 0.5, 0.0125),
+    "knobs.command_latency": (0.0, 0.16, 0.005),
+}
 
 
 def commit() -> str:
@@ -95,16 +101,19 @@ def run_table(out: Path, *, scenarios: Sequence[str] = SCENARIOS, modes: Sequenc
         for key in keys:
             for mode in modes:
                 path = result_path(out, scenario, mode, key)
+                low, high, tol = INTERVALS[key]
                 if path.is_file() and not force:
                     old = json.loads(path.read_text(encoding="utf-8"))
-                    if old.get("seeds") == list(seeds) and old.get("fixed") == fixed:
+                    if (old.get("seeds") == list(seeds) and old.get("fixed") == fixed
+                            and (old.get("low"), old.get("high"), old.get("tol")) == (low, high, tol)):
                         results.append(old)
                         continue
                 t0 = time.perf_counter()
-                env = contract_envelope(experiments / f"{scenario}.toml", mode=mode, key=key, seeds=seeds,
-                                        fixed=fixed, workers=workers)
+                env = contract_envelope(experiments / f"{scenario}.toml", mode=mode, key=key, low=low, high=high,
+                                        tol=tol, seeds=seeds, fixed=fixed, workers=workers)
                 r = {**env.to_json(), "commit": measured_on, "wall_s": round(time.perf_counter() - t0, 1),
                      "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+                r = json.loads(json.dumps(r))  # as read back: lists, not tuples
                 path.write_text(json.dumps(r, indent=2) + "\n", encoding="utf-8")
                 if log is not None:
                     first = ", ".join(r["first_to_fail"]) or "none"
