@@ -56,7 +56,7 @@ def result_path(out: Path, scenario: str, mode: str, key: str) -> Path:
 def _fmt(x: float | None, key: str) -> str:
     if x is None:
         return "–"
-    return f"{x * 1e3:g} ms" if key.endswith("latency") else f"{x * 100:g} %"
+    return f"{x * 1e3:.4g} ms" if key.endswith("latency") else f"{x * 100:.4g} %"
 
 
 def _edge(e: Mapping[str, Any], key: str, high: float) -> str:
