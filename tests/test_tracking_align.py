@@ -64,3 +64,17 @@ def test_without_the_gate_a_start_facing_away_breaks_p1_on_mujoco() -> None:
     off = _run(math.pi, "mujoco", align=False).summary["contracts"]["P1"]
     on = _run(math.pi, "mujoco").summary["contracts"]["P1"]
     assert not off["holds"] and on["holds"] and on["margin"] >= 0.002, (off["detail"], on["detail"])
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_team3_keeps_p1_from_random_start_headings_on_the_ideal_plant(seed: int) -> None:
+    """A team, every robot started at a heading drawn uniformly in [-π, π): every contract holds, P1 ≥ 2 mm."""
+    exp = with_run_options(load_experiment(ROOT / "experiments" / "team3.toml"), driver="ideal", laps=1)
+    rng = np.random.default_rng(seed)
+    exp = exp.replace(robots=tuple(dataclasses.replace(r, heading=float(rng.uniform(-math.pi, math.pi)))
+                                   for r in exp.robots))
+    s = run_experiment(exp, out_dir=None, figures=False, **QUIET).summary
+    assert s["spec_satisfied"] and s["verdict"] == "completed"
+    for k in ("P1", "P2", "P3"):
+        assert s["contracts"][k]["holds"], (k, s["contracts"][k]["detail"])
+    assert s["contracts"]["P1"]["margin"] >= 0.002, s["contracts"]["P1"]["detail"]
