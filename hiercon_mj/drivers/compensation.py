@@ -477,6 +477,16 @@ class CompensatedDriver(Driver):
             robots[name] = dataclasses.replace(ro, pose=pose, odometry=odo, wheel_speeds=speeds)
         return Observation(obs.t, robots)
 
+    def reference_lead(self, name: str) -> float:
+        """How far ahead of the driver's time robot ``name``'s observations are [s]: its fitted command
+        latency with ``predict`` (the pose is moved to now + latency), else 0. The loop evaluates the
+        tracker's reference that far ahead (``RobotStack.lead``): a Smith predictor compares the predicted
+        state with the reference *at the predicted time*; against the reference at now the robot lags it by
+        v × latency (measured: nominal robot + 40 ms latency, P1 margin −1.3 mm with the lag, +5.7 mm with
+        the lead, as without latency +5.8 mm)."""
+        m = self.maps.get(name)
+        return float(m.command_latency) if (self.predict and m is not None) else 0.0
+
     def _predict(self, name: str, m: WheelMap, t_from: float, now: float) -> tuple[float, float, float]:
         """Body-frame motion (forward [m], left [m], heading [rad]) from ``t_from`` to ``now + latency`` [s]:
         the wheels at time τ do what was commanded at τ − latency (piecewise constant, exact arcs)."""

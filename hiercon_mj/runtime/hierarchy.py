@@ -270,6 +270,8 @@ class Hierarchy:
                                mid=np.array([mid_xy[0], mid_xy[1], 0.0, 0.0]), command=cmds[name],
                                measured=exp.run.mid_state == "measured", accept_hold=self.cells.in_invariant)
             stack.est = np.asarray(est[name], dtype=float)
+            lead = getattr(self.driver, "reference_lead", None)
+            stack.lead = float(lead(name)) if callable(lead) else 0.0
             stack.cell_est = self.cells.cell_of(float(stack.est[0]), float(stack.est[1]), (cell,))
             self.stacks[name] = stack
         self.top.observe_cells(tuple(s.cell_est for s in self.stacks.values()))
