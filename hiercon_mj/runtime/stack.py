@@ -121,6 +121,10 @@ class RobotStack:
         self.stray: str | None = None  # first uncommanded cell the estimate entered since the last period
         self.cache_true: Any = None
         self.cache_est: Any = None
+        # how far ahead of now the sensed state is [s]: a latency-aware driver predicts the pose to
+        # now + command latency (what the next command acts on), so the tracker compares it with the
+        # reference at that time, not at now (the loop sets it from the driver's ``reference_lead``)
+        self.lead = 0.0
 
     # -- what the top layer asks ----------------------------------------------------------------------
     def command_transition(self, command: Transition) -> None:
@@ -229,13 +233,16 @@ class RobotStack:
 
     def tracker_direction(self) -> int:
         """+1 when the tracker's speed state drives forwards (or it has none), -1 backwards."""
+        d = getattr(self.tracker, "direction", None)
+        if d is not None:
+            return -1 if d < 0 else 1
         vel = getattr(self.tracker, "velocity", None)
         return -1 if vel is not None and vel[0] < 0 else 1
 
     # -- bottom layer (every tracker period) -------------------------------------------------------------
     def control(self, t: float) -> tuple[Reference, UnicycleCommand, Any]:
         """(reference, (v, ω) command, wheel speeds) at ``t`` from the current estimate and wheel speeds."""
-        ref = self.reference.evaluate(t)
+        ref = self.reference.evaluate(t + self.lead)
         e = self.est
         vw = self.vw
         if self.parked:
