@@ -32,6 +32,11 @@ class TrackingConfig:
     v_min: float = field(
         0.01, doc="|v| floor for the 1/v singularity [m/s] (thesis starts at 0.01); v -> sign(v) v_min below it"
     )
+    start_at_rest: bool = field(
+        True, doc="a start from rest seeds the tracker's speed at 0 with the v_min floor's sign committed to the "
+        "move's direction until it has taken off (False: the thesis's seed v = +-v_min, whose zero crossings flip "
+        "the floor's sign; see hiercon_mj.tracking.feedback)"
+    )
     velocity_source: Literal["internal", "measured"] = field(
         "internal",
         doc="(v, omega) the law uses: 'internal' = the tracker's own integrators of (a, alpha) (dynamic "

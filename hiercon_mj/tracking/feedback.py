@@ -17,7 +17,22 @@ along the closed loop (the printed thesis has the wrong argument in its last fac
 
 The v → 0 singularity. Wherever 1/v appears, ``v_eff = sign(v) max(|v|, v_min)`` (sign(0) = +1) replaces
 v; while the floor acts, v_eff is constant, so ω̇_d uses ``v̇_eff = 0`` (the exact derivative of the
-floored ω_d). The step reports it (:attr:`UnicycleCommand.singular`, :attr:`singular_steps`). Inside the
+floored ω_d).
+
+A start from rest (``start_at_rest``, the default; :meth:`~FeedbackLinearizationTracker.reset` with
+``|v| <= v_min``). The thesis seeds the dynamic extension at ``v = ±v_min``: the robot creeps off at
+10 mm/s while the reference has not started yet, the law brakes it back through v = 0, and every zero
+crossing inside the floor flips ``sign(v_eff)`` — ω_d = n·r / v_eff jumps from ``−n·r/v_min`` to
+``+n·r/v_min``, the heading target by 180°. With a noisy pose (n·r = Kp × a millimetre of estimate error
+≈ 0.02 m/s²) that is a 2 rad/s command reversed in one tick; on the ``worn`` robot (2 mm mocap noise,
+50 ms delay) the tracker spun the robot to 130° and back at up to 28 rad/s in the first second and broke
+P1 by 10–15 mm (README, "Closing the sim-to-real loop"). Instead the extension starts at ``v = 0`` (the
+robot *is* at rest: it does not creep) and the floor's sign is *committed* to the move's direction
+(the sign of the seed: the heading gate passes ±v_min for forward / reverse) until the tracker has
+taken off (``v·dir >= 2 v_min``): inside the floor ``v_eff = dir·v_min``; outside it, and after take-off,
+the thesis's rule. ``start_at_rest = False`` restores the thesis's seed.
+
+The step reports the floor (:attr:`UnicycleCommand.singular`, :attr:`singular_steps`). Inside the
 floor ``V̇ = -|ξ|² - σ/2 (ω - ω_d)²`` no longer holds exactly (p̈ differs from r by ``(v/v_eff - 1) n (n·r)``).
 
 Dynamic extension. The robots take velocity commands, so the tracker integrates (a, α) itself: its state
@@ -107,6 +122,9 @@ class FeedbackLinearizationTracker:
         self._w_cap = 2.0 * cfg.wheel_speed_max / cfg.wheel_base
         self._v = cfg.v_min
         self._w = 0.0
+        self._rest_start = cfg.start_at_rest
+        self._dir = 1.0  # committed sign of the floor (start from rest) while ``_committed``
+        self._committed = False
         self._a = 0.0
         self._alpha = 0.0
         self._t_prev: float | None = None
@@ -115,10 +133,18 @@ class FeedbackLinearizationTracker:
         self.singular_steps = 0
 
     def reset(self, state: UnicycleState) -> None:
-        """Seed the integrators from ``state`` (|v| below v_min starts at ±v_min, as the thesis's 0.01 m/s)."""
+        """Seed the integrators from ``state``. ``|v| <= v_min`` is a start from rest in the direction of
+        sign(v) (sign(0) = +1): ``v = 0`` with the floor's sign committed to it (``start_at_rest``, module
+        docstring), or the thesis's ±v_min."""
         v = state.v
-        if abs(v) < self._vmin:
-            v = -self._vmin if v < 0 else self._vmin
+        self._committed = False
+        if abs(v) <= self._vmin:
+            self._dir = -1.0 if v < 0 else 1.0
+            if self._rest_start:
+                v = 0.0
+                self._committed = True
+            else:
+                v = self._dir * self._vmin
         self._v, self._w = float(v), float(state.omega)
         self._a = self._alpha = 0.0
         self._t_prev = None
@@ -144,7 +170,7 @@ class FeedbackLinearizationTracker:
         nr = c * ry - s * rx
         if abs(v) < self._vmin:
             singular = True
-            ve = -self._vmin if v < 0 else self._vmin
+            ve = self._dir * self._vmin if self._committed else (-self._vmin if v < 0 else self._vmin)
             vdot = 0.0
         else:
             singular = False
@@ -201,6 +227,8 @@ class FeedbackLinearizationTracker:
                 w = wcap if w > wcap else (-wcap if w < -wcap else w)
                 self._v, self._w = v, w
             v, w = self._v, self._w
+        if self._committed and v * self._dir >= 2.0 * self._vmin:
+            self._committed = False  # taken off: the thesis's floor from here on
         raw = self.law(state.x, state.y, state.theta, v, w, reference)
         a, alpha = raw[0], raw[1]
         singular = raw[5]
@@ -220,6 +248,14 @@ class FeedbackLinearizationTracker:
             return None
         a, alpha, wd, wd_dot, xi, singular, w = self._last_raw
         return self._output(a, alpha, wd, wd_dot, xi, singular, w)
+
+    @property
+    def direction(self) -> int:
+        """+1 when the tracker drives forwards, -1 backwards: the sign of v_c, or at a start from rest
+        (v_c = 0) the committed direction."""
+        if self._committed and abs(self._v) < self._vmin:
+            return -1 if self._dir < 0 else 1
+        return -1 if self._v < 0 else 1
 
     @property
     def velocity(self) -> tuple[float, float]:
