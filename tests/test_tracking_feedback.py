@@ -217,7 +217,7 @@ def test_singularity_guard_acts_and_is_reported():
     tracker = FeedbackLinearizationTracker(cfg)
     s = UnicycleState(0.0, 0.0, 0.0, 0.0, 0.0)
     tracker.reset(s)
-    assert tracker.velocity[0] == cfg.v_min  # starts at the thesis's 0.01 m/s
+    assert tracker.velocity[0] == 0.0  # a start from rest: v = 0, the floor's sign committed (start_at_rest)
     ref = Reference(0.0, (0.0, 0.01), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # lateral error, v small
     # force v_c below the floor through a braking acceleration
     tracker._v = 0.004

@@ -1,0 +1,102 @@
+"""The thesis-mode start transient on an impaired robot (issue 19, item 4): a start from rest with a noisy pose
+and command latency, and the latency-aware observations' reference lead.
+
+Mechanism (measured, README "Closing the sim-to-real loop"): with the thesis's seed v = v_min the tracker
+creeps off before the reference moves, brakes back through v = 0, and each zero crossing inside the floor flips
+sign(v_eff), so ω_d = n·r / v_eff (n·r = Kp × a millimetre of pose-estimate error) reverses: the worn robot
+spun to 130° and back in the first second and broke P1. Under the latency-aware driver the pose is predicted to
+now + command latency and the reference must be evaluated there, or the robot lags it by v × latency.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hiercon_mj.drivers.compensation import CompensatedDriver, WheelMap, save_wheel_map
+from hiercon_mj.drivers.ideal import IdealDriver
+from hiercon_mj.tracking import FeedbackLinearizationTracker, TrackingConfig, UnicycleState
+from hiercon_mj.tracking.interpolator import Reference
+
+
+def _rest_ref() -> Reference:
+    return Reference(0.0, (0.0, 0.001), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # 1 mm to the left, at rest
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_start_from_rest_does_not_creep_and_commits_the_floor_sign(direction: int) -> None:
+    cfg = TrackingConfig()
+    tr = FeedbackLinearizationTracker(cfg)
+    tr.reset(UnicycleState(0.0, 0.0, 0.0, direction * cfg.v_min, 0.0))  # the gate's forward / reverse start
+    assert tr.velocity[0] == 0.0 and tr.direction == direction  # at rest, not creeping at v_min
+    s = UnicycleState(0.0, 0.0, 0.0)
+    tr.step(s, _rest_ref(), 0.0)
+    # n·r = Kp · 1 mm; the floor divides by dir · v_min, whatever the sign of v_c inside it
+    assert tr.last.omega_d == pytest.approx(cfg.kp * 0.001 / (direction * cfg.v_min))
+    tr._v = -direction * 0.5 * cfg.v_min  # braked through zero inside the floor: the sign stays committed
+    tr._a = 0.0
+    tr.step(s, _rest_ref(), 0.02)
+    assert tr.last.omega_d == pytest.approx(cfg.kp * 0.001 / (direction * cfg.v_min))
+    tr._v = direction * 2.5 * cfg.v_min  # taken off: the thesis's rule from here on
+    tr.step(s, _rest_ref(), 0.04)
+    tr._v = -direction * 0.5 * cfg.v_min
+    tr._a = 0.0
+    tr.step(s, _rest_ref(), 0.06)
+    assert tr.last.omega_d == pytest.approx(cfg.kp * 0.001 / (-direction * cfg.v_min))
+
+
+def test_thesis_seed_is_kept_behind_the_flag() -> None:
+    cfg = TrackingConfig(start_at_rest=False)
+    tr = FeedbackLinearizationTracker(cfg)
+    tr.reset(UnicycleState(0.0, 0.0, 0.0, 0.0, 0.0))
+    assert tr.velocity[0] == cfg.v_min
+    tr._v = -0.5 * cfg.v_min  # a zero crossing flips the floor's sign (the thesis's behaviour)
+    tr.step(UnicycleState(0.0, 0.0, 0.0), _rest_ref(), 0.0)
+    assert tr.last.omega_d == pytest.approx(-cfg.kp * 0.001 / cfg.v_min)
+
+
+def test_reference_lead_is_the_latency_only_when_predicting() -> None:
+    m = WheelMap("r", (1.0, 1.0), command_latency=0.04, pose_latency=0.01)
+    on = CompensatedDriver(IdealDriver(["r"]), {"r": m}, speed_max=0.6, wheel_base=0.041, predict=True)
+    off = CompensatedDriver(IdealDriver(["r"]), {"r": m}, speed_max=0.6, wheel_base=0.041, predict=False)
+    assert on.reference_lead("r") == pytest.approx(0.04)
+    assert off.reference_lead("r") == 0.0
+    assert on.reference_lead("unmapped") == 0.0
+
+
+def _worn_run(tmp_path: Path, seed: int, **overrides: object) -> dict:
+    """lab_case1 in thesis mode on the MuJoCo `worn` robot, latency-aware compensation with its true map."""
+    from hiercon_mj.experiments.config import apply_overrides, load_experiment
+    from hiercon_mj.resources import scenario_path
+    from hiercon_mj.runtime.runner import run_experiment
+    from hiercon_mj.sim import preset
+
+    k = preset("worn")
+    g = tuple(float(a * b) for a, b in zip(k.wheel_gain, k.radius_scale, strict=True))
+    path = save_wheel_map(WheelMap("elisa1", g, deadband=k.deadband, command_latency=k.command_latency,
+                                   pose_latency=k.pose_latency), tmp_path / "comp.toml")
+    exp = apply_overrides(load_experiment(scenario_path("lab_case1")), {
+        "tracking.mode": "thesis", "sim.preset": "worn", "sim.compensation": [str(path)],
+        "sim.compensation_predict": True, "run.laps": 1, "run.seed": seed, "run.driver": "mujoco",
+        "run.max_time": 60.0, **overrides})
+    return run_experiment(exp, out_dir=None).summary
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_worn_robot_with_compensation_keeps_p1(tmp_path: Path, seed: int) -> None:
+    """Measured: +5.4 / +1.0 mm (seeds 0, 1); with the thesis's seed and no lead −14.2 / −6.3 mm."""
+    s = _worn_run(tmp_path, seed)
+    assert s["spec_satisfied"]
+    assert s["contracts"]["P1"]["holds"], s["contracts"]["P1"]["detail"]
+    assert s["contracts"]["P1"]["margin"] > 0.5e-3
+
+
+def test_the_old_start_breaks_p1_on_the_worn_robot(tmp_path: Path) -> None:
+    """The planted old behaviour (thesis seed) fails where the fix holds (seed 0: at t ≈ 0.7 s)."""
+    s = _worn_run(tmp_path, 0, **{"tracking.start_at_rest": False})
+    p1 = s["contracts"]["P1"]
+    assert not p1["holds"] and p1["first_violation_s"] < 1.5
+    assert math.isfinite(p1["margin"]) and np.isfinite(p1["max_deviation"])
