@@ -4,7 +4,8 @@ and command latency, and the latency-aware observations' reference lead.
 Mechanism (measured, README "Closing the sim-to-real loop"): with the thesis's seed v = v_min the tracker
 creeps off before the reference moves, brakes back through v = 0, and each zero crossing inside the floor flips
 sign(v_eff), so ω_d = n·r / v_eff (n·r = Kp × a millimetre of pose-estimate error) reverses: the worn robot
-spun to 130° and back in the first second and broke P1. Under the latency-aware driver the pose is predicted to
+spun to 130° and back in the first second and broke P1. The fix: the C¹ inverse v³ / (v⁴ + v_min⁴) and a
+start from rest at v = 0 (``tracking.low_speed = "smooth"``). Under the latency-aware driver the pose is predicted to
 now + command latency and the reference must be evaluated there, or the robot lags it by v × latency.
 """
 
@@ -26,36 +27,51 @@ def _rest_ref() -> Reference:
     return Reference(0.0, (0.0, 0.001), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # 1 mm to the left, at rest
 
 
+def _g(v: float, vmin: float) -> float:
+    return v**3 / (v**4 + vmin**4)
+
+
 @pytest.mark.parametrize("direction", [1, -1])
-def test_start_from_rest_does_not_creep_and_commits_the_floor_sign(direction: int) -> None:
+def test_start_from_rest_does_not_creep_and_turns_nothing_at_rest(direction: int) -> None:
     cfg = TrackingConfig()
     tr = FeedbackLinearizationTracker(cfg)
     tr.reset(UnicycleState(0.0, 0.0, 0.0, direction * cfg.v_min, 0.0))  # the gate's forward / reverse start
     assert tr.velocity[0] == 0.0 and tr.direction == direction  # at rest, not creeping at v_min
+    cmd = tr.step(UnicycleState(0.0, 0.0, 0.0), _rest_ref(), 0.0)
+    # a lateral error at rest: a unicycle cannot correct it without moving, so nothing turns
+    assert tr.last.omega_d == 0.0 and cmd.omega == 0.0 and cmd.v == 0.0
+
+
+def test_smooth_inverse_closed_form_and_continuity_through_zero() -> None:
+    cfg = TrackingConfig()
+    tr = FeedbackLinearizationTracker(cfg)
+    vm = cfg.v_min
+    nr = cfg.kp * 0.001  # n·r of a 1 mm lateral error, at rest
     s = UnicycleState(0.0, 0.0, 0.0)
-    tr.step(s, _rest_ref(), 0.0)
-    # n·r = Kp · 1 mm; the floor divides by dir · v_min, whatever the sign of v_c inside it
-    assert tr.last.omega_d == pytest.approx(cfg.kp * 0.001 / (direction * cfg.v_min))
-    tr._v = -direction * 0.5 * cfg.v_min  # braked through zero inside the floor: the sign stays committed
-    tr._a = 0.0
-    tr.step(s, _rest_ref(), 0.02)
-    assert tr.last.omega_d == pytest.approx(cfg.kp * 0.001 / (direction * cfg.v_min))
-    tr._v = direction * 2.5 * cfg.v_min  # taken off: the thesis's rule from here on
-    tr.step(s, _rest_ref(), 0.04)
-    tr._v = -direction * 0.5 * cfg.v_min
-    tr._a = 0.0
-    tr.step(s, _rest_ref(), 0.06)
-    assert tr.last.omega_d == pytest.approx(cfg.kp * 0.001 / (-direction * cfg.v_min))
+    for v in (-4 * vm, -vm, -0.3 * vm, 0.0, 0.3 * vm, vm, 2 * vm, 4 * vm, 10 * vm):
+        wd = tr.law(0.0, 0.0, 0.0, v, 0.0, _rest_ref())[2]
+        assert wd == pytest.approx(nr * _g(v, vm), rel=1e-12, abs=1e-15)
+    assert _g(2 * vm, vm) * 2 * vm == pytest.approx(16 / 17)  # 0.94 / v at 2 v_min
+    assert _g(4 * vm, vm) * 4 * vm == pytest.approx(256 / 257)  # 0.996 / v at 4 v_min
+    # ω_d is continuous through v = 0 (a reversal), where the thesis's floor jumps by 2 n·r / v_min
+    eps = 1e-5
+    smooth = [tr.law(0.0, 0.0, 0.0, v, 0.0, _rest_ref())[2] for v in (-eps, eps)]
+    assert abs(smooth[1] - smooth[0]) < 1e-6
+    floor = FeedbackLinearizationTracker(TrackingConfig(low_speed="floor"))
+    jump = [floor.law(0.0, 0.0, 0.0, v, 0.0, _rest_ref())[2] for v in (-eps, eps)]
+    assert jump[1] - jump[0] == pytest.approx(2 * nr / vm)
+    del s
 
 
-def test_thesis_seed_is_kept_behind_the_flag() -> None:
-    cfg = TrackingConfig(start_at_rest=False)
+def test_thesis_floor_is_kept_behind_the_option() -> None:
+    cfg = TrackingConfig(low_speed="floor")
     tr = FeedbackLinearizationTracker(cfg)
     tr.reset(UnicycleState(0.0, 0.0, 0.0, 0.0, 0.0))
     assert tr.velocity[0] == cfg.v_min
-    tr._v = -0.5 * cfg.v_min  # a zero crossing flips the floor's sign (the thesis's behaviour)
     tr.step(UnicycleState(0.0, 0.0, 0.0), _rest_ref(), 0.0)
-    assert tr.last.omega_d == pytest.approx(-cfg.kp * 0.001 / cfg.v_min)
+    assert tr.last.omega_d == pytest.approx(cfg.kp * 0.001 / cfg.v_min)  # 1 mm → 1.7 rad/s at rest
+    with pytest.raises(ValueError, match="low_speed"):
+        TrackingConfig(low_speed="nope")  # type: ignore[arg-type]
 
 
 def test_reference_lead_is_the_latency_only_when_predicting() -> None:
@@ -87,7 +103,7 @@ def _worn_run(tmp_path: Path, seed: int, **overrides: object) -> dict:
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_worn_robot_with_compensation_keeps_p1(tmp_path: Path, seed: int) -> None:
-    """Measured: +5.4 / +1.0 mm (seeds 0, 1); with the thesis's seed and no lead −14.2 / −6.3 mm."""
+    """Measured: +5.4 / +5.0 mm (seeds 0, 1); with the thesis's floor and no lead −14.2 / −6.3 mm."""
     s = _worn_run(tmp_path, seed)
     assert s["spec_satisfied"]
     assert s["contracts"]["P1"]["holds"], s["contracts"]["P1"]["detail"]
@@ -95,8 +111,8 @@ def test_worn_robot_with_compensation_keeps_p1(tmp_path: Path, seed: int) -> Non
 
 
 def test_the_old_start_breaks_p1_on_the_worn_robot(tmp_path: Path) -> None:
-    """The planted old behaviour (thesis seed) fails where the fix holds (seed 0: at t ≈ 0.7 s)."""
-    s = _worn_run(tmp_path, 0, **{"tracking.start_at_rest": False})
+    """The planted old behaviour (the thesis's floor) fails where the fix holds (seed 0: at t ≈ 0.7 s)."""
+    s = _worn_run(tmp_path, 0, **{"tracking.low_speed": "floor"})
     p1 = s["contracts"]["P1"]
     assert not p1["holds"] and p1["first_violation_s"] < 1.5
     assert math.isfinite(p1["margin"]) and np.isfinite(p1["max_deviation"])

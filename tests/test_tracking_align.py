@@ -61,6 +61,7 @@ def test_thesis_ch7_keeps_p1_from_any_start_heading_on_the_ideal_plant(heading: 
 def test_without_the_gate_a_start_facing_away_breaks_p1_on_mujoco() -> None:
     """The gate is what keeps P1: started at heading π (the first move goes to 225°, 135° off) the robot
     without it breaks P1 in the start transient; with it P1 holds by more than 2 mm."""
-    off = _run(math.pi, "mujoco", align=False).summary["contracts"]["P1"]
+    # the thesis's floor (the smooth low-speed inverse keeps this one without the gate: 5.0 mm max deviation)
+    off = _run(math.pi, "mujoco", align=False, low_speed="floor").summary["contracts"]["P1"]
     on = _run(math.pi, "mujoco").summary["contracts"]["P1"]
     assert not off["holds"] and on["holds"] and on["margin"] >= 0.002, (off["detail"], on["detail"])

@@ -51,12 +51,13 @@ def test_P_solves_the_lyapunov_equation_with_python_controls_convention():
     assert np.abs(A.T @ wrong + wrong @ A + np.eye(4)).max() > 0.1
 
 
-def test_law_matches_the_sympy_derivation():
+@pytest.mark.parametrize("low_speed", ["smooth", "floor"])
+def test_law_matches_the_sympy_derivation(low_speed):
     """ω̇_d by SymPy's chain rule (independent of the hand derivation), also inside the v_min floor."""
     pytest.importorskip("sympy")
     from hiercon_mj.tracking.symbolic import SymbolicLaw
 
-    cfg = TrackingConfig()
+    cfg = TrackingConfig(low_speed=low_speed)
     sym = SymbolicLaw(cfg)
     tracker = FeedbackLinearizationTracker(cfg)
     rng = np.random.default_rng(0)
@@ -90,8 +91,9 @@ def _closed_loop(reference, x0: UnicycleState, t_end: float, cfg: TrackingConfig
 
 @pytest.mark.parametrize("which", ["circle", "interpolated"])
 def test_lyapunov_function_decreases_at_the_predicted_rate(which):
-    """V(t) - V(0) = ∫ (-|ξ|² - σ/2 (ω - ω_d)²) dt along the ideal closed loop, and V decreases."""
-    cfg = TrackingConfig()
+    """V(t) - V(0) = ∫ (-|ξ|² - σ/2 (ω - ω_d)²) dt along the ideal closed loop, and V decreases (the
+    thesis's 1/v: the identity is exact above the floor; the smooth inverse differs from 1/v by (v_min/v)⁴)."""
+    cfg = TrackingConfig(low_speed="floor")
     if which == "circle":
         reference = circle
         x0 = UnicycleState(0.33, -0.02, 1.4, 0.12, 0.3)
@@ -213,11 +215,11 @@ def test_dynamic_extension_integrates_a_and_alpha():
 
 
 def test_singularity_guard_acts_and_is_reported():
-    cfg = TrackingConfig()
+    cfg = TrackingConfig(low_speed="floor")
     tracker = FeedbackLinearizationTracker(cfg)
     s = UnicycleState(0.0, 0.0, 0.0, 0.0, 0.0)
     tracker.reset(s)
-    assert tracker.velocity[0] == 0.0  # a start from rest: v = 0, the floor's sign committed (start_at_rest)
+    assert tracker.velocity[0] == cfg.v_min  # starts at the thesis's 0.01 m/s
     ref = Reference(0.0, (0.0, 0.01), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # lateral error, v small
     # force v_c below the floor through a braking acceleration
     tracker._v = 0.004
@@ -270,9 +272,11 @@ class _RecedingHorizon:
 def test_streaming_closed_loop_from_rest(theta0):
     """The thesis's start: at rest (v seeded at v_min) on the first point, any heading, pushes every T.
 
-    With the thesis's gains (Kd = 1.6): the bare tracker, no heading gate (the runtime's default Kd = 4.0 is
-    chosen for the whole hierarchy with its gate, see the README)."""
-    cfg = TrackingConfig(kd=1.6)
+    With the thesis's gains (Kd = 1.6) and its floor (``low_speed = "floor"``: the v_min seed turns the robot
+    at rest towards the reference; the smooth inverse turns nothing at rest and leaves that to the heading
+    gate): the bare tracker, no heading gate (the runtime's default Kd = 4.0 is chosen for the whole
+    hierarchy with its gate, see the README)."""
+    cfg = TrackingConfig(kd=1.6, low_speed="floor")
     tracker = FeedbackLinearizationTracker(cfg)
     errors, commands = _run_pipeline(tracker, _RecedingHorizon(cfg.alpha), UnicycleState(0.2, 0.6, theta0),
                                      30.0, cfg)

@@ -32,10 +32,10 @@ class TrackingConfig:
     v_min: float = field(
         0.01, doc="|v| floor for the 1/v singularity [m/s] (thesis starts at 0.01); v -> sign(v) v_min below it"
     )
-    start_at_rest: bool = field(
-        True, doc="a start from rest seeds the tracker's speed at 0 with the v_min floor's sign committed to the "
-        "move's direction until it has taken off (False: the thesis's seed v = +-v_min, whose zero crossings flip "
-        "the floor's sign; see hiercon_mj.tracking.feedback)"
+    low_speed: Literal["smooth", "floor"] = field(
+        "smooth", doc="1/v in the law near v = 0: 'smooth' = the C1 inverse v^3 / (v^4 + v_min^4) and a start from "
+        "rest at v = 0; 'floor' = the thesis's sign(v) max(|v|, v_min) and start at +-v_min, whose zero crossings "
+        "flip the heading target (see hiercon_mj.tracking.feedback)"
     )
     velocity_source: Literal["internal", "measured"] = field(
         "internal",
@@ -84,5 +84,7 @@ class TrackingConfig:
             raise ValueError(f"`goto_tolerance` must be a non-negative distance, got {self.goto_tolerance!r}")
         if self.mode not in ("thesis", "hardware"):
             raise ValueError(f"`mode` must be 'thesis' or 'hardware', got {self.mode!r}")
+        if self.low_speed not in ("smooth", "floor"):
+            raise ValueError(f"`low_speed` must be 'smooth' or 'floor', got {self.low_speed!r}")
         if self.velocity_source not in ("internal", "measured"):
             raise ValueError(f"`velocity_source` must be 'internal' or 'measured', got {self.velocity_source!r}")

@@ -19,18 +19,20 @@ The v → 0 singularity. Wherever 1/v appears, ``v_eff = sign(v) max(|v|, v_min)
 v; while the floor acts, v_eff is constant, so ω̇_d uses ``v̇_eff = 0`` (the exact derivative of the
 floored ω_d).
 
-A start from rest (``start_at_rest``, the default; :meth:`~FeedbackLinearizationTracker.reset` with
-``|v| <= v_min``). The thesis seeds the dynamic extension at ``v = ±v_min``: the robot creeps off at
-10 mm/s while the reference has not started yet, the law brakes it back through v = 0, and every zero
-crossing inside the floor flips ``sign(v_eff)`` — ω_d = n·r / v_eff jumps from ``−n·r/v_min`` to
-``+n·r/v_min``, the heading target by 180°. With a noisy pose (n·r = Kp × a millimetre of estimate error
-≈ 0.02 m/s²) that is a 2 rad/s command reversed in one tick; on the ``worn`` robot (2 mm mocap noise,
-50 ms delay) the tracker spun the robot to 130° and back at up to 28 rad/s in the first second and broke
-P1 by 10–15 mm (README, "Closing the sim-to-real loop"). Instead the extension starts at ``v = 0`` (the
-robot *is* at rest: it does not creep) and the floor's sign is *committed* to the move's direction
-(the sign of the seed: the heading gate passes ±v_min for forward / reverse) until the tracker has
-taken off (``v·dir >= 2 v_min``): inside the floor ``v_eff = dir·v_min``; outside it, and after take-off,
-the thesis's rule. ``start_at_rest = False`` restores the thesis's seed.
+Low speed (``low_speed``). The thesis's floor, ``v_eff = sign(v) max(|v|, v_min)`` (``"floor"``), jumps
+where v crosses 0 inside it: ω_d = n·r / v_eff goes from ``−n·r/v_min`` to ``+n·r/v_min``, the heading
+target by 180°, and the thesis seeds a start from rest at ``v = ±v_min``, so the robot creeps off before
+the reference moves and the law brakes it back through 0. With a noisy pose (n·r = Kp × a millimetre of
+estimate error ≈ 0.02 m/s²) that is a 2 rad/s command reversed in one tick; on the ``worn`` robot (2 mm
+mocap noise, 50 ms delay) the tracker spun the robot to 130° and back at up to 28 rad/s in the first
+second and broke P1 by 10–15 mm (README, "Closing the sim-to-real loop"). ``"smooth"`` (the default)
+replaces 1/v by the odd, C¹ inverse ``g(v) = v³ / (v⁴ + v_min⁴)``: ``g = 1/v (1 − O((v_min/v)⁴))`` above
+the floor (0.94/v at 2 v_min, 0.996/v at 4 v_min), ``g(0) = 0`` and ``g'(0) = 0``: at rest a lateral
+error (which a unicycle cannot correct without moving) turns nothing, and a reversal crosses v = 0
+continuously (ω_d → 0 and back, no jump). ω̇_d is exact for it: ``ω̇_d = (d/dt n·r) g(v) + n·r g'(v) v̇``,
+``g'(v) = v² (3 v_min⁴ − v⁴) / (v⁴ + v_min⁴)²``. A start from rest is seeded at ``v = 0`` (not ±v_min:
+nothing is singular there); its direction (the seed's sign, which the heading gate passes as ±v_min) is
+:attr:`~FeedbackLinearizationTracker.direction` until v has a sign.
 
 The step reports the floor (:attr:`UnicycleCommand.singular`, :attr:`singular_steps`). Inside the
 floor ``V̇ = -|ξ|² - σ/2 (ω - ω_d)²`` no longer holds exactly (p̈ differs from r by ``(v/v_eff - 1) n (n·r)``).
@@ -122,9 +124,9 @@ class FeedbackLinearizationTracker:
         self._w_cap = 2.0 * cfg.wheel_speed_max / cfg.wheel_base
         self._v = cfg.v_min
         self._w = 0.0
-        self._rest_start = cfg.start_at_rest
-        self._dir = 1.0  # committed sign of the floor (start from rest) while ``_committed``
-        self._committed = False
+        self._smooth = cfg.low_speed == "smooth"
+        self._vmin4 = cfg.v_min**4
+        self._dir = 1.0  # the direction of the latest start from rest (``direction`` while v = 0)
         self._a = 0.0
         self._alpha = 0.0
         self._t_prev: float | None = None
@@ -134,17 +136,11 @@ class FeedbackLinearizationTracker:
 
     def reset(self, state: UnicycleState) -> None:
         """Seed the integrators from ``state``. ``|v| <= v_min`` is a start from rest in the direction of
-        sign(v) (sign(0) = +1): ``v = 0`` with the floor's sign committed to it (``start_at_rest``, module
-        docstring), or the thesis's ±v_min."""
+        sign(v) (sign(0) = +1): ``v = 0`` (``low_speed = "smooth"``) or the thesis's ±v_min (``"floor"``)."""
         v = state.v
-        self._committed = False
         if abs(v) <= self._vmin:
             self._dir = -1.0 if v < 0 else 1.0
-            if self._rest_start:
-                v = 0.0
-                self._committed = True
-            else:
-                v = self._dir * self._vmin
+            v = 0.0 if self._smooth else self._dir * self._vmin
         self._v, self._w = float(v), float(state.omega)
         self._a = self._alpha = 0.0
         self._t_prev = None
@@ -168,22 +164,24 @@ class FeedbackLinearizationTracker:
         ry = ddpy - kp * ey - kd * edy
         a = c * rx + s * ry
         nr = c * ry - s * rx
-        if abs(v) < self._vmin:
-            singular = True
-            ve = self._dir * self._vmin if self._committed else (-self._vmin if v < 0 else self._vmin)
-            vdot = 0.0
+        singular = abs(v) < self._vmin
+        if self._smooth:
+            v2 = v * v
+            den = v2 * v2 + self._vmin4
+            g = v * v2 / den  # the C¹ inverse of v (module docstring)
+            gp = v2 * (3.0 * self._vmin4 - v2 * v2) / (den * den)
         else:
-            singular = False
-            ve = v
-            vdot = a
-        wd = nr / ve
+            ve = (-self._vmin if v < 0 else self._vmin) if singular else v
+            g = 1.0 / ve
+            gp = 0.0 if singular else -g * g  # inside the floor v_eff is constant
+        wd = nr * g
         vw = v * omega
         eddx = a * c - vw * s - ddpx
         eddy = a * s + vw * c - ddpy
         rdx = dddpx - kp * edx - kd * eddx
         rdy = dddpy - kp * edy - kd * eddy
         nr_dot = c * rdy - s * rdx - omega * a
-        wd_dot = nr_dot / ve - vdot * nr / (ve * ve)
+        wd_dot = nr_dot * g + nr * gp * a
         bx = -v * s
         by = v * c
         P = self._P
@@ -227,8 +225,6 @@ class FeedbackLinearizationTracker:
                 w = wcap if w > wcap else (-wcap if w < -wcap else w)
                 self._v, self._w = v, w
             v, w = self._v, self._w
-        if self._committed and v * self._dir >= 2.0 * self._vmin:
-            self._committed = False  # taken off: the thesis's floor from here on
         raw = self.law(state.x, state.y, state.theta, v, w, reference)
         a, alpha = raw[0], raw[1]
         singular = raw[5]
@@ -252,8 +248,8 @@ class FeedbackLinearizationTracker:
     @property
     def direction(self) -> int:
         """+1 when the tracker drives forwards, -1 backwards: the sign of v_c, or at a start from rest
-        (v_c = 0) the committed direction."""
-        if self._committed and abs(self._v) < self._vmin:
+        (v_c = 0) the seed's direction."""
+        if self._v == 0.0:
             return -1 if self._dir < 0 else 1
         return -1 if self._v < 0 else 1
 

@@ -27,7 +27,8 @@ class SymbolicLaw:
         a_expr, alpha_expr: the SymPy expressions.
         args: their argument symbols, in the order the lambdified function takes them:
             ``x, y, θ, v, ω, v_eff, λ, x_d (2), ẋ_d (2), ẍ_d (2), x_d''' (2)`` where ``λ = 1`` when the
-            floor is off (``v̇_eff = v̇``) and 0 when it acts (``v̇_eff = 0``).
+            floor is off (``v̇_eff = v̇``) and 0 when it acts (``v̇_eff = 0``); with ``low_speed = "smooth"``
+            ω_d = n·r v³ / (v⁴ + v_min⁴) and v_eff, λ are unused.
     """
 
     def __init__(self, config: TrackingConfig | None = None, *, modules: Any = None) -> None:
@@ -44,7 +45,12 @@ class SymbolicLaw:
         ed = sp.Matrix([v * c - ref[1][0], v * s - ref[1][1]])
         r = sp.Matrix([ref[2][0], ref[2][1]]) - kp * e - kd * ed
         a = c * r[0] + s * r[1]
-        omega_d = (-s * r[0] + c * r[1]) / ve
+        nr = -s * r[0] + c * r[1]
+        if cfg.low_speed == "smooth":  # the C¹ inverse of v (v_eff, λ unused)
+            vm4 = sp.Float(cfg.v_min) ** 4
+            omega_d = nr * v**3 / (v**4 + vm4)
+        else:
+            omega_d = nr / ve
         # total time derivative along the closed loop: ẋ = v c, ẏ = v s, θ̇ = ω, v̇ = a, v̇_eff = λ a,
         # and each reference derivative's rate is the next one
         flow = {x: v * c, y: v * s, th: w, v: a, ve: lam * a}
