@@ -110,9 +110,18 @@ def test_worn_robot_with_compensation_keeps_p1(tmp_path: Path, seed: int) -> Non
     assert s["contracts"]["P1"]["margin"] > 0.5e-3
 
 
-def test_the_old_start_breaks_p1_on_the_worn_robot(tmp_path: Path) -> None:
-    """The planted old behaviour (the thesis's floor) fails where the fix holds (seed 0: at t ≈ 0.7 s)."""
-    s = _worn_run(tmp_path, 0, **{"tracking.low_speed": "floor"})
+def test_the_old_start_breaks_p1_on_the_worn_robot(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The planted old behaviour fails where the fix holds: the thesis's floor, the tracker started at the
+    start of the first period rather than where the reference is at rest, and no reference lead (seed 0:
+    first violation at t ≈ 1.3 s, the start transient). Without the lead alone the latency lag v·τ breaks
+    P1 later in the lap (t ≈ 5 s): the lead is needed, and either start fix keeps the start."""
+    from hiercon_mj.drivers.compensation import CompensatedDriver
+
+    monkeypatch.setattr(CompensatedDriver, "reference_lead", lambda self, name: 0.0)
+    s = _worn_run(tmp_path, 0, **{"tracking.low_speed": "floor", "tracking.align_start": False})
     p1 = s["contracts"]["P1"]
     assert not p1["holds"] and p1["first_violation_s"] < 1.5
     assert math.isfinite(p1["margin"]) and np.isfinite(p1["max_deviation"])
+    (tmp_path / "lag").mkdir()
+    lag = _worn_run(tmp_path / "lag", 0)["contracts"]["P1"]
+    assert not lag["holds"] and lag["first_violation_s"] > 1.5

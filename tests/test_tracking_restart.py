@@ -96,8 +96,9 @@ def test_heading_consistent_restart_keeps_the_heading_and_p1() -> None:
     """The gate keeps turning through the flat period and hands over to the tracker where the reference is
     at rest (t = 2T - u* αT/2 = 1.88 s, first tick 1.9 s): until then the plant stands at the origin, so its
     deviation from the linear interpolation is exactly x̄'s own travel, at most T v = 2 mm (closed form); it
-    faces the move when x_m starts, and the whole run stays within 3 mm of x̄ (δ - 2 mm = 8 mm)."""
-    r = _run()
+    faces the move when x_m starts, and the whole run stays within 3 mm of x̄ (δ - 2 mm = 8 mm). With the
+    thesis's low-speed floor, the law this hand-over was designed against."""
+    r = _run(low_speed="floor")
     plant, dev = r["plant"], r["deviation"]
     assert r["start_periods"] == 1
     before = plant[:, 0] < 1.9 - 1e-9
@@ -111,6 +112,16 @@ def test_without_it_the_feedback_law_spins_the_robot_at_its_v_floor() -> None:
     """The old behaviour (tracker restarted at the end of the hold): through the flat period the law sees a
     2 mm error beside the heading at v = v_min, asks ω_d = Kp e / v_min ≈ 3.4 rad/s, and turns the robot
     far off the move before it starts; P1 (δ = 10 mm) keeps less than 2 mm."""
-    r = _run(align_start=False)
+    r = _run(align_start=False, low_speed="floor")
     assert abs(r["start_heading"] - math.pi / 2) > 1.0
     assert np.max(r["deviation"]) > 0.008
+
+
+@pytest.mark.parametrize("align_start", [True, False])
+def test_the_smooth_low_speed_inverse_does_not_spin_at_a_restart_either(align_start: bool) -> None:
+    """The default law (``low_speed = "smooth"``: 1/v -> v³/(v⁴ + v_min⁴), zero turn rate at rest) answers
+    the same 2 mm error with almost no turn, with or without the hand-over: the robot starts within
+    0.15 rad of the move and stays within 3 mm of x̄."""
+    r = _run(align_start=align_start)
+    assert abs(r["start_heading"] - math.pi / 2) < 0.15
+    assert np.max(r["deviation"]) < 0.003
