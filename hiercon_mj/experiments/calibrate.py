@@ -8,6 +8,16 @@ What is fitted, and how (one robot; :class:`~hiercon_mj.sim.RobotKnobs` names):
   are indistinguishable (both scale the rim speed, and the firmware's measured speed sees neither), so
   the fit gives the *effective* rim-speed factor gain × radius_scale and writes it as ``wheel_gain``
   with ``radius_scale`` = 1.
+  **The gain fit** (``least_squares``, trust-region reflective) uses a central-difference Jacobian over
+  ±1 % of each gain (:data:`FIT_JAC`, :data:`FIT_DIFF_STEP`), also for the covariance below. The replay is
+  a smooth function of the gains only on that scale: on small scales discrete contact events (the chassis
+  rocking onto its caster on a hard reversal, a wheel breaking away from rest) switch one way or the other,
+  so a 1e-5 change of a gain can move a later pose by ~0.1 mm (50 × its smooth effect) — the sum of
+  squares is rough. A forward difference over 1e-3 takes such jumps for slope; its Gauss–Newton steps are
+  rejected, the trust region shrinks and the fit stops on ``xtol`` far from the optimum (on the known-knob
+  runs: errors of 0.003–0.06 with the truth's sum of squares lower than the fit's, so outside the stated
+  intervals in 8 of 38; which runs fail moved with the MuJoCo build). Over ±1 % the jumps are a few per cent
+  of the slope, and a noise-free log is fitted to 1e-4.
 * ``command_latency`` and ``pose_latency`` — the pose fit sees only their sum, the *total delay* (both
   delay the observed motion), found on a grid over whole command periods (the radio sends on its ticks,
   so finer latencies are not identifiable). The measured wheel speeds are not delayed by the pose source,
@@ -74,6 +84,12 @@ ALPHA = 0.01
 MIN_MOVING_S = 2.0
 #: Widest acceptable 95 % half-width of a wheel gain [-]: wider means the log does not excite the gains.
 MAX_GAIN_HALF_WIDTH = 0.05
+#: Finite-difference Jacobian of the gain fit: central differences over ±:data:`FIT_DIFF_STEP` (relative).
+#: The replay is not smooth in the gains on small scales (module docstring, "the gain fit"): a forward
+#: difference at 1e-3 took contact-event jumps for slope and stopped the fit up to 0.06 from the optimum.
+FIT_JAC = "3-point"
+#: Relative step of :data:`FIT_JAC` [-]: ±1 % of a gain, where the residuals are close to linear in it.
+FIT_DIFF_STEP = 1e-2
 
 
 @dataclasses.dataclass
@@ -334,7 +350,7 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
 
     def fit(lat: float, db: float, x0: np.ndarray) -> Any:
         return least_squares(prob.residual, x0, args=(lat, db), bounds=([0.3, 0.3], [2.0, 2.0]),
-                             diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=30)
+                             jac=FIT_JAC, diff_step=FIT_DIFF_STEP, xtol=1e-6, ftol=1e-8, max_nfev=30)
 
     def sse(gains: np.ndarray, lat: float, db: float) -> float:
         r = prob.residual(gains, lat, db)
