@@ -10,9 +10,9 @@ What is fitted, and how (one robot; :class:`~hiercon_mj.sim.RobotKnobs` names):
   with ``radius_scale`` = 1.
   **The gain fit** (``least_squares``, trust-region reflective) uses a central-difference Jacobian over
   ±1 % of each gain (:data:`FIT_JAC`, :data:`FIT_DIFF_STEP`), also for the covariance below. The replay is
-  a smooth function of the gains only on that scale: on small scales discrete contact events (the chassis
-  rocking onto its caster on a hard reversal, a wheel breaking away from rest) switch one way or the other,
-  so a 1e-5 change of a gain can move a later pose by ~0.1 mm (50 × its smooth effect) — the sum of
+  a smooth function of the gains only on that scale: on small scales the contact dynamics around hard
+  reversals and starts from rest switch one way or the other (measured: a 1e-5 change of a gain moved the
+  heading by 0.16 mrad at a reversal and a later pose by ~0.1 mm, 50 × its smooth effect), so the sum of
   squares is rough. A forward difference over 1e-3 takes such jumps for slope; its Gauss–Newton steps are
   rejected, the trust region shrinks and the fit stops on ``xtol`` far from the optimum (on the known-knob
   runs: errors of 0.003–0.06 with the truth's sum of squares lower than the fit's, so outside the stated
