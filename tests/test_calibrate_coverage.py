@@ -8,9 +8,16 @@ command latency 30 ms unless seed % 3 == 0, pose latency 10 ms when seed % 4 == 
 
 The CI test runs 5 of them; the full validation (20 runs, a few minutes) runs with
 ``HIERCON_VALIDATION=1 python -m pytest tests/test_calibrate_coverage.py``. Measured on the full set
-(this project's development machine): 39 of 40 intervals hold the truth; latencies and deadbands are
-right in all 20; the motor noise is never reported where it is absent and found in 5 of 10 runs where
-it is present (a 0.02 motor noise is hard to tell from 3 mm/s of speed noise in 6 s).
+(this project's development machine, 2026-12-18; the same with mujoco 4.1.0 + dm-control 1.0.53 and with
+mujoco 4.0.1 + dm-control 1.0.52): 40 of 40 intervals hold the truth, none refused, the largest error
+2.4 standard errors (the 95 % half-width is t₃ · se = 3.18 se); latencies and deadbands are right in all
+20; the motor noise is never reported where it is absent and found in 6 (4.0.1: 5) of 10 runs where it
+is present (a 0.02 motor noise is hard to tell from 3 mm/s of speed noise in 6 s).
+
+Before the gain fit's central-difference Jacobian (:data:`hiercon_mj.experiments.calibrate.FIT_JAC`) only
+30 of 38 held the truth (one run refused; the CI five: 6 of 8 with mujoco 4.1.0, 7 of 10 with 4.0.1):
+the forward difference stopped the fit on a rough sum of squares up to 0.07 from the optimum, and which
+runs failed moved with the MuJoCo build — this suite's five passed or failed by that chance.
 """
 
 from __future__ import annotations
