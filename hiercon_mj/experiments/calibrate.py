@@ -15,7 +15,7 @@ What is fitted, and how (one robot; :class:`~hiercon_mj.sim.RobotKnobs` names):
   heading by 0.16 mrad at a reversal and a later pose by ~0.1 mm, 50 × its smooth effect), so the sum of
   squares is rough. A forward difference over 1e-3 takes such jumps for slope; its Gauss–Newton steps are
   rejected, the trust region shrinks and the fit stops on ``xtol`` far from the optimum (on the known-knob
-  runs: errors of 0.003–0.06 with the truth's sum of squares lower than the fit's, so outside the stated
+  runs: errors of 0.003–0.07 with the truth's sum of squares lower than the fit's, so outside the stated
   intervals in 8 of 38; which runs fail moved with the MuJoCo build). Over ±1 % the jumps are a few per cent
   of the slope, and a noise-free log is fitted to 1e-4.
 * ``command_latency`` and ``pose_latency`` — the pose fit sees only their sum, the *total delay* (both
