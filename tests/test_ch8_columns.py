@@ -37,3 +37,16 @@ def test_columns_and_holds_up_to(tmp_path: Path) -> None:
     # P1 broke at a = 0.1 (seed 1), so it holds up to 0 only, although a = 0.2 holds again
     assert "| worn | thesis + compensation | 0 | 0.2 | +1.0, -3.0, +1.0 |" in table
     assert (tmp_path / "out" / "columns.png").stat().st_size > 1000
+
+
+def test_command_line_refuses_a_missing_results_file_by_name(tmp_path, capsys) -> None:
+    import pytest
+
+    from hiercon_mj.experiments.ch8_columns import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([str(tmp_path / "out"), str(tmp_path / "nope.csv")])
+    assert exc.value.code == 2 and "nope.csv" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0 and "results" in capsys.readouterr().out

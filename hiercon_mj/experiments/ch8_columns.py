@@ -20,7 +20,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-__all__ = ["column_of", "summarize", "write_columns"]
+__all__ = ["column_of", "main", "summarize", "write_columns"]
 
 
 def _truthy(v: Any) -> bool:
@@ -130,5 +130,22 @@ def write_columns(out_dir: Path, results: list[Path]) -> Path:
     return table
 
 
+def main(argv: list[str] | None = None) -> int:
+    """Command line: ``OUT_DIR RESULTS.csv [RESULTS.csv ...]``; prints the table."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m hiercon_mj.experiments.ch8_columns",
+                                 description="The ch. 8 study's columns (table + figure) from sweep results.")
+    ap.add_argument("out_dir", type=Path, help="where columns.md and columns.png are written")
+    ap.add_argument("results", type=Path, nargs="+", help="the sweeps' results.csv files")
+    args = ap.parse_args(argv)
+    missing = [str(r) for r in args.results if not r.is_file()]
+    if missing:
+        ap.error(f"no such results file: {', '.join(missing)}")
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    print(write_columns(args.out_dir, list(args.results)).read_text())
+    return 0
+
+
 if __name__ == "__main__":  # pragma: no cover
-    print(write_columns(Path(sys.argv[1]), [Path(p) for p in sys.argv[2:]]).read_text())
+    sys.exit(main())
