@@ -63,15 +63,15 @@ def test_truncated_log_keeps_every_flushed_chunk(tmp_path: Path) -> None:
     log = RunLogWriter(path, chunk_size=2048)
     for k in range(3000):
         log.write_robot("a", "wheels", 0.01 * k, {"left": 0.1, "right": 0.2})
-    log._file.flush()  # the process "dies" here: no summary section, no footer
+    log.flush()  # the process "dies" right after this periodic flush: no summary section, no footer
     data = path.read_bytes()
     cut = tmp_path / "cut" / "log.mcap"
     cut.parent.mkdir()
-    cut.write_bytes(data[: len(data) - 100])  # and the last chunk is cut in the middle
+    cut.write_bytes(data[: len(data) - 100])  # and the last record is cut in the middle
     run = read_run(cut.parent)
     assert run.truncated and run.summary is None
     n = len(run.robot("a", "wheels"))
-    assert 2500 < n < 3000
+    assert 2500 < n <= 3000  # every message up to the flush but the chunk the cut went into
     np.testing.assert_allclose(run.robot("a", "wheels").t, 0.01 * np.arange(n))
     log.close()
     assert not read_run(path).truncated and len(read_run(path).robot("a", "wheels")) == 3000

@@ -63,3 +63,32 @@ def test_a_file_cut_before_its_footer_keeps_every_flushed_chunk(tmp_path: Path) 
     cut.write_bytes(path.read_bytes())
     run = read_run(cut)
     assert run.truncated and len(run.robot("a", "pose_true")) == 50
+
+
+def test_threaded_flush_returns_only_when_every_chunk_handed_over_is_written() -> None:
+    """A slow disk (each write sleeps): after ``flush`` returns, every message added before it is in the
+    stream, so a process that dies then loses nothing it flushed."""
+    import time
+
+    class SlowStream(io.BytesIO):
+        def write(self, b) -> int:  # type: ignore[override]
+            time.sleep(0.02)
+            return super().write(b)
+
+    stream = SlowStream()
+    w = McapWriter(stream, chunk_size=256, library="test", threaded=True)
+    ch = w.register_channel("/a", w.register_schema("a", b'{"type":"object"}'))
+    for k in range(200):
+        w.add_message(ch, 1_000_000 * k, json.dumps({"k": k}).encode(), k + 1)
+    w.flush()
+    from mcap.exceptions import EndOfFile
+
+    messages = []
+    try:  # the stream has no footer yet: read to where it ends
+        for r in StreamReader(io.BytesIO(stream.getvalue())).records:
+            if type(r).__name__ == "Message":
+                messages.append(r.log_time)
+    except EndOfFile:
+        pass
+    assert messages == [1_000_000 * k for k in range(200)]
+    w.finish()

@@ -152,10 +152,15 @@ class McapWriter:
             if job is None:
                 return
             if self._error is not None:
+                if isinstance(job, threading.Event):
+                    job.set()
                 continue  # drain: the main thread raises the stored error
             try:
-                if job == "flush":
-                    self._stream.flush()
+                if isinstance(job, threading.Event):  # a flush: everything handed over before it is written
+                    try:
+                        self._stream.flush()
+                    finally:
+                        job.set()
                 else:
                     self._write_chunk(job)
             except BaseException as exc:  # kept for the main thread (raised at its next flush / finish)
@@ -196,11 +201,16 @@ class McapWriter:
         self._message_count += count
 
     def flush(self) -> None:
-        """Write the open chunk (if it holds a message) and flush the stream (on the worker thread, if any:
-        then it is on disk a moment later)."""
+        """Write the open chunk (if it holds a message) and flush the stream. With the worker thread this
+        waits until the worker has written every chunk handed over so far (a process that dies after
+        ``flush`` returns keeps them all); between flushes at most the chunks still queued are lost."""
         self._finalize_chunk()
-        if self._queue is not None:
-            self._queue.put("flush")
+        if self._queue is not None and self._thread is not None and self._thread.is_alive():
+            done = threading.Event()
+            self._queue.put(done)
+            done.wait()
+            if self._error is not None:
+                raise RuntimeError(f"the MCAP writer thread failed: {self._error!r}") from self._error
         else:
             self._stream.flush()
 
