@@ -461,3 +461,33 @@ def test_known_limit_a_transient_part_counts_as_prefix(engine):
     _check_spec_plan(planner, plan)
     assert brute_force_lasso(planner, ("c12",), max_len=7) == 3.0
     assert plan.cost == 4.0
+
+
+def test_a_generalized_hoa_file_keeps_its_marks(tmp_path):
+    """A TGBA written as HOA (Spot's, for GF a & GF b & GF c) plans at the physical optimum 6 of the
+    closed form above, like the formula, through an experiment's ``spec.hoa_file``; the same automaton
+    saved state-based (degeneralized) still gives the literature product's overestimate, and the anchor
+    objective plans on the file's state-based form."""
+    from hiercon_mj.experiment import experiment_from_dict
+    from hiercon_mj.runtime.setup import plan_experiment
+    from hiercon_mj.spec.automaton import load_hoa, save_hoa, translate
+
+    tgba = tmp_path / "tgba.hoa"
+    save_hoa(translate(THREE_GOALS[0], generalized=True), tgba)
+    sba = tmp_path / "sba.hoa"
+    save_hoa(translate(THREE_GOALS[0]), sba)
+    aut = load_hoa(tgba, generalized=True)
+    assert aut.generalized and aut.num_sets == 3
+
+    def plan(path, objective="lasso"):
+        return plan_experiment(experiment_from_dict({
+            "name": "hoa3", "workspace": {"rows": 2, "cols": 3, "labels": GRID3["labels"]},
+            "spec": {"hoa_file": str(path)}, "planning": {"check_transitions": False, "objective": objective},
+            "robots": [{"name": "r", "start": [0.125, 0.125]}],
+        }))
+
+    p = plan(tgba)
+    assert p.cost == 6.0 and evaluate(THREE_GOALS[0], p.word.prefix, p.word.cycle), p.robots["r"].run
+    assert plan(sba).cost > 6.0
+    anchor = plan(tgba, "anchor")
+    assert anchor.cost > 6.0 and evaluate(THREE_GOALS[0], anchor.word.prefix, anchor.word.cycle)

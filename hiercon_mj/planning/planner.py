@@ -364,6 +364,18 @@ class Planner:
             if not path.is_absolute() and base_dir is not None:
                 path = Path(base_dir) / path
             what = load_hoa(path)
+            if planning.objective == "lasso" and engine != "cpsat":
+                # a generalized (TGBA) file keeps its marks where the generalized search applies, as a
+                # formula does; otherwise (fewer than two marks, or a team too large for the exact engines
+                # on "auto") its state-based form is planned on
+                g = load_hoa(path, generalized=True)
+                if g.num_sets >= 2:
+                    try:
+                        return cls(ws, robot_names, g, config=planning, deterministic=spec.deterministic,
+                                   transition_filter=transition_filter, engine=engine)
+                    except PlanningError as exc:
+                        if "generalized Büchi" not in str(exc):
+                            raise
         return cls(ws, robot_names, what, config=planning, deterministic=spec.deterministic,
                    transition_filter=transition_filter, engine=engine)
 

@@ -220,8 +220,11 @@ def translate(formula: str | spot.formula, *, deterministic: bool = False, gener
     return BuchiAutomaton(spot.translate(f, "Buchi", "SBAcc", *det), formula=f)
 
 
-def automaton_from_hoa(text: str) -> BuchiAutomaton:
+def automaton_from_hoa(text: str, *, generalized: bool = False) -> BuchiAutomaton:
     """An automaton from HOA text (any acceptance Spot can turn into state-based Büchi).
+
+    ``generalized``: keep (or make, by Spot's postprocessing) transition-based generalized Büchi
+    acceptance instead, as :func:`translate` does for a formula (a TGBA file keeps its marks).
 
     Raises:
         SpecError: the text is not valid HOA (Spot's message included).
@@ -230,16 +233,16 @@ def automaton_from_hoa(text: str) -> BuchiAutomaton:
         aut = spot.automaton(text if text.endswith("\n") else text + "\n")
     except (RuntimeError, SyntaxError) as exc:
         raise SpecError(f"invalid HOA automaton: {str(exc).strip()}") from None
-    return BuchiAutomaton(aut)
+    return BuchiAutomaton(aut, generalized=generalized)
 
 
-def load_hoa(path: str | Path) -> BuchiAutomaton:
+def load_hoa(path: str | Path, *, generalized: bool = False) -> BuchiAutomaton:
     """:func:`automaton_from_hoa` of a file; missing files are :class:`SpecError` naming the path."""
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise SpecError(f"cannot read HOA file {str(path)!r}: {exc.strerror}") from None
-    return automaton_from_hoa(text)
+    return automaton_from_hoa(text, generalized=generalized)
 
 
 def save_hoa(automaton: BuchiAutomaton, path: str | Path) -> None:
