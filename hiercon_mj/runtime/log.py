@@ -26,7 +26,7 @@ Log format (``log.mcap``)
   in numeric arrays.
 * Chunks are zstd-compressed, at most ~256 KiB, and the writer flushes a chunk to disk at least every
   ``flush_period_s`` (default 1 s) of wall time, so a killed process loses at most that much (the chunks
-  are compressed and written on a worker thread: a moment more). On a normal
+  are compressed and written on a worker thread; a flush waits for it). On a normal
   end, Ctrl-C or an exception the runtime closes the file properly (summary section + footer).
 
 Topics (``{robot}`` is a robot name, as in ``/run/info``'s ``robots``; units: m, rad, s, m/s)::

@@ -224,9 +224,7 @@ class RobotStack:
                 return False
             if gate.target is not None or was_parked:  # a turn or a park ends: the tracker takes over from rest
                 gate.target = None
-                v0 = -self._v_min if self._start_reverse else 0.0  # a held-back start keeps its direction
-                self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, 0.0))
-                self.reversed_moves += self._start_reverse
+                self._start_tracker(self._start_reverse, 0.0)  # a held-back start keeps its direction
             self._start_reverse = False
             return False
         self.parked = False
@@ -254,11 +252,17 @@ class RobotStack:
             return False
         # the move starts from rest: the tracker's dynamic extension restarts in the chosen direction
         gate.target = None
-        e = self.est
-        v0 = -self._v_min if decision.reverse else self._v_min
-        self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, self.vw[1]))
-        self.reversed_moves += bool(decision.reverse)
+        self._start_tracker(bool(decision.reverse), self.vw[1])
         return False
+
+    def _start_tracker(self, reverse: bool, omega: float) -> None:
+        """The feedback law takes over from rest at the estimate, forwards or in reverse: its speed state is
+        seeded at ∓v_min, which the tracker's ``reset`` reads as a start from rest in that direction (v = 0
+        with the smooth low-speed inverse); ``omega`` [rad/s] seeds its turn rate."""
+        e = self.est
+        v0 = -self._v_min if reverse else self._v_min
+        self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, omega))
+        self.reversed_moves += bool(reverse)
 
     def tracker_direction(self) -> int:
         """+1 when the tracker's speed state drives forwards (or it has none), -1 backwards."""
@@ -279,9 +283,7 @@ class RobotStack:
             # the held-back start hands over: the robot faces the move and stands still, the reference is at rest
             self._start_at = None
             gate.target = None
-            v0 = -self._v_min if self._start_reverse else self._v_min
-            self.tracker.reset(UnicycleState(float(e[0]), float(e[1]), float(e[2]), v0, vw[1]))
-            self.reversed_moves += self._start_reverse
+            self._start_tracker(self._start_reverse, vw[1])
             self._start_reverse = False
         if self.parked:
             cmd = UnicycleCommand(0.0, 0.0)  # parked: x_m rests and the plant is at it
