@@ -86,7 +86,13 @@ def _check_plan(planner: Planner, plan) -> None:
         for x, y in zip(a, b, strict=True):
             assert planner.s3.has_edge(x, y)
     assert planner.automaton.accepting_cycle(plan.automaton_suffix, plan.word.cycle)
-    qs = [*plan.automaton_prefix, *plan.automaton_suffix, plan.automaton_suffix[0]]
+    # the automaton's run: prefix, the first passes of the suffix (automaton_laps), then the periodic pass
+    passes = [*plan.automaton_laps, plan.automaton_suffix]
+    run = [*plan.team_prefix, *plan.team_suffix * len(passes), plan.team_suffix[0]]
+    qs = [*plan.automaton_prefix, *itertools.chain(*passes), plan.automaton_suffix[0]]
+    assert all(len(p) == len(plan.team_suffix) for p in passes)
+    if not plan.team_prefix:
+        assert qs[0] in planner.initial_automaton_states(run[0])
     for k, (c, q) in enumerate(zip(run[1:], qs[1:], strict=True)):
         assert q in planner.automaton.successors(qs[k], planner.valuation(c))
 
@@ -248,8 +254,14 @@ def test_three_goals_closed_form_and_the_state_based_overestimate():
     f = THREE_GOALS[0]
     plan = Planner(ws, ["r"], f).plan(("c21",))
     assert plan.cost == 6.0 and plan.team_prefix == [] and len(plan.team_suffix) == 6
-    old = Planner(ws, ["r"], f, generalized=False).plan(("c21",))
+    old = Planner(ws, ["r"], f, generalized=False, config=PlanningConfig(laps=0)).plan(("c21",))
     assert old.cost > 6.0
+    # the lap search finds the optimum with the state-based automaton too: its run counts the goals over
+    # two passes of the same team cycle before it repeats
+    planner = Planner(ws, ["r"], f, generalized=False)
+    sba = planner.plan(("c21",))
+    _check_spec_plan(planner, sba)
+    assert sba.cost == 6.0 and sba.automaton_laps and sba.stats["lap_search"]["improved"]
 
 
 @pytest.mark.parametrize("engine", ENGINES)
@@ -278,7 +290,9 @@ def test_start_in_the_right_automaton_state(engine):
     _check_spec_plan(planner, plan)
     assert plan.cost == 6.0 and plan.team_prefix == []
     assert plan.cost == brute_force_lasso(planner, ("c11",), max_len=7)
-    assert Planner(ws, ["r"], f, engine=engine, generalized=False).plan(("c11",)).cost == 7.0
+    assert Planner(ws, ["r"], f, engine=engine, generalized=False, config=PlanningConfig(laps=0)).plan(
+        ("c11",)).cost == 7.0
+    assert Planner(ws, ["r"], f, engine=engine, generalized=False).plan(("c11",)).cost == 6.0
 
 
 TEAM3_WS = dict(rows=2, cols=2, labels={"c11": "a", "c22": "b", "c12": "c"})
@@ -450,24 +464,59 @@ def test_visit_order_bound_is_below_every_closed_walk(formula):
 
 
 @pytest.mark.parametrize("engine", ENGINES)
-def test_known_limit_a_transient_part_counts_as_prefix(engine):
+def test_a_transient_part_of_the_run_is_walked_on_the_cycle(engine):
     """``F a & GF b`` with β = 0.5 on a 1 x 4 corridor from c12: the physical optimum is the lap c12 c11
-    c12 c13 c14 c13 from the start (6 moves · 0.5 = 3), its first a met on the way. The product cycle must
-    be in the automaton's state after a, so the walk to c11 counts as prefix: 1 + 3 = 4. Asserted as it
-    holds (the module doc's limit of lap-periodic runs); the plan is valid and never below the optimum."""
+    c12 c13 c14 c13 from the start (6 moves · 0.5 = 3), its first a met on the way. A product lasso needs
+    the automaton state after a on every lap, so the walk to c11 counts as prefix: 1 + 3 = 4 (``laps =
+    0``, the literature's product). The lap search plans the team lasso at 3 with the first pass's
+    automaton states in ``automaton_laps``."""
     ws = grid_workspace(1, 4, labels={"c11": "a", "c14": "b"})
-    planner = Planner(ws, ["r"], "F a & G F b", engine=engine, config=PlanningConfig(beta=0.5))
-    plan = planner.plan(("c12",))
-    _check_spec_plan(planner, plan)
-    assert brute_force_lasso(planner, ("c12",), max_len=7) == 3.0
-    assert plan.cost == 4.0
+    assert brute_force_lasso(Planner(ws, ["r"], "F a & G F b", config=PlanningConfig(beta=0.5)), ("c12",), max_len=7) == 3.0
+    product = Planner(ws, ["r"], "F a & G F b", engine=engine, config=PlanningConfig(beta=0.5, laps=0))
+    assert product.plan(("c12",)).cost == 4.0
+    for laps in (1, 2, "auto"):
+        planner = Planner(ws, ["r"], "F a & G F b", engine=engine, config=PlanningConfig(beta=0.5, laps=laps))
+        plan = planner.plan(("c12",))
+        _check_spec_plan(planner, plan)
+        assert plan.cost == 3.0 and plan.team_prefix == [] and len(plan.automaton_laps) == 1, laps
+        assert plan.prefix_cost + 0.5 * plan.suffix_cost == plan.cost
+
+
+# formulas whose accepting run needs k passes of the cycle before it repeats, with their closed-form
+# optimum on the corridor of the test above (β = 0.5, start c12: the lap c12 c11 c12 c13 c14 c13, cost 3)
+# and the product optimum for each lap budget (reading a once more per lap costs a prefix move otherwise)
+TRANSIENTS = [
+    ("F a & G F b", {0: 4.0, 1: 3.0}),
+    ("(!b U a) & G F b", {0: 4.0, 1: 3.0}),
+    ("F G !a & G F b", {0: 2.5, 1: 2.0}),  # never a again: the lap c12 c13 c14 c13, 4 · 0.5
+    ("F(a & X F a) & G F b", {0: 5.0, 1: 3.5, 2: 3.0}),
+    ("F(a & X F(a & X F a)) & G F b", {0: 6.0, 1: 4.0, 2: 3.5, 3: 3.0}),
+]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize(("formula", "by_laps"), TRANSIENTS)
+def test_runs_that_settle_after_k_passes(engine, formula, by_laps):
+    """Each extra pass allowed removes the prefix moves the product charged; ``"auto"`` (Q - 1 passes)
+    reaches the brute-force optimum over team lassos (no automaton)."""
+    ws = grid_workspace(1, 4, labels={"c11": "a", "c14": "b"})
+    start = ("c12",)
+    optimum = brute_force_lasso(Planner(ws, ["r"], formula, config=PlanningConfig(beta=0.5)), start, max_len=8)
+    assert optimum == min(by_laps.values())
+    for laps, cost in [*by_laps.items(), ("auto", optimum)]:
+        planner = Planner(ws, ["r"], formula, engine=engine, config=PlanningConfig(beta=0.5, laps=laps))
+        plan = planner.plan(start)
+        _check_spec_plan(planner, plan)
+        assert plan.cost == cost, (laps, plan.cost)
+        report = plan.stats["lap_search"]
+        assert report["complete"] == (laps == "auto" or laps >= planner.automaton.num_states - 1)
 
 
 def test_a_generalized_hoa_file_keeps_its_marks(tmp_path):
     """A TGBA written as HOA (Spot's, for GF a & GF b & GF c) plans at the physical optimum 6 of the
     closed form above, like the formula, through an experiment's ``spec.hoa_file``; the same automaton
-    saved state-based (degeneralized) still gives the literature product's overestimate, and the anchor
-    objective plans on the file's state-based form."""
+    saved state-based (degeneralized) gets there by the lap search, and the anchor objective (the
+    literature's, no lap search) plans on the file's state-based form above it."""
     from hiercon_mj.experiment import experiment_from_dict
     from hiercon_mj.runtime.setup import plan_experiment
     from hiercon_mj.spec.automaton import load_hoa, save_hoa, translate
@@ -488,6 +537,6 @@ def test_a_generalized_hoa_file_keeps_its_marks(tmp_path):
 
     p = plan(tgba)
     assert p.cost == 6.0 and evaluate(THREE_GOALS[0], p.word.prefix, p.word.cycle), p.robots["r"].run
-    assert plan(sba).cost > 6.0
+    assert plan(sba).cost == 6.0  # its run settles after two passes: the lap search finds the optimum
     anchor = plan(tgba, "anchor")
     assert anchor.cost > 6.0 and evaluate(THREE_GOALS[0], anchor.word.prefix, anchor.word.cycle)

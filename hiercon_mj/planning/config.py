@@ -60,9 +60,19 @@ class PlanningConfig:
         doc="'lasso': the prefix may enter the cycle anywhere (the spec's optimum); 'anchor': the prefix ends"
         " at an accepting state where the cycle starts (P_MAS_TG, LOMAP, the thesis)",
     )
+    laps: int | Literal["auto"] = field(
+        "auto",
+        doc="'lasso': passes of the cycle the automaton's run may take before it repeats (the optimum over"
+        " team lassos whose run settles within them); 'auto': automaton states - 1 where the lap product"
+        " fits (every run of one-lap period); 0: product lassos only",
+    )
     forbid_collisions: bool = field(True, doc="teams: no two robots in one cell")
     forbid_swaps: bool = field(True, doc="teams: no two robots swapping cells in one move")
     check_transitions: bool = field(True, doc="remove transitions that fail the MPC's N-step reachability check")
+
+    def __post_init__(self) -> None:
+        if self.laps != "auto" and (isinstance(self.laps, bool) or not isinstance(self.laps, int) or self.laps < 0):
+            raise ValueError(f"`laps` must be 'auto' or an integer >= 0, got {self.laps!r}")
 
 
 @dataclasses.dataclass(frozen=True)

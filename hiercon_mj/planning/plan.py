@@ -42,12 +42,16 @@ class Plan:
     ``team_prefix`` is empty and ``team_suffix[0]`` is the start). After ``team_suffix[-1]`` the team
     moves to ``team_suffix[0]`` again. ``automaton_prefix``/``automaton_suffix`` are the Büchi states
     *after* reading each configuration's valuation; some state of ``automaton_suffix`` is accepting
-    (``automaton_suffix[0]`` with the ``"anchor"`` objective).
+    (``automaton_suffix[0]`` with the ``"anchor"`` objective). Where the run settles only after some
+    passes of the suffix (:mod:`hiercon_mj.planning.laps`), ``automaton_laps`` holds the states of those
+    first passes and ``automaton_suffix`` those of every later pass; the team moves are the same on
+    every pass.
 
     Attributes:
         robots: robot name → its projection.
         team_prefix, team_suffix: team configurations (cell names in robot order).
         automaton_prefix, automaton_suffix: Büchi states along the run.
+        automaton_laps: Büchi states of the suffix's first passes where they differ (usually empty).
         word: the valuations along the run (robot-indexed and team-level propositions).
         cost: ``prefix_cost + beta * suffix_cost`` (moves, or metres).
         formula: the formula as parsed, in Spot's syntax ('' for an imported automaton).
@@ -69,6 +73,7 @@ class Plan:
     cost_kind: str
     formula: str
     stats: dict[str, Any]
+    automaton_laps: list[list[int]] = dataclasses.field(default_factory=list)
 
     @property
     def robot_names(self) -> tuple[str, ...]:
@@ -92,6 +97,7 @@ class Plan:
             "team_suffix": [list(x) for x in self.team_suffix],
             "automaton_prefix": self.automaton_prefix,
             "automaton_suffix": self.automaton_suffix,
+            "automaton_laps": self.automaton_laps,
             "automaton_states": self.stats.get("automaton_states"),
             "product_states": self.stats.get("product_states"),
             "product_edges": self.stats.get("product_edges"),
@@ -99,4 +105,5 @@ class Plan:
             "time_ms": self.stats.get("time_ms"),
             "lower_bound": self.stats.get("lower_bound"),
             "gap": _finite(self.stats.get("gap")),
+            "lap_search": self.stats.get("lap_search"),
         }

@@ -16,6 +16,7 @@ import networkx as nx
 from hiercon_mj.errors import PlanningError, SpecError
 from hiercon_mj.planning.config import PlanningConfig, SpecConfig, WorkspaceConfig
 from hiercon_mj.planning.decompose import lasso_run, match_goal_formula, solve_decomposed
+from hiercon_mj.planning.laps import refine_laps
 from hiercon_mj.planning.plan import Plan, RobotPlan, Word
 from hiercon_mj.planning.s3 import TransitionFilter, build_s3
 from hiercon_mj.planning.scale import ScaleSolution, solve_cpsat
@@ -265,6 +266,9 @@ class Planner:
             return self._scale_to_plan(scale, (time.perf_counter() - t_start) * 1e3)
         init = self.problem.initial_states(t0, states)
         sol = self._solver()(self.problem, init)
+        lap_report = None
+        if isinstance(sol, LassoSolution) and self.config.objective == "lasso":
+            sol, lap_report = refine_laps(self.problem, init, sol, laps=self.config.laps)
         if not isinstance(sol, LassoSolution):
             why = (
                 "no accepting product state is reachable"
@@ -276,7 +280,12 @@ class Planner:
                 f"cycle ({why}; {sol.product_states} product states explored)"
             )
         elapsed = (time.perf_counter() - t_start) * 1e3
-        return self._to_plan(sol, elapsed)
+        plan = self._to_plan(sol, elapsed)
+        if lap_report is not None:
+            plan.stats["lap_search"] = lap_report.to_json()
+            if lap_report.skipped:  # the physical optimum is not proven: say so
+                plan.stats["optimal"] = False
+        return plan
 
     def _scale_to_plan(self, sol: ScaleSolution, elapsed_ms: float) -> Plan:
         cells = self.team.cells
@@ -312,6 +321,7 @@ class Planner:
             team_suffix=ts,
             automaton_prefix=[int(q) for _, q in sol.prefix],
             automaton_suffix=[int(q) for _, q in sol.cycle],
+            automaton_laps=[list(x) for x in sol.laps],
             word=word,
             cost=sol.cost,
             prefix_cost=sol.prefix_cost,

@@ -101,6 +101,8 @@ class LassoSolution:
 
     The move after ``prefix[-1]`` (if any) enters ``cycle[0]``; the move after ``cycle[-1]`` returns to
     ``cycle[0]``; some state of ``cycle`` is accepting (``cycle[0]`` with the ``"anchor"`` objective).
+    With ``laps`` (a lasso of :mod:`hiercon_mj.planning.laps`) the team walks the cycle's team states
+    from the first pass on, the automaton states of ``cycle`` hold from pass ``len(laps)`` on.
     """
 
     prefix: list[tuple[int, int]]
@@ -112,6 +114,12 @@ class LassoSolution:
     product_edges: int
     candidates_checked: int
     engine: str
+    #: automaton states on the passes of ``cycle`` before its run is periodic (:mod:`.laps`; empty: the
+    #: run is periodic from the first pass), each a list as long as ``cycle``
+    laps: list[list[int]] = dataclasses.field(default_factory=list)
+    #: ``(d0, C)``, ``(T·Q,)`` each, where the engine computed them for every state (the dense engine):
+    #: least prefix cost to each product state and least cost of its accepting closed walk (inf: none)
+    costs: tuple[np.ndarray, np.ndarray] | None = dataclasses.field(default=None, repr=False)
 
 
 @dataclasses.dataclass
@@ -442,7 +450,9 @@ def _generalized_dijkstra(
             return NoLasso(n_acc, n_states, n_edges, engine)
         idx = np.arange(N)
         best_x = int(idx[np.lexsort((idx, d0, total))][0])
+        costs = (d0, np.where(reach, C, np.inf))
     else:
+        costs = None
         G = problem.graph()
         GT = problem.graph_t()
         to = np.array([dijkstra(GT, indices=np.flatnonzero(h), min_only=True) for h in H])
@@ -467,7 +477,9 @@ def _generalized_dijkstra(
     prefix = prefix_of(x)
     _, P = dijkstra(L, indices=x, return_predecessors=True)
     cycle = [v % N for v in _path(P, full * N + x)][:-1]
-    return _finish(problem, prefix, cycle, n_states, n_edges, checked, engine)
+    out = _finish(problem, prefix, cycle, n_states, n_edges, checked, engine)
+    out.costs = costs
+    return out
 
 
 def _visit_order_bound(to: np.ndarray, frm: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -1137,5 +1149,10 @@ def solve_dense(problem: ProductProblem, init: list[int]) -> LassoSolution | NoL
         a = int(via[x])
         cycle_local = [*walk(x, a), *walk(a, x)]
     to_global = lambda v: int(states[v // Q]) * Q + v % Q  # noqa: E731
-    return _finish(problem, [to_global(v) for v in prefix_local], [to_global(v) for v in cycle_local],
-                   n_states, n_edges, len(acc_idx), "dense")
+    out = _finish(problem, [to_global(v) for v in prefix_local], [to_global(v) for v in cycle_local],
+                  n_states, n_edges, len(acc_idx), "dense")
+    flat = (states[:, None] * Q + np.arange(Q)).ravel()  # local -> flat product index
+    d0g, Cg = np.full(team.T * Q, np.inf), np.full(team.T * Q, np.inf)
+    d0g[flat], Cg[flat] = d0, np.where(reach, C, np.inf)
+    out.costs = (d0g, Cg)
+    return out

@@ -1,0 +1,247 @@
+"""Lassos whose accepting run settles after some laps: the optimum over physical lassos, not product ones.
+
+The engines of :mod:`hiercon_mj.planning.search` minimise ``cost(u) + β · cost(v)`` over *product*
+lassos: the automaton state must be the same at the start of every lap of the team cycle ``v``. A team
+lasso ``u · v^ω`` may satisfy the formula although the automaton's run on it changes state on the first
+passes of ``v`` before it repeats, e.g. ``F a & GF b`` with the first ``a`` met on the cycle itself: the
+product charges the walk to that ``a`` as prefix (1 + 0.5 · 6 = 4 on the corridor of the tests) while the
+team lasso that starts its cycle at once costs 0.5 · 6 = 3.
+
+This module searches the lassos whose run settles within ``laps`` passes. Its state is the team state
+and one automaton state per pass, all reading the same moves (the *lap product*, the team with the
+``laps + 1``-fold power of the automaton)::
+
+    (x, q_0, q_1, ..., q_n)  ->  the team walks v once  ->  (x, q_1, ..., q_n, q_n),   n = laps
+
+component ``i`` runs pass ``i`` of ``v`` from ``q_i`` to ``q_(i+1)`` (so pass ``i + 1`` starts where pass
+``i`` ended), and the last component runs the periodic pass from ``q_n`` back to ``q_n`` collecting every
+acceptance mark (a state-based automaton: entering an accepting state is its one mark). The least cost of
+such a walk is a shortest path in the lap product, layered by the marks collected, from
+``(0, x, q_0 .. q_n)`` to ``(full, x, q_1 .. q_n, q_n)``, and the plan's cost is ``d0(x, q_0) + β ·
+cost(v)``, ``d0`` the least cost of a product prefix to ``(x, q_0)``.
+
+Exactness: every such lasso is a team lasso whose word the automaton accepts (the run: prefix, passes
+0 .. n-1, then the periodic pass forever), at the cost it is charged. Conversely, a team lasso ``u·v^ω``
+with an accepting run whose states at the lap starts ``q_0, q_1, ...`` become constant from lap ``n`` on
+with a periodic pass (the same edges on every later lap) is found. With ``laps = 0`` the search is the
+product one. Not covered: runs whose periodic part spans several laps (an automaton counting laps modulo
+2); the cycle ``v^2`` is then found at twice the cost.
+
+Bounds keep it cheap: the periodic component alone is an accepting closed walk from ``(x, q_n)`` in the
+plain product, so :func:`hiercon_mj.planning.search._visit_order_bound` at ``(x, q_n)`` bounds
+``cost(v)``; only start tuples with ``d0(x, q_0) + β · bound < `` the engines' optimum are searched, in the
+order of that bound, each with one Dijkstra limited by the best cost found. Tuples whose components are
+all equal are the engines' own candidates and are skipped. The lap product is built only when some tuple
+passes; above :data:`LAP_LIMIT` layered states it is not built and the result says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+
+from hiercon_mj.planning.search import LassoSolution, ProductProblem, _path, _visit_order_bound
+
+#: The largest lap product (layered states) that is built; above it the search reports ``skipped``.
+LAP_LIMIT = 4_000_000
+
+
+@dataclasses.dataclass
+class LapReport:
+    """What the lap search did.
+
+    Attributes:
+        laps: passes allowed before the run is periodic.
+        complete: ``laps >= Q - 1``: every accepting run of one-lap period is covered (module doc).
+        candidates: start tuples whose bound was below the product optimum.
+        checked: tuples searched (one Dijkstra each).
+        improved: a cheaper lasso was found (its cost is below the product optimum).
+        skipped: why the search did not run although candidates existed (``""``: it ran, or none existed).
+    """
+
+    laps: int
+    complete: bool = True
+    candidates: int = 0
+    checked: int = 0
+    improved: bool = False
+    skipped: str = ""
+
+    def to_json(self) -> dict[str, object]:
+        return dataclasses.asdict(self)
+
+
+def _marked(problem: ProductProblem) -> tuple[np.ndarray, int]:
+    """``(V, Q, Q, J)`` marks and their number: the problem's, or one mark on entering an accepting state."""
+    if problem.marks is not None:
+        return problem.marks, problem.num_sets
+    t = problem.table
+    m = np.where(t, np.where(problem.accepting[None, None, :], 1, 0), -1)
+    return m[..., None].astype(np.int64), 1
+
+
+def lap_marks(table: np.ndarray, marks: np.ndarray, laps: int) -> np.ndarray:
+    """The lap product's automaton: ``(V, Q^(n+1), Q^(n+1), J)`` marks of the tuple ``(q_0 .. q_n)``.
+
+    A tuple moves when every component moves on the same valuation; the marks are the last component's
+    (-1: no move). Tuple index ``Σ q_i · Q^(n - i)`` (``q_0`` most significant).
+    """
+    V, Q = table.shape[0], table.shape[1]
+    J = marks.shape[-1]
+    out = marks
+    for _ in range(laps):
+        S = out.shape[1]
+        out = np.where(table[:, :, None, :, None, None], out[:, None, :, None, :, :], -1)
+        out = out.reshape(V, Q * S, Q * S, J)
+    return out
+
+
+def _lap_problem(problem: ProductProblem, marks: np.ndarray, K: int, laps: int) -> ProductProblem:
+    """The lap product as a :class:`ProductProblem` of the tuple automaton (built once per problem)."""
+    cache = problem.__dict__.setdefault("_lap_problems", {})
+    if laps not in cache:
+        S = problem.Q ** (laps + 1)
+        cache[laps] = ProductProblem(
+            problem.team, np.zeros((1, S, S), dtype=bool), np.zeros(S, dtype=bool), beta=problem.beta,
+            cost=problem.cost, marks=lap_marks(problem.table, marks, laps), num_sets=K,
+        )
+    return cache[laps]
+
+
+def _costs(problem: ProductProblem, init: list[int], marks: np.ndarray, K: int
+           ) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(d0, lb)``: least prefix costs and a lower bound on each state's accepting closed walk (the
+    visit-order bound on the marks' heads); ``lb`` None where some mark is on no edge."""
+    G = problem.graph()
+    d0 = np.asarray(dijkstra(G, indices=init, min_only=True))
+    Q, T = problem.Q, problem.team.T
+    _, d, _ = problem.team_edges()
+    H = np.zeros((K, T * Q), dtype=bool)
+    for q in range(Q):
+        m = marks[problem.team.valuation_ids[d], q][..., None]  # (E, Q, J, 1)
+        e, q2, i = np.nonzero(((m >= 0) & ((m >> np.arange(K)) & 1 == 1)).any(axis=2))
+        H[i, d[e] * Q + q2] = True
+    if not H.any(axis=1).all():
+        return d0, None
+    GT = problem.graph_t()
+    to = np.array([dijkstra(GT, indices=np.flatnonzero(h), min_only=True) for h in H])
+    frm = np.array([dijkstra(G, indices=np.flatnonzero(h), min_only=True) for h in H])
+    return d0, np.maximum(_visit_order_bound(to, frm, H), 0.0)
+
+
+def lap_count(Q: int, K: int, T: int, laps: int | str, limit: int = LAP_LIMIT) -> int:
+    """The passes searched: ``laps``, or for ``"auto"`` the most up to ``Q - 1`` whose lap product
+    (``2^K · T · Q^(laps+1)`` layered states) fits ``limit`` (at least 1).
+
+    Raises:
+        ValueError: ``laps`` neither ``"auto"`` nor an integer >= 0.
+    """
+    if laps == "auto":
+        n = max(Q - 1, 1)
+        while n > 1 and (1 << K) * T * Q ** (n + 1) > limit:
+            n -= 1
+        return n
+    if isinstance(laps, bool) or not isinstance(laps, int) or laps < 0:
+        raise ValueError(f"`laps` must be 'auto' or an integer >= 0, got {laps!r}")
+    return laps
+
+
+def refine_laps(
+    problem: ProductProblem, init: list[int], sol: LassoSolution, *, laps: int | str = "auto",
+    limit: int = LAP_LIMIT,
+) -> tuple[LassoSolution, LapReport]:
+    """The cheapest team lasso whose accepting run settles within ``laps`` passes, if below ``sol``.
+
+    Args:
+        problem: the product data the engine solved (``"lasso"`` objective).
+        init: initial product states (flat indices, as given to the engine).
+        sol: the engine's optimal product lasso.
+        laps: passes of the cycle before the run is periodic (>= 0; 0 returns ``sol``), or ``"auto"``
+            (:func:`lap_count`: ``Q - 1`` where it fits, which covers every run of one-lap period).
+        limit: the largest lap product built (layered states).
+
+    Returns:
+        ``(solution, report)``: ``sol`` itself when nothing cheaper exists, else a :class:`LassoSolution`
+        with ``laps`` set (the automaton states on the passes before the periodic one).
+
+    Raises:
+        ValueError: a bad ``laps``, or the problem's objective is not ``"lasso"``.
+    """
+    if problem.objective != "lasso":
+        raise ValueError(f"the lap search needs the 'lasso' objective, got {problem.objective!r}")
+    Q, T = problem.Q, problem.team.T
+    marks, K = _marked(problem)
+    n = lap_count(Q, K, T, laps, limit)
+    report = LapReport(laps=n, complete=Q == 1 or n >= Q - 1)
+    if n == 0 or Q == 1:
+        return sol, report
+    S = Q ** (n + 1)
+    N = T * S
+    if (1 << K) * N > limit:
+        report.skipped = f"the lap product would have {(1 << K) * N} layered states (limit {limit})"
+        report.complete = False
+        return sol, report
+    beta, best = problem.beta, sol.cost
+    if sol.costs is not None:  # the engine's exact d0 and cycle costs (the periodic pass is such a cycle)
+        d0, cyc = sol.costs
+    else:
+        d0, cyc = _costs(problem, init, marks, K)
+        if cyc is None:
+            return sol, report
+    LB = cyc.reshape(T, Q)
+    D0 = d0.reshape(T, Q)
+    reach = np.isfinite(D0)
+    chains = np.array(list(itertools.product(range(Q), repeat=n + 1)))  # (C, n + 1) start tuples
+    chains = chains[(chains != chains[:, :1]).any(axis=1)]  # all equal: the engine's own candidates
+    bound = D0[:, chains[:, 0]] + beta * LB[:, chains[:, -1]]  # (T, C)
+    xs, cs = np.nonzero(reach[:, chains].all(axis=2) & (bound < best - 1e-9))
+    report.candidates = len(xs)
+    if not len(xs):
+        return sol, report
+    order = np.lexsort((cs, xs, D0[xs, chains[cs, 0]], bound[xs, cs]))
+    xs, cs = xs[order], cs[order]
+    lb, dx = bound[xs, cs], D0[xs, chains[cs, 0]]
+    weights = Q ** np.arange(n, -1, -1)
+    lp = _lap_problem(problem, marks, K, n)
+    L = lp.gen_layered()
+    full = lp.full_mask
+    src = xs * S + chains[cs] @ weights
+    dst = full * N + xs * S + np.concatenate([chains[cs, 1:], chains[cs, -1:]], axis=1) @ weights
+    found = -1
+    chunk = max(1, 4_000_000 // L.shape[0])  # rows of distances held at once
+    k = 0
+    while k < len(src) and lb[k] < best - 1e-9:
+        part = np.arange(k, min(k + chunk, len(src)))
+        part = part[lb[part] < best - 1e-9]
+        D = np.asarray(dijkstra(L, indices=src[part], limit=float((best - dx[part].min()) / beta)))
+        total = dx[part] + beta * D.reshape(len(part), -1)[np.arange(len(part)), dst[part]]
+        report.checked += len(part)
+        j = int(np.argmin(total))
+        if total[j] < best - 1e-9:
+            best, found = float(total[j]), int(part[j])
+        k += chunk
+    if found < 0:
+        return sol, report
+    x, chain = int(xs[found]), [int(q) for q in chains[cs[found]]]
+    _, P = dijkstra(L, indices=int(src[found]), return_predecessors=True)
+    walk = [v % N for v in _path(P, int(dst[found]))][:-1]
+    team_states = [v // S for v in walk]
+    comps = [[(v % S) // int(weights[i]) % Q for v in walk] for i in range(n + 1)]
+    while len(comps) > 1 and comps[-2] == comps[-1]:  # passes equal to the periodic one are periodic
+        comps.pop(-2)
+    _, pred0, _ = dijkstra(problem.graph(), indices=init, min_only=True, return_predecessors=True)
+    prefix = [divmod(p, Q) for p in _path(pred0, x * Q + chain[0])[:-1]]
+    team = problem.team
+    seq = [t for t, _ in prefix] + team_states + [team_states[0]]
+    costs = [team.move_cost(seq[i], seq[i + 1], cost=problem.cost) for i in range(len(seq) - 1)]
+    pc, cc = float(sum(costs[: len(prefix)])), float(sum(costs[len(prefix) :]))
+    report.improved = True
+    refined = LassoSolution(
+        prefix=prefix, cycle=list(zip(team_states, comps[-1], strict=True)), prefix_cost=pc, cycle_cost=cc,
+        cost=pc + beta * cc, product_states=sol.product_states, product_edges=sol.product_edges,
+        candidates_checked=sol.candidates_checked + report.checked, engine=sol.engine,
+        laps=[[int(q) for q in c] for c in comps[:-1]],
+    )
+    return refined, report
