@@ -136,8 +136,8 @@ def test_generalized_automaton_refused_where_state_based_acceptance_is_needed():
     aut = translate("G F a & G F b", generalized=True)
     with pytest.raises(PlanningError, match="generalized Büchi"):
         Planner(ws, ["r"], aut, config=PlanningConfig(objective="anchor"))
-    with pytest.raises(PlanningError, match="generalized Büchi"):
-        Planner(ws, ["r"], aut, engine="cpsat")
+    # the CP-SAT engine takes the generalized automaton (marks on its chosen edges)
+    assert Planner(ws, ["r"], aut, engine="cpsat").plan(("c12",)).cost == 4.0
     # a formula with the anchor objective plans on the state-based automaton
     assert not Planner(ws, ["r"], "G F a & G F b", config=PlanningConfig(objective="anchor")).automaton.generalized
     assert Planner(ws, ["r"], aut).plan(("c12",)).cost == 4.0  # c12 c11 c12 c13, closed form

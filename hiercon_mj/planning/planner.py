@@ -71,13 +71,14 @@ class Planner:
             plan) and ``gap`` in ``Plan.stats``.
         cpsat_time_limit_s: the wall-clock budget of the ``"decompose"`` and ``"cpsat"`` engines [s].
         gap_goal: ``"decompose"`` stops once ``cost / lower_bound - 1 <= gap_goal`` (0: try every shape).
-        generalized: with the ``"lasso"`` objective and an exact or the ``"decompose"`` engine (not
-            ``"cpsat"``, whose model is state-based), plan on Spot's transition-based
-            generalized Büchi automaton when it has two or more acceptance marks (one per GF goal, met in
-            any order: the optimum is then the spec's for G/GF formulas, see
-            :mod:`~hiercon_mj.planning.search`); :attr:`automaton` is that automaton (the runtime tracks
-            its states). Otherwise, or with ``False``, the state-based Büchi automaton. A given
-            :class:`BuchiAutomaton` is used as it is.
+        generalized: with the ``"lasso"`` objective (every engine: the exact ones, ``"decompose"`` and
+            ``"cpsat"``), plan on Spot's transition-based generalized Büchi automaton when it has two or
+            more acceptance marks (one per GF goal, met in any order: the optimum is then the spec's for
+            G/GF formulas, see :mod:`~hiercon_mj.planning.search` and :mod:`~hiercon_mj.planning.scale`);
+            :attr:`automaton` is that automaton (the runtime tracks its states), and ``"auto"`` sizes the
+            search on it (:func:`search_size`). Otherwise, or with ``False``, the state-based Büchi
+            automaton. A given :class:`BuchiAutomaton` is used as it is (generalized only with the
+            ``"lasso"`` objective).
 
     Raises:
         SpecError: a syntax error, or a proposition that no cell (or robot index) can make true.
@@ -123,11 +124,9 @@ class Planner:
             f = parse_formula(spec) if isinstance(spec, str) else spec
             self.formula_text = format_formula(f)
             aut = None
-            if generalized and config.objective == "lasso" and engine != "cpsat":
+            if generalized and config.objective == "lasso":
                 aut = translate(f, deterministic=deterministic, generalized=True)
-                to_cpsat = (engine == "auto" and search_size(self.team.size, aut) > EXACT_LIMIT
-                            and match_goal_formula(f, self.team.R) is None)
-                if aut.num_sets < 2 or to_cpsat:
+                if aut.num_sets < 2:
                     aut = None
             self.automaton = aut if aut is not None else translate(f, deterministic=deterministic)
         self.team.check_propositions(self.automaton.aps, formula=self.formula_text)
@@ -148,11 +147,10 @@ class Planner:
                 f"the decomposition engine needs a formula of the form G !d & ... & GF(l_1 & ... & l_N) & ...,"
                 f" got {self.formula_text!r}"
             )
-        if self.automaton.generalized and (self.engine_used == "cpsat" or config.objective != "lasso"):
+        if self.automaton.generalized and config.objective != "lasso":
             raise PlanningError(
-                "a generalized Büchi automaton needs an exact or the decomposition engine and objective ="
-                f" 'lasso' (got engine"
-                f" {self.engine_used!r}, objective = {config.objective!r})"
+                "a generalized Büchi automaton needs objective = 'lasso' (the 'anchor' objective ends its"
+                f" prefix at an accepting state), got objective = {config.objective!r}"
             )
         if self.engine_used != "exact" and (config.cost != "moves" or config.objective != "lasso"):
             raise PlanningError(
@@ -364,10 +362,10 @@ class Planner:
             if not path.is_absolute() and base_dir is not None:
                 path = Path(base_dir) / path
             what = load_hoa(path)
-            if planning.objective == "lasso" and engine != "cpsat":
-                # a generalized (TGBA) file keeps its marks where the generalized search applies, as a
-                # formula does; otherwise (fewer than two marks, or a team too large for the exact engines
-                # on "auto") its state-based form is planned on
+            if planning.objective == "lasso":
+                # a generalized (TGBA) file keeps its marks where the generalized search applies (every
+                # engine), as a formula does; otherwise (fewer than two marks) its state-based form is
+                # planned on
                 g = load_hoa(path, generalized=True)
                 if g.num_sets >= 2:
                     try:

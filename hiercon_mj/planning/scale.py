@@ -78,16 +78,19 @@ class ScaleSolution:
         return self.cost / self.lower_bound - 1.0 if self.lower_bound > 0 else math.inf
 
 
-def guard_cubes(automaton: BuchiAutomaton) -> list[tuple[int, int, list[tuple[str, bool]]]]:
-    """Every automaton edge as ``(src, dst, cube)`` with one entry per cube of its guard (sum of products).
+def guard_cubes(automaton: BuchiAutomaton) -> list[tuple[int, int, list[tuple[str, bool]], int]]:
+    """Every automaton edge as ``(src, dst, cube, marks)`` with one entry per cube of its guard (sum of products).
 
-    A cube is a list of ``(proposition, polarity)``; an empty cube is ``true``.
+    A cube is a list of ``(proposition, polarity)``; an empty cube is ``true``. ``marks`` is the bitmask of
+    the edge's acceptance marks (Spot's ``e.acc``; used with generalized acceptance). Parallel edges
+    ``q -> q2`` with different marks stay separate entries, so a model may choose between them.
     """
     aut = automaton.aut
     d = aut.get_dict()
     out = []
     for q in range(aut.num_states()):
         for e in aut.out(q):
+            marks = sum(1 << int(m) for m in e.acc.sets())
             f = spot.bdd_to_formula(e.cond, d)
             terms = list(f) if f.kind() == spot.op_Or else [f]
             for term in terms:
@@ -102,7 +105,25 @@ def guard_cubes(automaton: BuchiAutomaton) -> list[tuple[int, int, list[tuple[st
                         cube.append((lit[0].ap_name(), False))
                     else:  # pragma: no cover - Spot's bdd_to_formula gives sums of cubes
                         raise PlanningError(f"unexpected guard {f} on edge {q} -> {e.dst}")
-                out.append((q, int(e.dst), cube))
+                out.append((q, int(e.dst), cube, marks))
+    return out
+
+
+def _drop_dominated(
+    cubes: list[tuple[int, int, list[tuple[str, bool]], int]],
+) -> list[tuple[int, int, list[tuple[str, bool]], int]]:
+    """Without the entries another entry with the same ``(src, dst, cube)`` and a superset of marks covers
+    (never a better choice), and without repeats; the order is kept."""
+    best: dict[tuple, list[int]] = {}
+    for q, q2, cube, m in cubes:
+        best.setdefault((q, q2, tuple(sorted(cube))), []).append(m)
+    out, seen = [], set()
+    for q, q2, cube, m in cubes:
+        key = (q, q2, tuple(sorted(cube)))
+        if any(m2 != m and m2 & m == m for m2 in best[key]) or (key, m) in seen:
+            continue
+        seen.add((key, m))
+        out.append((q, q2, cube, m))
     return out
 
 
@@ -135,10 +156,15 @@ class _Encoding:
 
 def _encode(
     H: int, *, R: int, n: int, s: list[int], hop: np.ndarray, succ: list[list[int]], pred: list[list[int]],
-    label_of: list[str | None], cubes: list[tuple[int, int, list[tuple[str, bool]]]], Q: int, acc: np.ndarray,
-    initial_states: set[int], frac: Fraction, forbid_collisions: bool, forbid_swaps: bool, best_cost: float | None,
+    label_of: list[str | None], cubes: list[tuple[int, int, list[tuple[str, bool]], int]], Q: int, acc: np.ndarray,
+    num_sets: int | None, initial_states: set[int], frac: Fraction, forbid_collisions: bool, forbid_swaps: bool,
+    best_cost: float | None,
 ) -> _Encoding:
-    """The model of the module doc for horizon ``H`` (configurations 0 .. H + 1)."""
+    """The model of the module doc for horizon ``H`` (configurations 0 .. H + 1).
+
+    ``num_sets``: ``None`` for state-based acceptance (``acc``: the accepting states), else the number of
+    acceptance marks of a generalized automaton (the bitmask in each entry of ``cubes``).
+    """
     from ortools.sat.python import cp_model
 
     model = cp_model.CpModel()
@@ -201,11 +227,13 @@ def _encode(
     kk = sum(k * L[k] for k in range(H + 1))
     jj = sum(j * E[j] for j in range(H + 1))
     model.Add(kk <= jj)
+    SEL = []  # SEL[t][e]: step t -> t + 1 takes entry e of ``cubes``
     for t in range(H + 1):
         act = sum(E[t:])  # step t -> t + 1 is part of the lasso
         sel = [model.NewBoolVar("") for _ in cubes]
         model.Add(sum(sel) == act)
-        for v, (q, q2, cube) in zip(sel, cubes, strict=True):
+        SEL.append(sel)
+        for v, (q, q2, cube, _) in zip(sel, cubes, strict=True):
             model.AddImplication(v, Z[t][q])
             model.AddImplication(v, Z[t + 1][q2])
             for ap, val in cube:
@@ -222,14 +250,33 @@ def _encode(
             model.Add(pos[r][k + 1] == loop_pos[r]).OnlyEnforceIf(E[k])
         model.Add(zint[k] == loop_q).OnlyEnforceIf(L[k])
         model.Add(zint[k + 1] == loop_q).OnlyEnforceIf(E[k])
-    # acceptance: an accepting automaton state at some t in [k, j]
-    W = []
-    for t in range(H + 1):
-        w = model.NewBoolVar("")
-        model.Add(sum(L[: t + 1]) - sum(E[:t]) >= 1).OnlyEnforceIf(w)
-        model.Add(sum(Z[t][q] for q in range(Q) if acc[q]) >= 1).OnlyEnforceIf(w)
-        W.append(w)
-    model.AddBoolOr(W)
+    if num_sets is None:
+        # acceptance: an accepting automaton state at some t in [k, j]
+        W = []
+        for t in range(H + 1):
+            w = model.NewBoolVar("")
+            model.Add(sum(L[: t + 1]) - sum(E[:t]) >= 1).OnlyEnforceIf(w)
+            model.Add(sum(Z[t][q] for q in range(Q) if acc[q]) >= 1).OnlyEnforceIf(w)
+            W.append(w)
+        model.AddBoolOr(W)
+    else:
+        # generalized acceptance: for every mark i, some cycle step t in [k, j] takes an edge carrying i
+        cyc = []  # cyc[t] -> k <= t <= j
+        for t in range(H + 1):
+            c = model.NewBoolVar("")
+            model.Add(sum(L[: t + 1]) - sum(E[:t]) >= 1).OnlyEnforceIf(c)
+            cyc.append(c)
+        for i in range(num_sets):
+            carriers = [e for e, entry in enumerate(cubes) if entry[3] >> i & 1]
+            W = []
+            for t in range(H + 1):
+                if not carriers:
+                    break
+                w = model.NewBoolVar("")
+                model.AddImplication(w, cyc[t])
+                model.AddBoolOr([SEL[t][e] for e in carriers]).OnlyEnforceIf(w)
+                W.append(w)
+            model.AddBoolOr(W)  # no edge carries mark i: infeasible (an empty clause)
     # cost · denominator: β (j + 1) + (1 - β) k
     num, den = frac.numerator, frac.denominator
     model.Minimize(num * (jj + 1) + (den - num) * kk)
@@ -273,8 +320,6 @@ def solve_cpsat(
 
     if not beta > 0:
         raise ValueError(f"`beta` must be positive, got {beta!r}")
-    if getattr(automaton, "generalized", False):
-        raise ValueError("the CP-SAT lasso model needs a state-based Büchi automaton")
     t_begin = time.perf_counter()
     cells = list(s3.nodes)
     n = len(cells)
@@ -285,7 +330,12 @@ def solve_cpsat(
     pred = [sorted(index[u] for u in s3.predecessors(c)) for c in cells]
     label_of = [s3.nodes[c].get("label") for c in cells]
     labels = {lab for lab in label_of if lab is not None}
-    cubes = [(q, q2, cube) for q, q2, cube in guard_cubes(automaton) if _possible(cube, labels, R)]
+    generalized = bool(getattr(automaton, "generalized", False))
+    cubes = [(q, q2, cube, m if generalized else 0) for q, q2, cube, m in guard_cubes(automaton)
+             if _possible(cube, labels, R)]
+    if generalized:
+        cubes = _drop_dominated(cubes)
+    num_sets = int(automaton.num_sets) if generalized else None
     Q = automaton.num_states
     acc = automaton.accepting_states
     dist = nx.all_pairs_shortest_path_length(nx.DiGraph(s3))
@@ -309,10 +359,10 @@ def solve_cpsat(
         if remaining <= 0.05:
             break
         t0 = time.perf_counter()
-        t0 = time.perf_counter()
         enc = _encode(H, R=R, n=n, s=s, hop=hop, succ=succ, pred=pred, label_of=label_of, cubes=cubes, Q=Q,
-                      acc=acc, initial_states=initial_states, frac=frac, forbid_collisions=forbid_collisions,
-                      forbid_swaps=forbid_swaps, best_cost=None if best is None else best.cost)
+                      acc=acc, num_sets=num_sets, initial_states=initial_states, frac=frac,
+                      forbid_collisions=forbid_collisions, forbid_swaps=forbid_swaps,
+                      best_cost=None if best is None else best.cost)
         model, X, Z, L, E, den = enc.model, enc.X, enc.Z, enc.L, enc.E, enc.den
         build_ms += (time.perf_counter() - t0) * 1e3
         solver = cp_model.CpSolver()
