@@ -3,23 +3,36 @@
 The exact engines (:mod:`hiercon_mj.planning.search`) enumerate team states, ``n^N`` of them: 10 robots
 on a 10 × 10 grid are 10^20. This engine never does. It encodes "a lasso of at most ``H + 1`` team moves
 whose word the Büchi automaton accepts" as a CP-SAT model and lets CP-SAT minimise the same objective as
-the exact engines (``"lasso"``: the prefix may enter the cycle anywhere, unit moves)::
+the exact engines (``"lasso"``: the prefix may enter the cycle anywhere, unit moves), on a state-based or
+on a transition-based generalized Büchi automaton (Spot's TGBA, the planner's default for formulas with two
+or more acceptance marks, e.g. one per GF goal; :mod:`hiercon_mj.planning.search`)::
 
     x[r, t, c]   robot r in cell c at step t = 0 .. H + 1 (one-hot; only cells within t moves of its start)
     moves        x[r, t+1, c'] -> OR of x[r, t, c] over the S3 predecessors c of c' (and the converse)
     collisions   at most one robot per cell and step; swaps: no robots r, r' with c -> c' and c' -> c
     automaton    z[t, q] one-hot; for an active step t (t <= j) exactly one (edge, cube of its guard) whose
-                 literals hold on the valuation of step t + 1, from z[t] to z[t + 1]; z[0] in the given states
+                 literals hold on the valuation of step t + 1, from z[t] to z[t + 1]; z[0] in the given states.
+                 Parallel edges q -> q2 with different marks are separate choices (an entry whose marks
+                 another entry with the same edge ends and cube covers is dropped: never better)
     lasso        loop start k, last step j (k <= j), the configuration and automaton state at j + 1 equal
-                 those at k, and some z[t] with k <= t <= j accepting
+                 those at k, and the cycle steps k <= t <= j accept:
+                 state-based: some z[t] accepting;
+                 generalized: for every mark i in 0 .. num_sets - 1 some step t whose chosen edge carries i
+                 (no marks, acceptance ``t``: every cycle)
     cost         k + β (j + 1 - k)  (prefix moves + β · cycle moves)
 
 Guards come from Spot's BDDs as sums of cubes over robot-indexed (``b_i``) and team-level (``b``)
 propositions; ``b_i`` is the sum of x over robot i's b-cells, ``b`` the OR over robots.
 
+A solution is a product lasso (team configurations and automaton states, the cycle closing on both)
+whose cycle meets the acceptance condition, and every such lasso of at most ``H + 1`` moves is a solution,
+so the optimum over all horizons is the exact engines' on the same automaton (with the TGBA, the
+equivalent forms of ``GF a & GF b & GF c`` get the same cost, as there).
+
 **The bound.** CP-SAT reports a lower bound on the objective *within the horizon*. Every lasso longer
-than the horizon has ``j + 1 >= H + 2`` moves and so costs at least ``min(1, β) · (H + 2)``. The bound
-reported for *all* plans is the smaller of the two, so it is valid for every plan; the engine chooses
+than the horizon has ``j + 1 >= H + 2`` moves and so costs at least ``min(1, β) · (H + 2)`` (whatever the
+acceptance: the argument counts moves only). The bound reported for *all* plans is the smaller of the
+two, so it is valid for every plan; the engine chooses
 ``H`` such that the second term is not the smaller one whenever it can (a horizon that cannot hold any
 lasso proves ``cost >= min(1, β) · (H + 2)`` and the horizon grows).
 """
@@ -303,7 +316,8 @@ def solve_cpsat(
 
     Args:
         s3: the cell graph (nodes with ``label``; self-loops = stays).
-        automaton: the Büchi automaton over robot-indexed and team-level propositions.
+        automaton: the Büchi automaton over robot-indexed and team-level propositions: state-based, or
+            transition-based generalized (``automaton.generalized``: marks on edges, module doc).
         start: one cell name per robot.
         initial_states: automaton states after reading the start configuration.
         beta: weight of the cycle (> 0).
