@@ -13,6 +13,7 @@ import itertools
 
 import numpy as np
 import pytest
+import spot
 
 from hiercon_mj.errors import PlanningError
 from hiercon_mj.planning import Planner, grid_workspace
@@ -471,7 +472,8 @@ def test_a_transient_part_of_the_run_is_walked_on_the_cycle(engine):
     0``, the literature's product). The lap search plans the team lasso at 3 with the first pass's
     automaton states in ``automaton_laps``."""
     ws = grid_workspace(1, 4, labels={"c11": "a", "c14": "b"})
-    assert brute_force_lasso(Planner(ws, ["r"], "F a & G F b", config=PlanningConfig(beta=0.5)), ("c12",), max_len=7) == 3.0
+    oracle = Planner(ws, ["r"], "F a & G F b", config=PlanningConfig(beta=0.5))
+    assert brute_force_lasso(oracle, ("c12",), max_len=7) == 3.0
     product = Planner(ws, ["r"], "F a & G F b", engine=engine, config=PlanningConfig(beta=0.5, laps=0))
     assert product.plan(("c12",)).cost == 4.0
     for laps in (1, 2, "auto"):
@@ -540,3 +542,36 @@ def test_a_generalized_hoa_file_keeps_its_marks(tmp_path):
     assert plan(sba).cost == 6.0  # its run settles after two passes: the lap search finds the optimum
     anchor = plan(tgba, "anchor")
     assert anchor.cost > 6.0 and evaluate(THREE_GOALS[0], anchor.word.prefix, anchor.word.cycle)
+
+
+def _random_instance(seed: int):
+    rng = np.random.default_rng(seed)
+    rows, cols = [(1, 3), (1, 4), (2, 2), (2, 3)][seed % 4]
+    names = [f"c{i}{j}" for i in range(1, rows + 1) for j in range(1, cols + 1)]
+    a, b = rng.choice(names, 2, replace=False)
+    start = (str(rng.choice(names)),)
+    formula = str(next(iter(spot.randltl(["a", "b"], 1, seed=seed, tree_size=12))))
+    return grid_workspace(rows, cols, labels={str(a): "a", str(b): "b"}), start, formula, [0.5, 1.0, 2.0][seed % 3]
+
+
+def test_random_formulas_reach_the_team_lasso_optimum():
+    """Spot's random formulas over a and b on 1 x 3 ... 2 x 3 grids: the plan (lap search on, the default)
+    costs what the brute-force search over team lassos finds (no automaton), never more than the product
+    lasso (laps = 0), and on several of them less (the transient parts of random formulas)."""
+    improved = checked = 0
+    for seed in range(150):
+        ws, start, formula, beta = _random_instance(seed)
+        planner = Planner(ws, ["r"], formula, config=PlanningConfig(beta=beta, check_transitions=False))
+        try:
+            plan = planner.plan(start)
+        except PlanningError:
+            continue
+        _check_spec_plan(planner, plan)
+        product = Planner(ws, ["r"], formula, config=PlanningConfig(beta=beta, check_transitions=False, laps=0))
+        p0 = product.plan(start)
+        assert plan.cost <= p0.cost + 1e-9, (seed, formula)
+        improved += plan.cost < p0.cost - 1e-9
+        if len(plan.team_prefix) + len(plan.team_suffix) <= 7:
+            assert plan.cost == pytest.approx(brute_force_lasso(planner, start, max_len=7)), (seed, formula)
+            checked += 1
+    assert checked >= 80 and improved >= 8, (checked, improved)

@@ -136,7 +136,10 @@ def _check_plan(planner: Planner, plan, formula: str) -> None:
         assert planner.automaton.accepting(plan.automaton_suffix[0])
     else:
         assert planner.automaton.accepting_cycle(plan.automaton_suffix, plan.word.cycle)
-    qs = [*plan.automaton_prefix, *plan.automaton_suffix, plan.automaton_suffix[0]]
+    # the automaton's run: prefix, the suffix's first passes (automaton_laps, the lap search), periodic pass
+    passes = [*plan.automaton_laps, plan.automaton_suffix]
+    run = [*plan.team_prefix, *plan.team_suffix * len(passes), plan.team_suffix[0]]
+    qs = [*plan.automaton_prefix, *itertools.chain(*passes), plan.automaton_suffix[0]]
     for k, (c, q) in enumerate(zip(run[1:], qs[1:], strict=True)):
         assert q in planner.automaton.successors(qs[k], planner.valuation(c))
 
@@ -165,8 +168,10 @@ ENGINE_COSTS = [
 @pytest.mark.parametrize("formula", FORMULAS_1)
 def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, formula, beta, cost, objective):
     ws = grid_workspace(rows, cols, labels=labels)
-    cfg = PlanningConfig(beta=beta, cost=cost, objective=objective)
-    planner = Planner(ws, ["r"], formula, config=cfg, engine=engine, generalized=False)  # the oracle's product
+    # the oracle's product, and its product lassos (laps = 0: no lap search; test_planning_objective.py
+    # checks the lap search against team lassos)
+    cfg = PlanningConfig(beta=beta, cost=cost, objective=objective, laps=0)
+    planner = Planner(ws, ["r"], formula, config=cfg, engine=engine, generalized=False)
     start = ("c12",)
     expected = brute_force_cost(planner, start)
     if not np.isfinite(expected):
@@ -184,7 +189,7 @@ def test_single_robot_optimal_against_brute_force(engine, rows, cols, labels, fo
 @pytest.mark.parametrize("objective", ["lasso", "anchor"])
 def test_two_robots_optimal_against_brute_force(engine, formula, swaps, objective):
     ws = grid_workspace(1, 3, labels={"c11": "a", "c13": "b"})
-    cfg = PlanningConfig(forbid_swaps=swaps, check_transitions=False, objective=objective)
+    cfg = PlanningConfig(forbid_swaps=swaps, check_transitions=False, objective=objective, laps=0)
     planner = Planner(ws, ["r1", "r2"], formula, config=cfg, engine=engine, generalized=False)
     start = ("c12", "c13")
     expected = brute_force_cost(planner, start)
@@ -303,7 +308,7 @@ def test_engines_agree_on_larger_teams_with_swaps_and_edge_counts(rows, cols, la
 
 def test_swaps_forbidden_collisions_allowed_uses_a_correct_engine():
     ws = grid_workspace(1, 3, labels={"c11": "a", "c13": "b"})
-    cfg = PlanningConfig(forbid_collisions=False, forbid_swaps=True)
+    cfg = PlanningConfig(forbid_collisions=False, forbid_swaps=True, laps=0)
     f = "G F (a_1 & b_2) & G F (b_1 & a_2)"
     start = ("c12", "c12")
     for engine in ("auto", "explicit", "dense"):

@@ -64,6 +64,16 @@ def _main(args: argparse.Namespace) -> int:
         f" ({plan.cost_kind}); lower bound {plan.stats['lower_bound']:g}, gap {plan.stats['gap']:.3g}"
         f" ({'optimal' if plan.stats.get('optimal') else 'certified bound'})"
     )
+    laps = plan.stats.get("lap_search")
+    if laps:
+        what = (f"cheaper than the product lasso's {laps['product_cost']:g}" if laps["improved"]
+                else "no cheaper one")
+        cover = "every run of one-pass period" if laps["complete"] else "not every run"
+        skipped = f"; not searched: {laps['skipped']}" if laps["skipped"] else ""
+        print(f"lap search: runs settling within {laps['laps']} pass(es) of the suffix ({cover}): {what}"
+              f"{skipped}")
+        for k, states in enumerate(plan.automaton_laps):
+            print(f"  automaton on pass {k + 1} of the suffix: {states}, then {plan.automaton_suffix}")
     for name, r in plan.robots.items():
         print(f"  {name}: prefix {r.prefix}")
         print(f"  {' ' * len(name)}  suffix {r.suffix}  (repeated)")

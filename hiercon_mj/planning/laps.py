@@ -32,7 +32,8 @@ plain product, so :func:`hiercon_mj.planning.search._visit_order_bound` at ``(x,
 ``cost(v)``; only start tuples with ``d0(x, q_0) + β · bound < `` the engines' optimum are searched, in the
 order of that bound, each with one Dijkstra limited by the best cost found. Tuples whose components are
 all equal are the engines' own candidates and are skipped. The lap product is built only when some tuple
-passes; above :data:`LAP_LIMIT` layered states it is not built and the result says so.
+passes; above :data:`LAP_LIMIT` layered states (or :data:`EDGES_PER_STATE` times as many edges) it is
+not built and the result says so (``"auto"`` first lowers the passes searched).
 """
 
 from __future__ import annotations
@@ -41,12 +42,15 @@ import dataclasses
 import itertools
 
 import numpy as np
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from hiercon_mj.planning.search import LassoSolution, ProductProblem, _path, _visit_order_bound
 
 #: The largest lap product (layered states) that is built; above it the search reports ``skipped``.
 LAP_LIMIT = 4_000_000
+#: ... and its edges: at most this many per state of the limit.
+EDGES_PER_STATE = 4
 
 
 @dataclasses.dataclass
@@ -56,6 +60,7 @@ class LapReport:
     Attributes:
         laps: passes allowed before the run is periodic.
         complete: ``laps >= Q - 1``: every accepting run of one-lap period is covered (module doc).
+        product_cost: the engine's (product-lasso) optimum the search started from.
         candidates: start tuples whose bound was below the product optimum.
         checked: tuples searched (one Dijkstra each).
         improved: a cheaper lasso was found (its cost is below the product optimum).
@@ -64,6 +69,7 @@ class LapReport:
 
     laps: int
     complete: bool = True
+    product_cost: float = float("nan")
     candidates: int = 0
     checked: int = 0
     improved: bool = False
@@ -82,31 +88,74 @@ def _marked(problem: ProductProblem) -> tuple[np.ndarray, int]:
     return m[..., None].astype(np.int64), 1
 
 
-def lap_marks(table: np.ndarray, marks: np.ndarray, laps: int) -> np.ndarray:
-    """The lap product's automaton: ``(V, Q^(n+1), Q^(n+1), J)`` marks of the tuple ``(q_0 .. q_n)``.
+def _tuple_edges(table: np.ndarray, marks: np.ndarray, laps: int) -> list[tuple[np.ndarray, ...]]:
+    """Per valuation ``v``: the lap product automaton's edges ``(src, dst, mask)`` between tuples.
 
-    A tuple moves when every component moves on the same valuation; the marks are the last component's
-    (-1: no move). Tuple index ``Σ q_i · Q^(n - i)`` (``q_0`` most significant).
+    A tuple ``(q_0 .. q_n)`` (index ``Σ q_i · Q^(n - i)``, ``q_0`` most significant) moves when every
+    component moves on ``v``; the mask is the last component's edge's (parallel edges kept apart).
     """
-    V, Q = table.shape[0], table.shape[1]
-    J = marks.shape[-1]
-    out = marks
-    for _ in range(laps):
-        S = out.shape[1]
-        out = np.where(table[:, :, None, :, None, None], out[:, None, :, None, :, :], -1)
-        out = out.reshape(V, Q * S, Q * S, J)
+    Q = table.shape[1]
+    out = []
+    for v in range(table.shape[0]):
+        q, q2, j = np.nonzero(marks[v] >= 0)
+        src, dst, msk = q, q2, marks[v][q, q2, j]
+        a, a2 = np.nonzero(table[v])
+        S = Q
+        for _ in range(laps):  # prepend an approach component: every pair of its edge and a tuple edge
+            k = len(src)
+            src = np.repeat(a, k) * S + np.tile(src, len(a))
+            dst = np.repeat(a2, k) * S + np.tile(dst, len(a))
+            msk = np.tile(msk, len(a))
+            S *= Q
+        out.append((src.astype(np.int64), dst.astype(np.int64), msk.astype(np.int64)))
     return out
 
 
-def _lap_problem(problem: ProductProblem, marks: np.ndarray, K: int, laps: int) -> ProductProblem:
-    """The lap product as a :class:`ProductProblem` of the tuple automaton (built once per problem)."""
-    cache = problem.__dict__.setdefault("_lap_problems", {})
-    if laps not in cache:
-        S = problem.Q ** (laps + 1)
-        cache[laps] = ProductProblem(
-            problem.team, np.zeros((1, S, S), dtype=bool), np.zeros(S, dtype=bool), beta=problem.beta,
-            cost=problem.cost, marks=lap_marks(problem.table, marks, laps), num_sets=K,
-        )
+def lap_edges(problem: ProductProblem, marks: np.ndarray, laps: int) -> int:
+    """Edges of one layer of the lap product: team moves times the tuple edges of the target's valuation."""
+    _, d, _ = problem.team_edges()
+    V = problem.table.shape[0]
+    per_v = np.bincount(problem.team.valuation_ids[d], minlength=V).astype(float)
+    approach = problem.table.reshape(V, -1).sum(axis=1).astype(float)
+    last = (marks >= 0).reshape(V, -1).sum(axis=1).astype(float)
+    return int((per_v * approach**laps * last).sum())
+
+
+def _lap_graph(problem: ProductProblem, marks: np.ndarray, K: int, laps: int) -> csr_matrix:
+    """The lap product layered by the marks collected, ``(2^K · T · S, same)`` CSR (built once per problem).
+
+    Index ``M · N + t · S + s`` for layer ``M``, team state ``t`` and tuple ``s``, ``N = T · S``; an edge
+    with mask ``m`` goes from layer ``M`` to ``M | m``. 0 m stays are stored zeros (edges for scipy).
+    """
+    cache = problem.__dict__.setdefault("_lap_graphs", {})
+    if laps in cache:
+        return cache[laps]
+    S = problem.Q ** (laps + 1)
+    N = problem.team.T * S
+    Lk = 1 << K
+    ts, td, tw = problem.team_edges()
+    vid = problem.team.valuation_ids[td]
+    rows, cols, data, masks = [], [], [], []
+    for v, (src, dst, msk) in enumerate(_tuple_edges(problem.table, marks, laps)):
+        e = np.flatnonzero(vid == v)
+        if not len(e) or not len(src):
+            continue
+        k = len(src)
+        rows.append(np.repeat(ts[e], k) * S + np.tile(src, len(e)))
+        cols.append(np.repeat(td[e], k) * S + np.tile(dst, len(e)))
+        data.append(np.repeat(tw[e], k))
+        masks.append(np.tile(msk, len(e)))
+    if rows:
+        r, c, w, m = (np.concatenate(x) for x in (rows, cols, data, masks))
+    else:
+        r = c = m = np.zeros(0, dtype=np.int64)
+        w = np.zeros(0)
+    M = np.arange(Lk)[:, None]
+    R = (M * N + r[None, :]).ravel()
+    C = ((M | m[None, :]) * N + c[None, :]).ravel()
+    W = np.tile(w, Lk)
+    _, first = np.unique(R * (Lk * N) + C, return_index=True)  # parallel edges: one (same move, same cost)
+    cache[laps] = csr_matrix((W[first], (R[first], C[first])), shape=(Lk * N, Lk * N))
     return cache[laps]
 
 
@@ -131,21 +180,30 @@ def _costs(problem: ProductProblem, init: list[int], marks: np.ndarray, K: int
     return d0, np.maximum(_visit_order_bound(to, frm, H), 0.0)
 
 
-def lap_count(Q: int, K: int, T: int, laps: int | str, limit: int = LAP_LIMIT) -> int:
-    """The passes searched: ``laps``, or for ``"auto"`` the most up to ``Q - 1`` whose lap product
-    (``2^K · T · Q^(laps+1)`` layered states) fits ``limit`` (at least 1).
+def lap_size(problem: ProductProblem, marks: np.ndarray, K: int, laps: int) -> tuple[int, int]:
+    """``(states, edges)`` of the layered lap product for ``laps`` passes (``2^K`` layers)."""
+    return (1 << K) * problem.team.T * problem.Q ** (laps + 1), (1 << K) * lap_edges(problem, marks, laps)
+
+
+def lap_count(problem: ProductProblem, marks: np.ndarray, K: int, laps: int | str, limit: int = LAP_LIMIT) -> int:
+    """The passes searched: ``laps``, or for ``"auto"`` the most up to ``Q - 1`` whose lap product fits
+    ``limit`` (:func:`lap_size`: states, and edges / :data:`EDGES_PER_STATE`), at least 1.
 
     Raises:
         ValueError: ``laps`` neither ``"auto"`` nor an integer >= 0.
     """
     if laps == "auto":
-        n = max(Q - 1, 1)
-        while n > 1 and (1 << K) * T * Q ** (n + 1) > limit:
+        n = max(problem.Q - 1, 1)
+        while n > 1 and not _fits(lap_size(problem, marks, K, n), limit):
             n -= 1
         return n
     if isinstance(laps, bool) or not isinstance(laps, int) or laps < 0:
         raise ValueError(f"`laps` must be 'auto' or an integer >= 0, got {laps!r}")
     return laps
+
+
+def _fits(size: tuple[int, int], limit: int) -> bool:
+    return size[0] <= limit and size[1] <= EDGES_PER_STATE * limit
 
 
 def refine_laps(
@@ -173,14 +231,15 @@ def refine_laps(
         raise ValueError(f"the lap search needs the 'lasso' objective, got {problem.objective!r}")
     Q, T = problem.Q, problem.team.T
     marks, K = _marked(problem)
-    n = lap_count(Q, K, T, laps, limit)
-    report = LapReport(laps=n, complete=Q == 1 or n >= Q - 1)
+    n = lap_count(problem, marks, K, laps, limit)
+    report = LapReport(laps=n, complete=Q == 1 or n >= Q - 1, product_cost=float(sol.cost))
     if n == 0 or Q == 1:
         return sol, report
     S = Q ** (n + 1)
     N = T * S
-    if (1 << K) * N > limit:
-        report.skipped = f"the lap product would have {(1 << K) * N} layered states (limit {limit})"
+    size = lap_size(problem, marks, K, n)
+    if not _fits(size, limit):
+        report.skipped = f"the lap product would have {size[0]} states and {size[1]} edges (limit {limit} states)"
         report.complete = False
         return sol, report
     beta, best = problem.beta, sol.cost
@@ -204,9 +263,8 @@ def refine_laps(
     xs, cs = xs[order], cs[order]
     lb, dx = bound[xs, cs], D0[xs, chains[cs, 0]]
     weights = Q ** np.arange(n, -1, -1)
-    lp = _lap_problem(problem, marks, K, n)
-    L = lp.gen_layered()
-    full = lp.full_mask
+    L = _lap_graph(problem, marks, K, n)
+    full = (1 << K) - 1
     src = xs * S + chains[cs] @ weights
     dst = full * N + xs * S + np.concatenate([chains[cs, 1:], chains[cs, -1:]], axis=1) @ weights
     found = -1

@@ -42,14 +42,15 @@ Two objectives (``objective``):
   propositional; also the forms Spot simplifies to it: ``GF(a & XF(b & XF c))``, ``G(F a & F b & F
   c)``, ...) is deterministic with one state, so the run on any word is lap-periodic: exact, for every
   start. (The tests also find the brute-force optimum with a nondeterministic 3-state TGBA of an
-  equivalent formula.) Limits: an automaton whose accepting runs
-  on the optimal ``v^ω`` change state from lap to lap (e.g. one that remembers the parity of laps), or
-  need a transient part of ``v`` before settling (``F a & GF b``: the walk to the first ``a`` counts
-  as prefix, although the physical lasso could start its cycle there), can still give a cost above the
-  physical optimum; removing that needs the automaton's behaviour over whole laps (a product with maps
-  ``Q → 2^Q`` along the cycle), not done. The ``"anchor"`` objective keeps the state-based automaton; the
-  CP-SAT engine (:mod:`~hiercon_mj.planning.scale`) plans on the same TGBA, a mark per chosen edge of its
-  cycle, and so reaches the same optimum.
+  equivalent formula.) Runs that are not lap-periodic from the first pass — a transient part of ``v``
+  before the run settles (``F a & GF b``: the first ``a`` met on the cycle itself), a state-based
+  automaton counting goals in a fixed order over two passes — are the planner's next step,
+  :mod:`hiercon_mj.planning.laps`: it searches the team × ``Q^(n+1)`` lap product for lassos whose run
+  settles within ``n`` passes (default ``Q - 1``: every run whose periodic part is one pass) and replaces
+  the engine's lasso where that is cheaper. Left: runs whose periodic part spans several passes (an
+  automaton that counts laps modulo 2), found at the cost of the repeated cycle. The ``"anchor"``
+  objective keeps the state-based automaton and no lap search; the CP-SAT engine
+  (:mod:`~hiercon_mj.planning.scale`) plans on the same TGBA, a mark per chosen edge of its cycle.
 * ``"anchor"`` (the literature's: P_MAS_TG, LOMAP, thesis algorithm 5.1): the prefix ends at an accepting
   state ``a`` and the cycle starts there, ``cost = min over a ∈ A of d0(a) + β · cyc(a)``. Kept for the
   comparison with the thesis; it is never below the ``"lasso"`` optimum.
