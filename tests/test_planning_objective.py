@@ -575,3 +575,26 @@ def test_random_formulas_reach_the_team_lasso_optimum():
             assert plan.cost == pytest.approx(brute_force_lasso(planner, start, max_len=7)), (seed, formula)
             checked += 1
     assert checked >= 80 and improved >= 8, (checked, improved)
+
+
+TEAM_TRANSIENTS = [  # 2 robots on 2 x 3 (a at c11, b at c23) from c12, c22, β = 0.5: product / team lasso
+    ("F a_1 & G F b_2", 1.5, 1.0),
+    ("(!b_1 U a_2) & G F b_1", 2.5, 2.0),
+    ("F a_1 & F a_2 & G F b_2", 5.0, 3.0),  # 5 automaton states: up to 4 passes
+    ("F G !a_2 & G F a & G F b_1", 4.0, 3.0),
+]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize(("formula", "product_cost", "team_cost"), TEAM_TRANSIENTS)
+def test_team_transients_reach_the_team_lasso_optimum(engine, formula, product_cost, team_cost):
+    ws = grid_workspace(2, 3, labels={"c11": "a", "c23": "b"})
+    start = ("c12", "c22")
+    costs = {}
+    for laps in (0, "auto"):
+        planner = Planner(ws, ["r1", "r2"], formula, engine=engine, config=PlanningConfig(beta=0.5, laps=laps))
+        plan = planner.plan(start)
+        _check_spec_plan(planner, plan)
+        costs[laps] = plan.cost
+    assert costs == {0: product_cost, "auto": team_cost}
+    assert brute_force_lasso(planner, start, max_len=6) == team_cost
