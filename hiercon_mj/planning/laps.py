@@ -1,4 +1,4 @@
-"""Lassos whose accepting run settles after some laps: the optimum over physical lassos, not product ones.
+"""Lassos whose accepting run settles after some passes: the optimum over team lassos, not product ones.
 
 The engines of :mod:`hiercon_mj.planning.search` minimise ``cost(u) + β · cost(v)`` over *product*
 lassos: the automaton state must be the same at the start of every lap of the team cycle ``v``. A team
@@ -21,17 +21,25 @@ such a walk is a shortest path in the lap product, layered by the marks collecte
 cost(v)``, ``d0`` the least cost of a product prefix to ``(x, q_0)``.
 
 Exactness: every such lasso is a team lasso whose word the automaton accepts (the run: prefix, passes
-0 .. n-1, then the periodic pass forever), at the cost it is charged. Conversely, a team lasso ``u·v^ω``
-with an accepting run whose states at the lap starts ``q_0, q_1, ...`` become constant from lap ``n`` on
-with a periodic pass (the same edges on every later lap) is found. With ``laps = 0`` the search is the
-product one. Not covered: runs whose periodic part spans several laps (an automaton counting laps modulo
-2); the cycle ``v^2`` is then found at twice the cost.
+0 .. n-1, then the periodic pass forever), at the cost it is charged. Conversely, take a team lasso
+``u·v^ω`` with an accepting run that is periodic from some pass on (the same edges on every later
+pass), and let ``q_0, q_1, ..., q_k`` be its states at the starts of the passes up to the periodic one.
+If two of them are equal, ``q_i = q_j`` with ``i < j``, the passes ``i .. j-1`` can be cut (the word is
+the same on every pass), so some such run has distinct ``q_0 .. q_k``, ``k <= Q - 1``: with ``laps >=
+Q - 1`` (``"auto"`` where the lap product fits, reported as ``complete``) every such lasso is found and
+the result is the optimum over them; with ``laps = 0`` the search is the product one. Not covered: runs
+whose periodic part spans several passes (an automaton counting laps modulo 2); the cycle ``v^2`` is
+then found at twice the cost. Tests compare with a brute-force search over team lassos and the
+automaton-free evaluator (150 random formulas, counting formulas needing 2 and 3 passes, teams).
 
 Bounds keep it cheap: the periodic component alone is an accepting closed walk from ``(x, q_n)`` in the
-plain product, so :func:`hiercon_mj.planning.search._visit_order_bound` at ``(x, q_n)`` bounds
-``cost(v)``; only start tuples with ``d0(x, q_0) + β · bound < `` the engines' optimum are searched, in the
-order of that bound, each with one Dijkstra limited by the best cost found. Tuples whose components are
-all equal are the engines' own candidates and are skipped. The lap product is built only when some tuple
+plain product, so its least cost ``C(x, q_n)`` bounds ``cost(v)`` — exact where the engine computed it
+for every state (the dense engine), else the visit-order bound of
+:func:`hiercon_mj.planning.search._visit_order_bound`. Only start tuples with ``d0(x, q_0) + β · bound
+<`` the engine's optimum are searched, in the order of that bound, in batches of one multi-source
+Dijkstra limited by the best cost found. Tuples whose components are all equal are the engine's own
+candidates and are skipped. On thesis_ch7 no tuple passes (planning 1.81 → 1.84 ms). The lap product is
+built (sparse: per valuation, the tuple edges as products of the components' edges) only when some tuple
 passes; above :data:`LAP_LIMIT` layered states (or :data:`EDGES_PER_STATE` times as many edges) it is
 not built and the result says so (``"auto"`` first lowers the passes searched).
 """
@@ -127,9 +135,9 @@ def _lap_graph(problem: ProductProblem, marks: np.ndarray, K: int, laps: int) ->
     Index ``M · N + t · S + s`` for layer ``M``, team state ``t`` and tuple ``s``, ``N = T · S``; an edge
     with mask ``m`` goes from layer ``M`` to ``M | m``. 0 m stays are stored zeros (edges for scipy).
     """
-    cache = problem.__dict__.setdefault("_lap_graphs", {})
-    if laps in cache:
-        return cache[laps]
+    key = ("lap graph", laps)
+    if key in problem.derived:
+        return problem.derived[key]  # type: ignore[return-value]
     S = problem.Q ** (laps + 1)
     N = problem.team.T * S
     Lk = 1 << K
@@ -155,8 +163,9 @@ def _lap_graph(problem: ProductProblem, marks: np.ndarray, K: int, laps: int) ->
     C = ((M | m[None, :]) * N + c[None, :]).ravel()
     W = np.tile(w, Lk)
     _, first = np.unique(R * (Lk * N) + C, return_index=True)  # parallel edges: one (same move, same cost)
-    cache[laps] = csr_matrix((W[first], (R[first], C[first])), shape=(Lk * N, Lk * N))
-    return cache[laps]
+    graph = csr_matrix((W[first], (R[first], C[first])), shape=(Lk * N, Lk * N))
+    problem.derived[key] = graph
+    return graph
 
 
 def _costs(problem: ProductProblem, init: list[int], marks: np.ndarray, K: int

@@ -185,6 +185,8 @@ class ProductProblem:
             self.table = (self.marks >= 0).any(axis=-1)
         self._marked: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._gen_layered: csr_matrix | None = None
+        #: structures other modules derive from this product, built once (e.g. the lap search's graphs)
+        self.derived: dict[object, object] = {}
 
     @property
     def generalized(self) -> bool:
