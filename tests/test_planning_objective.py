@@ -598,3 +598,25 @@ def test_team_transients_reach_the_team_lasso_optimum(engine, formula, product_c
         costs[laps] = plan.cost
     assert costs == {0: product_cost, "auto": team_cost}
     assert brute_force_lasso(planner, start, max_len=6) == team_cost
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_equivalent_transient_formulas_get_equal_costs(engine):
+    """Equivalent forms of ``F a & GF b`` (Spot builds different automata for them, deterministic or not)
+    plan at the same team-lasso optimum 3 of the corridor; with product lassos only (laps = 0) the form
+    can matter."""
+    ws = grid_workspace(1, 4, labels={"c11": "a", "c14": "b"})
+    forms = ["F a & G F b", "G F b & F a", "F (a & G F b)", "(!a U a) & G F b", "F a & G F (b & (a | !a))"]
+    product = set()
+    for f in forms:
+        for det in (False, True):
+            for laps in (0, "auto"):
+                planner = Planner(ws, ["r"], f, engine=engine, deterministic=det,
+                                  config=PlanningConfig(beta=0.5, laps=laps))
+                plan = planner.plan(("c12",))
+                _check_spec_plan(planner, plan)
+                if laps == "auto":
+                    assert plan.cost == 3.0, (f, det)
+                else:
+                    product.add((planner.automaton.num_states, plan.cost))
+    assert all(c >= 3.0 for _, c in product)
