@@ -471,7 +471,8 @@ def test_a_transient_part_of_the_run_is_walked_on_the_cycle(engine):
     0``, the literature's product). The lap search plans the team lasso at 3 with the first pass's
     automaton states in ``automaton_laps``."""
     ws = grid_workspace(1, 4, labels={"c11": "a", "c14": "b"})
-    assert brute_force_lasso(Planner(ws, ["r"], "F a & G F b", config=PlanningConfig(beta=0.5)), ("c12",), max_len=7) == 3.0
+    oracle = Planner(ws, ["r"], "F a & G F b", config=PlanningConfig(beta=0.5))
+    assert brute_force_lasso(oracle, ("c12",), max_len=7) == 3.0
     product = Planner(ws, ["r"], "F a & G F b", engine=engine, config=PlanningConfig(beta=0.5, laps=0))
     assert product.plan(("c12",)).cost == 4.0
     for laps in (1, 2, "auto"):

@@ -179,8 +179,9 @@ def refine_laps(
         return sol, report
     S = Q ** (n + 1)
     N = T * S
-    if (1 << K) * N > limit:
-        report.skipped = f"the lap product would have {(1 << K) * N} layered states (limit {limit})"
+    layered = (1 << K) * N
+    if layered > limit:
+        report.skipped = f"the lap product would have {layered} layered states (limit {limit})"
         report.complete = False
         return sol, report
     beta, best = problem.beta, sol.cost

@@ -51,6 +51,18 @@ def search_size(team_size: float, automaton: BuchiAutomaton) -> float:
     return team_size * automaton.num_states * layers
 
 
+def cpsat_lap_report(sol: ScaleSolution) -> dict[str, object]:
+    """``Plan.stats["lap_search"]`` of a CP-SAT plan: the keys of :class:`~hiercon_mj.planning.laps.LapReport`
+    that apply (``laps``, ``complete``), ``passes`` (passes the plan's run takes before it is periodic) and
+    ``lower_bound_over``: what ``stats["lower_bound"]`` bounds, ``"team lassos"`` with ``complete`` (every
+    settling time; runs periodic over one lap once settled, :mod:`~hiercon_mj.planning.laps`), else
+    ``"lassos settling within <laps> passes"`` (``laps = 0``: product lassos)."""
+    return {
+        "laps": sol.laps, "complete": sol.laps_complete, "passes": len(sol.lap_states),
+        "lower_bound_over": "team lassos" if sol.laps_complete else f"lassos settling within {sol.laps} passes",
+    }
+
+
 class Planner:
     """Plans optimal accepting lassos for one team, one workspace and one specification.
 
@@ -260,8 +272,10 @@ class Planner:
         if self.engine_used == "cpsat":
             scale = solve_cpsat(self.s3, self.automaton, start, states, beta=self.config.beta,
                                 forbid_collisions=self.team.forbid_collisions, forbid_swaps=self.team.forbid_swaps,
-                                time_limit_s=self.cpsat_time_limit_s)
-            return self._scale_to_plan(scale, (time.perf_counter() - t_start) * 1e3)
+                                time_limit_s=self.cpsat_time_limit_s, laps=self.config.laps)
+            plan = self._scale_to_plan(scale, (time.perf_counter() - t_start) * 1e3)
+            plan.stats["lap_search"] = cpsat_lap_report(scale)
+            return plan
         init = self.problem.initial_states(t0, states)
         sol = self._solver()(self.problem, init)
         lap_report = None
@@ -295,7 +309,8 @@ class Planner:
         word = Word([self.team.valuation(c) for c in tp], [self.team.valuation(c) for c in ts])
         return Plan(
             robots=robots, team_prefix=tp, team_suffix=ts, automaton_prefix=list(sol.prefix_states),
-            automaton_suffix=list(sol.cycle_states), word=word, cost=sol.cost, prefix_cost=float(len(tp)),
+            automaton_suffix=list(sol.cycle_states), automaton_laps=[list(x) for x in sol.lap_states], word=word,
+            cost=sol.cost, prefix_cost=float(len(tp)),
             suffix_cost=float(len(ts)), beta=self.config.beta, cost_kind=self.config.cost, formula=self.formula_text,
             stats={
                 "automaton_states": self.automaton.num_states, "product_states": -1, "product_edges": -1,

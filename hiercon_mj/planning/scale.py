@@ -63,9 +63,19 @@ class ScaleSolution:
     Attributes:
         prefix, cycle: team configurations (cell indices per robot); the move after ``cycle[-1]``
             returns to ``cycle[0]``.
-        prefix_states, cycle_states: automaton states after reading each configuration.
+        prefix_states, cycle_states: automaton states after reading each configuration; ``cycle_states``
+            are those of the periodic pass (every pass from ``len(lap_states)`` on).
+        lap_states: automaton states of the passes of ``cycle`` before the periodic one (each as long as
+            ``cycle``; empty: the run is periodic from the first pass). Passes equal to the periodic one
+            at the end are dropped.
         cost: ``len(prefix) + β · len(cycle)`` [moves].
-        lower_bound: a lower bound on the cost of *every* lasso of the team (module doc) [moves].
+        lower_bound: a lower bound on the cost of every team lasso whose accepting run settles within
+            ``laps`` passes of its cycle (module doc) [moves]; with ``laps_complete`` (``laps >= Q - 1``,
+            or one automaton state) that is every team lasso with an accepting run of one-lap period once
+            settled (:mod:`hiercon_mj.planning.laps`: ``Q - 1`` passes cover all of them), otherwise only
+            those settling within ``laps`` passes (``laps = 0``: product lassos only).
+        laps: the lap tracks of the model (passes the run may take before it is periodic).
+        laps_complete: ``laps`` covers every settling time (``laps >= Q - 1``).
         optimal: CP-SAT proved the optimum within the horizon and the horizon bound is not smaller.
         horizon: ``H`` of the last model (configurations 0 .. H + 1).
         solve_ms: wall time of the CP-SAT solves; ``build_ms``: of building the models.
@@ -82,6 +92,9 @@ class ScaleSolution:
     solve_ms: float
     build_ms: float
     status: str
+    lap_states: list[list[int]] = dataclasses.field(default_factory=list)
+    laps: int = 0
+    laps_complete: bool = True
 
     @property
     def gap(self) -> float:
@@ -165,18 +178,21 @@ class _Encoding:
     L: list[object]
     E: list[object]
     den: int
+    #: the automaton tracks: ``tracks[0]`` is ``Z`` (prefix and first pass), ``tracks[i]`` pass ``i``
+    tracks: list[list[list[object]]] = dataclasses.field(default_factory=list)
 
 
 def _encode(
     H: int, *, R: int, n: int, s: list[int], hop: np.ndarray, succ: list[list[int]], pred: list[list[int]],
     label_of: list[str | None], cubes: list[tuple[int, int, list[tuple[str, bool]], int]], Q: int, acc: np.ndarray,
     num_sets: int | None, initial_states: set[int], frac: Fraction, forbid_collisions: bool, forbid_swaps: bool,
-    best_cost: float | None,
+    best_cost: float | None, laps: int = 0,
 ) -> _Encoding:
     """The model of the module doc for horizon ``H`` (configurations 0 .. H + 1).
 
     ``num_sets``: ``None`` for state-based acceptance (``acc``: the accepting states), else the number of
-    acceptance marks of a generalized automaton (the bitmask in each entry of ``cubes``).
+    acceptance marks of a generalized automaton (the bitmask in each entry of ``cubes``). ``laps``: the
+    lap tracks over the cycle steps (0: product lassos, the automaton state repeats after one pass).
     """
     from ortools.sat.python import cp_model
 
@@ -227,9 +243,13 @@ def _encode(
         props[key] = v
         return v
 
-    Z = [[model.NewBoolVar("") for _ in range(Q)] for _ in range(T)]
-    for t in range(T):
-        model.AddExactlyOne(Z[t])
+    def track() -> list[list[object]]:
+        zs = [[model.NewBoolVar("") for _ in range(Q)] for _ in range(T)]
+        for t in range(T):
+            model.AddExactlyOne(zs[t])
+        return zs
+
+    Z = track()
     for q in range(Q):
         if q not in initial_states:
             model.Add(Z[0][q] == 0)
@@ -240,36 +260,48 @@ def _encode(
     kk = sum(k * L[k] for k in range(H + 1))
     jj = sum(j * E[j] for j in range(H + 1))
     model.Add(kk <= jj)
-    SEL = []  # SEL[t][e]: step t -> t + 1 takes entry e of ``cubes``
-    for t in range(H + 1):
-        act = sum(E[t:])  # step t -> t + 1 is part of the lasso
-        sel = [model.NewBoolVar("") for _ in cubes]
-        model.Add(sum(sel) == act)
-        SEL.append(sel)
-        for v, (q, q2, cube, _) in zip(sel, cubes, strict=True):
-            model.AddImplication(v, Z[t][q])
-            model.AddImplication(v, Z[t + 1][q2])
-            for ap, val in cube:
-                p = prop(ap, t + 1)
-                model.AddImplication(v, p if val else p.Not())
-    # closing: configuration and automaton state at j + 1 equal those at k
+
+    def steps(zs: list[list[object]], active: list[object]) -> list[list[object]]:
+        """SEL[t][e]: step t -> t + 1 of the track ``zs`` takes entry e of ``cubes`` (one iff ``active[t]``)."""
+        out = []
+        for t in range(H + 1):
+            sel = [model.NewBoolVar("") for _ in cubes]
+            model.Add(sum(sel) == active[t])
+            out.append(sel)
+            for v, (q, q2, cube, _) in zip(sel, cubes, strict=True):
+                model.AddImplication(v, zs[t][q])
+                model.AddImplication(v, zs[t + 1][q2])
+                for ap, val in cube:
+                    p = prop(ap, t + 1)
+                    model.AddImplication(v, p if val else p.Not())
+        return out
+
+    SEL = steps(Z, [sum(E[t:]) for t in range(H + 1)])  # track 0: every step t <= j (prefix and pass 0)
+    tracks, sels = [Z], [SEL]
+    for _ in range(laps):  # track i: pass i, the cycle steps k <= t <= j
+        tracks.append(track())
+        sels.append(steps(tracks[-1], [sum(L[: t + 1]) - sum(E[:t]) for t in range(H + 1)]))
+    Zc, SELc = tracks[-1], sels[-1]  # the periodic pass: it closes and carries the acceptance
+    # closing: the configuration at j + 1 equals that at k; track i starts at k in the state track i - 1
+    # has at j + 1, the last track's state at j + 1 equals its own at k (laps = 0: Z's at k)
     pos = [[sum(c * v for c, v in X[r][t].items()) for t in range(T)] for r in range(R)]
-    zint = [sum(q * Z[t][q] for q in range(Q)) for t in range(T)]
+    zints = [[sum(q * zs[t][q] for q in range(Q)) for t in range(T)] for zs in tracks]
     loop_pos = [model.NewIntVar(0, n - 1, "") for _ in range(R)]
-    loop_q = model.NewIntVar(0, Q - 1, "")
+    loop_qs = [model.NewIntVar(0, Q - 1, "") for _ in tracks]  # each track's state at k
     for k in range(H + 1):
         for r in range(R):
             model.Add(pos[r][k] == loop_pos[r]).OnlyEnforceIf(L[k])
             model.Add(pos[r][k + 1] == loop_pos[r]).OnlyEnforceIf(E[k])
-        model.Add(zint[k] == loop_q).OnlyEnforceIf(L[k])
-        model.Add(zint[k + 1] == loop_q).OnlyEnforceIf(E[k])
+        for i, zint in enumerate(zints):
+            model.Add(zint[k] == loop_qs[i]).OnlyEnforceIf(L[k])
+            model.Add(zint[k + 1] == loop_qs[min(i + 1, laps)]).OnlyEnforceIf(E[k])
     if num_sets is None:
-        # acceptance: an accepting automaton state at some t in [k, j]
+        # acceptance: an accepting automaton state of the periodic pass at some t in [k, j]
         W = []
         for t in range(H + 1):
             w = model.NewBoolVar("")
             model.Add(sum(L[: t + 1]) - sum(E[:t]) >= 1).OnlyEnforceIf(w)
-            model.Add(sum(Z[t][q] for q in range(Q) if acc[q]) >= 1).OnlyEnforceIf(w)
+            model.Add(sum(Zc[t][q] for q in range(Q) if acc[q]) >= 1).OnlyEnforceIf(w)
             W.append(w)
         model.AddBoolOr(W)
     else:
@@ -287,7 +319,7 @@ def _encode(
                     break
                 w = model.NewBoolVar("")
                 model.AddImplication(w, cyc[t])
-                model.AddBoolOr([SEL[t][e] for e in carriers]).OnlyEnforceIf(w)
+                model.AddBoolOr([SELc[t][e] for e in carriers]).OnlyEnforceIf(w)
                 W.append(w)
             model.AddBoolOr(W)  # no edge carries mark i: infeasible (an empty clause)
     # cost · denominator: β (j + 1) + (1 - β) k
@@ -295,7 +327,34 @@ def _encode(
     model.Minimize(num * (jj + 1) + (den - num) * kk)
     if best_cost is not None:  # only a cheaper lasso is of interest
         model.Add(num * (jj + 1) + (den - num) * kk <= int(round(best_cost * den)) - 1)
-    return _Encoding(model, X, Z, L, E, den)
+    return _Encoding(model, X, Z, L, E, den, tracks)
+
+
+#: ``"auto"`` lap tracks: at most this many (the CP-SAT model grows by one automaton track per lap) ...
+CPSAT_MAX_LAPS = 4
+#: ... and at most this many edge choices per step over all tracks (``(laps + 1) · |guard cubes|``).
+CPSAT_LAP_ENTRIES = 240
+
+
+def cpsat_lap_count(Q: int, entries: int, laps: int | str) -> int:
+    """The lap tracks of the CP-SAT model: ``laps``, or for ``"auto"`` ``Q - 1`` (every settling time, as
+    :func:`hiercon_mj.planning.laps.lap_count`) capped at :data:`CPSAT_MAX_LAPS` and at the most whose
+    ``(laps + 1) · entries`` edge choices per step fit :data:`CPSAT_LAP_ENTRIES` (at least 1 where
+    ``Q > 1``); 0 for a one-state automaton (its run repeats after one pass anyway).
+
+    Raises:
+        ValueError: ``laps`` neither ``"auto"`` nor an integer >= 0.
+    """
+    if laps == "auto":
+        if Q <= 1:
+            return 0
+        n = min(Q - 1, CPSAT_MAX_LAPS)
+        while n > 1 and (n + 1) * entries > CPSAT_LAP_ENTRIES:
+            n -= 1
+        return n
+    if isinstance(laps, bool) or not isinstance(laps, int) or laps < 0:
+        raise ValueError(f"`laps` must be 'auto' or an integer >= 0, got {laps!r}")
+    return laps
 
 
 def solve_cpsat(
@@ -311,6 +370,7 @@ def solve_cpsat(
     horizon: int | None = None,
     workers: int = 8,
     gap_goal: float = 0.0,
+    laps: int | str = "auto",
 ) -> ScaleSolution:
     """The team's cheapest accepted lasso (unit moves) by CP-SAT, with a lower bound valid for all plans.
 
@@ -325,10 +385,14 @@ def solve_cpsat(
         horizon: first horizon ``H`` to try; default: from the start's distances to the labelled cells.
         workers: CP-SAT search workers.
         gap_goal: stop once ``cost / bound - 1 <= gap_goal`` (0: prove optimality or run out of time).
+        laps: lap tracks (passes of the cycle the automaton's run may take before it is periodic; 0:
+            product lassos only), or ``"auto"`` (:func:`cpsat_lap_count`: ``Q - 1`` up to a cap on the
+            model's size).
 
     Raises:
         PlanningError: no lasso found within the time limit (the bound is in the message), or a proof
             that none exists within any horizon tried and the time ran out.
+        ValueError: a bad ``beta`` or ``laps``.
     """
     from ortools.sat.python import cp_model
 
@@ -351,6 +415,7 @@ def solve_cpsat(
         cubes = _drop_dominated(cubes)
     num_sets = int(automaton.num_sets) if generalized else None
     Q = automaton.num_states
+    n_laps = cpsat_lap_count(Q, len(cubes), laps)
     acc = automaton.accepting_states
     dist = nx.all_pairs_shortest_path_length(nx.DiGraph(s3))
     hop = np.full((n, n), n + 1, dtype=np.int64)
@@ -376,8 +441,8 @@ def solve_cpsat(
         enc = _encode(H, R=R, n=n, s=s, hop=hop, succ=succ, pred=pred, label_of=label_of, cubes=cubes, Q=Q,
                       acc=acc, num_sets=num_sets, initial_states=initial_states, frac=frac,
                       forbid_collisions=forbid_collisions, forbid_swaps=forbid_swaps,
-                      best_cost=None if best is None else best.cost)
-        model, X, Z, L, E, den = enc.model, enc.X, enc.Z, enc.L, enc.E, enc.den
+                      best_cost=None if best is None else best.cost, laps=n_laps)
+        model, X, L, E, den = enc.model, enc.X, enc.L, enc.E, enc.den
         build_ms += (time.perf_counter() - t0) * 1e3
         solver = cp_model.CpSolver()
         solver.parameters.max_time_in_seconds = max(0.05, time_limit_s - (time.perf_counter() - t_begin))
@@ -401,11 +466,15 @@ def solve_cpsat(
             j = int(round(sum(j * solver.Value(E[j]) for j in range(H + 1))))
             confs = [tuple(next(c for c, v in X[r][t].items() if solver.Value(v)) for r in range(R))
                      for t in range(j + 1)]
-            qs = [next(q for q in range(Q) if solver.Value(Z[t][q])) for t in range(j + 1)]
+            qs = [[next(q for q in range(Q) if solver.Value(zs[t][q])) for t in range(j + 1)] for zs in enc.tracks]
+            passes = [zq[k:] for zq in qs]  # pass i: track i on the cycle steps
+            while len(passes) > 1 and passes[-2] == passes[-1]:  # equal to the periodic pass: periodic
+                passes.pop(-2)
             if best is None or cost < best.cost:
                 best = ScaleSolution(
-                    prefix=confs[:k], cycle=confs[k:], prefix_states=qs[:k], cycle_states=qs[k:], cost=cost,
+                    prefix=confs[:k], cycle=confs[k:], prefix_states=qs[0][:k], cycle_states=passes[-1], cost=cost,
                     lower_bound=0.0, optimal=False, horizon=H, solve_ms=0.0, build_ms=0.0, status=status_name,
+                    lap_states=passes[:-1], laps=n_laps, laps_complete=Q == 1 or n_laps >= Q - 1,
                 )
         else:
             break
