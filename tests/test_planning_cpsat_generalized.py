@@ -70,17 +70,24 @@ def test_three_goals_equivalent_formulas_one_robot(start, beta):
 
 def test_three_goals_closed_form_and_the_state_based_cpsat_overestimate():
     """c21 c11 c12 c13 c23 c22 (6 moves) meets a, c, b: CP-SAT on the TGBA finds 6 (closed form); on the
-    state-based automaton it keeps that automaton's product optimum (as the exact engines do), above 6."""
+    state-based automaton with product lassos only (``laps = 0``) it keeps that automaton's product
+    optimum (as the exact engines do), above 6; its lap tracks (default) reach 6 as the lap search does."""
     ws = grid_workspace(**GRID3)
     f = THREE_GOALS[0]
     plan = Planner(ws, ["r"], f, engine="cpsat").plan(("c21",))
     assert plan.cost == 6.0 and plan.team_prefix == [] and len(plan.team_suffix) == 6
     for det in (False, True):
-        old = Planner(ws, ["r"], f, engine="cpsat", generalized=False, deterministic=det, cpsat_time_limit_s=60)
-        assert not old.automaton.generalized
-        sba = old.plan(("c21",))
-        exact = Planner(ws, ["r"], f, engine="dense", generalized=False, deterministic=det).plan(("c21",))
-        assert sba.cost == exact.cost > 6.0 and sba.stats["optimal"]
+        for laps in (0, "auto"):
+            cfg = PlanningConfig(laps=laps)
+            old = Planner(ws, ["r"], f, engine="cpsat", generalized=False, deterministic=det, cpsat_time_limit_s=60,
+                          config=cfg)
+            assert not old.automaton.generalized
+            sba = old.plan(("c21",))
+            _check_spec_plan(old, sba)
+            exact = Planner(ws, ["r"], f, engine="dense", generalized=False, deterministic=det, config=cfg).plan(
+                ("c21",))
+            assert sba.cost == exact.cost and sba.stats["optimal"]
+            assert sba.cost > 6.0 if laps == 0 else sba.cost == 6.0
 
 
 def test_four_goals_equivalent_formulas_one_robot():
@@ -94,11 +101,14 @@ def test_four_goals_equivalent_formulas_one_robot():
 
 def test_shuttle_starts_its_lap_at_once():
     """Home <-> goal on a 1 x 4 corridor from home: 6 on the TGBA (closed form); the state-based automaton,
-    read from the start, needs one move more (7), in CP-SAT as in the exact engines."""
+    read from the start, needs one move more (7) with product lassos only (``laps = 0``), in CP-SAT as in
+    the exact engines; its lap tracks (default) start the lap at once (6)."""
     ws = grid_workspace(1, 4, labels={"c11": "b", "c14": "g"})
     f = "G F b & G F g"
     assert _cpsat_vs_exact(ws, ["r"], f, ("c11",)) == 6.0
-    assert Planner(ws, ["r"], f, engine="cpsat", generalized=False).plan(("c11",)).cost == 7.0
+    product = PlanningConfig(laps=0)
+    assert Planner(ws, ["r"], f, engine="cpsat", generalized=False, config=product).plan(("c11",)).cost == 7.0
+    assert Planner(ws, ["r"], f, engine="cpsat", generalized=False).plan(("c11",)).cost == 6.0
 
 
 def test_team_of_two_coupled_three_goals():

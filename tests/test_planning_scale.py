@@ -35,7 +35,11 @@ def _check(planner: Planner, plan) -> None:
         for i, j in itertools.combinations(range(len(a)), 2):
             assert not (a[i] == b[j] and a[j] == b[i] and a[i] != a[j])  # no swaps
     assert [planner.valuation(c) for c in plan.team_suffix] == plan.word.cycle
-    qs = [*plan.automaton_prefix, *plan.automaton_suffix, plan.automaton_suffix[0]]
+    # the automaton's run: prefix, the first passes of the suffix (automaton_laps, the lap tracks), then
+    # the periodic pass
+    passes = [*plan.automaton_laps, plan.automaton_suffix]
+    run = [*plan.team_prefix, *plan.team_suffix * len(passes), plan.team_suffix[0]]
+    qs = [*plan.automaton_prefix, *itertools.chain(*passes), plan.automaton_suffix[0]]
     for k, (c, q) in enumerate(zip(run[1:], qs[1:], strict=True)):
         assert q in planner.automaton.successors(qs[k], planner.valuation(c))
     assert planner.automaton.accepting_cycle(plan.automaton_suffix, plan.word.cycle)
@@ -138,7 +142,12 @@ def test_decomposition_plan_and_bound_on_a_shuttle():
     assert len(plan.team_suffix) == 6  # the lockstep lap
     old = Planner(ws, ["a", "b"], f, engine="decompose", generalized=False).plan(("c11", "c21"))
     assert old.cost == 7.0 and old.stats["gap"] == pytest.approx(1 / 6)
-    assert Planner(ws, ["a", "b"], f, engine="explicit", generalized=False).plan(("c11", "c21")).cost == 7.0
+    # the exact engines' product optimum on that automaton (``laps = 0``); their lap search (the default)
+    # starts the lap at once, the first pass of the run in ``automaton_laps``
+    product = PlanningConfig(laps=0)
+    assert Planner(ws, ["a", "b"], f, engine="explicit", generalized=False, config=product).plan(
+        ("c11", "c21")).cost == 7.0
+    assert Planner(ws, ["a", "b"], f, engine="explicit", generalized=False).plan(("c11", "c21")).cost == 6.0
 
 
 def test_decomposition_refuses_other_formulas_and_auto_falls_back_to_cpsat():
