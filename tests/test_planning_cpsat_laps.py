@@ -47,7 +47,8 @@ def _check_report(planner: Planner, plan, laps) -> None:
 def test_transient_runs_cpsat_equals_dense_for_every_lap_budget(formula, by_laps):
     """For each lap budget CP-SAT's proved optimum is the dense engine's (and the closed form of
     ``TRANSIENTS``; ``laps = 0``: the product optimum the engine gave before its lap tracks); with
-    ``"auto"`` it is the brute-force team-lasso optimum."""
+    ``"auto"`` it is the brute-force team-lasso optimum (the dense engine's ``"auto"`` is not run: its lap
+    product for the 5-state automaton, 5^5 tuples, takes it about a minute)."""
     ws = grid_workspace(**CORRIDOR)
     start = ("c12",)
     optimum = _optimum(formula)
@@ -57,9 +58,11 @@ def test_transient_runs_cpsat_equals_dense_for_every_lap_budget(formula, by_laps
         planner = Planner(ws, ["r"], formula, engine="cpsat", config=cfg, cpsat_time_limit_s=60)
         plan = planner.plan(start)
         _check_spec_plan(planner, plan)
-        dense = Planner(ws, ["r"], formula, engine="dense", config=cfg).plan(start)
-        expected = optimum if laps == "auto" else by_laps[laps]
-        assert plan.cost == dense.cost == expected, (laps, plan.cost, dense.cost)
+        if laps == "auto":
+            assert plan.cost == optimum
+        else:
+            dense = Planner(ws, ["r"], formula, engine="dense", config=cfg).plan(start)
+            assert plan.cost == dense.cost == by_laps[laps], (laps, plan.cost, dense.cost)
         assert plan.stats["optimal"] and plan.stats["lower_bound"] == plan.cost and plan.stats["gap"] == 0.0
         assert plan.prefix_cost + 0.5 * plan.suffix_cost == plan.cost
         _check_report(planner, plan, laps)
