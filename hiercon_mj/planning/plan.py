@@ -57,7 +57,9 @@ class Plan:
         formula: the formula as parsed, in Spot's syntax ('' for an imported automaton).
         stats: ``automaton_states``, ``product_states``, ``product_edges`` (-1: not listed by the engine),
             ``candidates_checked``, ``engine``, ``time_ms``, ``lower_bound`` (a proven bound on every plan's
-            cost; the cost itself for the exact engines), ``gap`` (cost / lower_bound - 1), ``optimal``.
+            cost; the cost itself for the exact engines; CP-SAT: over the lassos its lap tracks cover,
+            ``lap_search["lower_bound_over"]``), ``gap`` (cost / lower_bound - 1), ``optimal``,
+            ``lap_search`` (the ``"lasso"`` objective: passes searched, ``complete``).
     """
 
     robots: dict[str, RobotPlan]

@@ -81,7 +81,8 @@ class Planner:
             ...`` formulas, CP-SAT legs, a bottleneck-matching lower bound) or ``"cpsat"``
             (:mod:`~hiercon_mj.planning.scale`: any formula, a bounded-horizon lasso model). The last two
             need unit moves and the ``"lasso"`` objective, and report ``lower_bound`` (valid for every
-            plan) and ``gap`` in ``Plan.stats``.
+            plan; ``"cpsat"``: for every team lasso settling within ``config.laps`` passes, every one with
+            ``stats["lap_search"]["complete"]``) and ``gap`` in ``Plan.stats``.
         cpsat_time_limit_s: the wall-clock budget of the ``"decompose"`` and ``"cpsat"`` engines [s].
         gap_goal: ``"decompose"`` stops once ``cost / lower_bound - 1 <= gap_goal`` (0: try every shape).
         generalized: with the ``"lasso"`` objective (every engine: the exact ones, ``"decompose"`` and

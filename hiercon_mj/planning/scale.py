@@ -14,25 +14,43 @@ or more acceptance marks, e.g. one per GF goal; :mod:`hiercon_mj.planning.search
                  literals hold on the valuation of step t + 1, from z[t] to z[t + 1]; z[0] in the given states.
                  Parallel edges q -> q2 with different marks are separate choices (an entry whose marks
                  another entry with the same edge ends and cube covers is dropped: never better)
-    lasso        loop start k, last step j (k <= j), the configuration and automaton state at j + 1 equal
-                 those at k, and the cycle steps k <= t <= j accept:
-                 state-based: some z[t] accepting;
+    lasso        loop start k, last step j (k <= j), the configuration at j + 1 equals that at k
+    lap tracks   laps = n >= 0 (``laps``): z is track 0 (prefix and the first pass of the cycle); tracks
+                 z_1 .. z_n (one-hot like z) choose an edge on the cycle steps k <= t <= j only; track i
+                 starts at k in the state track i - 1 has at j + 1 (one integer per track, equal to the
+                 track's state at k under L[k] and to the previous track's at j + 1 under E[j]); the last
+                 track z_n is the periodic pass: its state at j + 1 equals its own at k. n = 0: the
+                 automaton state at j + 1 equals that at k (product lassos: the model without lap tracks)
+    acceptance   on the cycle steps k <= t <= j of the last track:
+                 state-based: some z_n[t] accepting;
                  generalized: for every mark i in 0 .. num_sets - 1 some step t whose chosen edge carries i
                  (no marks, acceptance ``t``: every cycle)
-    cost         k + β (j + 1 - k)  (prefix moves + β · cycle moves)
+    cost         k + β (j + 1 - k)  (prefix moves + β · cycle moves; the passes are the same moves)
 
 Guards come from Spot's BDDs as sums of cubes over robot-indexed (``b_i``) and team-level (``b``)
 propositions; ``b_i`` is the sum of x over robot i's b-cells, ``b`` the OR over robots.
 
-A solution is a product lasso (team configurations and automaton states, the cycle closing on both)
-whose cycle meets the acceptance condition, and every such lasso of at most ``H + 1`` moves is a solution,
-so the optimum over all horizons is the exact engines' on the same automaton (with the TGBA, the
-equivalent forms of ``GF a & GF b & GF c`` get the same cost, as there).
+A solution is a team lasso ``u · v^ω`` with the automaton's run on it: the prefix, passes 0 .. n - 1 of
+``v`` (``ScaleSolution.lap_states``), then the periodic pass forever, which meets the acceptance
+condition; its word is accepted, at the cost it is charged. Conversely every team lasso of at most
+``H + 1`` moves whose accepting run settles within ``n`` passes (the lap-start states are constant from
+pass ``n`` on, with the same edges on every later pass; :mod:`hiercon_mj.planning.laps`) is a solution
+(a run settling earlier repeats its periodic pass on the remaining tracks). So the optimum over all
+horizons is the exact engines' with the same ``laps`` on the same automaton (with the TGBA, the
+equivalent forms of ``GF a & GF b & GF c`` get the same cost, as there): ``laps = 0`` is the product
+optimum (``F a & GF b`` on the tests' corridor: 4), ``laps >= Q - 1`` the optimum over every team lasso
+whose run is periodic per lap once settled (a run settling later repeats a lap-start state, and the
+passes in between can be cut: 3 there). ``"auto"`` (:func:`cpsat_lap_count`) takes ``Q - 1`` tracks,
+capped at :data:`CPSAT_MAX_LAPS` and at :data:`CPSAT_LAP_ENTRIES` edge choices per step over all
+tracks (each track adds ``(H + 1) · |guard cubes|`` Booleans); a one-state automaton (Spot's TGBA of
+G/GF formulas) needs none, so the bench's team models are the former ones.
 
 **The bound.** CP-SAT reports a lower bound on the objective *within the horizon*. Every lasso longer
 than the horizon has ``j + 1 >= H + 2`` moves and so costs at least ``min(1, β) · (H + 2)`` (whatever the
-acceptance: the argument counts moves only). The bound reported for *all* plans is the smaller of the
-two, so it is valid for every plan; the engine chooses
+acceptance and the laps: the argument counts moves only). The bound reported for *all* plans is the
+smaller of the two, so it is valid for every plan the model describes: every team lasso settling within
+``laps`` passes (every team lasso, in the sense above, when ``laps >= Q - 1``: ``laps_complete``; with
+fewer tracks a team lasso settling later may cost less, ``stats["lap_search"]`` says which); the engine chooses
 ``H`` such that the second term is not the smaller one whenever it can (a horizon that cannot hold any
 lasso proves ``cost >= min(1, β) · (H + 2)`` and the horizon grows).
 """

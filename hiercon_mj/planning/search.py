@@ -49,7 +49,8 @@ Two objectives (``objective``):
   physical optimum; removing that needs the automaton's behaviour over whole laps (a product with maps
   ``Q → 2^Q`` along the cycle), not done. The ``"anchor"`` objective keeps the state-based automaton; the
   CP-SAT engine (:mod:`~hiercon_mj.planning.scale`) plans on the same TGBA, a mark per chosen edge of its
-  cycle, and so reaches the same optimum.
+  cycle, with the lap search's passes as extra automaton tracks (:mod:`~hiercon_mj.planning.laps`), and
+  so reaches the same optimum.
 * ``"anchor"`` (the literature's: P_MAS_TG, LOMAP, thesis algorithm 5.1): the prefix ends at an accepting
   state ``a`` and the cycle starts there, ``cost = min over a ∈ A of d0(a) + β · cyc(a)``. Kept for the
   comparison with the thesis; it is never below the ``"lasso"`` optimum.
