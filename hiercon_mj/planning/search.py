@@ -50,7 +50,8 @@ Two objectives (``objective``):
   the engine's lasso where that is cheaper. Left: runs whose periodic part spans several passes (an
   automaton that counts laps modulo 2), found at the cost of the repeated cycle. The ``"anchor"``
   objective keeps the state-based automaton and no lap search; the CP-SAT engine
-  (:mod:`~hiercon_mj.planning.scale`) plans on the same TGBA, a mark per chosen edge of its cycle.
+  (:mod:`~hiercon_mj.planning.scale`) plans on the same TGBA, a mark per chosen edge of its cycle, with
+  the lap search's passes as extra automaton tracks, and so reaches the same optimum.
 * ``"anchor"`` (the literature's: P_MAS_TG, LOMAP, thesis algorithm 5.1): the prefix ends at an accepting
   state ``a`` and the cycle starts there, ``cost = min over a ∈ A of d0(a) + β · cyc(a)``. Kept for the
   comparison with the thesis; it is never below the ``"lasso"`` optimum.
