@@ -585,18 +585,18 @@ TEAM_TRANSIENTS = [  # 2 robots on 2 x 3 (a at c11, b at c23) from c12, c22, β 
 ]
 
 
-@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize(("formula", "product_cost", "team_cost"), TEAM_TRANSIENTS)
-def test_team_transients_reach_the_team_lasso_optimum(engine, formula, product_cost, team_cost):
+def test_team_transients_reach_the_team_lasso_optimum(formula, product_cost, team_cost):
     ws = grid_workspace(2, 3, labels={"c11": "a", "c23": "b"})
     start = ("c12", "c22")
-    costs = {}
-    for laps in (0, "auto"):
-        planner = Planner(ws, ["r1", "r2"], formula, engine=engine, config=PlanningConfig(beta=0.5, laps=laps))
-        plan = planner.plan(start)
-        _check_spec_plan(planner, plan)
-        costs[laps] = plan.cost
-    assert costs == {0: product_cost, "auto": team_cost}
+    for engine in ENGINES:
+        costs = {}
+        for laps in (0, "auto"):
+            planner = Planner(ws, ["r1", "r2"], formula, engine=engine, config=PlanningConfig(beta=0.5, laps=laps))
+            plan = planner.plan(start)
+            _check_spec_plan(planner, plan)
+            costs[laps] = plan.cost
+        assert costs == {0: product_cost, "auto": team_cost}, engine
     assert brute_force_lasso(planner, start, max_len=6) == team_cost
 
 
