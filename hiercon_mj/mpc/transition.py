@@ -99,12 +99,16 @@ class TransitionMpc:
         workspace: the partition.
         sets: its :class:`~hiercon_mj.sets.WorkspaceSets` (for the same T, N, v_max, dv_max, δ).
         config: the MPC parameters.
+        row_cache: a dict to keep the constraint rows per (transition, window) in, shared by MPC objects of
+            the same ``workspace``, ``sets`` and ``config`` (one per robot, or one per run of a benchmark or a
+            sweep: the rows are pure data, built once instead of once per object); default: this object's own.
 
     Raises:
         ValueError: ``sets`` were computed for different set parameters, or an unknown solver.
     """
 
-    def __init__(self, workspace: Workspace, sets: WorkspaceSets, config: MpcConfig) -> None:
+    def __init__(self, workspace: Workspace, sets: WorkspaceSets, config: MpcConfig, *,
+                 row_cache: dict[tuple[str, str, int], _Rows] | None = None) -> None:
         sc = sets.config
         for name in ("period", "horizon", "v_max", "dv_max", "delta"):
             if getattr(sc, name) != getattr(config, name):
@@ -130,7 +134,7 @@ class TransitionMpc:
         self._m_tube = max(tube_sizes, default=0) + 4
         self._m_target = max(len(sets.invariant_hrep(c)[0]) for c in workspace.names)
         self._solvers: dict[int, _Solver] = {}
-        self._rows: dict[tuple[str, str, int], _Rows] = {}
+        self._rows: dict[tuple[str, str, int], _Rows] = {} if row_cache is None else row_cache
         self._warm: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
         # g = Mx x0 - Mf xf,  cost = 1/2 U'HU + g'U + x0'Cxx x0 - 2 x0'Cxf xf + xf'Cff xf
         Phi_s = self._Phi.reshape(-1, 4)
@@ -172,8 +176,9 @@ class TransitionMpc:
         Blocks are padded with ``0 <= 1`` rows so the row count depends on ``n`` only.
         """
         key = (ci, cj, n)
-        if key in self._rows:
-            return self._rows[key]
+        cached = self._rows.get(key)
+        if cached is not None:
+            return cached
         N = self.N
         Ax, bx = state_set(self.sets.tube_hrep(ci, cj), self.config.v_max)
         Ac, bc = self.sets.invariant_hrep(cj)

@@ -29,6 +29,10 @@ class Components:
         planner: ``hiercon_mj.planning.Planner`` (plans and replans).
         plan: the initial plan.
         mpc_factory: ``() -> TransitionMpc`` (one MPC object per robot, so warm starts do not mix).
+
+    :meth:`make_mpc` gives every MPC it builds one shared cache of the constraint rows per (transition,
+    window) (pure data of ``workspace``, ``sets`` and ``experiment.mpc``): a run, a sweep or a benchmark
+    that reuses these components builds each row block once, not once per robot and run.
     """
 
     experiment: Experiment
@@ -39,11 +43,12 @@ class Components:
     plan: Any
     start_cells: tuple[str, ...]
     build_time_s: Mapping[str, float]
+    _mpc_rows: dict[Any, Any] = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     def make_mpc(self) -> Any:
         from hiercon_mj.mpc import TransitionMpc
 
-        return TransitionMpc(self.workspace, self.sets, self.experiment.mpc)
+        return TransitionMpc(self.workspace, self.sets, self.experiment.mpc, row_cache=self._mpc_rows)
 
 
 def build_components(exp: Experiment, *, cache_dir: str | Path | None = None,

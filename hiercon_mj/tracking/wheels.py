@@ -13,6 +13,8 @@ from hiercon_mj.wheels import WheelSpeeds
 
 
 def _check_positive(name: str, value: float) -> None:
+    if type(value) is float and 0.0 < value < math.inf:  # the hot path (every tracker tick): no ABC check
+        return
     if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0.0):
         raise ValueError(f"`{name}` must be a positive finite number, got {value!r}")
 
