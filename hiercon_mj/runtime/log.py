@@ -96,7 +96,7 @@ import json
 import math
 import time
 import tomllib
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -355,6 +355,24 @@ class RunLogWriter:
         if cid is None:
             cid = self._robot_channels[key] = self._channel(robot_topic(robot, kind))
         self._append(cid, t, _encode(t, message))
+
+    def write_robots(self, t: float, messages: Iterable[tuple[str, str, Mapping[str, Any]]]) -> None:
+        """:meth:`write_robot` for each ``(robot, kind, message)`` at one driver time ``t`` [s]: the same
+        messages, with one closed check, one log time and one flush check for all (a tick's pose messages)."""
+        if self._closed:
+            raise ValueError(f"run log {str(self.path)!r} is closed")
+        t = float(t)
+        log_time = round(t * 1e9)
+        channels, seqs, add = self._robot_channels, self._seq, self._writer.add_message
+        for robot, kind, message in messages:
+            cid = channels.get((robot, kind))
+            if cid is None:
+                cid = channels[(robot, kind)] = self._channel(robot_topic(robot, kind))
+            seq = seqs[cid] = seqs[cid] + 1
+            add(cid, log_time, _encode(t, message), seq)
+            self.message_count += 1
+        if time.monotonic() - self._last_flush >= self._flush_period:
+            self.flush()
 
     def flush(self) -> None:
         """Write the open chunk to disk now (the file stays readable up to here if the process dies)."""

@@ -235,25 +235,38 @@ class LogObserver(RunObserver):
         self._run = run
         self.log.write("/run/info", 0.0, run.info())
 
+    def _write_robots(self, t: float, messages: list[tuple[str, str, dict[str, Any]]]) -> None:
+        """One tick's robot messages: the writer's batch ``write_robots`` where it has one, else one by one."""
+        many = getattr(self.log, "write_robots", None)
+        if many is not None:
+            many(t, messages)
+            return
+        for robot, kind, message in messages:
+            self.log.write_robot(robot, kind, t, message)
+
     def sensed(self, t: float, tick: int, samples: Sequence[tuple[str, Any, np.ndarray, np.ndarray]]) -> None:
         if tick % self.pose_every:
             return
-        write = self.log.write_robot
         truth_on = self._run.has_truth
+        wheel_base = self.wheel_base
+        messages: list[tuple[str, str, dict[str, Any]]] = []
+        add = messages.append
         for name, ro, e, truth in samples:
             ws = ro.wheel_speeds
-            v, w = unicycle_from_wheels(WheelSpeeds(float(ws[0]), float(ws[1])), wheel_base=self.wheel_base)
+            v, w = unicycle_from_wheels(WheelSpeeds(float(ws[0]), float(ws[1])), wheel_base=wheel_base)
             if truth_on:
-                write(name, "pose_true", t, {"x": truth[0], "y": truth[1], "theta": truth[2]})
+                add((name, "pose_true", {"x": truth[0], "y": truth[1], "theta": truth[2]}))
             p = ro.pose
-            write(name, "pose_observed", t, {
-                "valid": p is not None,
-                "x": None if p is None else p[0], "y": None if p is None else p[1],
-                "theta": None if p is None else p[2], "pose_time": ro.pose_time,
-                "odom_x": ro.odometry[0], "odom_y": ro.odometry[1], "odom_theta": ro.odometry[2],
-                "wheel_left": ws[0], "wheel_right": ws[1],
-            })
-            write(name, "estimate", t, {"x": e[0], "y": e[1], "theta": e[2], "v": v, "omega": w})
+            odom = ro.odometry
+            if p is None:
+                observed = {"valid": False, "x": None, "y": None, "theta": None}
+            else:
+                observed = {"valid": True, "x": p[0], "y": p[1], "theta": p[2]}
+            observed.update(pose_time=ro.pose_time, odom_x=odom[0], odom_y=odom[1], odom_theta=odom[2],
+                            wheel_left=ws[0], wheel_right=ws[1])
+            add((name, "pose_observed", observed))
+            add((name, "estimate", {"x": e[0], "y": e[1], "theta": e[2], "v": v, "omega": w}))
+        self._write_robots(t, messages)
 
     def cell(self, t: float, robot: str, previous: str | None, cell: str | None, commanded: bool,
              command: tuple[str, str]) -> None:
@@ -276,12 +289,13 @@ class LogObserver(RunObserver):
         })
 
     def controlled(self, t: float, robot: str, ref: Any, cmd: Any, wheels: Any) -> None:
-        write = self.log.write_robot
-        write(robot, "reference", t, {"px": ref.p[0], "py": ref.p[1], "vx": ref.dp[0], "vy": ref.dp[1],
-                                      "ax": ref.ddp[0], "ay": ref.ddp[1]})
-        write(robot, "unicycle", t, {"v": cmd.v, "omega": cmd.omega, "a": cmd.a, "alpha": cmd.alpha,
-                                     "singular": bool(cmd.singular)})
-        write(robot, "wheels", t, {"left": wheels.left, "right": wheels.right})
+        p, dp, ddp = ref.p, ref.dp, ref.ddp
+        self._write_robots(t, [
+            (robot, "reference", {"px": p[0], "py": p[1], "vx": dp[0], "vy": dp[1], "ax": ddp[0], "ay": ddp[1]}),
+            (robot, "unicycle", {"v": cmd.v, "omega": cmd.omega, "a": cmd.a, "alpha": cmd.alpha,
+                                 "singular": bool(cmd.singular)}),
+            (robot, "wheels", {"left": wheels.left, "right": wheels.right}),
+        ])
 
     def stopped(self, t: float) -> None:
         for name in self._run.names:

@@ -74,7 +74,7 @@ class LoopTimer:
         run._replan = self.wrap(run._replan, "top")
         log = run.log
         if log is not None:
-            for name in ("write", "write_encoded", "write_robot", "flush"):
+            for name in ("write", "write_encoded", "write_robot", "write_robots", "flush"):
                 if callable(getattr(log, name, None)):
                     setattr(log, name, self.wrap(getattr(log, name), "log"))
 
