@@ -46,3 +46,21 @@ def test_the_fullstack_figure_draws_rtf_against_robots(tmp_path: Path) -> None:
     rows.append({**rows[0], "scenario": "thesis_ch7/est20Hz"})  # not a point of the curve
     out = figure({"rows": rows, "load_average": [[0.5, 0.4, 0.3], [0.6, 0.4, 0.3]]}, tmp_path / "f" / "rtf.png")
     assert out.is_file() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_fullstack_tick_budget_gives_the_floor_in_microseconds_per_tick() -> None:
+    from hiercon_mj.bench.fullstack import LAYER_STAGES, tick_budget
+
+    stages = dict.fromkeys(STAGES, 0.0)
+    stages.update(physics=0.6, driver=0.2, sense=0.1, middle=0.05, bottom=0.05, monitors=0.1, log=0.3)
+    out = tick_budget(period=0.01, bare=(0.5, 10.0), floor=(0.8, 0.6, 10.0), stack=(1.2, 10.0),
+                      stack_logged=(1.5, 10.0), stages=(stages, 5.0))
+    us = out["tick_us"]  # 1000 ticks over 10 s (500 over the timed run's 5 s)
+    assert us["bare"] == pytest.approx(500.0) and us["floor"] == pytest.approx(800.0)
+    assert us["floor_physics"] == pytest.approx(600.0) and us["floor_python"] == pytest.approx(200.0)
+    assert us["stack"] == pytest.approx(1200.0) and us["stack_logged"] == pytest.approx(1500.0)
+    assert list(out["stage_us"]) == list(STAGES) and out["stage_us"]["log"] == pytest.approx(600.0)
+    assert out["floor_overhead"] == pytest.approx(1.6)
+    assert out["floor_physics_overhead"] == pytest.approx(1.2)
+    layers = sum(stages[k] for k in LAYER_STAGES) / 500 * 1e6  # monitors and log left out
+    assert out["floor_layers_overhead"] == pytest.approx(layers / 500.0)

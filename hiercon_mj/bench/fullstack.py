@@ -16,9 +16,15 @@ MCAP log written, as ``hiercon run`` does: with the Foxglove topics and the samp
 ``run.tables = "none"``), ``foxglove_tables_cost`` (their share: logged wall / base-logged wall - 1),
 ``bare_rtf``, ``driver_overhead`` (the MuJoCo driver alone, driven at the loop's period with constant
 commands / bare physics), ``layers_overhead`` (full stack / driver alone: what the hierarchy adds) and
-``repetitions`` (medians over interleaved repetitions: 3; ``quick``: 1). Goal: ``rtf >= 50`` for one
-robot and ``overhead <= 2``. The overhead includes the MuJoCo driver's own per-tick work (radio byte,
-latency queue, pose sampling, odometry); ``overhead ≈ driver_overhead × layers_overhead`` separates the two.
+``repetitions`` (medians over interleaved repetitions: 3; ``quick``: 1). The floor (:func:`tick_budget`):
+``tick_us`` (µs per control tick of bare physics, the minimal closed loop — the driver alone — split into its
+``mj_step`` time and its Python, and the full stack without / with the log), ``stage_us`` (the timed run's
+stages in µs per tick), ``floor_overhead`` (the minimal loop / bare physics: what no work on the layers can
+go below), ``floor_physics_overhead`` (the same arena's physics with the robots driving / at rest, as the bare
+baseline holds them) and ``floor_layers_overhead`` (the loop with free monitors and log / bare physics).
+Goal: ``rtf >= 50`` for one robot and ``overhead <= 2``. The overhead includes the MuJoCo driver's own
+per-tick work (radio byte, latency queue, pose sampling, odometry); ``overhead ≈ driver_overhead ×
+layers_overhead`` separates the two.
 
 On a shared machine the wall clock also counts the time the process waited for a core: ``rtf_cpu``,
 ``rtf_logged_cpu``, ``bare_rtf_cpu``, ``overhead_cpu`` and ``overhead_logged_cpu`` are the same figures
@@ -81,9 +87,10 @@ def _bare(exp: Experiment, components: Components, sim_s: float) -> tuple[float,
         drv.close()
 
 
-def _driver_only(exp: Experiment, components: Components, sim_s: float, period: float) -> float:
-    """Wall seconds of the driver alone over ``sim_s``: observe / command / wait_until every ``period``
-    (what the loop asks of the driver, with constant wheel speeds and no layers)."""
+def _driver_only(exp: Experiment, components: Components, sim_s: float, period: float) -> tuple[float, float]:
+    """(wall s, s in ``mj_step``) of the driver alone over ``sim_s``: observe / command / wait_until every
+    ``period`` (what the loop asks of the driver, with constant wheel speeds and no layers: the minimal
+    closed loop, the floor of the full stack); the physics part is MuJoCo's own step timer."""
     from hiercon_mj.drivers.base import WheelSpeeds
     from hiercon_mj.runtime.setup import make_driver, start_poses
 
@@ -92,12 +99,15 @@ def _driver_only(exp: Experiment, components: Components, sim_s: float, period: 
         drv.reset(poses=start_poses(exp), seed=0)
         cmd = {n: WheelSpeeds(0.02, 0.025) for n in drv.robot_names}
         steps = round(sim_s / period)
+        step_timer = drv.data.timer[int(mujoco.mjtTimer.mjTIMER_STEP)]
+        p0 = float(step_timer.duration)
         t0 = time.perf_counter()
         for k in range(steps):
             drv.observe()
             drv.command(cmd)
             drv.wait_until((k + 1) * period)
-        return time.perf_counter() - t0
+        wall = time.perf_counter() - t0
+        return wall, float(step_timer.duration) - p0
     finally:
         drv.close()
 
@@ -123,6 +133,41 @@ def _full(exp: Experiment, components: Components, *, log: bool, extras: bool = 
     return res.outcome.t_end, res.outcome.wall_s, res.outcome.verdict, res.outcome.cpu_s
 
 
+#: the stages of the loop without the monitors and the log (what :func:`tick_budget`'s layers floor adds up)
+LAYER_STAGES: tuple[str, ...] = ("physics", "driver", "sense", "top", "middle", "bottom")
+
+
+def tick_budget(*, period: float, bare: tuple[float, float], floor: tuple[float, float, float],
+                stack: tuple[float, float], stack_logged: tuple[float, float],
+                stages: tuple[dict[str, float], float]) -> dict[str, Any]:
+    """Microseconds per control tick (``period`` [s], the estimator's) of each loop, and the floors.
+
+    Each argument is (wall s, simulated s) of one kind of run (``floor``: (wall s, s in ``mj_step``,
+    simulated s) of the minimal closed loop; ``stages``: (a :class:`~hiercon_mj.runtime.timing.LoopTimer`'s
+    seconds per stage, simulated s) of the timed logged run). Returns ``tick_us`` {bare: bare physics,
+    floor: the minimal loop, floor_physics: its ``mj_step`` time (robots driving, where the bare baseline
+    holds them still), floor_python: the driver's own Python per tick, stack / stack_logged: the full stack
+    without / with the log}, ``stage_us`` (stage → µs per tick), ``floor_overhead`` (minimal loop / bare
+    physics: no layer can take the full stack below it), ``floor_physics_overhead`` (the driven robots'
+    physics / bare: the part of the floor that is physics) and ``floor_layers_overhead`` (the stages in
+    :data:`LAYER_STAGES`, i.e. the loop with free monitors and log, / bare physics)."""
+
+    def us(seconds: float, sim_s: float) -> float:
+        return 1e6 * seconds * period / sim_s if sim_s > 0 else float("nan")
+
+    bare_us = us(*bare)
+    floor_wall, floor_physics, floor_sim = floor
+    tick_us = {"bare": bare_us, "floor": us(floor_wall, floor_sim), "floor_physics": us(floor_physics, floor_sim),
+               "floor_python": us(floor_wall - floor_physics, floor_sim), "stack": us(*stack),
+               "stack_logged": us(*stack_logged)}
+    seconds, stage_sim = stages
+    stage_us = {k: us(v, stage_sim) for k, v in seconds.items()}
+    layers_us = sum(stage_us.get(k, 0.0) for k in LAYER_STAGES)
+    return {"tick_us": tick_us, "stage_us": stage_us, "floor_overhead": tick_us["floor"] / bare_us,
+            "floor_physics_overhead": tick_us["floor_physics"] / bare_us,
+            "floor_layers_overhead": layers_us / bare_us}
+
+
 def run(*, quick: bool = False) -> BenchResult:
     """Full stack vs bare physics for each scenario (see the module docstring)."""
     from hiercon_mj.experiment import apply_overrides, load_experiment
@@ -140,7 +185,8 @@ def run(*, quick: bool = False) -> BenchResult:
         exp = with_run_options(exp, driver="mujoco", duration=10.0) if quick else with_run_options(
             exp, driver="mujoco", laps=1)
         comps = build_components(exp)
-        walls, walls_l, walls_b, bares, drivers, walls_t = [], [], [], [], [], []
+        walls, walls_l, walls_b, bares, drivers, drivers_physics, walls_t = [], [], [], [], [], [], []
+        stage_s: dict[str, list[float]] = {k: [] for k in STAGES}
         cpus, cpus_l, cpus_bare = [], [], []
         fractions: dict[str, list[float]] = {k: [] for k in STAGES}
         period = float(exp.run.estimator_period or exp.sim.observation_period)
@@ -157,12 +203,16 @@ def run(*, quick: bool = False) -> BenchResult:
             bare_wall, bare_cpu = _bare(exp, comps, sim_s)
             bares.append(bare_wall)
             cpus_bare.append(bare_cpu / sim_s)
-            drivers.append(_driver_only(exp, comps, sim_s, period))
+            drv_wall, drv_physics = _driver_only(exp, comps, sim_s, period)
+            drivers.append(drv_wall)
+            drivers_physics.append(drv_physics)
             timer = LoopTimer()
             sim_t, wall_t, _, _ = _full(exp, comps, log=True, timer=timer)
             walls_t.append((wall_t / sim_t) / (wall_l / sim_l))
             for k, v in timer.fractions().items():
                 fractions[k].append(v)
+            for k in STAGES:
+                stage_s[k].append(timer.seconds[k])
         wall, wall_l, wall_b = median(walls), median(walls_l), median(walls_b)
         bare, drv = median(bares), median(drivers)
         rows.append({
@@ -186,6 +236,9 @@ def run(*, quick: bool = False) -> BenchResult:
             "overhead_cpu": median(cpus) / median(cpus_bare),
             "overhead_logged_cpu": median(cpus_l) / median(cpus_bare),
             "time_fractions": {k: median(v) for k, v in fractions.items()},
+            **tick_budget(period=period, bare=(bare, sim_s), floor=(drv, median(drivers_physics), sim_s),
+                          stack=(wall, sim_s), stack_logged=(wall_l, sim_l),
+                          stages=({k: median(v) for k, v in stage_s.items()}, sim_t)),
             "timer_cost": median(walls_t) - 1.0,
             "repetitions": reps,
         })
