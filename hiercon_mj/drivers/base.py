@@ -62,6 +62,21 @@ class RobotObservation:
     health: Mapping[str, bool]
     battery: float | None = None
 
+    @classmethod
+    def make(cls, pose: np.ndarray | None, pose_time: float, odometry: np.ndarray, wheel_speeds: np.ndarray,
+             health: Mapping[str, bool], battery: float | None = None) -> RobotObservation:
+        """The object the constructor builds, without the frozen dataclass's per-field ``object.__setattr__``
+        (a third of a driver's ``observe`` per robot and tick); the fields are taken as given, unchecked."""
+        obj = object.__new__(cls)
+        d = obj.__dict__
+        d["pose"] = pose
+        d["pose_time"] = pose_time
+        d["odometry"] = odometry
+        d["wheel_speeds"] = wheel_speeds
+        d["health"] = health
+        d["battery"] = battery
+        return obj
+
 
 @dataclasses.dataclass(frozen=True)
 class Observation:

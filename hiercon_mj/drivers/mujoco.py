@@ -404,15 +404,13 @@ class MujocoDriver(Driver):
         head = self._head
         buf_pose, buf_valid, buf_time = self._buf_pose, self._buf_valid, self._buf_time
         odom, speeds, lag = self._odom, self._speeds, self._lag_list
-        array = np.array
+        array, make = np.array, RobotObservation.make
         robots = {}
         for i, name in enumerate(self.robot_names):
             j = (head - lag[i]) % K
             valid = buf_valid[j][i]
-            robots[name] = RobotObservation(
-                array(buf_pose[j][i]) if valid else None, buf_time[j], array(odom[i]), array(speeds[i]),
-                {"link": True, "pose": valid}, None,
-            )
+            robots[name] = make(array(buf_pose[j][i]) if valid else None, buf_time[j], array(odom[i]),
+                                array(speeds[i]), {"link": True, "pose": valid}, None)
         return Observation(self._n * self._dt, robots)
 
     def command(self, wheel_speeds: Mapping[str, WheelSpeeds]) -> None:

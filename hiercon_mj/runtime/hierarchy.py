@@ -52,7 +52,7 @@ from hiercon_mj.runtime.setup import Components, Rates, loop_rates, start_poses
 from hiercon_mj.runtime.stack import RobotStack
 from hiercon_mj.runtime.timing import LoopTimer
 from hiercon_mj.runtime.top import StopRunError, TopLayer
-from hiercon_mj.tracking import UnicycleState, make_tracker, unicycle_from_wheels
+from hiercon_mj.tracking import UnicycleState, make_tracker, unicycle_from_rims
 
 #: Verdicts a run can end with.
 VERDICTS = ("completed", "duration", "interrupted", "timeout", "stalled", "no_plan", "unrecoverable", "error")
@@ -419,7 +419,7 @@ class Hierarchy:
         wheel_base = self.exp.tracking.wheel_base
         for name, s in self.stacks.items():
             ws = obs_robots[name].wheel_speeds
-            s.vw = unicycle_from_wheels(WheelSpeeds(float(ws[0]), float(ws[1])), wheel_base=wheel_base)
+            s.vw = unicycle_from_rims(float(ws[0]), float(ws[1]), wheel_base=wheel_base)
             ref, cmd, wheels = s.control(t)
             out[name] = wheels
             self.notify.controlled(t, name, ref, cmd, wheels)

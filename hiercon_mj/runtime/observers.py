@@ -34,9 +34,8 @@ from typing import Any
 import numpy as np
 
 from hiercon_mj.contracts.monitors import Command
-from hiercon_mj.drivers.base import WheelSpeeds
 from hiercon_mj.runtime.record import EpisodeBuilder, RunRecord
-from hiercon_mj.tracking import unicycle_from_wheels
+from hiercon_mj.tracking import unicycle_from_rims
 
 
 class RunObserver:
@@ -253,7 +252,7 @@ class LogObserver(RunObserver):
         add = messages.append
         for name, ro, e, truth in samples:
             ws = ro.wheel_speeds
-            v, w = unicycle_from_wheels(WheelSpeeds(float(ws[0]), float(ws[1])), wheel_base=wheel_base)
+            v, w = unicycle_from_rims(float(ws[0]), float(ws[1]), wheel_base=wheel_base)
             if truth_on:
                 add((name, "pose_true", {"x": truth[0], "y": truth[1], "theta": truth[2]}))
             p = ro.pose

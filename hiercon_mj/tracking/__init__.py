@@ -19,7 +19,7 @@ from hiercon_mj.tracking.interpolator import (
     interpolate,
 )
 from hiercon_mj.tracking.unicycle import DynamicUnicycle, UnicycleCommand, UnicycleState
-from hiercon_mj.tracking.wheels import unicycle_from_wheels, wheels_from_unicycle
+from hiercon_mj.tracking.wheels import unicycle_from_rims, unicycle_from_wheels, wheels_from_unicycle
 
 __all__ = [
     "ACCEL_CONSTANT",
@@ -39,6 +39,7 @@ __all__ = [
     "interpolate",
     "lyapunov_matrix",
     "make_tracker",
+    "unicycle_from_rims",
     "unicycle_from_wheels",
     "wheels_from_unicycle",
 ]

@@ -51,3 +51,16 @@ def unicycle_from_wheels(ws: WheelSpeeds, *, wheel_base: float) -> tuple[float, 
     if not (math.isfinite(ws.left) and math.isfinite(ws.right)):
         raise ValueError(f"wheel speeds must be finite, got {ws!r}")
     return 0.5 * (ws.left + ws.right), (ws.right - ws.left) / wheel_base
+
+
+def unicycle_from_rims(left: float, right: float, *, wheel_base: float) -> tuple[float, float]:
+    """:func:`unicycle_from_wheels` of two rim speeds [m/s] given as numbers (the loop's per-tick path: no
+    :class:`WheelSpeeds` built for it); the same arithmetic, so the same doubles.
+
+    Raises:
+        ValueError: non-positive ``wheel_base`` or non-finite wheel speeds.
+    """
+    _check_positive("wheel_base", wheel_base)
+    if not (math.isfinite(left) and math.isfinite(right)):
+        raise ValueError(f"wheel speeds must be finite, got left={left!r}, right={right!r}")
+    return 0.5 * (left + right), (right - left) / wheel_base
