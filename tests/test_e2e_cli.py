@@ -52,5 +52,6 @@ def test_bench_fullstack_quick_rows(capsys: pytest.CaptureFixture[str]) -> None:
         assert r["rtf"] > 0 and r["overhead"] > 0 and r["sim_s"] == pytest.approx(10.0)
         assert r["rtf_logged_base"] > 0 and r["foxglove_tables_cost"] > -1.0
         assert r["floor_overhead"] > 0 and r["floor_layers_overhead"] > 0 and r["floor_physics_overhead"] > 0
+        assert r["run_physics_overhead"] > 0
         assert set(r["tick_us"]) == {"bare", "floor", "floor_physics", "floor_python", "stack", "stack_logged"}
         assert r["tick_us"]["floor_physics"] > 0 and r["stage_us"]["physics"] > 0

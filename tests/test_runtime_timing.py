@@ -62,5 +62,6 @@ def test_the_fullstack_tick_budget_gives_the_floor_in_microseconds_per_tick() ->
     assert list(out["stage_us"]) == list(STAGES) and out["stage_us"]["log"] == pytest.approx(600.0)
     assert out["floor_overhead"] == pytest.approx(1.6)
     assert out["floor_physics_overhead"] == pytest.approx(1.2)
+    assert out["run_physics_overhead"] == pytest.approx(2.4)  # 0.6 s over the timed run's 500 ticks / 500 µs
     layers = sum(stages[k] for k in LAYER_STAGES) / 500 * 1e6  # monitors and log left out
     assert out["floor_layers_overhead"] == pytest.approx(layers / 500.0)

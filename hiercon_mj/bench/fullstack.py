@@ -21,7 +21,8 @@ commands / bare physics), ``layers_overhead`` (full stack / driver alone: what t
 ``mj_step`` time and its Python, and the full stack without / with the log), ``stage_us`` (the timed run's
 stages in µs per tick), ``floor_overhead`` (the minimal loop / bare physics: what no work on the layers can
 go below), ``floor_physics_overhead`` (the same arena's physics with the robots driving / at rest, as the bare
-baseline holds them) and ``floor_layers_overhead`` (the loop with free monitors and log / bare physics).
+baseline holds them), ``run_physics_overhead`` (the timed run's ``mj_step`` time / bare physics) and
+``floor_layers_overhead`` (the loop with free monitors and log / bare physics).
 Goal: ``rtf >= 50`` for one robot and ``overhead <= 2``. The overhead includes the MuJoCo driver's own
 per-tick work (radio byte, latency queue, pose sampling, odometry); ``overhead ≈ driver_overhead ×
 layers_overhead`` separates the two.
@@ -149,8 +150,10 @@ def tick_budget(*, period: float, bare: tuple[float, float], floor: tuple[float,
     holds them still), floor_python: the driver's own Python per tick, stack / stack_logged: the full stack
     without / with the log}, ``stage_us`` (stage → µs per tick), ``floor_overhead`` (minimal loop / bare
     physics: no layer can take the full stack below it), ``floor_physics_overhead`` (the driven robots'
-    physics / bare: the part of the floor that is physics) and ``floor_layers_overhead`` (the stages in
-    :data:`LAYER_STAGES`, i.e. the loop with free monitors and log, / bare physics)."""
+    physics / bare: the part of the floor that is physics), ``run_physics_overhead`` (the timed run's own
+    ``mj_step`` time / bare: the physics of the robots as the stack drives them, before any Python) and
+    ``floor_layers_overhead`` (the stages in :data:`LAYER_STAGES`, i.e. the loop with free monitors and
+    log, / bare physics)."""
 
     def us(seconds: float, sim_s: float) -> float:
         return 1e6 * seconds * period / sim_s if sim_s > 0 else float("nan")
@@ -165,6 +168,7 @@ def tick_budget(*, period: float, bare: tuple[float, float], floor: tuple[float,
     layers_us = sum(stage_us.get(k, 0.0) for k in LAYER_STAGES)
     return {"tick_us": tick_us, "stage_us": stage_us, "floor_overhead": tick_us["floor"] / bare_us,
             "floor_physics_overhead": tick_us["floor_physics"] / bare_us,
+            "run_physics_overhead": stage_us.get("physics", float("nan")) / bare_us,
             "floor_layers_overhead": layers_us / bare_us}
 
 
