@@ -212,3 +212,17 @@ def test_start_state_check_agrees_with_the_reference_function(setup):
         else:
             assert "outside" not in r.reason, (x0, n, r.reason)
     assert seen[True] >= 10 and seen[False] >= 5, seen
+
+
+def test_mpcs_sharing_a_row_cache_solve_as_one_with_its_own(setup):
+    ws, cfg, sets, _ = setup
+    shared: dict = {}
+    a, b = TransitionMpc(ws, sets, cfg, row_cache=shared), TransitionMpc(ws, sets, cfg, row_cache=shared)
+    own = TransitionMpc(ws, sets, cfg)
+    x = np.concatenate([sets.target("c31")[:2], [0.0, 0.0]])
+    for n in range(3):
+        ra, rb, ro = a.step(x, ("c31", "c21"), n), b.step(x, ("c31", "c21"), n), own.step(x, ("c31", "c21"), n)
+        assert ra.success and rb.success and ro.success
+        np.testing.assert_array_equal(ra.states, ro.states)
+        np.testing.assert_array_equal(rb.inputs, ro.inputs)
+    assert set(shared) == {("c31", "c21", n) for n in range(3)} and a._rows is b._rows is shared

@@ -364,3 +364,22 @@ def test_set_knobs_equals_a_fresh_driver_and_checks_its_arguments() -> None:
 
     with pytest.raises(ConfigError, match="RobotKnobs"):
         reused.set_knobs("a", {"wheel_gain": (1.0, 1.0)})  # type: ignore[arg-type]
+
+
+def test_observations_are_the_constructors_dataclasses() -> None:
+    """observe() builds its RobotObservations with RobotObservation.make: the same frozen dataclass."""
+    import dataclasses
+
+    from hiercon_mj.drivers.base import RobotObservation
+
+    drv = _driver(preset("lab"), names=("a", "b"))
+    drv.reset(poses={"a": START}, seed=1)
+    drv.command({"a": WheelSpeeds(0.05, 0.06)})
+    drv.wait_until(0.2)
+    for ro in drv.observe().robots.values():
+        assert type(ro) is RobotObservation
+        again = RobotObservation(*(getattr(ro, f.name) for f in dataclasses.fields(RobotObservation)))
+        assert repr(ro) == repr(again) and vars(ro) == vars(again)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            ro.pose_time = 0.0  # type: ignore[misc]
+    drv.close()

@@ -114,3 +114,29 @@ def test_every_message_of_a_real_run_validates_against_its_schema(tmp_path: Path
             seen.add(channel.topic.rsplit("/", 1)[-1] if channel.topic.startswith("/robot/") else channel.topic)
     assert {"/run/info", "/plan", "/plan/step", "/contracts", "/status", "pose_true", "pose_observed", "estimate",
             "wheels", "unicycle", "reference", "mpc", "cell"} <= seen
+
+
+def test_write_robots_writes_the_messages_write_robot_writes(tmp_path: Path) -> None:
+    msgs = [("a", "pose_true", {"x": np.float64(0.1), "y": 0.2, "theta": float("nan")}),
+            ("b", "wheels", {"left": 0.1, "right": -0.2}), ("a", "wheels", {"left": 0.0, "right": 0.0})]
+    for name, batch in (("one", False), ("many", True)):
+        (tmp_path / name).mkdir()
+        with RunLogWriter(tmp_path / name / "log.mcap") as log:
+            for k in range(3):
+                if batch:
+                    log.write_robots(0.01 * k, msgs)
+                else:
+                    for robot, kind, message in msgs:
+                        log.write_robot(robot, kind, 0.01 * k, message)
+            assert log.message_count == 9
+    seen = {}
+    for name in ("one", "many"):
+        with open(tmp_path / name / "log.mcap", "rb") as f:
+            seen[name] = [(ch.topic, m.log_time, m.sequence, m.data) for _, ch, m in make_reader(f).iter_messages()]
+    assert seen["one"] == seen["many"] and len(seen["one"]) == 9
+    log = RunLogWriter(tmp_path / "x.mcap")
+    with pytest.raises(ValueError, match="unknown robot topic kind"):
+        log.write_robots(0.0, [("a", "nope", {})])
+    log.close()
+    with pytest.raises(ValueError, match="closed"):
+        log.write_robots(0.0, msgs)

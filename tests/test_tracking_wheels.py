@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hiercon_mj.drivers import WheelSpeeds
-from hiercon_mj.tracking import unicycle_from_wheels, wheels_from_unicycle
+from hiercon_mj.tracking import unicycle_from_rims, unicycle_from_wheels, wheels_from_unicycle
 
 L, VMAX = 0.041, 0.6
 
@@ -57,3 +57,16 @@ def test_numpy_scalar_parameters_give_plain_floats():
     ws = wheels_from_unicycle(np.float32(0.1), 2.0, wheel_base=np.float32(L), speed_max=np.int64(1))
     assert type(ws.left) is float and type(ws.right) is float
     assert ws.right == pytest.approx(0.1 + 2.0 * L / 2, rel=1e-6)
+
+
+@given(left=st.floats(-VMAX, VMAX), right=st.floats(-VMAX, VMAX))
+def test_unicycle_from_rims_is_unicycle_from_wheels(left, right):
+    assert unicycle_from_rims(left, right, wheel_base=L) == unicycle_from_wheels(WheelSpeeds(left, right), wheel_base=L)
+
+
+def test_unicycle_from_rims_rejects_what_unicycle_from_wheels_rejects():
+    with pytest.raises(ValueError, match="finite"):
+        unicycle_from_rims(math.nan, 0.0, wheel_base=L)
+    for base in (0.0, -L, math.inf, math.nan, 0):
+        with pytest.raises(ValueError, match="wheel_base"):
+            unicycle_from_rims(0.1, 0.1, wheel_base=base)
