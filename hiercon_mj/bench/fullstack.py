@@ -269,7 +269,8 @@ def _load() -> list[float] | None:
 def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
     """rtf of the full stack (without / with the log) and of bare physics against the number of robots,
     from a fullstack result (the rows at the 100 Hz estimator: thesis_ch7, team3, team5, team10), with
-    the real-time line and the goals (logged rtf ≥ 50 at 3 robots; logged ≤ 1.3 × bare); log-log axes.
+    the real-time line, the goals (logged rtf ≥ 50 at 3 robots; logged ≤ 1.3 × bare) and, by the wall clock,
+    the floor (the driver loop with no layers: ``bare_rtf / floor_overhead``); log-log axes.
     Left: by the wall clock; right (when the rows have them): by the process's CPU time (what a loaded
     machine does not distort). Writes ``path`` (PNG) and returns it."""
     import matplotlib
@@ -291,6 +292,13 @@ def figure(result: BenchResult | dict[str, Any], path: str | Path) -> Path:
             ax.plot(n, ys, style, label=label)
             for x, y in zip(n, ys, strict=True):
                 ax.annotate(f"{y:.0f}", (x, y), textcoords="offset points", xytext=(5, dy), fontsize=7)
+        if not suffix and all("floor_overhead" in r for r in rows):
+            ys = [r["bare_rtf"] / r["floor_overhead"] for r in rows]
+            ax.plot(n, ys, "d-.", color="tab:purple", ms=4,
+                    label="floor: driver loop alone (observe, constant command, wait_until)")
+            for x, y in zip(n, ys, strict=True):
+                ax.annotate(f"{y:.0f}", (x, y), textcoords="offset points", xytext=(-14, 4), fontsize=7,
+                            color="tab:purple")
         ax.plot(n, [r["bare_rtf" + suffix] / 1.3 for r in rows], ":", color="grey",
                 label="goal for the logged stack: bare / 1.3")
         ax.axhline(1.0, color="k", lw=0.8)
