@@ -1156,8 +1156,9 @@ def solve_dense(problem: ProductProblem, init: list[int]) -> LassoSolution | NoL
     to_global = lambda v: int(states[v // Q]) * Q + v % Q  # noqa: E731
     out = _finish(problem, [to_global(v) for v in prefix_local], [to_global(v) for v in cycle_local],
                   n_states, n_edges, len(acc_idx), "dense")
-    flat = (states[:, None] * Q + np.arange(Q)).ravel()  # local -> flat product index
-    d0g, Cg = np.full(team.T * Q, np.inf), np.full(team.T * Q, np.inf)
-    d0g[flat], Cg[flat] = d0, np.where(reach, C, np.inf)
-    out.costs = (d0g, Cg)
+    if problem.objective == "lasso":  # for the lap search
+        flat = (states[:, None] * Q + np.arange(Q)).ravel()  # local -> flat product index
+        d0g, Cg = np.full(team.T * Q, np.inf), np.full(team.T * Q, np.inf)
+        d0g[flat], Cg[flat] = d0, np.where(reach, C, np.inf)
+        out.costs = (d0g, Cg)
     return out
