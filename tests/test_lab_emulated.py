@@ -75,8 +75,6 @@ def test_robots_move_as_commanded_and_everything_decodes(lockstep: bool) -> None
         assert r1.odometry == pytest.approx(truth, abs=5e-3)  # odometry packet 7 decoded + anchored
         assert r1.wheel_speeds == pytest.approx([0.1, 0.1], abs=speed_tol)  # from packet 7's wheel distances
         assert r2.pose[:2] == pytest.approx(START["r2"][:2], abs=0.005)  # turning on the spot
-        # the firmware's wheel distance (39.5 mm) vs the model's 40 mm over ~2.6 rad: up to 0.033 rad
-        assert abs(r2.odometry[2] - lab.plant.true_pose("r2")[2]) < 0.05
         assert r1.health == {"link": True, "pose": True, "battery": True, "safety": True}
         assert r1.battery == pytest.approx((900 - 780) / 154)
         stats = d.link_stats("r1")
@@ -88,6 +86,16 @@ def test_robots_move_as_commanded_and_everything_decodes(lockstep: bool) -> None
         if lockstep:  # the device's own view on the shared virtual clock (threads add OS jitter to it)
             assert lab.base_station.min_write_interval() >= 0.004 - 1e-9
         assert lab.base_station.duplicates == 0  # the rolling payload id made every packet new
+        # odometry heading of the robot turning on the spot, compared at rest (while it turns at 2.5 rad/s
+        # the packet's age alone, one radio period plus thread jitter under load, is worth 0.01-0.05 rad):
+        # the firmware's wheel distance (39.5 mm) vs the model's 40 mm over ~2.6 rad: up to 0.033 rad
+        run_loop(lab, 0.3, {"r1": WheelSpeeds(0.0, 0.0), "r2": WheelSpeeds(0.0, 0.0)})
+        d.pause(0.05)
+        r2 = d.observe().robots["r2"]
+        truth2 = lab.plant.true_pose("r2")[2]
+        turned = (truth2 - START["r2"][2]) % (2 * np.pi)  # counter-clockwise, ~2.6 rad
+        assert 1.5 < turned < 4.0
+        assert abs(np.angle(np.exp(1j * (r2.odometry[2] - truth2)))) < 0.05
     assert lab.plant.last_command("r1") == WheelSpeeds(0.0, 0.0)  # close() stopped them
     assert d.safety_events == []
 
