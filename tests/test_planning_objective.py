@@ -620,3 +620,28 @@ def test_equivalent_transient_formulas_get_equal_costs(engine):
                 else:
                     product.add((planner.automaton.num_states, plan.cost))
     assert all(c >= 3.0 for _, c in product)
+
+
+def test_lasso_run_keeps_the_team_lasso_and_runs_the_automaton_over_passes():
+    """The decomposition engine's run of the automaton along a given team lasso: ``F a & GF b`` along the
+    corridor's lap from c12 takes one pass before it is periodic (the first a is met on the lap), the
+    lasso itself unchanged; with a prefix the prefix states follow; a lap without b violates the formula."""
+    from hiercon_mj.planning.decompose import lasso_run
+
+    ws = grid_workspace(1, 4, labels={"c11": "a", "c14": "b"})
+    planner = Planner(ws, ["r"], "F a & G F b")
+    aut = planner.automaton
+    lap = [("c12",), ("c11",), ("c12",), ("c13",), ("c14",), ("c13",)]
+    qp, laps, qs = lasso_run(aut, planner.valuation, [], lap, planner.initial_automaton_states(lap[0]))
+    vals = [planner.valuation(c) for c in lap]
+    assert qp == [] and len(laps) == 1 and len(laps[0]) == len(lap) and laps[0] != qs
+    assert aut.accepting_cycle(qs, vals)
+    run = [*laps[0], *qs, qs[0]]
+    assert run[0] in planner.initial_automaton_states(lap[0])
+    for k, q in enumerate(run[1:]):
+        assert q in aut.successors(run[k], vals[(k + 1) % len(lap)])
+    prefix = [("c13",)]
+    qp, laps, qs = lasso_run(aut, planner.valuation, prefix, lap, planner.initial_automaton_states(prefix[0]))
+    assert len(qp) == 1 and len(laps) == 1 and aut.accepting_cycle(qs, vals)
+    with pytest.raises(PlanningError, match="accepts no run"):
+        lasso_run(aut, planner.valuation, [], lap[:3], planner.initial_automaton_states(lap[0]))

@@ -131,7 +131,8 @@ def test_decomposition_plan_and_bound_on_a_shuttle():
     """Home and goal columns of an open 3 x 4 room: the pair shuttles in lockstep, 6 moves a lap; the bound
     is 2 M = 2 * 3 (closed form). On Spot's generalized Büchi automaton (one state, a mark per goal) the
     lap starts at once: exact engine, decomposition and bound all 6. The state-based automaton, read from
-    the start at home, needed one move of prefix before its accepting cycle (7, gap 1/6)."""
+    the start at home, needs one move of prefix before a product lasso's accepting cycle (7); with the
+    run over passes of the same lap, 6 in every engine."""
     labels = {"c11": "b", "c21": "b", "c14": "g", "c24": "g"}
     ws = grid_workspace(3, 4, labels=labels)
     f = _goal_formula(labels, 2)
@@ -140,8 +141,13 @@ def test_decomposition_plan_and_bound_on_a_shuttle():
     assert exact.cost == 6.0 and plan.cost == exact.cost
     assert plan.stats["lower_bound"] == 6.0 and plan.stats["gap"] == 0.0 and plan.stats["optimal"]
     assert len(plan.team_suffix) == 6  # the lockstep lap
-    old = Planner(ws, ["a", "b"], f, engine="decompose", generalized=False).plan(("c11", "c21"))
-    assert old.cost == 7.0 and old.stats["gap"] == pytest.approx(1 / 6)
+    # the state-based automaton, read from the start at home, needs one pass of the lap before its run is
+    # periodic: the decomposition keeps its lasso and runs the automaton over passes (lasso_run), 6, gap 0
+    # (as a product lasso it was 7, gap 1/6)
+    planner = Planner(ws, ["a", "b"], f, engine="decompose", generalized=False)
+    sba = planner.plan(("c11", "c21"))
+    _check(planner, sba)
+    assert sba.cost == 6.0 and sba.stats["gap"] == 0.0 and sba.automaton_laps
     # the exact engines' product optimum on that automaton (``laps = 0``); their lap search (the default)
     # starts the lap at once, the first pass of the run in ``automaton_laps``
     product = PlanningConfig(laps=0)

@@ -310,127 +310,90 @@ def solve_decomposed(
 
 def lasso_run(
     automaton: object, valuation: object, prefix: list[tuple[str, ...]], cycle: list[tuple[str, ...]],
-    initial_states: set[int], *, beta: float = 1.0,
-) -> tuple[list[tuple[str, ...]], list[tuple[str, ...]], list[int], list[int]]:
-    """The cheapest accepting run of ``automaton`` along the team lasso ``prefix · cycle^ω``.
+    initial_states: set[int],
+) -> tuple[list[int], list[list[int]], list[int]]:
+    """An accepting run of ``automaton`` along the team lasso ``prefix · cycle^ω``, in the fewest passes.
 
-    Builds the lasso's own product (positions × automaton states; the position after the last cycle
-    configuration is the first cycle configuration) and picks, like the exact engines' ``"lasso"``
-    objective, the entry ``x`` and the accepting cycle through it of least ``d0(x) + β · C(x)``. Returns
-    ``(prefix configs, cycle configs, prefix states, cycle states)``; the cycle is the team cycle repeated
-    as often as the automaton needs (usually once).
+    The run reads the prefix, then passes of the cycle (each from the state after its first configuration
+    to the state after the next pass's first configuration) until it repeats one pass forever that meets
+    the acceptance condition (state-based: an accepting state; generalized: every mark on its edges), as
+    in :mod:`hiercon_mj.planning.laps`: the team lasso is not changed, so its cost is ``len(prefix) + β ·
+    len(cycle)``. Breadth first over the passes: the first periodic pass reachable, at most ``Q - 1``
+    passes before it (a state repeated at two pass starts can be cut).
+
+    Args:
+        initial_states: automaton states after reading the first configuration (``prefix[0]``, or
+            ``cycle[0]`` with no prefix).
+
+    Returns:
+        ``(prefix states, pass states, cycle states)``: after reading each prefix configuration; for each
+        pass before the periodic one, the states after each cycle configuration; those of the periodic pass.
 
     Raises:
         PlanningError: the automaton accepts no run along the lasso (the lasso violates the formula).
     """
-    P, C = len(prefix), len(cycle)
-    confs = [*prefix, *cycle]
-    vals = [valuation(c) for c in confs]  # type: ignore[operator]
-    if getattr(automaton, "generalized", False):
-        return _lasso_run_generalized(automaton, vals, confs, P, initial_states, beta)
-    g = nx.DiGraph()
-    for i in range(P + C):
-        j = i + 1 if i + 1 < P + C else P
-        for q in range(automaton.num_states):  # type: ignore[attr-defined]
-            for q2 in automaton.successors(q, vals[j]):  # type: ignore[attr-defined]
-                g.add_edge((i, q), (j, q2))
-    init = [(0, q) for q in sorted(initial_states) if (0, q) in g]
-    d0: dict = {}
-    for s in init:
-        for node, k in nx.single_source_shortest_path_length(g, s).items():
-            d0[node] = min(d0.get(node, math.inf), k)
-    acc = [v for v in g if v in d0 and automaton.accepting(v[1])]  # type: ignore[attr-defined]
-    best = None
-    for a in acc:
-        to_a = nx.single_source_shortest_path_length(g.reverse(copy=False), a)
-        from_a = nx.single_source_shortest_path_length(g, a)
-        cyc_a = min((from_a[p] + 1 for p in g.predecessors(a) if p in from_a), default=math.inf)
-        for x, dx in d0.items():
-            if x == a:
-                c = cyc_a
-            elif x in to_a and x in from_a:
-                c = to_a[x] + from_a[x]
-            else:
-                continue
-            key = (dx + beta * c, dx, x, a)
-            if best is None or key < best:
-                best = key
-    if best is None:
-        raise PlanningError("the automaton accepts no run along the decomposed lasso (it violates the formula)")
-    _, _, x, a = best
-    src = min((s for s in init if nx.has_path(g, s, x)), key=lambda s: nx.shortest_path_length(g, s, x))
-    pre = nx.shortest_path(g, src, x)[:-1]
-    if x == a:
-        last = min((p for p in g.predecessors(a) if nx.has_path(g, a, p)),
-                   key=lambda p: nx.shortest_path_length(g, a, p))
-        cyc = nx.shortest_path(g, a, last)
-    else:
-        cyc = nx.shortest_path(g, x, a)[:-1] + nx.shortest_path(g, a, x)[:-1]
-    return ([confs[i] for i, _ in pre], [confs[i] for i, _ in cyc], [q for _, q in pre], [q for _, q in cyc])
-
-
-def _lasso_run_generalized(
-    automaton: object, vals: list, confs: list[tuple[str, ...]], P: int, initial_states: set[int], beta: float,
-) -> tuple[list[tuple[str, ...]], list[tuple[str, ...]], list[int], list[int]]:
-    """:func:`lasso_run` for generalized Büchi acceptance: the accepting cycle through the entry ``x`` is
-    a shortest path ``(x, no marks) -> (x, all marks)`` over (lasso position, state, marks collected)."""
-    n = len(confs)
     aut = automaton
-    full = aut.full_mask  # type: ignore[attr-defined]
-    succ: dict[tuple[int, int], list[tuple[tuple[int, int], int]]] = {}
-    for i in range(n):
-        j = i + 1 if i + 1 < n else P
-        for q in range(aut.num_states):  # type: ignore[attr-defined]
-            succ[(i, q)] = [((j, q2), m) for q2 in aut.successors(q, vals[j])  # type: ignore[attr-defined]
-                            for m in aut.edge_marks(q, vals[j], q2)]  # type: ignore[attr-defined]
-    init = [(0, q) for q in sorted(initial_states)]
-    pred0: dict = {s: None for s in init}
-    order = list(init)
-    for v in order:  # breadth first: d0 in moves
-        for w, _ in succ[v]:
-            if w not in pred0:
-                pred0[w] = v
-                order.append(w)
-    depth = {}
-    for v in order:
-        depth[v] = 0 if pred0[v] is None else depth[pred0[v]] + 1
-    best = None
-    for x in order:
-        start = (x, 0)
-        prev: dict = {start: None}
-        frontier, k, hit = [start], 0, None
-        while frontier and hit is None:
-            k += 1
-            nxt = []
-            for v, M in frontier:
-                for w, m in succ[v]:
-                    node = (w, M | m)
-                    if node == (x, full):
-                        hit = (v, M)
-                        break
-                    if node not in prev:
-                        prev[node] = (v, M)
-                        nxt.append(node)
-                if hit is not None:
-                    break
-            frontier = nxt
-        if hit is None:
-            continue
-        key = (depth[x] + beta * k, depth[x], x)
-        if best is None or key < best[0]:
-            cyc = []
-            node = hit
-            while node is not None:
-                cyc.append(node[0])
-                node = prev[node]
-            best = (key, cyc[::-1])
-    if best is None:
+    Q = aut.num_states  # type: ignore[attr-defined]
+    generalized = getattr(aut, "generalized", False)
+    full = aut.full_mask if generalized else 1  # type: ignore[attr-defined]
+    vals = [valuation(c) for c in [*prefix, *cycle]]  # type: ignore[operator]
+    P, C = len(prefix), len(cycle)
+
+    def moves(q: int, val: object) -> list[tuple[int, int]]:
+        """``(q2, marks)`` of the edges from ``q`` reading ``val`` (state-based: mark 1 on an accepting q2)."""
+        if generalized:
+            return [(q2, m) for q2 in aut.successors(q, val)  # type: ignore[attr-defined]
+                    for m in aut.edge_marks(q, val, q2)]  # type: ignore[attr-defined]
+        return [(q2, int(aut.accepting(q2))) for q2 in aut.successors(q, val)]  # type: ignore[attr-defined]
+
+    # the prefix: state sets after each configuration, with a parent per state
+    layer: dict[int, int | None] = {q: None for q in sorted(initial_states)}
+    layers = [layer]
+    for i in range(1, P + 1):  # position P is cycle[0]
+        nxt: dict[int, int | None] = {}
+        for q in layer:
+            for q2, _ in moves(q, vals[i]):
+                nxt.setdefault(q2, q)
+        layers.append(nxt)
+        layer = nxt
+
+    def one_pass(q: int) -> dict[tuple[int, int], list[int]]:
+        """(end state, marks) -> the states after cycle[0 .. C-1] of one pass from ``q`` (first found)."""
+        cur: dict[tuple[int, int], list[int]] = {(q, 0): [q]}
+        for k in range(1, C + 1):
+            val = vals[P + k % C]
+            nxt: dict[tuple[int, int], list[int]] = {}
+            for (s, M), states in cur.items():
+                for s2, m in moves(s, val):
+                    nxt.setdefault((s2, M | m), [*states, s2] if k < C else states)
+            cur = nxt
+        return cur
+
+    passes = {q: one_pass(q) for q in range(Q)}
+    periodic = {q for q in range(Q) if (q, full) in passes[q]}
+    # breadth first over pass starts from the states after the prefix
+    parent: dict[int, int | None] = {q: None for q in layers[P]}
+    frontier, goal = list(layers[P]), None
+    while frontier and goal is None:
+        goal = next((q for q in frontier if q in periodic), None)
+        if goal is None:
+            nxt_f = []
+            for q in frontier:
+                for e, _ in passes[q]:
+                    if e not in parent:
+                        parent[e] = q
+                        nxt_f.append(e)
+            frontier = nxt_f
+    if goal is None:
         raise PlanningError("the automaton accepts no run along the decomposed lasso (it violates the formula)")
-    (_, _, x), cyc = best
-    pre = []
-    v = pred0[x]
-    while v is not None:
-        pre.append(v)
-        v = pred0[v]
-    pre.reverse()
-    return ([confs[i] for i, _ in pre], [confs[i] for i, _ in cyc], [q for _, q in pre], [q for _, q in cyc])
+    chain = [goal]
+    while parent[chain[-1]] is not None:
+        chain.append(parent[chain[-1]])  # type: ignore[arg-type]
+    chain.reverse()
+    laps = [next(st for (e, _), st in passes[q].items() if e == q2) for q, q2 in itertools.pairwise(chain)]
+    cyc = passes[goal][(goal, full)]
+    pre = [chain[0]]
+    for i in range(P, 0, -1):
+        pre.append(layers[i][pre[-1]])  # type: ignore[arg-type]
+    pre = pre[::-1][:-1] if P else []
+    return [int(q) for q in pre], [[int(q) for q in st] for st in laps], [int(q) for q in cyc]

@@ -52,7 +52,7 @@ def search_size(team_size: float, automaton: BuchiAutomaton) -> float:
 
 
 def cpsat_lap_report(sol: ScaleSolution) -> dict[str, object]:
-    """``Plan.stats["lap_search"]`` of a CP-SAT plan: the keys of :class:`~hiercon_mj.planning.laps.LapReport`
+    """``Plan.stats["lap_search"]`` of a CP-SAT or decomposition plan: the keys of :class:`~hiercon_mj.planning.laps.LapReport`
     that apply (``laps``, ``complete``), ``passes`` (passes the plan's run takes before it is periodic) and
     ``lower_bound_over``: what ``stats["lower_bound"]`` bounds, ``"team lassos"`` with ``complete`` (every
     settling time; runs periodic over one lap once settled, :mod:`~hiercon_mj.planning.laps`), else
@@ -256,8 +256,8 @@ class Planner:
             dec = solve_decomposed(self.s3, goal, start, beta=self.config.beta,
                                    forbid_swaps=self.team.forbid_swaps, time_limit_s=self.cpsat_time_limit_s,
                                    gap_goal=self.gap_goal)
-            tp, ts, qp, qs = lasso_run(self.automaton, self.valuation, dec.prefix, dec.cycle, states,
-                                       beta=self.config.beta)
+            tp, ts = dec.prefix, dec.cycle
+            qp, laps, qs = lasso_run(self.automaton, self.valuation, tp, ts, states)
             cost = len(tp) + self.config.beta * len(ts)
             if cost < dec.lower_bound - 1e-9:  # pragma: no cover - the bound would be wrong
                 raise RuntimeError(f"decomposition: plan cost {cost} below its lower bound {dec.lower_bound}")
@@ -265,10 +265,12 @@ class Planner:
                 prefix=[tuple(self.team.index[c] for c in x) for x in tp],
                 cycle=[tuple(self.team.index[c] for c in x) for x in ts], prefix_states=qp, cycle_states=qs,
                 cost=cost, lower_bound=dec.lower_bound, optimal=cost <= dec.lower_bound + 1e-9,
-                horizon=-1, solve_ms=dec.legs_ms, build_ms=0.0, status="decomposed",
+                horizon=-1, solve_ms=dec.legs_ms, build_ms=0.0, status="decomposed", lap_states=laps,
+                laps=max(self.automaton.num_states - 1, 0),
             )
             plan = self._scale_to_plan(scale, (time.perf_counter() - t_start) * 1e3)
             plan.stats["engine"] = "decompose"
+            plan.stats["lap_search"] = cpsat_lap_report(scale)
             return plan
         if self.engine_used == "cpsat":
             scale = solve_cpsat(self.s3, self.automaton, start, states, beta=self.config.beta,
