@@ -1,11 +1,20 @@
-"""Test-wide setup: headless GL for MuJoCo's offscreen renderer, and a private set cache per session."""
+"""Test-wide setup: headless GL for MuJoCo's offscreen renderer, Ctrl-C as in a terminal, and a private set
+cache per session."""
 
 from __future__ import annotations
 
 import functools
 import os
+import signal
 
 import pytest
+
+# A background job of a non-interactive shell (`cmd &` in a script, some CI runners) starts with SIGINT
+# ignored, and children inherit that: the tests of Ctrl-C (held back at the end of a run, a real SIGINT to
+# `hiercon run`) would then test nothing or fail. Give the session Python's own handler, as a terminal
+# does; processes the tests start get the default disposition back at exec.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # MuJoCo picks its GL backend when it first creates a context; EGL works headless on the CI machines
 # (OSMesa via Debian's libosmesa6 is the fallback a user can select with MUJOCO_GL=osmesa).

@@ -52,11 +52,12 @@ def search_size(team_size: float, automaton: BuchiAutomaton) -> float:
 
 
 def cpsat_lap_report(sol: ScaleSolution) -> dict[str, object]:
-    """``Plan.stats["lap_search"]`` of a CP-SAT or decomposition plan: the keys of :class:`~hiercon_mj.planning.laps.LapReport`
-    that apply (``laps``, ``complete``), ``passes`` (passes the plan's run takes before it is periodic) and
-    ``lower_bound_over``: what ``stats["lower_bound"]`` bounds, ``"team lassos"`` with ``complete`` (every
-    settling time; runs periodic over one lap once settled, :mod:`~hiercon_mj.planning.laps`), else
-    ``"lassos settling within <laps> passes"`` (``laps = 0``: product lassos)."""
+    """``Plan.stats["lap_search"]`` of a CP-SAT or decomposition plan: the keys of
+    :class:`~hiercon_mj.planning.laps.LapReport` that apply (``laps``, ``complete``), ``passes`` (passes
+    the plan's run takes before it is periodic) and ``lower_bound_over``: what ``stats["lower_bound"]``
+    bounds, ``"team lassos"`` with ``complete`` (every settling time; runs periodic over one lap once
+    settled, :mod:`~hiercon_mj.planning.laps`), else ``"lassos settling within <laps> passes"`` (``laps =
+    0``: product lassos)."""
     return {
         "laps": sol.laps, "complete": sol.laps_complete, "passes": len(sol.lap_states),
         "lower_bound_over": "team lassos" if sol.laps_complete else f"lassos settling within {sol.laps} passes",
