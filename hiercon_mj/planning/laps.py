@@ -70,7 +70,7 @@ class LapReport:
         complete: ``laps >= Q - 1``: every accepting run of one-lap period is covered (module doc).
         product_cost: the engine's (product-lasso) optimum the search started from.
         candidates: start tuples whose bound was below the product optimum.
-        checked: tuples searched (one Dijkstra each).
+        checked: tuples searched (in batches of multi-source Dijkstras, limited by the best cost found).
         improved: a cheaper lasso was found (its cost is below the product optimum).
         skipped: why the search did not run although candidates existed (``""``: it ran, or none existed).
     """
