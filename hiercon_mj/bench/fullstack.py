@@ -20,9 +20,10 @@ commands / bare physics), ``layers_overhead`` (full stack / driver alone: what t
 ``tick_us`` (µs per control tick of bare physics, the minimal closed loop — the driver alone — split into its
 ``mj_step`` time and its Python, and the full stack without / with the log), ``stage_us`` (the timed run's
 stages in µs per tick), ``floor_overhead`` (the minimal loop / bare physics: what no work on the layers can
-go below), ``floor_physics_overhead`` (the same arena's physics with the robots driving / at rest, as the bare
-baseline holds them), ``run_physics_overhead`` (the timed run's ``mj_step`` time / bare physics) and
-``floor_layers_overhead`` (the loop with free monitors and log / bare physics).
+go below; the loop of ``driver_overhead``, from the medians in µs per tick), ``floor_physics_overhead``
+(the same arena's physics with the robots driving / at rest, as the bare baseline holds them),
+``run_physics_overhead`` (the timed run's ``mj_step`` time / bare physics) and ``floor_layers_overhead``
+(the loop with free monitors and log / bare physics).
 Goal: ``rtf >= 50`` for one robot and ``overhead <= 2``. The overhead includes the MuJoCo driver's own
 per-tick work (radio byte, latency queue, pose sampling, odometry); ``overhead ≈ driver_overhead ×
 layers_overhead`` separates the two.

@@ -168,19 +168,14 @@ def _lap_graph(problem: ProductProblem, marks: np.ndarray, K: int, laps: int) ->
     return graph
 
 
-def _costs(problem: ProductProblem, init: list[int], marks: np.ndarray, K: int
-           ) -> tuple[np.ndarray, np.ndarray | None]:
+def _costs(problem: ProductProblem, init: list[int]) -> tuple[np.ndarray, np.ndarray | None]:
     """``(d0, lb)``: least prefix costs and a lower bound on each state's accepting closed walk (the
     visit-order bound on the marks' heads); ``lb`` None where some mark is on no edge."""
     G = problem.graph()
     d0 = np.asarray(dijkstra(G, indices=init, min_only=True))
-    Q, T = problem.Q, problem.team.T
-    _, d, _ = problem.team_edges()
-    H = np.zeros((K, T * Q), dtype=bool)
-    for q in range(Q):
-        m = marks[problem.team.valuation_ids[d], q][..., None]  # (E, Q, J, 1)
-        e, q2, i = np.nonzero(((m >= 0) & ((m >> np.arange(K)) & 1 == 1)).any(axis=2))
-        H[i, d[e] * Q + q2] = True
+    # the states entered by an edge carrying each mark; state-based: the accepting states (a superset of
+    # those entered by a move, so the bound stays a lower bound)
+    H = problem.heads() if problem.marks is not None else problem.accepting_flat[None, :]
     if not H.any(axis=1).all():
         return d0, None
     GT = problem.graph_t()
@@ -255,7 +250,7 @@ def refine_laps(
     if sol.costs is not None:  # the engine's exact d0 and cycle costs (the periodic pass is such a cycle)
         d0, cyc = sol.costs
     else:
-        d0, cyc = _costs(problem, init, marks, K)
+        d0, cyc = _costs(problem, init)
         if cyc is None:
             return sol, report
     LB = cyc.reshape(T, Q)

@@ -350,11 +350,14 @@ class RunLogWriter:
         """:meth:`write` on ``/robot/{robot}/{kind}``."""
         if self._closed:
             raise ValueError(f"run log {str(self.path)!r} is closed")
-        key = (robot, kind)
-        cid = self._robot_channels.get(key)
+        self._append(self._robot_channel(robot, kind), t, _encode(t, message))
+
+    def _robot_channel(self, robot: str, kind: str) -> int:
+        """The channel of ``/robot/{robot}/{kind}`` (registered on first use)."""
+        cid = self._robot_channels.get((robot, kind))
         if cid is None:
-            cid = self._robot_channels[key] = self._channel(robot_topic(robot, kind))
-        self._append(cid, t, _encode(t, message))
+            cid = self._robot_channels[(robot, kind)] = self._channel(robot_topic(robot, kind))
+        return cid
 
     def write_robots(self, t: float, messages: Iterable[tuple[str, str, Mapping[str, Any]]]) -> None:
         """:meth:`write_robot` for each ``(robot, kind, message)`` at one driver time ``t`` [s]: the same
@@ -363,11 +366,9 @@ class RunLogWriter:
             raise ValueError(f"run log {str(self.path)!r} is closed")
         t = float(t)
         log_time = round(t * 1e9)
-        channels, seqs, add = self._robot_channels, self._seq, self._writer.add_message
+        seqs, add, channel = self._seq, self._writer.add_message, self._robot_channel
         for robot, kind, message in messages:
-            cid = channels.get((robot, kind))
-            if cid is None:
-                cid = channels[(robot, kind)] = self._channel(robot_topic(robot, kind))
+            cid = channel(robot, kind)
             seq = seqs[cid] = seqs[cid] + 1
             add(cid, log_time, _encode(t, message), seq)
             self.message_count += 1

@@ -47,15 +47,12 @@ def unicycle_from_wheels(ws: WheelSpeeds, *, wheel_base: float) -> tuple[float, 
     Raises:
         ValueError: non-positive ``wheel_base`` or non-finite wheel speeds.
     """
-    _check_positive("wheel_base", wheel_base)
-    if not (math.isfinite(ws.left) and math.isfinite(ws.right)):
-        raise ValueError(f"wheel speeds must be finite, got {ws!r}")
-    return 0.5 * (ws.left + ws.right), (ws.right - ws.left) / wheel_base
+    return unicycle_from_rims(ws.left, ws.right, wheel_base=wheel_base)
 
 
 def unicycle_from_rims(left: float, right: float, *, wheel_base: float) -> tuple[float, float]:
     """:func:`unicycle_from_wheels` of two rim speeds [m/s] given as numbers (the loop's per-tick path: no
-    :class:`WheelSpeeds` built for it); the same arithmetic, so the same doubles.
+    :class:`WheelSpeeds` built for it); that function calls this one.
 
     Raises:
         ValueError: non-positive ``wheel_base`` or non-finite wheel speeds.

@@ -430,9 +430,9 @@ class LiveView:
 class LogTee:
     """A run-log writer that also feeds a :class:`LiveView` (``Hierarchy(..., log=LogTee(writer, view))``).
 
-    Has the writer interface the loop uses (``write``, ``write_robot``, ``flush``, ``close``, ``closed``,
-    ``message_count``). ``writer`` may be ``None`` (a run without a run directory): then only the view
-    gets the messages. :meth:`close` closes the writer, not the view.
+    Has the writer interface the loop uses (``write``, ``write_robot``, ``write_robots``, ``flush``,
+    ``close``, ``closed``, ``message_count``). ``writer`` may be ``None`` (a run without a run directory):
+    then only the view gets the messages. :meth:`close` closes the writer, not the view.
     """
 
     def __init__(self, writer: Any | None, view: LiveView) -> None:
@@ -456,6 +456,19 @@ class LogTee:
             raise ValueError("the log tee is closed")
         self._count += 1
         self.view.on_message(f"/robot/{robot}/{kind}", t, message)
+
+    def write_robots(self, t: float, messages: Sequence[tuple[str, str, Mapping[str, Any]]]) -> None:
+        """:meth:`write_robot` for each ``(robot, kind, message)`` at ``t``: the writer's batch call where
+        it has one."""
+        batch = getattr(self.writer, "write_robots", None)
+        if batch is None:
+            for robot, kind, message in messages:
+                self.write_robot(robot, kind, t, message)
+            return
+        batch(t, messages)
+        self._count += len(messages)
+        for robot, kind, message in messages:
+            self.view.on_message(f"/robot/{robot}/{kind}", t, message)
 
     def flush(self) -> None:
         if self.writer is not None:
