@@ -96,6 +96,10 @@ class RunConfig:
     start_wait: int = field(
         5, doc="settle holds [periods] a move may wait for A1.start before it starts anyway (and A1.start "
         "records the violation)")
+    handover_max_turn_deg: float = field(
+        30.0, doc="thesis mode: a move that begins while x_m still moves (a moving hand-over) may turn at most "
+        "this angle [deg] from x_m's velocity (A1.handover); a sharper turn waits in its cell while x_m brakes "
+        "to rest and starts from rest (A1.start). 180: every moving hand-over goes on")
     pose_log_period: float | None = field(
         None, doc="period [s] of the pose/estimate topics in the log; a multiple of the estimator period "
         "(None: the tracker period)"
@@ -129,6 +133,9 @@ class RunConfig:
             raise ValueError(f"`max_replans` must be >= 0, got {self.max_replans!r}")
         if not (isinstance(self.reinit_depth_fraction, int | float) and 0 <= self.reinit_depth_fraction < 1):
             raise ValueError(f"`reinit_depth_fraction` must be in [0, 1), got {self.reinit_depth_fraction!r}")
+        t = self.handover_max_turn_deg
+        if isinstance(t, bool) or not (isinstance(t, int | float) and 0 <= t <= 180):
+            raise ValueError(f"`handover_max_turn_deg` must be an angle in [0, 180] degrees, got {t!r}")
         if not isinstance(self.start_wait, int) or self.start_wait < 0:
             raise ValueError(f"`start_wait` must be a non-negative integer, got {self.start_wait!r}")
 

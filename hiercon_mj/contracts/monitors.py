@@ -25,6 +25,9 @@ Assumptions each layer makes of the one below (and of the plant), each with the 
   middle layer the plant is in the tracker's certified start set — the Lyapunov level-set bound within
   r = δ − c α T dv_max, and at rest when x_m is (:mod:`hiercon_mj.tracking.start` states and proves it);
   margin [m] per move, :func:`check_start`.
+* ``A1.handover`` (bottom assumes, top provides): a move that begins while x_m still moves (no start for the
+  tracker: the reference stays C³ through the knot) turns at most ``run.handover_max_turn_deg`` from x_m's
+  velocity; a sharper turn is taken from rest. Margin [rad] per moving hand-over, :func:`check_start`.
 * ``A2.transitions`` (middle assumes, top provides): every commanded transition passed the N-step
   reachability check (or is a stay).
 * ``A2.start`` (middle assumes, itself and the runtime provide): the mid-level state is in C_pi when a
@@ -446,25 +449,28 @@ def check_start(
     name: str = "A1.start",
     layer: str = "top",
     what: str = "",
+    unit: str = "m",
 ) -> Verdict:
-    """``A1.start`` over the move starts of a run: ``margin(sample)`` [m] ≥ 0 at every one.
+    """``A1.start`` (or ``A1.handover``) over the move starts of a run: ``margin(sample)`` ≥ 0 at every one.
 
     ``samples``: objects with ``t``, ``robot``, ``transition``, ``speed`` [m/s] (a
-    :class:`~hiercon_mj.tracking.start.StartSample`); ``margin``: the start condition's margin function.
+    :class:`~hiercon_mj.tracking.start.StartSample`); ``margin``: the condition's margin function, in
+    ``unit`` (``"m"`` for A1.start, ``"rad"`` for A1.handover's turn).
     """
     if not samples:
-        return Verdict(name, layer, True, None, None, samples=0, detail="no move started")
+        return Verdict(name, layer, True, None, None, samples=0, unit=unit, detail="no move started")
     ms = [(float(margin(x)), x) for x in samples]
     bad = [(m, x) for m, x in ms if m < 0]
     worst_m, worst = min(ms, key=lambda p: p[0])
     first = min((float(x.t) for _, x in bad), default=None)
+    shown = f"{math.degrees(worst_m):+.1f} deg" if unit == "rad" else f"{1e3 * worst_m:+.2f} mm"
     detail = (f"worst start: {worst.robot} {worst.transition[0]}->{worst.transition[1]} at t = {float(worst.t):.2f} s, "
-              f"margin {1e3 * worst_m:+.2f} mm (plant {1e3 * float(worst.speed):.1f} mm/s)")
+              f"margin {shown} (plant {1e3 * float(worst.speed):.1f} mm/s)")
     if bad:
         detail = f"{len(bad)}/{len(ms)} moves started outside the start set; " + detail
     if what:
         detail += f"; {what}"
-    return Verdict(name, layer, not bad, worst_m, first, unit="m", samples=len(ms), detail=detail,
+    return Verdict(name, layer, not bad, worst_m, first, unit=unit, samples=len(ms), detail=detail,
                    extra={"violations": len(bad), "max_start_speed": max(float(x.speed) for x in samples)})
 
 

@@ -182,7 +182,8 @@ def start_condition(exp: Experiment) -> Any:
     trk = exp.tracking
     return StartCondition.derive(kp=trk.kp, kd=trk.kd, delta=float(exp.mpc.delta), alpha=trk.alpha,
                                  period=float(exp.mpc.period), dv_max=float(exp.mpc.dv_max), v_rest=trk.v_min,
-                                 rest_speed_mid=RobotStack.REST_SPEED, slow_speed_mid=RobotStack.SLOW_SPEED)
+                                 rest_speed_mid=RobotStack.REST_SPEED, slow_speed_mid=RobotStack.SLOW_SPEED,
+                                 max_turn=math.radians(exp.run.handover_max_turn_deg))
 
 
 def finite(x: float) -> float | None:

@@ -144,6 +144,7 @@ class RobotStack:
         self.lead = 0.0
         self.rest_holds = 0  # hold periods in which x_m braked to rest (team and settle holds)
         self.hold_at_rest = bool(getattr(tracking, "hold_at_rest", True))
+        self._targets: dict[str, np.ndarray] = {}  # cell -> the MPC's target position (for the hand-over turn)
         self._dv_max = float(dv_max)
         self.brakes = 0  # strays that stopped the robot until the replan
         self.settle_periods = 0  # periods the current move has waited for its start condition (A1.start)
@@ -206,7 +207,23 @@ class RobotStack:
         if evaluate is not None:
             werr = w - float(evaluate(UnicycleState(float(e[0]), float(e[1]), th, v, w), ref).omega_d)
         return StartSample(t, self.name, self.command, xi, werr, abs(v),
-                           float(max(abs(self.mid[2]), abs(self.mid[3]))))
+                           float(max(abs(self.mid[2]), abs(self.mid[3]))), self._turn())
+
+    def _turn(self) -> float:
+        """The angle [rad] between x_m's velocity and the direction from x_m to the command's target (the
+        centre of C_pj the MPC steers to); 0 at rest (‖v_m‖∞ ≤ REST_SPEED) or without a target."""
+        v = self.mid[2:]
+        target = getattr(getattr(self.mpc, "sets", None), "target", None)
+        if target is None or float(np.max(np.abs(v))) <= self.REST_SPEED:
+            return 0.0
+        cell = self.command[1]
+        if cell not in self._targets:
+            self._targets[cell] = np.asarray(target(cell), dtype=float)[:2]
+        d = self._targets[cell] - self.mid[:2]
+        nv, nd = float(np.hypot(*v)), float(np.hypot(*d))
+        if nd < 1e-9:
+            return 0.0
+        return float(math.acos(max(-1.0, min(1.0, float(v @ d) / (nv * nd)))))
 
     # -- middle layer (every T) -------------------------------------------------------------------------
     def advance_model(self, t: float) -> None:

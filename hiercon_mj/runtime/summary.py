@@ -132,6 +132,9 @@ def contract_verdicts(outcome: Outcome, components: Components) -> dict[str, Ver
         v = check_start(rest, cond.margin, what=cond.describe())
         out["A1.start"] = dataclasses.replace(v, extra={
             **v.extra, "moving_starts": len(moving), "moving_margin": min(moving) if moving else None})
+        out["A1.handover"] = check_start(
+            [x for x in starts if not cond.from_rest(x)], cond.turn_margin, name="A1.handover", unit="rad",
+            what=f"a moving hand-over turns at most {math.degrees(cond.max_turn):.0f} deg from x_m's velocity")
     if p1hw is not None:
         out["P1.hw"] = p1hw
     return out

@@ -77,6 +77,8 @@ class StartSample:
         omega_error: ω − ω_d [rad/s] (0 where the tracker has no ω_d).
         speed: |v| of the plant (measured) [m/s].
         mid_speed: ‖v_m‖∞ of x_m [m/s].
+        turn: the angle [rad, 0 … π] between x_m's velocity and the direction from x_m to the move's target
+            (the centre of C_pj the MPC steers to); 0 where x_m is at rest or there is no target.
     """
 
     t: float
@@ -86,6 +88,7 @@ class StartSample:
     omega_error: float
     speed: float
     mid_speed: float
+    turn: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,8 +102,10 @@ class StartCondition:
         radius: r = δ − c α T dv_max [m]: the tracking error P1 leaves the tracker.
         v_rest: plant speed below which a move may start from rest [m/s].
         rest_speed_mid: x_m counts as at rest at or below this ‖v_m‖∞ [m/s].
-        slow_speed_mid: above this ‖v_m‖∞ [m/s] a move is a moving hand-over (never held); between the two
-            x_m creeps and a move may not start (:meth:`from_rest`).
+        slow_speed_mid: above this ‖v_m‖∞ [m/s] a move is a moving hand-over; between the two x_m creeps
+            and a move may not start (:meth:`from_rest`).
+        max_turn: the largest turn [rad] a moving hand-over may make (``A1.handover``); a sharper one waits
+            while x_m brakes to rest and then starts from rest (π: every moving hand-over is allowed).
     """
 
     P: np.ndarray
@@ -109,12 +114,14 @@ class StartCondition:
     v_rest: float
     rest_speed_mid: float
     slow_speed_mid: float
+    max_turn: float = math.pi
 
     @classmethod
     def derive(cls, *, kp: float, kd: float, delta: float, alpha: float, period: float, dv_max: float,
-               v_rest: float, rest_speed_mid: float, slow_speed_mid: float) -> StartCondition:
+               v_rest: float, rest_speed_mid: float, slow_speed_mid: float,
+               max_turn: float = math.pi) -> StartCondition:
         """The condition for gains ``kp`` [1/s²], ``kd`` [1/s], tube ``delta`` [m], interpolator ``alpha``,
-        period [s] and ``dv_max`` [m/s per step].
+        period [s], ``dv_max`` [m/s per step] and the moving hand-over's ``max_turn`` [rad].
 
         Raises:
             ValueError: a tube that the interpolator alone already fills (r ≤ 0), or non-positive speeds.
@@ -128,7 +135,9 @@ class StartCondition:
         if not (v_rest > 0 and 0 < rest_speed_mid <= slow_speed_mid):
             raise ValueError(f"`v_rest` must be positive and 0 < `rest_speed_mid` <= `slow_speed_mid`, got "
                              f"{v_rest!r}, {rest_speed_mid!r}, {slow_speed_mid!r}")
-        return cls(P, gain, r, float(v_rest), float(rest_speed_mid), float(slow_speed_mid))
+        if not (isinstance(max_turn, int | float) and 0 <= max_turn <= math.pi):
+            raise ValueError(f"`max_turn` must be an angle in [0, pi] rad, got {max_turn!r}")
+        return cls(P, gain, r, float(v_rest), float(rest_speed_mid), float(slow_speed_mid), float(max_turn))
 
     @property
     def speed_gain(self) -> float:
@@ -166,10 +175,16 @@ class StartCondition:
         return min(self.radius - self.bound(sample.xi, 0.0), (self.v_rest - sample.speed) * self.speed_gain,
                    (self.rest_speed_mid - sample.mid_speed) * self.speed_gain)
 
+    def turn_margin(self, sample: StartSample) -> float:
+        """``max_turn − turn`` [rad] of a moving hand-over (``A1.handover``, see the module docstring)."""
+        return self.max_turn - float(sample.turn)
+
     def ready(self, sample: StartSample) -> bool:
-        """Whether a move may start from this sample: always for a moving hand-over (never held), else
-        the start condition."""
-        return not self.from_rest(sample) or self.margin(sample) >= 0.0
+        """Whether a move may start from this sample: a moving hand-over when it turns at most ``max_turn``
+        (``A1.handover``), a start from rest when the start condition holds (``A1.start``)."""
+        if not self.from_rest(sample):
+            return self.turn_margin(sample) >= 0.0
+        return self.margin(sample) >= 0.0
 
     def describe(self) -> str:
         """The numbers, for reports and docs."""

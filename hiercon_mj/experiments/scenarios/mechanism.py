@@ -19,7 +19,10 @@ events) the one whose signal peaks at the violation (wheel demand, reference spe
 Classes, first match wins: ``shared_cell`` (P3 only: two robots in one cell at the violation, from the
 ``/robot/{r}/cell`` topics), ``mpc_infeasible`` (an infeasible solve in the move), ``reinit_after_replan``
 (a replan within one MPC period before the move's start, or during the move: x_m was re-initialised),
-``rolling_start`` (the plant moved faster than ``tracking.v_min`` when the move started), ``facing_away``
+``moving_turn`` / ``moving_handover`` (x_m still moved faster than the stack's slow speed, 20 mm/s, when the
+move began — a moving hand-over, ``A1.handover`` — turning more / at most ``run.handover_max_turn_deg``
+from x_m's velocity towards the end of the first planned motion), ``rolling_start`` (x_m at rest but the
+plant moved faster than ``tracking.v_min`` when the move started), ``facing_away``
 (heading error > π/2 at the start), ``other``. Runs that ended early are classed by their verdict:
 ``no_plan``, ``stalled_or_timeout``, ``unrecoverable``, ``error``; a completed run whose specification is
 not satisfied has the failure ``spec`` (beside its contract failures), of class ``interleaving`` when the
@@ -41,7 +44,8 @@ from typing import Any
 import numpy as np
 
 MECHANISMS: tuple[str, ...] = (
-    "shared_cell", "mpc_infeasible", "reinit_after_replan", "rolling_start", "facing_away", "other",
+    "shared_cell", "mpc_infeasible", "reinit_after_replan", "moving_turn", "moving_handover", "rolling_start",
+    "facing_away", "other",
     "no_plan", "stalled_or_timeout", "unrecoverable", "error", "interleaving", "spec_unsatisfied",
 )
 _VERDICT_CLASS = {"no_plan": "no_plan", "stalled": "stalled_or_timeout", "timeout": "stalled_or_timeout",
@@ -222,7 +226,13 @@ def move_features(log: Any, robot: str, t: float, *, period: float) -> dict[str,
                 d = states[moved[0]] - states[0]
                 out["heading_error_rad"] = abs(_wrap(theta - math.atan2(d[1], d[0])))
     if start_ok is not None and len(start_ok.get("state") or ()) == 4:
-        out["xm_speed_m_s"] = float(np.hypot(start_ok["state"][2], start_ok["state"][3]))
+        vm = np.asarray(start_ok["state"], dtype=float)[2:]
+        out["xm_speed_m_s"] = float(np.hypot(*vm))
+        if start_ok.get("states"):
+            d = np.asarray(start_ok["states"], dtype=float)[-1, :2] - np.asarray(start_ok["state"], dtype=float)[:2]
+            nv, nd = float(np.hypot(*vm)), float(np.hypot(*d))
+            if nv > 0 and nd > 0:
+                out["turn_rad"] = math.acos(max(-1.0, min(1.0, float(vm @ d) / (nv * nd))))
     replans = [float(m["t"]) for m in log.topic("/plan").messages if m.get("event") == "replan"]
     before = [x for x in replans if x <= t0 + 1e-9]
     out["since_replan_s"] = t0 - max(before) if before else None
@@ -230,14 +240,23 @@ def move_features(log: Any, robot: str, t: float, *, period: float) -> dict[str,
     return out
 
 
-def classify(features: Mapping[str, Any], *, v_min: float) -> str:
-    """The mechanism class of a contract failure from its :func:`move_features` (module docstring)."""
+#: x_m faster than this [m/s] at a move's start is a moving hand-over (the stack's SLOW_SPEED).
+MOVING_SPEED = 0.02
+
+
+def classify(features: Mapping[str, Any], *, v_min: float, max_turn: float = math.radians(30.0)) -> str:
+    """The mechanism class of a contract failure from its :func:`move_features` (module docstring);
+    ``max_turn`` [rad] is the run's ``run.handover_max_turn_deg``."""
     if not features:
         return "other"
     if (features.get("mpc_failures") or 0) > 0:
         return "mpc_infeasible"
     if features.get("replan_in_move"):
         return "reinit_after_replan"
+    xm = features.get("xm_speed_m_s")
+    if xm is not None and xm > MOVING_SPEED + 1e-9:
+        turn = features.get("turn_rad")
+        return "moving_turn" if turn is not None and turn > max_turn else "moving_handover"
     speed = features.get("plant_speed_m_s")
     if speed is not None and speed > v_min:
         return "rolling_start"
@@ -262,6 +281,7 @@ def run_failures(run_dir: str | Path, summary: Mapping[str, Any] | None = None) 
     cfg = log.config or {}
     v_min = float((cfg.get("tracking") or {}).get("v_min", 0.01))
     period = float((cfg.get("mpc") or {}).get("period", 1.0))
+    max_turn = math.radians(float((cfg.get("run") or {}).get("handover_max_turn_deg", 30.0)))
     robots = log.robots
     out: list[Failure] = []
     verdict = str(summary.get("verdict"))
@@ -274,7 +294,7 @@ def run_failures(run_dir: str | Path, summary: Mapping[str, Any] | None = None) 
         robot = (shared[0] if shared else None) or _violating_robot(log, name, t) or (
             _robot_at_peak(log, name, float(t), robots) if t is not None else None) or (robots[0] if robots else None)
         feats = move_features(log, robot, float(t), period=period) if robot is not None and t is not None else {}
-        mechanism = "shared_cell" if shared else classify(feats, v_min=v_min)
+        mechanism = "shared_cell" if shared else classify(feats, v_min=v_min, max_turn=max_turn)
         detail = (f"robots {', '.join(shared)} share a cell; " if shared else "") + str(v.get("detail") or "")
         out.append(Failure(
             name, mechanism, t_s=t, margin=v.get("margin"), robot=robot,

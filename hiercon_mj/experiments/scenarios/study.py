@@ -185,10 +185,13 @@ def contract_names(rows: Sequence[Mapping[str, Any]]) -> list[str]:
 
 
 def margin_unit(contract: str) -> str:
-    """The unit of a contract's margin: m/s for A1.reference and A1.actuation, none for the A2.* (no margin),
-    else m (P1, P2, P3, P1.hw and A1.start, whose margin is a length: :mod:`hiercon_mj.tracking.start`)."""
+    """The unit of a contract's margin: m/s for A1.reference and A1.actuation, rad for A1.handover, none for
+    the A2.* (no margin), else m (P1, P2, P3, P1.hw and A1.start, whose margin is a length:
+    :mod:`hiercon_mj.tracking.start`)."""
     if contract in ("A1.reference", "A1.actuation"):
         return "m/s"
+    if contract == "A1.handover":
+        return "rad"  # the turn of a moving hand-over (hiercon_mj.tracking.start)
     return "" if contract.startswith("A2.") else "m"
 
 
@@ -229,6 +232,8 @@ def _units(rows: Sequence[Mapping[str, Any]]) -> dict[str, str | None]:
     for c in cols:  # the A2.* verdicts have no margin (the naming rule would say metres)
         if c.startswith("contracts.A2.") and c.endswith(".margin"):
             units[c] = None
+        elif c.startswith("contracts.") and c.endswith(".margin"):
+            units[c] = margin_unit(c[len("contracts."):-len(".margin")])
     return units
 
 
@@ -244,6 +249,8 @@ def _fmt(v: Any, unit: str) -> str:
         return f"{float(v) * 1e3:+.2f} mm"
     if unit == "m/s":
         return f"{float(v):+.3f} m/s"
+    if unit == "rad":
+        return f"{math.degrees(float(v)):+.1f} deg"
     return fmt(v, unit or None)
 
 
@@ -261,7 +268,7 @@ def write_study_report(path: Path, rows: Sequence[Mapping[str, Any]], stats: Seq
              + (" — **interrupted** (run again to resume)" if info.get("interrupted") else "") + ".", "",
              "## Contracts", "",
              "Margins over the runs with a verdict (P1, P2, P3, P1.hw, A1.start in metres, A1.reference and "
-             "A1.actuation in m/s; A2.* have none).",
+             "A1.actuation in m/s, A1.handover's turn in degrees; A2.* have none).",
              "", "| contract | runs | violations | min margin | p5 | median |", "|---|---|---|---|---|---|"]
     for s in stats:
         lines.append(f"| {s['contract']} | {s['runs']} | {s['violations']} | {_fmt(s['min'], s['unit'])} | "
@@ -304,7 +311,7 @@ def margins_figure(stats: Sequence[Mapping[str, Any]], path: Path) -> Path:
     shown = [s for s in stats if s["margins"]]
     fig, axes = plt.subplots(max(1, len(shown)), 1, figsize=(7, 1.1 + 0.9 * max(1, len(shown))), squeeze=False)
     for ax, s in zip(axes[:, 0], shown, strict=False):
-        scale, unit = (1e3, "mm") if s["unit"] == "m" else (1.0, s["unit"])
+        scale, unit = {"m": (1e3, "mm"), "rad": (180.0 / math.pi, "deg")}.get(s["unit"], (1.0, s["unit"]))
         m = np.asarray(s["margins"], float) * scale
         ax.boxplot(m, vert=False, widths=0.6, showfliers=False)
         jitter = 1 + 0.12 * np.sin(np.arange(len(m)) * 2.399)
