@@ -9,9 +9,6 @@ import sys
 import time
 from pathlib import Path
 
-from hiercon_mj.experiment import load_experiment
-from hiercon_mj.runtime.setup import planner_for
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="plan the optimal accepting run of an experiment (top layer only)")
@@ -28,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _main(args: argparse.Namespace) -> int:
     """Plan and print. The output is flushed here, so that a reader that went away (``| head``) raises
     inside the CLI's guard (exit 141, no traceback) rather than at the interpreter's exit."""
+    from hiercon_mj.experiment import load_experiment  # here, not at module level: `plan --help` stays light
+    from hiercon_mj.runtime.setup import planner_for
+
     t_start = time.perf_counter()
     exp = load_experiment(args.file)
     if args.no_check_transitions:
