@@ -140,9 +140,13 @@ def run(exp: ExperimentLike, *, out: str | Path | None = None, driver: str | Non
     Args:
         exp: an :class:`Experiment` or an experiment file.
         out: the run directory (default: ``runs/<name>-<time>-s<seed>``, as the CLI); never overwritten.
-        driver, laps, duration, seed: the CLI's run options (``laps`` and ``duration`` exclude each other).
+        driver: the driver name (default: the file's ``run.driver``), as ``--driver``.
+        laps: stop after this many completed suffix cycles, as ``--laps`` (excludes ``duration``).
+        duration: stop after this much driver time [s], as ``--duration`` (excludes ``laps``).
+        seed: seed of every random process, as ``--seed``.
         overrides: dotted-key overrides applied first.
-        figures: draw the report figures. quiet: no status lines (else printed to stderr).
+        figures: draw the report figures.
+        quiet: no status lines (else printed to stderr).
 
     Raises:
         ConfigError: bad options, or ``out`` already holds a run.
