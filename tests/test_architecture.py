@@ -1,8 +1,9 @@
-"""The package's layering (ARCHITECTURE.md, "Layering"): no upward import, no cycle between subpackages.
+"""The package's layering (hiercon_mj/docs/pages/architecture.md, "Layering"): no upward import, no cycle
+between subpackages.
 
 Every ``import`` / ``from ... import`` in every module of ``hiercon_mj`` counts — module level and inside
 functions alike; only ``if TYPE_CHECKING:`` blocks are left out (annotations, never run). The floors are
-written here, from the bottom up, as ARCHITECTURE.md draws them:
+written here, from the bottom up, as that page draws them:
 
     0  errors, config, and neutral types: workspace geometry and labels (planning.workspace and the
        config dataclasses it reads, planning.config), wheel speeds and the Elisa-3 speed codec (wheels),
@@ -52,7 +53,7 @@ FLOORS: dict[str, int] = {
 #: Modules that live inside a subpackage but sit on the neutral floor (their own unit).
 NEUTRAL = ("hiercon_mj.planning.workspace", "hiercon_mj.planning.config")
 
-#: (importer unit, imported unit) pairs the floors allow but ARCHITECTURE.md rules out.
+#: (importer unit, imported unit) pairs the floors allow but the architecture page rules out.
 FORBIDDEN: dict[tuple[str, str], str] = {
     ("hiercon_mj.tracking", "hiercon_mj.drivers"): "tracking imports nothing from drivers (use hiercon_mj.wheels)",
     ("hiercon_mj.sim", "hiercon_mj.drivers"): "sim imports nothing from drivers (use hiercon_mj.wheels)",

@@ -1,7 +1,8 @@
 """The thesis-mode start transient on an impaired robot (issue 19, item 4): a start from rest with a noisy pose
 and command latency, and the latency-aware observations' reference lead.
 
-Mechanism (measured, README "Closing the sim-to-real loop"): with the thesis's seed v = v_min the tracker
+Mechanism (measured, docs: sim-to-real.md, "The start transient, found and fixed"): with the thesis's seed
+v = v_min the tracker
 creeps off before the reference moves, brakes back through v = 0, and each zero crossing inside the floor flips
 sign(v_eff), so ω_d = n·r / v_eff (n·r = Kp × a millimetre of pose-estimate error) reverses: the worn robot
 spun to 130° and back in the first second and broke P1. The fix: the C¹ inverse v³ / (v⁴ + v_min⁴) and a

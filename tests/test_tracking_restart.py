@@ -1,5 +1,6 @@
 """A move from rest after a hold, in isolation: one :class:`RobotStack` on an exact kinematic unicycle with a
-double-integrator "MPC", the case that cost the team scenarios their P1 margin (README, "Findings").
+double-integrator "MPC", the case that cost the team scenarios their P1 margin
+(docs: findings.md, design.md "Restart after a hold").
 
 x_m arrives creeping (v = 2 mm/s along the heading, below ``REST_SPEED``); the next move is perpendicular,
 so the heading gate holds x_m for a period (the held step brakes it, moving it T v = 2 mm) and turns the

@@ -188,7 +188,7 @@ def _capped_row(rows: int, cols: int, n: int, *, with_explicit: bool, cap_s: flo
     return base
 
 
-#: Team rows: (rows, cols, team sizes) by mode. ``full`` is what the README table reports.
+#: Team rows: (rows, cols, team sizes) by mode. ``full`` is what the documentation's table (performance.md) reports.
 TEAM_SIZES = {
     "quick": ((4, 5, (1, 2, 3)),),
     "default": ((4, 5, (1, 2, 3, 4)), (6, 6, (1, 2, 3)), (10, 10, (1, 2))),

@@ -3,7 +3,8 @@
 The largest wheel-gain asymmetry (or command latency) at which each contract still holds on every seed,
 per tracking mode, by bisection over seeded MuJoCo runs (:mod:`hiercon_mj.experiments.envelope`), and
 which contract fails first. A progress bar over the runs (with an ETA: the bisection's rounds are known up
-front) on a terminal. ``python -m hiercon_mj.experiments.envelope_table`` runs the README's whole table.
+front) on a terminal. ``python -m hiercon_mj.experiments.envelope_table`` runs the documentation's whole table
+(contracts.md).
 """
 
 from __future__ import annotations

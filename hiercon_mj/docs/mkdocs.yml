@@ -71,5 +71,11 @@ nav:
   - Figure gallery: gallery.md
   - API reference:
       - api/index.md
+      - api/config.md
+      - api/layers.md
+      - api/drivers.md
+      - api/runtime.md
+      - api/studies.md
+      - api/notebook.md
   - Development: development.md
   - Changelog: changelog.md

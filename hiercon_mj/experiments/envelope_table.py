@@ -1,4 +1,4 @@
-"""The README's contract-envelope table, reproduced by one command.
+"""The documentation's contract-envelope table (contracts.md), reproduced by one command.
 
 ``python -m hiercon_mj.experiments.envelope_table [--out experiments/envelope] [--seeds 0 1] [--workers 2]
 [--scenario thesis_ch7 team3] [--preset NAME] [--force]`` runs

@@ -25,7 +25,8 @@ target by 180°, and the thesis seeds a start from rest at ``v = ±v_min``, so t
 the reference moves and the law brakes it back through 0. With a noisy pose (n·r = Kp × a millimetre of
 estimate error ≈ 0.02 m/s²) that is a 2 rad/s command reversed in one tick; on the ``worn`` robot (2 mm
 mocap noise, 50 ms delay) the tracker spun the robot to 130° and back at up to 28 rad/s in the first
-second and broke P1 by 10–15 mm (README, "Closing the sim-to-real loop"). ``"smooth"`` (the default)
+second and broke P1 by 10–15 mm (docs: sim-to-real.md, "The start transient, found and fixed").
+``"smooth"`` (the default)
 replaces 1/v by the odd, C¹ inverse ``g(v) = v³ / (v⁴ + v_min⁴)``: ``g = 1/v (1 − O((v_min/v)⁴))`` above
 the floor (0.94/v at 2 v_min, 0.996/v at 4 v_min), ``g(0) = 0`` and ``g'(0) = 0``: at rest a lateral
 error (which a unicycle cannot correct without moving) turns nothing, and a reversal crosses v = 0
