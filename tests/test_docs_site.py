@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 import shutil
 import subprocess
 import sys
+import unicodedata
 from pathlib import Path
 
 import pytest
@@ -26,7 +28,7 @@ ENV = dict(os.environ, PYTHONPATH=str(ROOT), NO_MKDOCS_2_WARNING="1")
 _MISSING = [m for m in ("mkdocs", "material", "mkdocstrings", "mkdocstrings_handlers.python")
             if importlib.util.find_spec(m.split(".")[0]) is None
             or (m == "mkdocstrings_handlers.python" and importlib.util.find_spec(m) is None)]
-pytestmark = pytest.mark.skipif(bool(_MISSING), reason=f"MkDocs not installed ({', '.join(_MISSING)}): "
+needs_mkdocs = pytest.mark.skipif(bool(_MISSING), reason=f"MkDocs not installed ({', '.join(_MISSING)}): "
                                 "pip install -e '.[test]' brings mkdocs, mkdocs-material and mkdocstrings[python]")
 
 
@@ -40,6 +42,7 @@ def _build(site: Path, docs_dir: Path | None = None) -> subprocess.CompletedProc
     return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, env=ENV, timeout=600)
 
 
+@needs_mkdocs
 def test_the_site_builds_strictly(tmp_path: Path) -> None:
     site = tmp_path / "site"
     res = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-f", str(CONFIG), "-d", str(site)],
@@ -64,6 +67,7 @@ def test_the_site_builds_strictly(tmp_path: Path) -> None:
     assert 'id="lab-mocap-transform"' in (site / "experiment-file" / "index.html").read_text(encoding="utf-8")
 
 
+@needs_mkdocs
 @pytest.mark.slow
 def test_a_broken_link_or_anchor_fails_the_build(tmp_path: Path) -> None:
     docs = tmp_path / "pages"
@@ -74,3 +78,38 @@ def test_a_broken_link_or_anchor_fails_the_build(tmp_path: Path) -> None:
     out = res.stdout + res.stderr
     assert res.returncode != 0, out
     assert "no-such-page.md" in out and "no-such-anchor" in out, out
+
+
+def _heading_ids(page: Path) -> set[str]:
+    """The ids MkDocs gives the headings of ``page``: an explicit ``{ #id }`` (attr_list), else the slug of
+    Python-Markdown's toc extension (``markdown/extensions/toc.py``, ``slugify``: NFKD to ASCII, drop what is not
+    a word character, space or hyphen, strip, lowercase, runs of spaces and hyphens to one ``-``)."""
+    ids = set()
+    in_code = False
+    for line in page.read_text(encoding="utf-8").splitlines():
+        if line.startswith("```"):
+            in_code = not in_code
+        m = None if in_code else re.match(r"^#{1,6} (.*?)\s*$", line)
+        if not m:
+            continue
+        explicit = re.search(r"\{\s*#([\w-]+)\s*\}$", m.group(1))
+        if explicit:
+            ids.add(explicit.group(1))
+            continue
+        text = unicodedata.normalize("NFKD", m.group(1).replace("`", "")).encode("ascii", "ignore").decode("ascii")
+        ids.add(re.sub(r"[-\s]+", "-", re.sub(r"[^\w\s-]", "", text).strip().lower()))
+    return ids
+
+
+def test_the_readmes_links_into_the_site_resolve() -> None:
+    """README.md links to the site's pages by path (they render on any forge): each file and anchor exists."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    targets = re.findall(r"\]\(([^)#\s]+\.md)(?:#([\w-]+))?\)", readme)
+    assert len({t for t, _ in targets}) >= 14, targets  # every page of the site is linked
+    for path, anchor in targets:
+        page = ROOT / path
+        assert page.is_file(), f"README.md links to {path}, which does not exist"
+        if anchor:
+            assert anchor in _heading_ids(page), f"README.md links to {path}#{anchor}: no such heading"
+    for anchor in re.findall(r"\]\(#([\w-]+)\)", readme):  # the table of contents
+        assert anchor in _heading_ids(ROOT / "README.md"), f"README.md's contents link #{anchor}: no such heading"
