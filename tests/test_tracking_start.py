@@ -179,3 +179,75 @@ def test_a_turn_rate_at_the_boundary_does_not_refuse_a_start_from_rest() -> None
     assert cond.certificate_margin(noisy) < -0.03
     assert cond.certificate_margin(noisy) == pytest.approx(
         cond.radius - math.sqrt((cond.lyapunov(noisy.xi) + 0.5 * 0.1**2) * cond.level_gain))
+
+
+# -- A1.handover: a moving hand-over turns at most run.handover_max_turn_deg ---------------------------------
+
+
+def _moving(turn: float, mid_speed: float = 0.025) -> StartSample:
+    return StartSample(0.0, "r", ("c11", "c12"), (0.0, 0.0, 0.0, 0.0), 0.0, 0.06, mid_speed, turn)
+
+
+def test_a_moving_hand_over_may_turn_at_most_max_turn() -> None:
+    """Above the slow speed x_m moves (no start for the tracker): the move goes on when it turns at most
+    ``max_turn`` from x_m's velocity, and waits (x_m brakes, the move then starts from rest) when sharper;
+    the margin is ``max_turn - turn`` [rad]. The from-rest rules do not apply to it (plant at 60 mm/s)."""
+    cond = _cond(max_turn=math.radians(30.0))
+    straight, corner = _moving(math.radians(10.0)), _moving(math.radians(90.0))
+    assert not cond.from_rest(straight) and not cond.from_rest(corner)
+    assert cond.ready(straight) and not cond.ready(corner)
+    assert cond.turn_margin(corner) == pytest.approx(math.radians(-60.0))
+    assert cond.ready(_moving(math.radians(30.0)))  # the bound itself is allowed
+    assert _cond().ready(corner)  # max_turn = π (the default): every moving hand-over goes on
+    # at the slow speed x_m counts as creeping: the from-rest rules decide (refused: x_m must brake first)
+    assert cond.from_rest(_moving(0.0, mid_speed=0.02)) and not cond.ready(_moving(0.0, mid_speed=0.02))
+    with pytest.raises(ValueError, match="max_turn"):
+        _cond(max_turn=4.0)
+
+
+def test_the_hand_over_turn_is_the_angle_between_x_m_velocity_and_the_target_direction() -> None:
+    """RobotStack._turn against a closed form: x_m at (0.1, 0.1) moving along +x, targets straight ahead,
+    at 90° (+y), behind (180°) and at atan2(1, 2); at rest it is 0."""
+    from types import SimpleNamespace
+
+    from hiercon_mj.runtime.stack import RobotStack
+
+    targets = {"ahead": (0.5, 0.1), "left": (0.1, 0.6), "behind": (-0.3, 0.1), "oblique": (0.5, 0.3)}
+    stack = RobotStack.__new__(RobotStack)  # only the attributes _turn reads
+    stack.mpc = SimpleNamespace(sets=SimpleNamespace(target=lambda c: np.array([*targets[c], 0.0, 0.0])))
+    stack._targets = {}
+    stack.mid = np.array([0.1, 0.1, 0.03, 0.0])
+    expected = {"ahead": 0.0, "left": math.pi / 2, "behind": math.pi, "oblique": math.atan2(0.2, 0.4)}
+    for cell, angle in expected.items():
+        stack.command = ("c0", cell)
+        assert stack._turn() == pytest.approx(angle, abs=1e-12), cell
+    stack.mid = np.array([0.1, 0.1, 0.003, 0.0])  # below REST_SPEED: at rest, no turn
+    assert stack._turn() == 0.0
+
+
+def _moving_turn(turn_deg: float):
+    from hiercon_mj.experiment import load_experiment
+    from hiercon_mj.runtime.runner import run_experiment
+
+    exp = load_experiment(DATA / "moving_turn.toml")
+    exp = exp.replace(run=dataclasses.replace(exp.run, handover_max_turn_deg=turn_deg, duration=74.0,
+                                              status_period=0.0))
+    return run_experiment(exp, out_dir=None, figures=False)
+
+
+@pytest.mark.slow
+def test_a_moving_hand_over_into_a_turn_breaks_p1_on_mujoco_and_the_rule_keeps_it() -> None:
+    """The planted old behaviour (``handover_max_turn_deg = 180``, every moving hand-over goes on): first the
+    fault — a move began while x_m moved, turning more than 30° from its velocity, before P1's first
+    violation — then P1 breaks on the nominal MuJoCo robot. With the rule (30°) that move waits in its cell
+    while x_m brakes (settle holds), no moving hand-over turns more than 30°, and P1 holds."""
+    old = _moving_turn(180.0)
+    ho = old.verdicts["A1.handover"]
+    assert ho.samples > 0 and math.pi - ho.margin > math.radians(60.0)  # the fault: a 90° moving hand-over
+    p1 = old.verdicts["P1"]
+    assert not p1.holds and p1.first_violation_s > 70.0
+    new = _moving_turn(30.0)
+    assert new.summary["metrics"]["settle_holds"] > 0
+    assert new.verdicts["A1.handover"].holds and new.verdicts["A1.handover"].margin >= 0
+    assert new.verdicts["A1.start"].holds and new.verdicts["A1.start"].samples > 0
+    assert new.verdicts["P1"].holds and new.verdicts["P1"].margin > 0.003
