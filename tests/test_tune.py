@@ -203,3 +203,65 @@ def test_cli_tune_against_a_sweep(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert " mm" in out and "000000" not in out  # rounded, with units
     with pytest.raises(SystemExit):
         main(["tune", str(f), "--sampler", "nope"])
+
+
+def _fake_run_point(calls: list[dict], interrupt_at: int | None = None):
+    """A stand-in for :func:`hiercon_mj.experiments.points.run_point` (the sampler is under test, not the
+    runs): a smooth margin of the parameters; the ``interrupt_at``-th call (1-based) returns the row a worker
+    returns on Ctrl-C."""
+
+    def fake(task: dict) -> dict:
+        calls.append(task)
+        if interrupt_at is not None and len(calls) == interrupt_at:
+            return {"point": task["key"], "seed": task["seed"], "status": "interrupted"}
+        kv, kw = task["params"]["tracking.goto_k_v"], task["params"]["tracking.goto_k_omega"]
+        margin = 0.01 - 0.001 * (math.log(kv / 2.0) ** 2 + (kw - 6.0) ** 2 / 16.0) - 1e-4 * task["seed"]
+        return {"point": task["key"], "seed": task["seed"], "status": "ok", "spec_satisfied": True,
+                "contracts.P1.margin": margin, **{f"param.{k}": v for k, v in task["params"].items()}}
+
+    return fake
+
+
+@pytest.mark.parametrize("sampler", ["random", "tpe"])
+@pytest.mark.parametrize("interrupt", [False, True])
+def test_a_resumed_study_does_not_repeat_parameters(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                    sampler: str, interrupt: bool) -> None:
+    # issue 29 item 1: a seeded sampler restarts its stream at every call, so a resumed study drew its first
+    # trials again (TPE's 5 startup trials are its seeded random sampler's draws: trial 3 == trial 0).
+    from hiercon_mj.experiments.tune import study as study_mod
+
+    d = tiny(tune={"trials": 3, "sampler": sampler, "startup_trials": 5, "pruner": "none", "sampler_seed": 7})
+    calls: list[dict] = []
+    # stop after 3 trials (6 runs), or a Ctrl-C at the 7th run (trial 3's first seed): 3 finished
+    monkeypatch.setattr(study_mod, "run_point", _fake_run_point(calls, 7 if interrupt else None))
+    settings = tune_settings(d.tune, trials=4 if interrupt else 3)
+    first = study_mod.run_tune(d, tmp_path, settings=settings, workers=0, progress=False, rerun_best=False,
+                               figures=False)
+    assert len(first.trials) == 3 and first.interrupted == interrupt
+    monkeypatch.setattr(study_mod, "run_point", _fake_run_point(calls))
+    again = study_mod.run_tune(d, tmp_path, settings=dataclasses.replace(settings, trials=10), workers=0,
+                               progress=False, rerun_best=False, figures=False)
+    assert len(again.trials) == 10 and not again.interrupted
+    assert [t["params"] for t in again.trials[:3]] == [t["params"] for t in first.trials]
+    points = [tuple(sorted(t["params"].items())) for t in again.trials]
+    assert len(set(points)) == 10, points  # no two finished trials share parameters
+    st = optuna.load_study(study_name=d.name, storage=f"sqlite:///{tmp_path / 'study.db'}")
+    done = [t.params for t in st.trials if t.state.name in ("COMPLETE", "PRUNED")]
+    assert len(done) == 10 and all(a != b for a, b in itertools.combinations(done, 2))
+    # every run of the two calls was a distinct (point, seed): nothing ran twice
+    assert len({c["key"] for c in calls}) == len(calls) - interrupt
+
+
+def test_resumed_seed() -> None:
+    import hashlib
+
+    from hiercon_mj.experiments.tune.study import make_sampler, resumed_seed
+
+    assert resumed_seed(7, 0) == 7  # a new study: the file's seed, as before
+    want = int.from_bytes(hashlib.sha256(b"7:3").digest()[:4], "little")
+    assert resumed_seed(7, 3) == want and resumed_seed(7, 4) != want and resumed_seed(8, 3) != want
+    a = make_sampler(TuneSettings(sampler="random", sampler_seed=7), trials_before=3)
+    b = optuna.samplers.RandomSampler(seed=want)
+    dist = optuna.distributions.FloatDistribution(0.0, 1.0)
+    sa, sb = optuna.create_study(sampler=a), optuna.create_study(sampler=b)
+    assert [sa.ask({"x": dist}).params for _ in range(3)] == [sb.ask({"x": dist}).params for _ in range(3)]

@@ -22,6 +22,7 @@ Output directory::
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import time
@@ -86,10 +87,29 @@ def _optuna() -> Any:
     return optuna
 
 
-def make_sampler(settings: TuneSettings) -> Any:
-    """The Optuna sampler named by ``settings.sampler``, seeded."""
+def resumed_seed(sampler_seed: int, trials_before: int) -> int:
+    """The seed of a call's sampler: ``sampler_seed`` for a new study (``trials_before`` = 0), else a seed
+    derived from (``sampler_seed``, ``trials_before``) — the first 4 bytes, little-endian, of
+    SHA-256 of ``"<sampler_seed>:<trials_before>"`` — so a resumed study does not draw its first call's
+    parameters again, and the same resume is reproducible.
+    """
+    if trials_before == 0:
+        return int(sampler_seed)
+    digest = hashlib.sha256(f"{int(sampler_seed)}:{int(trials_before)}".encode()).digest()
+    return int.from_bytes(digest[:4], "little")
+
+
+def make_sampler(settings: TuneSettings, trials_before: int = 0) -> Any:
+    """The Optuna sampler named by ``settings.sampler``, seeded with :func:`resumed_seed`.
+
+    ``trials_before``: trials (any state) the study already holds. A seeded sampler restarts its random
+    stream at every call, so a resumed study would repeat its first trials' parameters; the seed is derived
+    from the trials before instead. QMC keeps ``sampler_seed``: its scramble must stay the same, and Optuna
+    continues its sequence from the study's trial count.
+    """
     optuna = _optuna()
-    s, seed = settings.sampler, settings.sampler_seed
+    s = settings.sampler
+    seed = settings.sampler_seed if s == "qmc" else resumed_seed(settings.sampler_seed, trials_before)
     if s == "tpe":
         return optuna.samplers.TPESampler(seed=seed, n_startup_trials=settings.startup_trials)
     if s == "random":
@@ -195,7 +215,10 @@ def run_tune(
         on_trial: called with each trial's dict as it finishes.
 
     Ctrl-C: no further run starts, running ones finish and are stored, unfinished trials are marked
-    failed and queued again, so the next call resumes them (their finished seeds are reused).
+    failed and queued again, so the next call resumes them (their finished seeds are reused). Each call
+    seeds its sampler with :func:`resumed_seed` (``sampler_seed``, trials already in the study): a resumed
+    study draws new parameters instead of its first call's again (3 trials then 7 more are reproducible, but
+    not the same 10 trials as one call of 10).
 
     Raises:
         ConfigError: a wheel-step sweep, a bad ``[tune]`` section, an OUT holding a different study, or
@@ -214,6 +237,8 @@ def run_tune(
     storage = f"sqlite:///{(out / STUDY_DB).resolve().as_posix()}"
     study = optuna.create_study(storage=storage, study_name=defn.name, direction="maximize",
                                 sampler=make_sampler(settings), pruner=make_pruner(settings), load_if_exists=True)
+    # a resumed study: a fresh random stream (a sampler seeded as in the first call would repeat its trials)
+    study.sampler = make_sampler(settings, trials_before=len(study.get_trials(deepcopy=False)))
     if study.user_attrs.get("space", space) != space:
         raise ConfigError(f"{str(out)!r} holds a study of {defn.name!r} with a different base, seeds, parameters "
                           "or objective; use another --out")
