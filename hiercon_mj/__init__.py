@@ -16,7 +16,8 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_API = ("Run", "SweepRun", "calibrate", "compare", "load_experiment", "plan", "run", "sweep", "tune")
+_API = ("Run", "SweepRun", "TuneRun", "calibrate", "compare", "load_experiment", "plan", "run", "source_dir", "sweep",
+        "tune")
 __all__ = ["__version__", *_API]
 
 

@@ -1,7 +1,9 @@
 """Frozen-dataclass configuration and strict loading from TOML-like dictionaries.
 
-Every config object in the package is a frozen dataclass whose fields carry their units in the field's
-``metadata["doc"]``. :func:`from_mapping` builds one from a plain dictionary (as read by :mod:`tomllib`),
+Every config object in the package is a frozen dataclass whose fields carry their documentation in the
+field's ``metadata["doc"]`` and their unit in ``metadata["unit"]`` (:func:`field`, :func:`field_unit`;
+:data:`UNITLESS` for a dimensionless number, an id or a seed). :func:`from_mapping` builds one from a plain
+dictionary (as read by :mod:`tomllib`),
 checking that every key is a known field and that every value has the declared type; errors name the full
 dotted key (``mpc.horizon``) and the bad value.
 """
@@ -21,11 +23,34 @@ from hiercon_mj.errors import ConfigError
 T = TypeVar("T")
 
 
-def field(default: Any = dataclasses.MISSING, *, doc: str, default_factory: Any = dataclasses.MISSING) -> Any:
-    """A dataclass field with documentation (units!) kept in its metadata."""
+#: The unit of a number without one: a ratio, a weight, an id, a seed (``"1"`` is a fraction in [0, 1],
+#: ``"count"`` a number of things).
+UNITLESS = "-"
+
+
+def field(default: Any = dataclasses.MISSING, *, doc: str, unit: str | None = None,
+          default_factory: Any = dataclasses.MISSING) -> Any:
+    """A dataclass field with its documentation and unit kept in its metadata (``{"doc": doc, "unit": unit}``).
+
+    Args:
+        doc: what the field means.
+        unit: its unit (``"m"``, ``"1/s"``, :data:`UNITLESS`, ...); every numeric field has one, text and flags
+            none (read it back with :func:`field_unit`).
+
+    Raises:
+        TypeError: ``unit`` is not a non-empty string.
+    """
+    if unit is not None and not (isinstance(unit, str) and unit.strip()):
+        raise TypeError(f"`unit` must be a non-empty string, got {unit!r}")
+    metadata = {"doc": doc} if unit is None else {"doc": doc, "unit": unit}
     if default_factory is not dataclasses.MISSING:
-        return dataclasses.field(default_factory=default_factory, metadata={"doc": doc})
-    return dataclasses.field(default=default, metadata={"doc": doc})
+        return dataclasses.field(default_factory=default_factory, metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def field_unit(f: dataclasses.Field[Any]) -> str | None:
+    """The unit a :func:`field` declared (None: none declared)."""
+    return f.metadata.get("unit")
 
 
 def _type_name(tp: Any) -> str:

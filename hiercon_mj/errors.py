@@ -15,6 +15,12 @@ class ConfigError(HierconError, ValueError):
     """An experiment file or config object is malformed (unknown key, wrong type, bad value)."""
 
 
+class ArgumentError(ConfigError, TypeError):
+    """A bad argument to a notebook API function (:mod:`hiercon_mj.api`): an unknown keyword, a wrong type or
+    a bad value; the message names the argument and the value. A :class:`ConfigError`, and a ``TypeError``
+    too (what Python raises for an unknown keyword)."""
+
+
 class SpecError(HierconError, ValueError):
     """An LTL formula could not be parsed or used (syntax error, unknown proposition, ...)."""
 

@@ -45,16 +45,16 @@ class RunConfig:
 
     driver: str = field(
         "mujoco", doc="which driver runs the robots: a name in hiercon_mj.drivers.registry (ideal, mujoco, lab)")
-    laps: int | None = field(1, doc="stop after this many completed suffix cycles (None: no lap limit)")
+    laps: int | None = field(1, unit="laps", doc="stop after this many completed suffix cycles (None: no lap limit)")
     duration: float | None = field(
-        None, doc="stop after this much driver time [s], at the first middle-layer period at or after it "
+        None, unit="s", doc="stop after this much driver time [s], at the first middle-layer period at or after it "
         "(None: no time limit)")
-    seed: int = field(0, doc="seed of every random process")
+    seed: int = field(0, unit="-", doc="seed of every random process")
     estimator: Literal["passthrough", "ekf"] = field(
         "passthrough", doc="state estimator between observation and control ('ekf': the noise model of "
         "[lab] ekf when the experiment has a [lab] section, else the EKF's defaults)")
     estimator_period: float | None = field(
-        None, doc="estimator period [s]; a multiple of the driver's observation period (None: equal to it)"
+        None, unit="s", doc="estimator period [s]; a multiple of the driver's observation period (None: equal to it)"
     )
     mid_state: Literal["model", "measured"] = field(
         "model",
@@ -64,21 +64,21 @@ class RunConfig:
         "samples, since the mid-level signal is the sampled plant)",
     )
     completion_margin: float | None = field(
-        None, doc="a transition is complete when the plant is this deep [m] (L-inf) in the target cell "
+        None, unit="m", doc="a transition is complete when the plant is this deep [m] (L-inf) in the target cell "
         "(None: delta) and the mid-level state is in C_pj",
     )
     goto_lookahead: int = field(
-        1, doc="hardware mode: the destination is the MPC's predicted position this many periods ahead"
+        1, unit="periods", doc="hardware mode: the destination is the MPC's predicted position this many periods ahead"
     )
-    p1_epsilon: float | None = field(None, doc="P1's epsilon at the samples t = kT [m] (None: delta)")
+    p1_epsilon: float | None = field(None, unit="m", doc="P1's epsilon at the samples t = kT [m] (None: delta)")
     exclusive_cells: bool = field(
         True, doc="teams: a robot holds in its cell while its next cell is still occupied by another robot"
     )
-    max_time: float = field(1800.0, doc="driver time [s] after which a run that has not finished times out")
+    max_time: float = field(1800.0, unit="s", doc="driver time [s] after which a run that has not finished times out")
     transition_timeout: float = field(
-        120.0, doc="driver time [s] one plan step may take before the run ends as stalled"
+        120.0, unit="s", doc="driver time [s] one plan step may take before the run ends as stalled"
     )
-    max_replans: int = field(20, doc="replans allowed before the run ends as unrecoverable")
+    max_replans: int = field(20, unit="count", doc="replans allowed before the run ends as unrecoverable")
     start_assumption: bool = field(
         True, doc="thesis mode: a move does not start until the bottom layer's start condition A1.start holds "
         "(the plant at rest when x_m is, the Lyapunov certificate within the tube; hiercon_mj.tracking.start); "
@@ -91,17 +91,19 @@ class RunConfig:
         True, doc="a robot whose estimate enters an uncommanded cell brakes to rest where it is until the replan "
         "at the next period boundary (false: it keeps tracking the stale reference until then)")
     reinit_depth_fraction: float = field(
-        0.25, doc="a re-initialised x_m is placed this fraction of delta inside the eroded cell (never on its "
+        0.25, unit="1",
+        doc="a re-initialised x_m is placed this fraction of delta inside the eroded cell (never on its "
         "boundary, so the new P2 episode starts with a margin); 0: on the boundary when the estimate is outside")
     start_wait: int = field(
-        5, doc="settle holds [periods] a move may wait for A1.start before it starts anyway (and A1.start "
+        5, unit="periods",
+        doc="settle holds [periods] a move may wait for A1.start before it starts anyway (and A1.start "
         "records the violation)")
     pose_log_period: float | None = field(
-        None, doc="period [s] of the pose/estimate topics in the log; a multiple of the estimator period "
+        None, unit="s", doc="period [s] of the pose/estimate topics in the log; a multiple of the estimator period "
         "(None: the tracker period)"
     )
-    status_period: float = field(2.0, doc="wall seconds between status lines (0: quiet)")
-    log_flush_period: float = field(1.0, doc="wall seconds between log chunk flushes")
+    status_period: float = field(2.0, unit="s", doc="wall seconds between status lines (0: quiet)")
+    log_flush_period: float = field(1.0, unit="s", doc="wall seconds between log chunk flushes")
     foxglove: bool = field(
         True, doc="also log the run in Foxglove's well-known schemas (/foxglove/... topics: cells, plan, MPC "
         "horizon, poses, x_m, reference) for Foxglove's 3-D panel (hiercon_mj.runtime.foxglove)")

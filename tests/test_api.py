@@ -112,4 +112,84 @@ def test_tune_wrapper_runs_a_tiny_study(tmp_path: Path) -> None:
     with contextlib.redirect_stderr(io.StringIO()):
         res = hc.tune(f, out=tmp_path / "out", workers=0)
     assert len(res.trials) == 2 and (tmp_path / "out" / "study.db").is_file()
-    assert all(1.0 <= t["params"]["tracking.goto_k_v"] <= 4.0 for t in res.trials)
+    assert all(1.0 <= t["params"]["tracking.goto_k_v"] <= 4.0 for t in res.result.trials)
+    # the trials as a DataFrame: the tuner's own records, the dtypes and units of trials.parquet
+    df = res.trials
+    assert list(df["number"]) == [t["number"] for t in res.result.trials]
+    assert list(df["param.tracking.goto_k_v"]) == [t["params"]["tracking.goto_k_v"] for t in res.result.trials]
+    assert df["value_m"].dtype == "float64" and df.attrs["units"]["value_m"] == "m"
+    assert df.attrs["units"]["param.tracking.goto_k_v"] == "1/s"
+    import pyarrow.parquet as pq
+
+    assert list(df.columns) == pq.read_schema(tmp_path / "out" / "trials.parquet").names
+
+
+def _bad_inputs(run: hc.Run, tmp: Path) -> list[tuple[str, object, str]]:
+    """(label, call, argument the message must name): every bad input to the API (issue 29 item 4)."""
+    sweep_file = tmp / "s.toml"
+    sweep_file.write_text(f'name = "bad"\nbase = {json.dumps(str(CH7))}\nmode = "grid"\nseeds = [0]\n'
+                          'objective = "metrics.tracking_rms_m"\n[[parameters]]\nkey = "mpc.horizon"\n'
+                          'values = [10]\n[tune]\ntrials = 1\n', encoding="utf-8")
+    return [
+        ("unknown driver", lambda: hc.run(CH7, driver="warp"), "driver"),
+        ("zero duration", lambda: hc.run(CH7, duration=0), "duration"),
+        ("negative duration", lambda: hc.run(CH7, duration=-2.0), "duration"),
+        ("duration as text", lambda: hc.run(CH7, duration="10"), "duration"),
+        ("infinite duration", lambda: hc.run(CH7, duration=float("inf")), "duration"),
+        ("zero laps", lambda: hc.run(CH7, laps=0), "laps"),
+        ("fractional laps", lambda: hc.run(CH7, laps=1.5), "laps"),
+        ("laps and duration", lambda: hc.run(CH7, laps=1, duration=2.0), "laps"),
+        ("bool seed", lambda: hc.run(CH7, seed=True), "seed"),
+        ("negative seed", lambda: hc.run(CH7, seed=-1), "seed"),
+        ("overrides not a mapping", lambda: hc.run(CH7, overrides=[("run.seed", 1)]), "overrides"),
+        ("figures not a bool", lambda: hc.run(CH7, figures="yes"), "figures"),
+        ("typo in a run keyword", lambda: hc.run(CH7, trails=3), "trails"),
+        ("exp of a wrong type", lambda: hc.run(42), "exp"),
+        ("missing experiment file", lambda: hc.run(tmp / "nope.toml"), "exp"),
+        ("out holds a run, no force", lambda: hc.run(CH7, driver="ideal", duration=1.0, out=run.run_dir), "force"),
+        ("out of a wrong type", lambda: hc.run(CH7, out=3), "out"),
+        ("missing base_dir", lambda: hc.run(CH7, base_dir=tmp / "nowhere"), "base_dir"),
+        ("typo in a tune setting", lambda: hc.tune(sweep_file, trails=3), "trails"),
+        ("negative workers", lambda: hc.tune(sweep_file, workers=-1), "workers"),
+        ("workers and scheduler", lambda: hc.sweep(sweep_file, workers=1, scheduler="tcp://h:8786"), "scheduler"),
+        ("workers as text", lambda: hc.sweep(sweep_file, workers="2"), "workers"),
+        ("missing sweep file", lambda: hc.sweep(tmp / "missing.toml"), "file"),
+        ("load: overrides not a mapping", lambda: hc.load_experiment(CH7, 5), "overrides"),
+        ("load: missing file", lambda: hc.load_experiment(tmp / "nope.toml"), "path"),
+        ("plan: unknown keyword", lambda: hc.plan(CH7, base="x"), "base"),
+        ("compare: unknown face", lambda: hc.compare(run.run_dir, faces=("warp",)), "faces"),
+        ("compare: zero segment", lambda: hc.compare(run.run_dir, segment_s=0.0), "segment_s"),
+        ("calibrate: missing run", lambda: hc.calibrate(tmp / "norun"), "run_dir"),
+        ("calibrate: unknown robot", lambda: hc.calibrate(run.run_dir, robots=["elisa9"]), "robots"),
+    ]
+
+
+def test_every_bad_input_is_a_typed_error_naming_the_argument(run: hc.Run, tmp_path: Path) -> None:
+    from hiercon_mj.errors import ArgumentError, HierconError
+
+    cases = _bad_inputs(run, tmp_path)
+    assert len(cases) >= 15
+    for label, call, name in cases:
+        with pytest.raises(HierconError) as info:
+            call()
+        assert isinstance(info.value, ArgumentError), (label, type(info.value), info.value)
+        assert f"`{name}`" in str(info.value) or f"{name}=" in str(info.value), (label, str(info.value))
+    typo = pytest.raises(TypeError)  # an unknown keyword is a TypeError too, as Python's own is
+    with typo:
+        hc.run(CH7, trails=3)
+    with pytest.raises(ArgumentError, match="did you mean `trials`"):
+        hc.tune(tmp_path / "s.toml", trails=3)
+    assert not (tmp_path / "runs").exists()  # nothing ran
+
+
+def test_force_replaces_a_run_and_types_and_paths(run: hc.Run, tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    first = hc.run(CH7, driver="ideal", duration=1.0, out=out, figures=False)
+    again = hc.run(CH7, driver="ideal", duration=1.0, out=out, figures=False, force=True, seed=5)
+    assert first.summary["seed"] != again.summary["seed"] == json.loads((out / "summary.json").read_text())["seed"]
+    c = run.contracts
+    assert c["first_violation_s"].dtype == "float64" and c["margin"].dtype == "float64"
+    assert c.attrs["units"]["first_violation_s"] == "s"
+    exp = hc.load_experiment(CH7)
+    assert hc.source_dir(exp) == CH7.parent  # relative paths of exp resolve against its file's folder
+    assert hc.source_dir(exp.replace(name="x")) is None

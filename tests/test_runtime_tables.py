@@ -24,7 +24,7 @@ EXPECTED_UNITS = {
                 "y_est": "m", "theta_est": "rad", "ref_px": "m", "ref_py": "m", "ref_vx": "m/s", "ref_vy": "m/s",
                 "xm_px": "m", "xm_py": "m", "xm_vx": "m/s", "xm_vy": "m/s", "p1_deviation": "m",
                 "p1_margin": "m", "p3_margin": "m", "command_source": "", "command_target": ""},
-    "mid": {"t": "s", "robot": "", "px": "m", "py": "m", "vx": "m/s", "vy": "m/s", "piece": "",
+    "mid": {"t": "s", "robot": "", "px": "m", "py": "m", "vx": "m/s", "vy": "m/s", "piece": "-",
             "command_source": "", "command_target": "", "p2_margin": "m"},
 }
 

@@ -57,27 +57,36 @@ class SafetyConfig:
     rigid body's float32 pose changes every camera frame while it moves.
     """
 
-    period: float = field(0.02, doc="watchdog check period [s]")
-    loop_timeout: float = field(0.5, doc="stop when the control loop has not called the driver for this long [s]")
-    mocap_timeout: float = field(0.3, doc="stop when a robot has no valid mocap pose for this long [s]")
-    link_timeout: float = field(0.5, doc="stop when a robot has not acknowledged a radio packet for this long [s]")
-    workspace_margin: float = field(0.05, doc="stop when a robot is farther than this outside the workspace [m]")
+    period: float = field(0.02, unit="s", doc="watchdog check period [s]")
+    loop_timeout: float = field(0.5, unit="s",
+                                doc="stop when the control loop has not called the driver for this long [s]")
+    mocap_timeout: float = field(0.3, unit="s", doc="stop when a robot has no valid mocap pose for this long [s]")
+    link_timeout: float = field(0.5, unit="s",
+                                doc="stop when a robot has not acknowledged a radio packet for this long [s]")
+    workspace_margin: float = field(0.05, unit="m",
+                                    doc="stop when a robot is farther than this outside the workspace [m]")
     fatal_contracts: tuple[str, ...] = field((), doc="contract names whose breach stops the robots ('*' = all)")
     stale_window: float = field(
-        0.3, doc="window over which a robot's mocap travel is compared with its odometry travel; also how long "
+        0.3, unit="s",
+        doc="window over which a robot's mocap travel is compared with its odometry travel; also how long "
         "a bit-identical mocap pose may last while the wheels turn [s]"
     )
     stale_distance: float = field(
-        0.03, doc="stop when |odometry travel - mocap travel| over stale_window exceeds this plus stale_ratio x "
+        0.03, unit="m",
+        doc="stop when |odometry travel - mocap travel| over stale_window exceeds this plus stale_ratio x "
         "the larger of them [m]"
     )
-    stale_ratio: float = field(0.25, doc="relative part of the mocap/odometry bound (odometry scale error) [-]")
+    stale_ratio: float = field(0.25, unit="-",
+                               doc="relative part of the mocap/odometry bound (odometry scale error) [-]")
     frozen_odometry: float = field(
-        0.005, doc="stop when the mocap pose stayed bit-identical for stale_window while a wheel travelled more "
+        0.005, unit="m",
+        doc="stop when the mocap pose stayed bit-identical for stale_window while a wheel travelled more "
         "than this [m]"
     )
-    stop_repeats: int = field(10, doc="zero-speed packets each robot must have been sent when stop() returns")
-    min_ack_ratio: float = field(0.8, doc="`hiercon lab check` fails a robot whose radio ack ratio is below this")
+    stop_repeats: int = field(10, unit="count",
+                              doc="zero-speed packets each robot must have been sent when stop() returns")
+    min_ack_ratio: float = field(0.8, unit="1",
+                                 doc="`hiercon lab check` fails a robot whose radio ack ratio is below this")
 
     def __post_init__(self) -> None:
         for name in ("period", "loop_timeout", "mocap_timeout", "link_timeout", "stale_window"):
@@ -100,24 +109,26 @@ class SafetyConfig:
 class EkfConfig:
     """Noise model and gating of :class:`EkfEstimator` (standard deviations unless said otherwise)."""
 
-    odom_translation_std: float = field(0.05, doc="odometry translation error per metre travelled [m/m]")
-    odom_rotation_std: float = field(0.05, doc="odometry heading error per radian turned [rad/rad]")
+    odom_translation_std: float = field(0.05, unit="m/m", doc="odometry translation error per metre travelled [m/m]")
+    odom_rotation_std: float = field(0.05, unit="rad/rad", doc="odometry heading error per radian turned [rad/rad]")
     odom_heading_per_metre_std: float = field(
-        0.2, doc="odometry heading error per metre travelled (wheel asymmetry) [rad/m]"
+        0.2, unit="rad/m", doc="odometry heading error per metre travelled (wheel asymmetry) [rad/m]"
     )
-    process_position_rate: float = field(1e-4, doc="position variance growth per second, even at rest [m²/s]")
-    process_heading_rate: float = field(1e-3, doc="heading variance growth per second, even at rest [rad²/s]")
-    mocap_position_std: float = field(0.002, doc="mocap position noise [m]")
-    mocap_heading_std: float = field(0.02, doc="mocap heading noise [rad]")
-    initial_position_std: float = field(0.01, doc="initial position uncertainty [m]")
-    initial_heading_std: float = field(0.05, doc="initial heading uncertainty [rad]")
+    process_position_rate: float = field(1e-4, unit="m²/s",
+                                         doc="position variance growth per second, even at rest [m²/s]")
+    process_heading_rate: float = field(1e-3, unit="rad²/s",
+                                        doc="heading variance growth per second, even at rest [rad²/s]")
+    mocap_position_std: float = field(0.002, unit="m", doc="mocap position noise [m]")
+    mocap_heading_std: float = field(0.02, unit="rad", doc="mocap heading noise [rad]")
+    initial_position_std: float = field(0.01, unit="m", doc="initial position uncertainty [m]")
+    initial_heading_std: float = field(0.05, unit="rad", doc="initial heading uncertainty [rad]")
     gate_chi2: float | None = field(
-        16.27, doc="outlier gate on the squared Mahalanobis innovation (χ²(3), 16.27 = p 0.999); None = off"
+        16.27, unit="-", doc="outlier gate on the squared Mahalanobis innovation (χ²(3), 16.27 = p 0.999); None = off"
     )
     max_consecutive_rejections: int = field(
-        25, doc="after this many gated samples in a row the filter re-initialises on the mocap pose"
+        25, unit="count", doc="after this many gated samples in a row the filter re-initialises on the mocap pose"
     )
-    history: float = field(0.5, doc="how far back a late mocap sample may be fused [s]")
+    history: float = field(0.5, unit="s", doc="how far back a late mocap sample may be fused [s]")
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -144,9 +155,9 @@ class MocapTransform:
     """
 
     up_axis: Literal["y", "z"] = field("y", doc="vertical axis of the mocap frame ('y' = Motive default)")
-    yaw: float = field(0.0, doc="rotation of the mocap ground axes into the workspace axes [rad]")
-    translation: tuple[float, float] = field((0.0, 0.0), doc="workspace position of the mocap origin [m]")
-    heading_offset: float = field(0.0, doc="robot heading minus rigid-body heading [rad]")
+    yaw: float = field(0.0, unit="rad", doc="rotation of the mocap ground axes into the workspace axes [rad]")
+    translation: tuple[float, float] = field((0.0, 0.0), unit="m", doc="workspace position of the mocap origin [m]")
+    heading_offset: float = field(0.0, unit="rad", doc="robot heading minus rigid-body heading [rad]")
 
     def __post_init__(self) -> None:
         if self.up_axis not in ("y", "z"):
@@ -199,16 +210,16 @@ class MocapConfig:
     local_address: str = field("0.0.0.0", doc="local interface IP to bind / join multicast on")
     multicast: bool = field(False, doc="receive frames on the multicast group (else unicast)")
     multicast_group: str = field(MULTICAST_GROUP, doc="NatNet multicast group")
-    command_port: int = field(COMMAND_PORT, doc="server command port")
-    data_port: int = field(DATA_PORT, doc="data port to listen on (0 = only the command socket, unicast)")
+    command_port: int = field(COMMAND_PORT, unit="-", doc="server command port")
+    data_port: int = field(DATA_PORT, unit="-", doc="data port to listen on (0 = only the command socket, unicast)")
     natnet_version: str = field("auto", doc="'auto' (ask the server) or 'major.minor', e.g. '4.1'")
-    rigid_bodies: dict[str, int] = field(default_factory=dict, doc="robot name → rigid-body id")
+    rigid_bodies: dict[str, int] = field(default_factory=dict, unit="-", doc="robot name → rigid-body id")
     rigid_body_names: dict[str, str] = field(
         default_factory=dict, doc="robot name → rigid-body name in Motive (resolved from the model definitions)"
     )
     transform: MocapTransform = field(default_factory=MocapTransform, doc="mocap → workspace frame")
-    extra_latency: float = field(0.0, doc="latency added to the server-reported one [s]")
-    keepalive_period: float = field(1.0, doc="unicast keep-alive / reconnect period [s]")
+    extra_latency: float = field(0.0, unit="s", doc="latency added to the server-reported one [s]")
+    keepalive_period: float = field(1.0, unit="s", doc="unicast keep-alive / reconnect period [s]")
 
     def __post_init__(self) -> None:
         if self.backend != "natnet":
@@ -235,8 +246,8 @@ class LabRobotConfig:
     """One real robot: its name in the experiment, radio address, mocap rigid body (by id, by name, or both)."""
 
     name: str = field(doc="robot name (as in [[robots]])")
-    address: int = field(doc="radio address: the 4-digit number printed on the robot")
-    rigid_body: int = field(0, doc="mocap rigid-body (streaming) id (0 = find it by `rigid_body_name`)")
+    address: int = field(unit="-", doc="radio address: the 4-digit number printed on the robot")
+    rigid_body: int = field(0, unit="-", doc="mocap rigid-body (streaming) id (0 = find it by `rigid_body_name`)")
     rigid_body_name: str = field("", doc="mocap rigid-body name, looked up in the server's model definitions")
 
     def __post_init__(self) -> None:
@@ -270,22 +281,24 @@ class RadioConfig:
     lab driver refuses to start when that exceeds this cap, so only a misbehaving controller is refused.
     """
 
-    period: float = field(0.004, doc="seconds between packets (≥ 0.004, the base station's cadence)")
-    usb_timeout_ms: int = field(20, doc="USB read/write timeout [ms]")
-    vendor_id: int = field(VENDOR_ID, doc="USB vendor id of the base station")
-    product_id: int = field(PRODUCT_ID, doc="USB product id of the base station")
-    device_index: int = field(0, doc="which base station, when several are plugged in")
+    period: float = field(0.004, unit="s", doc="seconds between packets (≥ 0.004, the base station's cadence)")
+    usb_timeout_ms: int = field(20, unit="ms", doc="USB read/write timeout [ms]")
+    vendor_id: int = field(VENDOR_ID, unit="-", doc="USB vendor id of the base station")
+    product_id: int = field(PRODUCT_ID, unit="-", doc="USB product id of the base station")
+    device_index: int = field(0, unit="-", doc="which base station, when several are plugged in")
     wheel_speed_max: float = field(
-        0.55, doc="a command above ± this rim speed [m/s] is refused: the watchdog stops every robot "
+        0.55, unit="m/s", doc="a command above ± this rim speed [m/s] is refused: the watchdog stops every robot "
         "(default: the MPC's speed bound 0.5 m/s plus 0.05 m/s of turning, see RadioConfig)"
     )
     hold_zero_after: int = field(
-        5, doc="send zero speeds to a robot after this many consecutive unacknowledged packets (0 = never)"
+        5, unit="count",
+        doc="send zero speeds to a robot after this many consecutive unacknowledged packets (0 = never)"
     )
     reset_odometry: bool = field(
         True, doc="reset the on-board odometry at reset() (firmware flags0 bit 4: also recalibrates the sensors)"
     )
-    speed_window: float = field(0.1, doc="window over which wheel speeds are differentiated from odometry [s]")
+    speed_window: float = field(0.1, unit="s",
+                                doc="window over which wheel speeds are differentiated from odometry [s]")
 
     def __post_init__(self) -> None:
         v = self.wheel_speed_max
@@ -305,13 +318,13 @@ class LabConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig, doc="watchdog limits")
     estimator: Literal["passthrough", "ekf"] = field("ekf", doc="estimator behind the watchdog's workspace check")
     ekf: EkfConfig = field(default_factory=EkfConfig, doc="EKF noise model (estimator = 'ekf')")
-    observation_period: float = field(0.01, doc="mocap period the controller may rely on [s]")
-    command_period: float = field(0.01, doc="command period [s] (the radio repeats the latched command)")
-    pose_timeout: float = field(0.05, doc="a pose sample older than this is reported as missing (None) [s]")
-    startup_timeout: float = field(3.0, doc="how long reset() waits for radio answers and mocap [s]")
-    battery_min: float = field(0.15, doc="refuse to start / flag health below this state of charge [0..1]")
-    pose_tolerance: float = field(0.05, doc="reset(): max distance between mocap and the expected start [m]")
-    heading_tolerance: float = field(0.35, doc="reset(): max heading error at the start [rad]")
+    observation_period: float = field(0.01, unit="s", doc="mocap period the controller may rely on [s]")
+    command_period: float = field(0.01, unit="s", doc="command period [s] (the radio repeats the latched command)")
+    pose_timeout: float = field(0.05, unit="s", doc="a pose sample older than this is reported as missing (None) [s]")
+    startup_timeout: float = field(3.0, unit="s", doc="how long reset() waits for radio answers and mocap [s]")
+    battery_min: float = field(0.15, unit="1", doc="refuse to start / flag health below this state of charge [0..1]")
+    pose_tolerance: float = field(0.05, unit="m", doc="reset(): max distance between mocap and the expected start [m]")
+    heading_tolerance: float = field(0.35, unit="rad", doc="reset(): max heading error at the start [rad]")
     compensation: tuple[str, ...] = field(
         (), doc="compensation presets (wheel maps, one per robot; each names its robot and radio address); () = off")
     wheel_loop: str = field("off", doc="PC-side wheel-speed loop on mocap: 'off', 'pi' or 'p'; needs presets")

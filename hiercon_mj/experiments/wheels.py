@@ -32,10 +32,10 @@ class StepPoint:
     """One point of a wheel step sweep (the knobs of :class:`~hiercon_mj.sim.RobotKnobs` that act on
     the wheels, plus the speed loop gain)."""
 
-    wheel_gain: tuple[float, float] = field((1.0, 1.0), doc="true / set-point wheel speed per wheel [-]")
-    deadband: float = field(0.0, doc="firmware deadband [m/s]")
-    command_latency: float = field(0.0, doc="delay of the command [s] (whole physics steps)")
-    kv: float | None = field(None, doc="speed servo gain [N m s/rad]; None = the MJCF value")
+    wheel_gain: tuple[float, float] = field((1.0, 1.0), unit="-", doc="true / set-point wheel speed per wheel [-]")
+    deadband: float = field(0.0, unit="m/s", doc="firmware deadband [m/s]")
+    command_latency: float = field(0.0, unit="s", doc="delay of the command [s] (whole physics steps)")
+    kv: float | None = field(None, unit="N m s/rad", doc="speed servo gain [N m s/rad]; None = the MJCF value")
 
 
 @dataclasses.dataclass

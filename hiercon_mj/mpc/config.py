@@ -28,21 +28,21 @@ DV_MAX_REASON = (
 class MpcConfig:
     """Parameters of the transition MPC and of the sets it relies on."""
 
-    period: float = field(1.0, doc="middle-layer period T [s] (thesis: 1 s sim, 0.5 s hardware)")
-    horizon: int = field(15, doc="horizon N [steps]")
-    q: tuple[float, float, float, float] = field((10.0, 10.0, 1.0, 1.0), doc="diag of Q (state weight)")
-    qf: tuple[float, float, float, float] = field((10.0, 10.0, 1.0, 1.0), doc="diag of Qf (terminal weight)")
-    r: tuple[float, float] = field((1.0, 1.0), doc="diag of R (input weight)")
-    v_max: float = field(0.5, doc="|vx| + |vy| <= v_max [m/s]")
+    period: float = field(1.0, unit="s", doc="middle-layer period T [s] (thesis: 1 s sim, 0.5 s hardware)")
+    horizon: int = field(15, unit="steps", doc="horizon N [steps]")
+    q: tuple[float, float, float, float] = field((10.0, 10.0, 1.0, 1.0), unit="-", doc="diag of Q (state weight)")
+    qf: tuple[float, float, float, float] = field((10.0, 10.0, 1.0, 1.0), unit="-", doc="diag of Qf (terminal weight)")
+    r: tuple[float, float] = field((1.0, 1.0), unit="-", doc="diag of R (input weight)")
+    v_max: float = field(0.5, unit="m/s", doc="|vx| + |vy| <= v_max [m/s]")
     dv_max: float = field(
-        0.05, doc="|u_i| <= dv_max [m/s per step] (velocity change per period); see DV_MAX_REASON")
-    delta: float = field(0.01, doc="half-width of the L-inf tracking ball B_delta [m]")
+        0.05, unit="m/s per step", doc="|u_i| <= dv_max [m/s per step] (velocity change per period); see DV_MAX_REASON")
+    delta: float = field(0.01, unit="m", doc="half-width of the L-inf tracking ball B_delta [m]")
     solver: str = field(
         "daqp", doc="CasADi conic solver plugin: daqp (default, dual active set), qpoases, osqp; not 'highs'")
     require_start_in_invariant: bool = field(
         True, doc="at n = 0 the start state must lie in C_ci (the thesis's assumption); else a failed result")
     constraint_tol: float = field(
-        1e-6, doc="tolerance [m, m/s] for the start-state checks and the re-check of every solution")
+        1e-6, unit="m, m/s", doc="tolerance [m, m/s] for the start-state checks and the re-check of every solution")
 
     def __post_init__(self) -> None:
         if self.period <= 0:

@@ -16,7 +16,7 @@ class CellConfig:
     """One convex cell of a general partition (``[[workspace.cells]]``)."""
 
     name: str = field(doc="unique cell name, e.g. 'c11'")
-    vertices: tuple[tuple[float, float], ...] = field(doc="polygon vertices [m], any order (convex hull)")
+    vertices: tuple[tuple[float, float], ...] = field(unit="m", doc="polygon vertices [m], any order (convex hull)")
     label: str | None = field(None, doc="at most one atomic proposition, e.g. 'b'")
 
 
@@ -25,17 +25,18 @@ class WorkspaceConfig:
     """The workspace partition: a grid of c_ij cells, or explicit convex cells."""
 
     type: Literal["grid", "cells"] = field("grid", doc="'grid' (rows × cols squares) or 'cells' (explicit)")
-    rows: int = field(4, doc="grid rows, along y (i in c_ij)")
-    cols: int = field(5, doc="grid columns, along x (j in c_ij)")
-    cell_size: float = field(0.25, doc="grid cell edge [m]")
-    origin: tuple[float, float] = field((0.0, 0.0), doc="outer corner of c11 [m]")
+    rows: int = field(4, unit="count", doc="grid rows, along y (i in c_ij)")
+    cols: int = field(5, unit="count", doc="grid columns, along x (j in c_ij)")
+    cell_size: float = field(0.25, unit="m", doc="grid cell edge [m]")
+    origin: tuple[float, float] = field((0.0, 0.0), unit="m", doc="outer corner of c11 [m]")
     labels: dict[str, str] = field(default_factory=dict, doc="cell name → proposition (grid)")
     cells: tuple[CellConfig, ...] = field((), doc="explicit cells (type = 'cells')")
     region: tuple[tuple[float, float], ...] = field(
-        (), doc="type 'cells': outer boundary vertices [m] in order (concave allowed); empty: the cells' convex hull"
+        (), unit="m",
+        doc="type 'cells': outer boundary vertices [m] in order (concave allowed); empty: the cells' convex hull"
     )
     holes: tuple[tuple[tuple[float, float], ...], ...] = field(
-        (), doc="type 'cells': polygons [m] cut out of the region (obstacles), vertices in order"
+        (), unit="m", doc="type 'cells': polygons [m] cut out of the region (obstacles), vertices in order"
     )
     obstacles: tuple[str, ...] = field((), doc="type 'grid': cells cut out of the grid (walls, pillars, notches)")
 
@@ -53,7 +54,7 @@ class SpecConfig:
 class PlanningConfig:
     """Options of the optimal lasso search."""
 
-    beta: float = field(1.0, doc="weight of the suffix cost: cost = prefix + beta * suffix")
+    beta: float = field(1.0, unit="-", doc="weight of the suffix cost: cost = prefix + beta * suffix")
     cost: Literal["moves", "distance"] = field("moves", doc="edge cost: 1 per move, or metres between centres")
     objective: Literal["lasso", "anchor"] = field(
         "lasso",
@@ -62,7 +63,7 @@ class PlanningConfig:
     )
     laps: int | Literal["auto"] = field(
         "auto",
-        doc="'lasso': passes of the cycle the automaton's run may take before it repeats (the optimum over"
+        unit="laps", doc="'lasso': passes of the cycle the automaton's run may take before it repeats (the optimum over"
         " team lassos whose run settles within them); 'auto': automaton states - 1 where the lap product"
         " fits (every run of one-lap period); 0: product lassos only",
     )
@@ -74,12 +75,13 @@ class PlanningConfig:
     )
     time_limit: float = field(
         10.0,
-        doc="budget of the 'decompose' and 'cpsat' engines in CP-SAT deterministic time (units of roughly one"
+        unit="s", doc="budget of the 'decompose' and 'cpsat' engines in CP-SAT deterministic time (units of roughly one"
         " second of one core on CP-SAT's reference machine; a loaded or slower machine takes longer, the plan"
         " is the same); a wall-clock safety stop at 10 x this + 30 s is reported in the plan when it fires",
     )
     gap_goal: float = field(
-        0.0, doc="'decompose' and 'cpsat': stop once cost / lower_bound - 1 <= gap_goal (0: prove the optimum)"
+        0.0, unit="1",
+        doc="'decompose' and 'cpsat': stop once cost / lower_bound - 1 <= gap_goal (0: prove the optimum)"
     )
 
     def __post_init__(self) -> None:
@@ -96,6 +98,6 @@ class RobotConfig:
     """One robot of the team (``[[robots]]``)."""
 
     name: str = field(doc="unique robot name; propositions are indexed by position: b_1 for the first robot")
-    start: tuple[float, float] = field(doc="start position [m]")
-    heading: float = field(0.0, doc="start heading [rad]")
+    start: tuple[float, float] = field(unit="m", doc="start position [m]")
+    heading: float = field(0.0, unit="rad", doc="start heading [rad]")
     preset: str | None = field(None, doc="sim robot preset ('nominal', 'worn', or a calibrated preset file)")

@@ -76,7 +76,7 @@ COLUMNS: dict[str, dict[str, tuple[str, str]]] = {
         "py": ("m", "mid-level position y"),
         "vx": ("m/s", "mid-level velocity x"),
         "vy": ("m/s", "mid-level velocity y"),
-        "piece": ("", "piece index (a re-initialisation of x_m starts a new piece)"),
+        "piece": ("-", "piece index (a re-initialisation of x_m starts a new piece)"),
         "command_source": ("", "commanded cell c_i"),
         "command_target": ("", "commanded cell c_j"),
         "p2_margin": ("m", "L-inf depth of (px, py) in the commanded cells minus delta"),

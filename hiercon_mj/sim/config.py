@@ -12,9 +12,9 @@ from hiercon_mj.config import field
 class SimConfig:
     """Simulation settings. Robot-level knobs come from a named preset (see :mod:`hiercon_mj.sim.knobs`)."""
 
-    timestep: float = field(0.001, doc="physics timestep [s] (overrides the MJCF option)")
-    observation_period: float = field(0.01, doc="pose-source (mocap) period [s]; a multiple of timestep")
-    command_period: float = field(0.01, doc="command (radio) period [s]; a multiple of timestep")
+    timestep: float = field(0.001, unit="s", doc="physics timestep [s] (overrides the MJCF option)")
+    observation_period: float = field(0.01, unit="s", doc="pose-source (mocap) period [s]; a multiple of timestep")
+    command_period: float = field(0.01, unit="s", doc="command (radio) period [s]; a multiple of timestep")
     preset: str = field("nominal", doc="robot preset: 'nominal', 'webots', 'lab', 'worn', or a preset TOML file")
     model_path: str | None = field(None, doc="robot MJCF file; None = the packaged models/elisa3.xml")
     compensation: tuple[str, ...] = field(

@@ -48,24 +48,28 @@ class RobotKnobs:
     """
 
     wheel_gain: tuple[float, float] = field(
-        (1.0, 1.0), doc="true wheel speed / set-point per wheel [-] (back-EMF calibration error of each motor)"
+        (1.0, 1.0), unit="-",
+        doc="true wheel speed / set-point per wheel [-] (back-EMF calibration error of each motor)"
     )
-    radius_scale: tuple[float, float] = field((1.0, 1.0), doc="true wheel radius / nominal radius per wheel [-]")
+    radius_scale: tuple[float, float] = field((1.0, 1.0), unit="-",
+                                              doc="true wheel radius / nominal radius per wheel [-]")
     wheel_speed_max: tuple[float, float] | None = field(
-        None, doc="top wheel speed per wheel [rad/s]; None = the MJCF ctrlrange (133.33 = 0.6 m/s)"
+        None, unit="rad/s", doc="top wheel speed per wheel [rad/s]; None = the MJCF ctrlrange (133.33 = 0.6 m/s)"
     )
-    deadband: float = field(0.0, doc="set-points with |v| below this give no motion [m/s]")
-    command_latency: float = field(0.0, doc="radio + firmware delay from sending a command to its effect [s]")
-    motor_noise: float = field(0.0, doc="relative std of the wheel speed, redrawn every command period [-]")
-    pose_noise: float = field(0.0, doc="std of the pose source's position, per axis [m]")
-    pose_heading_noise: float = field(0.0, doc="std of the pose source's heading [rad]")
-    pose_dropout: float = field(0.0, doc="probability that a pose sample is missing [-], in [0, 1)")
-    pose_latency: float = field(0.0, doc="age of the pose sample when it arrives [s] (whole observation periods)")
+    deadband: float = field(0.0, unit="m/s", doc="set-points with |v| below this give no motion [m/s]")
+    command_latency: float = field(0.0, unit="s", doc="radio + firmware delay from sending a command to its effect [s]")
+    motor_noise: float = field(0.0, unit="-", doc="relative std of the wheel speed, redrawn every command period [-]")
+    pose_noise: float = field(0.0, unit="m", doc="std of the pose source's position, per axis [m]")
+    pose_heading_noise: float = field(0.0, unit="rad", doc="std of the pose source's heading [rad]")
+    pose_dropout: float = field(0.0, unit="1", doc="probability that a pose sample is missing [-], in [0, 1)")
+    pose_latency: float = field(0.0, unit="s",
+                                doc="age of the pose sample when it arrives [s] (whole observation periods)")
     odometry_wheel_base: float | None = field(
-        None, doc="wheel distance the odometry uses [m]; None = the firmware's (MJCF `firmware_wheel_distance`)"
+        None, unit="m",
+        doc="wheel distance the odometry uses [m]; None = the firmware's (MJCF `firmware_wheel_distance`)"
     )
-    odometry_noise: float = field(0.0, doc="relative std of each measured wheel increment, per sample [-]")
-    speed_noise: float = field(0.0, doc="std of the measured wheel speeds reported to the host [m/s]")
+    odometry_noise: float = field(0.0, unit="-", doc="relative std of each measured wheel increment, per sample [-]")
+    speed_noise: float = field(0.0, unit="m/s", doc="std of the measured wheel speeds reported to the host [m/s]")
 
     def __post_init__(self) -> None:
         _pair("wheel_gain", self.wheel_gain)

@@ -21,16 +21,18 @@ class TrackingConfig:
     mode: Literal["thesis", "hardware"] = field(
         "thesis", doc="'thesis': interpolator + feedback linearization; 'hardware': go-to-point P-controller"
     )
-    period: float = field(0.05, doc="tracker period [s] (thesis: 20 Hz)")
-    alpha: float = field(1.0, doc="interpolator blend window as a fraction of T (0 < alpha <= 1; thesis: 1)")
-    kp: float = field(17.0, doc="feedback linearization position gain [1/s^2]")
+    period: float = field(0.05, unit="s", doc="tracker period [s] (thesis: 20 Hz)")
+    alpha: float = field(1.0, unit="1", doc="interpolator blend window as a fraction of T (0 < alpha <= 1; thesis: 1)")
+    kp: float = field(17.0, unit="1/s^2", doc="feedback linearization position gain [1/s^2]")
     kd: float = field(
-        4.0, doc="feedback linearization velocity gain [1/s] (thesis 1.6: damping ratio kd / (2 sqrt(kp)) 0.19; "
+        4.0, unit="1/s",
+        doc="feedback linearization velocity gain [1/s] (thesis 1.6: damping ratio kd / (2 sqrt(kp)) 0.19; "
         "4.0 gives 0.49 and keeps P1 on teams and MuJoCo, see README)"
     )
-    sigma: float = field(17.0, doc="backstepping gain on the heading-rate error [1/s]")
+    sigma: float = field(17.0, unit="1/s", doc="backstepping gain on the heading-rate error [1/s]")
     v_min: float = field(
-        0.01, doc="|v| floor for the 1/v singularity [m/s] (thesis starts at 0.01); v -> sign(v) v_min below it"
+        0.01, unit="m/s",
+        doc="|v| floor for the 1/v singularity [m/s] (thesis starts at 0.01); v -> sign(v) v_min below it"
     )
     low_speed: Literal["smooth", "floor"] = field(
         "smooth", doc="1/v in the law near v = 0: 'smooth' = the C1 inverse v^3 / (v^4 + v_min^4) and a start from "
@@ -42,23 +44,25 @@ class TrackingConfig:
         doc="(v, omega) the law uses: 'internal' = the tracker's own integrators of (a, alpha) (dynamic "
         "extension; state.v/omega only seed them at reset); 'measured' = state.v/state.omega every step",
     )
-    wheel_base: float = field(0.041, doc="wheel distance L for (v, omega) <-> wheels [m]")
-    wheel_speed_max: float = field(0.6, doc="wheel speed limit [m/s]; saturation keeps the curvature")
-    goto_k_v: float = field(2.0, doc="go-to-point linear gain: v = k_v * distance * cos(heading error) [1/s]")
-    goto_k_omega: float = field(6.0, doc="go-to-point heading gain: omega = k_omega * heading error [1/s]")
-    goto_rotate_threshold: float = field(0.6, doc="turn in place (v = 0) above this heading error [rad]")
-    goto_tolerance: float = field(0.005, doc="distance at which the goal counts as reached (v = omega = 0) [m]")
-    goto_v_max: float = field(0.3, doc="go-to-point forward speed cap [m/s]")
-    goto_omega_max: float = field(10.0, doc="go-to-point turn rate cap [rad/s]")
+    wheel_base: float = field(0.041, unit="m", doc="wheel distance L for (v, omega) <-> wheels [m]")
+    wheel_speed_max: float = field(0.6, unit="m/s", doc="wheel speed limit [m/s]; saturation keeps the curvature")
+    goto_k_v: float = field(2.0, unit="1/s",
+                            doc="go-to-point linear gain: v = k_v * distance * cos(heading error) [1/s]")
+    goto_k_omega: float = field(6.0, unit="1/s", doc="go-to-point heading gain: omega = k_omega * heading error [1/s]")
+    goto_rotate_threshold: float = field(0.6, unit="rad", doc="turn in place (v = 0) above this heading error [rad]")
+    goto_tolerance: float = field(0.005, unit="m",
+                                  doc="distance at which the goal counts as reached (v = omega = 0) [m]")
+    goto_v_max: float = field(0.3, unit="m/s", doc="go-to-point forward speed cap [m/s]")
+    goto_omega_max: float = field(10.0, unit="rad/s", doc="go-to-point turn rate cap [rad/s]")
     align: bool = field(
         True, doc="thesis mode: turn in place (x_m held at rest, the period counted against N) before a move "
         "from rest whose direction is more than align_threshold off the heading (hiercon_mj.tracking.align)"
     )
-    align_threshold: float = field(0.35, doc="heading error above which a move from rest turns first [rad]")
-    align_k_omega: float = field(6.0, doc="turn-in-place gain: omega = k * heading error [1/s]")
-    align_omega_max: float = field(6.0, doc="turn-in-place rate cap [rad/s]")
+    align_threshold: float = field(0.35, unit="rad", doc="heading error above which a move from rest turns first [rad]")
+    align_k_omega: float = field(6.0, unit="1/s", doc="turn-in-place gain: omega = k * heading error [1/s]")
+    align_omega_max: float = field(6.0, unit="rad/s", doc="turn-in-place rate cap [rad/s]")
     align_min_travel: float = field(
-        0.01, doc="the predicted motion's direction is taken at its first point this far from x_m [m]"
+        0.01, unit="m", doc="the predicted motion's direction is taken at its first point this far from x_m [m]"
     )
     align_start: bool = field(
         True, doc="thesis mode: when a move from rest begins one period later (x_m's first predicted step is "

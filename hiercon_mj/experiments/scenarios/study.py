@@ -47,15 +47,6 @@ STUDY_FIGURE = "margins.png"
 STUDY_FIXED: dict[str, Any] = {"run.foxglove": False, "run.tables": "none"}
 #: The contracts reported first, in this order; every assumption ``A*`` follows.
 CONTRACT_ORDER = ("P1", "P1.hw", "P2", "P3")
-#: Units of the study's own columns (the rest follow :func:`hiercon_mj.experiments.sweep.units.column_unit`).
-STUDY_UNITS: dict[str, str | None] = {
-    "scenario": None, "scenario.robots": "count", "scenario.workspace": None, "scenario.formula": None,
-    "n_failures": "count", "failures": None, "mechanism_error": None,
-    "failure.failure": None, "failure.mechanism": None, "failure.robot": None, "failure.move": None,
-    "failure.detail": None, "failure.t_s": "s", "failure.move_start_s": "s",
-    "failure.plant_speed_m_s": "m/s", "failure.heading_error_rad": "rad", "failure.xm_speed_m_s": "m/s",
-    "failure.since_replan_s": "s", "failure.mpc_failures": "count",
-}
 _FAILURE_FIELDS = ("failure", "mechanism", "t_s", "robot", "move", "move_start_s", "plant_speed_m_s",
                    "heading_error_rad", "xm_speed_m_s", "since_replan_s", "mpc_failures", "detail")
 
@@ -223,15 +214,6 @@ def spec_stats(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
             "no_plan": no_plan, "errors": sum(1 for r in rows if r.get("status") == "error")}
 
 
-def _units(rows: Sequence[Mapping[str, Any]]) -> dict[str, str | None]:
-    cols = {k for r in rows for k in r}
-    units = {c: u for c, u in STUDY_UNITS.items() if c in cols}
-    for c in cols:  # the A2.* verdicts have no margin (the naming rule would say metres)
-        if c.startswith("contracts.A2.") and c.endswith(".margin"):
-            units[c] = None
-    return units
-
-
 # -- report and figure --------------------------------------------------------------------------------------
 
 
@@ -364,6 +346,7 @@ def run_contract_study(folder: str | Path, out_dir: str | Path, *, driver: str |
     from hiercon_mj.experiments.sweep.executors import drain, open_executor
     from hiercon_mj.experiments.sweep.run import progress_bar
     from hiercon_mj.experiments.sweep.table import append_row, read_rows, write_parquet
+    from hiercon_mj.experiments.sweep.units import STUDY_COLUMNS
 
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 0):
         raise ConfigError(f"`--workers` must be an integer >= 0, got {workers!r}")
@@ -405,7 +388,7 @@ def run_contract_study(folder: str | Path, out_dir: str | Path, *, driver: str |
     info = {"folder": str(folder), "driver": driver, "preset": preset, "scenarios": len(tasks),
             "interrupted": interrupted}
     table = out / STUDY_TABLE
-    write_parquet(rows, table, metadata=info, column_units_override=_units(rows), metadata_key="hiercon.study")
+    write_parquet(rows, table, metadata=info, own=STUDY_COLUMNS, metadata_key="hiercon.study")
     stats = contract_stats(rows)
     fig = margins_figure(stats, out / STUDY_FIGURE) if figure and rows else None
     report = out / STUDY_REPORT

@@ -68,9 +68,9 @@ class Parameter:
 
     key: str = field(doc="dotted experiment key (`tracking.kp`) or knob key (`knobs.asymmetry`)")
     values: tuple[Any, ...] | None = field(None, doc="explicit values")
-    low: float | None = field(None, doc="range start")
-    high: float | None = field(None, doc="range end (inclusive in grids)")
-    num: int = field(3, doc="grid mode: number of points in the range")
+    low: float | None = field(None, unit="key's unit", doc="range start")
+    high: float | None = field(None, unit="key's unit", doc="range end (inclusive in grids)")
+    num: int = field(3, unit="count", doc="grid mode: number of points in the range")
     scale: Literal["linear", "log"] = field("linear", doc="grid spacing / random distribution")
     integer: bool = field(False, doc="round range values to integers")
     unit: str | None = field(None, doc="unit shown on axes and tables (default: from the experiment schema's "
@@ -146,9 +146,9 @@ class SweepDefinition:
     step: Mapping[str, Any] = field(
         default_factory=dict, doc="wheel_step: {left = m/s, right = m/s, duration = s, threads = n}")
     mode: Literal["grid", "random"] = field("grid", doc="grid (Cartesian product) or random search")
-    samples: int = field(10, doc="random mode: number of points")
-    random_seed: int = field(0, doc="random mode: seed of the sampler")
-    seeds: tuple[int, ...] = field((0,), doc="run seeds of every point")
+    samples: int = field(10, unit="count", doc="random mode: number of points")
+    random_seed: int = field(0, unit="-", doc="random mode: seed of the sampler")
+    seeds: tuple[int, ...] = field((0,), unit="-", doc="run seeds of every point")
     driver: str | None = field(None, doc="driver override ('ideal' | 'mujoco')")
     fixed: Mapping[str, Any] = field(default_factory=dict, doc="overrides of every point")
     objective: str = field("metrics.tracking_rms_m", doc="table column that ranks configurations")

@@ -2,9 +2,10 @@
 analysis over rows (points grouped over seeds, best configurations, line-plot series).
 
 A *row* is one (point, seed): a flat mapping of column → scalar (``param.<key>``, ``contracts.P1.margin``,
-``metrics.*``, see :func:`hiercon_mj.experiments.points.run_point`). Units of every column are in
-:mod:`hiercon_mj.experiments.sweep.units`; the Parquet file stores them as field metadata (``unit``) and as
-one JSON map under the schema key ``hiercon.units``.
+``metrics.*``, see :func:`hiercon_mj.experiments.points.run_point`). The type and unit of every column are
+declared in :mod:`hiercon_mj.experiments.sweep.units` (:func:`rows_table` builds the explicit Arrow schema,
+so two sweeps' tables share one schema whatever their values); the Parquet file stores the units as field
+metadata (``unit``) and as one JSON map under the schema key ``hiercon.units``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,14 @@ import numpy as np
 
 from hiercon_mj.experiments.points import TIMING_COLUMNS_PREFIXES
 from hiercon_mj.experiments.sweep.spec import SweepDefinition
-from hiercon_mj.experiments.sweep.units import column_unit
+from hiercon_mj.experiments.sweep.units import (
+    Column,
+    column_spec,
+    column_unit,
+    parameter_type,
+    parameter_unit,
+    values_type,
+)
 
 ROWS_NAME = "rows.jsonl"
 TABLE_NAME = "results.csv"
@@ -99,8 +107,12 @@ def write_table(rows: Sequence[Mapping[str, Any]], path: str | Path) -> list[str
 # -- Parquet and DataFrames ---------------------------------------------------------------------------------
 
 
+_ARROW_TYPES = {"float": "float64", "int": "int64", "bool": "bool_", "string": "string"}
+
+
 def _arrow_column(values: list[Any]) -> Any:
-    """One pyarrow array: bool, int64, float64 (None → null, NaN kept) or string (other values as JSON)."""
+    """One pyarrow array of a column no rule declares, typed by its values: bool, int64, float64 (None →
+    null, NaN kept) or string (other values as JSON)."""
     import pyarrow as pa
 
     present = [v for v in values if v is not None]
@@ -114,71 +126,125 @@ def _arrow_column(values: list[Any]) -> Any:
                     pa.string())
 
 
+def _cell(column: str, spec: Column, v: Any) -> Any:
+    """``v`` as a cell of a declared column (ints widen to float, text columns take JSON of other values).
+
+    Raises:
+        ValueError: a value of another type (named with the column).
+    """
+    if v is None:
+        return None
+    t = spec.type
+    if t == "string":
+        return v if isinstance(v, str) else json.dumps(v)
+    if t == "bool" and isinstance(v, bool):
+        return v
+    if t == "int" and isinstance(v, int) and not isinstance(v, bool):
+        return v
+    if t == "float" and isinstance(v, int | float) and not isinstance(v, bool):
+        return float(v)
+    raise ValueError(f"column {column!r} is declared {t} [{spec.unit}], got {v!r} ({type(v).__name__})")
+
+
+def parameter_columns(defn: SweepDefinition) -> dict[str, Column]:
+    """Swept key → its column: a categorical parameter's values' type, else int or float, in the
+    parameter's unit (``Parameter.unit``, else the config field's)."""
+    out = {}
+    for p in defn.parameters:
+        t = values_type(_json_cells(p.values)) if p.values is not None else ("int" if p.integer else "float")
+        out[p.key] = Column(t, p.unit or parameter_unit(p.key) or "")
+    return out
+
+
+def _json_cells(values: Sequence[Any]) -> list[Any]:
+    return [json.dumps(v) if isinstance(v, list | tuple | Mapping) else v for v in values]
+
+
+def table_schema(columns: Sequence[str], *, params: Mapping[str, Column] | None = None,
+                 own: Mapping[str, Column] | None = None) -> dict[str, Column | None]:
+    """Column → its declared :class:`~hiercon_mj.experiments.sweep.units.Column` (None: no rule covers it;
+    its type is then inferred from the values and it has no unit)."""
+    return {c: column_spec(c, params, own) for c in columns}
+
+
+def rows_table(rows: Sequence[Mapping[str, Any]], *, units: Mapping[str, str | None] | None = None,
+               params: Mapping[str, Column] | None = None, own: Mapping[str, Column] | None = None,
+               columns: Sequence[str] | None = None, metadata: Mapping[str, Any] | None = None,
+               metadata_key: str = "hiercon.sweep") -> Any:
+    """``rows`` as a pyarrow Table with the explicit schema of :func:`table_schema` (the same types whatever
+    the values: an all-null float column is float64), each field's unit in its metadata (``b"unit"``;
+    ``""`` for text) and all of them as JSON under the schema key ``hiercon.units``.
+
+    Args:
+        units: swept key → unit, overriding the schema's (``Parameter.unit``); params: swept key → column.
+        own: the table's own columns (:data:`~hiercon_mj.experiments.sweep.units.TRIALS_COLUMNS`, ...).
+        columns: the columns in order (default :func:`table_columns`).
+        metadata: extra JSON-able data stored under the schema key ``metadata_key`` (e.g. sweep.json).
+    """
+    import pyarrow as pa
+
+    columns = list(columns) if columns is not None else table_columns(rows)
+    params = dict(params or {})
+    for k, u in (units or {}).items():
+        if u is not None:
+            params[k] = Column(params[k].type if k in params else (parameter_type(k) or "float"), u)
+    schema = table_schema(columns, params=params, own=own)
+    fields, arrays, cu = [], [], {}
+    for c in columns:
+        spec = schema[c]
+        if spec is None:
+            arr = _arrow_column([json_safe(r.get(c)) if isinstance(r.get(c), float) else r.get(c) for r in rows])
+            fields.append(pa.field(c, arr.type))
+        else:
+            typ = getattr(pa, _ARROW_TYPES[spec.type])()
+            arr = pa.array([_cell(c, spec, r.get(c)) for r in rows], typ)
+            fields.append(pa.field(c, typ, metadata={"unit": spec.unit}))
+            cu[c] = spec.unit
+        arrays.append(arr)
+    meta = {"hiercon.units": json.dumps(cu)}
+    if metadata is not None:
+        meta[metadata_key] = json.dumps(json_safe(dict(metadata)))
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
+
+
 def column_units(columns: Iterable[str], units: Mapping[str, str | None] | None = None) -> dict[str, str | None]:
     """Column → unit (:func:`~hiercon_mj.experiments.sweep.units.column_unit`), ``units`` overriding
     parameters (swept key → unit)."""
     return {c: column_unit(c, dict(units) if units else None) for c in columns}
 
 
-def write_parquet(rows: Sequence[Mapping[str, Any]], path: str | Path, *,
-                  units: Mapping[str, str | None] | None = None,
-                  metadata: Mapping[str, Any] | None = None,
-                  column_units_override: Mapping[str, str | None] | None = None,
-                  metadata_key: str = "hiercon.sweep") -> list[str]:
-    """Write ``rows`` as Parquet (atomically) with each column's unit in its field metadata.
-
-    Args:
-        units: swept key → unit, overriding the schema's (``Parameter.unit``).
-        metadata: extra JSON-able data stored under the schema key ``metadata_key`` (e.g. sweep.json).
-        column_units_override: column → unit for columns the naming rules of
-            :func:`~hiercon_mj.experiments.sweep.units.column_unit` do not cover (a study's own columns).
-
-    Returns the columns.
-    """
-    import pyarrow as pa
+def write_parquet(rows: Sequence[Mapping[str, Any]], path: str | Path, **schema: Any) -> list[str]:
+    """Write ``rows`` as Parquet (atomically) with :func:`rows_table`'s explicit schema (``schema``: its
+    keyword arguments); returns the columns."""
     import pyarrow.parquet as pq
 
-    columns = table_columns(rows)
-    cu = column_units(columns, units)
-    for c, u in (column_units_override or {}).items():
-        if c in cu:
-            cu[c] = u
-    fields, arrays = [], []
-    for c in columns:
-        arr = _arrow_column([json_safe(r.get(c)) if isinstance(r.get(c), float) else r.get(c) for r in rows])
-        fields.append(pa.field(c, arr.type, metadata={"unit": cu[c]} if cu[c] is not None else None))
-        arrays.append(arr)
-    meta = {"hiercon.units": json.dumps({c: u for c, u in cu.items() if u is not None})}
-    if metadata is not None:
-        meta[metadata_key] = json.dumps(json_safe(dict(metadata)))
-    table = pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=meta))
+    table = rows_table(rows, **schema)
     tmp = Path(str(path) + ".tmp")
     pq.write_table(table, tmp)
     os.replace(tmp, path)
-    return columns
+    return list(table.column_names)
 
 
 def write_tables(rows: Sequence[Mapping[str, Any]], out_dir: Path, defn: SweepDefinition,
                  metadata: Mapping[str, Any] | None = None) -> Path:
     """Write the sweep's table(s) in ``defn.table`` format into ``out_dir``; returns the main one."""
     units = {p.key: p.unit for p in defn.parameters if p.unit is not None}
+    params = parameter_columns(defn)
     main = out_dir / (TABLE_NAME if defn.table == "csv" else PARQUET_NAME)
     if defn.table in ("csv", "both"):
         write_table(rows, out_dir / TABLE_NAME)
     if defn.table in ("parquet", "both"):
-        write_parquet(rows, out_dir / PARQUET_NAME, units=units, metadata=metadata)
+        write_parquet(rows, out_dir / PARQUET_NAME, units=units, params=params, metadata=metadata)
     return main
 
 
-def rows_frame(rows: Sequence[Mapping[str, Any]], *,
-               units: Mapping[str, str | None] | None = None) -> Any:
-    """``rows`` as a pandas DataFrame (one row per run, :func:`table_columns` order); ``df.attrs["units"]``
-    maps column → unit."""
-    import pandas as pd
-
-    columns = table_columns(rows)
-    df = pd.DataFrame([{c: r.get(c) for c in columns} for r in rows], columns=columns)
-    df.attrs["units"] = {c: u for c, u in column_units(columns, units).items() if u is not None}
+def rows_frame(rows: Sequence[Mapping[str, Any]], *, units: Mapping[str, str | None] | None = None,
+               params: Mapping[str, Column] | None = None, own: Mapping[str, Column] | None = None) -> Any:
+    """``rows`` as a pandas DataFrame (one row per run, :func:`table_columns` order) with the Parquet table's
+    dtypes (:func:`rows_table`); ``df.attrs["units"]`` maps column → unit (``""`` for text)."""
+    table = rows_table(rows, units=units, params=params, own=own)
+    df = table.to_pandas()
+    df.attrs["units"] = json.loads(table.schema.metadata[b"hiercon.units"])
     return df
 
 

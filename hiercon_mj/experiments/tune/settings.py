@@ -35,20 +35,22 @@ PRUNERS: tuple[str, ...] = ("hopeless", "median", "none")
 class TuneSettings:
     """How a study searches (see the module docstring)."""
 
-    trials: int = field(20, doc="trials to finish (complete or pruned)")
-    runs: int | None = field(None, doc="optional budget of runs (trial × seed): a trial starts only while all "
+    trials: int = field(20, unit="count", doc="trials to finish (complete or pruned)")
+    runs: int | None = field(None, unit="runs",
+                             doc="optional budget of runs (trial × seed): a trial starts only while all "
                              "its seeds fit, so a study never uses more")
     sampler: Literal["tpe", "random", "cmaes", "gp", "qmc"] = field("tpe", doc="Optuna sampler")
-    sampler_seed: int = field(0, doc="seed of the sampler")
-    startup_trials: int = field(5, doc="TPE/GP: random trials before the model guides the search")
+    sampler_seed: int = field(0, unit="-", doc="seed of the sampler")
+    startup_trials: int = field(5, unit="count", doc="TPE/GP: random trials before the model guides the search")
     pruner: Literal["hopeless", "median", "none"] = field(
         "hopeless", doc="'hopeless': stop a trial once its worst margin so far is below the best finished "
         "trial's (the final value can only be lower); 'median': Optuna's MedianPruner; 'none'")
     margins: tuple[str, ...] = field(("contracts.P1.margin",), doc="margin columns [m]; the objective is "
                                      "their worst over the seeds (P1 first by default)")
     require_spec: bool = field(True, doc="feasible only if every seed satisfies the specification")
-    infeasible_penalty: float = field(1.0, doc="subtracted from an infeasible trial's worst margin [m]")
-    fresh_seeds: tuple[int, ...] | None = field(None, doc="seeds of the best trial's re-run (default 1000 + s)")
+    infeasible_penalty: float = field(1.0, unit="m", doc="subtracted from an infeasible trial's worst margin [m]")
+    fresh_seeds: tuple[int, ...] | None = field(None, unit="-",
+                                                doc="seeds of the best trial's re-run (default 1000 + s)")
 
     def __post_init__(self) -> None:
         for name in ("trials", "startup_trials"):

@@ -11,8 +11,8 @@ Output directory::
     OUT/
       study.db          the Optuna study (SQLite); running again resumes it
       rows.jsonl        one row per run (the sweep row store); results.parquet the same as a table
-      trials.parquet    one row per trial: number, status (COMPLETE | PRUNED), value_m, worst_m, params, runs,
-                        runs_before, feasible
+      trials.parquet    one row per trial: number, status (COMPLETE | PRUNED), value_m, worst_m, runs,
+                        runs_before, feasible, param.<key> (types and units: sweep.units.TRIALS_COLUMNS)
       best.json         the best trial and its re-run on fresh seeds
       report.md         what ran, the best parameters, the fresh-seed re-run, the figure
       figures/history.png   objective per trial against runs used, best so far (and a sweep's, if given)
@@ -353,7 +353,7 @@ def run_tune(
         fresh = _rerun(defn, builder, best["params"], settings, out, stored, workers, scheduler)
     rows = list(stored.values())
     write_tables(rows, out, dataclasses.replace(defn, table="parquet"), metadata={"study": defn.name})
-    _write_trials(trials, out / TRIALS_NAME)
+    _write_trials(trials, defn, out / TRIALS_NAME)
     figs: dict[str, Path] = {}
     if figures and trials:
         from hiercon_mj.experiments.tune.figures import history_figure
@@ -440,10 +440,31 @@ def best_so_far(history: Sequence[Mapping[str, Any]]) -> list[tuple[int, float]]
     return out
 
 
-def _write_trials(trials: Sequence[Mapping[str, Any]], path: Path) -> None:
-    from hiercon_mj.experiments.sweep.table import write_parquet
+def trials_frame(trials: Sequence[Mapping[str, Any]], defn: SweepDefinition) -> Any:
+    """The trials as a pandas DataFrame, one row per finished trial, with ``trials.parquet``'s columns and
+    dtypes; units in ``df.attrs["units"]``."""
 
-    rows = [{"point": str(t["number"]), "seed": None, "status": t["state"], "number": t["number"],
-             "value_m": t["value"], "worst_m": t["worst"], "runs": t["runs"], "runs_before": t["runs_before"],
-             "feasible": t["feasible"], **{f"param.{k}": v for k, v in t["params"].items()}} for t in trials]
-    write_parquet(rows, path, units={}, metadata={"what": "trials"})
+    table = _trials_table(trials, defn)
+    df = table.to_pandas()
+    df.attrs["units"] = json.loads(table.schema.metadata[b"hiercon.units"])
+    return df
+
+
+def _trials_table(trials: Sequence[Mapping[str, Any]], defn: SweepDefinition) -> Any:
+    from hiercon_mj.experiments.sweep.table import parameter_columns, rows_table
+    from hiercon_mj.experiments.sweep.units import TRIALS_COLUMNS
+
+    rows = [{"number": t["number"], "status": t["state"], "value_m": t["value"], "worst_m": t["worst"],
+             "runs": t["runs"], "runs_before": t["runs_before"], "feasible": t["feasible"],
+             **{f"param.{k}": v for k, v in t["params"].items()}} for t in trials]
+    columns = [*TRIALS_COLUMNS, *(f"param.{k}" for k in defn.keys)]
+    return rows_table(rows, params=parameter_columns(defn), own=TRIALS_COLUMNS, columns=columns,
+                      metadata={"what": "trials"})
+
+
+def _write_trials(trials: Sequence[Mapping[str, Any]], defn: SweepDefinition, path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    tmp = Path(str(path) + ".tmp")
+    pq.write_table(_trials_table(trials, defn), tmp)
+    tmp.replace(path)
