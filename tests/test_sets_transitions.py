@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import sys
 
 import numpy as np
 import pytest
@@ -224,6 +225,25 @@ def test_cache_dir_default_follows_the_environment(monkeypatch, tmp_path):
     assert list((tmp_path / "c").glob("sets-*.npz"))
     monkeypatch.delenv("HIERCON_CACHE")
     assert default_cache_dir().parts[-2:] == (".cache", "hiercon_mj")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the XDG base directories are Linux's")
+def test_cache_dir_honours_xdg_cache_home(monkeypatch, tmp_path):
+    # XDG Base Directory Specification 0.8 (specifications.freedesktop.org/basedir-spec): "$XDG_CACHE_HOME
+    # defines the base directory relative to which user-specific non-essential data files should be stored.
+    # If $XDG_CACHE_HOME is either not set or empty, a default equal to $HOME/.cache should be used."
+    monkeypatch.delenv("HIERCON_CACHE", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert default_cache_dir() == tmp_path / "xdg" / "hiercon_mj"
+    compute_sets(grid_workspace(1, 1), MpcConfig())
+    assert list((tmp_path / "xdg" / "hiercon_mj").glob("sets-*.npz"))
+    for unset in ("", None):
+        if unset is None:
+            monkeypatch.delenv("XDG_CACHE_HOME")
+        else:
+            monkeypatch.setenv("XDG_CACHE_HOME", unset)
+        assert default_cache_dir() == tmp_path / "home" / ".cache" / "hiercon_mj"
 
 
 def test_a_cell_too_small_for_delta_is_an_error(tmp_path):

@@ -16,7 +16,8 @@ per direction); results are exact either way.
 
 The result is cached on disk under a key hashing everything it depends on: cell names and vertices,
 T, N, v_max, dv_max, δ and the source of this package. The cache folder is ``cache_dir``, else
-``$HIERCON_CACHE``, else ``~/.cache/hiercon_mj``; writes are atomic and an unreadable file is recomputed.
+``$HIERCON_CACHE``, else the user cache folder (``$XDG_CACHE_HOME/hiercon_mj`` on Linux, see
+:func:`default_cache_dir`); writes are atomic and an unreadable file is recomputed.
 """
 
 from __future__ import annotations
@@ -51,9 +52,15 @@ _SOURCES = ("hpoly.py", "invariant.py", "reach.py", "dynamics.py", "workspace_se
 
 
 def default_cache_dir() -> Path:
-    """``$HIERCON_CACHE`` if set, else ``~/.cache/hiercon_mj``."""
+    """``$HIERCON_CACHE`` if set, else the user cache folder of ``hiercon_mj`` (:func:`platformdirs.user_cache_dir`:
+    ``$XDG_CACHE_HOME/hiercon_mj``, by default ``~/.cache/hiercon_mj``, on Linux; ``~/Library/Caches/hiercon_mj``
+    on macOS; ``%LOCALAPPDATA%\\hiercon_mj\\Cache`` on Windows)."""
     env = os.environ.get("HIERCON_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "hiercon_mj"
+    if env:
+        return Path(env)
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("hiercon_mj", appauthor=False))
 
 
 def _source_hash() -> str:
