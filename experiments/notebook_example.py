@@ -70,7 +70,7 @@ print("log:", run.run_dir / "log.mcap")
 #
 # ```python
 # hc.sweep(HERE / "sweep_goto_gains.toml", out=OUT / "sweep", workers=2).rows   # DataFrame of the sweep
-# hc.tune(HERE / "tune_thesis_gains.toml", out=OUT / "tune")                    # Optuna study
+# hc.tune(HERE / "tune_thesis_gains.toml", out=OUT / "tune").trials             # DataFrame of the trials
 # hc.calibrate(run.run_dir, out=OUT / "calibration")    # robot -> CalibrationResult (a MuJoCo/lab run)
 # hc.compare(run.run_dir, closed_loop=False)            # sim-to-real gap
 # ```

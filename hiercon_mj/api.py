@@ -1,6 +1,6 @@
 """The notebook API: the CLI's commands as Python functions returning objects and pandas DataFrames.
 
-Thin wrappers over the functions the CLI calls (nothing here has logic of its own)::
+Thin wrappers over the functions the CLI calls (nothing here has logic of its own but the argument checks)::
 
     import hiercon_mj as hc
 
@@ -338,9 +338,9 @@ def run(exp: ExperimentLike, *, out: str | Path | None = None, driver: str | Non
     out_dir = out_p if out_p is not None else default_run_dir("runs", e.name, seed=e.run.seed)
     try:
         check_out(out_dir, overwrite=force)
-    except ConfigError as exc:
-        raise ArgumentError(f"`out`={str(out_dir)!r}: {exc}".replace("pass --force", "pass force=True")
-                            .replace("--out ", "")) from None
+    except ConfigError as exc:  # the CLI's words, in the API's: `out`, force=True
+        why = str(exc).replace(f"--out {str(out_dir)!r} ", "").replace("pass --force", "pass force=True")
+        raise ArgumentError(f"`out`={str(out_dir)!r}: {why.replace('--out', '`out`')}") from None
     status = (lambda line: None) if quiet else None
     writer = None
     if figures:

@@ -222,7 +222,7 @@ def _fake_run_point(calls: list[dict], interrupt_at: int | None = None):
     return fake
 
 
-@pytest.mark.parametrize("sampler", ["random", "tpe"])
+@pytest.mark.parametrize("sampler", ["random", "tpe", "qmc"])
 @pytest.mark.parametrize("interrupt", [False, True])
 def test_a_resumed_study_does_not_repeat_parameters(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                     sampler: str, interrupt: bool) -> None:

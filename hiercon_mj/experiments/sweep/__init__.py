@@ -3,7 +3,8 @@
 Modules (imports run one way: spec ← units ← table ← figures/report ← tasks/executors ← run):
 
 * :mod:`~hiercon_mj.experiments.sweep.spec` — the sweep file (format documented there), strict loader.
-* :mod:`~hiercon_mj.experiments.sweep.units` — units of parameters and columns; rounded numbers.
+* :mod:`~hiercon_mj.experiments.sweep.units` — types and units of parameters and of every table column
+  (:func:`parameter_unit`, :func:`column_spec`); rounded numbers.
 * :mod:`~hiercon_mj.experiments.sweep.table` — the row store, Parquet/CSV tables, DataFrames, analysis.
 * :mod:`~hiercon_mj.experiments.sweep.figures` — heat map, line, parallel coordinates, line panels.
 * :mod:`~hiercon_mj.experiments.sweep.report` — ``report.md``.
@@ -18,7 +19,8 @@ Output directory::
                         the resume store, keyed by the point hash
       results.parquet   the table (rewritten after every row; `table = "csv"` or `"both"` for results.csv):
                         params, seed, status, verdicts, contracts.P*.{holds,margin,first_violation_s},
-                        metrics.*; each column's unit in its Parquet field metadata (``unit``)
+                        metrics.*; an explicit schema (each column's type and unit declared in
+                        sweep.units, the same whatever the values), the unit in each field's metadata
       sweep.json        the sweep's name, kind, base (null for wheel steps), keys, seeds, fixed, objective
       best.json         the best configurations (objective averaged over seeds)
       report.md         table of the best (rounded, with units), the figures
@@ -44,14 +46,17 @@ from hiercon_mj.experiments.sweep.table import (
     best_configurations,
     comparable_columns,
     group_points,
+    parameter_columns,
     plot_series,
     read_rows,
     rows_frame,
+    rows_table,
     sweep_results,
     write_parquet,
     write_table,
 )
 from hiercon_mj.experiments.sweep.tasks import SweepTask, TaskBuilder, plan_tasks
+from hiercon_mj.experiments.sweep.units import Column, column_spec, parameter_unit
 
 __all__ = [
     "BEST_NAME",
@@ -59,19 +64,24 @@ __all__ = [
     "REPORT_NAME",
     "ROWS_NAME",
     "TABLE_NAME",
+    "Column",
     "Parameter",
     "SweepDefinition",
     "SweepResult",
     "SweepTask",
     "TaskBuilder",
     "best_configurations",
+    "column_spec",
     "comparable_columns",
     "group_points",
     "load_sweep",
+    "parameter_columns",
+    "parameter_unit",
     "plan_tasks",
     "plot_series",
     "read_rows",
     "rows_frame",
+    "rows_table",
     "run_sweep",
     "sweep_from_mapping",
     "sweep_info",
