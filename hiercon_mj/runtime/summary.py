@@ -202,10 +202,11 @@ def spec_check(outcome: Outcome, components: Components) -> tuple[bool | None, s
 def _solve_stats(outcome: Outcome) -> dict[str, Any]:
     s = np.concatenate([np.asarray(r.solve_s, dtype=float) for r in outcome.record.robots.values()] or [[]])
     ok = [x for r in outcome.record.robots.values() for x in r.solve_ok]
-    if len(s) == 0:
-        return {"median": None, "p95": None, "max": None, "count": 0}
+    failures = int(len(ok) - sum(ok))
+    if len(s) == 0:  # the same keys as with solves: a sweep's table has the same columns either way
+        return {"median": None, "p95": None, "max": None, "count": 0, "failures": failures}
     return {"median": float(np.median(s) * 1e3), "p95": float(np.percentile(s, 95) * 1e3),
-            "max": float(s.max() * 1e3), "count": int(len(s)), "failures": int(len(ok) - sum(ok))}
+            "max": float(s.max() * 1e3), "count": int(len(s)), "failures": failures}
 
 
 def tracking_errors(outcome: Outcome, components: Components) -> dict[str, dict[str, Any]]:
