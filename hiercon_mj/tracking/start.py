@@ -46,12 +46,32 @@ c_i ≠ c_j, first reaches the middle layer with x_m at rest, ``‖v_m‖∞ ≤
 
 Margin [m] = ``min(r − bound, (v_rest − |v|) · k_v, (rest_speed_mid − ‖v_m‖∞) · k_v)``, with
 ``k_v = sqrt(P_vv · max (P⁻¹)_ii)`` the certificate's own metres per (m/s), so every term is a length.
-A move that begins while x_m moves (the MPC carries x_m on into the next transition) is no start for the
-bottom layer: the reference stays C³ through the knot and the tracker keeps its state, so P1 there is the
-same obligation as inside a move; its certificate margin is reported (``moving_margin``) but it is not part
-of the verdict, and such a move is never held (holding x_m while it moves would be a jump of the reference).
-The measured speed there is the wheels' (the command's mean over the coming tick), which leads the reference
-by up to 20 mm/s while the plant accelerates, so that number is pessimistic.
+A move that begins while x_m moves (the MPC carries x_m on into the next transition: ``‖v_m‖∞`` above
+``slow_speed_mid``) is no start for the bottom layer: the reference stays C³ through the knot and the tracker
+keeps its state, so P1 there is the same obligation as inside a move, and the certificate's margin is
+reported (``moving_margin``; the measured speed there is the wheels' — the command's mean over the coming
+tick — which leads the reference by up to 20 mm/s while the plant accelerates, so that number is
+pessimistic). What such a hand-over needs is that the law stays exact through it, and that depends on the
+**turn** φ between x_m's velocity and the direction to the move's target (``A1.handover``):
+
+* φ small (a straight continuation): the MPC keeps the velocity's direction, the reference's turn rate
+  ``ω_d = (v × a) / |v|²`` stays small and |v| stays away from 0 — the theorem's premise holds;
+* φ large (a corner, φ ≈ 90° on a grid, or a reversal): the velocity component along the old direction
+  must be cancelled while the new one builds up, so the reference passes through a low speed while it
+  accelerates sideways, and ω_d grows like |a_⊥| / |v|. On the ideal unicycle the law still follows it; on a
+  plant with actuator lag τ (MuJoCo's wheel dynamics, the ``lab`` robot's latency) the heading lags by
+  about τ ω_d and the position error grows with it: the mechanism of every P1 failure of the generated
+  MuJoCo studies before this rule (12 of 12 scenarios, 150 generated ones on the nominal and the ``lab``
+  robot: moving hand-overs into a corner, φ = 85–89°, x_m at 21–28 mm/s, the plant at 62–72 mm/s, P1 by
+  0.01–12 mm over δ).
+
+So a moving hand-over may turn at most ``max_turn`` (``run.handover_max_turn_deg``, 30°: on a grid it
+separates the straight continuations, a few degrees of lateral offset, from the corners); a sharper one waits
+in its cell while x_m brakes (the stay's MPC, then the settle hold's one-step brake) and then starts from
+rest, where the start condition above applies. Margin [rad] = ``max_turn − φ`` per moving hand-over. It is a
+stated class, measured, not a theorem: the studies (``hiercon study contracts``) are the evidence, and the
+cost is lap time (corners are taken from rest).
+
 Who provides it: the top layer (it starts moves: it does not let a robot's move start until the
 assumption holds, :class:`~hiercon_mj.runtime.top.TopLayer`), so its blame goes to ``"top"``.
 """
