@@ -20,7 +20,7 @@ import sys
 from collections.abc import Iterable, Sequence
 
 from hiercon_mj import __version__
-from hiercon_mj.commands.exitcodes import EPILOG, ExitCode, for_exception
+from hiercon_mj.commands.exitcodes import EPILOG, ExitCode, add_exit_codes, for_exception
 from hiercon_mj.errors import HierconError
 
 #: Subcommand modules (``hiercon_mj.commands.<name>``) in help order, with their one-line help (the
@@ -64,7 +64,7 @@ def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentPars
                 continue  # not built yet
             raise
         module.register(sub)
-    return parser
+    return add_exit_codes(parser)  # every command's --help ends with the exit codes
 
 
 def command_name(argv: Sequence[str]) -> str | None:

@@ -170,7 +170,14 @@ def test_readers_refuse_an_incomplete_run(tmp_path: Path, command: str, capsys: 
     assert main([command, str(partial)]) == ExitCode.USAGE
     assert "still being written" in capsys.readouterr().err
     assert main([command, str(tmp_path / "nothing")]) == ExitCode.USAGE
-    assert "no run log" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    # issue 28 item 4: the command's name once (the CLI's prefix), not "hiercon view: error: hiercon view: ..."
+    assert err == f"hiercon {command}: error: no run directory {str(tmp_path / 'nothing')!r}: no such directory\n"
+    (tmp_path / "x.toml").write_bytes(CH7.read_bytes())
+    assert main([command, str(tmp_path / "x.toml")]) == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert err.count(f"hiercon {command}") == 3 and "x.toml/log.mcap" not in err, err
+    assert "is a file, not a run directory" in err and "it looks like an experiment file: run it first" in err
 
 
 @pytest.mark.slow
@@ -178,16 +185,23 @@ def test_demo_twice_and_run_force(tmp_path: Path, capsys: pytest.CaptureFixture[
     out = tmp_path / "runs" / "demo"
     assert main(["demo", "--driver", "ideal", "--out", str(out), "--quiet"]) == 0
     first = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    (out / "calibration").mkdir()  # what a later `hiercon calibrate` adds: still a run directory
+    (out / "calibration" / "elisa1").mkdir(parents=True)  # what a later `hiercon calibrate` adds: still a run
+    (out / "calibration" / "elisa1" / "preset.toml").write_text("x = 1\n", encoding="utf-8")
     assert main(["demo", "--driver", "ideal", "--out", str(out), "--quiet", "--seed", "3"]) == 0
     second = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert first["seed"] == 0 and second["seed"] == 3 and not (out / "calibration").exists()
-    assert "replacing the previous run" in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert "replacing the previous run" in captured.err
+    # the derived calibration is never deleted: the previous run is kept whole under its own name (issue 28)
+    kept = [p for p in out.parent.iterdir() if p.name.startswith("demo-previous-")]
+    assert len(kept) == 1 and (kept[0] / "calibration" / "elisa1" / "preset.toml").is_file()
+    assert json.loads((kept[0] / "summary.json").read_text(encoding="utf-8"))["seed"] == 0
+    assert f"(the previous run, with its calibration, is kept whole as {kept[0]})" in captured.out
     assert main(["run", str(CH7), "--driver", "ideal", "--duration", "2", "--out", str(out), "--quiet"]) == 2
     assert main(["run", str(CH7), "--driver", "ideal", "--duration", "2", "--out", str(out), "--quiet",
                  "--force"]) == ExitCode.SPEC_NOT_SATISFIED
     assert json.loads((out / "summary.json").read_text(encoding="utf-8"))["verdict"] == "duration"
-    assert sorted(p.name for p in out.parent.iterdir()) == ["demo"], "no temporary directories left"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["demo", kept[0].name], "no temporary directories left"
 
 
 def test_html_into_a_missing_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -99,3 +99,47 @@ def test_sigint_at_any_moment_leaves_a_complete_run_or_nothing(tmp_path: Path, d
         assert summary["verdict"] == "interrupted" and (out / "report.md").is_file()
     else:
         assert "nothing written" in output or "interrupted" in output
+
+
+@pytest.mark.slow
+def test_sigint_to_a_demo_rerun_keeps_the_previous_run_and_its_video(tmp_path: Path) -> None:
+    """Issue 28 item 2's reproducer: ``hiercon demo --out D; hiercon video D; hiercon demo --out D & kill -INT``.
+
+    The previous run and its derived ``video.mp4`` (a stand-in file: what matters is that a later run never
+    deletes it) survive; the interrupted rerun is kept beside it with a readable, closed log, and the one
+    ``run directory:`` line names both.
+    """
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), PYTHONPATH=str(ROOT))
+    demo = [sys.executable, "-m", "hiercon_mj.cli", "demo", "--driver", "ideal", "--quiet"]
+    out = tmp_path / "demo"
+    first = subprocess.run([*demo, "--out", str(out)], capture_output=True, text=True, env=env, timeout=300)
+    assert first.returncode == 0, first.stdout + first.stderr
+    (out / "video.mp4").write_bytes(b"the video of the first run")
+    before = (out / "summary.json").read_bytes()
+    proc = subprocess.Popen([*demo, "--out", str(out), "--laps", "1000"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, env=env, text=True)
+    try:
+        deadline = time.monotonic() + 120  # wait until the rerun's log has grown past its header
+        while time.monotonic() < deadline and proc.poll() is None:
+            logs = [p / "log.mcap" for p in _partials(out) if (p / "log.mcap").exists()]
+            if logs and logs[0].stat().st_size > 50_000:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, f"rerun ended before it could be interrupted:\n{proc.stdout.read()}"
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode in INTERRUPTED, output
+    assert (out / "summary.json").read_bytes() == before, "the previous run is untouched"
+    assert (out / "video.mp4").read_bytes() == b"the video of the first run"
+    kept = sorted(tmp_path.glob("demo-interrupted-*"))
+    assert len(kept) == 1 and not _partials(out), sorted(p.name for p in tmp_path.iterdir())
+    line = [x for x in output.splitlines() if x.startswith("run directory:")]
+    assert line == [f"run directory: {kept[0]} (not complete, so the previous run in {out} is kept as it was, "
+                    "with its video.mp4)"], output
+    assert json.loads((kept[0] / "summary.json").read_text())["verdict"] == "interrupted"
+    assert "spec satisfied: not judged" in output
+    log = read_run(require_complete(kept[0], what="test"))
+    assert not log.truncated and len(log.robot("elisa1", "pose_true").t) > 100

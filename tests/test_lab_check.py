@@ -90,7 +90,7 @@ def test_lab_case1_through_the_lab_driver(tmp_path: Path, capsys: pytest.Capture
                "--no-figures", "--quiet"])
     out = capsys.readouterr().out
     assert rc == 0, out
-    assert "spec satisfied: True" in out and "safety:" not in out
+    assert "spec satisfied: yes" in out and "safety:" not in out
     summary = json.loads((out_dir / "summary.json").read_text(encoding="utf-8"))
     assert summary["spec_satisfied"] is True and (out_dir / "log.mcap").stat().st_size > 0
 

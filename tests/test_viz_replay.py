@@ -103,4 +103,4 @@ def test_view_command_html_and_errors(run_dir, tmp_path, capsys):
     assert cli_main(["view", str(run_dir), "--serve-for", "0.2"]) == 0
     assert "127.0.0.1" in capsys.readouterr().out
     assert cli_main(["view", str(tmp_path / "missing")]) == 2
-    assert "no run log" in capsys.readouterr().err
+    assert "no run directory" in capsys.readouterr().err

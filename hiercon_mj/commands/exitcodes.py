@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import argparse
 import enum
 
 from hiercon_mj.errors import ConfigError, SpecError, WorkspaceError
@@ -32,12 +33,31 @@ MEANINGS: dict[ExitCode, str] = {
     ExitCode.SPEC_NOT_SATISFIED: "a run ended but its specification is not satisfied (e.g. --duration < a lap)",
     ExitCode.CONTRACT_VIOLATED: "a run in which a contract (P1, P2, P3) or an assumption was violated",
     ExitCode.STOPPED: "a run stopped early: no plan, unrecoverable, stalled or timed out",
-    ExitCode.INTERRUPTED: "interrupted by Ctrl-C (SIGINT); a run directory is left complete or not at all",
+    ExitCode.INTERRUPTED: ("interrupted by Ctrl-C (SIGINT); a run directory is left complete or not at all, and "
+                           "never in place of a complete run"),
     ExitCode.BROKEN_PIPE: "the reader of the output went away (e.g. `hiercon plan FILE --json | head`)",
 }
 
 #: One line per exit status, for ``hiercon --help`` (the README's table says the same).
 EPILOG = "exit status:\n" + "\n".join(f"  {int(code):>3}  {text}" for code, text in MEANINGS.items())
+
+
+def add_exit_codes(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Put :data:`EPILOG` at the end of the ``--help`` of ``parser`` and of every subcommand parser under it
+    (recursively: ``hiercon lab run``), keeping a parser's own epilog before it; returns ``parser``.
+
+    The formatter becomes :class:`argparse.RawDescriptionHelpFormatter` where the parser had the default one,
+    so the table keeps its lines.
+    """
+    if EPILOG not in (parser.epilog or ""):
+        parser.epilog = f"{parser.epilog}\n\n{EPILOG}" if parser.epilog else EPILOG
+    if parser.formatter_class is argparse.HelpFormatter:
+        parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                add_exit_codes(child)
+    return parser
 
 
 #: Run verdicts that mean the run stopped before its goal (:data:`ExitCode.STOPPED`).

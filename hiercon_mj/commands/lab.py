@@ -230,8 +230,10 @@ def run_main(args: argparse.Namespace) -> int:
                   "speed when the radio is lost) — catch it or switch it off")
     s = res.summary
     print(f"verdict: {s['verdict']} - {s['message']}")
-    print(f"spec satisfied: {s['spec_satisfied']}  laps: {s['laps_completed']}")
-    print(f"run directory: {res.run_dir}")
+    from hiercon_mj.runtime.report import spec_status
+
+    print(f"spec satisfied: {spec_status(s)[0]}  laps: {s['laps_completed']}")
+    print(f"run directory: {res.run_dir}{res.committed.note(out) if res.committed is not None else ''}")
     from hiercon_mj.commands.exitcodes import for_summary
 
     return int(for_summary(s))

@@ -17,6 +17,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="plan the optimal accepting run of an experiment (top layer only)")
     p.add_argument("file", help="experiment TOML file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--verbose", action="store_true",
+                   help="list every move removed by the reachability check (default: a summary by reason)")
     p.add_argument(
         "--no-check-transitions",
         action="store_true",
@@ -49,9 +51,14 @@ def _main(args: argparse.Namespace) -> int:
         return 0
     print(f"experiment {exp.name}: formula {plan.formula}")
     if exp.planning.check_transitions:
-        print(f"transitions removed by the middle layer's reachability check: {len(removed)}")
-        for ci, cj, reason in removed:
-            print(f"  {ci} -> {cj}: {reason}")
+        print(f"transitions removed by the middle layer's reachability check: {len(removed)}"
+              + ("" if args.verbose or not removed else " (--verbose lists them)"))
+        if args.verbose:
+            for ci, cj, reason in removed:
+                print(f"  {ci} -> {cj}: {reason}")
+        else:
+            for line in summarise_removed(removed):
+                print(f"  {line}")
     else:
         print("transition check: off (planning.check_transitions = false)")
     print(
@@ -87,3 +94,18 @@ def _main(args: argparse.Namespace) -> int:
     print(f"      cycle  {[sorted(x) for x in plan.word.cycle]}")
     sys.stdout.flush()
     return 0
+
+
+def summarise_removed(removed: list[tuple[str, str, str]], *, examples: int = 3) -> list[str]:
+    """One line per kind of reason among the removed moves ``(from cell, to cell, reason)``: the count,
+    the reason with the two cells written ``<from>`` and ``<to>``, and the first ``examples`` moves, in the order
+    of ``removed`` (e.g. ``48 × union of <from> and <to> is not convex ...: c11 -> c22, c12 -> c21, ... (45 more)``)."""
+    groups: dict[str, list[str]] = {}
+    for ci, cj, reason in removed:
+        kind = reason.replace(ci, "<from>").replace(cj, "<to>")
+        groups.setdefault(kind, []).append(f"{ci} -> {cj}")
+    lines = []
+    for kind, moves in sorted(groups.items(), key=lambda kv: -len(kv[1])):
+        more = f", ... ({len(moves) - examples} more)" if len(moves) > examples else ""
+        lines.append(f"{len(moves)} × {kind}: {', '.join(moves[:examples])}{more}")
+    return lines

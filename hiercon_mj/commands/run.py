@@ -21,6 +21,7 @@ from hiercon_mj.errors import ConfigError, NoPlanError
 
 if TYPE_CHECKING:
     from hiercon_mj.experiment import Experiment
+    from hiercon_mj.runtime.rundir import Committed
     from hiercon_mj.runtime.setup import Components
 
 
@@ -104,7 +105,7 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
         import dataclasses
 
         exp = exp.replace(run=dataclasses.replace(exp.run, status_period=0.5))
-    stamp = _summary_stamp(out)
+    placed: list[tuple[Committed, bool]] = []  # where the run directory went (set once it is there)
 
     def status(line: str) -> None:
         if not quiet and not bar.enabled:
@@ -118,12 +119,17 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
 
         res = run_experiment(exp, out_dir=out, components=comps, status=status,
                              figures=write_figures if figures else None, base_dir=base_dir,
-                             log_wrapper=wrapper, progress=bar, overwrite=force)
-    except KeyboardInterrupt:  # before the loop started (nothing written) or while writing the figures
+                             log_wrapper=wrapper, progress=bar, overwrite=force,
+                             on_commit=lambda c, missing: placed.append((c, missing)))
+    except KeyboardInterrupt:  # before the loop started (nothing written), during the figures or at the end
         bar.close()
-        done = ("the run directory is complete but some figures are missing" if _summary_stamp(out) != stamp
-                else "nothing written")
-        print(f"hiercon run: interrupted; {done}: {out}", file=sys.stderr)
+        if placed:
+            committed, missing = placed[0]
+            done = ("the run directory is complete but some figures are missing" if missing
+                    else "the run directory is complete")
+            print(f"hiercon run: interrupted; {done}: {committed.path}{committed.note(out)}", file=sys.stderr)
+        else:
+            print(f"hiercon run: interrupted; nothing written: {out}", file=sys.stderr)
         if live is not None:
             live.close()
         return ExitCode.INTERRUPTED
@@ -143,7 +149,9 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
         return f"{'holds' if v['holds'] else 'VIOLATED'} (margin {mm})"
 
     print(f"verdict: {s['verdict']} - {s['message']}")
-    print(f"spec satisfied: {s['spec_satisfied']}  laps: {s['laps_completed']}  replans: {len(s['replans'])}")
+    from hiercon_mj.runtime.report import spec_status
+
+    print(f"spec satisfied: {spec_status(s)[0]}  laps: {s['laps_completed']}  replans: {len(s['replans'])}")
     if "P1.hw" in c:
         print(f"P1.hw {fmt(c['P1.hw'])}  P2 {fmt(c['P2'])}  P3 {fmt(c['P3'])}  (thesis P1 {fmt(c['P1'])})")
     else:
@@ -153,7 +161,8 @@ def execute(exp: Experiment, out: Path, *, figures: bool = True, quiet: bool = F
     rms = m["tracking_rms_m"]
     print(f"tracking RMS {rms * 1e3 if rms is not None else float('nan'):.2f} mm, "
           f"MPC median {m['mpc_solve_ms']['median'] or 0:.2f} ms, rtf {m['rtf'] or 0:.0f}x, wall {m['wall_s']:.2f} s")
-    print(f"run directory: {res.run_dir}", flush=True)
+    note = res.committed.note(out) if res.committed is not None else ""
+    print(f"run directory: {res.run_dir}{note}", flush=True)
     if live is not None:
         # A simulated run is over long before anyone opens the page: keep the scene up for an
         # interactive user (never in scripts, CI or tests, where stdin is not a terminal).
@@ -174,12 +183,4 @@ def build_or_no_plan(exp: Experiment, *, base_dir: Path | None, command: str, ou
     except NoPlanError as exc:
         print(f"verdict: no_plan - no plan at the start: {exc}", flush=True)
         print(f"{command}: no plan at the start; nothing written to {out}", file=sys.stderr, flush=True)
-        return None
-
-
-def _summary_stamp(out: Path) -> int | None:
-    """When ``out/summary.json`` was last written (None: no summary): tells a new run from an old one."""
-    try:
-        return (out / "summary.json").stat().st_mtime_ns
-    except OSError:
         return None

@@ -16,6 +16,28 @@ def _fmt_t(x: float | None) -> str:
     return "—" if x is None else f"{x:.2f} s"
 
 
+def spec_status(summary: Mapping[str, Any]) -> tuple[str, str]:
+    """``(answer, explanation)`` for "specification satisfied": ``"yes"``, ``"no"`` or ``"not judged"``.
+
+    An interrupted or faulted run (verdict ``"interrupted"`` / ``"error"``) is not judged: only its prefix
+    so far is known (``spec_detail``: the realised word continued by the plan). A run that ended without
+    completing a lap, or stopped early, is ``"no"`` with that reason, even where the word so far continued
+    by the plan satisfies φ.
+    """
+    detail = str(summary.get("spec_detail", "") or "")
+    verdict = summary.get("verdict")
+    if verdict in ("interrupted", "error") or summary.get("interrupted"):
+        why = "interrupted" if verdict != "error" else "ended by an error"
+        return "not judged", f"the run was {why}; the prefix so far: {detail}" if detail else f"the run was {why}"
+    if summary.get("spec_satisfied"):
+        return "yes", detail
+    if summary.get("spec_lasso_satisfied"):
+        reason = ("no lap completed" if (summary.get("laps_completed") or 0) < 1
+                  else f"the run stopped early ({verdict})")
+        return "no", f"{reason}; the word so far, continued by the plan: {detail}"
+    return "no", detail
+
+
 def render_report(summary: Mapping[str, Any], figures: Mapping[str, Path], root: Path) -> str:
     """The Markdown text of the report (figure paths relative to ``root``)."""
     m = summary["metrics"]
@@ -25,8 +47,7 @@ def render_report(summary: Mapping[str, Any], figures: Mapping[str, Path], root:
         "",
         f"- driver **{summary['driver']}**, bottom layer mode **{summary['mode']}**, seed {summary['seed']}",
         f"- verdict **{summary['verdict']}** — {summary['message']}",
-        f"- specification satisfied: **{'yes' if summary['spec_satisfied'] else 'no'}** "
-        f"({summary.get('spec_detail', '')})",
+        "- specification satisfied: **{}** ({})".format(*spec_status(summary)),
         f"- laps completed: {summary['laps_completed']}, plan steps: {summary['steps_completed']}, "
         f"replans: {len(summary['replans'])}",
         f"- simulated {m['sim_s']:.1f} s in {m['wall_s']:.2f} s wall (real-time factor {m['rtf'] or 0:.0f}×)",

@@ -19,7 +19,7 @@ from hiercon_mj.drivers.base import Driver
 from hiercon_mj.experiment import Experiment
 from hiercon_mj.runtime.hierarchy import Hierarchy, Outcome
 from hiercon_mj.runtime.log import RunDirectory, RunLogWriter
-from hiercon_mj.runtime.rundir import AtomicRunDir, deferred_sigint
+from hiercon_mj.runtime.rundir import INCOMPLETE_VERDICTS, AtomicRunDir, Committed, deferred_sigint
 from hiercon_mj.runtime.setup import Components, build_components, make_driver
 from hiercon_mj.runtime.summary import build_summary
 
@@ -36,6 +36,8 @@ class RunResult:
     outcome: Outcome
     components: Components
     verdicts: dict[str, Any]
+    #: where the run directory went and what happened to a previous run at ``out_dir`` (None: no directory)
+    committed: Committed | None = None
 
 
 def with_run_options(exp: Experiment, *, driver: str | None = None, laps: int | None = None,
@@ -74,6 +76,7 @@ def run_experiment(
     base_dir: str | Path | None = None,
     overwrite: bool = False,
     timer: Any = None,
+    on_commit: Callable[[Committed, bool], None] | None = None,
 ) -> RunResult:
     """Run ``exp`` on the driver ``exp.run.driver`` and write its run directory ``out_dir``.
 
@@ -86,13 +89,17 @@ def run_experiment(
     e.g. :func:`hiercon_mj.viz.figures.write_figures` (the runtime does not import the viz layer above it);
     ``None`` or ``False``: no figures. ``timer``: a :class:`~hiercon_mj.runtime.timing.LoopTimer` that splits
     the loop's wall time into stages (``hiercon bench fullstack``; default none, nothing timed).
+    ``on_commit(committed, figures_missing)`` is called once the run directory is at its final place, even
+    when a ``KeyboardInterrupt`` is raised after (``figures_missing``: some report figures were skipped).
 
     The run directory is atomic (:mod:`hiercon_mj.runtime.rundir`): it is written under a hidden
     temporary name and renamed to ``out_dir`` once its summary is written, so ``out_dir`` holds a
-    finished run or nothing. A Ctrl-C before the loop starts leaves nothing (the ``KeyboardInterrupt`` is
-    re-raised); during the loop it ends the run with verdict ``"interrupted"``; while the summary is
-    written it is held back until the summary is on disk; during the figures it skips the remaining
-    figures, the run directory is completed and the ``KeyboardInterrupt`` re-raised. After any other
+    finished run or nothing; an interrupted or faulted run never replaces a complete one (it is kept
+    beside it, see :meth:`~hiercon_mj.runtime.rundir.AtomicRunDir.commit`). A Ctrl-C before the loop
+    starts leaves nothing (the ``KeyboardInterrupt`` is re-raised); during the loop it ends the run with
+    verdict ``"interrupted"``; while the summary is written it is held back until the summary is on
+    disk; during the figures it skips the remaining figures, the run directory is completed and the
+    ``KeyboardInterrupt`` re-raised. After any other
     exception in the loop the summary is still written (verdict ``"error"``) and the exception re-raised.
     With a run directory the log also carries the Foxglove topics (``run.foxglove``;
     :mod:`hiercon_mj.runtime.foxglove`) and the run writes its sample tables (``run.tables``;
@@ -178,25 +185,30 @@ def run_experiment(
                     print(f"hiercon: sample tables not written: {type(exc).__name__}: {exc}", file=sys.stderr)
             rd.summary.write_text(json.dumps(summary, indent=2, default=_json_default), encoding="utf-8")
     late: BaseException | None = KeyboardInterrupt() if held else None  # raised once the directory is done
+    committed: Committed | None = None
     if rd is not None and atomic is not None:
         fig_paths: dict[str, Path] = {}
+        figures_missing = bool(figures) and late is not None
         if figures and late is None:
             try:
                 fig_paths = figures(outcome, comps, rd.figures)
             except BaseException as exc:  # Ctrl-C or a figure bug: skip the figures, still complete the directory
                 late = exc
+                figures_missing = True
                 fig_paths = {p.stem: p for p in sorted(rd.figures.glob("*.png"))}
         with deferred_sigint():
             from hiercon_mj.runtime.report import write_report
 
             write_report(rd.report, summary, fig_paths, rd.root)
-            atomic.commit()
-            rd = RunDirectory(atomic.final)
+            committed = atomic.commit(complete=outcome.verdict not in INCOMPLETE_VERDICTS)
+            rd = RunDirectory(committed.path)
+            if on_commit is not None:
+                on_commit(committed, figures_missing)
     if error is not None:
         raise error
     if late is not None:
         raise late
-    return RunResult(rd.root if rd else None, summary, outcome, comps, verdicts)
+    return RunResult(rd.root if rd else None, summary, outcome, comps, verdicts, committed)
 
 
 def _with_progress(status: Callable[[str], None] | None, progress: ProgressFn | None, exp: Experiment,

@@ -8,7 +8,7 @@ from typing import Any
 
 from hiercon_mj.experiments.sweep.spec import SweepDefinition
 from hiercon_mj.experiments.sweep.table import plot_series
-from hiercon_mj.experiments.sweep.units import column_unit, fmt, fmt_params, label
+from hiercon_mj.experiments.sweep.units import column_unit, fmt, fmt_params, fmt_spread, label
 
 
 def _units(defn: SweepDefinition) -> dict[str, str | None]:
@@ -37,25 +37,32 @@ def best_line(defn: SweepDefinition, entry: Mapping[str, Any]) -> str:
 
 def write_report(path: Path, defn: SweepDefinition, rows: Sequence[Mapping[str, Any]],
                  best: Sequence[Mapping[str, Any]], figs: Mapping[str, Path], *, interrupted: bool,
-                 table_name: str) -> None:
-    """Write ``report.md``: what ran, the best configurations (rounded, with units), figures."""
+                 table_name: str, left: int = 0) -> None:
+    """Write ``report.md``: what ran, the best configurations (rounded, with units), figures. ``left``:
+    points not run yet (``--max-runs``, or an interruption)."""
     n_ok = sum(r.get("status") == "ok" for r in rows)
+    seeds = len(defn.seeds)
     what = (f"Base experiment `{defn.base.name}`" if defn.base is not None
             else "Wheel speed-step responses (mujoco.rollout)")
     u = column_unit(defn.objective)
     keys = [label(k, _units(defn).get(k) or column_unit(f"param.{k}")) for k in defn.keys]
     lines = [f"# Sweep `{defn.name}`", "",
              f"{what}, {defn.mode} over {', '.join(f'`{k}`' for k in defn.keys)}; "
-             f"seeds {list(defn.seeds)}; {len(rows)} runs ({n_ok} ok, {len(rows) - n_ok} failed)"
-             + (" — **interrupted** (run again to resume)" if interrupted else "") + ".", "",
-             f"Objective: `{label(defn.objective, u)}` ({'max' if defn.maximize else 'min'}), mean over seeds "
-             "(std over seeds beside it).", "",
+             f"seeds {list(defn.seeds)}; {len(rows)} run{'s' if len(rows) != 1 else ''} ({n_ok} ok, "
+             f"{len(rows) - n_ok} failed)"
+             + (" — **interrupted** (run again to resume)" if interrupted else "")
+             + (f" — {left} point{'s' if left != 1 else ''} not run yet (run again to continue)"
+                if left and not interrupted else "") + ".", "",
+             f"Objective: `{label(defn.objective, u)}` ({'max' if defn.maximize else 'min'}), "
+             + (f"mean over the {seeds} seeds of each configuration (std over seeds beside it)." if seeds > 1
+                else "one run per configuration (one seed: no spread over seeds, the std column is empty)."), "",
              "## Best configurations", "",
              "| rank | " + " | ".join(keys) + " | objective | std | spec satisfied | P1–P3 hold | runs |",
              "|---|" + "---|" * len(defn.keys) + "---|---|---|---|---|"]
     for i, b in enumerate(best, 1):
         vals = " | ".join(_param_cell(b["params"][k]) for k in defn.keys)
-        lines.append(f"| {i} | {vals} | {fmt(b['objective'], u)} | {fmt(b['objective_std'], u)} | "
+        std = fmt(b["objective_std"], u) if b.get("runs", 0) > 1 else "–"
+        lines.append(f"| {i} | {vals} | {fmt(b['objective'], u)} | {std} | "
                      f"{fmt(b['spec_satisfied'], '1')} | {fmt(b['contracts_hold'], '1')} | {b['runs']} |")
     if defn.plot:
         lines += ["", plot_table(defn, rows)]
@@ -67,17 +74,35 @@ def write_report(path: Path, defn: SweepDefinition, rows: Sequence[Mapping[str, 
     path.write_text("\n".join(lines), encoding="utf-8")
 
 
+def pooled_over(defn: SweepDefinition) -> str:
+    """What one point of the ``plot`` section averages over: the swept keys that are neither its ``x`` nor
+    its ``group``, and the seeds, e.g. ``"knobs.wheel_gain_left (3 values)"``; ``""`` when nothing is
+    pooled (one run per point)."""
+    x, g = defn.plot["x"], defn.plot.get("group")
+    grid = defn.mode == "grid"
+    parts = [(f"{p.key} ({len(p.values) if p.values is not None else p.num} values)" if grid else p.key)
+             for p in defn.parameters if p.key not in (x, g)]
+    if len(defn.seeds) > 1:
+        parts.append(f"{len(defn.seeds)} seeds")
+    return " × ".join(parts)
+
+
 def plot_table(defn: SweepDefinition, rows: Sequence[Mapping[str, Any]]) -> str:
-    """The ``plot`` section's data as a markdown table (mean ± std over seeds, with units)."""
+    """The ``plot`` section's data as a markdown table: mean ± std over the runs each row pools
+    (:func:`pooled_over`), with units; one run per row: the value alone."""
     series = plot_series(rows, defn)
     ys = list(defn.plot["y"])
+    pooled = pooled_over(defn)
+    what = "mean ± std" if pooled else "one run"
     head = (f"| {defn.plot.get('group') or ''} | {defn.plot['x']} | "
-            + " | ".join(f"{c} (mean ± std over seeds)" for c in ys) + " | runs |")
-    lines = ["## Results by " + defn.plot["x"], "", head, "|---|---|" + "---|" * len(ys) + "---|"]
+            + " | ".join(f"{c} ({what})" for c in ys) + " | runs |")
+    note = (f"Each row pools the runs over {pooled}: mean ± std over them." if pooled
+            else "One run per row (nothing pooled): the values alone.")
+    lines = ["## Results by " + defn.plot["x"], "", note, "", head, "|---|---|" + "---|" * len(ys) + "---|"]
     for gv, s in series.items():
         for i, xv in enumerate(s["x"]):
-            cells = [f"{fmt(float(s[c][0][i]), column_unit(c))} ± {fmt(float(s[c][1][i]), column_unit(c))}"
+            n = int(s[ys[0]][2][i])
+            cells = [fmt_spread(float(s[c][0][i]), float(s[c][1][i]) if n > 1 else None, column_unit(c))
                      for c in ys]
-            lines.append(f"| {gv} | {_param_cell(xv)} | " + " | ".join(cells)
-                         + f" | {int(s[ys[0]][2][i])} |")
+            lines.append(f"| {gv} | {_param_cell(xv)} | " + " | ".join(cells) + f" | {n} |")
     return "\n".join(lines)

@@ -40,6 +40,7 @@ class SweepResult:
         figures: figure name → PNG path.
         wall_s: wall time of this call [s].
         table: the results table (``results.parquet``, or ``results.csv`` with ``table = "csv"``).
+        left: points not run because of ``max_runs`` (the next call runs them).
     """
 
     out_dir: Path
@@ -51,6 +52,7 @@ class SweepResult:
     figures: dict[str, Path]
     wall_s: float
     table: Path
+    left: int = 0
 
 
 def sweep_info(defn: SweepDefinition, n_points: int) -> dict[str, Any]:
@@ -70,6 +72,7 @@ def run_sweep(
     on_row: Callable[[dict[str, Any]], None] | None = None,
     retry_failed: bool = False,
     figures: bool = True,
+    max_runs: int | None = None,
 ) -> SweepResult:
     """Run every point of ``defn`` not yet in ``out_dir`` and write the table, figures and best configurations.
 
@@ -84,6 +87,8 @@ def run_sweep(
         on_row: called in this process with each new row, after it is stored.
         retry_failed: run again the points whose stored row has ``status = "error"``.
         figures: draw the sweep's figures.
+        max_runs: run at most this many of the points not yet done (in task order; the rest are left for a
+            later call, :attr:`SweepResult.left`); None: all of them.
 
     Ctrl-C: no further point starts, the running ones finish and are stored (a second Ctrl-C abandons
     them), the table is written and the call returns with ``interrupted=True``; the next call resumes.
@@ -91,8 +96,10 @@ def run_sweep(
     threads), so a script calling this must guard its entry point with ``if __name__ == "__main__":``.
 
     Raises:
-        ConfigError: a bad sweep (before anything runs); ValueError: a bad ``workers``.
+        ConfigError: a bad sweep (before anything runs); ValueError: a bad ``workers`` or ``max_runs``.
     """
+    if max_runs is not None and (not isinstance(max_runs, int) or isinstance(max_runs, bool) or max_runs < 1):
+        raise ValueError(f"`max_runs` must be an integer >= 1, got {max_runs!r}")
     if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 0):
         raise ValueError(f"`workers` must be an integer >= 0, got {workers!r}")
     t0 = time.perf_counter()
@@ -103,6 +110,8 @@ def run_sweep(
     if retry_failed:
         stored = {k: r for k, r in stored.items() if r.get("status") == "ok"}
     todo = [t for t in tasks if t.key not in stored]
+    left = max(len(todo) - max_runs, 0) if max_runs is not None else 0
+    todo = todo[:len(todo) - left]
     skipped = [t.key for t in tasks if t.key in stored]
     info = sweep_info(defn, len(tasks))
     (out / SWEEP_JSON).write_text(json.dumps(info, indent=2), encoding="utf-8")
@@ -148,8 +157,9 @@ def run_sweep(
         figs = sweep_figures(rows, defn, out / "figures")
         if defn.plot:
             figs["lines"] = line_panels(rows, defn, out / "figures" / "lines.png")
-    write_report(out / REPORT_NAME, defn, rows, best, figs, interrupted=interrupted, table_name=table.name)
-    return SweepResult(out, rows, ran, skipped, interrupted, best, figs, time.perf_counter() - t0, table)
+    write_report(out / REPORT_NAME, defn, rows, best, figs, interrupted=interrupted, table_name=table.name,
+                 left=left + len(todo) - len(ran))
+    return SweepResult(out, rows, ran, skipped, interrupted, best, figs, time.perf_counter() - t0, table, left)
 
 
 def _ordered(tasks: Sequence[SweepTask], rows: Mapping[str, dict[str, Any]]) -> list[dict[str, Any]]:

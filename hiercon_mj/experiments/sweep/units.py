@@ -159,3 +159,29 @@ def fmt_params(params: dict[str, Any], units: dict[str, str | None] | None = Non
             text = str(v)
         parts.append(f"{k} = {text}")
     return ", ".join(parts)
+
+
+def fmt_spread(mean: Any, std: Any, unit: str | None = None, *, digits: int = 3) -> str:
+    """``mean ± std`` with both in the mean's display unit (:func:`fmt`'s scaling), a std below
+    ``1e-9 × |mean|`` (floating-point noise of equal values) written as 0.
+
+    >>> fmt_spread(0.05, 4.01e-18, "s")
+    '50 ms ± 0 ms'
+    >>> fmt_spread(0.9, 0.0818, "-")
+    '0.9 ± 0.0818'
+    """
+    head = fmt(mean, unit, digits=digits)
+    if not isinstance(std, int | float) or isinstance(std, bool) or not math.isfinite(float(std)):
+        return head
+    m, sd = float(mean) if isinstance(mean, int | float) else math.nan, abs(float(std))
+    if math.isfinite(m) and sd <= 1e-9 * abs(m):
+        sd = 0.0
+    scale, shown = 1.0, unit
+    if unit == "m" and math.isfinite(m) and abs(m) < 1.0:
+        scale, shown = 1e3, "mm"
+    elif unit == "s" and math.isfinite(m) and 0 < abs(m) < 1.0:
+        scale, shown = 1e3, "ms"
+    elif unit == "1":
+        scale, shown = 100.0, "%"
+    num = f"{sd * scale:.{digits}g}"
+    return f"{head} ± {num}" + ("" if shown in (None, "-") else f" {shown}")

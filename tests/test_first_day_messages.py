@@ -1,0 +1,113 @@
+"""Issue 28 item 4: the output a first day reads (plan summary, sweep report wording, --max-runs)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hiercon_mj.cli import main
+from hiercon_mj.commands.plan import summarise_removed
+from hiercon_mj.commands.sweep import sweep_tally
+from hiercon_mj.experiments.sweep.units import fmt_spread
+
+ROOT = Path(__file__).resolve().parents[1]
+TEAM3 = ROOT / "experiments" / "team3.toml"
+
+
+def test_plan_summarises_the_removed_moves_and_lists_them_with_verbose(capsys: pytest.CaptureFixture[str]) -> None:
+    # experiments/team3.toml: a 4 x 5 grid (rows = 4, cols = 5). Every 2 x 2 block of cells has two diagonals,
+    # each removed in both directions (planning/workspace: a diagonal pair's union is not convex), so
+    # (4 - 1) * (5 - 1) * 2 * 2 = 48 moves are removed.
+    expected = (4 - 1) * (5 - 1) * 2 * 2
+    assert main(["plan", str(TEAM3)]) == 0
+    out = capsys.readouterr().out
+    assert f"reachability check: {expected} (--verbose lists them)" in out
+    moves = re.findall(r"^  c\d\d -> c\d\d: ", out, flags=re.M)
+    assert moves == [], "the default output lists no single move"
+    assert f"  {expected} × union of <from> and <to> is not convex (diagonal neighbours)" in out
+    assert main(["plan", str(TEAM3), "--verbose"]) == 0
+    verbose = capsys.readouterr().out
+    listed = re.findall(r"^  c\d\d -> c\d\d: union of c\d\d and c\d\d is not convex", verbose, flags=re.M)
+    assert len(listed) == expected
+
+
+def test_summarise_removed_groups_by_reason() -> None:
+    removed = [("c1", "c2", "c1 to c2 not reachable in 15 steps"), ("c2", "c3", "c2 to c3 not reachable in 15 steps"),
+               ("c4", "c5", "union of c4 and c5 is not convex")]
+    assert summarise_removed(removed, examples=1) == [
+        "2 × <from> to <to> not reachable in 15 steps: c1 -> c2, ... (1 more)",
+        "1 × union of <from> and <to> is not convex: c4 -> c5"]
+
+
+def test_spread_of_equal_values_is_zero_in_the_means_unit() -> None:
+    # the issue's "50 ms ± 4.01e-15 ms": three rise times of 0.05 s whose float std is not exactly 0
+    vals = np.array([0.05, 0.05, 0.05]) + np.array([0.0, 1e-17, -1e-17])
+    assert fmt_spread(vals.mean(), vals.std(), "s") == "50 ms ± 0 ms"
+    assert fmt_spread(0.0427, 0.000471, "s") == "42.7 ms ± 0.471 ms"
+    assert fmt_spread(0.028, 0.0021, "m") == "28 mm ± 2.1 mm"
+    assert fmt_spread(0.5, 0.1, "1") == "50 % ± 10 %"
+    assert fmt_spread(0.9, None, "-") == "0.9"
+
+
+def test_sweep_tally_counts_in_plurals() -> None:
+    assert sweep_tally(45, 0, 0) == "45 points run, 0 resumed, 0 failed"
+    assert sweep_tally(1, 2, 0, left=1) == "1 point run, 2 resumed, 0 failed, 1 point left (--max-runs)"
+
+
+def test_max_runs_caps_a_sweep_and_the_report_says_what_it_pools(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """``sweep --max-runs``: a capped call runs that many points and the next one the rest; the report
+    names what each plot row pools (one seed: no "std over seeds")."""
+    sweep = tmp_path / "w.toml"
+    sweep.write_text('name = "w"\nkind = "wheel_step"\nobjective = "step.left_rise_s"\n'
+                     'step = { left = 0.1, right = 0.1, duration = 0.3 }\n'
+                     '[plot]\nx = "servo.kv"\ny = ["step.left_rise_s"]\n'
+                     '[[parameters]]\nkey = "knobs.wheel_gain_left"\nvalues = [0.9, 1.0]\n'
+                     '[[parameters]]\nkey = "servo.kv"\nvalues = [4.5e-5, 9e-5]\n', encoding="utf-8")
+    out = tmp_path / "out"
+    assert main(["sweep", str(sweep), "--out", str(out), "--no-progress", "--max-runs", "3"]) == 0
+    err = capsys.readouterr().err
+    assert "3 points run, 0 resumed, 0 failed, 1 point left (--max-runs)" in err and "run the 1 left" in err
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "1 point not run yet" in report
+    assert main(["sweep", str(sweep), "--out", str(out), "--no-progress"]) == 0
+    assert "1 point run, 3 resumed, 0 failed," in capsys.readouterr().err
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "std over seeds" not in report and "one seed: no spread over seeds" in report
+    assert "Each row pools the runs over knobs.wheel_gain_left (2 values): mean ± std over them." in report
+    assert "| – | – | – | 1 |" in report  # best table: no std of one run (spec, P1–P3: wheel steps have none)
+    assert main(["sweep", str(sweep), "--out", str(out), "--max-runs", "0"]) == 2
+    assert "`--max-runs` must be at least 1, got 0" in capsys.readouterr().err
+
+
+def _help(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    with pytest.raises(SystemExit) as exc:
+        main([*argv, "--help"])
+    assert exc.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_every_commands_help_ends_with_the_exit_codes(capsys: pytest.CaptureFixture[str]) -> None:
+    """One shared epilog (commands/exitcodes.py EPILOG) on every command and sub-command."""
+    import argparse
+
+    from hiercon_mj.cli import COMMANDS, build_parser
+    from hiercon_mj.commands.exitcodes import EPILOG, MEANINGS
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    seen = 0
+    for name in COMMANDS:
+        out = _help([name], capsys)
+        assert out.rstrip().endswith(EPILOG.rstrip()), f"hiercon {name} --help lacks the exit codes"
+        assert all(f"  {int(c):>3}  " in out for c in MEANINGS)
+        seen += 1
+        for action in sub.choices[name]._actions:  # nested commands: hiercon lab run, bench ...
+            if isinstance(action, argparse._SubParsersAction):
+                for child in action.choices:
+                    assert _help([name, child], capsys).rstrip().endswith(EPILOG.rstrip()), f"{name} {child}"
+                    seen += 1
+    assert seen > len(COMMANDS), "the nested commands were checked too"
