@@ -27,8 +27,18 @@ LABEL_NAMES: dict[str, str] = {"b": "base", "g": "goal", "d": "danger"}
 EXTRA_LABEL_COLOURS: tuple[str, ...] = ("#eeca3b", "#b279a2", "#72b7b2", "#9d755d", "#ff9da6", "#bab0ac")
 #: Unlabelled cells.
 UNLABELLED_COLOUR = "#dcdcd6"
-#: Robot colours by index in the run's robot order (cycled); none is close to a label colour.
-ROBOT_COLOURS: tuple[str, ...] = ("#d95f02", "#7b3294", "#e7298a", "#222222", "#8c510a", "#01665e", "#666666")
+#: Robot colours by index in the run's robot order (cycled); none is close to a label colour. The first
+#: three (a team of three) differ in hue *and* lightness: orange, purple, near-black (purple and magenta,
+#: once robots 2 and 3, looked alike on a figure).
+ROBOT_COLOURS: tuple[str, ...] = ("#d95f02", "#7b3294", "#222222", "#e7298a", "#8c510a", "#01665e", "#666666")
+#: Colours of any other set of series in one figure (simulation faces, sweep groups): the robot colours,
+#: so no series is blue, green or red, which mean base, goal and danger everywhere.
+SERIES_COLOURS: tuple[str, ...] = ROBOT_COLOURS
+#: Markers and line styles that go with :data:`SERIES_COLOURS` (curves that coincide stay visible).
+SERIES_MARKERS: tuple[str, ...] = ("o", "s", "^", "D", "v", "P", "X")
+SERIES_LINESTYLES: tuple[str, ...] = ("-", "--", ":", "-.")
+#: Text and marks of a verdict (holds / violated): neutral; the words say which, never green or red.
+VERDICT_COLOUR = "#333333"
 
 
 def _check_hex(colour: str) -> str:
@@ -72,6 +82,19 @@ def robot_colour(index: int) -> str:
     if not (isinstance(index, int) and index >= 0):
         raise ValueError(f"robot index must be an integer >= 0, got {index!r}")
     return ROBOT_COLOURS[index % len(ROBOT_COLOURS)]
+
+
+def series_style(index: int) -> dict[str, str]:
+    """Matplotlib ``color``, ``marker`` and ``ls`` of series ``index`` (>= 0) among a figure's series.
+
+    Raises:
+        ValueError: a negative or non-integer index.
+    """
+    if not (isinstance(index, int) and index >= 0):
+        raise ValueError(f"series index must be an integer >= 0, got {index!r}")
+    return {"color": SERIES_COLOURS[index % len(SERIES_COLOURS)],
+            "marker": SERIES_MARKERS[index % len(SERIES_MARKERS)],
+            "ls": SERIES_LINESTYLES[index % len(SERIES_LINESTYLES)]}
 
 
 def rgba(colour: str, alpha: float = 1.0) -> tuple[float, float, float, float]:

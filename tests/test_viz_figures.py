@@ -102,11 +102,23 @@ def test_tracking_error_figure_one_linear_panel_per_robot() -> None:
     # the worst point is marked on the data, at 10 mm − margin
     marks = [line for line in axes[1].get_lines() if line.get_marker() == "v"]
     assert len(marks) == 1 and marks[0].get_ydata()[0] == pytest.approx(13.25)
-    # one legend, for the figure, below every panel (not over the data)
-    assert not any(ax.get_legend() for ax in axes) and len(fig.legends) == 1
+    # one legend per panel, beside it (not over the data), whose swatches are the panel's own lines:
+    # each handle has the colour and style of a line drawn in that panel (issue 28: grey swatches, coloured data)
     fig.canvas.draw()
-    leg = fig.legends[0].get_window_extent()
-    assert all(leg.y1 <= ax.get_window_extent().y0 for ax in axes)
+    for i, ax in enumerate(axes):
+        leg = ax.get_legend()
+        assert leg is not None and leg.get_window_extent().x0 >= ax.get_window_extent().x1
+        drawn = {(matplotlib.colors.to_hex(line.get_color()), line.get_linestyle(), line.get_marker())
+                 for line in ax.get_lines()}
+        for h in leg.legend_handles:
+            key = (matplotlib.colors.to_hex(h.get_color()), h.get_linestyle(), h.get_marker())
+            assert key in drawn, (i, key)
+        data = [line for line in ax.get_lines() if line.get_label().startswith("|p")]
+        assert data and {matplotlib.colors.to_hex(line.get_color()) for line in data} == {palette.robot_colour(i)}
+        # the worst-margin mark: neutral, never the goal green / danger red of the cells
+        mark = next(line for line in ax.get_lines() if line.get_marker() == "v")
+        assert matplotlib.colors.to_hex(mark.get_color()) not in palette.LABEL_COLOURS.values()
+    assert "(VIOLATED)" in " ".join(t.get_text() for t in axes[1].texts)
     plt.close(fig)
     with pytest.raises(ValueError, match="no robots"):
         tracking_error_fig({})
@@ -145,6 +157,26 @@ def test_run_figures_and_margins_of_a_team_run(tmp_path: Path) -> None:
         assert bound - e["worst"] == pytest.approx(e["margin"], abs=1e-12)
     for name in ("trajectory", "tracking_error", "solve_times"):
         assert (tmp_path / "run" / "figures" / f"{name}.png").stat().st_size > 10_000
+    from hiercon_mj.viz.figures import trajectory_fig
+
+    fig = trajectory_fig(res.outcome, res.components, planned={"c11"})
+    ax = fig.axes[0]
+    paths = [line for line in ax.get_lines() if "plant" in line.get_label()]
+    colours = [matplotlib.colors.to_hex(line.get_color()) for line in paths]
+    assert colours == [palette.robot_colour(i) for i in range(3)] and len(set(colours)) == 3
+    labels = [h.get_label() for h in ax.get_legend().legend_handles]
+    assert "start (in the robot's colour)" in labels  # the square start marker is explained
+    names = {t.get_text().split(" ")[0]: t for t in ax.texts}
+    c11 = next(c for c in res.components.workspace.cells if c.name == "c11")
+    vx, vy = np.asarray(c11.vertices)[:, 0], np.asarray(c11.vertices)[:, 1]
+    x, y = names["c11"].get_position()
+    # the name sits in the cell's upper-left quarter, drawn above the paths
+    assert vx.min() < x < vx.mean() and vy.mean() < y < vy.max()
+    assert names["c11"].get_zorder() > max(line.get_zorder() for line in paths)
+    fw, fh = fig.get_size_inches()
+    x0, y0, x1, y1 = res.components.workspace.bounds
+    assert fh / fw == pytest.approx((y1 - y0) / (x1 - x0), rel=0.01)  # the figure takes the workspace's shape
+    plt.close(fig)
 
 
 def test_compare_prints_rounded_numbers_with_units() -> None:
@@ -163,3 +195,39 @@ def test_compare_prints_rounded_numbers_with_units() -> None:
     assert _fmt(0.0007199999999999999, "P1.margin") == "+0.72 mm"
     assert _fmt(4.6000000000000005, "completion_s") == "4.60 s"
     assert _fmt(0.0123456, "tracking_rms_m") == "12.35 mm" and _fmt(True) == "yes"
+
+
+def _cie_lab(colour: str) -> np.ndarray:
+    """CIE 1976 L*a*b* of an sRGB ``#rrggbb`` colour, D65 white (IEC 61966-2-1 sRGB transfer curve and
+    matrix; CIE 15:2004 L*a*b* formulas) — computed here, independent of matplotlib and the palette."""
+    c = np.array([int(colour[i:i + 2], 16) / 255.0 for i in (1, 3, 5)])
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    m = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
+    xyz = m @ lin / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
+
+
+def test_a_teams_robot_colours_do_not_look_alike() -> None:
+    """Issue 28: two of team3's three robots looked alike (purple and magenta, ΔE*ab 47, both saturated
+    and mid-dark). The first three robot colours now differ by ΔE*ab > 60 pairwise and in lightness L* by
+    more than 10 (one of the three is near-black)."""
+    labs = [_cie_lab(palette.robot_colour(i)) for i in range(3)]
+    for i in range(3):
+        for j in range(i + 1, 3):
+            assert np.linalg.norm(labs[i] - labs[j]) > 60, (i, j)
+    lightness = sorted(lab[0] for lab in labs)
+    assert min(np.diff(lightness)) > 10
+    assert np.linalg.norm(_cie_lab("#7b3294") - _cie_lab("#e7298a")) < 50  # the old look-alike pair
+
+
+def test_solve_times_count_axis_has_integer_ticks() -> None:
+    from hiercon_mj.viz.figures import solve_times_fig
+
+    # 18 solves in the first bin: matplotlib's default locator puts ticks at 0, 2.5, 5, 7.5, ... here
+    fig = solve_times_fig(np.r_[np.full(18, 0.4), [4.2, 8.1, 0.9, 1.5, 2.0]], solver="daqp")
+    ax = fig.axes[0]
+    fig.canvas.draw()
+    ticks = ax.get_yticks()
+    assert len(ticks) >= 2 and np.all(ticks == np.round(ticks)), ticks  # no 2.5 / 7.5 for counts
+    plt.close(fig)

@@ -7,7 +7,12 @@
 * ``tracking_error.png`` — the P1 signal, one panel per robot on a linear axis in mm: the L∞ distance of
   the plant to the linear interpolation T_T(x_m) against δ, the distance at the samples t = kT against
   ε, the distance to the tracker's own reference, and the robot's worst P1 margin marked where it occurs.
-* ``solve_times.png`` — histogram of MPC solve times [ms].
+* ``solve_times.png`` — histogram of MPC solve times [ms] (integer count ticks).
+
+Cell names sit in each cell's upper-left corner, above the paths (which mostly run through the centres);
+legends are below the workspace (the figure takes the workspace's aspect ratio: no empty quarter) and
+show each line in its own colour; verdict marks are neutral (:data:`hiercon_mj.palette.VERDICT_COLOUR`),
+never the goal green / danger red of the cells.
 """
 
 from __future__ import annotations
@@ -50,9 +55,12 @@ def draw_workspace(ax: Any, workspace: Any, *, planned: set[str] | None = None) 
         ax.add_patch(Polygon(c.vertices, closed=True, fill=False, edgecolor="#999999", lw=0.8))
         if c.name in planned:
             ax.add_patch(Polygon(c.vertices, closed=True, fill=False, **PLANNED_STYLE))
-        cx, cy = c.center
+        vx, vy = np.asarray(c.vertices, float)[:, 0], np.asarray(c.vertices, float)[:, 1]
+        inset = 0.04 * min(vx.max() - vx.min(), vy.max() - vy.min())
         text = c.name + (f" [{c.label}]" if c.label else "")
-        ax.text(cx, cy, text, ha="center", va="center", fontsize=7, color="#555555")
+        # the upper-left corner, over the paths (they run through the centres), on a light box
+        ax.text(vx.min() + inset, vy.max() - inset, text, ha="left", va="top", fontsize=6.5, color="#444444",
+                zorder=6, bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.7})
     x0, y0, x1, y1 = workspace.bounds
     pad = 0.02
     ax.set_xlim(x0 - pad, x1 + pad)
@@ -89,15 +97,39 @@ def write_figures(outcome: Any, components: Any, directory: str | Path) -> dict[
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     exp = components.experiment
-    ws = components.workspace
     out: dict[str, Path] = {}
     planned: set[str] = set()
     for p in outcome.record.plans:
         for cfg in p.get("team_prefix", []) + p.get("team_suffix", []):
             planned.update(cfg)
 
-    fig, ax = plt.subplots(figsize=(7.5, 6.0))
+    fig = trajectory_fig(outcome, components, planned=planned)
+    out["trajectory"] = d / "trajectory.png"
+    fig.savefig(out["trajectory"], dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+    out["tracking_error"] = d / "tracking_error.png"
+    tracking_error_figure(tracking_errors(outcome, components), out["tracking_error"])
+
+    solves = [1e3 * np.asarray(r.solve_s) for r in outcome.record.robots.values()]
+    fig = solve_times_fig(np.concatenate(solves) if solves else np.zeros(0), solver=exp.mpc.solver)
+    out["solve_times"] = d / "solve_times.png"
+    fig.savefig(out["solve_times"], dpi=120)
+    plt.close(fig)
+    return out
+
+
+def trajectory_fig(outcome: Any, components: Any, *, planned: set[str]) -> Any:
+    """``trajectory.png``'s figure (not saved, not closed): the workspace, the ``planned`` cells, and per
+    robot its mid-level states and plant path (one palette colour each) with its start marked."""
+    from matplotlib.lines import Line2D
+
+    plt = _plt()
+    exp = components.experiment
+    ws = components.workspace
+    fig, ax = trajectory_axes(plt, ws)
     cell_handles = draw_workspace(ax, ws, planned=planned)
+    start_handle = None
     for i, (name, r) in enumerate(outcome.record.robots.items()):
         col = palette.robot_colour(i)
         a = r.arrays()
@@ -108,35 +140,47 @@ def write_figures(outcome: Any, components: Any, directory: str | Path) -> dict[
             ax.plot(a["plant_xy"][:, 0], a["plant_xy"][:, 1], "-", color=col, lw=1.4,
                     label=f"{name}: plant ({'truth' if outcome.truth else 'estimate'})")
             _arrows(ax, a["plant_xy"], col)
-            ax.plot(*a["plant_xy"][0], "s", color=col, ms=6)
+            ax.plot(*a["plant_xy"][0], "s", color=col, ms=6, mec="white", mew=0.8, zorder=5)
+            start_handle = start_handle or Line2D([], [], marker="s", ls="none", color="#555555", ms=6,
+                                                  label="start (in the robot's colour)")
     for t, _why in outcome.record.replans:
         ax.plot([], [], " ", label=f"replan at t = {t:.1f} s")
-    ax.set_title(f"{exp.name}: {outcome.verdict}, {outcome.laps} lap(s), mode {exp.tracking.mode}")
+    laps = f"{outcome.laps} lap{'s' if outcome.laps != 1 else ''}"
+    ax.set_title(f"{exp.name}: robot paths, {outcome.verdict} after {laps} ({exp.tracking.mode} tracker)",
+                 fontsize=10)
     handles, _labels = ax.get_legend_handles_labels()
-    ax.legend(handles=handles + cell_handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
-    fig.tight_layout()
-    out["trajectory"] = d / "trajectory.png"
-    fig.savefig(out["trajectory"], dpi=120)
-    plt.close(fig)
+    handles += ([start_handle] if start_handle is not None else []) + cell_handles
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12), fontsize=7, frameon=False,
+              ncol=2 if len(handles) > 4 else 1)
+    return fig
 
-    out["tracking_error"] = d / "tracking_error.png"
-    tracking_error_figure(tracking_errors(outcome, components), out["tracking_error"])
 
+def trajectory_axes(plt: Any, workspace: Any, *, width_in: float = 6.4) -> tuple[Any, Any]:
+    """A figure and axes sized to the workspace's aspect ratio (``width_in`` inches wide; the height
+    follows, 2.5-9 in), so the drawing fills it; the legend goes below (saved with a tight box)."""
+    x0, y0, x1, y1 = workspace.bounds
+    height = float(np.clip(width_in * (y1 - y0) / max(x1 - x0, 1e-9), 2.5, 9.0))
+    return plt.subplots(figsize=(width_in, height))
+
+
+def solve_times_fig(solve_ms: np.ndarray, *, solver: str) -> Any:
+    """``solve_times.png``'s figure (not saved): a histogram of the MPC solve times ``solve_ms`` [ms],
+    shape (n,), with the median marked; the count axis has integer ticks (counts are whole numbers)."""
+    from matplotlib.ticker import MaxNLocator
+
+    plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
-    solves = [1e3 * np.asarray(r.solve_s) for r in outcome.record.robots.values()]
-    allv = np.concatenate(solves) if solves else np.zeros(0)
+    allv = np.asarray(solve_ms, dtype=float)
     if len(allv):
         ax.hist(allv, bins=min(40, max(5, len(allv) // 3)), color="#888888")
         ax.axvline(float(np.median(allv)), color="k", ls="--", lw=1.0, label=f"median {np.median(allv):.2f} ms")
         ax.legend(fontsize=8)
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("MPC solve time [ms]")
-    ax.set_ylabel("solves")
-    ax.set_title(f"middle layer: {len(allv)} solves ({exp.mpc.solver})")
+    ax.set_ylabel("solves (count)")
+    ax.set_title(f"middle layer: how long each of the {len(allv)} MPC solves took ({solver})", fontsize=10)
     fig.tight_layout()
-    out["solve_times"] = d / "solve_times.png"
-    fig.savefig(out["solve_times"], dpi=120)
-    plt.close(fig)
-    return out
+    return fig
 
 
 def tracking_error_figure(errors: dict[str, dict[str, Any]], path: str | Path) -> Path:
@@ -161,30 +205,26 @@ def tracking_error_fig(errors: dict[str, dict[str, Any]]) -> Any:
     if not errors:
         raise ValueError("`errors` names no robots: nothing to draw")
     plt = _plt()
-    from matplotlib.lines import Line2D
 
     n = len(errors)
-    fig, axes = plt.subplots(n, 1, figsize=(8.5, 1.1 + 2.0 * n), sharex=True, squeeze=False)
-    handles: dict[str, Any] = {}
+    fig, axes = plt.subplots(n, 1, figsize=(10.0, 1.1 + 2.0 * n), sharex=True, squeeze=False)
     for i, (ax, (name, e)) in enumerate(zip(axes[:, 0], errors.items(), strict=True)):
         col = palette.robot_colour(i)
         delta, eps = 1e3 * float(e["delta"]), 1e3 * float(e["epsilon"])
         dev = 1e3 * np.asarray(e["deviation"], dtype=float)
-        ax.plot(e["t"], dev, color=col, lw=1.0)
-        handles["|p − T_T(x_m)|∞ (vs δ)"] = Line2D([], [], color="#444444", lw=1.0)
+        # the legend's handles are the drawn lines themselves: a swatch has its line's colour and style
+        handles = [ax.plot(e["t"], dev, color=col, lw=1.0, label="|p − T_T(x_m)|∞ (vs δ)")[0]]
         if len(e["trk_t"]):
-            (h,) = ax.plot(e["trk_t"], 1e3 * np.asarray(e["ref_error"]), color="#777777", lw=0.7, ls=":")
-            handles["|p − ref|₂ (tracker's own reference)"] = h
+            handles.append(ax.plot(e["trk_t"], 1e3 * np.asarray(e["ref_error"]), color=col, alpha=0.55, lw=0.7,
+                                   ls=":", label="|p − ref|₂ (tracker's own reference)")[0])
         if len(e["sample_t"]):
-            ax.plot(e["sample_t"], 1e3 * np.asarray(e["sample_dev"]), "o", color=col, ms=2.5, mfc="none", mew=0.8)
-            handles["|p − x_m|∞ at t = kT (vs ε)"] = Line2D([], [], color="#444444", marker="o", ls="none", ms=2.5,
-                                                           mfc="none", mew=0.8)
-        h = ax.axhline(delta, color="k", ls="--", lw=1.0)
+            handles.append(ax.plot(e["sample_t"], 1e3 * np.asarray(e["sample_dev"]), "o", color=col, ms=2.5,
+                                   mfc="none", mew=0.8, label="|p − x_m|∞ at t = kT (vs ε)")[0])
         if abs(eps - delta) < 1e-9:
-            handles[f"δ = ε = {delta:.3g} mm"] = h
+            handles.append(ax.axhline(delta, color="k", ls="--", lw=1.0, label=f"δ = ε = {delta:.3g} mm"))
         else:
-            handles[f"δ = {delta:.3g} mm"] = h
-            handles[f"ε = {eps:.3g} mm"] = ax.axhline(eps, color="k", ls="-.", lw=1.0)
+            handles.append(ax.axhline(delta, color="k", ls="--", lw=1.0, label=f"δ = {delta:.3g} mm"))
+            handles.append(ax.axhline(eps, color="k", ls="-.", lw=1.0, label=f"ε = {eps:.3g} mm"))
         finite = dev[np.isfinite(dev)]
         top = max(delta, eps, float(finite.max()) if len(finite) else 0.0,
                   1e3 * float(np.max(e["sample_dev"])) if len(e["sample_dev"]) else 0.0)
@@ -193,17 +233,16 @@ def tracking_error_fig(errors: dict[str, dict[str, Any]]) -> Any:
         ax.grid(True, alpha=0.3)
         margin, tw, worst = e.get("margin"), e.get("t_worst"), e.get("worst")
         if margin is not None and tw is not None and worst is not None:
-            ok = margin >= 0
-            tone = "#1a7f37" if ok else "#b00020"
-            ax.plot([tw], [1e3 * worst], "v", color=tone, ms=7, zorder=5)
-            ax.text(0.01, 0.95, f"▼ worst P1 margin {1e3 * margin:+.2f} mm at t = {tw:.1f} s", transform=ax.transAxes,
-                    va="top", fontsize=8, color=tone,
+            word = "holds" if margin >= 0 else "VIOLATED"
+            ax.plot([tw], [1e3 * worst], "v", color=palette.VERDICT_COLOUR, ms=7, zorder=5)
+            ax.text(0.01, 0.95, f"▼ worst P1 margin {1e3 * margin:+.2f} mm at t = {tw:.1f} s ({word})",
+                    transform=ax.transAxes, va="top", fontsize=8, color=palette.VERDICT_COLOUR,
+                    fontweight="normal" if margin >= 0 else "bold",
                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8})
         elif margin is None:
             ax.text(0.02, 0.93, "P1: nothing checked", transform=ax.transAxes, va="top", fontsize=8)
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
     axes[-1, 0].set_xlabel("t [s]")
-    fig.suptitle("P1: plant vs the interpolated mid-level trajectory", fontsize=11)
-    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(4, len(handles)), fontsize=7,
-               frameon=False, bbox_to_anchor=(0.5, 0.0))
-    fig.tight_layout(rect=(0.0, 0.06 if n > 1 else 0.1, 1.0, 1.0))
+    fig.suptitle("P1 (tracking): distance of each robot to its interpolated mid-level trajectory", fontsize=11)
+    fig.tight_layout()
     return fig
