@@ -111,3 +111,78 @@ def test_every_commands_help_ends_with_the_exit_codes(capsys: pytest.CaptureFixt
                     assert _help([name, child], capsys).rstrip().endswith(EPILOG.rstrip()), f"{name} {child}"
                     seen += 1
     assert seen > len(COMMANDS), "the nested commands were checked too"
+
+
+def _lines_defn():
+    from hiercon_mj.experiments.sweep import sweep_from_mapping
+
+    return sweep_from_mapping({"name": "w", "kind": "wheel_step", "objective": "step.left_rise_s",
+                               "step": {"left": 0.1, "right": 0.1, "duration": 0.3},
+                               "plot": {"x": "servo.kv", "group": "knobs.command_latency",
+                                        "y": ["step.left_rise_s", "step.left_ratio"]},
+                               "parameters": [{"key": "knobs.command_latency", "values": [0.0, 0.02, 0.04]},
+                                              {"key": "servo.kv", "values": [4.5e-5, 9e-5, 1.8e-4]}]})
+
+
+def test_sweep_lines_stay_visible_and_the_y_range_is_not_exaggerated() -> None:
+    """Issue 28 item 5: three coinciding curves hid each other, "mean over 1 seed" with nothing averaged,
+    and a 0.8988-0.9005 y-range made 0.2 % look like an effect."""
+    import matplotlib.colors
+    import matplotlib.pyplot as plt
+
+    from hiercon_mj import palette
+    from hiercon_mj.experiments.sweep.figures import MIN_RELATIVE_SPAN, honest_ylim, line_panels_fig
+
+    defn = _lines_defn()
+    ratio = {0.0: [0.8988, 0.8990, 0.9005], 0.02: [0.8992, 0.8991, 0.9001], 0.04: [0.8989, 0.9003, 0.8995]}
+    rows = [{"status": "ok", "param.knobs.command_latency": lat, "param.servo.kv": kv,
+             "step.left_rise_s": 0.05 - 0.1 * kv * 100, "step.left_ratio": ratio[lat][i]}  # rise: the same curve
+            for lat in ratio for i, kv in enumerate((4.5e-5, 9e-5, 1.8e-4))]
+    fig = line_panels_fig(rows, defn)
+    rise, ratio_ax = fig.axes[0], fig.axes[1]
+    lines = [c.lines[0] for c in rise.containers]  # the data line of each errorbar
+    styles = {(matplotlib.colors.to_hex(h.get_color()), h.get_marker(), h.get_linestyle()) for h in lines}
+    assert len(lines) == 3 and len(styles) == 3, "each group has its own colour, marker and line style"
+    assert not {s[0] for s in styles} & set(palette.LABEL_COLOURS.values())
+    assert len({line.get_markersize() for line in lines}) == 3  # open markers of shrinking size: all visible
+    assert len({tuple(np.round(line.get_xdata(), 12)) for line in lines}) == 3  # a small sideways offset
+    lo, hi = ratio_ax.get_ylim()
+    assert hi - lo >= MIN_RELATIVE_SPAN * 0.9005 - 1e-12  # not 0.8988-0.9005
+    assert fig._suptitle.get_text() == "each point: one run"  # nothing pooled: no "mean over 1 seed"
+    plt.close(fig)
+    assert honest_ylim(0.8988, 0.9005) == pytest.approx((0.8996500 - 0.045025, 0.8996500 + 0.045025))
+    assert honest_ylim(0.0, 1.0) is None and honest_ylim(-1.0, -0.5) is None
+
+
+def test_calibration_titles_say_what_they_show() -> None:
+    """Not "LR 0 vs 9.88": whether the effect was found, and the test that decided (calibrate.py's module
+    docstring: LR = (SSE₀ − SSE₁) / (σ̂² τ) against a χ²₁ quantile)."""
+    from hiercon_mj.experiments.calibrate import EffectTest, profile_title
+
+    absent = EffectTest("total_delay", best=0.0, selected=0.0, statistic=0.0, threshold=9.88, significant=False)
+    found = EffectTest("deadband", best=0.01, selected=0.01, statistic=42.0, threshold=10.4, significant=True)
+    assert profile_title("delay", absent) == "delay: not found, 0 written (fit gain 0 ≤ 9.88 needed)"
+    assert profile_title("deadband", found) == "deadband: found (fit gain 42 > 10.4 needed)"
+    assert profile_title("deadband", None) == "deadband: not tested"
+
+
+def test_margins_bars_are_labelled_and_never_goal_green_or_danger_red() -> None:
+    import matplotlib.colors
+    import matplotlib.pyplot as plt
+
+    from hiercon_mj import palette
+    from hiercon_mj.experiments.compare import margins_fig
+
+    rec = {"P1.margin": 0.00592, "P2.margin": 0.00593, "P3.margin": 0.01642}
+    closed = {"ideal": {"P1.margin": 0.00727, "P2.margin": 0.00593, "P3.margin": 0.01621},
+              "nominal": dict(rec), "calibrated": {"P1.margin": 0.00592, "P2.margin": -0.001, "P3.margin": None}}
+    fig = margins_fig(rec, closed)
+    ax = fig.axes[0]
+    colours = [matplotlib.colors.to_hex(c.patches[0].get_facecolor()) for c in ax.containers]
+    # matplotlib's default cycle gave C2 green / C3 red to the 3rd and 4th bars
+    forbidden = {*palette.LABEL_COLOURS.values(), "#2ca02c", "#d62728"}
+    assert len(set(colours)) == 4 and not set(colours) & forbidden
+    texts = sorted(t.get_text() for t in ax.texts)
+    assert texts.count("+5.93") == 3 and "-1.00" in texts and "–" in texts  # equal bars still read; P3 missing
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["recorded", "ideal", "nominal", "calibrated"]
+    plt.close(fig)

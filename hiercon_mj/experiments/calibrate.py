@@ -838,33 +838,47 @@ def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source:
     return paths
 
 
+def profile_title(what: str, test: EffectTest | None) -> str:
+    """A calibration profile panel's title in words: whether the data show the effect ``what`` (e.g.
+    ``"delay"``) and the test that decided, e.g. ``"delay: found (fit gain 12.3 > 9.88 needed)"`` or
+    ``"deadband: not found, 0 written (fit gain 0 ≤ 9.88 needed)"``; the gain is the likelihood-ratio
+    statistic of the module docstring against its family-wise threshold."""
+    if test is None:
+        return f"{what}: not tested"
+    if test.significant:
+        return f"{what}: found (fit gain {test.statistic:.3g} > {test.threshold:.3g} needed)"
+    return f"{what}: not found, 0 written (fit gain {test.statistic:.3g} ≤ {test.threshold:.3g} needed)"
+
+
 def _profiles_figure(result: CalibrationResult, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from hiercon_mj import palette
+
     panels = [
-        (result.latency_profile, 1e3, "total delay = command + pose latency [ms]",
+        ("delay", result.latency_profile, 1e3, "total delay = command + pose latency [ms]",
          "pose residual sum of squares [m²]", result.total_delay, result.tests.get("total_delay")),
-        (result.speed_latency_profile, 1e3, "command latency [ms]",
+        ("command latency", result.speed_latency_profile, 1e3, "command latency [ms]",
          "wheel-speed residual sum of squares [m²/s²]", result.command_latency, result.tests.get("command_latency")),
-        (result.deadband_profile, 1e3, "deadband (grid: one value per present command level) [mm/s]",
+        ("deadband", result.deadband_profile, 1e3, "deadband (grid: one value per present command level) [mm/s]",
          "pose residual sum of squares [m²]", result.deadband, result.tests.get("deadband")),
     ]
-    panels = [pn for pn in panels if pn[0]]
+    panels = [pn for pn in panels if pn[1]]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8), squeeze=False)
-    for ax, (prof, scale, xlabel, ylabel, chosen, test) in zip(axes[0], panels, strict=True):
+    for ax, (what, prof, scale, xlabel, ylabel, chosen, test) in zip(axes[0], panels, strict=True):
         keys = sorted(prof)
         vals = np.array([prof[k] for k in keys])
         ax.plot(np.array(keys) * scale, vals, "o-", color="#444444", ms=4)
         kbest = min(prof, key=prof.get)
-        ax.plot([kbest * scale], [prof[kbest]], "o", ms=9, mfc="none", color="#b00020", label="best grid value")
+        ax.plot([kbest * scale], [prof[kbest]], "o", ms=9, mfc="none", color=palette.series_style(0)["color"],
+                label="best grid value")
         if chosen in prof:
-            ax.plot([chosen * scale], [prof[chosen]], "s", ms=7, color="#1a7f37", label="written")
-        if test is not None:
-            verdict = "effect kept" if test.significant else "absent (0 written)"
-            ax.set_title(f"{verdict}: LR {test.statistic:.3g} vs {test.threshold:.3g}", fontsize=9)
+            ax.plot([chosen * scale], [prof[chosen]], "s", ms=7, color=palette.series_style(1)["color"],
+                    label="written to the preset")
+        ax.set_title(profile_title(what, test), fontsize=9)
         if np.all(vals > 0):
             ax.set_yscale("log")
         ax.set_xlabel(xlabel, fontsize=8)

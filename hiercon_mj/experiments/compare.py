@@ -424,24 +424,52 @@ def _figures(gaps: Sequence[ReplayGap], recorded: Mapping[str, Any], closed: Map
         plt.close(fig)
         figs["pose_error"] = path
     if closed:
-        names = (["recorded"] if recorded else []) + list(closed)
-        rows = ([recorded] if recorded else []) + [closed[f] for f in closed]
-        fig, ax = plt.subplots(figsize=(8, 4))
-        w = 0.8 / max(1, len(names))
-        for i, (n, r) in enumerate(zip(names, rows, strict=True)):
-            vals = [r.get(f"{c}.margin") for c in _CONTRACTS]
-            vals = [v * 1e3 if isinstance(v, int | float) else np.nan for v in vals]
-            ax.bar(np.arange(3) + i * w, vals, width=w, label=n)
-        ax.axhline(0.0, color="k", lw=0.8)
-        ax.set_xticks(np.arange(3) + w * (len(names) - 1) / 2, list(_CONTRACTS))
-        ax.set_ylabel("worst margin [mm] (< 0: violated)")
-        ax.set_title("contract margins: recorded run vs simulation faces")
-        ax.legend()
+        fig = margins_fig(recorded, closed)
         path = out / "margins.png"
         fig.savefig(path, dpi=110, bbox_inches="tight")
         plt.close(fig)
         figs["margins"] = path
     return figs
+
+
+def margins_fig(recorded: Mapping[str, Any], closed: Mapping[str, Mapping[str, Any]]) -> Any:
+    """``margins.png``'s figure (not saved): each contract's worst margin [mm] in the recorded run and in
+    each simulation face's closed-loop re-run, one bar group per contract, one palette series per run
+    (:func:`hiercon_mj.palette.series_style`: no goal green / danger red), each bar labelled with its
+    value (equal bars stay readable), a dashed zero line (below it: violated)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hiercon_mj import palette
+
+    names = (["recorded"] if recorded else []) + list(closed)
+    rows = ([recorded] if recorded else []) + [closed[f] for f in closed]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    w = 0.8 / max(1, len(names))
+    hatches = ("", "//", "..", "xx", "\\\\", "++")
+    for i, (n, r) in enumerate(zip(names, rows, strict=True)):
+        vals = [r.get(f"{c}.margin") for c in _CONTRACTS]
+        vals = [v * 1e3 if isinstance(v, int | float) else np.nan for v in vals]
+        bars = ax.bar(np.arange(3) + i * w, vals, width=w, label=n, color=palette.series_style(i)["color"],
+                      edgecolor="white", hatch=hatches[i % len(hatches)], lw=0.5)
+        ax.bar_label(bars, labels=[f"{v:+.2f}" if np.isfinite(v) else "" for v in vals], fontsize=7, padding=2)
+        for bar, v in zip(bars, vals, strict=True):
+            if not np.isfinite(v):  # no margin (not checked): say so where the bar would be
+                ax.text(bar.get_x() + bar.get_width() / 2, 0.0, "–", ha="center", va="bottom", fontsize=7)
+    ax.axhline(0.0, color="k", lw=0.8, ls="--")
+    ax.set_xticks(np.arange(3) + w * (len(names) - 1) / 2,
+                  [f"{c} ({_LAYER[c]})" for c in _CONTRACTS])
+    ax.set_ylabel("worst margin [mm] (< 0: violated)")
+    ax.set_title("how close each contract came to failing: recorded run vs simulated re-runs", fontsize=10)
+    ax.margins(y=0.15)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return fig
+
+
+#: The layer each contract of the margins figure belongs to.
+_LAYER = {"P1": "bottom: tracking", "P2": "middle: MPC", "P3": "top: plan"}
 
 
 def _fmt(v: Any, key: str = "") -> str:

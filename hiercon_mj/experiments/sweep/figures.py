@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from hiercon_mj.experiments.sweep.spec import SweepDefinition
-from hiercon_mj.experiments.sweep.table import group_points, plot_series
+from hiercon_mj.experiments.sweep.table import group_points, plot_series, pooled_over
 from hiercon_mj.experiments.sweep.units import column_unit, label
 
 _MAX_CATEGORY_TICKS = 12
@@ -275,43 +275,91 @@ def _draw_parallel(plt: Any, defn: SweepDefinition, points: list[dict[str, Any]]
 
 
 def line_panels(rows: Sequence[Mapping[str, Any]], defn: SweepDefinition, path: str | Path) -> Path:
-    """One panel per ``plot.y`` column against ``plot.x``, one line per ``plot.group`` value (mean ± 1 std
-    over seeds); written to ``path``."""
+    """One panel per ``plot.y`` column against ``plot.x``, one line per ``plot.group`` value; written to
+    ``path``. See :func:`line_panels_fig`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    fig = line_panels_fig(rows, defn)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+#: A panel's y-range spans at least this fraction of its largest |value| (a 0.8988-0.9005 range of
+#: values all near 0.9 would make noise of 0.2 % look like an effect).
+MIN_RELATIVE_SPAN = 0.1
+
+
+def honest_ylim(lo: float, hi: float) -> tuple[float, float] | None:
+    """Limits that widen the data range ``[lo, hi]`` to :data:`MIN_RELATIVE_SPAN` of its largest |value|
+    (about its middle); None when it is wide enough already (or not finite)."""
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return None
+    need = MIN_RELATIVE_SPAN * max(abs(lo), abs(hi))
+    if hi - lo >= need or need == 0.0:
+        return None
+    mid = 0.5 * (lo + hi)
+    return mid - 0.5 * need, mid + 0.5 * need
+
+
+def line_panels_fig(rows: Sequence[Mapping[str, Any]], defn: SweepDefinition) -> Any:
+    """The figure of :func:`line_panels` (not saved): each point is the mean over the runs it pools
+    (:func:`~hiercon_mj.experiments.sweep.table.pooled_over`: the other swept keys and the seeds), with
+    ±1 std bars where it pools more than one run (not for fractions). Each group has its own palette
+    colour, marker and line style, open markers shrinking from group to group and a small sideways offset,
+    so lines that coincide stay visible; the y-range is never narrower than :data:`MIN_RELATIVE_SPAN`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hiercon_mj import palette
+
     series = plot_series(rows, defn)
     ys = list(defn.plot["y"])
     kx = defn.plot["x"]
-    n = len(defn.seeds)
+    log_x = is_log(defn, kx)
+    pooled = pooled_over(defn)
     fig, axes = plt.subplots(1, len(ys), figsize=(4.4 * len(ys), 3.9), squeeze=False)
+    n_groups = len(series)
     for ax, c in zip(axes[0], ys, strict=True):
         factor, shown = _display(column_unit(c))
-        fraction = column_unit(c) == "1"  # a fraction of seeds: no ±std bars (they would leave [0, 1])
-        for gv, s in series.items():
+        fraction = column_unit(c) == "1"  # a fraction: no ±std bars (they would leave [0, 1])
+        lo, hi = math.inf, -math.inf
+        for k, (gv, s) in enumerate(series.items()):
             xs = np.array([_num(v) for v in s["x"]], float)
-            mean, std, _ = s[c]
-            ax.errorbar(xs, mean * factor, yerr=std * factor if n > 1 and not fraction else None, marker="o",
-                        capsize=3, label=str(gv))
+            shift = (k - (n_groups - 1) / 2) * 0.012  # of a decade (log x) or of the x range (linear)
+            if log_x:
+                xs = xs * 10.0 ** shift
+            elif len(xs) > 1:
+                xs = xs + shift * (np.nanmax(xs) - np.nanmin(xs))
+            mean, std, count = s[c]
+            err = np.where(count > 1, std, np.nan) * factor if not fraction and np.any(count > 1) else None
+            style = palette.series_style(k)
+            ax.errorbar(xs, mean * factor, yerr=err, marker=style["marker"], ls=style["ls"], color=style["color"],
+                        mfc="none", ms=max(9.0 - 1.5 * k, 4.0), mew=1.3, capsize=3, label=str(gv), zorder=3 + k)
+            band = np.nan_to_num(err, nan=0.0) if err is not None else 0.0
+            lo = min(lo, float(np.nanmin(mean * factor - band)))
+            hi = max(hi, float(np.nanmax(mean * factor + band)))
         if fraction:
             ax.set_ylim(-0.05, 1.05)
+        elif (lim := honest_ylim(lo, hi)) is not None:
+            ax.set_ylim(*lim)
         if "margin" in c:
             ax.axhline(0.0, color="k", lw=0.8)
-        if is_log(defn, kx):
+        if log_x:
             ax.set_xscale("log")
         ax.set_xlabel(label(kx, _param_unit(defn, kx)))
-        ax.set_ylabel(label(c, shown) if not fraction else f"{c} [fraction of seeds]")
+        ax.set_ylabel(label(c, shown) if not fraction else f"{c} [fraction of runs]")
         ax.set_title(c, fontsize=10)
         ax.grid(True, alpha=0.3)
     axes[0][0].legend(title=defn.plot.get("group") or None, fontsize=8)
-    fig.suptitle(f"mean over {n} seed{'s' if n != 1 else ''}" + (", bars ±1 std over seeds" if n > 1 else "")
-                 + " (fractions: share of seeds, no bars)" * any(column_unit(c) == "1" for c in ys),
+    fig.suptitle(f"each point: mean over {pooled}, bars ±1 std over them" if pooled else "each point: one run",
                  fontsize=9)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from hiercon_mj.experiments.sweep.spec import SweepDefinition
-from hiercon_mj.experiments.sweep.table import plot_series
+from hiercon_mj.experiments.sweep.table import plot_series, pooled_over
 from hiercon_mj.experiments.sweep.units import column_unit, fmt, fmt_params, fmt_spread, label
 
 
@@ -72,19 +72,6 @@ def write_report(path: Path, defn: SweepDefinition, rows: Sequence[Mapping[str, 
             lines.append(f"![{name}]({p.relative_to(path.parent).as_posix()})")
     lines += ["", f"Full table: `{table_name}`.", ""]
     path.write_text("\n".join(lines), encoding="utf-8")
-
-
-def pooled_over(defn: SweepDefinition) -> str:
-    """What one point of the ``plot`` section averages over: the swept keys that are neither its ``x`` nor
-    its ``group``, and the seeds, e.g. ``"knobs.wheel_gain_left (3 values)"``; ``""`` when nothing is
-    pooled (one run per point)."""
-    x, g = defn.plot["x"], defn.plot.get("group")
-    grid = defn.mode == "grid"
-    parts = [(f"{p.key} ({len(p.values) if p.values is not None else p.num} values)" if grid else p.key)
-             for p in defn.parameters if p.key not in (x, g)]
-    if len(defn.seeds) > 1:
-        parts.append(f"{len(defn.seeds)} seeds")
-    return " × ".join(parts)
 
 
 def plot_table(defn: SweepDefinition, rows: Sequence[Mapping[str, Any]]) -> str:

@@ -272,6 +272,19 @@ def comparable_columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
             and not any(c == p or c.startswith(p + ".") for p in TIMING_COLUMNS_PREFIXES)]
 
 
+def pooled_over(defn: SweepDefinition) -> str:
+    """What one point of the ``plot`` section averages over: the swept keys that are neither its ``x`` nor
+    its ``group``, and the seeds, e.g. ``"knobs.wheel_gain_left (3 values)"``; ``""`` when nothing is
+    pooled (one run per point)."""
+    x, g = defn.plot["x"], defn.plot.get("group")
+    grid = defn.mode == "grid"
+    parts = [(f"{p.key} ({len(p.values) if p.values is not None else p.num} values)" if grid else p.key)
+             for p in defn.parameters if p.key not in (x, g)]
+    if len(defn.seeds) > 1:
+        parts.append(f"{len(defn.seeds)} seeds")
+    return " × ".join(parts)
+
+
 def plot_series(rows: Sequence[Mapping[str, Any]], defn: SweepDefinition) -> dict[Any, dict[str, Any]]:
     """The data of the ``plot`` section: group value → {x: sorted x values, column → (mean (n,), std (n,),
     count (n,))}, over successful runs (booleans count as 0/1, so a mean is a fraction)."""
