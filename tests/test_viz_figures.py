@@ -231,3 +231,19 @@ def test_solve_times_count_axis_has_integer_ticks() -> None:
     ticks = ax.get_yticks()
     assert len(ticks) >= 2 and np.all(ticks == np.round(ticks)), ticks  # no 2.5 / 7.5 for counts
     plt.close(fig)
+
+
+def test_each_robots_top_plate_has_its_legend_colour() -> None:
+    """Issue 28: the video drew the robot with the model's blue top plate (the base cells' colour) while its
+    legend swatch was the robot's orange. The arena (video, meshcat scene, MuJoCo viewer) now paints each
+    robot's top plate in palette.robot_colour(index), the colour of its legend swatch."""
+    from hiercon_mj.sim.arena import TOP_PLATE_GEOM
+
+    ws = grid_workspace(2, 3, labels={"c11": "b"})
+    names = ["elisa1", "elisa2", "elisa3"]
+    model = mjcf.Physics.from_mjcf_model(build_arena(ws, names)).model.ptr
+    for i, name in enumerate(names):
+        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{name}/{TOP_PLATE_GEOM}")
+        assert gid >= 0
+        np.testing.assert_allclose(model.geom_rgba[gid], palette.rgba(palette.robot_colour(i)), atol=1e-6)
+        assert not np.allclose(model.geom_rgba[gid][:3], palette.rgba(palette.LABEL_COLOURS["b"])[:3], atol=0.1)

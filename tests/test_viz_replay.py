@@ -104,3 +104,38 @@ def test_view_command_html_and_errors(run_dir, tmp_path, capsys):
     assert "127.0.0.1" in capsys.readouterr().out
     assert cli_main(["view", str(tmp_path / "missing")]) == 2
     assert "no run directory" in capsys.readouterr().err
+
+
+def test_html_export_has_a_legend_and_the_cell_names(run_dir, tmp_path):
+    """Issue 28 item 5: the HTML export had no legend and no cell names."""
+    from hiercon_mj import palette
+
+    html = export_html(run_dir, tmp_path / "replay.html", fps=5.0).read_text(encoding="utf-8")
+    tl = load_timeline(run_dir, fps=5.0)
+    legend = html[html.index('<div id="hiercon-legend"'):html.rindex("</body>")]
+    for i, robot in enumerate(tl.robots):
+        assert robot in legend and palette.robot_colour(i) in legend
+    for lab in tl.workspace.labels:
+        assert f"{palette.label_text(lab)} cell" in legend and palette.label_colour(lab, tl.workspace.labels) in legend
+    names = {c["path"].rsplit("/", 1)[-1] for c in decode_static_html(html) if c.get("type") == "set_object"
+             and c["path"].startswith(f"/meshcat/{ROOT}/arena/names/")}
+    assert names == {c.name for c in tl.workspace.cells}
+
+
+def test_text_mesh_glyphs_are_where_and_as_tall_as_asked():
+    """Independent of the triangulation: an "E"'s box is the cap height tall (DejaVu Sans Bold's capitals,
+    0.729 em, are what `height` asks for), its top-left at (x, y); an "O" leaves its middle uncovered."""
+    from matplotlib.path import Path as MplPath
+
+    from hiercon_mj.viz.scene import text_mesh
+
+    v, f = text_mesh("E", x=0.3, y=0.2, height=0.01)
+    assert v[:, 1].max() == pytest.approx(0.2, abs=1e-9) and v[:, 1].min() == pytest.approx(0.19, rel=0.03)
+    assert 0.3 <= v[:, 0].min() < 0.3 + 0.002 and np.all(v[:, 2] > 0)
+    v, f = text_mesh("O", x=0.0, y=0.0, height=0.01)
+    mid = (v[:, :2].min(axis=0) + v[:, :2].max(axis=0)) / 2
+    inside = [MplPath(v[tri, :2]).contains_point(mid) for tri in f]
+    assert not any(inside), "the hole of the O is not filled"
+    probe = np.array([v[:, 0].min() + 0.0004, mid[1]])  # on the O's left stroke
+    assert any(MplPath(v[tri, :2]).contains_point(probe) for tri in f)
+    assert text_mesh("  ", x=0.0, y=0.0, height=0.01)[1].shape == (0, 3)

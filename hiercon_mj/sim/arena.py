@@ -20,10 +20,14 @@ from dm_control import mjcf
 
 from hiercon_mj.errors import ConfigError
 from hiercon_mj.palette import label_colours as palette_label_colours
-from hiercon_mj.palette import rgba
+from hiercon_mj.palette import rgba, robot_colour
 from hiercon_mj.planning.workspace import Workspace
 from hiercon_mj.resources import model_path
 
+#: The robot model's visual top plate (models/elisa3.xml): drawn in the robot's palette colour
+#: (:func:`hiercon_mj.palette.robot_colour` of its index), not the model's own blue, which is the colour
+#: of base cells.
+TOP_PLATE_GEOM = "top"
 #: The packaged robot model.
 #: The shipped robot MJCF (package data: :func:`hiercon_mj.resources.model_path`).
 DEFAULT_MODEL_PATH = model_path("elisa3.xml")
@@ -120,7 +124,8 @@ def build_arena(
     timestep: float | None = None,
     walls: bool | None = None,
 ) -> mjcf.RootElement:
-    """An MJCF arena: floor, the workspace's cells coloured by label, and one Elisa-3 per robot name.
+    """An MJCF arena: floor, the workspace's cells coloured by label, and one Elisa-3 per robot name (its
+    top plate in the robot's palette colour, :data:`TOP_PLATE_GEOM`).
 
     Args:
         workspace: any planning-layer workspace (convex cells, any shapes).
@@ -181,9 +186,12 @@ def build_arena(
     arena.worldbody.add("camera", name="perspective", pos=(cx, ymin - (ymax - ymin) * 0.9, height * 0.8),
                         xyaxes=(1, 0, 0, 0, 0.6, 0.8), fovy=45)
 
-    for name in names:
+    for k, name in enumerate(names):
         robot = mjcf.from_path(str(path))
         robot.model = name
+        top = robot.find("geom", TOP_PLATE_GEOM)
+        if top is not None:  # the top plate in the robot's colour (every view, legend swatches included)
+            top.rgba = rgba(robot_colour(k))
         x, y, th = start[name]
         frame = arena.worldbody.attach(robot)
         frame.pos = (x, y, 0.0)

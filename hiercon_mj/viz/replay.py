@@ -11,7 +11,9 @@ timeline's frame clock (:mod:`hiercon_mj.viz.timeline`):
   until the next one and hidden (scale ~0) otherwise.
 
 meshcat's animation times are frame numbers of a clip with ``fps`` = the timeline's; frame = (t − t₀)·fps.
-The static HTML export (:func:`export_html`) embeds the same scene and animation in one file.
+The static HTML export (:func:`export_html`) embeds the same scene and animation in one file, with the
+cell names on the floor (the scene's) and a colour legend of the labels and robots over the page
+(:func:`hiercon_mj.viz.scene.legend_html`).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 from meshcat.animation import Animation, AnimationClip, AnimationTrack
 
 from hiercon_mj.runtime.log import RunLog
-from hiercon_mj.viz.scene import ROOT, SceneBuilder, polyline, pose_matrix
+from hiercon_mj.viz.scene import ROOT, SceneBuilder, legend_html, polyline, pose_matrix
 from hiercon_mj.viz.server import MeshcatServer
 from hiercon_mj.viz.timeline import Timeline, load_timeline
 
@@ -178,8 +180,11 @@ class Replay:
         return self.server.web_url
 
     def static_html(self) -> str:
-        """The scene and its animation as one self-contained HTML page."""
-        return self.vis.static_html()
+        """The scene and its animation as one self-contained HTML page, with the colour legend."""
+        page = self.vis.static_html()
+        legend = legend_html(self.timeline.workspace, self.timeline.robots)
+        at = page.rfind("</body>")
+        return page[:at] + legend + page[at:] if at >= 0 else page + legend
 
     def close(self) -> None:
         self._window.close()

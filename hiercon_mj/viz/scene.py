@@ -228,6 +228,64 @@ def polygon_mesh(vertices: np.ndarray, z: float) -> mg.TriangularMeshGeometry:
     return mg.TriangularMeshGeometry(v, faces)
 
 
+def text_mesh(text: str, *, x: float, y: float, height: float, z: float = 0.0005) -> tuple[np.ndarray, np.ndarray]:
+    """Flat filled glyphs of ``text`` lying on the floor: ``(vertices (n, 3) [m], faces (m, 3))`` for
+    :class:`meshcat.geometry.TriangularMeshGeometry`, the text's top-left corner at ``(x, y)``, capitals
+    about ``height`` [m] tall, read from above with +y up (meshcat has no text object; a texture would
+    depend on its UV orientation, plain triangles do not).
+
+    The glyph outlines are matplotlib's ``TextPath`` (DejaVu Sans, bold); outer rings and their holes
+    (the inside of an "o") are told apart by containment, and each glyph is triangulated with shapely's
+    constrained Delaunay triangulation (GEOS >= 3.10; an empty mesh where it is missing).
+    """
+    import shapely
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.textpath import TextPath
+    from shapely.geometry import Polygon
+
+    if not text.strip() or not hasattr(shapely, "constrained_delaunay_triangles"):
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.uint32)
+    path = TextPath((0.0, 0.0), text, size=1.0, prop=FontProperties(family="DejaVu Sans", weight="bold"))
+    rings = [Polygon(r) for r in path.to_polygons() if len(r) >= 4]
+    rings = [r if r.is_valid else r.buffer(0) for r in rings]
+    outer = [r for r in rings if not any(o is not r and o.contains(r) for o in rings)]
+    glyphs = [Polygon(o.exterior, [h.exterior for h in rings if h is not o and o.contains(h)]) for o in outer]
+    verts: list[np.ndarray] = []
+    faces: list[np.ndarray] = []
+    top = max((g.bounds[3] for g in glyphs), default=1.0)
+    scale = height / 0.73  # DejaVu's capital height is about 0.73 of the font size
+    for g in glyphs:
+        for tri in shapely.constrained_delaunay_triangles(g).geoms:
+            xy = np.asarray(tri.exterior.coords)[:3]
+            base = sum(len(v) for v in verts)
+            verts.append(np.column_stack([x + xy[:, 0] * scale, y + (xy[:, 1] - top) * scale, np.full(3, z)]))
+            faces.append(np.array([[base, base + 1, base + 2]], dtype=np.uint32))
+    if not verts:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.uint32)
+    return np.vstack(verts), np.vstack(faces)
+
+
+def cell_name_text(cell: Any) -> str:
+    """What a cell shows as its name in every view: ``"c11 [b]"`` (label in brackets), or ``"c12"``."""
+    return cell.name + (f" [{cell.label}]" if cell.label else "")
+
+
+def legend_html(workspace: Workspace, robot_names: Sequence[str]) -> str:
+    """A fixed-position HTML legend (``<div id="hiercon-legend">``) for a meshcat page: one swatch per
+    cell label (``b (base) cell``...) and per robot, in :mod:`hiercon_mj.palette`'s colours (the video's
+    and the figures' legend)."""
+    import html
+
+    colours = palette.label_colours(workspace.labels)
+    entries = [(colours[lab], f"{palette.label_text(lab)} cell") for lab in sorted(workspace.labels)]
+    entries += [(palette.robot_colour(i), r) for i, r in enumerate(robot_names)]
+    rows = "".join(f'<div><span style="display:inline-block;width:0.9em;height:0.9em;margin-right:0.4em;'
+                   f'vertical-align:-0.1em;background:{c}"></span>{html.escape(text)}</div>' for c, text in entries)
+    return ('<div id="hiercon-legend" style="position:fixed;left:10px;top:10px;z-index:10;padding:6px 8px;'
+            'background:rgba(255,255,255,0.85);font:12px sans-serif;color:#222;border-radius:4px">'
+            f"{rows}</div>")
+
+
 def polyline(points: np.ndarray, z: float = OVERLAY_Z, *, colour: int | None = None) -> mg.PointsGeometry:
     """``PointsGeometry`` of an ``(n, 2)`` or ``(n, 3)`` point list (z filled in for 2-D), optionally coloured.
 
@@ -301,6 +359,7 @@ class SceneBuilder:
         for c in self.workspace.cells:
             shrink = c.center + (c.vertices - c.center) * (1 - 0.01)  # a thin border line between cells
             self.root[f"arena/cells/{c.name}"].set_object(polygon_mesh(shrink, 0.0002), _material(colours[c.name]))
+            self.draw_cell_name(c)
         for r in self.robots:
             shapes = robot_shapes(self.model, r)
             for k, shape in enumerate(shapes):
@@ -314,6 +373,17 @@ class SceneBuilder:
             tag = self.root[f"robots/{r}/tag"]
             tag.set_object(mg.Cylinder(0.0008, radius), mg.MeshLambertMaterial(color=self.colour(r), opacity=0.85))
             tag.set_transform(pose_matrix(0.0, 0.0, 0.0, 0.0006) @ _CYL_Y_TO_Z)
+
+    def draw_cell_name(self, cell: Any) -> None:
+        """The cell's name (:func:`cell_name_text`) in its upper-left corner, flat on the floor, dark grey
+        (node ``arena/names/<cell>``), like the report figure's."""
+        v = np.asarray(cell.vertices, float)
+        size = float(min(np.ptp(v[:, 0]), np.ptp(v[:, 1])))
+        verts, faces = text_mesh(cell_name_text(cell), x=float(v[:, 0].min()) + 0.06 * size,
+                                 y=float(v[:, 1].max()) - 0.06 * size, height=0.09 * size)
+        if len(faces):
+            self.root[f"arena/names/{cell.name}"].set_object(mg.TriangularMeshGeometry(verts, faces),
+                                                            mg.MeshBasicMaterial(color=0x444444))
 
     def draw_plan(self, robot: str, cells: Sequence[str], *, path: str | None = None) -> None:
         """The planned cell path of ``robot`` (cell centres joined by flat segments); replaces the old one."""

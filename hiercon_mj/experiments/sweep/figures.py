@@ -152,7 +152,8 @@ def sweep_figures(rows: Sequence[Mapping[str, Any]], defn: SweepDefinition, out_
 
 
 def _seed_note(n_seeds: int, what: str) -> str:
-    return f"{what}: mean over {n_seeds} seed{'s' if n_seeds != 1 else ''}"
+    """``"what: mean over 3 seeds"``; with one seed nothing is averaged: ``"what: one run per point"``."""
+    return f"{what}: mean over {n_seeds} seeds" if n_seeds > 1 else f"{what}: one run per point"
 
 
 def _draw(plt: Any, defn: SweepDefinition, points: list[dict[str, Any]], stats: np.ndarray, what: str,
@@ -170,7 +171,8 @@ def _draw(plt: Any, defn: SweepDefinition, points: list[dict[str, Any]], stats: 
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         err = stats[:, 1] * factor if n_seeds > 1 and unit != "1" else None
         ax.errorbar(xs[order], means[order], yerr=None if err is None else err[order], fmt="o-", capsize=3,
-                    label="mean ± 1 std over seeds" if err is not None else "mean over seeds")
+                    label="mean ± 1 std over seeds" if err is not None else
+                    ("mean over seeds" if n_seeds > 1 else "one run per point"))
         if cats is not None:
             _category_ticks(ax, "x", cats)
         elif is_log(defn, key, list(xs)):
