@@ -190,14 +190,16 @@ def _module(name: str, what: str) -> Any:
 
 
 def sweep(file: str | Path, *, out: str | Path | None = None, workers: int | None = None,
-          scheduler: str | None = None, progress: bool = False, retry_failed: bool = False) -> SweepRun:
+          scheduler: str | None = None, progress: bool = False, retry_failed: bool = False,
+          max_runs: int | None = None) -> SweepRun:
     """A sweep file (``hiercon sweep``): every point not yet in ``out`` (default ``runs/sweep-<name>``;
-    reuse it to resume), on a process pool (``workers``; 0 = this process) or a Dask ``scheduler``."""
+    reuse it to resume), on a process pool (``workers``; 0 = this process) or a Dask ``scheduler``;
+    ``max_runs`` caps how many points this call runs (``--max-runs``; the rest are left for the next)."""
     mod = _module(SWEEP_MODULE, "hiercon_mj.api.sweep")
     defn = mod.load_sweep(file)
     out_dir = Path(out) if out is not None else Path("runs") / f"sweep-{defn.name}"
     res = mod.run_sweep(defn, out_dir, workers=workers, scheduler=scheduler, progress=progress,
-                        retry_failed=retry_failed)
+                        retry_failed=retry_failed, max_runs=max_runs)
     return SweepRun(res)
 
 

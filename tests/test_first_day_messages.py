@@ -186,3 +186,31 @@ def test_margins_bars_are_labelled_and_never_goal_green_or_danger_red() -> None:
     assert texts.count("+5.93") == 3 and "-1.00" in texts and "–" in texts  # equal bars still read; P3 missing
     assert [t.get_text() for t in ax.get_legend().get_texts()] == ["recorded", "ideal", "nominal", "calibrated"]
     plt.close(fig)
+
+
+@pytest.mark.parametrize("missing", [False, True])
+def test_ctrl_c_after_the_run_directory_is_done_says_whether_figures_are_missing(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], missing: bool) -> None:
+    """Issue 28 item 4: "some figures are missing" was printed whenever the summary had been written, even
+    with every figure there (a Ctrl-C held back while the report was written). It now follows the runner's
+    own record of skipped figures (``on_commit(committed, figures_missing)``)."""
+    from hiercon_mj.commands import run as run_cmd
+    from hiercon_mj.experiment import load_experiment
+    from hiercon_mj.runtime import runner
+    from hiercon_mj.runtime.rundir import Committed
+
+    out = tmp_path / "run"
+
+    def fake_run(exp: object, *, out_dir: Path, on_commit, **kw: object) -> None:
+        on_commit(Committed(Path(out_dir)), missing)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run_cmd, "build_or_no_plan", lambda *a, **k: object())
+    monkeypatch.setattr(runner, "run_experiment", fake_run)
+    exp = load_experiment(ROOT / "experiments" / "thesis_ch7.toml")
+    assert run_cmd.execute(exp, out, quiet=True) == 130
+    err = capsys.readouterr().err
+    if missing:
+        assert f"interrupted; the run directory is complete but some figures are missing: {out}" in err
+    else:
+        assert f"interrupted; the run directory is complete: {out}" in err and "missing" not in err
