@@ -53,9 +53,16 @@ def project(fr: FrameRenderer, x: float, y: float, z: float) -> tuple[int, int]:
     return int(round(row)), int(round(col))
 
 
-def blue(px) -> bool:  # the robot's top plate (0.2, 0.5, 0.9)
-    r, g, b = (int(v) for v in px)
-    return b > r + 80 and b > g + 20
+def plate(px, robot_index: int) -> bool:
+    """The pixel shows robot ``robot_index``'s top plate: the arena paints it in palette.robot_colour(index)
+    (elisa2: purple #7b3294). Lighting scales the colour, so the test is on its direction in RGB: the
+    pixel's deviation from grey points the way the colour's does (cosine > 0.95) and is saturated."""
+    from hiercon_mj import palette
+
+    want = np.array(palette.rgb8(palette.robot_colour(robot_index)), float)
+    got = np.array([int(v) for v in px], float)
+    dw, dg = want - want.mean(), got - got.mean()
+    return bool(np.linalg.norm(dg) > 40 and dw @ dg / (np.linalg.norm(dw) * np.linalg.norm(dg)) > 0.95)
 
 
 def test_frames_show_the_robot_where_the_log_puts_it(frames):
@@ -65,8 +72,8 @@ def test_frames_show_the_robot_where_the_log_puts_it(frames):
     np.testing.assert_allclose([x1, y1], [0.5, 0.125], atol=1e-12)
     mid = project(fr, x1, y1, top)
     start = project(fr, 0.375, 0.125, top)  # elisa2's start, c12's centre
-    assert blue(imgs[2][mid]) and not blue(imgs[0][mid])
-    assert blue(imgs[0][start]) and not blue(imgs[2][start])
+    assert plate(imgs[2][mid], 1) and not plate(imgs[0][mid], 1)
+    assert plate(imgs[0][start], 1) and not plate(imgs[2][start], 1)
     assert imgs[0].shape == (H, W, 3) and imgs[0].dtype == np.uint8
 
 
