@@ -409,9 +409,11 @@ def _sweep_file(file: Any, mod: Any) -> Any:
 
 @_checked
 def sweep(file: str | Path, *, out: str | Path | None = None, workers: int | None = None,
-          scheduler: str | None = None, progress: bool = False, retry_failed: bool = False) -> SweepRun:
+          scheduler: str | None = None, progress: bool = False, retry_failed: bool = False,
+          max_runs: int | None = None) -> SweepRun:
     """A sweep file (``hiercon sweep``): every point not yet in ``out`` (default ``runs/sweep-<name>``;
-    reuse it to resume), on a process pool (``workers``; 0 = this process) or a Dask ``scheduler``.
+    reuse it to resume), on a process pool (``workers``; 0 = this process) or a Dask ``scheduler``;
+    ``max_runs`` caps how many points this call runs (``--max-runs``; the rest are left for the next).
 
     Raises:
         ArgumentError: a bad argument (named, with its value). ConfigError: an invalid sweep file.
@@ -420,11 +422,13 @@ def sweep(file: str | Path, *, out: str | Path | None = None, workers: int | Non
     _check_workers(workers, scheduler)
     _check_bool("progress", progress)
     _check_bool("retry_failed", retry_failed)
+    if max_runs is not None and (isinstance(max_runs, bool) or not isinstance(max_runs, int) or max_runs < 1):
+        raise ArgumentError(f"`max_runs` must be a positive integer or None, got {max_runs!r}")
     mod = _module(SWEEP_MODULE, "hiercon_mj.api.sweep")
     defn = _sweep_file(file, mod)
     out_dir = out_p if out_p is not None else Path("runs") / f"sweep-{defn.name}"
     res = mod.run_sweep(defn, out_dir, workers=workers, scheduler=scheduler, progress=progress,
-                        retry_failed=retry_failed)
+                        retry_failed=retry_failed, max_runs=max_runs)
     return SweepRun(res, defn)
 
 
