@@ -13,8 +13,9 @@ import itertools
 from collections.abc import Sequence
 
 import networkx as nx
+import numpy as np
 
-from hiercon_mj.planning.team import robot_ap
+from hiercon_mj.planning.team import following_cycles, robot_ap
 from hiercon_mj.spec.automaton import BuchiAutomaton, translate
 
 
@@ -31,13 +32,11 @@ def team_valuation(s3: nx.DiGraph, cells: Sequence[str]) -> frozenset[str]:
 def team_moves(s3: nx.DiGraph, cells: tuple[str, ...], *, collisions: bool, swaps: bool) -> list[tuple[str, ...]]:
     """Allowed synchronous moves of a team configuration (itertools over each robot's S3 successors)."""
     out = []
+    index = {c: i for i, c in enumerate(s3.nodes)}
     for dst in itertools.product(*(list(s3.successors(c)) for c in cells)):
         if collisions and len(set(dst)) < len(dst):
             continue
-        if swaps and any(
-            cells[i] == dst[j] and cells[j] == dst[i] and cells[i] != cells[j]
-            for i, j in itertools.combinations(range(len(cells)), 2)
-        ):
+        if swaps and following_cycles(np.array([[index[c] for c in cells]]), np.array([[index[c] for c in dst]]))[0]:
             continue
         out.append(dst)
     return out

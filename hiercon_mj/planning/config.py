@@ -67,7 +67,9 @@ class PlanningConfig:
         " fits (every run of one-lap period); 0: product lassos only",
     )
     forbid_collisions: bool = field(True, doc="teams: no two robots in one cell")
-    forbid_swaps: bool = field(True, doc="teams: no two robots swapping cells in one move")
+    forbid_swaps: bool = field(
+        True, doc="teams: no robots swapping cells or following each other around a cycle in one move (a rotation)"
+    )
     check_transitions: bool = field(True, doc="remove transitions that fail the MPC's N-step reachability check")
     engine: Literal["auto", "dense", "explicit", "tensor", "decompose", "cpsat"] = field(
         "auto", doc="planner engine (hiercon_mj.planning.Planner): 'auto' picks by the product's size"

@@ -9,7 +9,7 @@ robot), a lasso ``u v^ω`` satisfies φ iff no configuration has a robot on a ``
 holds at some configuration of the cycle. No automaton product is needed:
 
 * **Plan (upper bound).** A cycle through goal configurations ``X_1 → X_2 → ... → X_1`` built leg by leg:
-  each leg is a multi-robot path problem (collisions and swaps excluded, stays allowed) from one
+  each leg is a multi-robot path problem (collisions, swaps and rotation cycles excluded, stays allowed) from one
   configuration to *any* configuration with every robot in the next goal's cells, solved with CP-SAT at
   the least makespan it finds (horizons from the leg's lower bound upward); the way back from the last
   goal to ``X_1`` is the first legs reversed when S3 is symmetric. The prefix is the leg from the start to
@@ -42,7 +42,7 @@ from scipy.sparse.csgraph import maximum_bipartite_matching
 
 from hiercon_mj.errors import NoPlanError, PlanningError
 from hiercon_mj.planning.budget import CpsatBudget
-from hiercon_mj.planning.scale import add_swap_exclusion
+from hiercon_mj.planning.scale import add_cycle_exclusion
 
 _INDEXED = re.compile(r"^(?P<label>[a-z][a-z0-9]*)_(?P<index>[0-9]+)$")
 
@@ -130,8 +130,8 @@ def _leg(
     t_max: int, forbid_swaps: bool, budget: CpsatBudget,
 ) -> list[tuple[int, ...]] | None:
     """Configurations from ``start`` to one with robot r in ``goals[r]``, least makespan found in
-    ``t_min .. t_max`` (CP-SAT feasibility per makespan; collisions and swaps excluded), within ``budget``
-    (deterministic time, shared by all legs)."""
+    ``t_min .. t_max`` (CP-SAT feasibility per makespan; collisions, swaps and rotation cycles excluded),
+    within ``budget`` (deterministic time, shared by all legs)."""
     from ortools.sat.python import cp_model
 
     R = len(start)
@@ -168,7 +168,7 @@ def _leg(
                 if len(vs) > 1:
                     model.AddAtMostOne(vs)
         if forbid_swaps:
-            add_swap_exclusion(model, X, succ, steps=T)
+            add_cycle_exclusion(model, X, succ, steps=T)
         solver, st = budget.solve(model)
         if st in (cp_model.OPTIMAL, cp_model.FEASIBLE):
             return [tuple(next(c for c, v in X[r][t].items() if solver.Value(v)) for r in range(R))

@@ -9,7 +9,8 @@ or more acceptance marks, e.g. one per GF goal; :mod:`hiercon_mj.planning.search
 
     x[r, t, c]   robot r in cell c at step t = 0 .. H + 1 (one-hot; only cells within t moves of its start)
     moves        x[r, t+1, c'] -> OR of x[r, t, c] over the S3 predecessors c of c' (and the converse)
-    collisions   at most one robot per cell and step; swaps: no robots r, r' with c -> c' and c' -> c
+    collisions   at most one robot per cell and step; swaps and rotations: no robots following each other around
+                 a cycle (ranks on the cells, :func:`add_cycle_exclusion`)
     automaton    z[t, q] one-hot; for an active step t (t <= j) exactly one (edge, cube of its guard) whose
                  literals hold on the valuation of step t + 1, from z[t] to z[t + 1]; z[0] in the given states.
                  Parallel edges q -> q2 with different marks are separate choices (an entry whose marks
@@ -237,7 +238,7 @@ def _encode(
                 if len(vs) > 1:
                     model.AddAtMostOne(vs)
     if forbid_swaps and R > 1:
-        add_swap_exclusion(model, X, succ, steps=T - 1)
+        add_cycle_exclusion(model, X, succ, steps=T - 1)
     # propositions, made on demand
     props: dict[tuple[str, int], object] = {}
 
@@ -520,27 +521,32 @@ def solve_cpsat(
     return best
 
 
-def add_swap_exclusion(model: object, X: Sequence[Sequence[dict[int, object]]], succ: Sequence[Sequence[int]], *,
-                       steps: int) -> None:
-    """CP-SAT constraints: no two robots swap cells between time t and t + 1, for t < ``steps``.
+def add_cycle_exclusion(model: object, X: Sequence[Sequence[dict[int, object]]], succ: Sequence[Sequence[int]], *,
+                        steps: int) -> None:
+    """CP-SAT constraints: no robots follow each other around a cycle between t and t + 1, for t < ``steps``
+    (the rotation rule of :mod:`hiercon_mj.planning.team`; a swap is the 2-cycle).
 
     ``X[r][t]``: robot r's cell → Boolean "r is in that cell at t"; ``succ[c]``: the cells reachable from c.
-    For each edge pair c ↔ c2 one literal says "some robot goes c → c2", another "some robot goes c2 → c";
-    not both (the engines' shared swap rule).
+    For each S3 edge ``c -> c2`` (``c ≠ c2``) one literal says "some robot goes c → c2 at t"; a cycle of
+    followers is a directed cycle of such edges over the cells. Each cell gets an integer rank at t in
+    ``0 .. R`` and an active edge ``c -> c2`` forces ``rank(c) > rank(c2)``: satisfiable exactly when the
+    active edges have no cycle (they then form paths of at most R edges, one robot each, ranked down to
+    the path's head; a cycle would need a rank above itself).
     """
     R = len(X)
     for t in range(steps):
+        rank: dict[int, object] = {}
         for c in range(len(succ)):
             for c2 in succ[c]:
-                if c2 <= c or c not in succ[c2]:
+                if c2 == c:
                     continue
                 fwd = [(X[r][t][c], X[r][t + 1][c2]) for r in range(R) if c in X[r][t] and c2 in X[r][t + 1]]
-                bwd = [(X[r][t][c2], X[r][t + 1][c]) for r in range(R) if c2 in X[r][t] and c in X[r][t + 1]]
-                if not fwd or not bwd:
-                    continue
-                mf, mb = model.NewBoolVar(""), model.NewBoolVar("")  # type: ignore[attr-defined]
+                if not fwd or not any(c2 in X[r][t] for r in range(R)):
+                    continue  # nobody takes this edge, or nobody can be in c2 to be followed
+                m = model.NewBoolVar("")  # type: ignore[attr-defined]
                 for u, v in fwd:
-                    model.AddBoolOr([u.Not(), v.Not(), mf])  # type: ignore[attr-defined]
-                for u, v in bwd:
-                    model.AddBoolOr([u.Not(), v.Not(), mb])  # type: ignore[attr-defined]
-                model.AddBoolOr([mf.Not(), mb.Not()])  # type: ignore[attr-defined]
+                    model.AddBoolOr([u.Not(), v.Not(), m])  # type: ignore[attr-defined]
+                for x in (c, c2):
+                    if x not in rank:
+                        rank[x] = model.NewIntVar(0, R, "")  # type: ignore[attr-defined]
+                model.Add(rank[c] > rank[c2]).OnlyEnforceIf(m)  # type: ignore[attr-defined]

@@ -578,7 +578,22 @@ def _finish(
 
 # -- tensor engine (unit moves) -------------------------------------------------------------------------------
 class TensorMoves:
-    """Images and pre-images of sets of team states under one team move, as boolean tensors ``(n,)*N``."""
+    """Images and pre-images of sets of team states under one team move, as boolean tensors ``(n,)*N``.
+
+    The methods also take a stack of sets, ``(n,)*N + B`` (trailing batch axes): every set is mapped at
+    once, one GEMM per robot axis for all of them.
+
+    With ``forbid_swaps`` the rotation rule (:mod:`hiercon_mj.planning.team`) is applied by
+    inclusion–exclusion over the permutations ``σ ≠ id`` of the robots: the event "robots ``i`` of a
+    non-trivial cycle of ``σ`` each enter the start cell of ``σ(i)``" (a following cycle) has, for a
+    collision-free source, at most one cycle through each robot (a robot enters one cell, held by at most
+    one robot), so two events are compatible only when their cycles are disjoint, and the collections of
+    disjoint cycles are exactly the permutations. The moves with at least one following cycle are
+    ``Σ_σ (-1)^(c(σ)+1) · |moves with σ's cycles|`` (``c``: its non-trivial cycles), and a term is a
+    permutation of the source's axes times the off-diagonal adjacency on consecutive members, the other
+    robots moving freely. ``R! - 1`` terms (3 robots: 5; 4 robots: 23); swaps alone are the
+    transpositions and their products.
+    """
 
     def __init__(self, team: TeamSystem) -> None:
         self.team = team
@@ -586,67 +601,95 @@ class TensorMoves:
         self.shape = team.shape
         self.valid = team.valid.reshape(self.shape)
         R = team.R
-        W = team.adj & team.adj.T
+        W = team.adj.copy()
         np.fill_diagonal(W, False)
-        self.W = W.astype(np.float32)
-        pairs = list(itertools.combinations(range(R), 2))
-        self.matchings: list[tuple[tuple[int, int], ...]] = []
+        self.W = W.astype(np.float32)  # W[a, b]: a move a -> b between different cells
+        #: (σ, sign): every permutation of the robots but the identity, with (-1)^(cycles + 1)
+        self.terms: list[tuple[tuple[int, ...], float]] = []
         if team.forbid_swaps:
-            for k in range(1, R // 2 + 1):
-                for m in itertools.combinations(pairs, k):
-                    if len({x for p in m for x in p}) == 2 * k:
-                        self.matchings.append(m)
+            for perm in itertools.permutations(range(R)):
+                moved = [i for i in range(R) if perm[i] != i]
+                if not moved:
+                    continue
+                self.terms.append((perm, 1.0 if _cycle_count(perm) % 2 == 1 else -1.0))
 
     def _dilate(self, X: np.ndarray, axes: list[int], M: np.ndarray) -> np.ndarray:
-        if X.ndim == 1:
-            return M @ X if axes else X
+        if not axes:
+            return X
         n = self.team.n
+        R = self.team.R
         sel = set(axes)
-        # Rotate the axes: the leading axis is multiplied with one contiguous GEMM (n, n) x (n, rest) and
-        # then moved last; after N rotations every axis is back in place.
+        shape = X.shape
+        # Rotate the team axes: the leading axis is multiplied with one contiguous GEMM (n, n) x (n, rest)
+        # and then moved behind the other team axes (before any batch axes); after N rotations every axis
+        # is back in place.
         X = np.ascontiguousarray(X)
-        for ax in range(self.team.R):
+        for ax in range(R):
             if ax in sel:
-                X = (M @ X.reshape(n, -1)).reshape(self.shape)
-            X = np.ascontiguousarray(np.moveaxis(X, 0, -1))
+                X = (M @ X.reshape(n, -1)).reshape(shape)
+            if R > 1:
+                X = np.ascontiguousarray(np.moveaxis(X, 0, R - 1))
         return X
 
-    def _swap_term(self, X: np.ndarray, m: tuple[tuple[int, int], ...], M: np.ndarray) -> np.ndarray:
+    def _cycle_term(self, X: np.ndarray, perm: tuple[int, ...], F: np.ndarray, M: np.ndarray) -> np.ndarray:
+        """Moves with the cycles of ``perm``: member ``k`` enters the source cell of ``perm[k]``.
+
+        Image (``F = W``, ``M = A.T``): out[dst] = X[src] with ``src[perm[k]] = dst[k]`` for the members,
+        times ``W[dst[k], dst[perm[k]]]`` (member k moves from src[k] = dst[perm⁻¹(k)] ... written per member
+        as the edge its predecessor on the cycle takes); pre-image (``F = W.T``, ``M = A``): the same with the
+        inverse permutation, which runs over the same set.
+        """
         R = self.team.R
-        perm = list(range(R))
-        for i, j in m:
-            perm[i], perm[j] = j, i
-        Z = np.transpose(X, perm)
-        for i, j in m:
-            shape = [1] * R
-            shape[i] = shape[j] = self.team.n
-            Z = Z * self.W.reshape(shape)
-        others = [k for k in range(R) if all(k not in p for p in m)]
+        n = self.team.n
+        extra = X.ndim - R
+        Z = np.transpose(X, [*perm, *range(R, R + extra)])
+        for k in range(R):
+            j = perm[k]
+            if j == k:
+                continue
+            shape = [1] * (R + extra)
+            shape[k] = shape[j] = n
+            f = F if k < j else F.T
+            Z = Z * f.reshape(shape)
+        others = [k for k in range(R) if perm[k] == k]
         return self._dilate(Z, others, M)
 
-    def _count(self, X: np.ndarray, M: np.ndarray) -> np.ndarray:
+    def _count(self, X: np.ndarray, M: np.ndarray, F: np.ndarray) -> np.ndarray:
         """Number of allowed moves from (``M = A.T``) or into (``M = A``) the valid states of ``X``."""
-        Xf = (X & self.valid).astype(np.float32)
+        extra = X.ndim - self.team.R
+        valid = self.valid.reshape(self.shape + (1,) * extra)
+        Xf = (X & valid).astype(np.float32)
         total = self._dilate(Xf, list(range(self.team.R)), M)
-        for m in self.matchings:
-            sign = -1.0 if len(m) % 2 == 1 else 1.0
-            total = total + sign * self._swap_term(Xf, m, M)
-        return np.where(self.valid, total, 0.0)
-
-    def _apply(self, X: np.ndarray, M: np.ndarray) -> np.ndarray:
-        return self._count(X, M) > 0.5
+        for perm, sign in self.terms:
+            total = total - sign * self._cycle_term(Xf, perm, F, M)
+        return np.where(valid, total, 0.0)
 
     def moves_into(self, X: np.ndarray) -> np.ndarray:
         """``(n,)*N`` float: for each team state, the number of allowed moves into it from the set ``X``."""
-        return self._count(X, self.A.T)
+        return self._count(X, self.A.T, self.W)
 
     def image(self, X: np.ndarray) -> np.ndarray:
-        """Team states reachable in one move from the set ``X`` (bool ``(n,)*N``)."""
-        return self._apply(X, self.A.T)
+        """Team states reachable in one move from the set ``X`` (bool ``(n,)*N``, or a stack ``(n,)*N + B``)."""
+        return self._count(X, self.A.T, self.W) > 0.5
 
     def preimage(self, Y: np.ndarray) -> np.ndarray:
-        """Team states with a move into the set ``Y``."""
-        return self._apply(Y, self.A)
+        """Team states with a move into the set ``Y`` (bool ``(n,)*N``, or a stack ``(n,)*N + B``)."""
+        return self._count(Y, self.A, self.W.T) > 0.5
+
+
+def _cycle_count(perm: tuple[int, ...]) -> int:
+    """Non-trivial cycles of a permutation (tuple: ``i -> perm[i]``)."""
+    seen = [False] * len(perm)
+    count = 0
+    for i in range(len(perm)):
+        if seen[i] or perm[i] == i:
+            continue
+        count += 1
+        j = i
+        while not seen[j]:
+            seen[j] = True
+            j = perm[j]
+    return count
 
 
 def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | NoLasso:

@@ -2,8 +2,25 @@
 
 Team states are tuples of cell indices ``(c_1, ..., c_N)``, flattened C-order into ``t = Σ c_i n^(N-i)``
 over ``n`` cells. Every robot takes one S3 transition per team move (staying is the self-loop). With
-``forbid_collisions`` no two robots share a cell; with ``forbid_swaps`` no two robots exchange cells in
-one move.
+``forbid_collisions`` no two robots share a cell; with ``forbid_swaps`` no robots *follow each other
+around a cycle* in one move (:func:`following_cycles`; a swap is the 2-cycle).
+
+**The rotation rule.** Robot ``i`` *follows* robot ``j`` in a move when it enters the cell ``j`` occupies
+at the move's start (``dst_i = src_j ≠ src_i``). A move is forbidden when some robots ``i_1, ..., i_k``
+(``k >= 2``) follow each other around a cycle: ``i_1`` enters ``i_2``'s cell, ``i_2`` enters ``i_3``'s,
+..., ``i_k`` enters ``i_1``'s (``k = 2``: a swap). Chains of followers stay allowed. Why this suffices for
+lock-step execution with cell exclusion (``run.exclusive_cells``: a robot does not enter a cell another
+robot still occupies, :func:`hiercon_mj.runtime.executor.hold_decisions`): with no shared cell at the start
+and none at the end, every robot that enters an occupied cell follows exactly one robot, and that one
+moves too (else two robots share its cell at the end). The follow relation is then a function on the
+moving robots whose graph is a set of disjoint chains ``i_1 -> i_2 -> ... -> i_k -> (an empty cell)``
+— no cycles by the rule. Executed head first (``i_k`` moves into the empty cell, then ``i_(k-1)`` into the
+cell ``i_k`` left, ...: what the runtime's holds do, a follower waits until its leader's cell is free), no
+two robots ever share a cell during the step. A cycle has no head: every robot waits for another, the
+runtime can only release them together (``deadlocks_released``) and two robots share a cell on the way,
+which the lock-step word (and P3) does not allow. Forbidding following altogether (no robot enters a cell
+occupied at the step's start) would be simpler to encode but costs moves: a team in a corridor must then
+open gaps before it can advance (``tests/test_planning_cycles.py`` measures it).
 
 Propositions of a team configuration (its *valuation*):
 
@@ -31,6 +48,38 @@ def robot_ap(label: str, robot: int) -> str:
     return f"{label}_{robot}"
 
 
+def following_cycles(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Which team moves have robots following each other around a cycle (the rotation rule, module doc).
+
+    Args:
+        src: ``(M, N)`` int, each move's start cells (cell indices, robot order).
+        dst: ``(M, N)`` int, its end cells.
+
+    Returns:
+        ``(M,)`` bool: some robots ``i_1 .. i_k`` (``k >= 2``) with ``dst[i_j] = src[i_(j+1)] ≠ src[i_j]``
+        cyclically. With shared start cells (collisions allowed) this is a directed cycle of the cells the
+        moving robots join (``c -> c'`` for a robot moving ``c`` to ``c'``), the same statement.
+
+    Raises:
+        ValueError: ``src`` and ``dst`` of different shapes (both are named with their shapes).
+    """
+    src = np.asarray(src)
+    dst = np.asarray(dst)
+    if src.shape != dst.shape or src.ndim != 2:
+        raise ValueError(f"`src` and `dst` must both be (M, N), got {src.shape} and {dst.shape}")
+    R = src.shape[1]
+    if R < 2 or len(src) == 0:
+        return np.zeros(len(src), dtype=bool)
+    # rel[m, i, j]: robot i follows robot j (enters the cell j starts in, and i moves)
+    rel = (dst[:, :, None] == src[:, None, :]) & (src[:, :, None] != src[:, None, :])
+    reach = rel.copy()
+    span = 1
+    while span < R:  # transitive closure by squaring: paths of up to 2 * span follow steps
+        reach |= np.matmul(reach, reach)
+        span *= 2
+    return np.diagonal(reach, axis1=1, axis2=2).any(axis=1)
+
+
 class TeamSystem:
     """N copies of one S3 moving synchronously.
 
@@ -39,7 +88,8 @@ class TeamSystem:
             ``distance`` [m].
         num_robots: team size N >= 1.
         forbid_collisions: no two robots in one cell.
-        forbid_swaps: no two robots exchanging cells in one move.
+        forbid_swaps: no robots following each other around a cycle in one move (a swap, or a rotation
+            of 3 or more; module doc).
     """
 
     def __init__(
@@ -196,11 +246,7 @@ class TeamSystem:
     def _allowed(self, src: Sequence[int], dst: Sequence[int]) -> bool:
         if self.forbid_collisions and (len(set(dst)) < self.R or len(set(src)) < self.R):
             return False
-        if self.forbid_swaps:
-            for i, j in itertools.combinations(range(self.R), 2):
-                if src[i] == dst[j] and src[j] == dst[i] and src[i] != src[j]:
-                    return False
-        return True
+        return not (self.forbid_swaps and following_cycles(np.asarray([src]), np.asarray([dst]))[0])
 
     def move_cost(self, t: int, t2: int, *, cost: str) -> float:
         """Cost of the move ``t → t2``: 1 (``moves``) or the metres all robots travel (``distance``)."""
@@ -227,11 +273,11 @@ class TeamSystem:
         if self.forbid_collisions:
             for i, j in itertools.combinations(range(self.R), 2):
                 ok &= dst[..., i] != dst[..., j]
-        if self.forbid_swaps:
-            for i, j in itertools.combinations(range(self.R), 2):
-                ok &= ~((src[..., i] == dst[..., j]) & (src[..., j] == dst[..., i]) & (src[..., i] != src[..., j]))
         dst_c = dst[ok]
         src_c = src[ok]
+        if self.forbid_swaps:
+            keep = ~following_cycles(src_c, dst_c)
+            dst_c, src_c = dst_c[keep], src_c[keep]
         weights = self.n ** np.arange(self.R - 1, -1, -1)
         s_flat = src_c @ weights
         d_flat = dst_c @ weights
