@@ -34,7 +34,9 @@ automaton-free evaluator (150 random formulas, counting formulas needing 2 and 3
 
 Bounds keep it cheap: the periodic component alone is an accepting closed walk from ``(x, q_n)`` in the
 plain product, so its least cost ``C(x, q_n)`` bounds ``cost(v)`` — exact where the engine computed it
-for every state (the dense engine), else the visit-order bound of
+for every state (the dense engine; the tensor engine's anchored search gives it, or a lower bound where it
+stopped early: on the 2-robot 4 × 6 alternation spec of ``hiercon bench planning`` no tuple is left,
+where the visit-order bound left 4 056 and took 21 s), else the visit-order bound of
 :func:`hiercon_mj.planning.search._visit_order_bound`. Only start tuples with ``d0(x, q_0) + β · bound
 <`` the engine's optimum are searched, in the order of that bound, in batches of one multi-source
 Dijkstra limited by the best cost found. Tuples whose components are all equal are the engine's own

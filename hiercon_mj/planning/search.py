@@ -120,8 +120,9 @@ class LassoSolution:
     #: automaton states on the passes of ``cycle`` before its run is periodic (:mod:`.laps`; empty: the
     #: run is periodic from the first pass), each a list as long as ``cycle``
     laps: list[list[int]] = dataclasses.field(default_factory=list)
-    #: ``(d0, C)``, ``(T·Q,)`` each, where the engine computed them for every state (the dense engine):
-    #: least prefix cost to each product state and least cost of its accepting closed walk (inf: none)
+    #: ``(d0, C)``, ``(T·Q,)`` each, where the engine computed them for every state (the dense engine, the
+    #: anchored tensor search): least prefix cost to each product state and least cost of its accepting
+    #: closed walk (inf: none), or a lower bound on it (the anchored search where it stopped early)
     costs: tuple[np.ndarray, np.ndarray] | None = dataclasses.field(default=None, repr=False)
 
 
@@ -580,8 +581,8 @@ def _finish(
 class TensorMoves:
     """Images and pre-images of sets of team states under one team move, as boolean tensors ``(n,)*N``.
 
-    The methods also take a stack of sets, ``(n,)*N + B`` (trailing batch axes): every set is mapped at
-    once, one GEMM per robot axis for all of them.
+    The methods also take a stack of sets, ``B + (n,)*N`` (leading batch axes): every set is mapped at
+    once.
 
     With ``forbid_swaps`` the rotation rule (:mod:`hiercon_mj.planning.team`) is applied by
     inclusion–exclusion over the permutations ``σ ≠ id`` of the robots: the event "robots ``i`` of a
@@ -620,34 +621,35 @@ class TensorMoves:
         R = self.team.R
         sel = set(axes)
         shape = X.shape
-        # Rotate the team axes: the leading axis is multiplied with one contiguous GEMM (n, n) x (n, rest)
-        # and then moved behind the other team axes (before any batch axes); after N rotations every axis
-        # is back in place.
+        nb = X.ndim - R  # leading batch axes
+        lead = int(np.prod(shape[:nb], dtype=np.int64)) if nb else 1
+        # Rotate the team axes: the first one is multiplied (one GEMM (n, n) x (n, rest) per leading entry),
+        # then moved last; after N rotations every axis is back in place
         X = np.ascontiguousarray(X)
         for ax in range(R):
             if ax in sel:
-                X = (M @ X.reshape(n, -1)).reshape(shape)
+                X = np.matmul(M, X.reshape(lead, n, -1)).reshape(shape)
             if R > 1:
-                X = np.ascontiguousarray(np.moveaxis(X, 0, R - 1))
+                X = np.ascontiguousarray(np.moveaxis(X, nb, -1))
         return X
 
     def _cycle_term(self, X: np.ndarray, perm: tuple[int, ...], F: np.ndarray, M: np.ndarray) -> np.ndarray:
-        """Moves with the cycles of ``perm``: member ``k`` enters the source cell of ``perm[k]``.
+        """Moves with the cycles of ``perm``: member ``k`` enters the start cell of robot ``perm[k]``.
 
         Image (``F = W``, ``M = A.T``): out[dst] = X[src] with ``src[perm[k]] = dst[k]`` for the members,
-        times ``W[dst[k], dst[perm[k]]]`` (member k moves from src[k] = dst[perm⁻¹(k)] ... written per member
-        as the edge its predecessor on the cycle takes); pre-image (``F = W.T``, ``M = A``): the same with the
-        inverse permutation, which runs over the same set.
+        times ``W[dst[k], dst[perm[k]]]`` (robot ``perm[k]`` moves from ``dst[k]`` to ``dst[perm[k]]``);
+        pre-image (``F = W.T``, ``M = A``): the inverse permutation's term, the same set of terms. The other
+        robots move freely (``M`` on their axes).
         """
         R = self.team.R
         n = self.team.n
-        extra = X.ndim - R
-        Z = np.transpose(X, [*perm, *range(R, R + extra)])
+        nb = X.ndim - R
+        Z = np.transpose(X, [*range(nb), *(nb + p for p in perm)])
         for k in range(R):
             j = perm[k]
             if j == k:
                 continue
-            shape = [1] * (R + extra)
+            shape = [1] * R
             shape[k] = shape[j] = n
             f = F if k < j else F.T
             Z = Z * f.reshape(shape)
@@ -656,24 +658,22 @@ class TensorMoves:
 
     def _count(self, X: np.ndarray, M: np.ndarray, F: np.ndarray) -> np.ndarray:
         """Number of allowed moves from (``M = A.T``) or into (``M = A``) the valid states of ``X``."""
-        extra = X.ndim - self.team.R
-        valid = self.valid.reshape(self.shape + (1,) * extra)
-        Xf = (X & valid).astype(np.float32)
+        Xf = (X & self.valid).astype(np.float32)
         total = self._dilate(Xf, list(range(self.team.R)), M)
         for perm, sign in self.terms:
             total = total - sign * self._cycle_term(Xf, perm, F, M)
-        return np.where(valid, total, 0.0)
+        return np.where(self.valid, total, 0.0)
 
     def moves_into(self, X: np.ndarray) -> np.ndarray:
         """``(n,)*N`` float: for each team state, the number of allowed moves into it from the set ``X``."""
         return self._count(X, self.A.T, self.W)
 
     def image(self, X: np.ndarray) -> np.ndarray:
-        """Team states reachable in one move from the set ``X`` (bool ``(n,)*N``, or a stack ``(n,)*N + B``)."""
+        """Team states reachable in one move from the set ``X`` (bool ``(n,)*N``, or a stack ``B + (n,)*N``)."""
         return self._count(X, self.A.T, self.W) > 0.5
 
     def preimage(self, Y: np.ndarray) -> np.ndarray:
-        """Team states with a move into the set ``Y`` (bool ``(n,)*N``, or a stack ``(n,)*N + B``)."""
+        """Team states with a move into the set ``Y`` (bool ``(n,)*N``, or a stack ``B + (n,)*N``)."""
         return self._count(Y, self.A, self.W.T) > 0.5
 
 
@@ -853,6 +853,9 @@ def _tensor_generalized(
     if not heads.reshape(K, -1).any(axis=1).all():
         return NoLasso(0, n_states, n_edges, "tensor")
     n_acc = int(heads.any(axis=0).sum())
+    sizes = heads.reshape(K, -1).sum(axis=1)
+    if int(sizes.min()) <= ANCHOR_LIMIT:
+        return _tensor_anchored(problem, mv, out, heads[int(np.argmin(sizes))], d0f, n_states, n_edges)
     to = np.array([bfs(heads[i], back).reshape(-1) for i in range(K)], dtype=float)
     frm = np.array([bfs(heads[i], step).reshape(-1) for i in range(K)], dtype=float)
     to[to < 0] = np.inf
@@ -926,6 +929,190 @@ def _tensor_generalized(
         want -= 1
     path.reverse()
     return _finish(problem, prefix, path, n_states, n_edges, checked, "tensor")
+
+
+#: The generalized tensor search anchors its cycles at the states entered by the rarest mark's edges when
+#: there are at most this many of them (:func:`_tensor_anchored`); else one search per candidate entry.
+ANCHOR_LIMIT = 4096
+#: Frontier cells (team states × layers × automaton states × anchors) one anchored batch holds.
+ANCHOR_BATCH_CELLS = 1 << 23
+
+
+def _tensor_anchored(
+    problem: ProductProblem, mv: TensorMoves, out: list[list[tuple[int, int, np.ndarray]]], anchors: np.ndarray,
+    d0f: np.ndarray, n_states: int, n_edges: int,
+) -> LassoSolution | NoLasso:
+    r"""Generalized acceptance on tensors, every candidate entry at once, by anchoring the cycles.
+
+    Every accepting closed walk collects mark ``s`` (the mark whose edges enter the fewest reachable
+    states, ``anchors``: ``(Q, (n,)*N)`` bool), so it passes through an anchor ``h``; cut there and at its
+    entry ``x``, it is a walk ``x -> h`` collecting marks ``M1`` and a walk ``h -> x`` collecting ``M2``
+    with ``M1 | M2 = full``. Hence (exact, unit moves)::
+
+        C(x) = min over anchors h, M1 of  B_h(M1, x) + min over M2 ⊇ full \ M1 of D_h(M2, x)
+
+    ``D_h(M, y)``: the least moves from ``(0, h)`` to ``(M, y)`` in the layered product (forward BFS);
+    ``B_h(M, y)``: the least moves of a walk ``y -> h`` whose marks are ``M`` (backward BFS from
+    ``(0, h)``, a reversed edge with marks ``m`` going from layer ``M'`` to ``M' | m``: the union of a
+    walk's marks does not depend on the order). ``x = h`` is the walk ``D_h(full, h)`` (at least one
+    move). All anchors of a batch are searched at once: frontiers ``(L, Q, B) + (n,)*N``, one batched image
+    (forward) and pre-image (backward) per level (pre-images of unions: the masked states of every edge
+    into the same layer and automaton state are joined first). A lasso through an anchor ``h``, ``x = h``,
+    bounds the optimum from above as soon as ``(full, h)`` is reached; a pair not seen by level ``k`` of
+    both searches costs at least ``β · (k + 1)``, so the search stops there. Ties: the least total, then
+    the least prefix, then the lowest product index ``x``, then the lowest anchor.
+    """
+    team = problem.team
+    Q = problem.Q
+    K = problem.num_sets
+    L = 1 << K
+    full = problem.full_mask
+    beta = problem.beta
+    T = team.T
+    shape = team.shape
+    qs, ts = np.nonzero(anchors.reshape(Q, -1))
+    aidx = np.sort(ts * Q + qs)  # anchors by product index
+    d0 = np.where(d0f >= 0, d0f, np.inf).astype(float)  # (Q, T)
+    chunk = max(1, ANCHOR_BATCH_CELLS // (T * L * Q))
+    ub = np.inf
+    lb_cycle = np.full((Q, T), np.inf)  # a lower bound on every state's C(x), over all batches
+    best: tuple[float, float, int, int] | None = None
+    best_dist: tuple[np.ndarray, np.ndarray] | None = None
+
+    def mapped(X: np.ndarray, fn: _SetMap) -> np.ndarray:
+        """``fn`` on every nonempty set of the stack ``X`` (``(L, Q, B) + (n,)*N``), at once."""
+        flat = X.reshape(-1, T)
+        nz = np.flatnonzero(flat.any(axis=1))
+        outp = np.zeros_like(flat)
+        if len(nz):
+            outp[nz] = fn(flat[nz].reshape(len(nz), *shape)).reshape(len(nz), T)
+        return outp.reshape(X.shape)
+
+    def forward(F: np.ndarray) -> np.ndarray:
+        img = mapped(F, mv.image)
+        NF = np.zeros_like(F)
+        for q in range(Q):
+            for q2, m, tgt in out[q]:
+                for M in range(L):
+                    NF[M | m, q2] |= img[M, q] & tgt
+        return NF
+
+    def backward(G: np.ndarray) -> np.ndarray:
+        U = np.zeros_like(G)
+        for q in range(Q):
+            for q2, m, tgt in out[q]:
+                for M in range(L):
+                    U[M | m, q] |= G[M, q2] & tgt
+        return mapped(U, mv.preimage)
+
+    for lo in range(0, len(aidx), chunk):
+        part = aidx[lo : lo + chunk]
+        B = len(part)
+        cols = np.arange(B)
+        F = np.zeros((L, Q, B, T), dtype=bool)
+        F[0, part % Q, cols, part // Q] = True
+        F = F.reshape(L, Q, B, *shape)
+        G = F.copy()
+        df = np.where(F, 0, -1).astype(np.int32)
+        db = df.copy()
+        k = 0
+        while (F.any() or G.any()) and beta * (k + 1) < ub:
+            k += 1
+            if F.any():
+                F = forward(F) & (df < 0)
+                df[F] = k
+            if G.any():
+                G = backward(G) & (db < 0)
+                db[G] = k
+            back_home = df.reshape(L, Q, B, T)[full, part % Q, cols, part // Q]
+            hit = back_home > 0
+            if hit.any():
+                ub = min(ub, float((d0[part % Q, part // Q] + beta * back_home)[hit].min()))
+        Dn = np.where(df >= 0, df, np.inf).reshape(L, Q, B, T)
+        Bn = np.where(db >= 0, db, np.inf).reshape(L, Q, B, T)
+        for i in range(K):  # superset closure: Dn[M] = least moves collecting at least M
+            for M in range(L):
+                if not (M >> i) & 1:
+                    np.minimum(Dn[M], Dn[M | 1 << i], out=Dn[M])
+        C = np.min([Bn[M1] + Dn[full & ~M1] for M1 in range(L)], axis=0)  # (Q, B, T)
+        b_of = np.argmin(C, axis=1)  # (Q, T): the first (lowest) anchor among ties
+        Cx = np.take_along_axis(C, b_of[:, None, :], axis=1)[:, 0, :]  # (Q, T)
+        # exact where both searches ran out; else a pair not seen has at least k + 1 moves
+        np.minimum(lb_cycle, Cx if not (F.any() or G.any()) else np.minimum(Cx, k + 1), out=lb_cycle)
+        total = d0 + beta * Cx
+        if not np.isfinite(total).any():
+            continue
+        x_all = np.arange(T)[None, :] * Q + np.arange(Q)[:, None]  # (Q, T) product indices
+        order = np.lexsort((x_all.ravel(), d0.ravel(), total.ravel()))
+        q, t = divmod(int(order[0]), T)
+        cand = (float(total[q, t]), float(d0[q, t]), t * Q + q, lo + int(b_of[q, t]))
+        if best is None or cand < best:
+            best = cand
+            b = int(b_of[q, t])
+            best_dist = (df.reshape(L, Q, B, T)[:, :, b, :].copy(), db.reshape(L, Q, B, T)[:, :, b, :].copy())
+    if best is None or best_dist is None:
+        return NoLasso(int(anchors.sum()), n_states, n_edges, "tensor")
+    x = best[2]
+    df1, db1 = best_dist  # (L, Q, T) each
+    Dn = np.where(df1 >= 0, df1, np.inf)
+    Bn = np.where(db1 >= 0, db1, np.inf)
+    tx, qx = divmod(x, Q)
+    # the split: M1 (walk x -> h) and M2 ⊇ full \ M1 (walk h -> x), least sum, lowest masks on ties
+    pairs = [(Bn[M1, qx, tx] + Dn[M2, qx, tx], M1, M2) for M1 in range(L) for M2 in range(L) if full == M1 | M2]
+    _, M1, M2 = min(pairs)
+    # walk x -> h along the backward distances (down to (0, h))
+    part1: list[int] = []
+    M, p, want = M1, x, int(db1[M1, qx, tx])
+    while want > 0:
+        part1.append(p)
+        found = None
+        for p2, m in sorted(_marked_successors(problem, p)):
+            for M0 in range(L):
+                if M0 | m == M and db1[M0, p2 % Q, p2 // Q] == want - 1:
+                    found = (M0, p2)
+                    break
+            if found is not None:
+                break
+        if found is None:  # pragma: no cover - BFS layers guarantee a successor
+            raise RuntimeError("broken backward BFS layers")
+        M, p = found
+        want -= 1
+    # walk h -> x back along the forward distances from (M2, x) to (0, h)
+    part2: list[int] = []
+    M, p, want = M2, x, int(df1[M2, qx, tx])
+    while want > 0:
+        found = None
+        for p0, m in sorted(_marked_predecessors(problem, p)):
+            for M0 in range(L):
+                if M0 | m == M and df1[M0, p0 % Q, p0 // Q] == want - 1:
+                    found = (M0, p0)
+                    break
+            if found is not None:
+                break
+        if found is None:  # pragma: no cover - BFS layers guarantee a predecessor
+            raise RuntimeError("broken forward BFS layers")
+        M, p = found
+        part2.append(p)
+        want -= 1
+    part2.reverse()  # h, ..., the state before x
+    prefix = _walk_back(problem, d0f, x)
+    sol = _finish(problem, prefix, part1 + part2, n_states, n_edges, len(aidx), "tensor")
+    sol.costs = (d0.T.ravel(), np.maximum(lb_cycle, 1.0).T.ravel())  # flat t · Q + q, for the lap search
+    return sol
+
+
+def _marked_successors(problem: ProductProblem, p: int) -> list[tuple[int, int]]:
+    """``(p2, mask)`` for every product edge ``p -> p2`` (generalized acceptance)."""
+    Q = problem.Q
+    t, q = divmod(p, Q)
+    out = []
+    for t2 in problem.team.moves_from(t):
+        v = problem.team.valuation_ids[t2]
+        for q2 in range(Q):
+            for m in problem.marks[v, q, q2]:
+                if m >= 0:
+                    out.append((t2 * Q + q2, int(m)))
+    return out
 
 
 def _marked_predecessors(problem: ProductProblem, p: int) -> list[tuple[int, int]]:
