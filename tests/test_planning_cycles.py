@@ -206,3 +206,45 @@ def test_decompose_plans_without_cycles_at_the_brute_force_cost():
     assert plan.stats["optimal"]
     assert plan.cost == pytest.approx(want)
     _check(plan, nb)
+
+
+# -- the anchored generalized tensor search ----------------------------------------------------------------------
+
+
+def test_anchored_tensor_search_equals_the_per_candidate_search_and_the_explicit_engine(monkeypatch):
+    """The anchored search (every candidate's cycle cost at once) against the per-candidate search it
+    replaces (forced with ``ANCHOR_LIMIT = 0``) and the explicit engine (scipy Dijkstra per candidate), on
+    coupled formulas with one-state and multi-state TGBAs (the last one with the lap search, which takes
+    the anchored search's cycle costs as its bound)."""
+    import hiercon_mj.planning.search as search
+
+    cases = [
+        (3, 3, ("c22",), {"c11": "a", "c13": "b", "c33": "c"}, "G F (a_1 & b_2) & G F (b_1 & a_2) & G F c_3",
+         ("c12", "c21", "c32")),
+        (3, 4, (), {"c11": "a", "c12": "a", "c34": "b", "c23": "d"},
+         "G F a_1 & G F a_2 & G(a_1 -> (a_1 U (!a_1 U a_2))) & G(a_2 -> (a_2 U (!a_2 U a_1))) & G F b_1 & G !d",
+         ("c33", "c13")),
+        (2, 4, (), {"c11": "a", "c24": "b", "c14": "c"}, "G F (a_1 & b_2) & G F (b_1 & a_2) & F G !c_1",
+         ("c12", "c23")),
+    ]
+    for rows, cols, obstacles, labels, f, start in cases:
+        ws = grid_workspace(rows, cols, labels=labels, obstacles=obstacles)
+        names = [f"r{i + 1}" for i in range(len(start))]
+        anchored = Planner(ws, names, f, engine="tensor").plan(start)
+        assert anchored.stats["candidates_checked"] >= 1
+        explicit = Planner(ws, names, f, engine="explicit").plan(start)
+        with monkeypatch.context() as m:
+            m.setattr(search, "ANCHOR_LIMIT", 0)
+            per_candidate = Planner(ws, names, f, engine="tensor").plan(start)
+        assert anchored.cost == per_candidate.cost == explicit.cost, f
+        assert anchored.stats["lap_search"] == {**per_candidate.stats["lap_search"],
+                                                "candidates": anchored.stats["lap_search"]["candidates"],
+                                                "checked": anchored.stats["lap_search"]["checked"]}
+        nb = {c: [c, *ws_neighbours] for c, ws_neighbours in _neighbours(Planner(ws, names, f)).items()}
+        _check(anchored, nb)
+        again = Planner(ws, names, f, engine="tensor").plan(start)
+        assert (again.team_prefix, again.team_suffix) == (anchored.team_prefix, anchored.team_suffix)
+
+
+def _neighbours(planner) -> dict[str, list[str]]:
+    return {c: [d for d in planner.s3.successors(c) if d != c] for c in planner.s3.nodes}

@@ -177,5 +177,8 @@ def test_bench_planning_quick_runs():
 
     res = run_benchmark("planning", quick=True)
     assert res.median_ms > 0 and res.baseline_median_ms > 0
-    assert [r["robots"] for r in res.rows] == [1, 1, 2, 3]
-    assert all(r["gap"] == 0.0 and r["lower_bound"] == r["cost"] and r["grid"] == "4x5" for r in res.rows[1:])
+    assert [r["robots"] for r in res.rows] == [1, 1, 2, 3, 3, 2]
+    assert all(r["gap"] == 0.0 and r["lower_bound"] == r["cost"] and r["grid"] == "4x5" for r in res.rows[1:4])
+    # the coupled shapes of issue 32: exact (tensor engine), planned twice to the same plan
+    assert [r["grid"] for r in res.rows[4:]] == ["5x5", "4x6"]
+    assert all(r["engine"] == "tensor" and r["gap"] == 0.0 and len(r["plan_hash"]) == 10 for r in res.rows[4:])

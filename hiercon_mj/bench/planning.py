@@ -10,11 +10,15 @@ automaton and search), ``cost``, ``lower_bound`` (proven, for every plan), ``gap
 - 1, 0 when exact), ``product_states`` (exact engines) and ``explicit_ms`` (the explicit engine on the same
 problem, up to 3 robots). Each team row runs in a child process capped at 120 s. The default run has the
 rows that finish in about a minute; ``HIERCON_BENCH_FULL=1`` adds every team size up to 10 on every grid.
+Then the coupled shapes of issue 32 (:data:`COUPLED`, every mode): three robots swapping sides on a 5 × 5
+grid with a wall (a one-state TGBA with three marks), two robots alternating visits on 4 × 6 (a 5-state
+TGBA, with the lap search), planned twice (the plans must be equal) with the row's ``plan_hash``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 import time
 
@@ -155,9 +159,50 @@ def _team_row(rows: int, cols: int, n: int, with_explicit: bool) -> dict:
     return row
 
 
-def _child(queue: object, args: tuple) -> None:
+#: Coupled team shapes (issue 32): name → (rows, cols, obstacles, labels, formula, start cells).
+COUPLED: dict[str, tuple[int, int, tuple[str, ...], dict[str, str], str, tuple[str, ...]]] = {
+    "swap sides, 3 robots, 5x5 with a wall": (
+        5, 5, ("c23", "c33", "c43"), {"c11": "a", "c15": "b", "c51": "c", "c55": "o"},
+        "G F (a_1 & b_2) & G F (b_1 & a_2) & G F c_3 & G !o", ("c12", "c14", "c31"),
+    ),
+    "alternate visits, 2 robots, 4x6": (
+        4, 6, (), {"c11": "a", "c12": "a", "c46": "b", "c36": "b", "c23": "d", "c33": "d"},
+        "G F a_1 & G F a_2 & G(a_1 -> (a_1 U (!a_1 U a_2))) & G(a_2 -> (a_2 U (!a_2 U a_1))) & G F b_1 & G !d",
+        ("c44", "c14"),
+    ),
+}
+
+
+def plan_hash(plan: object) -> str:
+    """A short digest of a plan's team prefix and cycle (equal plans, equal hashes)."""
+    text = repr((list(plan.team_prefix), list(plan.team_suffix)))  # type: ignore[attr-defined]
+    return hashlib.sha256(text.encode()).hexdigest()[:10]
+
+
+def coupled_row(name: str) -> dict:
+    """One :data:`COUPLED` row: the default engine's plan, twice (``RuntimeError`` if the plans differ)."""
+    rows, cols, obstacles, labels, formula, start = COUPLED[name]
+    t0 = time.perf_counter()
+    workspace = grid_workspace(rows, cols, labels=labels, obstacles=obstacles)
+    names = [f"r{i + 1}" for i in range(len(start))]
+    planner = Planner(workspace, names, formula)
+    plan = planner.plan(start)
+    total = (time.perf_counter() - t0) * 1e3
+    again = Planner(workspace, names, formula).plan(start)
+    if plan_hash(again) != plan_hash(plan):
+        raise RuntimeError(f"{name}: two plans of the same problem differ")
+    return {
+        "case": f"coupled: {name} ({formula})", "robots": len(start), "grid": f"{rows}x{cols}",
+        "engine": plan.stats["engine"], "time_ms": plan.stats["time_ms"], "total_ms": total, "cost": plan.cost,
+        "lower_bound": plan.stats["lower_bound"], "gap": plan.stats["gap"],
+        "product_states": plan.stats["product_states"], "automaton_states": plan.stats["automaton_states"],
+        "explicit_ms": None, "plan_hash": plan_hash(plan),
+    }
+
+
+def _child(queue: object, fn: object, args: tuple) -> None:
     try:
-        queue.put(("ok", _team_row(*args)))  # type: ignore[attr-defined]
+        queue.put(("ok", fn(*args)))  # type: ignore[attr-defined, operator]
     except Exception as exc:  # reported in the row, the benchmark goes on
         queue.put(("error", f"{type(exc).__name__}: {exc}"))  # type: ignore[attr-defined]
 
@@ -168,7 +213,7 @@ def _capped_row(rows: int, cols: int, n: int, *, with_explicit: bool, cap_s: flo
 
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
-    proc = ctx.Process(target=_child, args=(queue, (rows, cols, n, with_explicit)))
+    proc = ctx.Process(target=_child, args=(queue, _team_row, (rows, cols, n, with_explicit)))
     t0 = time.perf_counter()
     proc.start()
     try:
@@ -205,6 +250,7 @@ def _team_rows(quick: bool) -> list[dict]:
                 rows.append(_team_row(r, c, n, n <= 2))
             else:
                 rows.append(_capped_row(r, c, n, with_explicit=n <= 3, cap_s=120.0))
+    rows.extend(coupled_row(name) for name in COUPLED)
     return rows
 
 
@@ -219,5 +265,5 @@ def run(*, quick: bool = False) -> BenchResult:
         rows=rows,
         baseline="thesis-style: full product as networkx DiGraph + nx shortest paths",
         extra={"goal_single_robot_ms": 2.0, "goal_three_robots_4x5_ms": 50.0, "goal_ten_robots_10x10_ms": 10000.0,
-               "goal_gap": 0.05},
+               "goal_gap": 0.05, "goal_coupled_three_robots_5x5_ms": 100.0},
     )
