@@ -219,6 +219,9 @@ def test_anchored_tensor_search_equals_the_per_candidate_search_and_the_explicit
     import hiercon_mj.planning.search as search
 
     cases = [
+        # one robot in a corridor a - c - b from b: both halves of the cycle pass c (a mark met twice, so
+        # the split needs the superset closure of the forward distances)
+        (1, 3, (), {"c11": "a", "c12": "c", "c13": "b"}, "G F a_1 & G F b_1 & G F c_1", ("c13",)),
         (3, 3, ("c22",), {"c11": "a", "c13": "b", "c33": "c"}, "G F (a_1 & b_2) & G F (b_1 & a_2) & G F c_3",
          ("c12", "c21", "c32")),
         (3, 4, (), {"c11": "a", "c12": "a", "c34": "b", "c23": "d"},
