@@ -592,7 +592,8 @@ class TensorMoves:
     disjoint cycles are exactly the permutations. The moves with at least one following cycle are
     ``Σ_σ (-1)^(c(σ)+1) · |moves with σ's cycles|`` (``c``: its non-trivial cycles), and a term is a
     permutation of the source's axes times the off-diagonal adjacency on consecutive members, the other
-    robots moving freely. ``R! - 1`` terms (3 robots: 5; 4 robots: 23); swaps alone are the
+    robots moving freely. ``R! - 1`` terms at most (3 robots: 5; 4 robots: 23), fewer where S3 cannot close
+    a cycle of some length (on a grid, no odd one: 3 robots 3 terms, 4 robots 15); swaps alone are the
     transpositions and their products.
     """
 
@@ -608,11 +609,18 @@ class TensorMoves:
         #: (σ, sign): every permutation of the robots but the identity, with (-1)^(cycles + 1)
         self.terms: list[tuple[tuple[int, ...], float]] = []
         if team.forbid_swaps:
+            # a following cycle of k robots needs a closed walk of k moves between different cells: drop the
+            # permutations with a cycle length S3 cannot close (trace(W^k) = 0; a grid has no odd cycles)
+            Wk = np.eye(team.n)
+            closes = {}
+            for k in range(1, R + 1):
+                Wk = Wk @ W
+                closes[k] = float(np.trace(Wk)) > 0.5
             for perm in itertools.permutations(range(R)):
-                moved = [i for i in range(R) if perm[i] != i]
-                if not moved:
+                lengths = _cycle_lengths(perm)
+                if not lengths or not all(closes[k] for k in lengths):
                     continue
-                self.terms.append((perm, 1.0 if _cycle_count(perm) % 2 == 1 else -1.0))
+                self.terms.append((perm, 1.0 if len(lengths) % 2 == 1 else -1.0))
 
     def _dilate(self, X: np.ndarray, axes: list[int], M: np.ndarray) -> np.ndarray:
         if not axes:
@@ -677,19 +685,20 @@ class TensorMoves:
         return self._count(Y, self.A, self.W.T) > 0.5
 
 
-def _cycle_count(perm: tuple[int, ...]) -> int:
-    """Non-trivial cycles of a permutation (tuple: ``i -> perm[i]``)."""
+def _cycle_lengths(perm: tuple[int, ...]) -> list[int]:
+    """Lengths of the non-trivial cycles of a permutation (tuple: ``i -> perm[i]``)."""
     seen = [False] * len(perm)
-    count = 0
+    out = []
     for i in range(len(perm)):
         if seen[i] or perm[i] == i:
             continue
-        count += 1
-        j = i
+        k, j = 0, i
         while not seen[j]:
             seen[j] = True
             j = perm[j]
-    return count
+            k += 1
+        out.append(k)
+    return out
 
 
 def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | NoLasso:
