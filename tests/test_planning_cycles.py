@@ -233,19 +233,21 @@ def test_anchored_tensor_search_equals_the_per_candidate_search_and_the_explicit
     for rows, cols, obstacles, labels, f, start in cases:
         ws = grid_workspace(rows, cols, labels=labels, obstacles=obstacles)
         names = [f"r{i + 1}" for i in range(len(start))]
-        anchored = Planner(ws, names, f, engine="tensor").plan(start)
-        assert anchored.stats["candidates_checked"] >= 1
+        with monkeypatch.context() as m:
+            m.setattr(search, "ANCHOR_FACTOR", -1.0)  # hand over after the first candidate, always
+            anchored = Planner(ws, names, f, engine="tensor").plan(start)
+            again = Planner(ws, names, f, engine="tensor").plan(start)
+        default = Planner(ws, names, f, engine="tensor").plan(start)
         explicit = Planner(ws, names, f, engine="explicit").plan(start)
         with monkeypatch.context() as m:
             m.setattr(search, "ANCHOR_LIMIT", 0)
             per_candidate = Planner(ws, names, f, engine="tensor").plan(start)
-        assert anchored.cost == per_candidate.cost == explicit.cost, f
+        assert anchored.cost == per_candidate.cost == explicit.cost == default.cost, f
         assert anchored.stats["lap_search"] == {**per_candidate.stats["lap_search"],
                                                 "candidates": anchored.stats["lap_search"]["candidates"],
                                                 "checked": anchored.stats["lap_search"]["checked"]}
         nb = {c: [c, *ws_neighbours] for c, ws_neighbours in _neighbours(Planner(ws, names, f)).items()}
         _check(anchored, nb)
-        again = Planner(ws, names, f, engine="tensor").plan(start)
         assert (again.team_prefix, again.team_suffix) == (anchored.team_prefix, anchored.team_suffix)
 
 

@@ -863,8 +863,7 @@ def _tensor_generalized(
         return NoLasso(0, n_states, n_edges, "tensor")
     n_acc = int(heads.any(axis=0).sum())
     sizes = heads.reshape(K, -1).sum(axis=1)
-    if int(sizes.min()) <= ANCHOR_LIMIT:
-        return _tensor_anchored(problem, mv, out, heads[int(np.argmin(sizes))], d0f, n_states, n_edges)
+    n_anchors = int(sizes.min()) if int(sizes.min()) <= ANCHOR_LIMIT else -1
     to = np.array([bfs(heads[i], back).reshape(-1) for i in range(K)], dtype=float)
     frm = np.array([bfs(heads[i], step).reshape(-1) for i in range(K)], dtype=float)
     to[to < 0] = np.inf
@@ -913,6 +912,13 @@ def _tensor_generalized(
             total = d0f[q, t] + beta * hit
             if total < best:
                 best, best_x, best_k = total, x, hit
+        if checked == 1 and n_anchors > 0:
+            # more candidates left below the first lasso's cost than anchors: the anchored search does
+            # every candidate at once (one batched BFS level per anchor batch, not one per candidate)
+            left = int((lb[qs[order], ts[order]] < best).sum()) - 1
+            if left > ANCHOR_FACTOR * n_anchors:
+                return _tensor_anchored(problem, mv, out, heads[int(np.argmin(sizes))], d0f, n_states, n_edges,
+                                        ub=best)
     if best_x < 0:
         return NoLasso(n_acc, n_states, n_edges, "tensor")
     x = best_x
@@ -940,16 +946,18 @@ def _tensor_generalized(
     return _finish(problem, prefix, path, n_states, n_edges, checked, "tensor")
 
 
-#: The generalized tensor search anchors its cycles at the states entered by the rarest mark's edges when
-#: there are at most this many of them (:func:`_tensor_anchored`); else one search per candidate entry.
+#: The generalized tensor search may anchor its cycles at the states entered by the rarest mark's edges
+#: when there are at most this many of them (:func:`_tensor_anchored`); else one search per candidate entry.
 ANCHOR_LIMIT = 4096
+#: ... and does once more than this many anchors' worth of candidates are left after the first candidate.
+ANCHOR_FACTOR = 1.0
 #: Frontier cells (team states × layers × automaton states × anchors) one anchored batch holds.
 ANCHOR_BATCH_CELLS = 1 << 23
 
 
 def _tensor_anchored(
     problem: ProductProblem, mv: TensorMoves, out: list[list[tuple[int, int, np.ndarray]]], anchors: np.ndarray,
-    d0f: np.ndarray, n_states: int, n_edges: int,
+    d0f: np.ndarray, n_states: int, n_edges: int, *, ub: float = np.inf,
 ) -> LassoSolution | NoLasso:
     r"""Generalized acceptance on tensors, every candidate entry at once, by anchoring the cycles.
 
@@ -967,9 +975,11 @@ def _tensor_anchored(
     move). All anchors of a batch are searched at once: frontiers ``(L, Q, B) + (n,)*N``, one batched image
     (forward) and pre-image (backward) per level (pre-images of unions: the masked states of every edge
     into the same layer and automaton state are joined first). A lasso through an anchor ``h``, ``x = h``,
-    bounds the optimum from above as soon as ``(full, h)`` is reached; a pair not seen by level ``k`` of
-    both searches costs at least ``β · (k + 1)``, so the search stops there. Ties: the least total, then
-    the least prefix, then the lowest product index ``x``, then the lowest anchor.
+    bounds the optimum from above as soon as ``(full, h)`` is reached (``ub``: a lasso's cost known before,
+    e.g. the per-candidate search's first); a pair not seen by level ``k`` of both searches costs at least
+    ``β · (k + 1)``, so the search stops once that exceeds the bound. Ties: the least total, then the least
+    prefix, then the lowest product index ``x``, then the lowest anchor. :func:`_tensor_generalized` hands
+    over to it when, after its first candidate, more candidates than anchors are left below that cost.
     """
     team = problem.team
     Q = problem.Q
@@ -983,7 +993,6 @@ def _tensor_anchored(
     aidx = np.sort(ts * Q + qs)  # anchors by product index
     d0 = np.where(d0f >= 0, d0f, np.inf).astype(float)  # (Q, T)
     chunk = max(1, ANCHOR_BATCH_CELLS // (T * L * Q))
-    ub = np.inf
     lb_cycle = np.full((Q, T), np.inf)  # a lower bound on every state's C(x), over all batches
     best: tuple[float, float, int, int] | None = None
     best_dist: tuple[np.ndarray, np.ndarray] | None = None
@@ -1025,7 +1034,7 @@ def _tensor_anchored(
         df = np.where(F, 0, -1).astype(np.int32)
         db = df.copy()
         k = 0
-        while (F.any() or G.any()) and beta * (k + 1) < ub:
+        while (F.any() or G.any()) and beta * (k + 1) <= ub + 1e-9:
             k += 1
             if F.any():
                 F = forward(F) & (df < 0)
