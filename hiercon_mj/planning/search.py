@@ -81,6 +81,7 @@ with state-based and with generalized acceptance:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 from collections.abc import Callable
@@ -702,7 +703,26 @@ def _cycle_lengths(perm: tuple[int, ...]) -> list[int]:
 
 
 def solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | NoLasso:
-    """Optimal lasso for unit move costs by breadth-first search on boolean tensors (no edge lists)."""
+    """Optimal lasso for unit move costs by breadth-first search on boolean tensors (no edge lists).
+
+    Runs with one BLAS thread: its GEMMs are small ((n, n) by (n, rest)), and a threaded BLAS on a busy
+    machine spins (on 2 loaded cores, a 100 x 100 float32 product took 49 ms with 2 OpenBLAS threads and
+    0.024 ms with one; the 2-robot 10 x 10 bench row 12.9 s against 0.11 s).
+    """
+    with _one_blas_thread():
+        return _solve_tensor(problem, init)
+
+
+def _one_blas_thread() -> contextlib.AbstractContextManager[object]:
+    """BLAS limited to one thread where ``threadpoolctl`` is installed (a project dependency), else a no-op."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - an environment installed before the dependency
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _solve_tensor(problem: ProductProblem, init: list[int]) -> LassoSolution | NoLasso:
     if problem.cost != "moves":
         raise ValueError("the tensor engine needs cost = 'moves'")
     if problem.team.forbid_swaps and not problem.team.forbid_collisions:
