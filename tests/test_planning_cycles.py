@@ -219,8 +219,8 @@ def test_anchored_tensor_search_equals_the_per_candidate_search_and_the_explicit
     import hiercon_mj.planning.search as search
 
     cases = [
-        # one robot in a corridor a - c - b from b: both halves of the cycle pass c (a mark met twice, so
-        # the split needs the superset closure of the forward distances)
+        # one robot in a corridor a - c - b from b: both halves of the cycle pass c (a mark met twice; with
+        # the anchor at a the split needs the superset closure, with the anchor at b it does not)
         (1, 3, (), {"c11": "a", "c12": "c", "c13": "b"}, "G F a_1 & G F b_1 & G F c_1", ("c13",)),
         (3, 3, ("c22",), {"c11": "a", "c13": "b", "c33": "c"}, "G F (a_1 & b_2) & G F (b_1 & a_2) & G F c_3",
          ("c12", "c21", "c32")),
