@@ -99,6 +99,54 @@ def _thesis_rows(quick: bool) -> tuple[dict, float, float]:
     return row, median(t_ours), median(t_base)
 
 
+#: The set-up instance of issue 30: one robot on a 10 × 10 grid (0.25 m cells), four ``G F`` goals at the
+#: corners, the middle layer's transition filter on (the MPC defaults), as ``hiercon plan`` builds it.
+SETUP_GOALS = {"c1_1": "a", "c1_10": "b", "c10_10": "c", "c10_1": "d"}
+SETUP_FORMULA = "G F a & G F b & G F c & G F d"
+
+
+def _setup_row(quick: bool) -> dict:
+    """``hiercon plan``'s path for :data:`SETUP_GOALS` in this process: ``setup_ms`` (workspace, sets from
+    the disk cache, S3, automaton: :func:`~hiercon_mj.runtime.setup.planner_for`), ``start_ms`` (the start
+    cell), ``time_ms`` (the plan), ``total_ms``; medians of wall ms and of CPU ms (``*_cpu_ms``,
+    ``time.process_time``) over repetitions after one warm-up (which fills the set cache)."""
+    from hiercon_mj.experiment import experiment_from_dict
+    from hiercon_mj.runtime.setup import planner_for
+
+    exp = experiment_from_dict({
+        "name": "setup_10x10_gf4",
+        "workspace": {"type": "grid", "rows": 10, "cols": 10, "labels": dict(SETUP_GOALS)},
+        "spec": {"formula": SETUP_FORMULA},
+        "robots": [{"name": "elisa1", "start": [1.3, 1.3]}],
+    })
+    wall: dict[str, list[float]] = {k: [] for k in ("setup_ms", "start_ms", "time_ms", "total_ms")}
+    cpu: dict[str, list[float]] = {k: [] for k in wall}
+    plan = None
+    for k in range(6 if quick else 21):
+        w0, c0 = time.perf_counter(), time.process_time()
+        planner = planner_for(exp)
+        w1, c1 = time.perf_counter(), time.process_time()
+        start = planner.experiment_start(exp)
+        w2, c2 = time.perf_counter(), time.process_time()
+        plan = planner.plan(start)
+        w3, c3 = time.perf_counter(), time.process_time()
+        if k == 0:
+            continue  # warm-up: imports, the set cache
+        for out, (a, b_, c, d) in ((wall, (w0, w1, w2, w3)), (cpu, (c0, c1, c2, c3))):
+            out["setup_ms"].append(1e3 * (b_ - a))
+            out["start_ms"].append(1e3 * (c - b_))
+            out["time_ms"].append(1e3 * (d - c))
+            out["total_ms"].append(1e3 * (d - a))
+    assert plan is not None
+    return {
+        "case": "set-up: 1 robot, 10x10 grid, G F a & G F b & G F c & G F d, transition filter on",
+        "robots": 1, "grid": "10x10", "engine": plan.stats["engine"], "cost": plan.cost,
+        "product_states": plan.stats["product_states"],
+        **{k: median(v) for k, v in wall.items()},
+        **{k.replace("_ms", "_cpu_ms"): median(v) for k, v in cpu.items()},
+    }
+
+
 def team_layout(rows: int, cols: int, n: int) -> tuple[dict[str, str], tuple[str, ...], str]:
     """Labels, start cells and the coupled formula of the ``n``-robot team benchmark on a grid.
 
@@ -211,7 +259,7 @@ def _team_rows(quick: bool) -> list[dict]:
 def run(*, quick: bool = False) -> BenchResult:
     """Run the planning benchmark (``quick``: fewer repetitions, teams up to 3)."""
     thesis_row, ours_ms, base_ms = _thesis_rows(quick)
-    rows = [thesis_row, *_team_rows(quick)]
+    rows = [thesis_row, _setup_row(quick), *_team_rows(quick)]
     return BenchResult(
         name="planning",
         median_ms=ours_ms,

@@ -29,16 +29,24 @@ def build_s3(
     for c in workspace.cells:
         g.add_node(c.name, label=c.label, center=c.center)
     names = workspace.names
-    lo = {c.name: c.vertices.min(axis=0) for c in workspace.cells}
-    hi = {c.name: c.vertices.max(axis=0) for c in workspace.cells}
+    n = len(names)
+    lo = np.array([c.vertices.min(axis=0) for c in workspace.cells])
+    hi = np.array([c.vertices.max(axis=0) for c in workspace.cells])
+    # bounding boxes apart cannot touch (skips the geometry for most pairs): one broadcast over every pair
+    near = ~(np.any(lo[:, None, :] > hi[None, :, :] + 1e-9, axis=2) | np.any(lo[None, :, :] > hi[:, None, :] + 1e-9,
+                                                                             axis=2))
+    ii, jj = np.nonzero(np.triu(near, k=1))  # row-major: the pairs (i < j) in the order of a double loop
+    if corners:
+        linked = [workspace.touching(names[i], names[j]) for i, j in zip(ii, jj, strict=True)]
+    else:
+        linked = workspace.share_edges(ii, jj)
+    neighbours: list[list[int]] = [[] for _ in range(n)]
+    for i, j, ok in zip(ii.tolist(), jj.tolist(), linked, strict=True):
+        if ok:
+            neighbours[i].append(j)
     for i, a in enumerate(names):
-        for b in names[i:]:
-            if a != b:
-                # bounding boxes apart: cannot touch (skips the LP for most pairs)
-                if np.any(lo[a] > hi[b] + 1e-9) or np.any(lo[b] > hi[a] + 1e-9):
-                    continue
-                if not (workspace.touching(a, b) if corners else workspace.shares_edge(a, b)):
-                    continue
+        for j in (i, *neighbours[i]):
+            b = names[j]
             d = float(np.linalg.norm(workspace.cell(a).center - workspace.cell(b).center))
             for u, v in ((a, b), (b, a)) if a != b else ((a, a),):
                 if transition_filter is None or transition_filter(u, v):

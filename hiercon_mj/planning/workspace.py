@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 
@@ -30,6 +31,11 @@ from hiercon_mj.planning.config import WorkspaceConfig
 GEOM_TOL = 1e-9
 #: Areas below this [m²] count as zero (overlaps, gaps, cells outside the region).
 AREA_TOL = 1e-10
+
+
+def _next(v: np.ndarray) -> np.ndarray:
+    """``np.roll(v, -1, axis=0)`` (each vertex's successor), without ``roll``'s overhead."""
+    return np.concatenate((v[1:], v[:1]))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -61,7 +67,7 @@ class Cell:
         """``(2,)`` area centroid [m]."""
         v = self.vertices
         x, y = v[:, 0], v[:, 1]
-        xs, ys = np.roll(x, -1), np.roll(y, -1)
+        xs, ys = _next(x), _next(y)
         cross = x * ys - xs * y
         area = cross.sum() / 2.0
         return np.array([((x + xs) * cross).sum(), ((y + ys) * cross).sum()]) / (6.0 * area)
@@ -70,12 +76,33 @@ class Cell:
     def area(self) -> float:
         """Area [m²]."""
         v = self.vertices
-        return float(0.5 * abs(np.dot(v[:, 0], np.roll(v[:, 1], -1)) - np.dot(v[:, 1], np.roll(v[:, 0], -1))))
+        return float(0.5 * abs(np.dot(v[:, 0], _next(v[:, 1])) - np.dot(v[:, 1], _next(v[:, 0]))))
+
+    @cached_property
+    def halfplanes(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(A (k, 2), b (k,))``: one half-plane ``a · x <= b`` per edge, ``a`` the unit outward normal [m].
+
+        Closed form from the vertices (either orientation), no hull computation: what :meth:`contains`
+        tests (``polytope``, built by the polytope package's quickhull, costs about 2 ms per cell)."""
+        v = self.vertices
+        e = _next(v) - v
+        sign = 1.0 if self.signed_area > 0 else -1.0  # counter-clockwise: the outward normal is (ey, -ex)
+        n = sign * np.column_stack([e[:, 1], -e[:, 0]])
+        length = np.hypot(n[:, 0], n[:, 1])
+        keep = length > 0
+        A = n[keep] / length[keep, None]
+        return A, np.einsum("ij,ij->i", A, v[keep])
+
+    @cached_property
+    def signed_area(self) -> float:
+        """Shoelace area [m²], positive for counter-clockwise vertices."""
+        v = self.vertices
+        return float(0.5 * (np.dot(v[:, 0], _next(v[:, 1])) - np.dot(v[:, 1], _next(v[:, 0]))))
 
     def contains(self, point: Sequence[float], *, tol: float = GEOM_TOL) -> bool:
-        """Whether ``point`` (x, y) [m] lies in the closed cell (within ``tol`` m)."""
-        p = self.polytope
-        return bool(np.all(p.A @ np.asarray(point, dtype=float) <= p.b + tol))
+        """Whether ``point`` (x, y) [m] lies in the closed cell (within ``tol`` m of every edge's line)."""
+        A, b = self.halfplanes
+        return bool(np.all(A @ np.asarray(point, dtype=float) <= b + tol))
 
     def __repr__(self) -> str:
         return f"Cell({self.name!r}, label={self.label!r})"
@@ -121,9 +148,10 @@ class Workspace:
         if not cells:
             raise WorkspaceError("a workspace needs at least one cell")
         names = [c.name for c in cells]
-        for n in names:
-            if names.count(n) > 1:
-                raise WorkspaceError(f"cell name {n!r} is used twice")
+        if len(set(names)) < len(names):
+            counts = Counter(names)
+            n = next(n for n in names if counts[n] > 1)
+            raise WorkspaceError(f"cell name {n!r} is used twice")
         for c in cells:
             if c.label is not None:
                 _check_label(c.label, f"the label of cell {c.name!r}")
@@ -144,22 +172,33 @@ class Workspace:
         self._check_partition()
 
     def _check_partition(self) -> None:
+        """Cells inside the region, pairwise disjoint interiors, no gap (shapely's vectorised functions: one
+        call per test over every cell or candidate pair; the first violation in cell order is reported)."""
         polys = [c.polygon for c in self.cells]
-        for c, p in zip(self.cells, polys, strict=True):
-            out = p.difference(self.shape).area
-            if out > AREA_TOL:
-                pt = p.difference(self.shape).representative_point()
-                raise WorkspaceError(
-                    f"cell {c.name!r} leaves the workspace region (or lies in a hole): {out:.3g} m² of it is"
-                    f" outside, e.g. at ({pt.x:.4g}, {pt.y:.4g})"
-                )
+        arr = np.empty(len(polys), dtype=object)
+        arr[:] = polys
+        outside = shapely.area(shapely.difference(arr, self.shape))
+        for k in np.flatnonzero(outside > AREA_TOL)[:1]:
+            c, out = self.cells[k], float(outside[k])
+            pt = polys[k].difference(self.shape).representative_point()
+            raise WorkspaceError(
+                f"cell {c.name!r} leaves the workspace region (or lies in a hole): {out:.3g} m² of it is"
+                f" outside, e.g. at ({pt.x:.4g}, {pt.y:.4g})"
+            )
         tree = shapely.STRtree(polys)
-        for i, j in zip(*tree.query(polys, predicate="intersects"), strict=True):
-            if i < j:
-                inter = polys[i].intersection(polys[j]).area
-                if inter > AREA_TOL:
-                    a, b = self.cells[i], self.cells[j]
-                    raise WorkspaceError(f"cells {a.name!r} and {b.name!r} overlap (shared area {inter:.3g} m²)")
+        qi, qj = tree.query(polys, predicate="intersects")
+        pair = qi < qj
+        qi, qj = qi[pair], qj[pair]
+        inter = shapely.intersection(arr[qi], arr[qj])
+        shared = shapely.area(inter)
+        for k in np.flatnonzero(shared > AREA_TOL)[:1]:
+            a, b = self.cells[qi[k]], self.cells[qj[k]]
+            raise WorkspaceError(f"cells {a.name!r} and {b.name!r} overlap (shared area {float(shared[k]):.3g} m²)")
+        # (i, j) with i < j → (length [m], area [m²]) of the two cells' intersection, for every pair that meets
+        # (what :meth:`share_edges` asks, computed here once)
+        self._contacts: dict[tuple[int, int], tuple[float, float]] = dict(zip(
+            zip(qi.tolist(), qj.tolist(), strict=True),
+            zip(shapely.length(inter).tolist(), shared.tolist(), strict=True), strict=True))
         covered = sum(p.area for p in polys)
         if covered < self.shape.area - max(AREA_TOL, 1e-9 * self.shape.area):
             gap = self.shape.difference(shapely.union_all(polys))
@@ -185,6 +224,15 @@ class Workspace:
         """Whether cells ``a`` and ``b`` share a boundary segment of positive length (more than ``tol`` m)."""
         inter = self.cell(a).polygon.intersection(self.cell(b).polygon)
         return bool(inter.length > tol) and inter.area <= AREA_TOL
+
+    def share_edges(self, first: Sequence[int], second: Sequence[int], *, tol: float = GEOM_TOL) -> list[bool]:
+        """:meth:`shares_edge` for the cell pairs ``(cells[first[k]], cells[second[k]])`` (indices in cell
+        order), from the intersections the partition check computed (shapely, once per pair that meets)."""
+        out = []
+        for i, j in zip(first, second, strict=True):
+            length, area = self._contacts.get((int(i), int(j)) if i < j else (int(j), int(i)), (0.0, 0.0))
+            out.append(length > tol and area <= AREA_TOL)
+        return out
 
     # -- queries ---------------------------------------------------------------------------------------
     @property

@@ -22,6 +22,7 @@ T, N, v_max, dv_max, δ and the source of this package. The cache folder is ``ca
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -30,6 +31,7 @@ import tempfile
 import time
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polytope as pc
@@ -41,8 +43,10 @@ from hiercon_mj.sets.invariant import maximal_invariant
 from hiercon_mj.sets.params import SetParams, SetParamsLike
 from hiercon_mj.sets.reach import check_inclusion
 
-#: Bump when the cached format changes (the source hash covers algorithm changes).
-CACHE_FORMAT = 1
+#: Bump when the cached format changes (the source hash covers algorithm changes). 2: every cell's
+#: H-representations packed into four arrays with row offsets (format 1: four arrays per cell, which
+#: ``numpy.load`` parses one header at a time: 400 members, ~0.1 s, for a 10 × 10 grid).
+CACHE_FORMAT = 2
 
 log = logging.getLogger("hiercon_mj.sets")
 
@@ -56,7 +60,9 @@ def default_cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "hiercon_mj"
 
 
+@functools.lru_cache(maxsize=1)
 def _source_hash() -> str:
+    """SHA-256 of the set code's sources (read once per process)."""
     h = hashlib.sha256()
     here = Path(__file__).parent
     for name in _SOURCES:
@@ -413,12 +419,14 @@ def _transitions(workspace: Workspace, cfg: SetParams, eroded: dict[str, HPoly],
 def _save(file: Path, sets: WorkspaceSets) -> None:
     """Atomic write (temp file in the same folder, then rename); a failure to write is logged, not fatal
     (the sets are correct either way; only the next run has to recompute them)."""
+    names = sets.workspace.names
     arrays: dict[str, np.ndarray] = {}
-    for n in sets.workspace.names:
-        arrays[f"eA:{n}"], arrays[f"eb:{n}"] = sets._eroded[n]
-        arrays[f"iA:{n}"], arrays[f"ib:{n}"] = sets._invariant[n]
+    for tag, hreps in (("e", sets._eroded), ("i", sets._invariant)):
+        A, b, off = _pack([hreps[n] for n in names])
+        arrays[f"{tag}A"], arrays[f"{tag}b"], arrays[f"{tag}off"] = A, b, off
     meta = {
         "key": sets.key,
+        "names": list(names),
         "methods": sets.methods,
         "transitions": [[a, b, t.feasible, t.reason] for (a, b), t in sets.transitions.items()],
         "compute_time_s": sets.compute_time_s,
@@ -437,25 +445,69 @@ def _save(file: Path, sets: WorkspaceSets) -> None:
         log.warning("could not write the set cache %s: %s (the sets will be recomputed next time)", file, exc)
 
 
+def _pack(hreps: list[HPoly]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A (Σm, d), b (Σm,), offsets (n + 1,))``: the H-representations stacked, cell k's rows at
+    ``offsets[k]:offsets[k + 1]``."""
+    off = np.zeros(len(hreps) + 1, dtype=np.int64)
+    off[1:] = np.cumsum([len(b) for _, b in hreps])
+    return np.concatenate([A for A, _ in hreps]), np.concatenate([b for _, b in hreps]), off
+
+
+def _unpack(A: np.ndarray, b: np.ndarray, off: np.ndarray, names: list[str]) -> dict[str, HPoly]:
+    """The inverse of :func:`_pack` (read-only views into ``A`` and ``b``)."""
+    if len(off) != len(names) + 1 or off[0] != 0 or off[-1] != len(b) or len(A) != len(b):
+        raise ValueError(f"packed H-representations: offsets {off.tolist()} do not fit {len(b)} rows")
+    A.flags.writeable = False
+    b.flags.writeable = False
+    return {n: (A[off[k]:off[k + 1]], b[off[k]:off[k + 1]]) for k, n in enumerate(names)}
+
+
+#: The sets read from disk in this process: (file, key) → (file's (mtime_ns, size), eroded, invariant,
+#: methods, transitions, compute_time_s). A pure function of the file's bytes (the key names everything
+#: they depend on); an entry counts only while the file's modification time and size are unchanged.
+_READ: dict[tuple[str, str], tuple[tuple[int, int], Any]] = {}
+_READ_MAX = 8
+
+
 def _load(file: Path, workspace: Workspace, cfg: SetParams, key: str) -> WorkspaceSets | None:
     """The cached sets, or ``None`` when the file is missing, unreadable, or for another key."""
-    if not file.is_file():
+    try:
+        st = file.stat()
+    except OSError:
         return None
+    stamp = (st.st_mtime_ns, st.st_size)
+    memo = _READ.get((str(file), key))
+    parts = memo[1] if memo is not None and memo[0] == stamp else _read(file, key)
+    if parts is None:
+        return None
+    _READ.pop((str(file), key), None)
+    _READ[(str(file), key)] = (stamp, parts)
+    while len(_READ) > _READ_MAX:
+        _READ.pop(next(iter(_READ)))
+    eroded, invariant, methods, transitions, compute_time_s = parts
+    if set(methods) != set(workspace.names):
+        return None
+    return WorkspaceSets(workspace, cfg, dict(eroded), dict(invariant), dict(methods), dict(transitions),
+                         compute_time_s=compute_time_s, from_cache=True, key=key)
+
+
+def _read(file: Path, key: str) -> tuple[Any, ...] | None:
+    """``(eroded, invariant, methods, transitions, compute_time_s)`` from ``file``, or ``None`` when it is
+    unreadable or for another key."""
     try:
         with np.load(file, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
             if meta["key"] != key:
                 return None
-            eroded = {n: (data[f"eA:{n}"], data[f"eb:{n}"]) for n in workspace.names}
-            invariant = {n: (data[f"iA:{n}"], data[f"ib:{n}"]) for n in workspace.names}
+            names = [str(n) for n in meta["names"]]
+            eroded = _unpack(data["eA"], data["eb"], data["eoff"], names)
+            invariant = _unpack(data["iA"], data["ib"], data["ioff"], names)
         transitions = {(a, b): TransitionInfo(bool(ok), str(r)) for a, b, ok, r in meta["transitions"]}
         methods = {str(k): str(v) for k, v in meta["methods"].items()}
-        if set(methods) != set(workspace.names):
+        if set(methods) != set(names):
             return None
-        return WorkspaceSets(workspace, cfg, eroded, invariant, methods, transitions,
-                             compute_time_s=float(meta["compute_time_s"]), from_cache=True, key=key)
+        return eroded, invariant, methods, transitions, float(meta["compute_time_s"])
     except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
         # a corrupt, truncated or foreign file: recompute (and overwrite)
         log.info("set cache %s unreadable (%s: %s); recomputing", file, type(exc).__name__, exc)
         return None
-
