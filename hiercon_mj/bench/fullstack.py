@@ -32,6 +32,31 @@ On a shared machine the wall clock also counts the time the process waited for a
 ``rtf_logged_cpu``, ``bare_rtf_cpu``, ``overhead_cpu`` and ``overhead_logged_cpu`` are the same figures
 from the process's CPU time (every thread: the log's writer thread too) over the loop / the bare stepping.
 
+**CPU time of the loop's thread** (``*_thread``, issue 30): the figures to read on a busy machine. Each run
+kind is timed by ``time.thread_time`` on the thread that runs it (the loop's, the bare stepping's, the
+replay's: all the calling thread), so neither other processes nor the log's writer thread count; the
+writer's CPU is reported on its own, ``log_writer_us`` (process − loop thread CPU of the logged run, µs per
+tick): on an idle second core it runs beside the loop and does not slow it, which ``process_time`` would
+hide by adding it in. The rounds run every kind in turn (stack, logged, logged base, bare at rest,
+driving replay, driver loop, its replay, timed runs), ``repetitions`` times (5; ``quick``: 1); each ratio
+is taken within a round and reported as the median over rounds, ``spread`` holds its [min, max].
+Baselines: ``bare_rtf_thread`` (robots at rest, as ``bare_rtf``) and ``bare_driving_rtf_thread`` — the
+*driving* baseline: the warm-up run's own ``mj_step`` calls recorded (:func:`record_physics`: ``ctrl``
+and step count per call) and replayed open loop into bare MuJoCo (:func:`replay`, bit-identical ``qpos``),
+i.e. the physics of the robots as the stack drives them with no Python around it (``bare_driving_rtf``:
+the same by the wall clock). Ratios: ``overhead_thread`` / ``overhead_logged_thread`` /
+``overhead_logged_base_thread`` (against the robots at rest), ``overhead_driving_thread`` /
+``overhead_logged_driving_thread`` (against the driving baseline: the stack's own cost),
+``driving_physics_overhead_thread`` (driving / at rest: the part of every at-rest overhead that is physics),
+``foxglove_tables_cost_thread``, ``driver_overhead_thread`` (the driver loop / at rest),
+``layers_overhead_thread`` (stack / driver loop), ``timer_cost_thread`` (a thread-clock-timed logged run
+over the untimed one, −1). The floor in thread CPU: ``tick_us_thread`` (as ``tick_us``, plus
+``bare_driving``; ``floor_physics`` is the driver loop's own commands replayed, ``floor_python`` the rest),
+``stage_us_thread`` (a :class:`~hiercon_mj.runtime.timing.LoopTimer` on the thread clock; ``physics`` is
+the driving replay's CPU, the rest of the driver stays ``driver``), ``floor_overhead_thread``,
+``floor_physics_overhead_thread``, ``run_physics_overhead_thread`` (= driving / at rest) and
+``floor_layers_overhead_thread``.
+
 Where the time goes: ``time_fractions`` {physics, driver, sense, top, middle, bottom, monitors, log, other}
 are the shares of the loop's wall time of one more logged run per repetition, timed by a
 :class:`~hiercon_mj.runtime.timing.LoopTimer` (stages in :mod:`hiercon_mj.runtime.timing`; medians per
@@ -43,13 +68,17 @@ bare physics) against the number of robots (:func:`figure`).
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import mujoco
+import numpy as np
 
 from hiercon_mj.bench import BenchResult, median
 from hiercon_mj.experiment import Experiment
@@ -67,8 +96,108 @@ SCENARIOS: tuple[tuple[str, str, dict[str, object]], ...] = (
 )
 
 
-def _bare(exp: Experiment, components: Components, sim_s: float) -> tuple[float, float]:
-    """(wall s, CPU s) of bare mj_step over ``sim_s`` on the scenario's arena."""
+@dataclasses.dataclass
+class PhysicsRecording:
+    """Every ``mj_step`` call one run's MuJoCo driver made, to replay open loop into bare MuJoCo.
+
+    Attributes:
+        model: the run's compiled model (its knobs applied: what the driver stepped).
+        start: a copy of the run's ``MjData`` just before its first ``mj_step`` call.
+        ctrl: ``(calls, nu)`` the ``ctrl`` each call stepped with (the run's own wheel commands, after the
+            radio, latency, noise and clipping) [rad/s].
+        nstep: ``(calls,)`` physics steps per call.
+        qpos: ``(calls, nq)`` ``qpos`` after each call (what a replay must reproduce).
+    """
+
+    model: mujoco.MjModel
+    start: mujoco.MjData
+    ctrl: np.ndarray
+    nstep: np.ndarray
+    qpos: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        """Physics steps in all."""
+        return int(self.nstep.sum())
+
+
+class _StepRecorder:
+    """Stands in for the ``mujoco`` module inside :mod:`hiercon_mj.drivers.mujoco` while a run is recorded:
+    ``mj_step`` is the real one plus a copy of ``ctrl`` before and ``qpos`` after; everything else is
+    MuJoCo's own."""
+
+    def __init__(self) -> None:
+        self.model: mujoco.MjModel | None = None
+        self.start: mujoco.MjData | None = None
+        self.ctrl: list[np.ndarray] = []
+        self.nstep: list[int] = []
+        self.qpos: list[np.ndarray] = []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(mujoco, name)
+
+    def mj_step(self, m: mujoco.MjModel, d: mujoco.MjData, nstep: int = 1) -> None:
+        if self.model is None:
+            self.model, self.start = m, mujoco.MjData(m)
+            mujoco.mj_copyData(self.start, m, d)
+        elif m is not self.model:
+            raise RuntimeError("a recorded run stepped two models (one driver per recording)")
+        self.ctrl.append(d.ctrl.copy())
+        self.nstep.append(int(nstep))
+        mujoco.mj_step(m, d, nstep=nstep)
+        self.qpos.append(d.qpos.copy())
+
+
+@contextlib.contextmanager
+def record_physics() -> Iterator[list[PhysicsRecording]]:
+    """Record every ``mj_step`` call of the MuJoCo drivers run inside the block; the yielded list holds the
+    :class:`PhysicsRecording` once the block ends. Not for timed runs (each call copies ``ctrl`` and
+    ``qpos``)."""
+    from hiercon_mj.drivers import mujoco as driver_module
+
+    rec = _StepRecorder()
+    out: list[PhysicsRecording] = []
+    real = driver_module.mujoco
+    driver_module.mujoco = rec  # type: ignore[assignment]
+    try:
+        yield out
+    finally:
+        driver_module.mujoco = real
+    if rec.model is None or rec.start is None:
+        raise RuntimeError("nothing was recorded: no MuJoCo driver stepped inside record_physics()")
+    nu, nq = rec.model.nu, rec.model.nq
+    out.append(PhysicsRecording(rec.model, rec.start, np.array(rec.ctrl, dtype=float).reshape(-1, nu),
+                                np.array(rec.nstep, dtype=np.int64), np.array(rec.qpos, dtype=float).reshape(-1, nq)))
+
+
+def replay(rec: PhysicsRecording, *, keep_qpos: bool = False) -> tuple[float, float, np.ndarray | None]:
+    """(wall s, CPU s of this thread, ``(calls, nq)`` qpos after each call or ``None``) of the recorded wheel
+    commands replayed open loop into bare MuJoCo: from a copy of the recorded start, per call ``ctrl[:] =``
+    and one ``mj_step(nstep)`` — the physics of the robots as the run drove them, with no driver Python
+    (one ``ctrl`` write and one call per control interval). Same commands, same model, same start: the
+    same ``qpos`` bit for bit (``tests/test_bench_fullstack.py`` checks)."""
+    m = rec.model
+    d = mujoco.MjData(m)
+    mujoco.mj_copyData(d, m, rec.start)
+    ctrl, step = d.ctrl, mujoco.mj_step
+    rows, counts = list(rec.ctrl), rec.nstep.tolist()
+    out = np.empty_like(rec.qpos) if keep_qpos else None
+    t0, c0 = time.perf_counter(), time.thread_time()
+    if out is None:
+        for u, k in zip(rows, counts, strict=True):
+            ctrl[:] = u
+            step(m, d, nstep=k)
+    else:
+        for i, (u, k) in enumerate(zip(rows, counts, strict=True)):
+            ctrl[:] = u
+            step(m, d, nstep=k)
+            out[i] = d.qpos
+    return time.perf_counter() - t0, time.thread_time() - c0, out
+
+
+def _bare(exp: Experiment, components: Components, sim_s: float) -> tuple[float, float, float]:
+    """(wall s, process CPU s, thread CPU s) of bare mj_step over ``sim_s`` on the scenario's arena, the
+    robots at rest (mid-range controls)."""
     from hiercon_mj.runtime.setup import make_driver, start_poses
 
     drv = make_driver(exp, components.workspace, "mujoco")
@@ -78,19 +207,19 @@ def _bare(exp: Experiment, components: Components, sim_s: float) -> tuple[float,
         d.ctrl[:] = 0.5 * (m.actuator_ctrlrange[:, 0] + m.actuator_ctrlrange[:, 1]) if m.nu else 0.0
         nstep = max(1, round(sim_s / m.opt.timestep))
         chunk = 1000
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0, h0 = time.perf_counter(), time.process_time(), time.thread_time()
         done = 0
         while done < nstep:
             k = min(chunk, nstep - done)
             mujoco.mj_step(m, d, nstep=k)
             done += k
-        return time.perf_counter() - t0, time.process_time() - c0
+        return time.perf_counter() - t0, time.process_time() - c0, time.thread_time() - h0
     finally:
         drv.close()
 
 
-def _driver_only(exp: Experiment, components: Components, sim_s: float, period: float) -> tuple[float, float]:
-    """(wall s, s in ``mj_step``) of the driver alone over ``sim_s``: observe / command / wait_until every
+def _driver_only(exp: Experiment, components: Components, sim_s: float, period: float) -> tuple[float, float, float]:
+    """(wall s, s in ``mj_step``, thread CPU s) of the driver alone over ``sim_s``: observe / command / wait_until every
     ``period`` (what the loop asks of the driver, with constant wheel speeds and no layers: the minimal
     closed loop, the floor of the full stack); the physics part is MuJoCo's own step timer."""
     from hiercon_mj.drivers.base import WheelSpeeds
@@ -103,24 +232,23 @@ def _driver_only(exp: Experiment, components: Components, sim_s: float, period: 
         steps = round(sim_s / period)
         step_timer = drv.data.timer[int(mujoco.mjtTimer.mjTIMER_STEP)]
         p0 = float(step_timer.duration)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         for k in range(steps):
             drv.observe()
             drv.command(cmd)
             drv.wait_until((k + 1) * period)
-        wall = time.perf_counter() - t0
-        return wall, float(step_timer.duration) - p0
+        wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
+        return wall, float(step_timer.duration) - p0, cpu
     finally:
         drv.close()
 
 
 def _full(exp: Experiment, components: Components, *, log: bool, extras: bool = True,
-          timer: Any = None) -> tuple[float, float, str, float]:
-    """(simulated s, wall s of the loop, verdict, CPU s of the loop) of one full-stack run; ``extras = False``
+          timer: Any = None) -> tuple[float, float, str, float, float]:
+    """(simulated s, wall s of the loop, verdict, process CPU s of the loop, CPU s of the loop's thread) of
+    one full-stack run; ``extras = False``
     logs without the Foxglove topics (``run.foxglove``) and the sample tables (``run.tables``); ``timer``: a
     :class:`~hiercon_mj.runtime.timing.LoopTimer` splitting the loop's time into stages."""
-    import dataclasses
-
     from hiercon_mj.runtime.runner import run_experiment
 
     if not extras:
@@ -132,7 +260,8 @@ def _full(exp: Experiment, components: Components, *, log: bool, extras: bool = 
     else:
         res = run_experiment(exp, out_dir=None, components=components, figures=False, status=lambda line: None,
                              timer=timer)
-    return res.outcome.t_end, res.outcome.wall_s, res.outcome.verdict, res.outcome.cpu_s
+    o = res.outcome
+    return o.t_end, o.wall_s, o.verdict, o.cpu_s, o.thread_cpu_s
 
 
 #: the stages of the loop without the monitors and the log (what :func:`tick_budget`'s layers floor adds up)
@@ -173,89 +302,161 @@ def tick_budget(*, period: float, bare: tuple[float, float], floor: tuple[float,
             "floor_layers_overhead": layers_us / bare_us}
 
 
+def _ratios(rounds: list[dict[str, float]]) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """Median and [min, max] over the rounds of each per-round figure."""
+    keys = rounds[0].keys()
+    return ({k: median([r[k] for r in rounds]) for k in keys},
+            {k: [min(r[k] for r in rounds), max(r[k] for r in rounds)] for k in keys})
+
+
+def measure(name: str, exp: Experiment, *, reps: int) -> dict[str, Any]:
+    """One scenario's row (see the module docstring): ``reps`` interleaved rounds of every run kind.
+
+    ``exp`` is the scenario with its run options set (driver ``mujoco``, laps or duration)."""
+    from hiercon_mj.runtime.setup import build_components
+    from hiercon_mj.runtime.timing import STAGES, LoopTimer
+
+    if reps < 1:
+        raise ValueError(f"`reps` must be >= 1, got {reps!r}")
+    comps = build_components(exp)
+    period = float(exp.run.estimator_period or exp.sim.observation_period)
+    with record_physics() as recorded:  # warm-up, untimed: what the layers build lazily; the run's commands
+        sim_w, _, _, _, _ = _full(exp, comps, log=True)
+    driving = recorded[0]
+    with record_physics() as recorded:
+        _driver_only(exp, comps, sim_w, period)
+    floor_rec = recorded[0]
+    walls, walls_l, walls_b, bares, drivers, drivers_physics, walls_t = [], [], [], [], [], [], []
+    stage_s: dict[str, list[float]] = {k: [] for k in STAGES}
+    stage_c: dict[str, list[float]] = {k: [] for k in STAGES}
+    cpus, cpus_l, cpus_bare = [], [], []
+    fractions: dict[str, list[float]] = {k: [] for k in STAGES}
+    rounds: list[dict[str, float]] = []  # per round: loop-thread CPU s per simulated s of each run kind
+    drive_walls = []
+    for _ in range(reps):  # interleaved, so a load change on the machine hits all of them alike
+        sim_s, wall, verdict, cpu, th = _full(exp, comps, log=False)
+        sim_l, wall_l, _, cpu_l, th_l = _full(exp, comps, log=True)
+        sim_b, wall_b, _, _, th_b = _full(exp, comps, log=True, extras=False)
+        cpus.append(cpu / sim_s)
+        cpus_l.append(cpu_l / sim_l)
+        walls.append(wall)
+        walls_l.append(wall_l)
+        walls_b.append(wall_b)
+        bare_wall, bare_cpu, bare_th = _bare(exp, comps, sim_s)
+        bares.append(bare_wall)
+        cpus_bare.append(bare_cpu / sim_s)
+        drive_wall, drive_th, _ = replay(driving)
+        drive_walls.append(drive_wall)
+        drv_wall, drv_physics, drv_th = _driver_only(exp, comps, sim_s, period)
+        drivers.append(drv_wall)
+        drivers_physics.append(drv_physics)
+        _, floor_phys_th, _ = replay(floor_rec)
+        timer = LoopTimer()
+        sim_t, wall_t, _, _, _ = _full(exp, comps, log=True, timer=timer)
+        walls_t.append((wall_t / sim_t) / (wall_l / sim_l))
+        for k, v in timer.fractions().items():
+            fractions[k].append(v)
+        for k in STAGES:
+            stage_s[k].append(timer.seconds[k])
+        ctimer = LoopTimer(clock="thread")
+        ctimer.physics_s = drive_th  # the recorded run is this run (same seed, same commands: checked below)
+        sim_c, _, _, _, th_c = _full(exp, comps, log=True, timer=ctimer)
+        if abs(sim_c - sim_w) > 1e-9 or abs(sim_s - sim_w) > 1e-9:
+            raise RuntimeError(f"{name}: runs of one scenario differ in length ({sim_w} s recorded, {sim_s} s,"
+                               f" {sim_c} s): the replayed commands would not be this run's")
+        for k in STAGES:
+            stage_c[k].append(ctimer.seconds[k])
+        drive_sim = driving.steps * driving.model.opt.timestep
+        floor_sim = floor_rec.steps * floor_rec.model.opt.timestep
+        rounds.append({
+            "stack": th / sim_s, "stack_logged": th_l / sim_l, "stack_logged_base": th_b / sim_b,
+            "bare": bare_th / sim_s, "bare_driving": drive_th / drive_sim, "floor": drv_th / sim_s,
+            "floor_physics": floor_phys_th / floor_sim, "timed": th_c / sim_c,
+            "writer": (cpu_l - th_l) / sim_l,
+        })
+    wall, wall_l, wall_b = median(walls), median(walls_l), median(walls_b)
+    bare, drv = median(bares), median(drivers)
+    drive_wall = median(drive_walls) * sim_s / (driving.steps * driving.model.opt.timestep)
+    per_round = [{
+        "rtf_thread": 1.0 / r["stack"], "rtf_logged_thread": 1.0 / r["stack_logged"],
+        "rtf_logged_base_thread": 1.0 / r["stack_logged_base"], "bare_rtf_thread": 1.0 / r["bare"],
+        "bare_driving_rtf_thread": 1.0 / r["bare_driving"],
+        "overhead_thread": r["stack"] / r["bare"], "overhead_logged_thread": r["stack_logged"] / r["bare"],
+        "overhead_logged_base_thread": r["stack_logged_base"] / r["bare"],
+        "overhead_driving_thread": r["stack"] / r["bare_driving"],
+        "overhead_logged_driving_thread": r["stack_logged"] / r["bare_driving"],
+        "driving_physics_overhead_thread": r["bare_driving"] / r["bare"],
+        "foxglove_tables_cost_thread": r["stack_logged"] / r["stack_logged_base"] - 1.0,
+        "driver_overhead_thread": r["floor"] / r["bare"], "layers_overhead_thread": r["stack"] / r["floor"],
+        "timer_cost_thread": r["timed"] / r["stack_logged"] - 1.0,
+        "log_writer_us": 1e6 * r["writer"] * period,
+    } for r in rounds]
+    cpu_fields, spread = _ratios(per_round)
+    med = {k: median([r[k] for r in rounds]) for k in rounds[0]}
+    budget_thread = tick_budget(
+        period=period, bare=(med["bare"], 1.0), floor=(med["floor"], med["floor_physics"], 1.0),
+        stack=(med["stack"], 1.0), stack_logged=(med["stack_logged"], 1.0),
+        stages=({k: median(v) for k, v in stage_c.items()}, sim_c))
+    budget_thread["tick_us"]["bare_driving"] = 1e6 * med["bare_driving"] * period
+    budget_thread["run_physics_overhead"] = med["bare_driving"] / med["bare"]
+    return {
+        "scenario": name,
+        "robots": len(exp.robots),
+        "sim_s": sim_s,
+        "verdict": verdict,
+        "rtf": sim_s / wall,
+        "overhead": wall / bare,
+        "rtf_logged": sim_l / wall_l,
+        "overhead_logged": (wall_l / sim_l) / (bare / sim_s),
+        "rtf_logged_base": sim_b / wall_b,
+        "overhead_logged_base": (wall_b / sim_b) / (bare / sim_s),
+        "foxglove_tables_cost": (wall_l / sim_l) / (wall_b / sim_b) - 1.0,
+        "bare_rtf": sim_s / bare,
+        "bare_driving_rtf": sim_s / drive_wall,
+        "overhead_logged_driving": (wall_l / sim_l) / (drive_wall / sim_s),
+        "driver_overhead": drv / bare,
+        "layers_overhead": wall / drv,
+        "rtf_cpu": 1.0 / median(cpus),
+        "rtf_logged_cpu": 1.0 / median(cpus_l),
+        "bare_rtf_cpu": 1.0 / median(cpus_bare),
+        "overhead_cpu": median(cpus) / median(cpus_bare),
+        "overhead_logged_cpu": median(cpus_l) / median(cpus_bare),
+        **cpu_fields,
+        "spread": spread,
+        "time_fractions": {k: median(v) for k, v in fractions.items()},
+        **tick_budget(period=period, bare=(bare, sim_s), floor=(drv, median(drivers_physics), sim_s),
+                      stack=(wall, sim_s), stack_logged=(wall_l, sim_l),
+                      stages=({k: median(v) for k, v in stage_s.items()}, sim_t)),
+        **{f"{k}_thread": v for k, v in budget_thread.items()},
+        "timer_cost": median(walls_t) - 1.0,
+        "repetitions": reps,
+    }
+
+
 def run(*, quick: bool = False) -> BenchResult:
     """Full stack vs bare physics for each scenario (see the module docstring)."""
     from hiercon_mj.experiment import apply_overrides, load_experiment
     from hiercon_mj.resources import scenario_path
     from hiercon_mj.runtime.runner import with_run_options
-    from hiercon_mj.runtime.setup import build_components
-    from hiercon_mj.runtime.timing import STAGES, LoopTimer
 
     load0 = _load()
     rows = []
-    ours_ms, base_ms = [], []
-    reps = 1 if quick else 3
+    reps = 1 if quick else 5
     for name, file, overrides in SCENARIOS:
         exp = apply_overrides(load_experiment(scenario_path(file)), dict(overrides))
         exp = with_run_options(exp, driver="mujoco", duration=10.0) if quick else with_run_options(
             exp, driver="mujoco", laps=1)
-        comps = build_components(exp)
-        walls, walls_l, walls_b, bares, drivers, drivers_physics, walls_t = [], [], [], [], [], [], []
-        stage_s: dict[str, list[float]] = {k: [] for k in STAGES}
-        cpus, cpus_l, cpus_bare = [], [], []
-        fractions: dict[str, list[float]] = {k: [] for k in STAGES}
-        period = float(exp.run.estimator_period or exp.sim.observation_period)
-        _full(exp, comps, log=True)  # warm-up, untimed: what the layers build lazily on their first run
-        for _ in range(reps):  # interleaved, so a load change on the machine hits all of them alike
-            sim_s, wall, verdict, cpu = _full(exp, comps, log=False)
-            sim_l, wall_l, _, cpu_l = _full(exp, comps, log=True)
-            sim_b, wall_b, _, _ = _full(exp, comps, log=True, extras=False)
-            cpus.append(cpu / sim_s)
-            cpus_l.append(cpu_l / sim_l)
-            walls.append(wall)
-            walls_l.append(wall_l)
-            walls_b.append(wall_b)
-            bare_wall, bare_cpu = _bare(exp, comps, sim_s)
-            bares.append(bare_wall)
-            cpus_bare.append(bare_cpu / sim_s)
-            drv_wall, drv_physics = _driver_only(exp, comps, sim_s, period)
-            drivers.append(drv_wall)
-            drivers_physics.append(drv_physics)
-            timer = LoopTimer()
-            sim_t, wall_t, _, _ = _full(exp, comps, log=True, timer=timer)
-            walls_t.append((wall_t / sim_t) / (wall_l / sim_l))
-            for k, v in timer.fractions().items():
-                fractions[k].append(v)
-            for k in STAGES:
-                stage_s[k].append(timer.seconds[k])
-        wall, wall_l, wall_b = median(walls), median(walls_l), median(walls_b)
-        bare, drv = median(bares), median(drivers)
-        rows.append({
-            "scenario": name,
-            "robots": len(exp.robots),
-            "sim_s": sim_s,
-            "verdict": verdict,
-            "rtf": sim_s / wall,
-            "overhead": wall / bare,
-            "rtf_logged": sim_l / wall_l,
-            "overhead_logged": (wall_l / sim_l) / (bare / sim_s),
-            "rtf_logged_base": sim_b / wall_b,
-            "overhead_logged_base": (wall_b / sim_b) / (bare / sim_s),
-            "foxglove_tables_cost": (wall_l / sim_l) / (wall_b / sim_b) - 1.0,
-            "bare_rtf": sim_s / bare,
-            "driver_overhead": drv / bare,
-            "layers_overhead": wall / drv,
-            "rtf_cpu": 1.0 / median(cpus),
-            "rtf_logged_cpu": 1.0 / median(cpus_l),
-            "bare_rtf_cpu": 1.0 / median(cpus_bare),
-            "overhead_cpu": median(cpus) / median(cpus_bare),
-            "overhead_logged_cpu": median(cpus_l) / median(cpus_bare),
-            "time_fractions": {k: median(v) for k, v in fractions.items()},
-            **tick_budget(period=period, bare=(bare, sim_s), floor=(drv, median(drivers_physics), sim_s),
-                          stack=(wall, sim_s), stack_logged=(wall_l, sim_l),
-                          stages=({k: median(v) for k, v in stage_s.items()}, sim_t)),
-            "timer_cost": median(walls_t) - 1.0,
-            "repetitions": reps,
-        })
-        ours_ms.append(1e3 * wall / sim_s)
-        base_ms.append(1e3 * bare / sim_s)
+        rows.append(measure(name, exp, reps=reps))
+    first = rows[0]
     return BenchResult(
         name="fullstack",
-        median_ms=ours_ms[0],
-        baseline_median_ms=base_ms[0],
+        median_ms=1e3 / first["rtf"],
+        baseline_median_ms=1e3 / first["bare_rtf"],
         rows=rows,
         baseline="bare mujoco.mj_step on the same arena (ms of wall time per simulated second)",
-        extra={"unit": "wall ms per simulated second (thesis_ch7)", "load_average": [load0, _load()]},
+        extra={"unit": "wall ms per simulated second (thesis_ch7)", "load_average": [load0, _load()],
+               "clock": "ratios *_thread: CPU time of the loop's thread (time.thread_time); *_cpu: the process's"
+                        " CPU time; the others: wall clock"},
     )
 
 

@@ -80,6 +80,9 @@ class Outcome:
     #: CPU seconds of the process (every thread) over the loop: with ``wall_s``, what a loaded machine
     #: took away (``hiercon bench fullstack`` reports both)
     cpu_s: float = 0.0
+    #: CPU seconds of the loop's own thread over the loop (``time.thread_time``: not the log's writer thread,
+    #: not other processes; ``hiercon bench fullstack``'s ratios)
+    thread_cpu_s: float = 0.0
 
 
 class Hierarchy:
@@ -192,6 +195,7 @@ class Hierarchy:
         dt, mpc_every, tracker_every = rates.estimator, rates.mpc_every, rates.tracker_every
         wall0 = time.perf_counter()
         self._cpu0 = time.process_time()
+        self._tcpu0 = time.thread_time()
         next_status = wall0 + run.status_period if run.status_period > 0 else math.inf
         verdict, message, t, tick, ev = "completed", "", 0.0, 0, 0
         try:
@@ -233,9 +237,10 @@ class Hierarchy:
     def _finish(self, t: float, verdict: str, message: str, wall0: float) -> Outcome:
         self._safe_stop()
         self._t_end, self._wall = t, time.perf_counter() - wall0
+        self._tcpu = time.thread_time() - self._tcpu0  # read first: the process's window holds the thread's
         self._cpu = time.process_time() - self._cpu0
         if self.timer is not None:
-            self.timer.finish(self._wall)
+            self.timer.finish(self._wall, thread_cpu=self._tcpu)
         self.notify.end(t, verdict, message, self._wall)
         return self._outcome(verdict, message)
 
@@ -244,7 +249,8 @@ class Hierarchy:
         return Outcome(verdict, message, getattr(self, "_t_end", 0.0), getattr(self, "_wall", 0.0), self.laps,
                        self.steps, self.record, self.rates, self.has_truth,
                        top.plan if top is not None else self.c.plan, top.executor if top is not None else None,
-                       set(top.history_states) if top is not None else set(), getattr(self, "_cpu", 0.0))
+                       set(top.history_states) if top is not None else set(), getattr(self, "_cpu", 0.0),
+                       getattr(self, "_tcpu", 0.0))
 
     def partial_outcome(self, message: str) -> Outcome:
         """The :class:`Outcome` of a run that ended with an exception (verdict ``"error"``)."""

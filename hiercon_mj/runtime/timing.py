@@ -34,9 +34,23 @@ STAGES: tuple[str, ...] = ("physics", "driver", "sense", "top", "middle", "botto
 
 
 class LoopTimer:
-    """Exclusive wall time [s] per stage of one run (module docstring); :meth:`fractions` after the run."""
+    """Exclusive time [s] per stage of one run (module docstring); :meth:`fractions` after the run.
 
-    def __init__(self) -> None:
+    Args:
+        clock: ``"wall"`` (``time.perf_counter``, default) or ``"thread"`` (``time.thread_time``: CPU time of
+            the loop's thread, what a loaded machine does not distort; each timed call then costs two
+            thread-clock reads, about 0.2 µs each, instead of two wall-clock reads). With ``"thread"``,
+            MuJoCo's step timer (wall) cannot split the physics out of the driver: :attr:`physics_s`, when
+            set before the run ends, is that split (``hiercon bench fullstack`` sets it to the CPU time of
+            the same run's wheel commands replayed into bare MuJoCo); otherwise physics stays in ``driver``.
+    """
+
+    def __init__(self, clock: str = "wall") -> None:
+        if clock not in ("wall", "thread"):
+            raise ValueError(f"`clock` must be 'wall' or 'thread', got {clock!r}")
+        self.clock = clock
+        self._clock: Callable[[], float] = time.perf_counter if clock == "wall" else time.thread_time
+        self.physics_s: float | None = None
         self._acc: dict[str, float] = dict.fromkeys(STAGES, 0.0)  # what the wrappers add to
         self.seconds: dict[str, float] = self._acc  # frozen at finish (later calls, e.g. the log's close, don't count)
         self.calls: dict[str, int] = dict.fromkeys(STAGES, 0)
@@ -46,7 +60,7 @@ class LoopTimer:
 
     def wrap(self, fn: Callable[..., Any], stage: str) -> Callable[..., Any]:
         """``fn`` timed under ``stage`` (exclusive of the timed calls it makes)."""
-        seconds, calls, clock = self._acc, self.calls, time.perf_counter
+        seconds, calls, clock = self._acc, self.calls, self._clock
 
         def timed(*args: Any, **kwargs: Any) -> Any:
             saved = self._nested
@@ -90,13 +104,19 @@ class LoopTimer:
             s.solve = self.wrap(s.solve, "middle")
             s.control = self.wrap(s.control, "bottom")
 
-    def finish(self, wall: float) -> None:
-        """The loop's wall time ``wall`` [s]: split the physics out of the driver and the rest into ``other``."""
-        self.wall = float(wall)
+    def finish(self, wall: float, *, thread_cpu: float | None = None) -> None:
+        """The loop's wall time ``wall`` [s] (and its thread's CPU time ``thread_cpu`` [s], the total of a
+        ``"thread"`` clock): split the physics out of the driver and the rest into ``other``. :attr:`wall`
+        is the total in this timer's clock."""
+        if self.clock == "thread" and thread_cpu is None:
+            raise ValueError("a 'thread' LoopTimer needs the loop's thread CPU time (`thread_cpu`)")
+        self.wall = float(wall if self.clock == "wall" else thread_cpu)  # type: ignore[arg-type]
         self.seconds = dict(self._acc)
         physics = 0.0
         data = getattr(self._driver, "data", None)
-        if data is not None:
+        if self.clock == "thread":
+            physics = float(self.physics_s or 0.0)
+        elif data is not None:
             try:
                 import mujoco
 
