@@ -177,5 +177,11 @@ def test_bench_planning_quick_runs():
 
     res = run_benchmark("planning", quick=True)
     assert res.median_ms > 0 and res.baseline_median_ms > 0
-    assert [r["robots"] for r in res.rows] == [1, 1, 2, 3]
-    assert all(r["gap"] == 0.0 and r["lower_bound"] == r["cost"] and r["grid"] == "4x5" for r in res.rows[1:])
+    assert [r["robots"] for r in res.rows] == [1, 1, 2, 3, 1]
+    teams, setup = res.rows[1:-1], res.rows[-1]
+    assert all(r["gap"] == 0.0 and r["lower_bound"] == r["cost"] and r["grid"] == "4x5" for r in teams)
+    # the set-up row (issue 30): 1 robot on 10 x 10, four corner goals, from (1.3, 1.3) in c6_6. The cheapest
+    # cycle through the four corners is the border, 4 x 9 = 36 moves; the lasso's prefix joins it at the
+    # nearest border cell (c6_10 or c10_6: 4 moves); beta = 1
+    assert setup["grid"] == "10x10" and setup["cost"] == 4 + 36
+    assert setup["total_ms"] >= setup["setup_ms"] + setup["time_ms"] > 0 and setup["total_cpu_ms"] > 0

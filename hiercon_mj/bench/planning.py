@@ -259,7 +259,7 @@ def _team_rows(quick: bool) -> list[dict]:
 def run(*, quick: bool = False) -> BenchResult:
     """Run the planning benchmark (``quick``: fewer repetitions, teams up to 3)."""
     thesis_row, ours_ms, base_ms = _thesis_rows(quick)
-    rows = [thesis_row, _setup_row(quick), *_team_rows(quick)]
+    rows = [thesis_row, *_team_rows(quick), _setup_row(quick)]
     return BenchResult(
         name="planning",
         median_ms=ours_ms,
