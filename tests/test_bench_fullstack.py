@@ -90,3 +90,22 @@ def test_bad_settings_are_named():
         LoopTimer(clock="thread").finish(1.0)
     with pytest.raises(ValueError, match="`reps` must be >= 1, got 0"):
         measure("thesis_ch7", _exp("thesis_ch7", 1.0), reps=0)
+
+
+def test_thread_stages_take_the_clock_reads_back_out_in_proportion_to_the_calls():
+    from hiercon_mj.bench.fullstack import thread_stages
+
+    seconds = dict.fromkeys(STAGES, 0.0)
+    seconds.update(physics=1.0, driver=0.5, sense=0.3, log=0.6, other=0.1)
+    calls = dict.fromkeys(STAGES, 0)
+    calls.update(driver=300, sense=100, log=600)  # 1000 timed calls
+    # timed run 3.0 s of thread CPU, untimed 2.5 s: 0.5 s excess = 0.5 ms per call
+    out = thread_stages(seconds, calls, timed=3.0, untimed=2.5)
+    assert list(out) == list(STAGES)
+    assert out["physics"] == pytest.approx(1.0)  # not a timed call: untouched
+    assert out["driver"] == pytest.approx(0.5 - 0.15) and out["sense"] == pytest.approx(0.3 - 0.05)
+    assert out["log"] == pytest.approx(0.6 - 0.3)
+    assert out["other"] == pytest.approx(2.5 - (1.0 + 0.35 + 0.25 + 0.3))  # the rest of the untimed run
+    assert sum(out.values()) == pytest.approx(2.5)
+    # an untimed run slower than the timed one (noise): nothing is taken out
+    assert thread_stages(seconds, calls, timed=2.0, untimed=2.5)["log"] == pytest.approx(0.6)

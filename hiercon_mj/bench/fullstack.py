@@ -16,7 +16,7 @@ MCAP log written, as ``hiercon run`` does: with the Foxglove topics and the samp
 ``run.tables = "none"``), ``foxglove_tables_cost`` (their share: logged wall / base-logged wall - 1),
 ``bare_rtf``, ``driver_overhead`` (the MuJoCo driver alone, driven at the loop's period with constant
 commands / bare physics), ``layers_overhead`` (full stack / driver alone: what the hierarchy adds) and
-``repetitions`` (medians over interleaved repetitions: 3; ``quick``: 1). The floor (:func:`tick_budget`):
+``repetitions`` (medians over interleaved repetitions: 5; ``quick``: 1). The floor (:func:`tick_budget`):
 ``tick_us`` (µs per control tick of bare physics, the minimal closed loop — the driver alone — split into its
 ``mj_step`` time and its Python, and the full stack without / with the log), ``stage_us`` (the timed run's
 stages in µs per tick), ``floor_overhead`` (the minimal loop / bare physics: what no work on the layers can
@@ -50,7 +50,8 @@ the same by the wall clock). Ratios: ``overhead_thread`` / ``overhead_logged_thr
 ``driving_physics_overhead_thread`` (driving / at rest: the part of every at-rest overhead that is physics),
 ``foxglove_tables_cost_thread``, ``driver_overhead_thread`` (the driver loop / at rest),
 ``layers_overhead_thread`` (stack / driver loop), ``timer_cost_thread`` (a thread-clock-timed logged run
-over the untimed one, −1). The floor in thread CPU: ``tick_us_thread`` (as ``tick_us``, plus
+over the untimed one, −1; ``timer_call_us_thread``: that excess per timed call, µs, taken back out of the
+stages by :func:`thread_stages`). The floor in thread CPU: ``tick_us_thread`` (as ``tick_us``, plus
 ``bare_driving``; ``floor_physics`` is the driver loop's own commands replayed, ``floor_python`` the rest),
 ``stage_us_thread`` (a :class:`~hiercon_mj.runtime.timing.LoopTimer` on the thread clock; ``physics`` is
 the driving replay's CPU, the rest of the driver stays ``driver``), ``floor_overhead_thread``,
@@ -302,6 +303,20 @@ def tick_budget(*, period: float, bare: tuple[float, float], floor: tuple[float,
             "floor_layers_overhead": layers_us / bare_us}
 
 
+def thread_stages(seconds: dict[str, float], calls: dict[str, int], *, timed: float,
+                  untimed: float) -> dict[str, float]:
+    """A thread-clock :class:`~hiercon_mj.runtime.timing.LoopTimer`'s stage seconds less what its own clock
+    reads cost: a thread-CPU clock read is a system call (about 2.5 µs on a KVM guest, against 0.4 µs for
+    ``perf_counter``), so a timed run's thread CPU ``timed`` [s] exceeds the same run untimed, ``untimed``
+    [s]. That excess is charged to the stages in proportion to their timed calls (each call pays the same
+    two reads), and ``other`` is what remains of ``untimed``. Returns stage → seconds (none below 0)."""
+    excess = max(0.0, timed - untimed)
+    per_call = excess / max(1, sum(calls.values()))
+    out = {k: max(0.0, v - per_call * calls.get(k, 0)) for k, v in seconds.items() if k != "other"}
+    out["other"] = max(0.0, untimed - sum(out.values()))
+    return {k: out[k] for k in seconds}
+
+
 def _ratios(rounds: list[dict[str, float]]) -> tuple[dict[str, float], dict[str, list[float]]]:
     """Median and [min, max] over the rounds of each per-round figure."""
     keys = rounds[0].keys()
@@ -329,6 +344,7 @@ def measure(name: str, exp: Experiment, *, reps: int) -> dict[str, Any]:
     walls, walls_l, walls_b, bares, drivers, drivers_physics, walls_t = [], [], [], [], [], [], []
     stage_s: dict[str, list[float]] = {k: [] for k in STAGES}
     stage_c: dict[str, list[float]] = {k: [] for k in STAGES}
+    call_us: list[float] = []  # µs a thread-clock-timed call costs the timed run (its two clock reads)
     cpus, cpus_l, cpus_bare = [], [], []
     fractions: dict[str, list[float]] = {k: [] for k in STAGES}
     rounds: list[dict[str, float]] = []  # per round: loop-thread CPU s per simulated s of each run kind
@@ -364,8 +380,9 @@ def measure(name: str, exp: Experiment, *, reps: int) -> dict[str, Any]:
         if abs(sim_c - sim_w) > 1e-9 or abs(sim_s - sim_w) > 1e-9:
             raise RuntimeError(f"{name}: runs of one scenario differ in length ({sim_w} s recorded, {sim_s} s,"
                                f" {sim_c} s): the replayed commands would not be this run's")
-        for k in STAGES:
-            stage_c[k].append(ctimer.seconds[k])
+        for k, v in thread_stages(ctimer.seconds, ctimer.calls, timed=th_c, untimed=th_l).items():
+            stage_c[k].append(v)
+        call_us.append(1e6 * max(0.0, th_c - th_l) / max(1, sum(ctimer.calls.values())))
         drive_sim = driving.steps * driving.model.opt.timestep
         floor_sim = floor_rec.steps * floor_rec.model.opt.timestep
         rounds.append({
@@ -389,8 +406,11 @@ def measure(name: str, exp: Experiment, *, reps: int) -> dict[str, Any]:
         "foxglove_tables_cost_thread": r["stack_logged"] / r["stack_logged_base"] - 1.0,
         "driver_overhead_thread": r["floor"] / r["bare"], "layers_overhead_thread": r["stack"] / r["floor"],
         "timer_cost_thread": r["timed"] / r["stack_logged"] - 1.0,
+        "timer_call_us_thread": 0.0,
         "log_writer_us": 1e6 * r["writer"] * period,
     } for r in rounds]
+    for r, c in zip(per_round, call_us, strict=True):
+        r["timer_call_us_thread"] = c
     cpu_fields, spread = _ratios(per_round)
     med = {k: median([r[k] for r in rounds]) for k in rounds[0]}
     budget_thread = tick_budget(
