@@ -77,6 +77,7 @@ def _irregular_workspace() -> Workspace:
 def test_s3_matches_the_pairwise_reference_on_grids_regions_and_irregular_cells(corners):
     cases = [
         grid_workspace(10, 10, labels={"c1_1": "a", "c10_10": "b"}),
+        grid_workspace(17, 17),  # 289 cells: more than one block of 256 rows in build_s3's broadcast
         grid_workspace(4, 5, obstacles=("c23", "c34")),  # holes: the region is not the cells' hull
         workspace_from_config(WorkspaceConfig(type="cells", cells=L_CELLS, region=L_REGION)),
         _irregular_workspace(),

@@ -32,10 +32,17 @@ def build_s3(
     n = len(names)
     lo = np.array([c.vertices.min(axis=0) for c in workspace.cells])
     hi = np.array([c.vertices.max(axis=0) for c in workspace.cells])
-    # bounding boxes apart cannot touch (skips the geometry for most pairs): one broadcast over every pair
-    near = ~(np.any(lo[:, None, :] > hi[None, :, :] + 1e-9, axis=2) | np.any(lo[None, :, :] > hi[:, None, :] + 1e-9,
-                                                                             axis=2))
-    ii, jj = np.nonzero(np.triu(near, k=1))  # row-major: the pairs (i < j) in the order of a double loop
+    # bounding boxes apart cannot touch (skips the geometry for most pairs): broadcasts over blocks of rows;
+    # the pairs (i < j) come out row-major, the order of a double loop
+    pairs_i, pairs_j = [], []
+    for r0 in range(0, n, 256):
+        blo, bhi = lo[r0:r0 + 256, None, :], hi[r0:r0 + 256, None, :]
+        near = ~(np.any(blo > hi[None, :, :] + 1e-9, axis=2) | np.any(lo[None, :, :] > bhi + 1e-9, axis=2))
+        bi, bj = np.nonzero(np.triu(near, k=1 + r0))
+        pairs_i.append(bi + r0)
+        pairs_j.append(bj)
+    ii = np.concatenate(pairs_i) if pairs_i else np.zeros(0, dtype=int)
+    jj = np.concatenate(pairs_j) if pairs_j else np.zeros(0, dtype=int)
     if corners:
         linked = [workspace.touching(names[i], names[j]) for i, j in zip(ii, jj, strict=True)]
     else:
