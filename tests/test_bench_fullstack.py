@@ -92,20 +92,21 @@ def test_bad_settings_are_named():
         measure("thesis_ch7", _exp("thesis_ch7", 1.0), reps=0)
 
 
-def test_thread_stages_take_the_clock_reads_back_out_in_proportion_to_the_calls():
-    from hiercon_mj.bench.fullstack import thread_stages
+def test_thread_stages_take_the_timers_cost_back_out_per_call():
+    from hiercon_mj.bench.fullstack import thread_stages, timer_call_cost
 
     seconds = dict.fromkeys(STAGES, 0.0)
     seconds.update(physics=1.0, driver=0.5, sense=0.3, log=0.6, other=0.1)
     calls = dict.fromkeys(STAGES, 0)
-    calls.update(driver=300, sense=100, log=600)  # 1000 timed calls
-    # timed run 3.0 s of thread CPU, untimed 2.5 s: 0.5 s excess = 0.5 ms per call
-    out = thread_stages(seconds, calls, timed=3.0, untimed=2.5)
+    calls.update(driver=300, sense=100, log=600)
+    out = thread_stages(seconds, calls, per_call=5e-4, untimed=2.5)  # 0.5 ms per timed call
     assert list(out) == list(STAGES)
     assert out["physics"] == pytest.approx(1.0)  # not a timed call: untouched
     assert out["driver"] == pytest.approx(0.5 - 0.15) and out["sense"] == pytest.approx(0.3 - 0.05)
     assert out["log"] == pytest.approx(0.6 - 0.3)
     assert out["other"] == pytest.approx(2.5 - (1.0 + 0.35 + 0.25 + 0.3))  # the rest of the untimed run
     assert sum(out.values()) == pytest.approx(2.5)
-    # an untimed run slower than the timed one (noise): nothing is taken out
-    assert thread_stages(seconds, calls, timed=2.0, untimed=2.5)["log"] == pytest.approx(0.6)
+    assert thread_stages(seconds, calls, per_call=1.0, untimed=2.5)["log"] == 0.0  # never below 0
+    # a timed call costs at least the two thread-clock reads it makes (not a timing: a lower bound of 0
+    # and an upper bound far above any clock read, 1 ms)
+    assert 0.0 < timer_call_cost(calls=2000) < 1e-3

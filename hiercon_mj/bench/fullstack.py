@@ -50,8 +50,9 @@ the same by the wall clock). Ratios: ``overhead_thread`` / ``overhead_logged_thr
 ``driving_physics_overhead_thread`` (driving / at rest: the part of every at-rest overhead that is physics),
 ``foxglove_tables_cost_thread``, ``driver_overhead_thread`` (the driver loop / at rest),
 ``layers_overhead_thread`` (stack / driver loop), ``timer_cost_thread`` (a thread-clock-timed logged run
-over the untimed one, −1; ``timer_call_us_thread``: that excess per timed call, µs, taken back out of the
-stages by :func:`thread_stages`). The floor in thread CPU: ``tick_us_thread`` (as ``tick_us``, plus
+over the untimed one, −1; ``timer_call_us_thread``: what one timed call costs the thread clock, µs,
+measured by :func:`timer_call_cost` and taken back out of the stages by :func:`thread_stages`). The floor
+in thread CPU: ``tick_us_thread`` (as ``tick_us``, plus
 ``bare_driving``; ``floor_physics`` is the driver loop's own commands replayed, ``floor_python`` the rest),
 ``stage_us_thread`` (a :class:`~hiercon_mj.runtime.timing.LoopTimer` on the thread clock; ``physics`` is
 the driving replay's CPU, the rest of the driver stays ``driver``), ``floor_overhead_thread``,
@@ -303,15 +304,33 @@ def tick_budget(*, period: float, bare: tuple[float, float], floor: tuple[float,
             "floor_layers_overhead": layers_us / bare_us}
 
 
-def thread_stages(seconds: dict[str, float], calls: dict[str, int], *, timed: float,
+def timer_call_cost(*, calls: int = 20000) -> float:
+    """Thread CPU seconds one call timed by a ``"thread"`` :class:`~hiercon_mj.runtime.timing.LoopTimer`
+    costs beyond the call itself (its two thread-clock reads, each a system call: about 2.5 µs on a KVM
+    guest, against 0.4 µs for ``perf_counter``, and the wrapper's Python): ``calls`` wrapped no-op calls
+    less as many plain ones, on this thread, per call (0 at least)."""
+    from hiercon_mj.runtime.timing import LoopTimer
+
+    def noop() -> None:
+        return None
+
+    timed = LoopTimer(clock="thread").wrap(noop, "other")
+    c0 = time.thread_time()
+    for _ in range(calls):
+        timed()
+    c1 = time.thread_time()
+    for _ in range(calls):
+        noop()
+    c2 = time.thread_time()
+    return max(0.0, ((c1 - c0) - (c2 - c1)) / calls)
+
+
+def thread_stages(seconds: dict[str, float], calls: dict[str, int], *, per_call: float,
                   untimed: float) -> dict[str, float]:
-    """A thread-clock :class:`~hiercon_mj.runtime.timing.LoopTimer`'s stage seconds less what its own clock
-    reads cost: a thread-CPU clock read is a system call (about 2.5 µs on a KVM guest, against 0.4 µs for
-    ``perf_counter``), so a timed run's thread CPU ``timed`` [s] exceeds the same run untimed, ``untimed``
-    [s]. That excess is charged to the stages in proportion to their timed calls (each call pays the same
-    two reads), and ``other`` is what remains of ``untimed``. Returns stage → seconds (none below 0)."""
-    excess = max(0.0, timed - untimed)
-    per_call = excess / max(1, sum(calls.values()))
+    """A thread-clock :class:`~hiercon_mj.runtime.timing.LoopTimer`'s stage seconds less its own cost:
+    ``per_call`` [s] (:func:`timer_call_cost`) for each of a stage's timed calls; ``other`` is what remains
+    of ``untimed`` [s], the loop thread's CPU of the same run untimed. Returns stage → seconds (none below
+    0; approximate: part of a call's cost falls on the stage around it, charged here to the call's own)."""
     out = {k: max(0.0, v - per_call * calls.get(k, 0)) for k, v in seconds.items() if k != "other"}
     out["other"] = max(0.0, untimed - sum(out.values()))
     return {k: out[k] for k in seconds}
@@ -380,9 +399,10 @@ def measure(name: str, exp: Experiment, *, reps: int) -> dict[str, Any]:
         if abs(sim_c - sim_w) > 1e-9 or abs(sim_s - sim_w) > 1e-9:
             raise RuntimeError(f"{name}: runs of one scenario differ in length ({sim_w} s recorded, {sim_s} s,"
                                f" {sim_c} s): the replayed commands would not be this run's")
-        for k, v in thread_stages(ctimer.seconds, ctimer.calls, timed=th_c, untimed=th_l).items():
+        per_call = timer_call_cost()
+        for k, v in thread_stages(ctimer.seconds, ctimer.calls, per_call=per_call, untimed=th_l).items():
             stage_c[k].append(v)
-        call_us.append(1e6 * max(0.0, th_c - th_l) / max(1, sum(ctimer.calls.values())))
+        call_us.append(1e6 * per_call)
         drive_sim = driving.steps * driving.model.opt.timestep
         floor_sim = floor_rec.steps * floor_rec.model.opt.timestep
         rounds.append({
