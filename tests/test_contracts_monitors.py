@@ -59,6 +59,82 @@ def test_p1_first_violation_time_and_pieces() -> None:
     assert v2.first_violation_s == pytest.approx(2.51)  # the old piece still sees the jump before t = 3
 
 
+def _on_the_interpolation(tp: np.ndarray) -> np.ndarray:
+    """The plant exactly on T_T(x_m) of :func:`_mid` (x = 0.125 + 0.05 t, y = 0.125), ``(n, 2)``."""
+    return np.column_stack([0.125 + 0.05 * tp, np.full_like(tp, 0.125)])
+
+
+# P1 (monitors.py module docstring, "P1 (bottom layer)"): within δ of the linear interpolation everywhere and
+# within ε of each sample at t = kT. With ε < δ, a plant sample at t = kT that is between ε and δ off its
+# mid-level sample violates P1 only through the ε clause; the expected numbers are the planted offsets.
+EPS = 0.004
+
+
+def test_p1_an_excess_only_at_the_last_sample_is_a_violation() -> None:
+    tm, xm = _mid()  # samples at t = 0, 1, 2, 3, 4
+    tp = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    plant = _on_the_interpolation(tp)
+    plant[-1, 1] += 0.006  # 6 mm off at t = 4 = the last sample: ε = 4 mm < 6 mm < δ = 10 mm
+    v = check_p1(tp, plant, tm, xm, delta=DELTA, epsilon=EPS).verdict
+    assert not v.holds
+    assert v.first_violation_s == pytest.approx(4.0)
+    assert v.margin == pytest.approx(EPS - 0.006, abs=1e-12)
+    assert v.extra["max_sample_deviation"] == pytest.approx(0.006, abs=1e-12)
+    assert v.extra["max_deviation"] == pytest.approx(0.006, abs=1e-12)  # under δ: only ε is broken
+    # the same plant with the excess moved 0.5 s off the sample times is within δ and holds
+    plant2 = _on_the_interpolation(tp)
+    plant2[np.isclose(tp, 3.5), 1] += 0.006
+    v2 = check_p1(tp, plant2, tm, xm, delta=DELTA, epsilon=EPS).verdict
+    assert v2.holds and v2.margin == pytest.approx(min(DELTA - 0.006, EPS), abs=1e-12)
+
+
+def test_p1_samples_are_judged_against_epsilon_and_the_path_against_delta() -> None:
+    tm, xm = _mid()
+    tp = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    plant = _on_the_interpolation(tp)
+    plant[np.isclose(tp, 1.5), 0] += 0.009  # between samples: 9 mm < δ, allowed
+    plant[np.isclose(tp, 2.0), 1] -= 0.005  # at t = 2T: 5 mm > ε = 4 mm, a violation
+    v = check_p1(tp, plant, tm, xm, delta=DELTA, epsilon=EPS).verdict
+    assert not v.holds and v.first_violation_s == pytest.approx(2.0)
+    assert v.margin == pytest.approx(EPS - 0.005, abs=1e-12)
+    # a looser ε admits it; then the margin is δ's room at t = 1.5
+    v2 = check_p1(tp, plant, tm, xm, delta=DELTA, epsilon=0.0055).verdict
+    assert v2.holds and v2.margin == pytest.approx(min(DELTA - 0.009, 0.0055 - 0.005), abs=1e-12)
+    # and the path clause alone: 11 mm between samples breaks δ at that time
+    plant[np.isclose(tp, 1.5), 0] += 0.002
+    v3 = check_p1(tp, plant, tm, xm, delta=DELTA, epsilon=0.0055).verdict
+    assert not v3.holds and v3.first_violation_s == pytest.approx(1.5)
+    assert v3.margin == pytest.approx(DELTA - 0.011, abs=1e-12)
+
+
+def test_p1_the_closing_sample_of_each_piece_is_judged() -> None:
+    """A re-initialisation at t = 2 closes piece 0 with x_m's state there (``Recorder.reinit``) and starts
+    piece 1 3 mm away; the plant sample at t = 2 is judged against both samples at t = 2 (ε each), the path
+    after it against piece 1 (δ)."""
+    _, xm = _mid()
+    tp = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    shift = np.array([0.0, 0.003])
+    t2 = np.array([0.0, 1.0, 2.0, 2.0, 3.0, 4.0])
+    x2 = np.vstack([xm[:3], xm[2] + shift, xm[3] + shift, xm[4] + shift])
+    piece = np.array([0, 0, 0, 1, 1, 1])
+    plant = _on_the_interpolation(tp)
+    plant[tp > 2.0 + 1e-9] += shift  # after the re-initialisation the plant follows piece 1 exactly
+    at2 = np.isclose(tp, 2.0)
+    plant[at2] = xm[2] + [0.0, 0.0015]  # half-way: 1.5 mm from both samples at t = 2
+    holds = check_p1(tp, plant, t2, x2, piece, delta=DELTA, epsilon=EPS).verdict
+    assert holds.holds and holds.margin == pytest.approx(EPS - 0.0015, abs=1e-12)
+    plant[at2] = xm[2] + [0.0, 0.0065]  # 6.5 mm off piece 0's closing (last) sample, 3.5 mm off piece 1's
+    v = check_p1(tp, plant, t2, x2, piece, delta=DELTA, epsilon=EPS).verdict
+    assert not v.holds and v.first_violation_s == pytest.approx(2.0)
+    assert v.margin == pytest.approx(EPS - 0.0065, abs=1e-12)
+    # the path clause sees 3.5 mm (piece 1, the latest, judges t = 2): only piece 0's last sample is in excess
+    assert v.extra["max_deviation"] == pytest.approx(0.0035, abs=1e-12)
+    plant[at2] = xm[2] - [0.0, 0.0025]  # 2.5 mm off piece 0's sample, 5.5 mm off piece 1's first sample
+    v2 = check_p1(tp, plant, t2, x2, piece, delta=DELTA, epsilon=EPS).verdict
+    assert not v2.holds and v2.first_violation_s == pytest.approx(2.0)
+    assert v2.margin == pytest.approx(EPS - 0.0055, abs=1e-12)
+
+
 def _episode(points: list[tuple[float, float]], source: str = "c11", target: str = "c12",
              end: str = "completed") -> TransitionEpisode:
     pts = np.asarray(points, dtype=float)
