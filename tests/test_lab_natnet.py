@@ -157,6 +157,30 @@ def test_client_over_loopback_udp() -> None:
         server.close()
 
 
+@pytest.mark.parametrize(("clock_frequency", "extra", "age"), [
+    (10_000_000, 0.0, 0.05),  # (1_500_000 - 1_000_000) ticks / 10 MHz: transmit - mid-exposure = 50 ms
+    (10_000_000, 0.02, 0.07),  # plus the configured extra latency
+    (5_000_000, 0.0, 0.1),  # the same stamps at half the clock rate: twice the age
+    (0, 0.02, 0.02),  # a server that gives no clock rate: only the extra latency is known
+])
+def test_a_sample_is_dated_its_latency_before_its_receipt(clock_frequency: int, extra: float, age: float) -> None:
+    """``MocapFrame.latency`` = (transmit - mid-exposure) / clock rate, as mje-nz/python_natnet computes it
+    (``src/natnet/comms.py``, ``TimestampAndLatency._calculate``: ``system_latency_ticks =
+    transmit_timestamp - camera_mid_exposure_timestamp``, "time from camera mid-exposure to Motive
+    transmitting frame"): the pose was sampled that long *before* the datagram arrived, so its time is
+    receive time - latency, never later than the receipt. No sockets: datagrams go straight to
+    ``handle_datagram`` with a fixed receive time."""
+    cfg = MocapConfig(rigid_bodies={"r1": 1, "r2": 2}, extra_latency=extra)
+    client = NatNetClient(cfg, clock=lambda: 1000.0)
+    client.handle_datagram(build_server_info(natnet_version=(3, 0, 0, 0), clock_frequency=clock_frequency),
+                           receive_time=99.0)
+    client.handle_datagram(_frame((3, 0)), receive_time=100.0)
+    s1 = client.latest("r1")
+    assert s1 is not None and s1.frame_number == 42
+    assert s1.time == pytest.approx(100.0 - age, abs=1e-12)
+    assert s1.time <= 100.0
+
+
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="natnet_version"):
         MocapConfig(natnet_version="four")
