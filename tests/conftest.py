@@ -1,13 +1,34 @@
 """Test-wide setup: headless GL for MuJoCo's offscreen renderer, Ctrl-C as in a terminal, and a private set
-cache per session."""
+cache per session.
+
+The set cache (:func:`hiercon_mj.sets.default_cache_dir`: ``$HIERCON_CACHE``, else ``~/.cache/hiercon_mj``)
+is pointed at a fresh temporary folder for the session, removed at its end, so no test reads or writes the
+user's cache (and a stale or corrupt user cache cannot change a verdict). Processes the tests start (CLI
+subprocesses, ``pytest-xdist`` workers) inherit it: the workers of one ``-n`` session share one cache. To
+reuse a warm folder on purpose, set ``HIERCON_TEST_CACHE`` to it (it is used as is and never removed).
+"""
 
 from __future__ import annotations
 
+import atexit
 import functools
 import os
+import shutil
 import signal
+import tempfile
 
 import pytest
+
+# A private set cache for this session (module level: before any test module imports the package). An
+# xdist worker keeps the folder its controller made (it inherits the variable; the controller removes it).
+if "PYTEST_XDIST_WORKER" not in os.environ:
+    _own = os.environ.get("HIERCON_TEST_CACHE")
+    if _own:
+        os.environ["HIERCON_CACHE"] = _own
+    else:
+        _private = tempfile.mkdtemp(prefix="hiercon-test-cache-")
+        os.environ["HIERCON_CACHE"] = _private
+        atexit.register(shutil.rmtree, _private, ignore_errors=True)
 
 # A background job of a non-interactive shell (`cmd &` in a script, some CI runners) starts with SIGINT
 # ignored, and children inherit that: the tests of Ctrl-C (held back at the end of a run, a real SIGINT to

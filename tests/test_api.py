@@ -34,6 +34,7 @@ def test_load_experiment_with_overrides_and_errors() -> None:
         hc.plan(3)  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_plan_equals_the_cli(capsys: pytest.CaptureFixture[str]) -> None:
     from hiercon_mj.cli import main
 
@@ -45,6 +46,7 @@ def test_plan_equals_the_cli(capsys: pytest.CaptureFixture[str]) -> None:
     assert p.robots["elisa1"].prefix == cli["robots"]["elisa1"]["prefix"]
 
 
+@pytest.mark.slow
 def test_run_object(run: hc.Run) -> None:
     summary = json.loads((run.run_dir / "summary.json").read_text())
     assert run.summary == summary and run.verdict == "duration" and summary["seed"] == 2
@@ -64,6 +66,7 @@ def test_run_object(run: hc.Run) -> None:
         hc.run(CH7, driver="ideal", duration=1.0, out=run.run_dir)
 
 
+@pytest.mark.slow
 def test_compare_and_calibrate_wrappers(run: hc.Run, tmp_path: Path) -> None:
     comp = hc.compare(run.run_dir, out=tmp_path / "cmp", faces=("ideal",), closed_loop=False)
     assert set(comp.replay) == {"ideal"} and (tmp_path / "cmp" / "report.md").is_file()
@@ -74,6 +77,7 @@ def test_compare_and_calibrate_wrappers(run: hc.Run, tmp_path: Path) -> None:
         hc.calibrate(run.run_dir, out=tmp_path / "cal", bootstrap=20)
 
 
+@pytest.mark.slow
 def test_sweep_wrapper_runs_the_sweep_module(tmp_path: Path) -> None:
     from hiercon_mj.experiments.sweep import read_rows
 
@@ -88,6 +92,7 @@ def test_sweep_wrapper_runs_the_sweep_module(tmp_path: Path) -> None:
     assert sorted(rows["param.mpc.horizon"]) == [10, 12] and set(rows["status"]) == {"ok"}
 
 
+@pytest.mark.slow
 def test_notebook_example_runs_headless(tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
            "MPLBACKEND": "Agg"}
@@ -99,6 +104,7 @@ def test_notebook_example_runs_headless(tmp_path: Path) -> None:
     assert (tmp_path / "run" / "samples.parquet").is_file() and (tmp_path / "run" / "log.mcap").is_file()
 
 
+@pytest.mark.slow
 def test_tune_wrapper_runs_a_tiny_study(tmp_path: Path) -> None:
     """hc.tune on a 2-trial, 1-seed study (ideal driver): the same trials the tuner's own result records,
     and the study file that lets it resume."""

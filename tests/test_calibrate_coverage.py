@@ -76,6 +76,7 @@ def check_runs(seeds: range, root: Path) -> dict[str, int]:
     return counts
 
 
+@pytest.mark.slow
 def test_intervals_cover_the_truth_on_known_knob_runs(tmp_path: Path) -> None:
     c = check_runs(range(5), tmp_path)
     # 6 s logs sit near the ±0.05 refusal limit of a gain interval: at most one of five is refused

@@ -41,6 +41,7 @@ def test_exact_knobs_replay_the_noise_free_log_exactly(tmp_path: Path) -> None:
     assert abs(r_wrong).max() > 1e-4
 
 
+@pytest.mark.slow
 def test_calibration_recovers_hidden_knobs(synthetic: Path, tmp_path: Path) -> None:
     data = load_replay_data(synthetic)
     res = calibrate(data, latency_max=0.05, deadband_max=0.02, segment_s=1.5, bootstrap=100, seed=0)
@@ -81,6 +82,7 @@ def test_calibration_recovers_hidden_knobs(synthetic: Path, tmp_path: Path) -> N
     assert "total delay (command + pose)" in report and "95 %" in report and "odometry_noise" in report
 
 
+@pytest.mark.slow
 def test_absent_effects_are_written_as_zero(tmp_path: Path) -> None:
     """No latency, no deadband, no motor noise, no odometry noise: the fit says 0 for each, not the best grid
     point (which a noisy log always has somewhere above 0)."""
@@ -130,6 +132,7 @@ def test_deadband_candidates_follow_the_quantized_levels(synthetic: Path) -> Non
         assert abs(lo / 0.005 - round(lo / 0.005)) < 1e-6  # radio steps of 5 mm/s
 
 
+@pytest.mark.slow
 def test_bad_inputs_are_named(synthetic: Path, tmp_path: Path) -> None:
     data = load_replay_data(synthetic)
     with pytest.raises(ConfigError, match="too short"):
@@ -144,6 +147,7 @@ def test_bad_inputs_are_named(synthetic: Path, tmp_path: Path) -> None:
         load_replay_data(tmp_path / "missing")
 
 
+@pytest.mark.slow
 def test_refuses_a_log_without_excitation(tmp_path: Path) -> None:
     t = np.arange(0.0, 4.0, 0.01)
     still = synthetic_run(tmp_path / "still", RobotKnobs(), duration=4.0, commands=(t, np.zeros((len(t), 2))))
@@ -151,6 +155,7 @@ def test_refuses_a_log_without_excitation(tmp_path: Path) -> None:
         calibrate(load_replay_data(still))
 
 
+@pytest.mark.slow
 def test_refuses_ideal_driver_and_truncated_logs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # a run it cannot calibrate is bad input: exit status 2
     from hiercon_mj.cli import main
@@ -188,6 +193,7 @@ def test_reused_driver_replays_like_a_fresh_one(synthetic: Path) -> None:
     fresh.close()
 
 
+@pytest.mark.slow
 def test_calibration_table_is_parquet_with_units(synthetic: Path, tmp_path: Path) -> None:
     """calibration.parquet holds every fitted knob as written in calibration.json, with units."""
     import json

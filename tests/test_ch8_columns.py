@@ -6,6 +6,8 @@ import csv
 import json
 from pathlib import Path
 
+import pytest
+
 from hiercon_mj.experiments.ch8_columns import column_of, summarize, write_columns
 
 
@@ -39,6 +41,7 @@ def test_columns_and_holds_up_to(tmp_path: Path) -> None:
     assert (tmp_path / "out" / "columns.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_command_line_refuses_a_missing_results_file_by_name(tmp_path, capsys) -> None:
     import pytest
 

@@ -67,6 +67,7 @@ def test_hiercon_run_returns_the_code_of_its_summary(tmp_path: Path) -> None:
     assert not s["contracts"]["P1"]["holds"] and not s["contracts"]["P1"]["governing"]
 
 
+@pytest.mark.slow
 def test_ctrl_c_inside_an_extension_import_is_an_interrupt(monkeypatch: pytest.MonkeyPatch) -> None:
     """A Ctrl-C during a native extension's import comes out as ImportError from KeyboardInterrupt (seen
     with scipy under a real SIGINT): the CLI still says interrupted and exits 130; a plain ImportError
@@ -91,6 +92,7 @@ def test_ctrl_c_inside_an_extension_import_is_an_interrupt(monkeypatch: pytest.M
         cli.main(["plan", str(ROOT / "experiments" / "thesis_ch7.toml")])
 
 
+@pytest.mark.slow
 def test_no_plan_at_the_start_exits_5_like_no_plan_during_the_run(tmp_path: Path) -> None:
     """Issue 24 item 5: a run whose start has no accepting run exits 5 (STOPPED, the code of a run that
     loses its plan: ``for_summary`` of a ``no_plan`` summary), not 1. The fault: thesis_ch7's robot starts

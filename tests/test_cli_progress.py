@@ -80,6 +80,7 @@ class _StopError(Exception):
 
 
 @pytest.mark.parametrize("command", ["sweep", "tune"])
+@pytest.mark.slow
 def test_sweep_and_tune_bars_only_on_a_terminal(command: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """`hiercon sweep`/`tune` hand their bar switch to the runner: off when stderr is no terminal."""
     import hiercon_mj.experiments.sweep as sweep

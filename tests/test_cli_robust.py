@@ -63,6 +63,7 @@ def test_bad_files_through_the_cli_are_one_line_and_exit_2(tmp_path: Path,
         assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_laps_and_duration_are_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     for argv, key in ((["run", str(CH7), "--laps", "0"], "--laps"), (["demo", "--laps", "0"], "--laps"),
                       (["run", str(CH7), "--duration", "0"], "--duration"),
@@ -86,6 +87,7 @@ def test_exit_codes_for_exceptions() -> None:
     assert for_exception(KeyboardInterrupt()) == ExitCode.INTERRUPTED == 130
 
 
+@pytest.mark.slow
 def test_exit_codes_are_in_help_and_readme(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["--help"])
@@ -109,6 +111,7 @@ def test_the_lazy_help_lines_equal_the_commands_own() -> None:
     assert helps == COMMANDS
 
 
+@pytest.mark.slow
 def test_help_imports_no_command_module() -> None:
     code = ("import sys\nfrom hiercon_mj.cli import main\n"
             "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
@@ -119,6 +122,7 @@ def test_help_imports_no_command_module() -> None:
     assert "HEAVY []" in res.stdout, res.stdout + res.stderr
 
 
+@pytest.mark.slow
 def test_a_closed_pipe_is_exit_141_without_a_traceback() -> None:
     r, w = os.pipe()
     os.close(r)  # the reader is gone before the first write: `hiercon plan FILE --json | head -0`
@@ -142,6 +146,7 @@ def _stub_run(path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_existing_out_is_refused_with_a_clear_message(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     stub = _stub_run(tmp_path / "old")
     assert main(["run", str(CH7), "--driver", "ideal", "--out", str(stub), "--quiet"]) == ExitCode.USAGE
@@ -161,6 +166,7 @@ def test_existing_out_is_refused_with_a_clear_message(tmp_path: Path, capsys: py
 
 
 @pytest.mark.parametrize("command", ["view", "calibrate", "compare", "video"])
+@pytest.mark.slow
 def test_readers_refuse_an_incomplete_run(tmp_path: Path, command: str, capsys: pytest.CaptureFixture[str]) -> None:
     stub = _stub_run(tmp_path / "stub")
     assert main([command, str(stub)]) == ExitCode.USAGE
@@ -190,6 +196,7 @@ def test_demo_twice_and_run_force(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert sorted(p.name for p in out.parent.iterdir()) == ["demo"], "no temporary directories left"
 
 
+@pytest.mark.slow
 def test_html_into_a_missing_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from hiercon_mj.viz.synthetic import write_synthetic_run
 

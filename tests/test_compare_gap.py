@@ -28,6 +28,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_the_true_preset_closes_the_gap(recorded: Path, tmp_path: Path) -> None:
     comp = compare_run(recorded, tmp_path / "cmp", preset="worn", segment_s=1.0)
     r = {face: comp.replay[face]["elisa1"] for face in ("ideal", "nominal", "calibrated")}
@@ -46,6 +47,7 @@ def test_the_true_preset_closes_the_gap(recorded: Path, tmp_path: Path) -> None:
     assert (tmp_path / "cmp" / "figures" / "margins.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_progress_has_its_total_up_front(recorded: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                          monkeypatch: pytest.MonkeyPatch) -> None:
     """The work (replays, closed-loop re-run) is counted in simulated seconds, its total known before
@@ -77,11 +79,13 @@ def test_progress_has_its_total_up_front(recorded: Path, tmp_path: Path, capsys:
     assert "%|" not in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_unknown_face_is_named(recorded: Path, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="'webots'"):
         compare_run(recorded, tmp_path / "x", faces=("webots",))
 
 
+@pytest.mark.slow
 def test_cli_compare_and_calibrate(recorded: Path, tmp_path: Path) -> None:
     from hiercon_mj.cli import main
 

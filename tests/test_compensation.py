@@ -51,6 +51,7 @@ def _map(**kw: object) -> WheelMap:
     return WheelMap(**{"robot": "r", "wheel_gain": eff, "deadband": HIDDEN.deadband, "excitation_s": 20.0, **kw})
 
 
+@pytest.mark.slow
 def test_inverse_gain_drives_a_hidden_asymmetric_robot_straight() -> None:
     raw = MujocoDriver(WS, ["r"], knobs={"r": HIDDEN})
     p0, p1 = _drive(raw, WheelSpeeds(0.08, 0.08), 2.0)
@@ -201,6 +202,7 @@ def test_pi_loop_removes_a_gain_error_the_map_missed_on_the_motor_model() -> Non
     assert drifts["pi"] < 0.25 * drifts["off"]
 
 
+@pytest.mark.slow
 def test_latency_aware_observation_predicts_where_the_next_command_acts() -> None:
     knobs = RobotKnobs(command_latency=0.04, pose_latency=0.02)
     m = WheelMap(robot="r", wheel_gain=(1.0, 1.0), command_latency=0.04, pose_latency=0.02, excitation_s=20.0)

@@ -46,6 +46,7 @@ def _drift(driver: object, seed: int) -> float:
 
 
 @pytest.mark.parametrize("kind", ["worn", "random"])
+@pytest.mark.slow
 def test_manoeuvre_fit_compensates_a_hidden_robot_on_another_seed(kind: str, tmp_path: Path) -> None:
     hidden = _hidden(kind)
     save_preset(hidden, tmp_path / "hidden.toml")
@@ -110,6 +111,7 @@ def test_experiment_names_the_presets_and_a_bad_one_is_refused(tmp_path: Path) -
     assert "robot 'elisa2', which is not in this experiment" in row["error"]
 
 
+@pytest.mark.slow
 def test_calibrate_cli_needs_a_log_or_a_manoeuvre(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from hiercon_mj.cli import main
 

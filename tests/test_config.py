@@ -94,3 +94,11 @@ def test_wrap_angle() -> None:
     assert wrap_angle(np.pi) == pytest.approx(np.pi)
     assert wrap_angle(3 * np.pi / 2) == pytest.approx(-np.pi / 2)
     np.testing.assert_allclose(wrap_angle(np.array([7.0, -7.0])), [7.0 - 2 * np.pi, -7.0 + 2 * np.pi])
+
+
+def test_the_runtime_re_exports_the_run_section() -> None:
+    """``hiercon_mj.runtime.config`` re-exports ``[run]``'s schema, which lives below the runtime."""
+    from hiercon_mj import experiment
+    from hiercon_mj.runtime.config import RunConfig
+
+    assert RunConfig is experiment.RunConfig

@@ -114,6 +114,7 @@ def tiny_study(tiny, tmp_path_factory):
     return run_contract_study(tiny, out, driver="ideal", workers=0)
 
 
+@pytest.mark.slow
 def test_study_table_has_one_row_per_scenario_with_units(tiny, tiny_study) -> None:
     import pyarrow.parquet as pq
 
@@ -143,6 +144,7 @@ def test_study_table_has_one_row_per_scenario_with_units(tiny, tiny_study) -> No
         assert row["n_failures"] == len(json.loads(row["failures"]))
 
 
+@pytest.mark.slow
 def test_study_report_and_figure(tiny_study) -> None:
     res = tiny_study
     text = res.report.read_text(encoding="utf-8")
@@ -158,6 +160,7 @@ def test_study_report_and_figure(tiny_study) -> None:
     assert res.figure is not None and res.figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_study_resumes_and_reruns_an_edited_file(tiny, tiny_study, tmp_path) -> None:
     from hiercon_mj.experiments.scenarios.study import run_contract_study
 
@@ -187,6 +190,7 @@ def test_study_resumes_and_reruns_an_edited_file(tiny, tiny_study, tmp_path) -> 
     assert edited.ran == 1 and edited.skipped == 1
 
 
+@pytest.mark.slow
 def test_study_cli(tiny, tiny_study, tmp_path, capsys) -> None:
     from hiercon_mj.cli import main
 
@@ -239,6 +243,7 @@ def test_shared_cell_from_the_cell_topics() -> None:
 
 
 @pytest.mark.parametrize("argv", [["study", "contracts", "--help"], ["scenarios", "generate", "--help"]])
+@pytest.mark.slow
 def test_help_of_the_new_commands_imports_nothing_heavy(argv) -> None:
     import subprocess
     import sys

@@ -48,6 +48,7 @@ def test_the_decay_is_linear_under_the_cap_then_exponential() -> None:
     assert law.decay(0.2, 0.0) == 0.2
 
 
+@pytest.mark.slow
 def test_a_controller_that_cannot_keep_up_has_no_bound() -> None:
     slow = GotoLaw(2.0, 6.0, 0.6, 0.05, 10.0, 0.0)  # 0.05 m/s cap: under 25 mm per 0.5 s period
     assert lag_bound(0.08, period=0.5, lookahead=1, law=slow) == math.inf

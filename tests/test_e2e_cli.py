@@ -28,6 +28,7 @@ def test_run_duration_writes_the_run_directory(tmp_path: Path, capsys: pytest.Ca
     assert main(["run", CH7, "--driver", "ideal", "--duration", "1", "--out", str(out), "--quiet"]) != 0
 
 
+@pytest.mark.slow
 def test_bad_input_is_a_clean_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", str(tmp_path / "nope.toml")]) == 2  # bad input
     assert "nope.toml" in capsys.readouterr().err

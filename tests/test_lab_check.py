@@ -16,6 +16,7 @@ from hiercon_mj.errors import ConfigError
 EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
 
 
+@pytest.mark.slow
 def test_check_against_the_emulators(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["lab", "check", "--emulate", "--wait", "0.3"]) == 0
     out = capsys.readouterr().out
@@ -24,6 +25,7 @@ def test_check_against_the_emulators(capsys: pytest.CaptureFixture[str]) -> None
     assert "[ok] mocap sees robot elisa1 (rigid body 1): at (" in out
 
 
+@pytest.mark.slow
 def test_check_fails_a_weak_link(capsys: pytest.CaptureFixture[str]) -> None:
     # half the packets lost (independently): the ack ratio is far below the 80 % minimum
     assert main(["lab", "check", "--emulate", "--wait", "0.5", "--emulate-loss", "0.5"]) == 1
@@ -32,6 +34,7 @@ def test_check_fails_a_weak_link(capsys: pytest.CaptureFixture[str]) -> None:
     assert "failed" in out and "longest gap" in out
 
 
+@pytest.mark.slow
 def test_check_without_pyusb_says_how_to_install_it(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     for name in ("usb", "usb.core", "usb.util"):  # as on a machine without the lab extra
@@ -43,6 +46,7 @@ def test_check_without_pyusb_says_how_to_install_it(tmp_path: Path, capsys: pyte
     assert "[FAIL] base station: the lab driver needs pyusb: pip install 'hiercon_mj[lab]'" in out
 
 
+@pytest.mark.slow
 def test_check_without_a_dongle_says_how_to_fix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("usb.core", reason="pyusb is not installed (the lab extra); see the test above")
     f = tmp_path / "lab.toml"
@@ -118,6 +122,7 @@ def test_fault_during_a_run_ends_in_a_summary_that_says_why(tmp_path: Path) -> N
     assert lab.plant.last_command("elisa1").left == 0.0 and lab.plant.last_command("elisa1").right == 0.0
 
 
+@pytest.mark.slow
 def test_the_shipped_lab_example_is_complete(capsys: pytest.CaptureFixture[str]) -> None:
     """experiments/lab_example.toml: an experiment whose [lab] section has every part the README names."""
     from hiercon_mj.experiment import load_experiment

@@ -52,9 +52,52 @@ def run_loop(lab: EmulatedLab, duration: float, speeds: dict[str, WheelSpeeds], 
         d.wait_until(d.time + dt)
 
 
+class _TruthAtSource:
+    """Records, each time the emulated devices read the plant for a mocap frame (``plant.observation``) or an
+    odometry packet (``plant.firmware_odometry``), the wall time and the robots' true poses: what the data
+    the driver decodes was made from. A threaded check compares the driver's value with the truth *of the
+    data it received* (a record within the watchdog's limit: the freshness the code promises), not with the
+    truth now, which on a loaded machine runs ahead of the newest sample by however long the threads
+    stalled (the former flake: odometry 0.195 m vs 0.2007 ± 0.005 m now)."""
+
+    def __init__(self, lab: EmulatedLab) -> None:
+        self.frames: list[tuple[float, dict[str, np.ndarray]]] = []
+        self.packets: dict[str, list[tuple[float, np.ndarray]]] = {n: [] for n in START}
+        plant = lab.plant
+        observation, firmware_odometry = plant.observation, plant.firmware_odometry
+
+        def obs():
+            out = observation()
+            self.frames.append((time.monotonic(), {n: np.array(plant.true_pose(n)) for n in START}))
+            return out
+
+        def odom(name: str):
+            out = firmware_odometry(name)
+            self.packets[name].append((time.monotonic(), np.array(plant.true_pose(name))))
+            return out
+
+        plant.observation, plant.firmware_odometry = obs, odom  # type: ignore[method-assign]
+
+    @staticmethod
+    def nearest(records: list[tuple[float, np.ndarray]], value: np.ndarray, within: float, *,
+                heading: bool = False) -> float:
+        """Least distance from ``value`` to the truths recorded in the last ``within`` s: L∞ of (x, y) [m], or
+        of the wrapped heading [rad] with ``heading``."""
+        now = time.monotonic()
+        recent = [p for t, p in records if now - t <= within]
+        assert recent, f"no source record in the last {within} s"
+        if heading:
+            return min(abs(float(np.angle(np.exp(1j * (value[2] - p[2]))))) for p in recent)
+        return min(float(np.max(np.abs(np.asarray(value)[:2] - p[:2]))) for p in recent)
+
+    def frame_truths(self, name: str) -> list[tuple[float, np.ndarray]]:
+        return [(t, poses[name]) for t, poses in self.frames]
+
+
 @pytest.mark.parametrize("lockstep", MODES)
 def test_robots_move_as_commanded_and_everything_decodes(lockstep: bool) -> None:
     lab = make_lab(lockstep=lockstep)
+    src = _TruthAtSource(lab)
     d = lab.driver
     with d:
         obs = d.reset(poses=START, seed=0)
@@ -71,8 +114,13 @@ def test_robots_move_as_commanded_and_everything_decodes(lockstep: bool) -> None
         # resolution, start transient); wheel speed 0 lock-step / up to 0.011 m/s threaded (least squares
         # over mm-quantized distances stamped on a jittery clock). Threaded tolerances ~2-4x those.
         pose_tol, speed_tol = (5e-4, 1e-3) if lockstep else (5e-3, 0.02)
-        assert r1.pose == pytest.approx(truth, abs=pose_tol)  # mocap over UDP ≈ simulation
-        assert r1.odometry == pytest.approx(truth, abs=5e-3)  # odometry packet 7 decoded + anchored
+        if lockstep:  # one virtual clock: the newest sample is of now
+            assert r1.pose == pytest.approx(truth, abs=pose_tol)  # mocap over UDP ≈ simulation
+            assert r1.odometry == pytest.approx(truth, abs=5e-3)  # odometry packet 7 decoded + anchored
+        else:  # threads: the truth the newest frame / packet was made from, within the watchdog's 1 s
+            assert src.nearest(src.frame_truths("r1"), r1.pose, 1.0) < 1e-3  # mocap over UDP ≈ simulation
+            assert src.nearest(src.packets["r1"], r1.odometry, 1.0) < 5e-3  # packet 7 decoded + anchored
+            assert abs(r1.pose[2] - truth[2]) < 0.05  # heading: straight ahead
         assert r1.wheel_speeds == pytest.approx([0.1, 0.1], abs=speed_tol)  # from packet 7's wheel distances
         assert r2.pose[:2] == pytest.approx(START["r2"][:2], abs=0.005)  # turning on the spot
         assert r1.health == {"link": True, "pose": True, "battery": True, "safety": True}
@@ -95,7 +143,10 @@ def test_robots_move_as_commanded_and_everything_decodes(lockstep: bool) -> None
         truth2 = lab.plant.true_pose("r2")[2]
         turned = (truth2 - START["r2"][2]) % (2 * np.pi)  # counter-clockwise, ~2.6 rad
         assert 1.5 < turned < 4.0
-        assert abs(np.angle(np.exp(1j * (r2.odometry[2] - truth2)))) < 0.05
+        if lockstep:
+            assert abs(np.angle(np.exp(1j * (r2.odometry[2] - truth2)))) < 0.05
+        else:  # the packet the driver decoded may predate the stop on a loaded machine: its own truth
+            assert src.nearest(src.packets["r2"], r2.odometry, 1.0, heading=True) < 0.05
     assert lab.plant.last_command("r1") == WheelSpeeds(0.0, 0.0)  # close() stopped them
     assert d.safety_events == []
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import struct
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -62,6 +63,7 @@ def test_random_bytes_into_natnet_decoders(data: bytes, version: tuple[int, int]
 
 @FUZZ
 @given(VERSIONS, st.data())
+@pytest.mark.slow
 def test_truncated_and_mutated_natnet_messages(version: tuple[int, int], data: st.DataObject) -> None:
     for valid, parse in ((_valid_frame(version), parse_frame), (_valid_modeldef(version), parse_model_definitions)):
         cut = data.draw(st.integers(0, len(valid)))
@@ -79,6 +81,7 @@ def test_truncated_and_mutated_natnet_messages(version: tuple[int, int], data: s
 
 @FUZZ
 @given(st.lists(st.binary(max_size=300), max_size=8), VERSIONS)
+@pytest.mark.slow
 def test_client_thread_entry_never_raises(datagrams: list[bytes], version: tuple[int, int]) -> None:
     client = NatNetClient(MocapConfig(natnet_version=f"{version[0]}.{version[1]}", rigid_bodies={"r": 1}))
     for d in datagrams:
@@ -109,6 +112,7 @@ class _RandomTransport:
 
 @FUZZ
 @given(st.lists(st.one_of(st.binary(max_size=80), st.binary(min_size=64, max_size=64)), min_size=1, max_size=10))
+@pytest.mark.slow
 def test_radio_exchange_turns_garbage_into_driver_errors(replies: list[bytes]) -> None:
     link = RadioLink(_RandomTransport(list(replies)), [3001, 3002])
     for _ in replies:

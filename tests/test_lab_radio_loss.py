@@ -112,6 +112,7 @@ def test_odometry_heading_stays_right_past_nine_turns() -> None:
         assert errs[-1] < 0.03 * theta
 
 
+@pytest.mark.slow
 def test_reset_resets_the_on_board_odometry() -> None:
     lab = _lab()
     with lab.driver as d:

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from hiercon_mj.bench import run_benchmark
 
 
+@pytest.mark.slow
 def test_bench_mpc_quick_runs_and_agrees_with_the_baseline():
     result = run_benchmark("mpc", quick=True)
     data = result.to_json()

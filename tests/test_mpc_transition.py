@@ -59,6 +59,7 @@ def _sample(sets, cell, rng, k=1):
     return rng.dirichlet(np.full(len(V), 0.2), size=k) @ V
 
 
+@pytest.mark.slow
 def test_random_instances_match_cvxpy(setup):
     """Same feasibility and the same optimum as CVXPY + Clarabel on random (start, transition, n)."""
     from hiercon_mj.mpc.reference import CvxpyTransitionQp

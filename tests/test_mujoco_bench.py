@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import pytest
+
 from hiercon_mj.bench import run_benchmark
 
 
+@pytest.mark.slow
 def test_physics_bench_quick() -> None:
     res = run_benchmark("physics", quick=True)
     assert [r["robots"] for r in res.rows] == [1, 3, 10]

@@ -136,6 +136,7 @@ def _response_onset(latency: float) -> tuple[float, np.ndarray]:
     return (np.argmax(s > 0.01) + 1) * 0.001, s
 
 
+@pytest.mark.slow
 def test_latency_shifts_the_response_by_the_delay() -> None:
     t0, s0 = _response_onset(0.0)
     t1, s1 = _response_onset(0.05)
@@ -174,6 +175,7 @@ def _run(knobs: RobotKnobs, seed: int, *, names: tuple[str, ...] = ("a", "b", "c
     return out
 
 
+@pytest.mark.slow
 def test_same_seed_bit_identical_different_seed_different() -> None:
     worn = preset("worn")
     a, b, c = _run(worn, 11), _run(worn, 11), _run(worn, 12)

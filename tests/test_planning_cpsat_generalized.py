@@ -58,6 +58,7 @@ def _cpsat_vs_exact(ws, names, f, start, *, det=False, beta=1.0) -> float:
 
 
 @pytest.mark.parametrize(("start", "beta"), [(("c21",), 1.0), (("c12",), 2.0), (("c23",), 0.5)])
+@pytest.mark.slow
 def test_three_goals_equivalent_formulas_one_robot(start, beta):
     """Every equivalent form of GF a & GF b & GF c (one-state TGBAs and a nondeterministic 3-state one with
     4 marks), deterministic or not: CP-SAT = dense = explicit = the brute-force physical optimum."""
@@ -90,6 +91,7 @@ def test_three_goals_closed_form_and_the_state_based_cpsat_overestimate():
             assert sba.cost > 6.0 if laps == 0 else sba.cost == 6.0
 
 
+@pytest.mark.slow
 def test_four_goals_equivalent_formulas_one_robot():
     start = ("c12",)
     expected = _brute(GRID4, "G F a & G F b & G F c & G F d", start, 1.0, 8)
@@ -111,6 +113,7 @@ def test_shuttle_starts_its_lap_at_once():
     assert Planner(ws, ["r"], f, engine="cpsat", generalized=False).plan(("c11",)).cost == 6.0
 
 
+@pytest.mark.slow
 def test_team_of_two_coupled_three_goals():
     """Two robots, three coupled goals in three equivalent forms: CP-SAT = exact engines = brute force."""
     start = ("c21", "c12")

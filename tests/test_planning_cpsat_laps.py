@@ -44,6 +44,7 @@ def _check_report(planner: Planner, plan, laps) -> None:
 
 
 @pytest.mark.parametrize(("formula", "by_laps"), TRANSIENTS)
+@pytest.mark.slow
 def test_transient_runs_cpsat_equals_dense_for_every_lap_budget(formula, by_laps):
     """For each lap budget CP-SAT's proved optimum is the dense engine's (and the closed form of
     ``TRANSIENTS``; ``laps = 0``: the product optimum the engine gave before its lap tracks); with

@@ -234,6 +234,7 @@ def _check_spec_plan(planner: Planner, plan) -> None:
 
 @pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize(("start", "beta"), [(("c21",), 1.0), (("c12",), 2.0), (("c23",), 0.5)])
+@pytest.mark.slow
 def test_three_goals_equivalent_formulas_reach_the_physical_optimum(engine, start, beta, goal_optima):
     """Every equivalent form, deterministic or not, gives the brute-force physical-lasso optimum (the
     state-based product gave 7–9 where the optimum is 6, and differed between the forms)."""
@@ -266,6 +267,7 @@ def test_three_goals_closed_form_and_the_state_based_overestimate():
 
 
 @pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.slow
 def test_four_goals_equivalent_formulas(engine, goal_optima):
     start = ("c12",)
     expected = goal_optima(GRID4, "G F a & G F b & G F c & G F d", start, 1.0, 8)
@@ -303,6 +305,7 @@ TEAM3 = ["G F (a_1 & b_2) & G F (b_1 & a_2) & G F c_1",
 
 
 @pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.slow
 def test_team_three_goals_equivalent_formulas(engine, goal_optima):
     start = ("c21", "c12")
     expected = goal_optima(TEAM3_WS, TEAM3[0], start, 1.0, 6)
@@ -554,6 +557,7 @@ def _random_instance(seed: int):
     return grid_workspace(rows, cols, labels={str(a): "a", str(b): "b"}), start, formula, [0.5, 1.0, 2.0][seed % 3]
 
 
+@pytest.mark.slow
 def test_random_formulas_reach_the_team_lasso_optimum():
     """Spot's random formulas over a and b on 1 x 3 ... 2 x 3 grids: the plan (lap search on, the default)
     costs what the brute-force search over team lassos finds (no automaton), never more than the product
@@ -586,6 +590,7 @@ TEAM_TRANSIENTS = [  # 2 robots on 2 x 3 (a at c11, b at c23) from c12, c22, β 
 
 
 @pytest.mark.parametrize(("formula", "product_cost", "team_cost"), TEAM_TRANSIENTS)
+@pytest.mark.slow
 def test_team_transients_reach_the_team_lasso_optimum(formula, product_cost, team_cost):
     ws = grid_workspace(2, 3, labels={"c11": "a", "c23": "b"})
     start = ("c12", "c22")

@@ -247,6 +247,7 @@ def _random_formula(aps, seed):
 
 @settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(_instance())
+@pytest.mark.slow
 def test_random_formulas_plans_satisfy_or_spot_agrees_empty(inst):
     rows, cols, labels, robots, starts, seed = inst
     ws = grid_workspace(rows, cols, labels=labels)
@@ -306,6 +307,7 @@ def test_engines_agree_on_larger_teams_with_swaps_and_edge_counts(rows, cols, la
         assert sorted(pre) == sorted(set(team.moves_to(int(t))))
 
 
+@pytest.mark.slow
 def test_swaps_forbidden_collisions_allowed_uses_a_correct_engine():
     ws = grid_workspace(1, 3, labels={"c11": "a", "c13": "b"})
     cfg = PlanningConfig(forbid_collisions=False, forbid_swaps=True, laps=0)

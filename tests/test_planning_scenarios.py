@@ -39,6 +39,7 @@ def planners():
 
 
 @pytest.mark.parametrize("name", list(REPORTED))
+@pytest.mark.slow
 def test_thesis_runs_are_valid_here_and_ours_is_no_costlier(planners, name):
     exp, planner = planners[name]
     prefix, suffix = REPORTED[name]
@@ -65,6 +66,7 @@ def test_thesis_runs_are_valid_here_and_ours_is_no_costlier(planners, name):
     assert translate(planner.formula_text, deterministic=True).num_states == 3
 
 
+@pytest.mark.slow
 def test_thesis_ch7_optimum_is_the_manhattan_lasso(planners):
     exp, planner = planners["thesis_ch7"]
     start = planner.experiment_start(exp)
@@ -83,6 +85,7 @@ def test_thesis_ch7_optimum_is_the_manhattan_lasso(planners):
                for a, b, _ in planner.transition_filter.removed)
 
 
+@pytest.mark.slow
 def test_team3_plan_couples_robots_and_respects_exclusion(planners):
     exp, planner = planners["team3"]
     plan = planner.plan(planner.experiment_start(exp))
@@ -99,12 +102,14 @@ def test_team3_plan_couples_robots_and_respects_exclusion(planners):
         assert plan.robots[name].suffix == [c[i] for c in plan.team_suffix]
 
 
+@pytest.mark.slow
 def test_plan_experiment_matches_planner(planners):
     exp, planner = planners["lab_case2"]
     plan = plan_experiment(exp, transition_filter=planner.transition_filter)
     assert plan.cost == planner.plan(planner.experiment_start(exp)).cost
 
 
+@pytest.mark.slow
 def test_cli_plan_json(capsys):
     assert main(["plan", str(EXPERIMENTS / "thesis_ch7.toml"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -118,6 +123,7 @@ def test_cli_plan_json(capsys):
     assert out["removed_transitions"] and len(out["removed_transitions"][0]) == 3
 
 
+@pytest.mark.slow
 def test_cli_plan_into_a_closed_pipe_ends_quietly():
     """``hiercon plan FILE --json | head``: the reader goes away before the output is written."""
     import os
@@ -134,6 +140,7 @@ def test_cli_plan_into_a_closed_pipe_ends_quietly():
     assert p.returncode == 141  # ExitCode.BROKEN_PIPE
 
 
+@pytest.mark.slow
 def test_planner_from_workspace_spec_and_planning_config(planners):
     from hiercon_mj.planning import workspace_from_config
 
@@ -155,6 +162,7 @@ def test_planner_from_workspace_spec_and_planning_config(planners):
         Planner.from_config(ws, SpecConfig(), exp.planning, ["r"])
 
 
+@pytest.mark.slow
 def test_cli_plan_text_prints_removed_transitions(capsys):
     assert main(["plan", str(EXPERIMENTS / "lab_case1.toml")]) == 0
     text = capsys.readouterr().out
@@ -162,6 +170,7 @@ def test_cli_plan_text_prints_removed_transitions(capsys):
     assert "elisa1: prefix" in text
 
 
+@pytest.mark.slow
 def test_cli_plan_error_is_clean(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(

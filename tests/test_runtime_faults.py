@@ -40,6 +40,7 @@ def _mid_samples(run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t, state, nxt
 
 
+@pytest.mark.slow
 def test_a_push_just_before_an_interrupt_is_judged(tmp_path: Path) -> None:
     """The run stops inside a period: P1 is still judged up to the last plant sample, against x_m's own
     prediction for the next boundary."""
@@ -79,6 +80,7 @@ def test_a_push_just_before_an_interrupt_is_judged(tmp_path: Path) -> None:
     assert s["contracts"]["blame"]["contract"] == "P1"
 
 
+@pytest.mark.slow
 def test_a_push_into_another_cell_replans_once_and_the_reference_restarts(tmp_path: Path) -> None:
     """After a replan re-initialises x_m: one replan, the reference does not sweep from the old x_m to the
     new one (A1.reference holds; recomputed from /reference), and the aborted P2 episode keeps its own
@@ -130,6 +132,7 @@ def test_a_push_into_another_cell_replans_once_and_the_reference_restarts(tmp_pa
     assert s["contracts"]["P2"]["holds"], s["contracts"]["P2"]["detail"]
 
 
+@pytest.mark.slow
 def test_leaving_the_workspace_names_the_robot_and_where(tmp_path: Path) -> None:
     def push_out(h) -> None:
         h.driver.set_pose("elisa1", (-0.4, 0.3, 0.0))
@@ -162,6 +165,7 @@ def test_a_sample_cut_in_half_by_ctrl_c_is_dropped_not_misaligned() -> None:
     assert a["plant_t"].tolist() == [0.0, 0.01]
 
 
+@pytest.mark.slow
 def test_a_push_into_a_danger_cell_ends_with_no_plan_naming_the_push_not_the_start(tmp_path: Path) -> None:
     """Issue 24 item 5: the robot is pushed into the danger cell c22 (``G !d``); the replan finds no
     automaton state consistent with the run so far, and the end message names the trigger (the robot

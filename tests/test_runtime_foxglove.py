@@ -61,6 +61,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+@pytest.mark.slow
 def test_every_foxglove_message_validates_against_the_published_schema(messages: dict[str, Any]) -> None:
     fox = _fox(messages)
     expected = {
@@ -100,6 +101,7 @@ def test_schema_validation_catches_a_malformed_message() -> None:
         jsonschema.validate(scene_update([ent]), _published("foxglove.SceneUpdate"))
 
 
+@pytest.mark.slow
 def test_cells_drawn_at_their_vertices_with_one_colour_per_label(messages: dict[str, Any]) -> None:
     info = messages["/run/info"][0][1]
     cells = {c["name"]: c for c in info["cells"]}
@@ -122,6 +124,7 @@ def test_cells_drawn_at_their_vertices_with_one_colour_per_label(messages: dict[
     assert len({next(iter(s)) for s in colour_of.values()}) == len(colour_of)  # ... and different labels differ
 
 
+@pytest.mark.slow
 def test_poses_transforms_mid_state_and_reference_equal_the_projects_own_topics(
         run_dir: Path, messages: dict[str, Any]) -> None:
     log = read_run(run_dir)
@@ -162,6 +165,7 @@ def test_poses_transforms_mid_state_and_reference_equal_the_projects_own_topics(
     np.testing.assert_allclose(xyz[:, :2], state[:, :2], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_plan_path_and_mpc_horizon(messages: dict[str, Any], run_dir: Path) -> None:
     log = read_run(run_dir)
     info = log.info
@@ -201,6 +205,7 @@ def test_a_polygon_cell_is_a_triangle_fan_of_its_area() -> None:
     assert area == pytest.approx(shoelace, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_switch_off_and_topic_guard(tmp_path: Path) -> None:
     from hiercon_mj.runtime.runner import run_experiment, with_run_options
 
@@ -231,6 +236,7 @@ def test_colours_match_the_mujoco_floor_and_the_live_view() -> None:
         foxglove.label_colour("z", ["a", "b"])
 
 
+@pytest.mark.slow
 def test_team_transforms_in_one_message_and_a_colour_per_robot(tmp_path: Path) -> None:
     from hiercon_mj.runtime.runner import run_experiment, with_run_options
 

@@ -49,6 +49,7 @@ def log(run_dir: Path) -> dict[str, list[dict[str, Any]]]:
     return dict(out)
 
 
+@pytest.mark.slow
 def test_units_in_the_parquet_metadata(run_dir: Path) -> None:
     import pyarrow.parquet as pq
 
@@ -74,6 +75,7 @@ def _at(df: Any, t: np.ndarray) -> Any:
     return df.iloc[k]
 
 
+@pytest.mark.slow
 def test_sample_values_equal_a_recomputation_from_the_log(run_dir: Path, log: dict[str, Any]) -> None:
     from hiercon_mj.runtime.tables import samples
 
@@ -136,6 +138,7 @@ def _box_depth(xy: np.ndarray, boxes: list[np.ndarray]) -> np.ndarray:
     return np.min(np.column_stack([xy - lo, hi - xy]), axis=1)
 
 
+@pytest.mark.slow
 def test_margins_equal_a_recomputation_from_the_log(run_dir: Path, log: dict[str, Any]) -> None:
     from hiercon_mj.runtime.tables import mid_states, samples
 
@@ -163,6 +166,7 @@ def test_margins_equal_a_recomputation_from_the_log(run_dir: Path, log: dict[str
     np.testing.assert_allclose(m[["px", "py", "vx", "vy"]].to_numpy(), [s["state"] for s in mpc], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_csv_option_round_trip_and_errors(run_dir: Path, tmp_path: Path) -> None:
     from hiercon_mj.runtime.tables import read_table, write_tables
 
@@ -185,6 +189,7 @@ def test_csv_option_round_trip_and_errors(run_dir: Path, tmp_path: Path) -> None
         write_tables(tmp_path, {"mid": frames["mid"].drop(columns=["piece"])})
 
 
+@pytest.mark.slow
 def test_a_run_without_ground_truth(tmp_path: Path) -> None:
     """The emulated lab (radio + mocap in front of MuJoCo) has no ground truth: the truth columns are NaN,
     the plant is the estimate (P3's depth from it), and Foxglove's robot frames follow the estimate."""

@@ -29,6 +29,7 @@ def test_a_timed_logged_run_splits_its_loop_time_into_the_stages(tmp_path: Path)
     assert timer.calls["log"] > 0
 
 
+@pytest.mark.slow
 def test_an_untimed_run_wraps_nothing() -> None:
     exp = with_run_options(load_experiment(ROOT / "experiments" / "thesis_ch7.toml"), driver="ideal", duration=1.0)
     comps = build_components(exp)

@@ -113,6 +113,7 @@ def test_coupled_formulas() -> None:
 # -- determinism --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes(tmp_path) -> None:
     a = generate(3, 11, tmp_path / "a")
     b = generate(3, 11, tmp_path / "b")
@@ -212,6 +213,7 @@ def small_sample(tmp_path_factory):
     return generate(8, 5, tmp_path_factory.mktemp("scen5"))
 
 
+@pytest.mark.slow
 def test_small_sample_is_valid(small_sample) -> None:
     kinds = set()
     for p in small_sample:
@@ -230,6 +232,7 @@ def test_forty_scenarios_are_valid(tmp_path) -> None:
     assert 0 < teams < 40
 
 
+@pytest.mark.slow
 def test_cli_round_trip(tmp_path, capsys) -> None:
     from hiercon_mj.api import load_experiment
     from hiercon_mj.cli import main

@@ -48,6 +48,7 @@ def _can_stay(K, x, *, period, dv_max, steps):
 
 
 @pytest.mark.parametrize(("dv_max", "period"), [(0.05, 1.0), (0.1, 1.0), (0.05, 0.5), (0.02, 1.0)])
+@pytest.mark.slow
 def test_closed_form_box_equals_the_fixed_point_iteration(dv_max, period):
     K = _square()
     closed = invariant_box(axis_box(K), period=period, v_max=VMAX, dv_max=dv_max)
@@ -58,6 +59,7 @@ def test_closed_form_box_equals_the_fixed_point_iteration(dv_max, period):
 
 
 @pytest.mark.parametrize("dv_max", [0.05, 0.009])
+@pytest.mark.slow
 def test_box_invariant_set_is_control_invariant_from_every_vertex(dv_max):
     C = invariant_box(axis_box(_square(0.25, 0.5)), period=T, v_max=VMAX, dv_max=dv_max)
     V = vertices(*C)
@@ -70,6 +72,7 @@ def test_box_invariant_set_is_control_invariant_from_every_vertex(dv_max):
     [[0.0, 0.0], [0.25, 0.0], [0.25, 0.25]],
     [[0.0, 0.0], [0.3, 0.0], [0.35, 0.2], [0.1, 0.3]],
 ])
+@pytest.mark.slow
 def test_fixed_point_for_non_box_cells_is_invariant_and_maximal(pts):
     dv = 0.1
     K = erode_linf(*hull_2d(np.array(pts)), DELTA)

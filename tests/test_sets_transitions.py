@@ -36,6 +36,7 @@ def _edge_neighbours(name_a: str, name_b: str) -> bool:
     return abs(ia - ib) + abs(ja - jb) == 1
 
 
+@pytest.mark.slow
 def test_grid_removes_exactly_the_diagonal_neighbours(grid, grid_sets):
     removed = {(a, b) for a, b, _ in grid_sets.removed}
     touching = {(a, b) for a, b in itertools.permutations(grid.names, 2) if grid.touching(a, b)}
@@ -101,6 +102,7 @@ def test_translation_memo_matches_a_direct_check(grid_sets):
     assert r.ok and r.vertices_checked == r.num_vertices > 0
 
 
+@pytest.mark.slow
 def test_tube_memo_matches_closed_form_and_direct_computation(grid, grid_sets):
     """Tubes are shared between translated pairs: every edge pair's tube is the bounding rectangle of the
     two cells shrunk by δ (closed form for a grid); one pair per direction also equals the tube built
@@ -136,6 +138,7 @@ def small_dv_sets(cache_dir):
     return ws, cfg, compute_sets(ws, cfg, cache_dir=cache_dir)
 
 
+@pytest.mark.slow
 def test_too_small_dv_max_removes_adjacent_transitions_with_a_witness(small_dv_sets):
     """dv_max = 0.008 cannot cross a 0.25 m cell from every state of C_pi in 15 steps; the reported
     vertex is confirmed infeasible by direct trajectory optimisation (the MPC QP at n = 0)."""
@@ -164,6 +167,7 @@ def test_check_agrees_with_trajectory_optimisation_on_sampled_states(grid, grid_
             assert r.success, r.reason
 
 
+@pytest.mark.slow
 def test_non_box_workspace_uses_the_fixed_point(cache_dir):
     """Two triangles forming a square: union convex, invariant sets by the iteration, transition checked."""
     ws = Workspace([make_cell("lo", [[0, 0], [0.3, 0], [0.3, 0.3]]), make_cell("hi", [[0, 0], [0.3, 0.3], [0, 0.3]])])
@@ -176,6 +180,7 @@ def test_non_box_workspace_uses_the_fixed_point(cache_dir):
     assert r.success, r.reason
 
 
+@pytest.mark.slow
 def test_cache_hit_miss_and_corruption(tmp_path):
     ws = grid_workspace(1, 2)
     cfg = MpcConfig()
@@ -208,6 +213,7 @@ def test_cache_hit_miss_and_corruption(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_cache_write_failure_is_logged_not_fatal(tmp_path, caplog):
     blocker = tmp_path / "not-a-dir"
     blocker.write_text("a file where the cache folder should be", encoding="utf-8")
@@ -233,6 +239,7 @@ def test_a_cell_too_small_for_delta_is_an_error(tmp_path):
 
 
 @pytest.mark.parametrize(("dv_max", "feasible"), [(0.0085, False), (0.009, True), (0.05, True)])
+@pytest.mark.slow
 def test_dv_max_threshold_claimed_in_the_config_docs(dv_max, feasible):
     """DV_MAX_REASON: adjacent 0.25 m cells at T = 1 s, N = 15 need dv_max >= 0.009; the default also keeps
     the interpolator's deviation 3/32·α·T·dv_max (α = 1) inside B_δ."""
@@ -247,6 +254,7 @@ def test_dv_max_threshold_claimed_in_the_config_docs(dv_max, feasible):
     assert 3 / 32 * 1.0 * default.period * default.dv_max <= default.delta / 2
 
 
+@pytest.mark.slow
 def test_default_dv_max_also_passes_at_the_hardware_period():
     """DV_MAX_REASON: 'At T = 0.5 s (hardware) 0.05 passes the check too' (adjacent 0.25 m cells, N = 15)."""
     from hiercon_mj.mpc.config import DV_MAX_REASON
@@ -256,6 +264,7 @@ def test_default_dv_max_also_passes_at_the_hardware_period():
     assert sets.feasible("c11", "c12") and sets.feasible("c12", "c11")
 
 
+@pytest.mark.slow
 def test_sets_take_their_own_parameters() -> None:
     """SetParams, or any config with T, N, v_max, dv_max, δ (MpcConfig), gives the same sets and cache key."""
     from hiercon_mj.mpc.config import MpcConfig

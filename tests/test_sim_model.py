@@ -76,6 +76,7 @@ def _pitch(d: mujoco.MjData) -> float:
 
 
 @pytest.mark.parametrize("direction", [1.0, -1.0])
+@pytest.mark.slow
 def test_full_torque_does_not_lift_the_robot(direction: float) -> None:
     """Full-torque starts and hard stops: the robot stays on its wheels and tips < 1° onto a slider.
 

@@ -96,6 +96,7 @@ def test_one_robot_is_bit_identical_to_islands_on() -> None:
     np.testing.assert_array_equal(traces[0], traces[1])
 
 
+@pytest.mark.slow
 def test_three_robots_within_the_solver_noise_of_islands_on() -> None:
     """Three separate robots under random steps for 3 s: positions within 1 mm, headings within 10 mrad.
 

@@ -102,6 +102,7 @@ def _worn_run(tmp_path: Path, seed: int, **overrides: object) -> dict:
 
 
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow
 def test_worn_robot_with_compensation_keeps_p1(tmp_path: Path, seed: int) -> None:
     """Measured: +5.4 / +5.0 mm (seeds 0, 1); with the thesis's floor and no lead −14.2 / −6.3 mm."""
     s = _worn_run(tmp_path, seed)
@@ -110,6 +111,7 @@ def test_worn_robot_with_compensation_keeps_p1(tmp_path: Path, seed: int) -> Non
     assert s["contracts"]["P1"]["margin"] > 0.5e-3
 
 
+@pytest.mark.slow
 def test_the_old_start_breaks_p1_on_the_worn_robot(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The planted old behaviour fails where the fix holds: the thesis's floor, the tracker started at the
     start of the first period rather than where the reference is at rest, and no reference lead (seed 0:

@@ -22,6 +22,7 @@ def test_ch8_study_file_is_valid_and_sized() -> None:
     assert len(pts) * len(d.seeds) == 36
 
 
+@pytest.mark.slow
 def test_ch8_tiny(tmp_path: Path) -> None:
     d = load_sweep(EXPERIMENTS / "ch8_asymmetry.toml")
     d = dataclasses.replace(d, seeds=(0,), fixed={**d.fixed, "run.laps": None, "run.duration": 3.0},
@@ -57,6 +58,7 @@ def test_rollout_bench_runs_quick() -> None:
     assert all(row["ms"] > 0 for row in r.rows)
 
 
+@pytest.mark.slow
 def test_figures_for_one_two_and_many_parameters(tmp_path: Path) -> None:
     from hiercon_mj.experiments.sweep import best_configurations
     from hiercon_mj.experiments.sweep.figures import aggregate, sweep_figures

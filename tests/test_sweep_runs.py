@@ -70,6 +70,7 @@ def test_bad_definitions_name_the_problem(bad: dict, match: str) -> None:
         sweep_from_mapping({"name": "b", "base": "x.toml", **bad})
 
 
+@pytest.mark.slow
 def test_bad_point_fails_before_running(tmp_path: Path) -> None:
     d = small_sweep(parameters=[{"key": "tracking.no_such_gain", "values": [1.0]}])
     with pytest.raises(ConfigError, match="no_such_gain"):
@@ -107,6 +108,7 @@ def _same(rows_a: list[dict], rows_b: list[dict]) -> None:
                 assert va == vb, (c, va, vb)
 
 
+@pytest.mark.slow
 def test_process_pool_and_dask_give_the_same_table(tmp_path: Path) -> None:
     distributed = pytest.importorskip("distributed")
     d = small_sweep()
@@ -126,6 +128,7 @@ def test_process_pool_and_dask_give_the_same_table(tmp_path: Path) -> None:
     assert pool.best[0]["objective"] == min(b["objective"] for b in pool.best)
 
 
+@pytest.mark.slow
 def test_interrupted_sweep_resumes_without_redoing_points(tmp_path: Path) -> None:
     d = small_sweep(parameters=[{"key": "tracking.goto_k_v", "values": [1.0, 2.0, 3.0]}])
     seen: list[str] = []
@@ -163,6 +166,7 @@ def test_shipped_sweep_files_validate_every_point(path: Path, tmp_path: Path) ->
     assert not list(tmp_path.iterdir())  # planning writes nothing
 
 
+@pytest.mark.slow
 def test_a_failing_run_is_a_row_and_can_be_retried(tmp_path: Path) -> None:
     # 0.5 ms latency is a valid knob but not a whole number of 1 ms physics steps: the driver refuses it
     d = small_sweep(parameters=[{"key": "knobs.command_latency", "values": [0.0005, 0.01]}])
@@ -176,6 +180,7 @@ def test_a_failing_run_is_a_row_and_can_be_retried(tmp_path: Path) -> None:
     assert retried.ran == [bad["point"]]
 
 
+@pytest.mark.slow
 def test_cli_sweep(tmp_path: Path) -> None:
     from hiercon_mj.cli import main
 
@@ -192,6 +197,7 @@ def test_cli_sweep(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("where", ["pool", "dask"])
+@pytest.mark.slow
 def test_ctrl_c_starts_nothing_more_and_keeps_the_running_points(where: str, tmp_path: Path) -> None:
     d = small_sweep(parameters=[{"key": "tracking.goto_k_v", "values": [1.0, 1.5, 2.0, 2.5, 3.0, 3.5]}])
 
@@ -236,6 +242,7 @@ def test_parquet_table_has_units_and_matches_the_rows(tmp_path: Path) -> None:
     assert str(df["laps_completed"].dtype) in ("Int64", "float64", "int64") and df["param.mpc.q"].iloc[1] == "[3, 4]"
 
 
+@pytest.mark.slow
 def test_sweep_json_base_is_null_for_wheel_steps_and_numbers_are_rounded(tmp_path: Path) -> None:
     import json
 

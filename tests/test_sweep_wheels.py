@@ -70,6 +70,7 @@ def test_bad_inputs(sweep: WheelStepSweep) -> None:
         sweep.rollout([StepPoint()], nthread=0)
 
 
+@pytest.mark.slow
 def test_wheel_step_sweep_kind(tmp_path, sweep: WheelStepSweep) -> None:
     from hiercon_mj.errors import ConfigError
     from hiercon_mj.experiments.sweep import run_sweep, sweep_from_mapping

@@ -49,6 +49,7 @@ def _run(heading: float, driver: str, **tracking):
 
 
 @pytest.mark.parametrize("heading", [0.0, math.pi / 2, math.pi, -math.pi / 2])
+@pytest.mark.slow
 def test_thesis_ch7_keeps_p1_from_any_start_heading_on_the_ideal_plant(heading: float) -> None:
     res = _run(heading, "ideal")
     s = res.summary
@@ -58,6 +59,7 @@ def test_thesis_ch7_keeps_p1_from_any_start_heading_on_the_ideal_plant(heading: 
     assert s["contracts"]["P1"]["margin"] >= 0.002  # ≥ 2 mm of δ = 10 mm
 
 
+@pytest.mark.slow
 def test_without_the_gate_a_start_facing_away_breaks_p1_on_mujoco() -> None:
     """The gate is what keeps P1: started at heading π (the first move goes to 225°, 135° off) the robot
     without it breaks P1 in the start transient; with it P1 holds by more than 2 mm."""
@@ -68,6 +70,7 @@ def test_without_the_gate_a_start_facing_away_breaks_p1_on_mujoco() -> None:
 
 
 @pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.slow
 def test_team3_keeps_p1_from_random_start_headings_on_the_ideal_plant(seed: int) -> None:
     """A team, every robot started at a heading drawn uniformly in [-π, π): every contract holds, P1 ≥ 2 mm."""
     exp = with_run_options(load_experiment(ROOT / "experiments" / "team3.toml"), driver="ideal", laps=1)

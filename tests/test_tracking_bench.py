@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 
+@pytest.mark.slow
 def test_tracker_bench_quick():
     pytest.importorskip("sympy")
     from hiercon_mj.bench import run_benchmark

@@ -130,6 +130,7 @@ def test_c3_continuity_at_knots_and_window_edges():
     dv=st.tuples(st.floats(-0.2, 0.2), st.floats(-0.2, 0.2)),
     v0=st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3)),
 )
+@pytest.mark.slow
 def test_deviation_bound_holds_and_is_attained(alpha, period, dv, v0):
     """|x - x̄| ≤ c α T |Δv| componentwise, with equality at |t - t_k| = u* w (the bound is tight)."""
     v0 = np.array(v0)

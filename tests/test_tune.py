@@ -94,6 +94,7 @@ def test_shipped_tuning_problem_matches_its_random_sweep() -> None:
     assert len(plan_tasks(d, "/nonexistent-not-written")) == s.runs  # every point of the sweep validates
 
 
+@pytest.mark.slow
 def test_an_invalid_suggested_point_fails_and_is_not_queued_again(tmp_path: Path) -> None:
     from hiercon_mj.experiments.tune.study import run_tune
 
@@ -124,6 +125,7 @@ def _worst_by_hand(rows: list[dict], params: dict, seeds: list[int]) -> tuple[fl
     return min(r["contracts.P1.margin"] for r in mine), all(r["spec_satisfied"] for r in mine)
 
 
+@pytest.mark.slow
 def test_tiny_study_prunes_exactly_reruns_and_resumes(tmp_path: Path) -> None:
     from hiercon_mj.experiments.tune.study import run_tune
 
@@ -167,6 +169,7 @@ def test_tiny_study_prunes_exactly_reruns_and_resumes(tmp_path: Path) -> None:
         run_tune(tiny(seeds=[0]), tmp_path, workers=0, progress=False)
 
 
+@pytest.mark.slow
 def test_dask_and_pool_give_the_same_trials(tmp_path: Path) -> None:
     distributed = pytest.importorskip("distributed")
     from hiercon_mj.experiments.tune.study import run_tune
@@ -183,6 +186,7 @@ def test_dask_and_pool_give_the_same_trials(tmp_path: Path) -> None:
     assert got == want and len(got) == 2 and not math.isnan(got[0][1]) and got[0][0] != got[1][0]
 
 
+@pytest.mark.slow
 def test_cli_tune_against_a_sweep(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from hiercon_mj.cli import main
 

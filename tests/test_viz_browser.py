@@ -69,6 +69,7 @@ def _label_a(img: np.ndarray) -> np.ndarray:
     return np.all(np.abs(img.astype(int) - want) < 40, axis=-1)
 
 
+@pytest.mark.slow
 def test_page_shows_the_arena(run_dir, tmp_path):
     tl = load_timeline(run_dir, fps=10.0)
     empty = _shot_of(tl, tmp_path / "empty.png", draw=False)
@@ -85,6 +86,7 @@ def test_page_shows_the_arena(run_dir, tmp_path):
     assert _label_a(scene).sum() > 2000 and _label_a(empty).sum() == 0
 
 
+@pytest.mark.slow
 def test_replay_animation_ends_at_the_logs_last_poses(run_dir, tmp_path):
     """Played to its end (virtual time > 2 s run), the animated page equals a still scene of the last frame."""
     tl = load_timeline(run_dir, fps=10.0)

@@ -124,6 +124,7 @@ def test_sample_deviations_closed_form() -> None:
     np.testing.assert_allclose(sd, [0.003, 0.003, 0.003], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_run_figures_and_margins_of_a_team_run(tmp_path: Path) -> None:
     """team3 on the ideal driver for 8 s: the per-robot margins of the figure's data give the summary's P1
     margin (their minimum), each attained at the marked point."""

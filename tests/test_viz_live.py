@@ -213,6 +213,7 @@ def test_hold_keeps_the_scene_until_the_timeout(server):
     view.close()
 
 
+@pytest.mark.slow
 def test_server_exits_when_its_parent_dies_uncleanly():
     import os
     import subprocess

@@ -45,6 +45,7 @@ def viewed_run(tmp_path_factory):
     view.close()
 
 
+@pytest.mark.slow
 def test_live_view_ends_on_the_last_logged_pose(viewed_run):
     root, view, _ = viewed_run
     log = read_run(root)
@@ -63,6 +64,7 @@ def test_live_view_ends_on_the_last_logged_pose(viewed_run):
     assert view.stats.draws >= 1 and view.enabled
 
 
+@pytest.mark.slow
 def test_replay_of_the_real_run_matches_its_log(viewed_run):
     root, _, _ = viewed_run
     log = read_run(root)
@@ -80,6 +82,7 @@ def test_replay_of_the_real_run_matches_its_log(viewed_run):
 
 
 @pytest.mark.gl
+@pytest.mark.slow
 def test_video_of_the_real_run(viewed_run, tmp_path):
     from hiercon_mj.viz.video import render_video
 
@@ -88,6 +91,7 @@ def test_video_of_the_real_run(viewed_run, tmp_path):
     assert res.frames == 4 and res.path.is_file()  # 3 s of run at 1 fps: t = 0, 1, 2, 3
 
 
+@pytest.mark.slow
 def test_hiercon_run_with_view(tmp_path, capsys):
     """``hiercon run --view`` (the runtime's wiring of LiveView/LogTee): the run completes, prints the URL."""
     from hiercon_mj.cli import main as cli_main

@@ -96,6 +96,7 @@ def test_static_html_export_holds_scene_and_animation(run_dir, tmp_path):
     assert any(c.get("path") == f"/meshcat/{ROOT}/arena/cells/c23" for c in cmds if c.get("type") == "set_object")
 
 
+@pytest.mark.slow
 def test_view_command_html_and_errors(run_dir, tmp_path, capsys):
     out = tmp_path / "v.html"
     assert cli_main(["view", str(run_dir), "--html", str(out), "--fps", "5"]) == 0

@@ -115,6 +115,7 @@ def test_annotations_time_legend_and_cell_names(run_dir):
     assert (a0[patch].max(axis=2) < 90).any() and not (p0[patch].max(axis=2) < 90).any()
 
 
+@pytest.mark.slow
 def test_mp4_and_gif_files(run_dir, tmp_path):
     res = render_video(run_dir, tmp_path / "v.mp4", fps=5, width=161, height=91)
     assert res.format == "mp4" and res.frames == 11 and (res.width, res.height) == (160, 90)
@@ -156,6 +157,7 @@ def test_bad_arguments(run_dir, tmp_path):
         render_video(run_dir, tmp_path / "v.mp4", speed=0)
 
 
+@pytest.mark.slow
 def test_video_command(run_dir, tmp_path, capsys):
     out = tmp_path / "c.gif"
     assert cli_main(["video", str(run_dir), "--out", str(out), "--fps", "2", "--size", "96x54"]) == 0
@@ -164,6 +166,7 @@ def test_video_command(run_dir, tmp_path, capsys):
     assert "WIDTHxHEIGHT" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_video_command_sets_up_egl_itself(run_dir, tmp_path):
     """Without MUJOCO_GL the command re-runs itself with MUJOCO_GL=egl (MuJoCo reads it at import)."""
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}

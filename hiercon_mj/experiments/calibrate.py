@@ -73,7 +73,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
 from scipy.optimize import least_squares
 
 from hiercon_mj.errors import ConfigError
@@ -253,6 +252,8 @@ def lr_test(name: str, sse_null: float, sse_alt: float, *, sigma2: float, tau: f
             best: float) -> EffectTest:
     """The likelihood-ratio test of an effect against its absence (module docstring); SSEs in m²."""
     m = max(1, int(candidates))
+    from scipy import stats  # here: scipy.stats costs ~0.5 s to import (every test module that imports this)
+
     threshold = float(stats.chi2.ppf(1.0 - ALPHA / m, 1))
     lr = (sse_null - sse_alt) / (sigma2 * tau) if sigma2 > 0 else (math.inf if sse_null > sse_alt else 0.0)
     sig = bool(lr > threshold and best != 0.0)
@@ -509,6 +510,8 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
         std = np.maximum(np.sqrt(np.clip(np.diag(cov), 0.0, None)), std_j * math.sqrt(tau_fit))
     except np.linalg.LinAlgError:
         std_j = std = np.full(2, math.inf)
+    from scipy import stats
+
     tq = float(stats.t.ppf(0.975, max(1, nseg - 1)))
     ci = tuple((float(g - tq * s), float(g + tq * s)) for g, s in zip(gains, std, strict=True))
     half = float(np.max(tq * std)) if np.all(np.isfinite(std)) else math.inf

@@ -51,7 +51,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import control
 import numpy as np
 
 from hiercon_mj.tracking.config import TrackingConfig
@@ -69,6 +68,8 @@ def lyapunov_matrix(kp: float, kd: float) -> np.ndarray:
     """
     if not (kp > 0 and kd > 0):
         raise ValueError(f"`kp` and `kd` must be positive, got kp={kp!r}, kd={kd!r}")
+    import control  # here, not at module level: python-control imports matplotlib.pyplot (~1.3 s)
+
     eye = np.eye(2)
     A = np.block([[np.zeros((2, 2)), eye], [-kp * eye, -kd * eye]])
     P = np.asarray(control.lyap(A.T, np.eye(4)), dtype=float)
