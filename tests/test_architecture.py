@@ -243,6 +243,7 @@ def test_a_planted_cycle_is_caught(tmp_path: Path) -> None:
     assert unit_cycles(imports(root)) == [["hiercon_mj.drivers", "hiercon_mj.sim"]]
 
 
+@pytest.mark.slow
 def test_loading_an_experiment_loads_no_driver_code() -> None:
     code = ("import sys; import hiercon_mj.experiment as e; e.load_experiment(sys.argv[1]); "
             "bad = sorted(m for m in sys.modules if m.startswith(('hiercon_mj.drivers.', 'hiercon_mj.runtime', "

@@ -181,6 +181,7 @@ def test_refuses_ideal_driver_and_truncated_logs(tmp_path: Path, capsys: pytest.
     assert "no robot data" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_reused_driver_replays_like_a_fresh_one(synthetic: Path) -> None:
     data = load_replay_data(synthetic)
     reused = Replayer(data, segment_s=1.5)

@@ -98,6 +98,7 @@ def test_manoeuvre_is_documented_excitation_and_short_logs_are_refused() -> None
         wheel_map_from_calibration(Res(), excitation_s=20.0)
 
 
+@pytest.mark.slow
 def test_experiment_names_the_presets_and_a_bad_one_is_refused(tmp_path: Path) -> None:
     from hiercon_mj.experiment import load_experiment
     from hiercon_mj.experiments.points import run_point

@@ -164,6 +164,7 @@ def _expect_stop(lab: EmulatedLab, kind: str, speeds: dict[str, WheelSpeeds], ti
 
 
 @pytest.mark.parametrize("lockstep", MODES)
+@pytest.mark.slow
 def test_mocap_silence_stops_the_robots(lockstep: bool, caplog: pytest.LogCaptureFixture) -> None:
     lab = make_lab(lockstep=lockstep)
     with lab.driver as d, caplog.at_level(logging.ERROR, logger="hiercon_mj.lab"):
@@ -203,6 +204,7 @@ def test_radio_without_acks_stops_the_robots(lockstep: bool, caplog: pytest.LogC
         assert _logged_stop(caplog, "radio", "address 3002")  # the log says why
 
 
+@pytest.mark.slow
 def test_stalled_loop_stops_the_robots(caplog: pytest.LogCaptureFixture) -> None:
     lab = make_lab(safety=SafetyConfig(loop_timeout=0.3, mocap_timeout=0.5, link_timeout=0.5), lockstep=False)
     with lab.driver as d, caplog.at_level(logging.ERROR, logger="hiercon_mj.lab"):

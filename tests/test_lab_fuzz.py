@@ -54,6 +54,7 @@ def _only_value_error(fn: object, *args: object) -> None:
 
 @FUZZ
 @given(st.binary(max_size=600), VERSIONS)
+@pytest.mark.slow
 def test_random_bytes_into_natnet_decoders(data: bytes, version: tuple[int, int]) -> None:
     _only_value_error(parse_frame, data, version)
     _only_value_error(parse_model_definitions, data, version)

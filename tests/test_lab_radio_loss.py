@@ -93,6 +93,7 @@ def test_without_the_hold_an_ack_loss_leaves_the_robot_driving() -> None:
         assert lab.base_station.speed_bytes(3001) == (0x80 | 20, 0x80 | 20)
 
 
+@pytest.mark.slow
 def test_odometry_heading_stays_right_past_nine_turns() -> None:
     """Spinning on the spot for > 57.2 rad: the int16 θ · 573 wraps, the unwrapped heading does not jump."""
     lab = _lab(mocap_timeout=10.0)
@@ -136,6 +137,7 @@ def test_robots_found_by_rigid_body_name() -> None:
         LabRobotConfig("r1", 3001)
 
 
+@pytest.mark.slow
 def test_random_packet_loss_is_counted_and_ridden_out() -> None:
     lab = _lab()
     lab.base_station.loss_rate = 0.1

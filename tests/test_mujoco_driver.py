@@ -91,6 +91,7 @@ def _steady_wheels(drv: MujocoDriver, left: float, right: float, *, t: float = 0
     return drv.true_wheel_speeds("a")
 
 
+@pytest.mark.slow
 def test_saturation_at_the_speed_limit() -> None:
     drv = _driver()
     drv.reset(poses={"a": START}, seed=0)
@@ -208,6 +209,7 @@ def test_pose_noise_and_dropout_statistics() -> None:
     np.testing.assert_allclose(err.mean(axis=0), 0.0, atol=4 * 0.01 / math.sqrt(len(err)))
 
 
+@pytest.mark.slow
 def test_pose_latency_reports_the_old_pose() -> None:
     """pose_latency = 50 ms: the sample seen at t is the one a latency-free pose source gave at t - 50 ms."""
     lagged, fresh = _driver(RobotKnobs(pose_latency=0.05)), _driver()

@@ -26,6 +26,7 @@ def _frame(drv: MujocoDriver, **kw: object) -> np.ndarray:
         raise
 
 
+@pytest.mark.slow
 def test_offscreen_frame_shows_cells_and_moving_robots() -> None:
     ws = grid_workspace(2, 3, labels={"c11": "b", "c23": "g"})
     drv = MujocoDriver(ws, ["r1", "r2"])

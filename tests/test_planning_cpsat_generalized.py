@@ -69,6 +69,7 @@ def test_three_goals_equivalent_formulas_one_robot(start, beta):
             assert _cpsat_vs_exact(ws, ["r"], f, start, det=det, beta=beta) == pytest.approx(expected), (f, det)
 
 
+@pytest.mark.slow
 def test_three_goals_closed_form_and_the_state_based_cpsat_overestimate():
     """c21 c11 c12 c13 c23 c22 (6 moves) meets a, c, b: CP-SAT on the TGBA finds 6 (closed form); on the
     state-based automaton with product lassos only (``laps = 0``) it keeps that automaton's product

@@ -181,6 +181,7 @@ def test_cli_plan_error_is_clean(tmp_path, capsys):
     assert "'zz'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_bench_planning_quick_runs():
     from hiercon_mj.bench import run_benchmark
 

@@ -56,6 +56,7 @@ def test_the_radius_is_delta_less_the_interpolator_bound() -> None:
 
 
 @pytest.mark.parametrize(("kp", "kd"), [(17.0, 4.0), (17.0, 1.6), (30.0, 2.0)])
+@pytest.mark.slow
 def test_the_level_set_bound_holds_on_the_exact_error_dynamics(kp: float, kd: float) -> None:
     """ξ(t) = exp(At) ξ0 (the error dynamics where the law is exact, ω = ω_d): max_t |e_i(t)| ≤ bound(ξ0),
     for 300 random ξ0; and the bound is tight: some ξ0 comes within 2 % of it (the ellipsoid touches it)."""

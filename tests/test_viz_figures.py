@@ -83,6 +83,7 @@ def _errors(margin_mm: float, *, eps_mm: float = 10.0) -> dict:
             "t_worst": 4.0, "worst": dev[400]}
 
 
+@pytest.mark.slow
 def test_tracking_error_figure_one_linear_panel_per_robot() -> None:
     errors = {"elisa1": _errors(+2.5), "elisa2": _errors(-3.25, eps_mm=8.0), "elisa3": _errors(0.5)}
     fig = tracking_error_fig(errors)

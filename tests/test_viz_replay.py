@@ -84,6 +84,7 @@ def test_replans_switch_plan_drawings(tmp_path):
     assert at(second, 2.0) == HIDDEN_SCALE and at(second, 6.0) == 1.0
 
 
+@pytest.mark.slow
 def test_static_html_export_holds_scene_and_animation(run_dir, tmp_path):
     out = export_html(run_dir, tmp_path / "replay.html", fps=10.0)
     html = out.read_text(encoding="utf-8")

@@ -80,6 +80,7 @@ def test_overlays_draw_the_mpc_prediction(frames):
     assert not (r0 > g0 + 60 and r0 > b0 + 30)
 
 
+@pytest.mark.slow
 def test_annotations_time_legend_and_cell_names(run_dir):
     """The time, the palette legend (label and robot swatches) and the cell names are drawn on the frame;
     without annotations the same frame has none of them."""
