@@ -135,6 +135,73 @@ def test_p1_the_closing_sample_of_each_piece_is_judged() -> None:
     assert v2.margin == pytest.approx(EPS - 0.0055, abs=1e-12)
 
 
+def test_p1_the_detail_reports_both_clauses_in_millimetres() -> None:
+    tm, xm = _mid()
+    tp = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    plant = _on_the_interpolation(tp)
+    plant[-1, 1] += 0.006
+    v = check_p1(tp, plant, tm, xm, delta=DELTA, epsilon=EPS).verdict
+    assert v.detail == ("max |p - T_T(x_m)|_inf = 6.000 mm (delta 10 mm) at t = 4.00 s; "
+                        "max sample deviation 6.000 mm (epsilon 4 mm)")
+    assert v.name == "P1" and v.layer == "bottom" and v.samples == len(tp)
+
+
+def test_p1_without_plant_samples_at_kT_is_judged_on_the_path_alone() -> None:
+    """Plant samples only between the sample times (t = k + 0.5): no ε check applies, δ still does."""
+    tm, xm = _mid()
+    tp = np.arange(0.5, 3.5 + 1e-9, 1.0)
+    plant = _on_the_interpolation(tp)
+    plant[1, 0] += 0.003  # 3 mm at t = 1.5
+    v = check_p1(tp, plant, tm, xm, delta=DELTA, epsilon=EPS).verdict
+    assert v.holds and v.samples == 4
+    # no sample at t = kT: the sample deviation is 0 (monitors.py: ``max(..., default=0.0)``), the margin
+    # min(δ - 3 mm, ε - 0) = ε
+    assert v.margin == pytest.approx(min(DELTA - 0.003, EPS), abs=1e-12)
+    assert v.extra["max_sample_deviation"] == 0.0
+    plant[2, 1] += 0.02  # 20 mm at t = 2.5
+    bad = check_p1(tp, plant, tm, xm, delta=DELTA, epsilon=EPS).verdict
+    assert not bad.holds and bad.first_violation_s == pytest.approx(2.5)
+    assert bad.margin == pytest.approx(DELTA - 0.02, abs=1e-12)
+
+
+def test_p1_with_nothing_to_judge_and_bad_delta() -> None:
+    tp = np.arange(0.0, 1.0, 0.1)
+    empty = check_p1(tp, np.zeros((len(tp), 2)), np.zeros(0), np.zeros((0, 2)), delta=DELTA).verdict
+    assert empty.holds and empty.samples == 0 and empty.margin is None and empty.detail == "no mid-level segment"
+    for bad in (0.0, -0.01, float("nan")):
+        with pytest.raises(ValueError, match="`delta` must be positive"):
+            check_p1(tp, np.zeros((len(tp), 2)), np.zeros(0), np.zeros((0, 2)), delta=bad)
+
+
+def test_p1_a_later_piece_takes_over_where_it_starts() -> None:
+    """A piece that starts inside another's time range (t = 1.5) judges the plant from there on; without
+    the pieces, one interpolation through all samples would put the reference elsewhere."""
+    _, xm = _mid()
+    tp = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    shift = np.array([0.0, 0.05])
+    t2 = np.array([0.0, 1.0, 2.0, 1.5, 2.5, 3.5])
+    x2 = np.vstack([xm[:3], _on_the_interpolation(np.array([1.5, 2.5, 3.5])) + shift])
+    piece = np.array([0, 0, 0, 1, 1, 1])
+    plant = _on_the_interpolation(tp)
+    plant[tp >= 1.5 - 1e-9] += shift  # the plant jumps with the new piece
+    plant = plant[tp <= 3.5 + 1e-9]
+    tq = tp[tp <= 3.5 + 1e-9]
+    v = check_p1(tq, plant, t2, x2, piece, delta=DELTA, epsilon=0.06).verdict
+    assert v.holds and v.extra["max_deviation"] == pytest.approx(0.0, abs=1e-12)
+    # piece 0's sample at t = 2 sees the plant 50 mm away: within the loose ε, beyond a 40 mm one
+    assert v.extra["max_sample_deviation"] == pytest.approx(0.05, abs=1e-12)
+    assert not check_p1(tq, plant, t2, x2, piece, delta=DELTA, epsilon=0.04).verdict.holds
+
+
+def test_p1_integer_inputs_are_read_as_floats() -> None:
+    """Integer lists: the interpolation between (0, 0) and (3, 0) at t = 1 is 1.5, not an integer."""
+    tp = [0, 1, 2]
+    v = check_p1(tp, [[0, 0], [2, 0], [3, 0]], [0, 2], [[0, 0], [3, 0]], delta=1).verdict
+    assert v.holds and v.margin == pytest.approx(0.5, abs=1e-12)  # |2 - 1.5| at t = 1
+    off = check_p1(tp, [[0, 0], [1, 2], [3, 0]], [0, 2], [[0, 0], [3, 0]], delta=1).verdict
+    assert not off.holds and off.first_violation_s == pytest.approx(1.0) and off.margin == pytest.approx(-1.0)
+
+
 def _episode(points: list[tuple[float, float]], source: str = "c11", target: str = "c12",
              end: str = "completed") -> TransitionEpisode:
     pts = np.asarray(points, dtype=float)
