@@ -91,6 +91,7 @@ def _steady_wheels(drv: MujocoDriver, left: float, right: float, *, t: float = 0
     return drv.true_wheel_speeds("a")
 
 
+@pytest.mark.slow
 def test_saturation_at_the_speed_limit() -> None:
     drv = _driver()
     drv.reset(poses={"a": START}, seed=0)
@@ -136,6 +137,7 @@ def _response_onset(latency: float) -> tuple[float, np.ndarray]:
     return (np.argmax(s > 0.01) + 1) * 0.001, s
 
 
+@pytest.mark.slow
 def test_latency_shifts_the_response_by_the_delay() -> None:
     t0, s0 = _response_onset(0.0)
     t1, s1 = _response_onset(0.05)
@@ -174,6 +176,7 @@ def _run(knobs: RobotKnobs, seed: int, *, names: tuple[str, ...] = ("a", "b", "c
     return out
 
 
+@pytest.mark.slow
 def test_same_seed_bit_identical_different_seed_different() -> None:
     worn = preset("worn")
     a, b, c = _run(worn, 11), _run(worn, 11), _run(worn, 12)
@@ -206,6 +209,7 @@ def test_pose_noise_and_dropout_statistics() -> None:
     np.testing.assert_allclose(err.mean(axis=0), 0.0, atol=4 * 0.01 / math.sqrt(len(err)))
 
 
+@pytest.mark.slow
 def test_pose_latency_reports_the_old_pose() -> None:
     """pose_latency = 50 ms: the sample seen at t is the one a latency-free pose source gave at t - 50 ms."""
     lagged, fresh = _driver(RobotKnobs(pose_latency=0.05)), _driver()

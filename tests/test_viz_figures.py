@@ -83,6 +83,7 @@ def _errors(margin_mm: float, *, eps_mm: float = 10.0) -> dict:
             "t_worst": 4.0, "worst": dev[400]}
 
 
+@pytest.mark.slow
 def test_tracking_error_figure_one_linear_panel_per_robot() -> None:
     errors = {"elisa1": _errors(+2.5), "elisa2": _errors(-3.25, eps_mm=8.0), "elisa3": _errors(0.5)}
     fig = tracking_error_fig(errors)
@@ -136,6 +137,7 @@ def test_sample_deviations_closed_form() -> None:
     np.testing.assert_allclose(sd, [0.003, 0.003, 0.003], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_run_figures_and_margins_of_a_team_run(tmp_path: Path) -> None:
     """team3 on the ideal driver for 8 s: the per-robot margins of the figure's data give the summary's P1
     margin (their minimum), each attained at the marked point."""

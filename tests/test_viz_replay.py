@@ -84,6 +84,7 @@ def test_replans_switch_plan_drawings(tmp_path):
     assert at(second, 2.0) == HIDDEN_SCALE and at(second, 6.0) == 1.0
 
 
+@pytest.mark.slow
 def test_static_html_export_holds_scene_and_animation(run_dir, tmp_path):
     out = export_html(run_dir, tmp_path / "replay.html", fps=10.0)
     html = out.read_text(encoding="utf-8")
@@ -96,6 +97,7 @@ def test_static_html_export_holds_scene_and_animation(run_dir, tmp_path):
     assert any(c.get("path") == f"/meshcat/{ROOT}/arena/cells/c23" for c in cmds if c.get("type") == "set_object")
 
 
+@pytest.mark.slow
 def test_view_command_html_and_errors(run_dir, tmp_path, capsys):
     out = tmp_path / "v.html"
     assert cli_main(["view", str(run_dir), "--html", str(out), "--fps", "5"]) == 0
