@@ -26,8 +26,9 @@ what the wheel receives is then the wanted speed, not its rounding.
 would need the tracker); it is used by the wheel loop to align the commanded and the measured speeds.
 
 *Wheel loop* (:class:`WheelLoop`): the measured rim speeds ``ȳ`` come from the pose source (mocap): over
-a window of W seconds, the forward speed is the displacement along the mean heading / W and the turn rate
-the unwrapped heading change / W; ``y_l = v − ωL/2``, ``y_r = v + ωL/2``. The firmware's own wheel
+a window of W seconds, the forward speed is the forward travel (each sample step's displacement along
+its mid heading, summed) / W and the turn rate the heading change unwrapped per sample / W (exact for
+turn rates below π / Δ, :meth:`WheelLoop.update`); ``y_l = v − ωL/2``, ``y_r = v + ωL/2``. The firmware's own wheel
 speeds are back-EMF readings that share the motor's calibration error (they see neither gain nor radius
 errors, :mod:`hiercon_mj.sim.knobs`), so they cannot correct it and are not used. The reference ``r̄``
 is the mean of the wanted speeds over the same window, shifted by the fitted latency. The loop runs at
@@ -317,7 +318,8 @@ class WheelLoop:
         self.reset()
 
     def reset(self) -> None:
-        self.poses: collections.deque[tuple[float, float, float, float]] = collections.deque()
+        # (t, x, y, θ wrapped, cumulative forward travel [m], cumulative unwrapped heading [rad])
+        self.poses: collections.deque[tuple[float, float, float, float, float, float]] = collections.deque()
         self.refs: collections.deque[tuple[float, float, float]] = collections.deque()  # (t, r_l, r_r)
         self.integral = [0.0, 0.0]
         self.error = [0.0, 0.0]
@@ -347,23 +349,39 @@ class WheelLoop:
         return acc[0] / span, acc[1] / span
 
     def update(self, pose_time: float, pose: np.ndarray | None, dt: float) -> None:
-        """A fresh pose sample (or ``None`` on a dropout): new measurement, error and integral (every Δ)."""
+        """A fresh pose sample (or ``None`` on a dropout): new measurement, error and integral (every Δ).
+
+        The heading is unwrapped *per sample*: each step adds ``remainder(θ_k − θ_{k−1}, 2π)``, and the
+        forward travel adds the step's displacement along its mid heading. Exact while the robot turns by
+        less than π between two kept samples, i.e. ``|ω| < π / Δ`` for turn rate ω [rad/s] and sample
+        spacing Δ [s] (the observation period; a dropout doubles Δ for that step); at the estimator's
+        100 Hz that is 314 rad/s, above any Elisa-3 spin (2 × 0.6 m/s / 0.041 m ≈ 29 rad/s). One
+        ``remainder`` over the whole window W (the earlier loop) aliased every ``|ω| > π / W``
+        (2π rad/s at W = 0.5 s): the measured wheel speeds flipped sign on fast spins.
+        """
         if pose is None:
             return
         if self.poses and pose_time <= self.poses[-1][0]:
             return
-        self.poses.append((pose_time, float(pose[0]), float(pose[1]), float(pose[2])))
+        th = float(pose[2])
+        if self.poses:
+            _, px, py, pth, s_prev, th_prev = self.poses[-1]
+            step = math.remainder(th - pth, 2.0 * math.pi)
+            mid = pth + 0.5 * step
+            ds = (float(pose[0]) - px) * math.cos(mid) + (float(pose[1]) - py) * math.sin(mid)
+            s_now, th_now = s_prev + ds, th_prev + step
+        else:
+            s_now, th_now = 0.0, th
+        self.poses.append((pose_time, float(pose[0]), float(pose[1]), th, s_now, th_now))
         W = self.gains.window
         while len(self.poses) > 2 and self.poses[1][0] <= pose_time - W + 1e-9:
             self.poses.popleft()
-        t0, x0, y0, th0 = self.poses[0]
+        t0, _, _, _, s0, th0 = self.poses[0]
         span = pose_time - t0
         if span < 0.8 * W:
             return
-        dth = math.remainder(pose[2] - th0, 2.0 * math.pi)
-        mid = th0 + 0.5 * dth
-        v = ((pose[0] - x0) * math.cos(mid) + (pose[1] - y0) * math.sin(mid)) / span
-        om = dth / span
+        v = (s_now - s0) / span
+        om = (th_now - th0) / span
         yl, yr = v - 0.5 * om * self.wheel_base, v + 0.5 * om * self.wheel_base
         # the wheels measured over [t0, pose_time] did what was commanded command_latency earlier (the
         # pose time already carries the pose-source age)
