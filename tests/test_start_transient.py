@@ -75,7 +75,7 @@ def test_thesis_floor_is_kept_behind_the_option() -> None:
 
 
 def test_reference_lead_is_the_latency_only_when_predicting() -> None:
-    m = WheelMap("r", (1.0, 1.0), command_latency=0.04, pose_latency=0.01)
+    m = WheelMap("r", (1.0, 1.0), command_latency=0.04, pose_latency=0.01, excitation_s=20.0)
     on = CompensatedDriver(IdealDriver(["r"]), {"r": m}, speed_max=0.6, wheel_base=0.041, predict=True)
     off = CompensatedDriver(IdealDriver(["r"]), {"r": m}, speed_max=0.6, wheel_base=0.041, predict=False)
     assert on.reference_lead("r") == pytest.approx(0.04)
@@ -93,7 +93,7 @@ def _worn_run(tmp_path: Path, seed: int, **overrides: object) -> dict:
     k = preset("worn")
     g = tuple(float(a * b) for a, b in zip(k.wheel_gain, k.radius_scale, strict=True))
     path = save_wheel_map(WheelMap("elisa1", g, deadband=k.deadband, command_latency=k.command_latency,
-                                   pose_latency=k.pose_latency), tmp_path / "comp.toml")
+                                   pose_latency=k.pose_latency, excitation_s=20.0), tmp_path / "comp.toml")
     exp = apply_overrides(load_experiment(scenario_path("lab_case1")), {
         "tracking.mode": "thesis", "sim.preset": "worn", "sim.compensation": [str(path)],
         "sim.compensation_predict": True, "run.laps": 1, "run.seed": seed, "run.driver": "mujoco",

@@ -203,7 +203,7 @@ def run_main(args: argparse.Namespace) -> int:
     if comps is None:  # before the robots are contacted
         return ExitCode.STOPPED
     driver = make_lab_driver(exp, comps.workspace, lab=lab_cfg, emulate=args.emulate, lockstep=not args.realtime)
-    if lab_cfg.compensation or lab_cfg.wheel_loop != "off":  # [lab] compensation presets (issue 19)
+    if lab_cfg.compensation or lab_cfg.wheel_loop != "off" or lab_cfg.compensation_predict:  # [lab] presets (issue 19)
         from hiercon_mj.drivers.compensation import wrap_with_compensation
 
         try:

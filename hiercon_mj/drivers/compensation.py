@@ -36,9 +36,14 @@ the estimator rate (every fresh pose sample, Δ = observation period). Stability
 :func:`loop_poles` (the closed loop is linear in the per-wheel error; its poles are checked inside the
 unit circle for every plant gain the refusal rules allow).
 
-Refusals (:class:`~hiercon_mj.errors.ConfigError`, nothing applied silently): a preset for another robot
-or another radio address, fitted gains outside :data:`GAIN_RANGE`, a calibration with less than
-:data:`MIN_EXCITATION_S` of commanded motion, a malformed file.
+Refusals (:class:`~hiercon_mj.errors.ConfigError`, nothing applied silently; each names the key and the
+value): a preset for another robot or another radio address, a preset without an address applied to a lab
+robot (a lab robot takes only a map calibrated on it: the manoeuvre in the lab writes the robot's address),
+fitted gains outside :data:`GAIN_RANGE`, a ``wheel_gain`` that is not exactly two numbers, a
+``wheel_gain_ci95`` that is not two (low, high) pairs holding the gain, a calibration with less than
+:data:`MIN_EXCITATION_S` (or a non-finite amount) of commanded motion, a deadband of
+:data:`DEADBAND_LIMIT` or more, a malformed file; ``wheel_loop`` or ``compensation_predict`` without
+presets.
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ from hiercon_mj.errors import ConfigError
 from hiercon_mj.wheels import SPEED_MAX_COUNT, SPEED_UNIT
 
 __all__ = [
+    "DEADBAND_LIMIT",
     "GAIN_RANGE",
     "MIN_EXCITATION_S",
     "CompensatedDriver",
@@ -73,6 +79,11 @@ __all__ = [
 GAIN_RANGE = (0.5, 1.5)
 #: Least commanded motion [s] in the calibration a preset comes from.
 MIN_EXCITATION_S = 4.0
+#: Largest plausible firmware deadband [m/s] (exclusive): a sixth of the Elisa-3's 0.6 m/s top rim speed
+#: (shared/reference/elisa3.md: "max speed 60 cm/s"; 133.33 rad/s × 4.5 mm). A deadband that wide leaves no
+#: usable low-speed range (every command below 0.1 m/s would be stepped up to it), and it is 2.5 × the
+#: calibration's default search range (``hiercon calibrate --deadband-max 0.04``): a broken fit or robot.
+DEADBAND_LIMIT = 0.1
 _KEYS = {"robot", "address", "wheel_gain", "wheel_gain_ci95", "deadband", "command_latency", "pose_latency",
          "excitation_s", "source"}
 
@@ -86,9 +97,12 @@ class WheelMap:
         wheel_gain: fitted rim-speed factor (left, right) [-]: true rim speed / commanded.
         deadband: firmware deadband [m/s] (commands with |v| below it do not move the wheel).
         command_latency: command → effect delay [s]; pose_latency: pose-source age [s].
-        excitation_s: commanded motion in the calibration log [s].
+        excitation_s: commanded motion in the calibration log [s] (keyword only, required: a finite number
+            >= :data:`MIN_EXCITATION_S`; a hand-written map of known knobs states the excitation of the
+            calibration it stands for).
         address: radio address of the robot (lab), or ``None`` (simulation).
-        wheel_gain_ci95: the fit's 95 % interval per wheel, ``((lo, hi), (lo, hi))``, or ``None``.
+        wheel_gain_ci95: the fit's 95 % interval per wheel, ``((lo, hi), (lo, hi))`` with lo <= gain <= hi,
+            or ``None``.
         source: where the calibration came from (free text).
 
     Raises:
@@ -100,10 +114,10 @@ class WheelMap:
     deadband: float = 0.0
     command_latency: float = 0.0
     pose_latency: float = 0.0
-    excitation_s: float = math.inf
     address: int | None = None
     wheel_gain_ci95: tuple[tuple[float, float], tuple[float, float]] | None = None
     source: str = ""
+    excitation_s: float = dataclasses.field(kw_only=True)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.robot, str) and self.robot):
@@ -122,10 +136,29 @@ class WheelMap:
             if not (isinstance(v, int | float) and math.isfinite(v) and 0 <= v < 1):
                 raise ConfigError(f"compensation preset of robot {self.robot!r}: `{name}` must be in [0, 1), "
                                   f"got {v!r}")
-        if not (isinstance(self.excitation_s, int | float) and self.excitation_s >= MIN_EXCITATION_S):
+        if not self.deadband < DEADBAND_LIMIT:
+            raise ConfigError(f"compensation preset of robot {self.robot!r} refused: implausible `deadband` = "
+                              f"{self.deadband!r} m/s (must be < {DEADBAND_LIMIT:g} m/s, a sixth of the Elisa-3's "
+                              "0.6 m/s top speed; a broken fit or robot)")
+        x = self.excitation_s
+        if not (isinstance(x, int | float) and math.isfinite(x)):
+            raise ConfigError(f"compensation preset of robot {self.robot!r}: `excitation_s` must be the finite "
+                              f"commanded motion of its calibration [s], got {x!r}")
+        if not x >= MIN_EXCITATION_S:
             raise ConfigError(f"compensation preset of robot {self.robot!r} refused: too little excitation in its "
-                              f"calibration ({self.excitation_s!r} s of commanded motion, need >= "
+                              f"calibration (`excitation_s` = {x!r} s of commanded motion, need >= "
                               f"{MIN_EXCITATION_S:g} s)")
+        ci = self.wheel_gain_ci95
+        if ci is not None:
+            ok = (len(ci) == 2 and all(len(p) == 2 for p in ci)
+                  and all(isinstance(v, int | float) and math.isfinite(v) for p in ci for v in p))
+            if not ok:
+                raise ConfigError(f"compensation preset of robot {self.robot!r}: `wheel_gain_ci95` must be two "
+                                  f"(low, high) pairs, got {ci!r}")
+            for side, (lo_, hi_), v in zip(("left", "right"), ci, g, strict=True):
+                if not lo_ <= v <= hi_:
+                    raise ConfigError(f"compensation preset of robot {self.robot!r} refused: `wheel_gain_ci95` "
+                                      f"{side} [{lo_:g}, {hi_:g}] does not hold the {side} `wheel_gain` {v:g}")
         if self.address is not None and not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
             raise ConfigError(f"compensation preset of robot {self.robot!r}: `address` must be in 1..65535, "
                               f"got {self.address!r}")
@@ -166,10 +199,16 @@ def load_wheel_map(path: str | Path, *, robot: str | None = None, address: int |
     for key in ("robot", "wheel_gain", "excitation_s"):
         if key not in data:
             raise ConfigError(f"{path}: compensation preset has no `{key}`")
+    g = data["wheel_gain"]
+    if not (isinstance(g, list) and len(g) == 2):
+        raise ConfigError(f"{path}: `wheel_gain` must be two numbers (left, right), got {g!r}")
+    ci = data.get("wheel_gain_ci95")
+    if ci is not None and not (isinstance(ci, list) and len(ci) == 2
+                               and all(isinstance(p, list) and len(p) == 2 for p in ci)):
+        raise ConfigError(f"{path}: `wheel_gain_ci95` must be two (low, high) pairs, got {ci!r}")
     try:
-        ci = data.get("wheel_gain_ci95")
         m = WheelMap(
-            robot=data["robot"], wheel_gain=(float(data["wheel_gain"][0]), float(data["wheel_gain"][1])),
+            robot=data["robot"], wheel_gain=(float(g[0]), float(g[1])),
             deadband=float(data.get("deadband", 0.0)), command_latency=float(data.get("command_latency", 0.0)),
             pose_latency=float(data.get("pose_latency", 0.0)), excitation_s=float(data["excitation_s"]),
             address=data.get("address"), source=str(data.get("source", "")),
@@ -621,11 +660,13 @@ def wrap_with_compensation(inner: Driver, paths: Sequence[str], *, wheel_loop: s
     when ``paths`` is empty and ``wheel_loop`` is "off".
 
     ``wheel_loop``: "off", "pi" or "p" (needs presets: the loop's feedforward is the map).
-    ``addresses``: robot → radio address (lab), checked against each preset's.
+    ``predict``: latency-aware observations (needs presets: the latency is the map's).
+    ``addresses``: robot → radio address (lab), checked against each preset's; given (the lab), a preset
+    without an ``address`` is refused for a robot that has one (it was not calibrated on that robot).
 
     Raises:
-        ConfigError: two presets for one robot, a wheel loop without presets, any refusal of
-            :func:`load_wheel_map` / :class:`CompensatedDriver`.
+        ConfigError: two presets for one robot, a wheel loop or prediction without presets, a preset without
+            an address for a lab robot, any refusal of :func:`load_wheel_map` / :class:`CompensatedDriver`.
     """
     if wheel_loop not in ("off", "pi", "p"):
         raise ConfigError(f"`wheel_loop` must be 'off', 'pi' or 'p', got {wheel_loop!r}")
@@ -633,6 +674,9 @@ def wrap_with_compensation(inner: Driver, paths: Sequence[str], *, wheel_loop: s
         if wheel_loop != "off":
             raise ConfigError(f"`wheel_loop` = {wheel_loop!r} needs compensation presets (its feedforward is the "
                               "calibrated wheel map); name them in `compensation`")
+        if predict:
+            raise ConfigError("`compensation_predict` = true needs compensation presets (the prediction uses each "
+                              "robot's fitted command latency and wheel gains); name them in `compensation`")
         return inner
     maps: dict[str, WheelMap] = {}
     for p in paths:
@@ -643,6 +687,10 @@ def wrap_with_compensation(inner: Driver, paths: Sequence[str], *, wheel_loop: s
         if m.robot in maps:
             raise ConfigError(f"two compensation presets for robot {m.robot!r} (the second: {p})")
         addr = (addresses or {}).get(m.robot)
+        if addr is not None and m.address is None:
+            raise ConfigError(f"{p}: compensation preset of robot {m.robot!r} has no `address`, refused for the lab "
+                              f"robot at address {addr} (a lab robot takes only a map calibrated on it: "
+                              "`hiercon calibrate --manoeuvre FILE --driver lab` writes its address)")
         try:
             m.check_for(m.robot, addr)
         except ConfigError as exc:

@@ -143,7 +143,7 @@ def _lab(exp: Any, workspace: Any) -> Driver:
 
     inner = make_lab_driver(exp, workspace)
     lab = exp.lab
-    if lab is None or not (lab.compensation or lab.wheel_loop != "off"):
+    if lab is None or not (lab.compensation or lab.wheel_loop != "off" or lab.compensation_predict):
         return inner
     return _compensated(inner, exp, lab.compensation, lab.wheel_loop, {r.name: r.address for r in lab.robots},
                         lab.compensation_predict)

@@ -783,10 +783,21 @@ def calibration_table(path: str | Path) -> Any:
 def write_calibration(result: CalibrationResult, out_dir: str | Path, *, source: str = "") -> dict[str, Path]:
     """Write ``preset.toml`` (usable as ``sim.preset`` / ``robots[].preset``), ``calibration.json``,
     ``calibration.parquet`` (:func:`write_calibration_table`), ``report.md`` and ``figures/profiles.png`` into
-    ``out_dir``; returns name → path."""
+    ``out_dir``; returns name → path. A failure part-way (an unwritable file, a figure error) removes all
+    five (some may already hold this fit, some an earlier one): no half-written calibration is left behind."""
+    out = Path(out_dir)
+    try:
+        return _write_calibration(result, out, source=source)
+    except BaseException:
+        for p in (out / "preset.toml", out / "calibration.json", out / "report.md", out / "calibration.parquet",
+                  out / "figures" / "profiles.png"):
+            p.unlink(missing_ok=True)
+        raise
+
+
+def _write_calibration(result: CalibrationResult, out: Path, *, source: str) -> dict[str, Path]:
     from hiercon_mj.sim import save_preset
 
-    out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     paths = {"preset": out / "preset.toml", "json": out / "calibration.json", "report": out / "report.md",
              "figure": out / "figures" / "profiles.png"}

@@ -142,9 +142,11 @@ def calibrate_by_manoeuvre(driver: Driver, robot: str, workspace: Any, start: tu
     fit_progress = (None if progress is None else
                     lambda f, text: progress(DRIVE_SHARE + (1.0 - DRIVE_SHARE) * f, text))
     res = calibrate(data, base=base, noise=noise, bootstrap=bootstrap, seed=seed, progress=fit_progress)
-    paths = write_calibration(res, out, source=str(run))
+    # the wheel map's refusals (implausible gains, excitation, deadband) come before anything is written: a
+    # refused fit leaves no preset.toml, report.md, calibration.json or compensation.toml behind
     m = wheel_map_from_calibration(res, excitation_s=moving_seconds(data.t_cmd, data.cmd, data.duration),
                                    address=address, source=f"manoeuvre {run}")
+    paths = write_calibration(res, out, source=str(run))
     paths["compensation"] = save_wheel_map(m, out / "compensation.toml")
     return m, res, paths
 
