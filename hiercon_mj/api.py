@@ -235,7 +235,7 @@ def calibrate(run_dir: str | Path, *, robots: Sequence[str] | None = None, out: 
     knobs = resolve_preset(base)
     results = {}
     for robot in robots or log.robots:
-        res = _calibrate(load_replay_data(log, robot), base=knobs, **options)
+        res = _calibrate(load_replay_data(log, robot), base=knobs, base_name=base, **options)
         if out is not None:
             write_calibration(res, Path(out) / robot, source=str(run_dir))
         results[robot] = res

@@ -83,7 +83,8 @@ def main(args: argparse.Namespace) -> int:
         for i, robot in enumerate(robots):
             ticker.stage(i, f"robot {robot}")
             data = load_replay_data(run, robot)
-            res = calibrate(data, base=base, latency_max=args.latency_max, deadband_max=args.deadband_max,
+            res = calibrate(data, base=base, base_name=args.base, latency_max=args.latency_max,
+                            deadband_max=args.deadband_max,
                             segment_s=args.segment, bootstrap=args.bootstrap, seed=args.seed,
                             progress=_robot_stage(ticker, i, robot, len(robots)))
             results.append((robot, res, write_calibration(res, out / robot, source=str(args.log))))
@@ -134,7 +135,8 @@ def _manoeuvre(args: argparse.Namespace) -> int:
                 start = (float(r.start[0]), float(r.start[1]), float(r.heading))
                 address = exp.lab.robot(r.name).address if (kind == "lab" and exp.lab is not None) else None
                 lines.append(calibrate_by_manoeuvre(drv, r.name, ws, start, out / r.name, seed=exp.run.seed,
-                                                    base=base, address=address, bootstrap=args.bootstrap,
+                                                    base=base, base_name=args.base, address=address,
+                                                    bootstrap=args.bootstrap,
                                                     progress=_robot_stage(ticker, i, r.name, len(todo))))
             finally:
                 drv.close()
@@ -148,14 +150,31 @@ def _manoeuvre(args: argparse.Namespace) -> int:
 
 
 def format_result(res: Any) -> str:
-    """Two lines of a :class:`~hiercon_mj.experiments.calibrate.CalibrationResult`, rounded, with units."""
+    """A few lines of a :class:`~hiercon_mj.experiments.calibrate.CalibrationResult`, rounded, with units;
+    each noise level with what it is (fitted, not identifiable, prior)."""
     g, ci = res.wheel_gain, res.wheel_gain_ci95
-    db = (f"{res.deadband * 1e3:.1f} mm/s (in ({res.deadband_interval[0] * 1e3:g}, "
-          f"{res.deadband_interval[1] * 1e3:g}] mm/s)" if res.deadband > 0 else "0 (no evidence of one)")
-    odo = "kept" if res.odometry_noise is None else f"{res.odometry_noise:.3f}"
+    fits = res.knob_fits
+    db_fit = fits.get("deadband")
+    if db_fit is not None and db_fit.status != "fitted":
+        db = f"not identifiable ({res.deadband * 1e3:.1f} mm/s kept from the base)"
+    else:
+        db = (f"{res.deadband * 1e3:.1f} mm/s (in ({res.deadband_interval[0] * 1e3:g}, "
+              f"{res.deadband_interval[1] * 1e3:g}] mm/s)" if res.deadband > 0 else "0 (no evidence of one)")
+
+    def noise(key: str, scale: float, fmt: str, unit: str) -> str:
+        f = fits.get(key)
+        v = getattr(res, key) if (f is None or f.value is None) else f.value
+        text = f"{v * scale:{fmt}}{unit}"
+        if f is None or f.status == "fitted":
+            hi = "" if f is None or f.ci95 is None else f" (<= {f.ci95[1] * scale:{fmt}})"
+            return text + (hi if v == 0 else "")
+        return f"{text} [{f.status}{': ' + f.reason.split(':')[0] if f.status == 'prior' else ''}]"
+
     return (f"{res.robot}: wheel_gain {g[0]:.4f} [{ci[0][0]:.4f}, {ci[0][1]:.4f}], {g[1]:.4f} "
             f"[{ci[1][0]:.4f}, {ci[1][1]:.4f}] (95 %); command latency {res.command_latency * 1e3:.0f} ms, "
             f"pose latency {res.pose_latency * 1e3:.0f} ms; deadband {db}\n"
-            f"  noise: pose {res.pose_noise * 1e3:.2f} mm, heading {res.pose_heading_noise:.4f} rad, motor "
-            f"{res.motor_noise:.3f}, speed {res.speed_noise * 1e3:.2f} mm/s, odometry {odo}; pose RMS "
+            f"  noise: pose {noise('pose_noise', 1e3, '.2f', ' mm')}, heading "
+            f"{noise('pose_heading_noise', 1.0, '.4f', ' rad')}, dropout {noise('pose_dropout', 1.0, '.4f', '')}, "
+            f"motor {noise('motor_noise', 1.0, '.3f', '')}, speed {noise('speed_noise', 1e3, '.2f', ' mm/s')}, "
+            f"odometry {noise('odometry_noise', 1.0, '.3f', '')}; pose RMS "
             f"{res.rms_nominal * 1e3:.2f} mm (base) -> {res.rms_fit * 1e3:.2f} mm (fit)")

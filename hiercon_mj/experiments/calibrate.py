@@ -77,7 +77,21 @@ from scipy import stats
 from scipy.optimize import least_squares
 
 from hiercon_mj.errors import ConfigError
+from hiercon_mj.experiments.calibrate_noise import (
+    FITTED,
+    NOT_IDENTIFIABLE,
+    KnobFit,
+    _moments,
+    dropout_fit,
+    floor_of,
+    null_replays,
+    odometry_noise_fit,
+    pose_noise_fit,
+    prior,
+    wheel_noise_fit,
+)
 from hiercon_mj.experiments.replay import ReplayData, Replayer, pose_residuals
+from hiercon_mj.wheels import SPEED_UNIT
 
 #: Family-wise level of the model-selection tests.
 ALPHA = 0.01
@@ -91,6 +105,10 @@ MAX_GAIN_HALF_WIDTH = 0.05
 FIT_JAC = "3-point"
 #: Relative step of :data:`FIT_JAC` [-]: ±1 % of a gain, where the residuals are close to linear in it.
 FIT_DIFF_STEP = 1e-2
+#: A deadband test that finds no effect is a fit (0, within the identifiable interval) only when the log's
+#: lowest command level is at most this [m/s] (two radio steps): above it, "no deadband" and "a deadband up
+#: to that level" act the same on the log, and the deadband is reported as not identifiable.
+DEADBAND_RESOLUTION = 2 * SPEED_UNIT
 
 
 @dataclasses.dataclass
@@ -150,6 +168,7 @@ class CalibrationResult:
     wall_s: float
     tests: dict[str, EffectTest]
     notes: list[str]
+    knob_fits: dict[str, KnobFit] = dataclasses.field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -290,6 +309,7 @@ def calibrate(
     seed: int = 0,
     noise: bool = True,
     progress: Callable[[float, str], None] | None = None,
+    base_name: str = "nominal",
 ) -> CalibrationResult:
     """Fit wheel gains, command latency, deadband and noise levels to one robot's recorded run.
 
@@ -303,10 +323,12 @@ def calibrate(
         heading_scale: weight of the heading residual [m/rad].
         bootstrap: segment-bootstrap resamples of the motor-noise test (>= 20 when ``noise``).
         seed: seeds the bootstrap and the indirect-inference replays.
-        noise: estimate the noise levels (else they are copied from ``base``).
+        noise: estimate the wheel-speed and odometry noise levels (else they are taken from ``base`` and
+            reported as priors; the pose noise and the dropout fraction are always fitted).
         progress: called as ``progress(fraction, stage)`` when a fit stage starts (``fraction`` of the
             calibration's work done, in [0, 1], weighted by each stage's typical share of the replays;
             ``stage`` names what runs now) and with ``(1.0, "done")`` at the end.
+        base_name: the name (or file) of ``base``, for the priors' provenance.
 
     Raises:
         ConfigError: a log that cannot be calibrated (ideal driver, too short, too little excitation;
@@ -333,7 +355,7 @@ def calibrate(
     try:
         return _calibrate(data, rep, open_loop, base=base, latency_max=latency_max, deadband_max=deadband_max,
                           heading_scale=heading_scale, bootstrap=bootstrap, seed=seed, noise=noise, t0=t0,
-                          stage=_Stages(progress, noise=noise))
+                          stage=_Stages(progress, noise=noise), base_name=base_name)
     finally:
         rep.close()
         open_loop.close()
@@ -376,7 +398,7 @@ def _segment_sse(prob: _Problem, r: np.ndarray, nseg: int) -> np.ndarray:
 
 def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: Any, latency_max: float,
                deadband_max: float, heading_scale: float, bootstrap: int, seed: int, noise: bool,
-               t0: float, stage: _Stages) -> CalibrationResult:
+               t0: float, stage: _Stages, base_name: str) -> CalibrationResult:
     prob = _Problem(data, rep, base, heading_scale)
     cp = float(data.sim.command_period)
     n_lat = int(math.floor(latency_max / cp + 1e-9))
@@ -517,39 +539,192 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
                           f"of a gain is ±{half:.3f} (> ±{MAX_GAIN_HALF_WIDTH:g}); too short or too noisy a log, or "
                           "too little excitation (drive straight and turn both ways)")
 
-    # noise levels
-    odo: float | None = None
+    # noise levels and every knob's provenance (calibrate_noise module docstring)
     if noise:
         stage("noise levels")
-        pn, hn = _pose_noise(data, fit_result, rep)
-        dropout = float(1.0 - np.mean(data.valid))
-        mn, sn, t_mn = _wheel_noise(data, open_loop, prob, gains, cmd_lat, db_sel, seed=seed, notes=notes,
-                                    segments=seg_of, bootstrap=bootstrap)
-        if t_mn is not None:
-            tests["motor_noise"] = t_mn
-        odo = _odometry_noise(data, open_loop, prob, gains, cmd_lat, db_sel, mn, seed=seed, notes=notes)
-        if odo is not None and t_mn is not None and not t_mn.significant:
-            notes.append(f"odometry noise {odo:.3f} is an upper bound: with the motor noise unresolved (written as "
-                         "0) its share of the odometry increments' scatter is not subtracted")
-    else:
-        pn, hn, dropout, mn, sn = (base.pose_noise, base.pose_heading_noise, base.pose_dropout, base.motor_noise,
-                                   base.speed_noise)
+    fits = _knob_fits(data, rep, open_loop, prob, gains, ci, std, fit_result, base=base, base_name=base_name,
+                      lat_sel=lat_sel, cmd_lat=cmd_lat, pose_lat=pose_lat, db_sel=db_sel, db_interval=db_interval,
+                      dbs=dbs, tests=tests, noise=noise, seed=seed, bootstrap=bootstrap, notes=notes,
+                      speeds_used=valid_speeds.sum() >= 10)
     _top_speed_note(data, open_loop, base, gains, notes)
     stage("done")
+
+    def val(k: str) -> float:
+        v = fits[k].value
+        return float(getattr(base, k)) if v is None else float(v)
+
+    odo = fits["odometry_noise"].value if fits["odometry_noise"].status == FITTED else None
     knobs = prob.knobs(gains, cmd_lat, db_sel).replace(
-        pose_noise=pn, pose_heading_noise=hn, pose_dropout=min(dropout, 0.999), motor_noise=min(mn, 0.49),
-        speed_noise=sn, odometry_noise=base.odometry_noise if odo is None else odo, pose_latency=pose_lat)
+        pose_noise=val("pose_noise"), pose_heading_noise=val("pose_heading_noise"),
+        pose_dropout=min(val("pose_dropout"), 0.999), motor_noise=min(val("motor_noise"), 0.49),
+        speed_noise=val("speed_noise"), odometry_noise=val("odometry_noise"), pose_latency=pose_lat,
+        deadband=val("deadband"))
     return CalibrationResult(
         robot=data.robot, knobs=knobs, wheel_gain=(float(gains[0]), float(gains[1])),
         wheel_gain_std=(float(std[0]), float(std[1])), wheel_gain_ci95=(ci[0], ci[1]),
         wheel_gain_std_jacobian=(float(std_j[0]), float(std_j[1])),
         command_latency=float(cmd_lat), pose_latency=float(pose_lat), total_delay=float(total_delay),
-        latency_profile=lat_profile, speed_latency_profile=speed_profile, deadband=float(db_sel),
+        latency_profile=lat_profile, speed_latency_profile=speed_profile, deadband=val("deadband"),
         deadband_interval=(float(db_interval[0]), float(db_interval[1])), deadband_profile=db_profile,
-        pose_noise=float(pn), pose_heading_noise=float(hn), pose_dropout=float(dropout), motor_noise=float(mn),
-        speed_noise=float(sn), odometry_noise=odo, rms_nominal=rms_nominal, rms_fit=rms_fit, segments=nseg,
-        samples=int(m), replays=rep.n_evals + open_loop.n_evals, wall_s=time.perf_counter() - t0, tests=tests,
-        notes=notes)
+        pose_noise=val("pose_noise"), pose_heading_noise=val("pose_heading_noise"),
+        pose_dropout=val("pose_dropout"), motor_noise=val("motor_noise"), speed_noise=val("speed_noise"),
+        odometry_noise=None if odo is None else float(odo), rms_nominal=rms_nominal, rms_fit=rms_fit,
+        segments=nseg, samples=int(m), replays=rep.n_evals + open_loop.n_evals, wall_s=time.perf_counter() - t0,
+        tests=tests, notes=notes, knob_fits=fits)
+
+
+def _knob_fits(data: ReplayData, rep: Replayer, open_loop: Replayer, prob: _Problem, gains: np.ndarray, ci: Any,
+               std: np.ndarray, fit_result: Any, *, base: Any, base_name: str, lat_sel: float, cmd_lat: float,
+               pose_lat: float, db_sel: float, db_interval: tuple[float, float], dbs: list[Any],
+               tests: dict[str, EffectTest], noise: bool, seed: int, bootstrap: int, notes: list[str],
+               speeds_used: bool) -> dict[str, KnobFit]:
+    """Every knob of the written preset as fitted / not identifiable / prior (:class:`KnobFit`); runs the
+    noise fits (:mod:`hiercon_mj.experiments.calibrate_noise`) and adds the motor-noise test to ``tests``."""
+    fits: dict[str, KnobFit] = {}
+    tq = ", ".join(f"{side} ±{s:.2g}" for side, s in zip(("left", "right"), std, strict=True))
+    for i, side in enumerate(("left", "right")):
+        fits[f"wheel_gain.{side}"] = KnobFit(
+            f"wheel_gain.{side}", FITTED, float(gains[i]), "1", (float(ci[i][0]), float(ci[i][1])),
+            method="least squares on the multiple-shooting pose residuals (effective rim-speed factor)",
+            test=f"segment-cluster-robust 95 % interval (t quantile, 1σ {tq})")
+    fits["radius_scale"] = KnobFit("radius_scale", NOT_IDENTIFIABLE, 1.0, "1", reason=(
+        "indistinguishable from the wheel gain in poses (both scale the rim speed): written 1, the gain "
+        "holds their product"))
+    t_d = tests["total_delay"]
+    fits["total_delay"] = KnobFit("total_delay", FITTED, float(lat_sel), "s", method="grid of whole command periods",
+                                  test=_lr_text(t_d))
+    if "command_latency" in tests:
+        fits["command_latency"] = KnobFit("command_latency", FITTED, float(cmd_lat), "s",
+                                          method="grid on the measured wheel speeds (open-loop replay)",
+                                          test=_lr_text(tests["command_latency"]))
+        fits["pose_latency"] = KnobFit("pose_latency", FITTED, float(pose_lat), "s",
+                                       method="total delay minus command latency (whole observation periods)",
+                                       test="both parts likelihood-ratio tested")
+    else:
+        fits["command_latency"] = KnobFit("command_latency", NOT_IDENTIFIABLE, float(cmd_lat), "s", reason=(
+            "no measured wheel speeds to split the total delay: the total delay is written as command latency"))
+        fits["pose_latency"] = KnobFit("pose_latency", NOT_IDENTIFIABLE, 0.0, "s", reason=(
+            "no measured wheel speeds to split the total delay: written 0"))
+    fits["deadband"] = _deadband_fit(tests["deadband"], db_sel, db_interval, dbs, base, base_name)
+    # pose dropout (counted) and pose noise (differences, against the noise-free floors): always fitted
+    fits["pose_dropout"] = dropout_fit(data.valid)
+    seg = rep.segment_of()
+    corners = [(max(0.3, lo), max(0.3, hi)) for lo, hi in ci]
+    pose_nulls = null_replays(lambda g: open_loop.run(prob.knobs(np.asarray(g), lat_sel, db_sel), speeds=True),
+                              gains, corners)
+    floors = []
+    for res_j in pose_nulls:
+        obs_j = np.where(data.valid[:, None], res_j.pose, np.nan)
+        data_j = dataclasses.replace(data, obs=obs_j)
+        rep_j = Replayer(data_j, segment_s=rep.segment_s)
+        try:
+            floors.append(floor_of(obs_j, rep_j.run(prob.knobs(gains, lat_sel, db_sel)).pose, data.valid, seg))
+        finally:
+            rep_j.close()
+    fits["pose_noise"], fits["pose_heading_noise"] = pose_noise_fit(data.obs, fit_result.pose, data.valid, seg,
+                                                                    floors)
+    wheel_knobs = ("motor_noise", "speed_noise", "odometry_noise")
+    if not noise:
+        for k in wheel_knobs:
+            fits[k] = prior(k, float(getattr(base, k)), "1" if k != "speed_noise" else "m/s", base_name,
+                            "the wheel-speed and odometry noise fits were not run (noise=False: the manoeuvre "
+                            "calibration fits what the compensation uses)")
+    elif not speeds_used:
+        for k in wheel_knobs:
+            fits[k] = KnobFit(k, NOT_IDENTIFIABLE, float(getattr(base, k)), "1" if k != "speed_noise" else "m/s",
+                              reason=f"no measured wheel speeds in the log: the base preset {base_name!r}'s value kept")
+    else:
+        fits.update(_wheel_fits(data, open_loop, prob, gains, corners, cmd_lat, db_sel, seg, tests=tests,
+                                seed=seed, bootstrap=bootstrap, base=base, base_name=base_name, notes=notes))
+    for k, unit in (("wheel_speed_max", "rad/s"), ("odometry_wheel_base", "m")):
+        v = getattr(base, k)
+        fits[k] = prior(k, None if v is None else float(max(v) if isinstance(v, tuple) else v), unit, base_name,
+                        "not fitted (see the notes)" if k == "wheel_speed_max" else "not fitted")
+    return fits
+
+
+def _lr_text(t: EffectTest) -> str:
+    return (f"likelihood-ratio test: LR {t.statistic:.3g} vs χ²₁ quantile {t.threshold:.3g} (level {ALPHA:g}, "
+            f"Bonferroni over the grid{'' if t.tau == 1.0 else f', τ = {t.tau:.1f}'}): "
+            + ("effect kept" if t.significant else "absent, 0 written"))
+
+
+def _deadband_fit(t: EffectTest, db_sel: float, interval: tuple[float, float], dbs: list[Any], base: Any,
+                  base_name: str) -> KnobFit:
+    """The deadband: fitted where the log's command levels resolve it (module docstring), else not
+    identifiable (the base's value kept)."""
+    if len(dbs) == 1:
+        return KnobFit("deadband", NOT_IDENTIFIABLE, float(base.deadband), "m/s", reason=(
+            f"no quantized command level at or below the search limit in the log: the base preset "
+            f"{base_name!r}'s value kept"))
+    lo, hi = interval
+    if not t.significant and hi > DEADBAND_RESOLUTION + 1e-12:
+        return KnobFit("deadband", NOT_IDENTIFIABLE, float(base.deadband), "m/s", reason=(
+            f"the lowest command level in the log is {hi * 1e3:g} mm/s: any deadband below it acts the same "
+            f"on this log; the base preset {base_name!r}'s value kept"))
+    return KnobFit("deadband", FITTED, float(db_sel), "m/s", (float(lo), float(hi)),
+                   method="grid over the log's quantized command levels (identifiable interval; midpoint written)",
+                   test=_lr_text(t))
+
+
+def _wheel_fits(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np.ndarray, corners: Any, lat: float,
+                db: float, seg: np.ndarray, *, tests: dict[str, EffectTest], seed: int, bootstrap: int, base: Any,
+                base_name: str, notes: list[str]) -> dict[str, KnobFit]:
+    """Motor, speed and odometry noise against the noise-free floors (calibrate_noise)."""
+    out: dict[str, KnobFit] = {}
+    clean = open_loop.run(prob.knobs(gains, lat, db), speeds=True)
+    nulls = null_replays(lambda g: open_loop.run(prob.knobs(np.asarray(g), lat, db), speeds=True), gains, corners)
+    valid = np.all(np.isfinite(data.speeds), axis=1)
+
+    def masked(x: np.ndarray) -> np.ndarray:
+        return np.where(valid[:, None], x, np.nan)
+
+    e = masked(data.speeds - clean.speeds)
+    m0 = 0.05
+    noisy = open_loop.run(prob.knobs(gains, lat, db).replace(motor_noise=m0), seed=seed + 1, speeds=True)
+    slope0, _ = _moments(masked(noisy.speeds - clean.speeds).ravel(), clean.speeds.ravel())
+    c = slope0 / m0**2 if slope0 > 0 else math.nan
+    rows = [np.flatnonzero(seg == k) for k in np.unique(seg) if k >= 0]
+    rng = np.random.default_rng(seed)
+    noisy_fit = None
+    if not (math.isfinite(c) and c > 0):
+        out["motor_noise"] = KnobFit("motor_noise", NOT_IDENTIFIABLE, float(base.motor_noise), "1", reason=(
+            f"the speed loop filters the motor noise out of the measured speeds: the base preset {base_name!r}'s "
+            "value kept"))
+        c = 1.0
+        wn = wheel_noise_fit(e, clean.speeds, [masked(n.speeds - clean.speeds) for n in nulls], c=c, rows=rows,
+                             bootstrap=bootstrap, rng=rng)
+        out["speed_noise"] = wn.speed
+    else:
+        wn = wheel_noise_fit(e, clean.speeds, [masked(n.speeds - clean.speeds) for n in nulls], c=c, rows=rows,
+                             bootstrap=bootstrap, rng=rng)
+        out["motor_noise"], out["speed_noise"] = wn.motor, wn.speed
+        tests["motor_noise"] = EffectTest("motor_noise", wn.estimate, wn.motor.value or 0.0, wn.slope,
+                                          wn.threshold, wn.significant)
+        if wn.significant and wn.motor.value:  # what the fitted motor noise adds to the odometry scatter
+            noisy_fit = open_loop.run(prob.knobs(gains, lat, db).replace(motor_noise=wn.motor.value),
+                                      seed=seed + 2, speeds=True)
+    odom = data.odometry
+    if odom is None or not np.isfinite(odom).any() or clean.odometry is None:
+        out["odometry_noise"] = KnobFit("odometry_noise", NOT_IDENTIFIABLE, float(base.odometry_noise), "1", reason=(
+            f"no odometry in the log (or the replay): the base preset {base_name!r}'s value kept"))
+        return out
+    wb = float(data.run.info.get("wheel_base") or 0.041)
+    d_log = _odometry_increments(odom, wb)
+    d_sim = _odometry_increments(clean.odometry, wb)
+    mult = max(1, int(round(float(np.median(np.diff(data.t_obs))) / float(data.sim.observation_period))))
+    motor_slope = 0.0
+    if noisy_fit is not None and noisy_fit.odometry is not None:
+        d_noisy = _odometry_increments(noisy_fit.odometry, wb)
+        sl, _ = _moments((d_noisy - d_sim).ravel(), (d_sim / math.sqrt(mult)).ravel())
+        motor_slope = sl if math.isfinite(sl) else 0.0
+    null_d = [_odometry_increments(n.odometry, wb) for n in nulls if n.odometry is not None]
+    out["odometry_noise"] = odometry_noise_fit(d_log, d_sim, null_d, mult=mult, motor_slope=motor_slope, rows=rows,
+                                               bootstrap=bootstrap, rng=rng)
+    if tests.get("motor_noise") is not None and not tests["motor_noise"].significant:
+        notes.append("motor noise not resolved (written as 0): its share of the odometry increments' scatter is "
+                     "not subtracted, so the odometry noise is an upper bound")
+    return out
 
 
 def _top_speed_note(data: ReplayData, open_loop: Replayer, base: Any, gains: np.ndarray, notes: list[str]) -> None:
@@ -571,84 +746,6 @@ def _top_speed_note(data: ReplayData, open_loop: Replayer, base: Any, gains: np.
                      f"above the {reach * 1e3:.0f} mm/s where a wheel saturates: check the fit's residuals there")
 
 
-def _robust_std(x: np.ndarray) -> float:
-    x = x[np.isfinite(x)]
-    if len(x) < 3:
-        return math.nan
-    return float(1.4826 * np.median(np.abs(x - np.median(x))))
-
-
-def _pose_noise(data: ReplayData, sim: Any, rep: Replayer) -> tuple[float, float]:
-    """(position std per axis [m], heading std [rad]) from first differences of the pose residual."""
-    from hiercon_mj.drivers.base import wrap_angle
-
-    e_xy = data.obs[:, :2] - sim.pose[:, :2]
-    e_th = wrap_angle(data.obs[:, 2] - sim.pose[:, 2])
-    seg = rep.segment_of()
-    ok = data.valid & (seg >= 0)
-    pair = ok[1:] & ok[:-1] & (seg[1:] == seg[:-1])
-    dxy = np.diff(e_xy, axis=0)[pair]
-    dth = np.diff(e_th)[pair]
-    sx = np.nanmean([_robust_std(dxy[:, 0]), _robust_std(dxy[:, 1])]) / math.sqrt(2.0)
-    sth = _robust_std(dth) / math.sqrt(2.0)
-    return float(sx), float(sth)
-
-
-def _moments(e: np.ndarray, v: np.ndarray) -> tuple[float, float]:
-    """Least-squares (slope, intercept) of e² on v² over finite pairs (NaN if fewer than 10)."""
-    ok = np.isfinite(e) & np.isfinite(v)
-    e, v = e[ok], v[ok]
-    if len(e) < 10:
-        return math.nan, math.nan
-    A = np.column_stack([v**2, np.ones_like(v)])
-    coef, *_ = np.linalg.lstsq(A, e**2, rcond=None)
-    return float(coef[0]), float(coef[1])
-
-
-def _wheel_noise(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np.ndarray, lat: float, db: float,
-                 *, seed: int, notes: list[str], segments: np.ndarray,
-                 bootstrap: int) -> tuple[float, float, EffectTest | None]:
-    """(motor_noise, speed_noise, the motor-noise test) by indirect inference on the measured wheel speeds.
-
-    The slope of e² on v² (e = measured − simulated speed, v = simulated) is tested against 0 with a
-    segment bootstrap (blocks = the multiple-shooting segments: residuals within one are correlated): the
-    motor noise is kept when the slope exceeds the bootstrap's one-sided 1 − α spread.
-    """
-    if not np.isfinite(data.speeds).any():
-        notes.append("no measured wheel speeds: motor and speed noise not estimated (0)")
-        return 0.0, 0.0, None
-    clean = open_loop.run(prob.knobs(gains, lat, db), speeds=True)
-    valid = np.all(np.isfinite(data.speeds), axis=1)
-    e = np.where(valid[:, None], data.speeds - clean.speeds, np.nan)
-    slope, icpt = _moments(e.ravel(), clean.speeds.ravel())
-    m0 = 0.05
-    noisy = open_loop.run(prob.knobs(gains, lat, db).replace(motor_noise=m0), seed=seed + 1, speeds=True)
-    slope0, _ = _moments(np.where(valid[:, None], noisy.speeds - clean.speeds, np.nan).ravel(), clean.speeds.ravel())
-    c = slope0 / m0**2 if slope0 > 0 else math.nan
-    speed = math.sqrt(max(icpt, 0.0)) if math.isfinite(icpt) else 0.0
-    if not (math.isfinite(c) and c > 0):
-        notes.append("the speed loop filters the motor noise out of the measured speeds: motor noise not estimated")
-        return 0.0, float(speed), None
-    rng = np.random.default_rng(seed)
-    ids = [k for k in np.unique(segments) if k >= 0]
-    rows = [np.flatnonzero(segments == k) for k in ids]
-    boot = []
-    for _ in range(bootstrap):
-        pick = np.concatenate([rows[i] for i in rng.integers(0, len(rows), size=len(rows))])
-        b, _ = _moments(e[pick].ravel(), clean.speeds[pick].ravel())
-        if math.isfinite(b):
-            boot.append(b)
-    spread = float(np.quantile(np.asarray(boot) - np.mean(boot), 1.0 - ALPHA)) if len(boot) >= 10 else math.inf
-    mn = math.sqrt(max(slope, 0.0) / c)
-    sig = bool(math.isfinite(slope) and slope > spread and spread >= 0)
-    test = EffectTest("motor_noise", float(mn), float(mn) if sig else 0.0, float(slope), float(spread), sig)
-    if not sig:
-        bound = math.sqrt(max(slope + spread, 0.0) / c) if math.isfinite(spread) else math.nan
-        notes.append(f"motor noise not resolved against the speed noise: < {bound:.3f} at level {1 - ALPHA:g}; "
-                     "written as 0")
-    return test.selected, float(speed), test
-
-
 def _odometry_increments(odom: np.ndarray, wheel_base: float) -> np.ndarray:
     """``(M, 2)`` wheel increments (left, right) [m] between consecutive odometry poses ``(M, 3)`` (row 0 NaN)."""
     from hiercon_mj.drivers.base import wrap_angle
@@ -664,40 +761,6 @@ def _odometry_increments(odom: np.ndarray, wheel_base: float) -> np.ndarray:
     return out
 
 
-def _odometry_noise(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np.ndarray, lat: float,
-                    db: float, motor_noise: float, *, seed: int, notes: list[str]) -> float | None:
-    """Relative odometry noise per driver sample, or None (with a note) when the log has no odometry.
-
-    The logged odometry's wheel increments minus a noise-free replay's: their variance is
-    σ²·Σ(sub-sample increments²) + what the motor noise adds (measured by a replay with the fitted motor
-    noise, subtracted); a logged increment over m driver samples of equal size has Σ = d²/m.
-    """
-    odom = data.odometry
-    if odom is None or not np.isfinite(odom).any():
-        notes.append("no odometry in the log: odometry noise not fitted (kept from the base)")
-        return None
-    wb = float(data.run.info.get("wheel_base") or 0.041)
-    clean = open_loop.run(prob.knobs(gains, lat, db), speeds=True)
-    if clean.odometry is None:
-        notes.append("the replay gives no odometry: odometry noise not fitted (kept from the base)")
-        return None
-    d_log = _odometry_increments(odom, wb)
-    d_sim = _odometry_increments(clean.odometry, wb)
-    mult = max(1, int(round(float(np.median(np.diff(data.t_obs))) / float(data.sim.observation_period))))
-    slope_log, _ = _moments((d_log - d_sim).ravel(), d_sim.ravel() / math.sqrt(mult))
-    slope_motor = 0.0
-    if motor_noise > 0:
-        noisy = open_loop.run(prob.knobs(gains, lat, db).replace(motor_noise=motor_noise), seed=seed + 2,
-                              speeds=True)
-        if noisy.odometry is not None:
-            d_noisy = _odometry_increments(noisy.odometry, wb)
-            slope_motor, _ = _moments((d_noisy - d_sim).ravel(), d_sim.ravel() / math.sqrt(mult))
-    if not math.isfinite(slope_log):
-        notes.append("too few odometry increments: odometry noise not fitted (kept from the base)")
-        return None
-    return float(math.sqrt(max(slope_log - (slope_motor if math.isfinite(slope_motor) else 0.0), 0.0)))
-
-
 def _effect_row(t: EffectTest | None, unit: str, scale: float) -> str:
     if t is None:
         return "not tested"
@@ -709,43 +772,35 @@ def _effect_row(t: EffectTest | None, unit: str, scale: float) -> str:
             f"{t.threshold:.3g}" + (f", τ = {t.tau:.1f}" if t.tau != 1.0 else ""))
 
 
-#: Columns of the calibration table and their units (``unit`` holds each row's value unit).
+#: Columns of the calibration table and their units (``unit`` holds each row's value unit). ``status``:
+#: "fitted", "not identifiable" or "prior" (:class:`~hiercon_mj.experiments.calibrate_noise.KnobFit`);
+#: ``evidence``: the method and the test with its numbers; ``reason``: why not fitted / the prior's source.
 CALIBRATION_COLUMNS: dict[str, str | None] = {
-    "robot": None, "knob": None, "wheel": None, "value": "see `unit`", "ci95_low": "see `unit`",
+    "robot": None, "knob": None, "wheel": None, "status": None, "value": "see `unit`", "ci95_low": "see `unit`",
     "ci95_high": "see `unit`", "std": "see `unit`", "unit": None, "significant": None, "evidence": None,
+    "reason": None,
 }
+#: The knob → test name of :attr:`CalibrationResult.tests` that decided it.
+_TEST_OF = {"total_delay": "total_delay", "command_latency": "command_latency", "deadband": "deadband",
+            "motor_noise": "motor_noise"}
 
 
 def calibration_rows(result: CalibrationResult) -> list[dict[str, Any]]:
-    """One row per fitted knob (wheel gains per wheel): value in SI units, its 95 % interval and standard
-    error where the fit states one, the model-selection verdict where a test decided it."""
-    t = result.tests
+    """One row per knob of the written preset (wheel gains per wheel) and the total delay, from
+    :attr:`CalibrationResult.knob_fits`: status, value in SI units, 95 % interval and standard error where
+    the fit states one, the test's verdict where one decided it, the evidence or the reason."""
     rows: list[dict[str, Any]] = []
-
-    def row(knob: str, value: float | None, unit: str, *, wheel: str | None = None, ci: Any = None,
-            std: float | None = None, test: str | None = None, evidence: str = "") -> None:
-        tt = t.get(test) if test else None
-        rows.append({"robot": result.robot, "knob": knob, "wheel": wheel,
-                     "value": None if value is None else float(value),
-                     "ci95_low": None if ci is None else float(ci[0]),
-                     "ci95_high": None if ci is None else float(ci[1]),
-                     "std": None if std is None else float(std), "unit": unit,
-                     "significant": None if tt is None else bool(tt.significant), "evidence": evidence})
-
-    for i, side in enumerate(("left", "right")):
-        row("wheel_gain", result.wheel_gain[i], "1", wheel=side, ci=result.wheel_gain_ci95[i],
-            std=result.wheel_gain_std[i], evidence="segment-cluster-robust")
-    row("total_delay", result.total_delay, "s", test="total_delay", evidence="likelihood-ratio test")
-    row("command_latency", result.command_latency, "s", test="command_latency", evidence="likelihood-ratio test")
-    row("pose_latency", result.pose_latency, "s", evidence="total delay minus command latency")
-    row("deadband", result.deadband, "m/s", ci=result.deadband_interval, test="deadband",
-        evidence="identifiable interval; likelihood-ratio test")
-    row("pose_noise", result.pose_noise, "m", evidence="residual differences")
-    row("pose_heading_noise", result.pose_heading_noise, "rad", evidence="residual differences")
-    row("pose_dropout", result.pose_dropout, "1", evidence="invalid fraction")
-    row("motor_noise", result.motor_noise, "1", test="motor_noise", evidence="segment bootstrap")
-    row("speed_noise", result.speed_noise, "m/s", evidence="speed residual variance")
-    row("odometry_noise", result.odometry_noise, "1", evidence="odometry increments vs a noise-free replay")
+    for key, f in result.knob_fits.items():
+        knob, _, wheel = key.partition(".")
+        tt = result.tests.get(_TEST_OF.get(knob, ""))
+        std = result.wheel_gain_std[0 if wheel == "left" else 1] if knob == "wheel_gain" else None
+        rows.append({"robot": result.robot, "knob": knob, "wheel": wheel or None, "status": f.status,
+                     "value": None if f.value is None else float(f.value),
+                     "ci95_low": None if f.ci95 is None else float(f.ci95[0]),
+                     "ci95_high": None if f.ci95 is None else float(f.ci95[1]),
+                     "std": None if std is None else float(std), "unit": f.unit,
+                     "significant": None if tt is None else bool(tt.significant),
+                     "evidence": "; ".join(x for x in (f.method, f.test) if x), "reason": f.reason})
     return rows
 
 
@@ -801,40 +856,24 @@ def _write_calibration(result: CalibrationResult, out: Path, *, source: str) -> 
     (out / "figures").mkdir(parents=True, exist_ok=True)
     paths = {"preset": out / "preset.toml", "json": out / "calibration.json", "report": out / "report.md",
              "figure": out / "figures" / "profiles.png"}
-    g, sg, ci = result.wheel_gain, result.wheel_gain_std, result.wheel_gain_ci95
+    ci = result.wheel_gain_ci95
+    status = "\n".join(f"{k}: {f.summary()}" for k, f in result.knob_fits.items())
     save_preset(result.knobs, paths["preset"], comment=(
         f"hiercon calibrate: robot {result.robot!r}{' from ' + source if source else ''}\n"
         f"wheel_gain = effective rim-speed factor (gain x radius scale); 95 % intervals "
         f"[{ci[0][0]:.4f}, {ci[0][1]:.4f}] / [{ci[1][0]:.4f}, {ci[1][1]:.4f}]\n"
-        f"deadband identifiable in ({result.deadband_interval[0]:g}, {result.deadband_interval[1]:g}] m/s"))
+        "each knob: fitted (value, interval, test) / not identifiable (why) / prior (from the named preset)\n"
+        + status))
     paths["json"].write_text(json.dumps(result.to_json(), indent=2, default=float), encoding="utf-8")
     paths["table"] = write_calibration_table(result, out / "calibration.parquet")
     _profiles_figure(result, paths["figure"])
-    t = result.tests
-    odo = ("not fitted (kept from the base)" if result.odometry_noise is None else f"{result.odometry_noise:.4f}")
     lines = [
         f"# Calibration of robot `{result.robot}`", "",
         f"Source: `{source}`" if source else "", "",
-        "| knob | fit | uncertainty / evidence |", "|---|---|---|",
-        f"| wheel_gain left | {g[0]:.4f} | 95 % [{ci[0][0]:.4f}, {ci[0][1]:.4f}] (±{sg[0]:.4f} 1σ, correlation-aware; "
-        f"Gauss–Newton ±{result.wheel_gain_std_jacobian[0]:.4f}) |",
-        f"| wheel_gain right | {g[1]:.4f} | 95 % [{ci[1][0]:.4f}, {ci[1][1]:.4f}] (±{sg[1]:.4f} 1σ, correlation-aware; "
-        f"Gauss–Newton ±{result.wheel_gain_std_jacobian[1]:.4f}) |",
-        f"| total delay (command + pose) | {result.total_delay * 1e3:.0f} ms | "
-        f"{_effect_row(t.get('total_delay'), 'ms', 1e3)} |",
-        f"| command_latency | {result.command_latency * 1e3:.0f} ms | from wheel speeds: "
-        f"{_effect_row(t.get('command_latency'), 'ms', 1e3)} |",
-        f"| pose_latency | {result.pose_latency * 1e3:.0f} ms | total delay minus command latency |",
-        f"| deadband | {result.deadband * 1e3:.1f} mm/s | identifiable in ({result.deadband_interval[0] * 1e3:g}, "
-        f"{result.deadband_interval[1] * 1e3:g}] mm/s; {_effect_row(t.get('deadband'), 'mm/s', 1e3)} |",
-        f"| pose_noise | {result.pose_noise * 1e3:.2f} mm | from residual differences |",
-        f"| pose_heading_noise | {result.pose_heading_noise:.4f} rad | from residual differences |",
-        f"| pose_dropout | {result.pose_dropout:.3f} | invalid fraction |",
-        f"| motor_noise | {result.motor_noise:.4f} | indirect inference on measured wheel speeds; "
-        f"{_effect_row(t.get('motor_noise'), '', 1.0)} |",
-        f"| speed_noise | {result.speed_noise * 1e3:.2f} mm/s | intercept of the speed residual variance |",
-        f"| odometry_noise | {odo} | logged odometry increments vs a noise-free replay |",
-        "| wheel_speed_max | kept from the base | see the notes |",
+        "Every knob is *fitted* (value, 95 % interval, the test that decided it), *not identifiable* from this "
+        "log (why; the preset keeps the base's value) or a *prior* (taken from the named base preset).", "",
+        "| knob | status | value | 95 % interval | evidence / reason |", "|---|---|---|---|---|",
+        *[_report_row(k, f) for k, f in result.knob_fits.items()],
         "",
         f"Pose residual RMS (multiple shooting, {result.segments} segments, {result.samples} residuals): "
         f"nominal {result.rms_nominal * 1e3:.2f} mm → fit {result.rms_fit * 1e3:.2f} mm; "
@@ -847,6 +886,22 @@ def _write_calibration(result: CalibrationResult, out: Path, *, source: str) -> 
     lines += [f"- note: {n}" for n in result.notes]
     paths["report"].write_text("\n".join(lines) + "\n", encoding="utf-8")
     return paths
+
+
+def _report_row(key: str, f: KnobFit) -> str:
+    """One line of the report's knob table (values scaled to mm, mm/s, ms where that reads better)."""
+    scale, unit = {"m": (1e3, "mm"), "m/s": (1e3, "mm/s"), "s": (1e3, "ms")}.get(f.unit, (1.0, f.unit))
+
+    def num(v: float | None) -> str:
+        return "—" if v is None else f"{v * scale:.4g}"
+
+    if f.value is None:
+        value = "the model's (MJCF)"
+    else:
+        value = f"{num(f.value)} {unit}".strip() if unit not in ("1", "") else num(f.value)
+    ci = "—" if f.ci95 is None else f"[{num(f.ci95[0])}, {num(f.ci95[1])}]"
+    text = "; ".join(x for x in (f.method, f.test, f.reason) if x)
+    return f"| {key} | {f.status} | {value} | {ci} | {text} |"
 
 
 def _profiles_figure(result: CalibrationResult, path: Path) -> None:

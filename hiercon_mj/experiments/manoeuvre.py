@@ -117,15 +117,17 @@ def wheel_map_from_calibration(res: Any, *, excitation_s: float, address: int | 
 
 def calibrate_by_manoeuvre(driver: Driver, robot: str, workspace: Any, start: tuple[float, float, float],
                            out_dir: str | Path, *, seed: int = 0, base: Any = None, address: int | None = None,
-                           noise: bool = False, bootstrap: int = 200,
+                           noise: bool = False, bootstrap: int = 200, base_name: str = "nominal",
                            progress: Callable[[float, str], None] | None = None,
                            ) -> tuple[WheelMap, Any, dict[str, Path]]:
     """Manoeuvre, fit, write: ``out_dir/log`` (the run), ``out_dir/preset.toml`` + report
     (:func:`~hiercon_mj.experiments.calibrate.write_calibration`) and ``out_dir/compensation.toml``.
 
-    ``noise=False`` skips the noise levels (the compensation does not use them; the preset keeps the
-    base's). ``progress(fraction, stage)`` as in :func:`~hiercon_mj.experiments.calibrate.calibrate`, the
-    drive counted as the first :data:`DRIVE_SHARE` of the work. Returns (wheel map, calibration result, paths).
+    ``noise=False`` skips the wheel-speed and odometry noise levels (the compensation does not use them;
+    the preset takes them from the base preset ``base_name`` and the report says so); the pose noise and
+    the dropout fraction are fitted either way. ``progress(fraction, stage)`` as in
+    :func:`~hiercon_mj.experiments.calibrate.calibrate`, the drive counted as the first :data:`DRIVE_SHARE`
+    of the work. Returns (wheel map, calibration result, paths).
 
     Raises:
         ConfigError: the calibration's refusals, or the wheel map's (implausible gains, excitation).
@@ -141,7 +143,8 @@ def calibrate_by_manoeuvre(driver: Driver, robot: str, workspace: Any, start: tu
     data = load_replay_data(run, robot)
     fit_progress = (None if progress is None else
                     lambda f, text: progress(DRIVE_SHARE + (1.0 - DRIVE_SHARE) * f, text))
-    res = calibrate(data, base=base, noise=noise, bootstrap=bootstrap, seed=seed, progress=fit_progress)
+    res = calibrate(data, base=base, base_name=base_name, noise=noise, bootstrap=bootstrap, seed=seed,
+                    progress=fit_progress)
     # the wheel map's refusals (implausible gains, excitation, deadband) come before anything is written: a
     # refused fit leaves no preset.toml, report.md, calibration.json or compensation.toml behind
     m = wheel_map_from_calibration(res, excitation_s=moving_seconds(data.t_cmd, data.cmd, data.duration),
