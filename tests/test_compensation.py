@@ -89,7 +89,7 @@ def test_sent_speeds_are_radio_levels_and_average_to_the_wanted_speed() -> None:
     sent = np.array([[s.left, s.right] for s in (map_wheels(m, want, st, speed_max=0.6) for _ in range(400))])
     counts = sent / SPEED_UNIT
     assert np.allclose(counts, np.round(counts), atol=1e-9)  # whole radio steps: the driver's quantizer is exact
-    assert np.all((np.abs(sent) >= m.deadband - 1e-12) | (sent == 0))  # never a level the firmware drops
+    assert np.all((np.abs(sent) >= np.asarray(m.deadband) - 1e-12) | (sent == 0))  # never a level the firmware drops
     target = np.array([want.left / m.wheel_gain[0], want.right / m.wheel_gain[1]])
     assert np.allclose(sent.mean(axis=0), target, atol=2 * SPEED_UNIT / 400 + 1e-4)
     plain = map_wheels(m, want, MapState(), speed_max=0.6, dither=False)

@@ -33,7 +33,9 @@ GOOD = 'robot = "r"\nwheel_gain = [0.9, 1.0]\nexcitation_s = 12.0\n'
     (GOOD + "wheel_gain_ci95 = [[0.89, 0.91, 0.95], [0.99, 1.01]]\n", r"`wheel_gain_ci95` must be two \(low, high\)"),
     ('robot = "r"\nwheel_gain = [0.9, 1.0]\nexcitation_s = inf\n', r"`excitation_s` must be the finite.*got inf"),
     ('robot = "r"\nwheel_gain = [0.9, 1.0]\nexcitation_s = nan\n', r"`excitation_s` must be the finite.*got nan"),
-    (GOOD + "deadband = 0.5\n", r"implausible `deadband` = 0\.5 m/s \(must be < 0\.1 m/s"),
+    (GOOD + "deadband = 0.5\n", r"implausible `deadband` = 0\.5 m/s \(left wheel; must be < 0\.1 m/s"),
+    (GOOD + "deadband = [0.02, 0.5]\n", r"implausible `deadband` = 0\.5 m/s \(right wheel; must be < 0\.1 m/s"),
+    (GOOD + "deadband = [0.02, 0.01, 0.0]\n", r"`deadband` must be one number or two \(left, right\)"),
     (GOOD + "deadband = 0.1\n", r"implausible `deadband` = 0\.1 m/s"),
 ])
 def test_a_malformed_preset_file_is_refused_naming_the_key_and_value(text: str, reason: str,
@@ -47,7 +49,8 @@ def test_the_deadband_bound_is_the_stated_physical_limit() -> None:
     """A sixth of the Elisa-3's 0.6 m/s top speed (shared/reference/elisa3.md, 'max speed | 60 cm/s');
     just below it is accepted (a worn robot's 15 or 20 mm/s is far inside)."""
     assert abs(DEADBAND_LIMIT - 0.6 / 6) < 1e-12
-    assert WheelMap("r", (1.0, 1.0), deadband=0.099, excitation_s=10.0).deadband == 0.099
+    assert WheelMap("r", (1.0, 1.0), deadband=0.099, excitation_s=10.0).deadband == (0.099, 0.099)
+    assert WheelMap("r", (1.0, 1.0), deadband=(0.005, 0.02), excitation_s=10.0).deadband == (0.005, 0.02)
 
 
 def test_a_good_preset_round_trips(tmp_path: Path) -> None:

@@ -154,12 +154,16 @@ def format_result(res: Any) -> str:
     each noise level with what it is (fitted, not identifiable, prior)."""
     g, ci = res.wheel_gain, res.wheel_gain_ci95
     fits = res.knob_fits
-    db_fit = fits.get("deadband")
-    if db_fit is not None and db_fit.status != "fitted":
-        db = f"not identifiable ({res.deadband * 1e3:.1f} mm/s kept from the base)"
-    else:
-        db = (f"{res.deadband * 1e3:.1f} mm/s (in ({res.deadband_interval[0] * 1e3:g}, "
-              f"{res.deadband_interval[1] * 1e3:g}] mm/s)" if res.deadband > 0 else "0 (no evidence of one)")
+    dbs = []
+    for w, side in enumerate(("left", "right")):
+        f = fits.get(f"deadband.{side}")
+        v, iv = res.deadband[w], res.deadband_interval[w]
+        if f is not None and f.status != "fitted":
+            dbs.append(f"{side} not identifiable ({v * 1e3:.1f} mm/s kept from the base)")
+        else:
+            dbs.append(f"{side} {v * 1e3:.1f} mm/s (in ({iv[0] * 1e3:g}, {iv[1] * 1e3:g}] mm/s)" if v > 0
+                       else f"{side} 0 (no evidence of one; < {iv[1] * 1e3:g} mm/s)")
+    db = ", ".join(dbs)
 
     def noise(key: str, scale: float, fmt: str, unit: str) -> str:
         f = fits.get(key)

@@ -95,7 +95,8 @@ class WheelMap:
     Attributes:
         robot: robot name the calibration was made for.
         wheel_gain: fitted rim-speed factor (left, right) [-]: true rim speed / commanded.
-        deadband: firmware deadband [m/s] (commands with |v| below it do not move the wheel).
+        deadband: firmware deadband per wheel (left, right) [m/s] (commands with |v| below it do not move
+            that wheel); one number = both wheels (stored as a pair).
         command_latency: command → effect delay [s]; pose_latency: pose-source age [s].
         excitation_s: commanded motion in the calibration log [s] (keyword only, required: a finite number
             >= :data:`MIN_EXCITATION_S`; a hand-written map of known knobs states the excitation of the
@@ -111,7 +112,7 @@ class WheelMap:
 
     robot: str
     wheel_gain: tuple[float, float]
-    deadband: float = 0.0
+    deadband: tuple[float, float] | float = 0.0
     command_latency: float = 0.0
     pose_latency: float = 0.0
     address: int | None = None
@@ -131,15 +132,23 @@ class WheelMap:
             if not lo <= v <= hi:
                 raise ConfigError(f"compensation preset of robot {self.robot!r} refused: implausible fitted "
                                   f"{side} wheel gain {v:g} (outside {lo:g}-{hi:g}; a broken fit or robot)")
-        for name in ("deadband", "command_latency", "pose_latency"):
-            v = getattr(self, name)
+        db = self.deadband
+        if isinstance(db, int | float) and not isinstance(db, bool):
+            db = (db, db)
+        if not (isinstance(db, list | tuple) and len(db) == 2):
+            raise ConfigError(f"compensation preset of robot {self.robot!r}: `deadband` must be one number or two "
+                              f"(left, right) [m/s], got {self.deadband!r}")
+        object.__setattr__(self, "deadband", tuple(db))
+        for name, v in (("deadband", db[0]), ("deadband", db[1]), ("command_latency", self.command_latency),
+                        ("pose_latency", self.pose_latency)):
             if not (isinstance(v, int | float) and math.isfinite(v) and 0 <= v < 1):
                 raise ConfigError(f"compensation preset of robot {self.robot!r}: `{name}` must be in [0, 1), "
                                   f"got {v!r}")
-        if not self.deadband < DEADBAND_LIMIT:
-            raise ConfigError(f"compensation preset of robot {self.robot!r} refused: implausible `deadband` = "
-                              f"{self.deadband!r} m/s (must be < {DEADBAND_LIMIT:g} m/s, a sixth of the Elisa-3's "
-                              "0.6 m/s top speed; a broken fit or robot)")
+        for side, v in zip(("left", "right"), db, strict=True):
+            if not v < DEADBAND_LIMIT:
+                raise ConfigError(f"compensation preset of robot {self.robot!r} refused: implausible `deadband` = "
+                                  f"{v!r} m/s ({side} wheel; must be < {DEADBAND_LIMIT:g} m/s, a sixth of the "
+                                  "Elisa-3's 0.6 m/s top speed; a broken fit or robot)")
         x = self.excitation_s
         if not (isinstance(x, int | float) and math.isfinite(x)):
             raise ConfigError(f"compensation preset of robot {self.robot!r}: `excitation_s` must be the finite "
@@ -174,7 +183,7 @@ class WheelMap:
 
 def save_wheel_map(m: WheelMap, path: str | Path, *, comment: str = "") -> Path:
     """Write ``m`` as a compensation preset TOML file (:func:`load_wheel_map` reads it back equal)."""
-    data: dict[str, Any] = {"robot": m.robot, "wheel_gain": list(m.wheel_gain), "deadband": m.deadband,
+    data: dict[str, Any] = {"robot": m.robot, "wheel_gain": list(m.wheel_gain), "deadband": list(m.deadband),
                             "command_latency": m.command_latency, "pose_latency": m.pose_latency,
                             "excitation_s": m.excitation_s, "source": m.source}
     if m.address is not None:
@@ -209,7 +218,8 @@ def load_wheel_map(path: str | Path, *, robot: str | None = None, address: int |
     try:
         m = WheelMap(
             robot=data["robot"], wheel_gain=(float(g[0]), float(g[1])),
-            deadband=float(data.get("deadband", 0.0)), command_latency=float(data.get("command_latency", 0.0)),
+            deadband=_deadband_value(data.get("deadband", 0.0)),
+            command_latency=float(data.get("command_latency", 0.0)),
             pose_latency=float(data.get("pose_latency", 0.0)), excitation_s=float(data["excitation_s"]),
             address=data.get("address"), source=str(data.get("source", "")),
             wheel_gain_ci95=None if ci is None else ((float(ci[0][0]), float(ci[0][1])),
@@ -224,6 +234,15 @@ def load_wheel_map(path: str | Path, *, robot: str | None = None, address: int |
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from exc
     return m
+
+
+def _deadband_value(v: Any) -> tuple[float, float] | float:
+    """A preset's ``deadband``: one number (both wheels) or two (left, right) [m/s]."""
+    if isinstance(v, list):
+        if len(v) != 2:
+            raise ConfigError(f"`deadband` must be one number or two (left, right) [m/s], got {v!r}")
+        return (float(v[0]), float(v[1]))
+    return float(v)
 
 
 # --------------------------------------------------------------------------------------------- the map
@@ -265,10 +284,10 @@ def map_wheels(m: WheelMap, ws: WheelSpeeds, state: MapState, *, speed_max: floa
     if peak > speed_max:
         s = speed_max / peak
         u = [u[0] * s, u[1] * s]
-    n_min = _levels(m.deadband)
-    clip = max(SPEED_UNIT, n_min * SPEED_UNIT)
     out = []
     for w in range(2):
+        n_min = _levels(m.deadband[w])  # type: ignore[index]
+        clip = max(SPEED_UNIT, n_min * SPEED_UNIT)
         want = u[w]
         if want == 0.0 or (want > 0) != (state.last[w] > 0) or not dither:
             state.carry[w] = 0.0

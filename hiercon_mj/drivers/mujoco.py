@@ -197,7 +197,7 @@ class MujocoDriver(Driver):
         )
         m.actuator_ctrlrange[self._act_p, 0] = -self._wmax
         m.actuator_ctrlrange[self._act_p, 1] = self._wmax
-        self._deadband = np.array([k.deadband for k in ks], float)
+        self._deadband = np.array([k.deadband for k in ks], float).reshape(len(ks), 2)  # per wheel (left, right)
         self._lat = np.array(
             [_whole_steps(k.command_latency, self._dt, f"`command_latency` of robot {n!r}")
              for n, k in zip(self.robot_names, ks, strict=True)], int)
@@ -429,10 +429,10 @@ class MujocoDriver(Driver):
             left, right = float(ws.left), float(ws.right)
             if not (math.isfinite(left) and math.isfinite(right)):
                 raise ValueError(f"wheel speeds of robot {name!r} must be finite, got {ws!r}")
-            db = self._deadband_list[i]
+            dbl, dbr = self._deadband_list[i]  # each wheel's firmware deadband [m/s]
             inv_r = self._inv_r_nom[i]
             ql, qr = _quantize(left), _quantize(right)
-            req[i] = [0.0 if abs(ql) < db else ql * inv_r[0], 0.0 if abs(qr) < db else qr * inv_r[1]]
+            req[i] = [0.0 if abs(ql) < dbl else ql * inv_r[0], 0.0 if abs(qr) < dbr else qr * inv_r[1]]
 
     def wait_until(self, t: float) -> None:
         """Step physics to the first physics step at or after ``t`` [s] (a no-op for ``t`` <= time).

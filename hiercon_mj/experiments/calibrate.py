@@ -27,13 +27,22 @@ What is fitted, and how (one robot; :class:`~hiercon_mj.sim.RobotKnobs` names):
 * ``deadband`` — a grid over the quantized command levels the log actually contains: the cost is
   piecewise constant in the deadband (commands are whole 5 mm/s radio steps), so only the interval
   between two present levels is identifiable; the interval is reported and its midpoint written.
-* noise levels: ``pose_noise`` / ``pose_heading_noise`` from the first differences of the pose residual
-  (white pose noise has var(Δr) = 2σ²); ``pose_dropout`` = the invalid fraction; ``motor_noise`` and
-  ``speed_noise`` from the measured wheel speeds: the residual variance is regressed on the squared
-  set-point, var = c·m²·v² + s², with the speed loop's filtering factor c found by simulation (a replay
-  with a known motor noise) — indirect inference; ``odometry_noise`` likewise from the logged firmware
-  odometry increments (their residual against a noise-free replay, minus what the fitted motor noise
-  explains, regressed on the squared increment).
+  **Per wheel** (left, right): the common deadband first, then each wheel's profile over its own
+  command levels with the other's held, each tested against its absence. A wheel whose lowest logged
+  command level is above :data:`DEADBAND_RESOLUTION` and whose test finds nothing is *not identifiable*
+  (any deadband below that level acts the same on the log), not "0".
+* noise levels (:mod:`hiercon_mj.experiments.calibrate_noise`): ``pose_dropout`` counted (invalid /
+  all pose samples, exact binomial interval); ``pose_noise`` / ``pose_heading_noise`` from the
+  successive differences of the pose residual; ``motor_noise`` and ``speed_noise`` from the measured
+  wheel speeds by indirect inference; ``odometry_noise`` from the logged odometry increments. Each is
+  tested against the fit's own noise-free floor (replays at the corners of the gains' interval), not
+  against zero, so a noise-free log gives 0 (with an upper bound), not a small positive value.
+
+**Provenance**: every knob of the written preset is *fitted* (value, 95 % interval, test), *not
+identifiable* from this log (why; the base's value kept) or a *prior* (from the named base preset:
+``noise=False`` takes the wheel-speed and odometry noise levels from it);
+:attr:`CalibrationResult.knob_fits` holds them, and ``report.md``, ``calibration.parquet`` (``status``,
+``reason``), ``preset.toml``'s comment and ``calibration.json`` show them.
 
 **Model selection** (an absent effect is reported as 0, not as the best grid point): the total delay,
 the command latency and the deadband are each kept only when a likelihood-ratio test rejects the
@@ -134,6 +143,9 @@ class CalibrationResult:
     """The fit (see the module docstring). Lengths in m, times in s, speeds in m/s.
 
     ``knobs`` is the fitted :class:`~hiercon_mj.sim.RobotKnobs` (what :func:`write_preset` saves).
+    ``deadband`` (left, right) [m/s] and ``deadband_interval`` (per wheel, the identifiable interval).
+    ``knob_fits``: every written knob as fitted / not identifiable / prior
+    (:class:`~hiercon_mj.experiments.calibrate_noise.KnobFit`).
     ``wheel_gain_std``: cluster-robust standard error; ``wheel_gain_ci95``: the 95 % interval per wheel;
     ``wheel_gain_std_jacobian``: the plain Gauss–Newton one (a lower bound); ``tests``: model selection
     per effect. ``rms_nominal`` / ``rms_fit``: pose residual RMS [m] (x, y, θ·heading_scale pooled) of the
@@ -151,8 +163,8 @@ class CalibrationResult:
     total_delay: float
     latency_profile: dict[float, float]
     speed_latency_profile: dict[float, float]
-    deadband: float
-    deadband_interval: tuple[float, float]
+    deadband: tuple[float, float]
+    deadband_interval: tuple[tuple[float, float], tuple[float, float]]
     deadband_profile: dict[float, float]
     pose_noise: float
     pose_heading_noise: float
@@ -195,13 +207,15 @@ class _Problem:
         self.row_segment = np.broadcast_to(seg_of[:, None], r0.shape)[self.mask]
         self.last: Any = None
 
-    def knobs(self, gains: np.ndarray, latency: float, deadband: float) -> Any:
+    def knobs(self, gains: np.ndarray, latency: float, deadband: float | tuple[float, float]) -> Any:
+        """The base's knobs with these gains, latency and deadband (one number or per wheel), noise-free."""
+        db = (float(deadband[0]), float(deadband[1])) if isinstance(deadband, tuple) else float(deadband)
         return self.base.replace(wheel_gain=(float(gains[0]), float(gains[1])), radius_scale=(1.0, 1.0),
-                                 command_latency=float(latency), deadband=float(deadband), motor_noise=0.0,
+                                 command_latency=float(latency), deadband=db, motor_noise=0.0,
                                  pose_noise=0.0, pose_heading_noise=0.0, pose_dropout=0.0, pose_latency=0.0,
                                  odometry_noise=0.0, speed_noise=0.0)
 
-    def residual(self, gains: np.ndarray, latency: float, deadband: float) -> np.ndarray:
+    def residual(self, gains: np.ndarray, latency: float, deadband: float | tuple[float, float]) -> np.ndarray:
         res = self.rep.run(self.knobs(gains, latency, deadband))
         self.last = res
         r = pose_residuals(self.data, res, heading_scale=self.hs, skip_first=[a for a, _ in self.rep.segs])
@@ -222,16 +236,19 @@ def _zero_result(data: ReplayData) -> Any:
     return ReplayResult(np.zeros((M, 3)), np.zeros((M, 2)))
 
 
-def deadband_candidates(data: ReplayData, deadband_max: float) -> list[tuple[float, tuple[float, float]]]:
+def deadband_candidates(data: ReplayData, deadband_max: float,
+                        wheel: int | None = None) -> list[tuple[float, tuple[float, float]]]:
     """``(deadband value, identifiable interval)`` per distinguishable deadband up to ``deadband_max``.
 
     The first is 0 (nothing zeroed; any deadband up to the lowest present level acts the same); each
     further one zeroes every quantized level of the log up to a present level L_k and keeps L_{k+1}: any
-    deadband in (L_k, L_{k+1}] acts the same; the value is the interval's midpoint.
+    deadband in (L_k, L_{k+1}] acts the same; the value is the interval's midpoint. ``wheel`` (0 left,
+    1 right): that wheel's own command levels only (else both wheels' pooled).
     """
     from hiercon_mj.sim import quantize_speed
 
-    levels = np.unique(np.round(np.abs(quantize_speed(data.cmd)).ravel(), 9))
+    cmd = data.cmd if wheel is None else data.cmd[:, wheel]
+    levels = np.unique(np.round(np.abs(quantize_speed(cmd)).ravel(), 9))
     levels = levels[levels > 0]
     out: list[tuple[float, tuple[float, float]]] = [(0.0, (0.0, float(levels[0]) if len(levels) else math.inf))]
     for k in range(len(levels)):
@@ -407,17 +424,17 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
     notes: list[str] = []
     seg_of = rep.segment_of()
 
-    def fit(lat: float, db: float, x0: np.ndarray) -> Any:
+    def fit(lat: float, db: float | tuple[float, float], x0: np.ndarray) -> Any:
         return least_squares(prob.residual, x0, args=(lat, db), bounds=([0.3, 0.3], [2.0, 2.0]),
                              jac=FIT_JAC, diff_step=FIT_DIFF_STEP, xtol=1e-6, ftol=1e-8, max_nfev=30)
 
-    def sse(gains: np.ndarray, lat: float, db: float) -> float:
+    def sse(gains: np.ndarray, lat: float, db: float | tuple[float, float]) -> float:
         r = prob.residual(gains, lat, db)
         return float(r @ r)
 
     stage("gains")
     x = np.array(base.wheel_gain, float)
-    r_nom = prob.residual(x, float(base.command_latency), float(base.deadband))
+    r_nom = prob.residual(x, float(base.command_latency), tuple(base.deadband))
     rms_nominal = float(np.sqrt(np.mean(r_nom**2)))
     # Coordinate descent: gains by least squares at the current (delay, deadband); then each grid's profile
     # at the current gains (one replay per grid point); repeat until both grid choices are stable.
@@ -452,25 +469,49 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
     else:
         notes.append("delay/deadband coordinate descent did not settle in 4 rounds")
 
-    # Model selection: each effect against its absence, at the other's selected value.
+    # Per wheel (the firmware drops each wheel's set-point on its own; worn motors differ): from the
+    # common deadband, each wheel's profile over its own command levels with the other's held, left then
+    # right, then the gains again.
+    dbs_w = [deadband_candidates(data, deadband_max, wheel=w) for w in (0, 1)]
+    pair = [db_best, db_best]
+    for w in (0, 1):
+        prof_w: dict[float, float] = {}
+        for v, _ in dbs_w[w]:
+            trial = list(pair)
+            trial[w] = v
+            prof_w[v] = sse(x, lat_best, (trial[0], trial[1]))
+        pair[w] = min(prof_w, key=lambda k: prof_w[k])
+    db_pair = (pair[0], pair[1])
+    if db_pair != (db_best, db_best):
+        best = fit(lat_best, db_pair, x)
+        x = best.x
+
+    # Model selection: each effect against its absence, at the other's selected value; the deadband as a
+    # whole (both wheels 0) and each wheel's (that wheel 0, the other kept).
     stage("model selection")
-    r_alt = prob.residual(x, lat_best, db_best)
+    r_alt = prob.residual(x, lat_best, db_pair)
     n = len(r_alt)
     sigma2 = float(r_alt @ r_alt) / max(1, n - 2)
     tau = autocorrelation_time(prob.matrix(r_alt), seg_of)
     sse_alt = float(r_alt @ r_alt)
-    t_delay = lr_test("total_delay", sse(x, 0.0, db_best), sse_alt, sigma2=sigma2, tau=tau,
+    t_delay = lr_test("total_delay", sse(x, 0.0, db_pair), sse_alt, sigma2=sigma2, tau=tau,
                       candidates=len(latencies) - 1, best=lat_best)
-    t_db = lr_test("deadband", sse(x, lat_best, 0.0), sse_alt, sigma2=sigma2, tau=tau, candidates=len(dbs) - 1,
-                   best=db_best)
-    lat_sel, db_sel = t_delay.selected, t_db.selected
-    if (lat_sel, db_sel) != (lat_best, db_best):
+    t_db = lr_test("deadband", sse(x, lat_best, (0.0, 0.0)), sse_alt, sigma2=sigma2, tau=tau,
+                   candidates=len(dbs) - 1, best=max(db_pair))
+    t_w = []
+    for w, side in enumerate(("left", "right")):
+        null = (0.0, db_pair[1]) if w == 0 else (db_pair[0], 0.0)
+        t_w.append(lr_test(f"deadband.{side}", sse(x, lat_best, null), sse_alt, sigma2=sigma2,
+                           tau=tau, candidates=len(dbs_w[w]) - 1, best=db_pair[w]))
+    lat_sel = t_delay.selected
+    db_sel = (t_w[0].selected, t_w[1].selected) if t_db.significant else (0.0, 0.0)
+    if (lat_sel, db_sel) != (lat_best, db_pair):
         best = fit(lat_sel, db_sel, x)
     gains = best.x
     r = prob.residual(gains, lat_sel, db_sel)
     fit_result = prob.last
     rms_fit = float(np.sqrt(np.mean(r**2)))
-    db_interval = next(iv for v, iv in dbs if v == db_sel)
+    db_interval = tuple(next(iv for v, iv in dbs_w[w] if v == db_sel[w]) for w in (0, 1))
     if len(dbs) == 1:
         notes.append("no quantized command level below deadband_max: the deadband is not identifiable")
 
@@ -480,7 +521,7 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
     total_delay = lat_sel
     speed_profile: dict[float, float] = {}
     cmd_lat, pose_lat = total_delay, 0.0
-    tests = {"total_delay": t_delay, "deadband": t_db}
+    tests = {"total_delay": t_delay, "deadband": t_db, "deadband.left": t_w[0], "deadband.right": t_w[1]}
     valid_speeds = np.all(np.isfinite(data.speeds), axis=1)
     if valid_speeds.sum() >= 10:
         spd_res: dict[float, np.ndarray] = {}
@@ -544,28 +585,33 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
         stage("noise levels")
     fits = _knob_fits(data, rep, open_loop, prob, gains, ci, std, fit_result, base=base, base_name=base_name,
                       lat_sel=lat_sel, cmd_lat=cmd_lat, pose_lat=pose_lat, db_sel=db_sel, db_interval=db_interval,
-                      dbs=dbs, tests=tests, noise=noise, seed=seed, bootstrap=bootstrap, notes=notes,
+                      dbs=dbs_w, tests=tests, noise=noise, seed=seed, bootstrap=bootstrap, notes=notes,
                       speeds_used=valid_speeds.sum() >= 10)
     _top_speed_note(data, open_loop, base, gains, notes)
     stage("done")
 
     def val(k: str) -> float:
         v = fits[k].value
-        return float(getattr(base, k)) if v is None else float(v)
+        if v is None:
+            knob, _, side = k.partition(".")
+            b = getattr(base, knob)
+            return float(b[0 if side == "left" else 1]) if side else float(b)
+        return float(v)
 
     odo = fits["odometry_noise"].value if fits["odometry_noise"].status == FITTED else None
+    deadband = (val("deadband.left"), val("deadband.right"))
     knobs = prob.knobs(gains, cmd_lat, db_sel).replace(
         pose_noise=val("pose_noise"), pose_heading_noise=val("pose_heading_noise"),
         pose_dropout=min(val("pose_dropout"), 0.999), motor_noise=min(val("motor_noise"), 0.49),
         speed_noise=val("speed_noise"), odometry_noise=val("odometry_noise"), pose_latency=pose_lat,
-        deadband=val("deadband"))
+        deadband=deadband)
     return CalibrationResult(
         robot=data.robot, knobs=knobs, wheel_gain=(float(gains[0]), float(gains[1])),
         wheel_gain_std=(float(std[0]), float(std[1])), wheel_gain_ci95=(ci[0], ci[1]),
         wheel_gain_std_jacobian=(float(std_j[0]), float(std_j[1])),
         command_latency=float(cmd_lat), pose_latency=float(pose_lat), total_delay=float(total_delay),
-        latency_profile=lat_profile, speed_latency_profile=speed_profile, deadband=val("deadband"),
-        deadband_interval=(float(db_interval[0]), float(db_interval[1])), deadband_profile=db_profile,
+        latency_profile=lat_profile, speed_latency_profile=speed_profile, deadband=deadband,
+        deadband_interval=db_interval, deadband_profile=db_profile,
         pose_noise=val("pose_noise"), pose_heading_noise=val("pose_heading_noise"),
         pose_dropout=val("pose_dropout"), motor_noise=val("motor_noise"), speed_noise=val("speed_noise"),
         odometry_noise=None if odo is None else float(odo), rms_nominal=rms_nominal, rms_fit=rms_fit,
@@ -575,7 +621,8 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
 
 def _knob_fits(data: ReplayData, rep: Replayer, open_loop: Replayer, prob: _Problem, gains: np.ndarray, ci: Any,
                std: np.ndarray, fit_result: Any, *, base: Any, base_name: str, lat_sel: float, cmd_lat: float,
-               pose_lat: float, db_sel: float, db_interval: tuple[float, float], dbs: list[Any],
+               pose_lat: float, db_sel: tuple[float, float], db_interval: tuple[tuple[float, float], ...],
+               dbs: list[list[Any]],
                tests: dict[str, EffectTest], noise: bool, seed: int, bootstrap: int, notes: list[str],
                speeds_used: bool) -> dict[str, KnobFit]:
     """Every knob of the written preset as fitted / not identifiable / prior (:class:`KnobFit`); runs the
@@ -605,7 +652,9 @@ def _knob_fits(data: ReplayData, rep: Replayer, open_loop: Replayer, prob: _Prob
             "no measured wheel speeds to split the total delay: the total delay is written as command latency"))
         fits["pose_latency"] = KnobFit("pose_latency", NOT_IDENTIFIABLE, 0.0, "s", reason=(
             "no measured wheel speeds to split the total delay: written 0"))
-    fits["deadband"] = _deadband_fit(tests["deadband"], db_sel, db_interval, dbs, base, base_name)
+    for w, side in enumerate(("left", "right")):
+        fits[f"deadband.{side}"] = _deadband_fit(tests[f"deadband.{side}"], tests["deadband"], db_sel[w],
+                                                 db_interval[w], dbs[w], float(base.deadband[w]), base_name, side)
     # pose dropout (counted) and pose noise (differences, against the noise-free floors): always fitted
     fits["pose_dropout"] = dropout_fit(data.valid)
     seg = rep.segment_of()
@@ -649,22 +698,24 @@ def _lr_text(t: EffectTest) -> str:
             + ("effect kept" if t.significant else "absent, 0 written"))
 
 
-def _deadband_fit(t: EffectTest, db_sel: float, interval: tuple[float, float], dbs: list[Any], base: Any,
-                  base_name: str) -> KnobFit:
-    """The deadband: fitted where the log's command levels resolve it (module docstring), else not
-    identifiable (the base's value kept)."""
+def _deadband_fit(t: EffectTest, t_any: EffectTest, db_sel: float, interval: tuple[float, float], dbs: list[Any],
+                  base_value: float, base_name: str, side: str) -> KnobFit:
+    """One wheel's deadband: fitted where the log's command levels of that wheel resolve it, else not
+    identifiable (the base's value kept). ``t``: that wheel's test; ``t_any``: both wheels' against none."""
+    key = f"deadband.{side}"
     if len(dbs) == 1:
-        return KnobFit("deadband", NOT_IDENTIFIABLE, float(base.deadband), "m/s", reason=(
-            f"no quantized command level at or below the search limit in the log: the base preset "
+        return KnobFit(key, NOT_IDENTIFIABLE, base_value, "m/s", reason=(
+            f"no quantized {side} command level at or below the search limit in the log: the base preset "
             f"{base_name!r}'s value kept"))
     lo, hi = interval
-    if not t.significant and hi > DEADBAND_RESOLUTION + 1e-12:
-        return KnobFit("deadband", NOT_IDENTIFIABLE, float(base.deadband), "m/s", reason=(
-            f"the lowest command level in the log is {hi * 1e3:g} mm/s: any deadband below it acts the same "
+    if db_sel == 0.0 and hi > DEADBAND_RESOLUTION + 1e-12:
+        return KnobFit(key, NOT_IDENTIFIABLE, base_value, "m/s", reason=(
+            f"the lowest {side} command level in the log is {hi * 1e3:g} mm/s: any deadband below it acts the same "
             f"on this log; the base preset {base_name!r}'s value kept"))
-    return KnobFit("deadband", FITTED, float(db_sel), "m/s", (float(lo), float(hi)),
-                   method="grid over the log's quantized command levels (identifiable interval; midpoint written)",
-                   test=_lr_text(t))
+    verdict = _lr_text(t) if t_any.significant else f"{_lr_text(t_any)} (both wheels against none)"
+    return KnobFit(key, FITTED, float(db_sel), "m/s", (float(lo), float(hi)),
+                   method=f"grid over the log's quantized {side} command levels (identifiable interval; "
+                          "midpoint written)", test=verdict)
 
 
 def _wheel_fits(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np.ndarray, corners: Any, lat: float,
@@ -792,7 +843,7 @@ def calibration_rows(result: CalibrationResult) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for key, f in result.knob_fits.items():
         knob, _, wheel = key.partition(".")
-        tt = result.tests.get(_TEST_OF.get(knob, ""))
+        tt = result.tests.get(key) or result.tests.get(_TEST_OF.get(knob, ""))
         std = result.wheel_gain_std[0 if wheel == "left" else 1] if knob == "wheel_gain" else None
         rows.append({"robot": result.robot, "knob": knob, "wheel": wheel or None, "status": f.status,
                      "value": None if f.value is None else float(f.value),

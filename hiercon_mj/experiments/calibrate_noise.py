@@ -96,7 +96,7 @@ class KnobFit:
         v = "the model's (MJCF) value" if self.value is None else f"{self.value:.6g}{unit}"
         parts = [self.status, v]
         if self.ci95 is not None:
-            parts.append(f"95 % [{self.ci95[0]:.4g}, {self.ci95[1]:.4g}]")
+            parts.append(f"interval [{self.ci95[0]:.4g}, {self.ci95[1]:.4g}]")
         if self.method:
             parts.append(self.method)
         if self.test:

@@ -108,7 +108,8 @@ def wheel_map_from_calibration(res: Any, *, excitation_s: float, address: int | 
     """The compensation preset of a :class:`~hiercon_mj.experiments.calibrate.CalibrationResult`
     (refused by :class:`WheelMap` when its gains are implausible or the excitation too short)."""
     g = res.wheel_gain
-    return WheelMap(robot=res.robot, wheel_gain=(float(g[0]), float(g[1])), deadband=float(res.deadband),
+    db = res.deadband if isinstance(res.deadband, tuple | list) else (res.deadband, res.deadband)
+    return WheelMap(robot=res.robot, wheel_gain=(float(g[0]), float(g[1])), deadband=(float(db[0]), float(db[1])),
                     command_latency=float(res.command_latency), pose_latency=float(res.pose_latency),
                     excitation_s=float(excitation_s), address=address,
                     wheel_gain_ci95=tuple(tuple(float(v) for v in p) for p in res.wheel_gain_ci95),  # type: ignore[arg-type]

@@ -33,7 +33,8 @@ class StepPoint:
     the wheels, plus the speed loop gain)."""
 
     wheel_gain: tuple[float, float] = field((1.0, 1.0), doc="true / set-point wheel speed per wheel [-]")
-    deadband: float = field(0.0, doc="firmware deadband [m/s]")
+    deadband: tuple[float, float] | float = field(0.0, doc="firmware deadband [m/s]: per wheel (left, right) or one "
+                                                          "number for both")
     command_latency: float = field(0.0, doc="delay of the command [s] (whole physics steps)")
     kv: float | None = field(None, doc="speed servo gain [N m s/rad]; None = the MJCF value")
 
@@ -134,7 +135,7 @@ class WheelStepSweep:
             lat = p.command_latency / self.timestep
             if abs(lat - round(lat)) > 1e-6:
                 raise ValueError(f"`command_latency` {p.command_latency!r} s is not a whole number of physics steps")
-            v = np.where(np.abs(vq) < p.deadband, 0.0, vq)
+            v = np.where(np.abs(vq) < np.asarray(p.deadband, float), 0.0, vq)  # per wheel or both
             omega = np.clip(np.asarray(p.wheel_gain) * v / self.radius, -self.wmax, self.wmax)
             k0 = int(round(lat))  # the step is sent on the tick at t = 0
             if k0 < nstep:

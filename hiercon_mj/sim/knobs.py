@@ -6,7 +6,7 @@ can write it, an experiment can name it, and a sweep can vary it. Randomness is 
 
 The chain a set-point goes through (see :mod:`hiercon_mj.drivers.mujoco`)::
 
-    command [m/s] → radio byte (5 mm/s, ±127) → latency → firmware: |v| < deadband → 0,
+    command [m/s] → radio byte (5 mm/s, ±127) → latency → firmware: |v| < deadband (per wheel) → 0,
     ω_set = v / r_nominal → motor: ω_true = wheel_gain · ω_set · (1 + motor noise), clipped to
     wheel_speed_max → the speed loop in MuJoCo (velocity actuator) → wheels of radius
     r_nominal · radius_scale roll on the floor
@@ -54,7 +54,10 @@ class RobotKnobs:
     wheel_speed_max: tuple[float, float] | None = field(
         None, doc="top wheel speed per wheel [rad/s]; None = the MJCF ctrlrange (133.33 = 0.6 m/s)"
     )
-    deadband: float = field(0.0, doc="set-points with |v| below this give no motion [m/s]")
+    deadband: tuple[float, float] | float = field(
+        (0.0, 0.0), doc="per wheel (left, right): set-points with |v| below it give no motion [m/s]; one number = "
+                        "both wheels (always a pair once built)"
+    )
     command_latency: float = field(0.0, doc="radio + firmware delay from sending a command to its effect [s]")
     motor_noise: float = field(0.0, doc="relative std of the wheel speed, redrawn every command period [-]")
     pose_noise: float = field(0.0, doc="std of the pose source's position, per axis [m]")
@@ -68,11 +71,19 @@ class RobotKnobs:
     speed_noise: float = field(0.0, doc="std of the measured wheel speeds reported to the host [m/s]")
 
     def __post_init__(self) -> None:
+        db = self.deadband
+        if isinstance(db, int | float) and not isinstance(db, bool):
+            object.__setattr__(self, "deadband", (float(db), float(db)))  # a scalar: both wheels
+        elif isinstance(db, list | tuple) and len(db) == 2:
+            object.__setattr__(self, "deadband", tuple(db))
+        _pair("deadband", self.deadband, positive=False)  # type: ignore[arg-type]
+        for side, v in zip(("left", "right"), self.deadband, strict=True):  # type: ignore[arg-type]
+            _nonneg(f"deadband ({side})", v)
         _pair("wheel_gain", self.wheel_gain)
         _pair("radius_scale", self.radius_scale)
         if self.wheel_speed_max is not None:
             _pair("wheel_speed_max", self.wheel_speed_max)
-        for name in ("deadband", "command_latency", "motor_noise", "pose_noise", "pose_heading_noise",
+        for name in ("command_latency", "motor_noise", "pose_noise", "pose_heading_noise",
                      "pose_latency", "odometry_noise", "speed_noise"):
             _nonneg(name, getattr(self, name))
         if not (isinstance(self.pose_dropout, int | float) and 0.0 <= self.pose_dropout < 1.0):
