@@ -469,49 +469,22 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
     else:
         notes.append("delay/deadband coordinate descent did not settle in 4 rounds")
 
-    # Per wheel (the firmware drops each wheel's set-point on its own; worn motors differ): from the
-    # common deadband, each wheel's profile over its own command levels with the other's held, left then
-    # right, then the gains again.
-    dbs_w = [deadband_candidates(data, deadband_max, wheel=w) for w in (0, 1)]
-    pair = [db_best, db_best]
-    for w in (0, 1):
-        prof_w: dict[float, float] = {}
-        for v, _ in dbs_w[w]:
-            trial = list(pair)
-            trial[w] = v
-            prof_w[v] = sse(x, lat_best, (trial[0], trial[1]))
-        pair[w] = min(prof_w, key=lambda k: prof_w[k])
-    db_pair = (pair[0], pair[1])
-    if db_pair != (db_best, db_best):
-        best = fit(lat_best, db_pair, x)
-        x = best.x
-
-    # Model selection: each effect against its absence, at the other's selected value; the deadband as a
-    # whole (both wheels 0) and each wheel's (that wheel 0, the other kept).
+    # Model selection: each effect against its absence, at the other's selected value.
     stage("model selection")
-    r_alt = prob.residual(x, lat_best, db_pair)
+    r_alt = prob.residual(x, lat_best, db_best)
     n = len(r_alt)
     sigma2 = float(r_alt @ r_alt) / max(1, n - 2)
     tau = autocorrelation_time(prob.matrix(r_alt), seg_of)
     sse_alt = float(r_alt @ r_alt)
-    t_delay = lr_test("total_delay", sse(x, 0.0, db_pair), sse_alt, sigma2=sigma2, tau=tau,
+    t_delay = lr_test("total_delay", sse(x, 0.0, db_best), sse_alt, sigma2=sigma2, tau=tau,
                       candidates=len(latencies) - 1, best=lat_best)
-    t_db = lr_test("deadband", sse(x, lat_best, (0.0, 0.0)), sse_alt, sigma2=sigma2, tau=tau,
-                   candidates=len(dbs) - 1, best=max(db_pair))
-    t_w = []
-    for w, side in enumerate(("left", "right")):
-        null = (0.0, db_pair[1]) if w == 0 else (db_pair[0], 0.0)
-        t_w.append(lr_test(f"deadband.{side}", sse(x, lat_best, null), sse_alt, sigma2=sigma2,
-                           tau=tau, candidates=len(dbs_w[w]) - 1, best=db_pair[w]))
-    lat_sel = t_delay.selected
-    db_sel = (t_w[0].selected, t_w[1].selected) if t_db.significant else (0.0, 0.0)
-    if (lat_sel, db_sel) != (lat_best, db_pair):
+    t_db = lr_test("deadband", sse(x, lat_best, 0.0), sse_alt, sigma2=sigma2, tau=tau, candidates=len(dbs) - 1,
+                   best=db_best)
+    lat_sel, db_common = t_delay.selected, t_db.selected
+    db_sel: tuple[float, float] = (db_common, db_common)
+    if (lat_sel, db_common) != (lat_best, db_best):
         best = fit(lat_sel, db_sel, x)
     gains = best.x
-    r = prob.residual(gains, lat_sel, db_sel)
-    fit_result = prob.last
-    rms_fit = float(np.sqrt(np.mean(r**2)))
-    db_interval = tuple(next(iv for v, iv in dbs_w[w] if v == db_sel[w]) for w in (0, 1))
     if len(dbs) == 1:
         notes.append("no quantized command level below deadband_max: the deadband is not identifiable")
 
@@ -521,7 +494,7 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
     total_delay = lat_sel
     speed_profile: dict[float, float] = {}
     cmd_lat, pose_lat = total_delay, 0.0
-    tests = {"total_delay": t_delay, "deadband": t_db, "deadband.left": t_w[0], "deadband.right": t_w[1]}
+    tests: dict[str, EffectTest] = {"total_delay": t_delay, "deadband": t_db}
     valid_speeds = np.all(np.isfinite(data.speeds), axis=1)
     if valid_speeds.sum() >= 10:
         spd_res: dict[float, np.ndarray] = {}
@@ -549,6 +522,45 @@ def _calibrate(data: ReplayData, rep: Replayer, open_loop: Replayer, *, base: An
         pose_lat = max(0.0, round((total_delay - cmd_lat) / obs_dt) * obs_dt)
     else:
         notes.append("no measured wheel speeds: the total delay is written as command latency (pose latency 0)")
+
+    # Deadband per wheel (the firmware drops each wheel's set-point on its own; worn motors differ): each
+    # wheel's measured speed depends on its own deadband only, so one open-loop replay per candidate level
+    # gives both wheels' profiles; each is tested against that wheel's absence of a deadband. Without
+    # measured wheel speeds the pose fit's common deadband stands for both wheels.
+    dbs_w = [deadband_candidates(data, deadband_max, wheel=w) for w in (0, 1)]
+    t_w: list[EffectTest | None] = [None, None]
+    if valid_speeds.sum() >= 10 and all(len(c) > 1 for c in dbs_w):
+        prof_w: list[dict[float, float]] = [{}, {}]
+        res_w: list[dict[float, np.ndarray]] = [{}, {}]
+        for j in range(max(len(c) for c in dbs_w)):
+            cand = tuple(dbs_w[w][min(j, len(dbs_w[w]) - 1)][0] for w in (0, 1))
+            sim = open_loop.run(prob.knobs(gains, cmd_lat, (cand[0], cand[1])), speeds=True)
+            for w in (0, 1):
+                ew = np.where(valid_speeds, data.speeds[:, w] - sim.speeds[:, w], np.nan)
+                prof_w[w][cand[w]] = float(np.nansum(ew**2))
+                res_w[w][cand[w]] = ew
+        pick = []
+        for w, side in enumerate(("left", "right")):
+            b_w = min(prof_w[w], key=lambda k, w=w: prof_w[w][k])
+            e_alt = res_w[w][b_w]
+            ne = int(np.isfinite(e_alt).sum())
+            t_w[w] = lr_test(f"deadband.{side}", prof_w[w][0.0], prof_w[w][b_w],
+                             sigma2=prof_w[w][b_w] / max(1, ne - 1),
+                             tau=autocorrelation_time(e_alt[:, None], np.where(valid_speeds, 0, -1)),
+                             candidates=len(dbs_w[w]) - 1, best=b_w)
+            pick.append(t_w[w].selected)  # type: ignore[union-attr]
+        db_sel = (pick[0], pick[1])
+        tests["deadband.left"], tests["deadband.right"] = t_w[0], t_w[1]  # type: ignore[assignment]
+        if db_sel != (db_common, db_common):
+            best = fit(lat_sel, db_sel, gains)
+            gains = best.x
+    else:
+        dbs_w = [dbs, dbs]
+        notes.append("no measured wheel speeds (or no low command levels): one deadband for both wheels")
+    r = prob.residual(gains, lat_sel, db_sel)
+    fit_result = prob.last
+    rms_fit = float(np.sqrt(np.mean(r**2)))
+    db_interval = tuple(next(iv for v, iv in dbs_w[w] if v == db_sel[w]) for w in (0, 1))
 
     # Gains: cluster-robust covariance (segments as clusters) and the plain Gauss-Newton one.
     J = np.asarray(best.jac, float)
@@ -653,7 +665,7 @@ def _knob_fits(data: ReplayData, rep: Replayer, open_loop: Replayer, prob: _Prob
         fits["pose_latency"] = KnobFit("pose_latency", NOT_IDENTIFIABLE, 0.0, "s", reason=(
             "no measured wheel speeds to split the total delay: written 0"))
     for w, side in enumerate(("left", "right")):
-        fits[f"deadband.{side}"] = _deadband_fit(tests[f"deadband.{side}"], tests["deadband"], db_sel[w],
+        fits[f"deadband.{side}"] = _deadband_fit(tests.get(f"deadband.{side}"), tests["deadband"], db_sel[w],
                                                  db_interval[w], dbs[w], float(base.deadband[w]), base_name, side)
     # pose dropout (counted) and pose noise (differences, against the noise-free floors): always fitted
     fits["pose_dropout"] = dropout_fit(data.valid)
@@ -698,10 +710,11 @@ def _lr_text(t: EffectTest) -> str:
             + ("effect kept" if t.significant else "absent, 0 written"))
 
 
-def _deadband_fit(t: EffectTest, t_any: EffectTest, db_sel: float, interval: tuple[float, float], dbs: list[Any],
+def _deadband_fit(t: EffectTest | None, t_any: EffectTest, db_sel: float, interval: tuple[float, float], dbs: list[Any],
                   base_value: float, base_name: str, side: str) -> KnobFit:
     """One wheel's deadband: fitted where the log's command levels of that wheel resolve it, else not
-    identifiable (the base's value kept). ``t``: that wheel's test; ``t_any``: both wheels' against none."""
+    identifiable (the base's value kept). ``t``: that wheel's test on its measured speeds (``None``: no
+    measured speeds, the common deadband of the pose fit); ``t_any``: the pose fit's test against none."""
     key = f"deadband.{side}"
     if len(dbs) == 1:
         return KnobFit(key, NOT_IDENTIFIABLE, base_value, "m/s", reason=(
@@ -712,10 +725,15 @@ def _deadband_fit(t: EffectTest, t_any: EffectTest, db_sel: float, interval: tup
         return KnobFit(key, NOT_IDENTIFIABLE, base_value, "m/s", reason=(
             f"the lowest {side} command level in the log is {hi * 1e3:g} mm/s: any deadband below it acts the same "
             f"on this log; the base preset {base_name!r}'s value kept"))
-    verdict = _lr_text(t) if t_any.significant else f"{_lr_text(t_any)} (both wheels against none)"
+    if t is None:
+        return KnobFit(key, FITTED, float(db_sel), "m/s", (float(lo), float(hi)),
+                       method="grid over the log's quantized command levels, one deadband for both wheels (no "
+                              "measured wheel speeds to separate them; identifiable interval, midpoint written)",
+                       test=f"pose residuals: {_lr_text(t_any)}")
     return KnobFit(key, FITTED, float(db_sel), "m/s", (float(lo), float(hi)),
-                   method=f"grid over the log's quantized {side} command levels (identifiable interval; "
-                          "midpoint written)", test=verdict)
+                   method=f"grid over the log's quantized {side} command levels on the {side} wheel's measured "
+                          "speeds (open-loop replay; identifiable interval, midpoint written)",
+                   test=f"{_lr_text(t)}; pose residuals, both wheels: {_lr_text(t_any)}")
 
 
 def _wheel_fits(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np.ndarray, corners: Any, lat: float,
