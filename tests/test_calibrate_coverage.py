@@ -63,11 +63,12 @@ def check_runs(seeds: range, root: Path) -> dict[str, int]:
         # whole command / observation periods: exact, present or absent
         assert res.command_latency == pytest.approx(k.command_latency, abs=1e-9), seed
         assert res.pose_latency == pytest.approx(k.pose_latency, abs=1e-9), seed
-        lo, hi = res.deadband_interval
-        if k.deadband == 0:
-            assert res.deadband == 0.0, seed
-        else:
-            assert lo < k.deadband <= hi, seed
+        for w in (0, 1):  # per wheel (issue 27)
+            lo, hi = res.deadband_interval[w]
+            if k.deadband[w] == 0:
+                assert res.deadband[w] == 0.0, seed
+            else:
+                assert lo < k.deadband[w] <= hi, seed
         if k.motor_noise == 0:
             assert res.motor_noise == 0.0, seed  # never claimed where absent
         else:

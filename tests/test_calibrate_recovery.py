@@ -57,8 +57,9 @@ def test_calibration_recovers_hidden_knobs(synthetic: Path, tmp_path: Path) -> N
     # a 2 % motor noise in 6 s of log is found in about half of such runs (the segment bootstrap's power;
     # README): when it is not, the fit says 0 and the notes say the odometry figure is an upper bound
     assert res.tests["motor_noise"].significant == (res.motor_noise > 0)
-    lo, hi = res.deadband_interval
-    assert lo < HIDDEN.deadband <= hi and hi - lo <= 0.0050001
+    for w in (0, 1):  # per wheel (issue 27): both wheels have the hidden 12 mm/s
+        lo, hi = res.deadband_interval[w]
+        assert lo < HIDDEN.deadband[w] <= hi and hi - lo <= 0.0050001
     assert res.pose_noise == pytest.approx(HIDDEN.pose_noise, rel=0.3)
     assert res.pose_heading_noise == pytest.approx(HIDDEN.pose_heading_noise, rel=0.3)
     assert res.pose_dropout == pytest.approx(HIDDEN.pose_dropout, abs=0.02)
@@ -78,7 +79,7 @@ def test_calibration_recovers_hidden_knobs(synthetic: Path, tmp_path: Path) -> N
     assert loaded == res.knobs
     assert paths["figure"].stat().st_size > 1000
     report = paths["report"].read_text()
-    assert "total delay (command + pose)" in report and "95 %" in report and "odometry_noise" in report
+    assert "| total_delay | fitted |" in report and "95 %" in report and "| odometry_noise |" in report
 
 
 def test_absent_effects_are_written_as_zero(tmp_path: Path) -> None:
@@ -95,7 +96,7 @@ def test_absent_effects_are_written_as_zero(tmp_path: Path) -> None:
     assert list(dict.fromkeys(s for _, s in seen)) == [*STAGE_WEIGHTS, "done"]
     assert len({f for f, s in seen if s == "delay/deadband"}) > 3  # it moves within the grid profiles
     assert res.total_delay == 0.0 and res.command_latency == 0.0 and res.pose_latency == 0.0
-    assert res.deadband == 0.0 and res.deadband_interval[0] == 0.0
+    assert res.deadband == (0.0, 0.0) and res.deadband_interval[0][0] == res.deadband_interval[1][0] == 0.0
     assert res.motor_noise == 0.0 and not res.tests["motor_noise"].significant
     assert res.odometry_noise is not None and res.odometry_noise < 0.004
     for k in ("total_delay", "deadband"):
@@ -206,6 +207,7 @@ def test_calibration_table_is_parquet_with_units(synthetic: Path, tmp_path: Path
         assert (r.ci95_low, r.ci95_high) == pytest.approx(tuple(saved["wheel_gain_ci95"][i]))
     assert by[("command_latency", None)].value == pytest.approx(saved["command_latency"])
     assert by[("command_latency", None)].unit == "s"
-    assert by[("deadband", None)].unit == "m/s" and by[("pose_noise", None)].unit == "m"
-    assert bool(by[("deadband", None)].significant) == saved["tests"]["deadband"]["significant"]
+    assert by[("deadband", "left")].unit == "m/s" and by[("pose_noise", None)].unit == "m"
+    for side in ("left", "right"):
+        assert bool(by[("deadband", side)].significant) == saved["tests"][f"deadband.{side}"]["significant"]
     assert df.attrs["units"]["value"] == "see `unit`" and df.attrs["units"]["knob"] is None

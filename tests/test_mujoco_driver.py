@@ -124,6 +124,17 @@ def test_deadband() -> None:
     assert _steady_wheels(drv, 0.03, 0.03)[0] == pytest.approx(0.03, rel=5e-3)
 
 
+def test_deadband_per_wheel() -> None:
+    """Left 5, right 20 mm/s (issue 27): each wheel's firmware drops |v| < its own deadband (knobs.py chain)."""
+    drv = _driver(RobotKnobs(deadband=(0.005, 0.02)))
+    drv.reset(poses={"a": START}, seed=0)
+    left, right = _steady_wheels(drv, 0.015, 0.015)
+    # the right set-point is 0; the stopped wheel is only dragged by the body turning about it (16 µm/s)
+    assert left == pytest.approx(0.015, rel=5e-3) and abs(right) < 0.01 * left
+    left, right = _steady_wheels(drv, 0.02, 0.02)  # 20 mm/s is not below 20 mm/s
+    assert (left, right) == pytest.approx((0.02, 0.02), rel=5e-3)
+
+
 def _response_onset(latency: float) -> tuple[float, np.ndarray]:
     drv = _driver(RobotKnobs(command_latency=latency))
     drv.reset(poses={"a": START}, seed=0)

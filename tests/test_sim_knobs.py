@@ -28,6 +28,19 @@ def test_presets_exist_and_worn_is_asymmetric() -> None:
         preset("shiny")
 
 
+def test_deadband_is_per_wheel_and_a_scalar_means_both(tmp_path: Path) -> None:
+    assert RobotKnobs(deadband=0.015).deadband == (0.015, 0.015)
+    assert RobotKnobs(deadband=(0.005, 0.02)).deadband == (0.005, 0.02)
+    (tmp_path / "a.toml").write_text("deadband = 0.01\n")
+    (tmp_path / "b.toml").write_text("deadband = [0.005, 0.02]\n")
+    assert load_preset(tmp_path / "a.toml").deadband == (0.01, 0.01)
+    assert load_preset(tmp_path / "b.toml").deadband == (0.005, 0.02)
+    with pytest.raises(ValueError, match=r"deadband \(right\)"):
+        RobotKnobs(deadband=(0.005, -0.02))
+    save_preset(RobotKnobs(deadband=(0.005, 0.02)), tmp_path / "c.toml")
+    assert load_preset(tmp_path / "c.toml") == RobotKnobs(deadband=(0.005, 0.02))
+
+
 def test_frozen() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         RobotKnobs().deadband = 1.0  # type: ignore[misc]
