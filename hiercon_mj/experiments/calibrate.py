@@ -90,13 +90,13 @@ from hiercon_mj.experiments.calibrate_noise import (
     FITTED,
     NOT_IDENTIFIABLE,
     KnobFit,
-    _moments,
     dropout_fit,
     floor_of,
     null_replays,
     odometry_noise_fit,
     pose_noise_fit,
     prior,
+    square_regression,
     wheel_noise_fit,
 )
 from hiercon_mj.experiments.replay import ReplayData, Replayer, pose_residuals
@@ -751,7 +751,7 @@ def _wheel_fits(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np
     e = masked(data.speeds - clean.speeds)
     m0 = 0.05
     noisy = open_loop.run(prob.knobs(gains, lat, db).replace(motor_noise=m0), seed=seed + 1, speeds=True)
-    slope0, _ = _moments(masked(noisy.speeds - clean.speeds).ravel(), clean.speeds.ravel())
+    slope0, _ = square_regression(masked(noisy.speeds - clean.speeds).ravel(), clean.speeds.ravel())
     c = slope0 / m0**2 if slope0 > 0 else math.nan
     rows = [np.flatnonzero(seg == k) for k in np.unique(seg) if k >= 0]
     rng = np.random.default_rng(seed)
@@ -785,7 +785,7 @@ def _wheel_fits(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np
     motor_slope = 0.0
     if noisy_fit is not None and noisy_fit.odometry is not None:
         d_noisy = _odometry_increments(noisy_fit.odometry, wb)
-        sl, _ = _moments((d_noisy - d_sim).ravel(), (d_sim / math.sqrt(mult)).ravel())
+        sl, _ = square_regression((d_noisy - d_sim).ravel(), (d_sim / math.sqrt(mult)).ravel())
         motor_slope = sl if math.isfinite(sl) else 0.0
     null_d = [_odometry_increments(n.odometry, wb) for n in nulls if n.odometry is not None]
     out["odometry_noise"] = odometry_noise_fit(d_log, d_sim, null_d, mult=mult, motor_slope=motor_slope, rows=rows,

@@ -48,7 +48,8 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-__all__ = ["ALPHA", "KnobFit", "dropout_fit", "null_replays", "pose_noise_fit", "prior", "wheel_noise_fit"]
+__all__ = ["ALPHA", "KnobFit", "dropout_fit", "floor_of", "null_replays", "odometry_noise_fit", "pose_noise_fit",
+           "prior", "square_regression", "wheel_noise_fit"]
 
 #: One-sided level of the noise tests.
 ALPHA = 0.01
@@ -68,7 +69,9 @@ class KnobFit:
     """What a calibration says about one knob (module docstring).
 
     ``status``: "fitted", "not identifiable" or "prior"; ``value``: what the preset holds (SI units, see
-    ``unit``); ``ci95``: the 95 % interval (fitted only, else ``None``); ``method``: how it was estimated;
+    ``unit``; ``None``: the MJCF model's value); ``ci95``: the interval that holds the truth — a 95 %
+    confidence interval, or for a grid knob (the deadband) the identifiable interval (L_k, L_k+1] — or
+    ``None`` (latencies: whole periods, decided by their test); ``method``: how it was estimated;
     ``test``: the test that decided it and its numbers ("" where none applies); ``reason``: why it is not
     fitted, or the prior's source.
     """
@@ -193,7 +196,7 @@ def floor_of(null_obs: np.ndarray, null_fit: np.ndarray, valid: np.ndarray, seg:
     return vxy, vth
 
 
-def _moments(e: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+def square_regression(e: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     """Least-squares (slope, intercept) of e² on v² over finite pairs (NaN if fewer than 10)."""
     ok = np.isfinite(e) & np.isfinite(v)
     e, v = e[ok], v[ok]
@@ -227,14 +230,14 @@ def wheel_noise_fit(e: np.ndarray, v: np.ndarray, null_e: Sequence[np.ndarray], 
         c: the speed loop's filter factor (slope per motor-noise variance), > 0.
         rows: observation indices per bootstrap block (segment).
     """
-    slope, icpt = _moments(e.ravel(), v.ravel())
-    nulls = [_moments(n.ravel(), v.ravel()) for n in null_e]
+    slope, icpt = square_regression(e.ravel(), v.ravel())
+    nulls = [square_regression(n.ravel(), v.ravel()) for n in null_e]
     n_slope = max((s for s, _ in nulls if math.isfinite(s)), default=0.0)
     n_icpt = max((i for _, i in nulls if math.isfinite(i)), default=0.0)
     boot = []
     for _ in range(bootstrap):
         pick = np.concatenate([rows[i] for i in rng.integers(0, len(rows), size=len(rows))])
-        b = _moments(e[pick].ravel(), v[pick].ravel())
+        b = square_regression(e[pick].ravel(), v[pick].ravel())
         if all(math.isfinite(x) for x in b):
             boot.append(b)
     arr = np.asarray(boot) if len(boot) >= 10 else np.full((1, 2), math.nan)
@@ -275,15 +278,15 @@ def odometry_noise_fit(d_log: np.ndarray, d_sim: np.ndarray, null_d: Sequence[np
     fitted replay and of each null replay; ``mult`` driver samples per logged sample; ``motor_slope`` what
     the fitted motor noise adds to the slope."""
     scale_v = d_sim / math.sqrt(mult)
-    slope, _ = _moments((d_log - d_sim).ravel(), scale_v.ravel())
+    slope, _ = square_regression((d_log - d_sim).ravel(), scale_v.ravel())
     if not math.isfinite(slope):
         return KnobFit("odometry_noise", NOT_IDENTIFIABLE, None, "1", reason="too few odometry increments")
-    floor = max((s for s, _ in (_moments((n - d_sim).ravel(), scale_v.ravel()) for n in null_d)
+    floor = max((s for s, _ in (square_regression((n - d_sim).ravel(), scale_v.ravel()) for n in null_d)
                  if math.isfinite(s)), default=0.0) + max(motor_slope, 0.0)
     boot = []
     for _ in range(bootstrap):
         pick = np.concatenate([rows[i] for i in rng.integers(0, len(rows), size=len(rows))])
-        b, _ = _moments((d_log[pick] - d_sim[pick]).ravel(), scale_v[pick].ravel())
+        b, _ = square_regression((d_log[pick] - d_sim[pick]).ravel(), scale_v[pick].ravel())
         if math.isfinite(b):
             boot.append(b)
     if len(boot) >= 10:
