@@ -151,3 +151,10 @@ def test_noise_free_demo_calibrates_back_to_the_nominal_robot(tmp_path: Path) ->
         assert row.status != "fitted" or row.value == 0.0, name
         assert not (isinstance(row.evidence, str) and "noise resolved" in row.evidence), name
     assert math.isfinite(float(df[df.knob == "motor_noise"].iloc[0].ci95_high))
+
+
+def test_noise_flag_belongs_to_the_manoeuvre(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hiercon_mj.cli import main
+
+    assert main(["calibrate", str(tmp_path), "--noise"]) == 2
+    assert "--noise belongs to --manoeuvre" in capsys.readouterr().err

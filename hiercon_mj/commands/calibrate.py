@@ -3,7 +3,11 @@
 Fits the simulator's sim-to-real knobs (effective wheel gains, command latency, deadband, noise levels)
 to a recorded run (a run directory or its ``log.mcap``) by replaying its wheel commands in MuJoCo and
 minimising the pose error (:mod:`hiercon_mj.experiments.calibrate`): 95 % intervals for the gains,
-effects that a test cannot tell from absent written as 0. Refuses (exit status 1, with the reason) a
+effects that a test cannot tell from absent written as 0 (each noise tested against the fit's own
+noise-free floor, not against zero), the deadband per wheel. Every knob written is reported as *fitted*
+(value, interval, test), *not identifiable* from this log (why) or a *prior* (from the ``--base`` preset),
+in ``report.md``, ``calibration.parquet`` (``status``, ``reason``), ``preset.toml``'s comment and
+``calibration.json``. Refuses (exit status 1, with the reason) a
 log it cannot calibrate: an ideal-driver run, a truncated log, too little excitation. Writes, per robot,
 ``preset.toml`` (use it as ``sim.preset`` or ``robots[].preset``), ``calibration.json``, ``report.md``
 and ``figures/profiles.png`` into ``OUT/<robot>/``.
@@ -12,7 +16,9 @@ and ``figures/profiles.png`` into ``OUT/<robot>/``.
 documented excitation sequence (:mod:`hiercon_mj.experiments.manoeuvre`: straight segments, turns, speed
 steps, a deadband probe) on each robot of the experiment, with compensation off, logs it, fits it, and
 also writes ``compensation.toml`` (the wheel map; name it in ``[sim] compensation`` or
-``[lab] compensation``). The robot starts at the experiment's start pose (in the lab: place it there,
+``[lab] compensation``). The manoeuvre fits what the compensation uses plus the pose noise and the
+dropout fraction; the wheel-speed and odometry noise levels are priors from ``--base`` unless ``--noise``
+fits them too (longer). The robot starts at the experiment's start pose (in the lab: place it there,
 facing its heading, with 0.25 m free in front of it; every leg of the manoeuvre is retraced).
 """
 
@@ -38,6 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--segment", type=float, default=2.0, help="multiple-shooting segment length [s]")
     p.add_argument("--bootstrap", type=int, default=200, help="segment-bootstrap resamples (motor-noise test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap and the indirect-inference replays")
+    p.add_argument("--noise", action="store_true", help="with --manoeuvre: also fit the motor, speed and odometry "
+                   "noise (else they are priors from --base, and the report says so)")
     p.set_defaults(func=main)
 
 
@@ -50,6 +58,8 @@ def main(args: argparse.Namespace) -> int:
     from hiercon_mj.runtime.rundir import require_complete
     from hiercon_mj.sim import resolve_preset
 
+    if args.noise and not args.manoeuvre:
+        raise ConfigError("--noise belongs to --manoeuvre (a recorded run's calibration always fits the noise)")
     if args.manoeuvre:
         if args.log:
             raise ConfigError("give either a recorded run (LOG) or --manoeuvre FILE, not both")
@@ -136,7 +146,7 @@ def _manoeuvre(args: argparse.Namespace) -> int:
                 address = exp.lab.robot(r.name).address if (kind == "lab" and exp.lab is not None) else None
                 lines.append(calibrate_by_manoeuvre(drv, r.name, ws, start, out / r.name, seed=exp.run.seed,
                                                     base=base, base_name=args.base, address=address,
-                                                    bootstrap=args.bootstrap,
+                                                    bootstrap=args.bootstrap, noise=args.noise,
                                                     progress=_robot_stage(ticker, i, r.name, len(todo))))
             finally:
                 drv.close()
