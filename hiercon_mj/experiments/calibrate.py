@@ -782,14 +782,24 @@ def _wheel_fits(data: ReplayData, open_loop: Replayer, prob: _Problem, gains: np
     d_log = _odometry_increments(odom, wb)
     d_sim = _odometry_increments(clean.odometry, wb)
     mult = max(1, int(round(float(np.median(np.diff(data.t_obs))) / float(data.sim.observation_period))))
-    motor_slope = 0.0
-    if noisy_fit is not None and noisy_fit.odometry is not None:
-        d_noisy = _odometry_increments(noisy_fit.odometry, wb)
-        sl, _ = square_regression((d_noisy - d_sim).ravel(), (d_sim / math.sqrt(mult)).ravel())
-        motor_slope = sl if math.isfinite(sl) else 0.0
+    def share(res_m: Any) -> float:
+        """What a replay with motor noise adds to the odometry regression's slope."""
+        if res_m is None or res_m.odometry is None:
+            return 0.0
+        sl, _ = square_regression((_odometry_increments(res_m.odometry, wb) - d_sim).ravel(),
+                                  (d_sim / math.sqrt(mult)).ravel())
+        return sl if math.isfinite(sl) else 0.0
+
+    motor_slope = share(noisy_fit)
+    motor_slope_hi = None
+    m_fit = out["motor_noise"]
+    if m_fit.status == FITTED and not tests["motor_noise"].significant and m_fit.ci95 is not None \
+            and 0.0 < m_fit.ci95[1] < 0.5:
+        motor_slope_hi = share(open_loop.run(prob.knobs(gains, lat, db).replace(motor_noise=m_fit.ci95[1]),
+                                             seed=seed + 3, speeds=True))
     null_d = [_odometry_increments(n.odometry, wb) for n in nulls if n.odometry is not None]
     out["odometry_noise"] = odometry_noise_fit(d_log, d_sim, null_d, mult=mult, motor_slope=motor_slope, rows=rows,
-                                               bootstrap=bootstrap, rng=rng)
+                                               bootstrap=bootstrap, rng=rng, motor_slope_hi=motor_slope_hi)
     if tests.get("motor_noise") is not None and not tests["motor_noise"].significant:
         notes.append("motor noise not resolved (written as 0): its share of the odometry increments' scatter is "
                      "not subtracted, so the odometry noise is an upper bound")

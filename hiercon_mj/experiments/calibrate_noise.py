@@ -273,10 +273,12 @@ def wheel_noise_fit(e: np.ndarray, v: np.ndarray, null_e: Sequence[np.ndarray], 
 
 def odometry_noise_fit(d_log: np.ndarray, d_sim: np.ndarray, null_d: Sequence[np.ndarray], *, mult: int,
                        motor_slope: float, rows: Sequence[np.ndarray], bootstrap: int,
-                       rng: np.random.Generator) -> KnobFit:
+                       rng: np.random.Generator, motor_slope_hi: float | None = None) -> KnobFit:
     """``odometry_noise`` (module docstring): ``d_*`` ``(M, 2)`` wheel increments [m] of the log, of the
     fitted replay and of each null replay; ``mult`` driver samples per logged sample; ``motor_slope`` what
-    the fitted motor noise adds to the slope."""
+    the fitted motor noise adds to the slope; ``motor_slope_hi`` what a motor noise at its 95 % upper bound
+    adds (the interval's lower end subtracts it: with the motor noise unresolved, the odometry scatter may
+    be partly motor noise, and the point value, motor share 0, is then an upper estimate)."""
     scale_v = d_sim / math.sqrt(mult)
     slope, _ = square_regression((d_log - d_sim).ravel(), scale_v.ravel())
     if not math.isfinite(slope):
@@ -298,9 +300,12 @@ def odometry_noise_fit(d_log: np.ndarray, d_sim: np.ndarray, null_d: Sequence[np
     thr = floor + sp
     sig = bool(slope > thr)
     est = math.sqrt(max(slope - floor, 0.0)) if sig else 0.0
-    lo_v = math.sqrt(max(lo - floor, 0.0)) if (sig and math.isfinite(lo)) else 0.0
+    floor_hi = floor - max(motor_slope, 0.0) + max(motor_slope if motor_slope_hi is None else motor_slope_hi, 0.0)
+    lo_v = math.sqrt(max(lo - floor_hi, 0.0)) if (sig and math.isfinite(lo)) else 0.0
     hi_v = math.sqrt(max(hi, 0.0)) if math.isfinite(hi) else math.inf
     test = (f"slope {slope:.3g} vs the noise-free floor (+ the motor noise's share) {floor:.3g} + its bootstrap "
-            f"{1 - ALPHA:g} spread {sp:.3g} = {thr:.3g}: " + ("noise resolved" if sig else "not resolved, 0 written"))
+            f"{1 - ALPHA:g} spread {sp:.3g} = {thr:.3g}: " + ("noise resolved" if sig else "not resolved, 0 written")
+            + ("" if motor_slope_hi is None else "; the interval's lower end allows a motor noise up to its upper "
+               "bound (the value assumes none: an upper estimate)"))
     return KnobFit("odometry_noise", FITTED, est, "1", (lo_v, max(hi_v, est)),
                    method="logged odometry increments vs the fitted replay's (segment bootstrap)", test=test)
