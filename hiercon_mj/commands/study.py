@@ -31,11 +31,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--reclassify", action="store_true",
                    help="recompute the stored runs' failure mechanisms from their run directories")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r = ssub.add_parser("sim2real", help="held-out robots: draw N robots, calibrate each on one seed, run every "
+                        "compensation variant on another (interval coverage, P1-P3 per variant)")
+    r.add_argument("--robots", type=int, required=True, help="number of drawn robots N")
+    r.add_argument("--seed", type=int, default=0, help="seed S of the draw and the calibration (runs: S + 1)")
+    r.add_argument("--out", help="output folder (default: runs/sim2real-s<S>)")
+    r.add_argument("--bootstrap", type=int, default=100, help="segment-bootstrap resamples of each fit")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
     from hiercon_mj.commands.exitcodes import ExitCode
+
+    if args.action == "sim2real":
+        from hiercon_mj.experiments.sim2real import run_sim2real
+
+        out = Path(args.out) if args.out else Path("runs") / f"sim2real-s{args.seed}"
+        res = run_sim2real(args.robots, args.seed, out, bootstrap=args.bootstrap,
+                           progress=lambda line: print(f"  {line}", file=sys.stderr, flush=True))
+        print(res.report.read_text())
+        return ExitCode.OK
     from hiercon_mj.commands.progress import bars_enabled
     from hiercon_mj.experiments.scenarios.study import run_contract_study, spec_stats
 

@@ -119,6 +119,7 @@ def wheel_map_from_calibration(res: Any, *, excitation_s: float, address: int | 
 def calibrate_by_manoeuvre(driver: Driver, robot: str, workspace: Any, start: tuple[float, float, float],
                            out_dir: str | Path, *, seed: int = 0, base: Any = None, address: int | None = None,
                            noise: bool = False, bootstrap: int = 200, base_name: str = "nominal",
+                           latency_max: float = 0.06,
                            progress: Callable[[float, str], None] | None = None,
                            ) -> tuple[WheelMap, Any, dict[str, Path]]:
     """Manoeuvre, fit, write: ``out_dir/log`` (the run), ``out_dir/preset.toml`` + report
@@ -145,7 +146,7 @@ def calibrate_by_manoeuvre(driver: Driver, robot: str, workspace: Any, start: tu
     fit_progress = (None if progress is None else
                     lambda f, text: progress(DRIVE_SHARE + (1.0 - DRIVE_SHARE) * f, text))
     res = calibrate(data, base=base, base_name=base_name, noise=noise, bootstrap=bootstrap, seed=seed,
-                    progress=fit_progress)
+                    progress=fit_progress, latency_max=latency_max)
     # the wheel map's refusals (implausible gains, excitation, deadband) come before anything is written: a
     # refused fit leaves no preset.toml, report.md, calibration.json or compensation.toml behind
     m = wheel_map_from_calibration(res, excitation_s=moving_seconds(data.t_cmd, data.cmd, data.duration),
