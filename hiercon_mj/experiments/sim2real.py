@@ -4,9 +4,11 @@
 ``numpy.random.default_rng([S, k])`` in the documented ranges (:data:`RANGES`; per wheel where the knob is
 per wheel). Each robot
 
-1. drives the calibration manoeuvre on MuJoCo with its (hidden) knobs, seed ``S``, and is fitted
+1. drives the calibration manoeuvre on MuJoCo with its (hidden) knobs, seed ``c = 1000 S + 2k`` (its own:
+   robots that shared one seed would share one noise and dropout stream, and their fits would err
+   together — measured: 6 robots on one seed, the dropout count low by ~2.3 σ on every one), and is fitted
    (:func:`~hiercon_mj.experiments.manoeuvre.calibrate_by_manoeuvre`, wheel map + preset);
-2. runs the thesis-mode scenario (``thesis_ch7``, one lap) with seed ``S + 1`` under every compensation
+2. runs the thesis-mode scenario (``thesis_ch7``, one lap) with seed ``c + 1`` under every compensation
    variant (:data:`VARIANTS`: none, the map, the map + PI wheel loop, latency-aware, both).
 
 Outputs in ``OUT``: ``coverage.parquet`` (robot, knob, truth, status, value, interval, covered),
@@ -125,10 +127,11 @@ def run_sim2real(n: int, seed: int, out: str | Path, *, bootstrap: int = 100,
         save_preset(truth, rdir / "truth.toml", comment=f"hidden knobs of {name} (seed {seed})")
         if progress:
             progress(f"{name} ({k + 1}/{n}): calibrating")
+        cal_seed = 1000 * seed + 2 * k
         drv = MujocoDriver(ws, ["elisa1"], knobs={"elisa1": truth})
         try:
             _map, res, paths = calibrate_by_manoeuvre(drv, "elisa1", ws, (0.375, 0.375, 0.0), rdir / "calibration",
-                                                   seed=seed, bootstrap=bootstrap, latency_max=0.09)
+                                                   seed=cal_seed, bootstrap=bootstrap, latency_max=0.09)
         except ConfigError as exc:
             runs.append({"robot": name, "variant": "calibration", "error": str(exc)})
             continue
@@ -138,7 +141,7 @@ def run_sim2real(n: int, seed: int, out: str | Path, *, bootstrap: int = 100,
         for variant, (comp, loop, predict) in VARIANTS.items():
             if progress:
                 progress(f"{name} ({k + 1}/{n}): {variant}")
-            over: dict[str, Any] = {"sim.preset": str(rdir / "truth.toml"), "run.seed": seed + 1, "run.laps": 1,
+            over: dict[str, Any] = {"sim.preset": str(rdir / "truth.toml"), "run.seed": cal_seed + 1, "run.laps": 1,
                                     "sim.compensation": [str(paths["compensation"])] if comp else [],
                                     "sim.wheel_loop": loop, "sim.compensation_predict": predict}
             s = run_experiment(apply_overrides(base, over), out_dir=None).summary
@@ -160,7 +163,7 @@ def _write(out: Path, coverage: list[dict[str, Any]], runs: list[dict[str, Any]]
     cov.to_parquet(out / "coverage.parquet")
     rr.to_parquet(out / "runs.parquet")
     lines = [f"# Held-out robots: {n} drawn with seed {seed}", "",
-             "Calibrated on seed S (manoeuvre), run on seed S + 1 (thesis_ch7, one lap).", "",
+             "Robot k calibrated on seed 1000 S + 2k (manoeuvre), run on the next seed (thesis_ch7, one lap).", "",
              "## Interval coverage per knob (fitted knobs only)", "",
              "| knob | fitted | covered | not identifiable / prior |", "|---|---|---|---|"]
     if len(cov):
