@@ -1,6 +1,6 @@
 """``hiercon study sim2real`` (hiercon_mj/experiments/sim2real.py): the robots are drawn in the documented
 ranges from ``default_rng([S, k])``, coverage is judged per knob kind, and one drawn robot goes through the
-whole study (calibration on seed S, every compensation variant on seed S + 1)."""
+whole study (calibration on its own seed, every compensation variant on the next)."""
 
 from __future__ import annotations
 

@@ -216,7 +216,7 @@ def _figure(path: Path, cov: Any, runs: Any) -> None:
     b.axhline(0, color="k", lw=0.8)
     b.set_xticks(range(len(VARIANTS)), list(VARIANTS), rotation=20, fontsize=8)
     b.set_ylabel("P1 margin [mm] (< 0: violated)")
-    b.set_title("held-out robots, seed S + 1")
+    b.set_title("held-out robots, run seeds (not the calibration's)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
