@@ -34,7 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r = ssub.add_parser("sim2real", help="held-out robots: draw N robots, calibrate each on one seed, run every "
                         "compensation variant on another (interval coverage, P1-P3 per variant)")
     r.add_argument("--robots", type=int, required=True, help="number of drawn robots N")
-    r.add_argument("--seed", type=int, default=0, help="seed S of the draw; robot k is calibrated on seed 1000 S + 2k and run on the next")
+    r.add_argument("--seed", type=int, default=0,
+                   help="seed S of the draw; robot k is calibrated on seed 1000 S + 2k and run on the next")
     r.add_argument("--out", help="output folder (default: runs/sim2real-s<S>)")
     r.add_argument("--bootstrap", type=int, default=100, help="segment-bootstrap resamples of each fit")
     p.set_defaults(func=main)
