@@ -3,7 +3,11 @@
 Fits the simulator's sim-to-real knobs (effective wheel gains, command latency, deadband, noise levels)
 to a recorded run (a run directory or its ``log.mcap``) by replaying its wheel commands in MuJoCo and
 minimising the pose error (:mod:`hiercon_mj.experiments.calibrate`): 95 % intervals for the gains,
-effects that a test cannot tell from absent written as 0. Refuses (exit status 1, with the reason) a
+effects that a test cannot tell from absent written as 0 (each noise tested against the fit's own
+noise-free floor, not against zero), the deadband per wheel. Every knob written is reported as *fitted*
+(value, interval, test), *not identifiable* from this log (why) or a *prior* (from the ``--base`` preset),
+in ``report.md``, ``calibration.parquet`` (``status``, ``reason``), ``preset.toml``'s comment and
+``calibration.json``. Refuses (exit status 1, with the reason) a
 log it cannot calibrate: an ideal-driver run, a truncated log, too little excitation. Writes, per robot,
 ``preset.toml`` (use it as ``sim.preset`` or ``robots[].preset``), ``calibration.json``, ``report.md``
 and ``figures/profiles.png`` into ``OUT/<robot>/``.
@@ -12,7 +16,9 @@ and ``figures/profiles.png`` into ``OUT/<robot>/``.
 documented excitation sequence (:mod:`hiercon_mj.experiments.manoeuvre`: straight segments, turns, speed
 steps, a deadband probe) on each robot of the experiment, with compensation off, logs it, fits it, and
 also writes ``compensation.toml`` (the wheel map; name it in ``[sim] compensation`` or
-``[lab] compensation``). The robot starts at the experiment's start pose (in the lab: place it there,
+``[lab] compensation``). The manoeuvre fits what the compensation uses plus the pose noise and the
+dropout fraction; the wheel-speed and odometry noise levels are priors from ``--base`` unless ``--noise``
+fits them too (longer). The robot starts at the experiment's start pose (in the lab: place it there,
 facing its heading, with 0.25 m free in front of it; every leg of the manoeuvre is retraced).
 """
 
@@ -38,6 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--segment", type=float, default=2.0, help="multiple-shooting segment length [s]")
     p.add_argument("--bootstrap", type=int, default=200, help="segment-bootstrap resamples (motor-noise test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap and the indirect-inference replays")
+    p.add_argument("--noise", action="store_true", help="with --manoeuvre: also fit the motor, speed and odometry "
+                   "noise (else they are priors from --base, and the report says so)")
     p.set_defaults(func=main)
 
 
@@ -50,6 +58,8 @@ def main(args: argparse.Namespace) -> int:
     from hiercon_mj.runtime.rundir import require_complete
     from hiercon_mj.sim import resolve_preset
 
+    if args.noise and not args.manoeuvre:
+        raise ConfigError("--noise belongs to --manoeuvre (a recorded run's calibration always fits the noise)")
     if args.manoeuvre:
         if args.log:
             raise ConfigError("give either a recorded run (LOG) or --manoeuvre FILE, not both")
@@ -83,7 +93,8 @@ def main(args: argparse.Namespace) -> int:
         for i, robot in enumerate(robots):
             ticker.stage(i, f"robot {robot}")
             data = load_replay_data(run, robot)
-            res = calibrate(data, base=base, latency_max=args.latency_max, deadband_max=args.deadband_max,
+            res = calibrate(data, base=base, base_name=args.base, latency_max=args.latency_max,
+                            deadband_max=args.deadband_max,
                             segment_s=args.segment, bootstrap=args.bootstrap, seed=args.seed,
                             progress=_robot_stage(ticker, i, robot, len(robots)))
             results.append((robot, res, write_calibration(res, out / robot, source=str(args.log))))
@@ -134,7 +145,8 @@ def _manoeuvre(args: argparse.Namespace) -> int:
                 start = (float(r.start[0]), float(r.start[1]), float(r.heading))
                 address = exp.lab.robot(r.name).address if (kind == "lab" and exp.lab is not None) else None
                 lines.append(calibrate_by_manoeuvre(drv, r.name, ws, start, out / r.name, seed=exp.run.seed,
-                                                    base=base, address=address, bootstrap=args.bootstrap,
+                                                    base=base, base_name=args.base, address=address,
+                                                    bootstrap=args.bootstrap, noise=args.noise,
                                                     progress=_robot_stage(ticker, i, r.name, len(todo))))
             finally:
                 drv.close()
@@ -148,14 +160,35 @@ def _manoeuvre(args: argparse.Namespace) -> int:
 
 
 def format_result(res: Any) -> str:
-    """Two lines of a :class:`~hiercon_mj.experiments.calibrate.CalibrationResult`, rounded, with units."""
+    """A few lines of a :class:`~hiercon_mj.experiments.calibrate.CalibrationResult`, rounded, with units;
+    each noise level with what it is (fitted, not identifiable, prior)."""
     g, ci = res.wheel_gain, res.wheel_gain_ci95
-    db = (f"{res.deadband * 1e3:.1f} mm/s (in ({res.deadband_interval[0] * 1e3:g}, "
-          f"{res.deadband_interval[1] * 1e3:g}] mm/s)" if res.deadband > 0 else "0 (no evidence of one)")
-    odo = "kept" if res.odometry_noise is None else f"{res.odometry_noise:.3f}"
+    fits = res.knob_fits
+    dbs = []
+    for w, side in enumerate(("left", "right")):
+        f = fits.get(f"deadband.{side}")
+        v, iv = res.deadband[w], res.deadband_interval[w]
+        if f is not None and f.status != "fitted":
+            dbs.append(f"{side} not identifiable ({v * 1e3:.1f} mm/s kept from the base)")
+        else:
+            dbs.append(f"{side} {v * 1e3:.1f} mm/s (in ({iv[0] * 1e3:g}, {iv[1] * 1e3:g}] mm/s)" if v > 0
+                       else f"{side} 0 (no evidence of one; < {iv[1] * 1e3:g} mm/s)")
+    db = ", ".join(dbs)
+
+    def noise(key: str, scale: float, fmt: str, unit: str) -> str:
+        f = fits.get(key)
+        v = getattr(res, key) if (f is None or f.value is None) else f.value
+        text = f"{v * scale:{fmt}}{unit}"
+        if f is None or f.status == "fitted":
+            hi = "" if f is None or f.ci95 is None else f" (<= {f.ci95[1] * scale:{fmt}})"
+            return text + (hi if v == 0 else "")
+        return f"{text} [{f.status}{': ' + f.reason.split(':')[0] if f.status == 'prior' else ''}]"
+
     return (f"{res.robot}: wheel_gain {g[0]:.4f} [{ci[0][0]:.4f}, {ci[0][1]:.4f}], {g[1]:.4f} "
             f"[{ci[1][0]:.4f}, {ci[1][1]:.4f}] (95 %); command latency {res.command_latency * 1e3:.0f} ms, "
             f"pose latency {res.pose_latency * 1e3:.0f} ms; deadband {db}\n"
-            f"  noise: pose {res.pose_noise * 1e3:.2f} mm, heading {res.pose_heading_noise:.4f} rad, motor "
-            f"{res.motor_noise:.3f}, speed {res.speed_noise * 1e3:.2f} mm/s, odometry {odo}; pose RMS "
+            f"  noise: pose {noise('pose_noise', 1e3, '.2f', ' mm')}, heading "
+            f"{noise('pose_heading_noise', 1.0, '.4f', ' rad')}, dropout {noise('pose_dropout', 1.0, '.4f', '')}, "
+            f"motor {noise('motor_noise', 1.0, '.3f', '')}, speed {noise('speed_noise', 1e3, '.2f', ' mm/s')}, "
+            f"odometry {noise('odometry_noise', 1.0, '.3f', '')}; pose RMS "
             f"{res.rms_nominal * 1e3:.2f} mm (base) -> {res.rms_fit * 1e3:.2f} mm (fit)")

@@ -26,8 +26,9 @@ what the wheel receives is then the wanted speed, not its rounding.
 would need the tracker); it is used by the wheel loop to align the commanded and the measured speeds.
 
 *Wheel loop* (:class:`WheelLoop`): the measured rim speeds ``ȳ`` come from the pose source (mocap): over
-a window of W seconds, the forward speed is the displacement along the mean heading / W and the turn rate
-the unwrapped heading change / W; ``y_l = v − ωL/2``, ``y_r = v + ωL/2``. The firmware's own wheel
+a window of W seconds, the forward speed is the forward travel (each sample step's displacement along
+its mid heading, summed) / W and the turn rate the heading change unwrapped per sample / W (exact for
+turn rates below π / Δ, :meth:`WheelLoop.update`); ``y_l = v − ωL/2``, ``y_r = v + ωL/2``. The firmware's own wheel
 speeds are back-EMF readings that share the motor's calibration error (they see neither gain nor radius
 errors, :mod:`hiercon_mj.sim.knobs`), so they cannot correct it and are not used. The reference ``r̄``
 is the mean of the wanted speeds over the same window, shifted by the fitted latency. The loop runs at
@@ -35,9 +36,14 @@ the estimator rate (every fresh pose sample, Δ = observation period). Stability
 :func:`loop_poles` (the closed loop is linear in the per-wheel error; its poles are checked inside the
 unit circle for every plant gain the refusal rules allow).
 
-Refusals (:class:`~hiercon_mj.errors.ConfigError`, nothing applied silently): a preset for another robot
-or another radio address, fitted gains outside :data:`GAIN_RANGE`, a calibration with less than
-:data:`MIN_EXCITATION_S` of commanded motion, a malformed file.
+Refusals (:class:`~hiercon_mj.errors.ConfigError`, nothing applied silently; each names the key and the
+value): a preset for another robot or another radio address, a preset without an address applied to a lab
+robot (a lab robot takes only a map calibrated on it: the manoeuvre in the lab writes the robot's address),
+fitted gains outside :data:`GAIN_RANGE`, a ``wheel_gain`` that is not exactly two numbers, a
+``wheel_gain_ci95`` that is not two (low, high) pairs holding the gain, a calibration with less than
+:data:`MIN_EXCITATION_S` (or a non-finite amount) of commanded motion, a deadband of
+:data:`DEADBAND_LIMIT` or more, a malformed file; ``wheel_loop`` or ``compensation_predict`` without
+presets.
 """
 
 from __future__ import annotations
@@ -57,6 +63,7 @@ from hiercon_mj.errors import ConfigError
 from hiercon_mj.wheels import SPEED_MAX_COUNT, SPEED_UNIT
 
 __all__ = [
+    "DEADBAND_LIMIT",
     "GAIN_RANGE",
     "MIN_EXCITATION_S",
     "CompensatedDriver",
@@ -72,6 +79,11 @@ __all__ = [
 GAIN_RANGE = (0.5, 1.5)
 #: Least commanded motion [s] in the calibration a preset comes from.
 MIN_EXCITATION_S = 4.0
+#: Largest plausible firmware deadband [m/s] (exclusive): a sixth of the Elisa-3's 0.6 m/s top rim speed
+#: (shared/reference/elisa3.md: "max speed 60 cm/s"; 133.33 rad/s × 4.5 mm). A deadband that wide leaves no
+#: usable low-speed range (every command below 0.1 m/s would be stepped up to it), and it is 2.5 × the
+#: calibration's default search range (``hiercon calibrate --deadband-max 0.04``): a broken fit or robot.
+DEADBAND_LIMIT = 0.1
 _KEYS = {"robot", "address", "wheel_gain", "wheel_gain_ci95", "deadband", "command_latency", "pose_latency",
          "excitation_s", "source"}
 
@@ -83,11 +95,15 @@ class WheelMap:
     Attributes:
         robot: robot name the calibration was made for.
         wheel_gain: fitted rim-speed factor (left, right) [-]: true rim speed / commanded.
-        deadband: firmware deadband [m/s] (commands with |v| below it do not move the wheel).
+        deadband: firmware deadband per wheel (left, right) [m/s] (commands with |v| below it do not move
+            that wheel); one number = both wheels (stored as a pair).
         command_latency: command → effect delay [s]; pose_latency: pose-source age [s].
-        excitation_s: commanded motion in the calibration log [s].
+        excitation_s: commanded motion in the calibration log [s] (keyword only, required: a finite number
+            >= :data:`MIN_EXCITATION_S`; a hand-written map of known knobs states the excitation of the
+            calibration it stands for).
         address: radio address of the robot (lab), or ``None`` (simulation).
-        wheel_gain_ci95: the fit's 95 % interval per wheel, ``((lo, hi), (lo, hi))``, or ``None``.
+        wheel_gain_ci95: the fit's 95 % interval per wheel, ``((lo, hi), (lo, hi))`` with lo <= gain <= hi,
+            or ``None``.
         source: where the calibration came from (free text).
 
     Raises:
@@ -96,13 +112,13 @@ class WheelMap:
 
     robot: str
     wheel_gain: tuple[float, float]
-    deadband: float = 0.0
+    deadband: tuple[float, float] | float = 0.0
     command_latency: float = 0.0
     pose_latency: float = 0.0
-    excitation_s: float = math.inf
     address: int | None = None
     wheel_gain_ci95: tuple[tuple[float, float], tuple[float, float]] | None = None
     source: str = ""
+    excitation_s: float = dataclasses.field(kw_only=True)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.robot, str) and self.robot):
@@ -116,15 +132,42 @@ class WheelMap:
             if not lo <= v <= hi:
                 raise ConfigError(f"compensation preset of robot {self.robot!r} refused: implausible fitted "
                                   f"{side} wheel gain {v:g} (outside {lo:g}-{hi:g}; a broken fit or robot)")
-        for name in ("deadband", "command_latency", "pose_latency"):
-            v = getattr(self, name)
+        db = self.deadband
+        if isinstance(db, int | float) and not isinstance(db, bool):
+            db = (db, db)
+        if not (isinstance(db, list | tuple) and len(db) == 2):
+            raise ConfigError(f"compensation preset of robot {self.robot!r}: `deadband` must be one number or two "
+                              f"(left, right) [m/s], got {self.deadband!r}")
+        object.__setattr__(self, "deadband", tuple(db))
+        for name, v in (("deadband", db[0]), ("deadband", db[1]), ("command_latency", self.command_latency),
+                        ("pose_latency", self.pose_latency)):
             if not (isinstance(v, int | float) and math.isfinite(v) and 0 <= v < 1):
                 raise ConfigError(f"compensation preset of robot {self.robot!r}: `{name}` must be in [0, 1), "
                                   f"got {v!r}")
-        if not (isinstance(self.excitation_s, int | float) and self.excitation_s >= MIN_EXCITATION_S):
+        for side, v in zip(("left", "right"), db, strict=True):
+            if not v < DEADBAND_LIMIT:
+                raise ConfigError(f"compensation preset of robot {self.robot!r} refused: implausible `deadband` = "
+                                  f"{v!r} m/s ({side} wheel; must be < {DEADBAND_LIMIT:g} m/s, a sixth of the "
+                                  "Elisa-3's 0.6 m/s top speed; a broken fit or robot)")
+        x = self.excitation_s
+        if not (isinstance(x, int | float) and math.isfinite(x)):
+            raise ConfigError(f"compensation preset of robot {self.robot!r}: `excitation_s` must be the finite "
+                              f"commanded motion of its calibration [s], got {x!r}")
+        if not x >= MIN_EXCITATION_S:
             raise ConfigError(f"compensation preset of robot {self.robot!r} refused: too little excitation in its "
-                              f"calibration ({self.excitation_s!r} s of commanded motion, need >= "
+                              f"calibration (`excitation_s` = {x!r} s of commanded motion, need >= "
                               f"{MIN_EXCITATION_S:g} s)")
+        ci = self.wheel_gain_ci95
+        if ci is not None:
+            ok = (len(ci) == 2 and all(len(p) == 2 for p in ci)
+                  and all(isinstance(v, int | float) and math.isfinite(v) for p in ci for v in p))
+            if not ok:
+                raise ConfigError(f"compensation preset of robot {self.robot!r}: `wheel_gain_ci95` must be two "
+                                  f"(low, high) pairs, got {ci!r}")
+            for side, (lo_, hi_), v in zip(("left", "right"), ci, g, strict=True):
+                if not lo_ <= v <= hi_:
+                    raise ConfigError(f"compensation preset of robot {self.robot!r} refused: `wheel_gain_ci95` "
+                                      f"{side} [{lo_:g}, {hi_:g}] does not hold the {side} `wheel_gain` {v:g}")
         if self.address is not None and not (isinstance(self.address, int) and 0 < self.address <= 0xFFFF):
             raise ConfigError(f"compensation preset of robot {self.robot!r}: `address` must be in 1..65535, "
                               f"got {self.address!r}")
@@ -140,7 +183,7 @@ class WheelMap:
 
 def save_wheel_map(m: WheelMap, path: str | Path, *, comment: str = "") -> Path:
     """Write ``m`` as a compensation preset TOML file (:func:`load_wheel_map` reads it back equal)."""
-    data: dict[str, Any] = {"robot": m.robot, "wheel_gain": list(m.wheel_gain), "deadband": m.deadband,
+    data: dict[str, Any] = {"robot": m.robot, "wheel_gain": list(m.wheel_gain), "deadband": list(m.deadband),
                             "command_latency": m.command_latency, "pose_latency": m.pose_latency,
                             "excitation_s": m.excitation_s, "source": m.source}
     if m.address is not None:
@@ -165,11 +208,18 @@ def load_wheel_map(path: str | Path, *, robot: str | None = None, address: int |
     for key in ("robot", "wheel_gain", "excitation_s"):
         if key not in data:
             raise ConfigError(f"{path}: compensation preset has no `{key}`")
+    g = data["wheel_gain"]
+    if not (isinstance(g, list) and len(g) == 2):
+        raise ConfigError(f"{path}: `wheel_gain` must be two numbers (left, right), got {g!r}")
+    ci = data.get("wheel_gain_ci95")
+    if ci is not None and not (isinstance(ci, list) and len(ci) == 2
+                               and all(isinstance(p, list) and len(p) == 2 for p in ci)):
+        raise ConfigError(f"{path}: `wheel_gain_ci95` must be two (low, high) pairs, got {ci!r}")
     try:
-        ci = data.get("wheel_gain_ci95")
         m = WheelMap(
-            robot=data["robot"], wheel_gain=(float(data["wheel_gain"][0]), float(data["wheel_gain"][1])),
-            deadband=float(data.get("deadband", 0.0)), command_latency=float(data.get("command_latency", 0.0)),
+            robot=data["robot"], wheel_gain=(float(g[0]), float(g[1])),
+            deadband=_deadband_value(data.get("deadband", 0.0)),
+            command_latency=float(data.get("command_latency", 0.0)),
             pose_latency=float(data.get("pose_latency", 0.0)), excitation_s=float(data["excitation_s"]),
             address=data.get("address"), source=str(data.get("source", "")),
             wheel_gain_ci95=None if ci is None else ((float(ci[0][0]), float(ci[0][1])),
@@ -184,6 +234,15 @@ def load_wheel_map(path: str | Path, *, robot: str | None = None, address: int |
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from exc
     return m
+
+
+def _deadband_value(v: Any) -> tuple[float, float] | float:
+    """A preset's ``deadband``: one number (both wheels) or two (left, right) [m/s]."""
+    if isinstance(v, list):
+        if len(v) != 2:
+            raise ConfigError(f"`deadband` must be one number or two (left, right) [m/s], got {v!r}")
+        return (float(v[0]), float(v[1]))
+    return float(v)
 
 
 # --------------------------------------------------------------------------------------------- the map
@@ -225,10 +284,10 @@ def map_wheels(m: WheelMap, ws: WheelSpeeds, state: MapState, *, speed_max: floa
     if peak > speed_max:
         s = speed_max / peak
         u = [u[0] * s, u[1] * s]
-    n_min = _levels(m.deadband)
-    clip = max(SPEED_UNIT, n_min * SPEED_UNIT)
     out = []
     for w in range(2):
+        n_min = _levels(m.deadband[w])  # type: ignore[index]
+        clip = max(SPEED_UNIT, n_min * SPEED_UNIT)
         want = u[w]
         if want == 0.0 or (want > 0) != (state.last[w] > 0) or not dither:
             state.carry[w] = 0.0
@@ -317,7 +376,8 @@ class WheelLoop:
         self.reset()
 
     def reset(self) -> None:
-        self.poses: collections.deque[tuple[float, float, float, float]] = collections.deque()
+        # (t, x, y, θ wrapped, cumulative forward travel [m], cumulative unwrapped heading [rad])
+        self.poses: collections.deque[tuple[float, float, float, float, float, float]] = collections.deque()
         self.refs: collections.deque[tuple[float, float, float]] = collections.deque()  # (t, r_l, r_r)
         self.integral = [0.0, 0.0]
         self.error = [0.0, 0.0]
@@ -347,23 +407,39 @@ class WheelLoop:
         return acc[0] / span, acc[1] / span
 
     def update(self, pose_time: float, pose: np.ndarray | None, dt: float) -> None:
-        """A fresh pose sample (or ``None`` on a dropout): new measurement, error and integral (every Δ)."""
+        """A fresh pose sample (or ``None`` on a dropout): new measurement, error and integral (every Δ).
+
+        The heading is unwrapped *per sample*: each step adds ``remainder(θ_k − θ_{k−1}, 2π)``, and the
+        forward travel adds the step's displacement along its mid heading. Exact while the robot turns by
+        less than π between two kept samples, i.e. ``|ω| < π / Δ`` for turn rate ω [rad/s] and sample
+        spacing Δ [s] (the observation period; a dropout doubles Δ for that step); at the estimator's
+        100 Hz that is 314 rad/s, above any Elisa-3 spin (2 × 0.6 m/s / 0.041 m ≈ 29 rad/s). One
+        ``remainder`` over the whole window W (the earlier loop) aliased every ``|ω| > π / W``
+        (2π rad/s at W = 0.5 s): the measured wheel speeds flipped sign on fast spins.
+        """
         if pose is None:
             return
         if self.poses and pose_time <= self.poses[-1][0]:
             return
-        self.poses.append((pose_time, float(pose[0]), float(pose[1]), float(pose[2])))
+        th = float(pose[2])
+        if self.poses:
+            _, px, py, pth, s_prev, th_prev = self.poses[-1]
+            step = math.remainder(th - pth, 2.0 * math.pi)
+            mid = pth + 0.5 * step
+            ds = (float(pose[0]) - px) * math.cos(mid) + (float(pose[1]) - py) * math.sin(mid)
+            s_now, th_now = s_prev + ds, th_prev + step
+        else:
+            s_now, th_now = 0.0, th
+        self.poses.append((pose_time, float(pose[0]), float(pose[1]), th, s_now, th_now))
         W = self.gains.window
         while len(self.poses) > 2 and self.poses[1][0] <= pose_time - W + 1e-9:
             self.poses.popleft()
-        t0, x0, y0, th0 = self.poses[0]
+        t0, _, _, _, s0, th0 = self.poses[0]
         span = pose_time - t0
         if span < 0.8 * W:
             return
-        dth = math.remainder(pose[2] - th0, 2.0 * math.pi)
-        mid = th0 + 0.5 * dth
-        v = ((pose[0] - x0) * math.cos(mid) + (pose[1] - y0) * math.sin(mid)) / span
-        om = dth / span
+        v = (s_now - s0) / span
+        om = (th_now - th0) / span
         yl, yr = v - 0.5 * om * self.wheel_base, v + 0.5 * om * self.wheel_base
         # the wheels measured over [t0, pose_time] did what was commanded command_latency earlier (the
         # pose time already carries the pose-source age)
@@ -603,11 +679,13 @@ def wrap_with_compensation(inner: Driver, paths: Sequence[str], *, wheel_loop: s
     when ``paths`` is empty and ``wheel_loop`` is "off".
 
     ``wheel_loop``: "off", "pi" or "p" (needs presets: the loop's feedforward is the map).
-    ``addresses``: robot → radio address (lab), checked against each preset's.
+    ``predict``: latency-aware observations (needs presets: the latency is the map's).
+    ``addresses``: robot → radio address (lab), checked against each preset's; given (the lab), a preset
+    without an ``address`` is refused for a robot that has one (it was not calibrated on that robot).
 
     Raises:
-        ConfigError: two presets for one robot, a wheel loop without presets, any refusal of
-            :func:`load_wheel_map` / :class:`CompensatedDriver`.
+        ConfigError: two presets for one robot, a wheel loop or prediction without presets, a preset without
+            an address for a lab robot, any refusal of :func:`load_wheel_map` / :class:`CompensatedDriver`.
     """
     if wheel_loop not in ("off", "pi", "p"):
         raise ConfigError(f"`wheel_loop` must be 'off', 'pi' or 'p', got {wheel_loop!r}")
@@ -615,6 +693,9 @@ def wrap_with_compensation(inner: Driver, paths: Sequence[str], *, wheel_loop: s
         if wheel_loop != "off":
             raise ConfigError(f"`wheel_loop` = {wheel_loop!r} needs compensation presets (its feedforward is the "
                               "calibrated wheel map); name them in `compensation`")
+        if predict:
+            raise ConfigError("`compensation_predict` = true needs compensation presets (the prediction uses each "
+                              "robot's fitted command latency and wheel gains); name them in `compensation`")
         return inner
     maps: dict[str, WheelMap] = {}
     for p in paths:
@@ -625,6 +706,10 @@ def wrap_with_compensation(inner: Driver, paths: Sequence[str], *, wheel_loop: s
         if m.robot in maps:
             raise ConfigError(f"two compensation presets for robot {m.robot!r} (the second: {p})")
         addr = (addresses or {}).get(m.robot)
+        if addr is not None and m.address is None:
+            raise ConfigError(f"{p}: compensation preset of robot {m.robot!r} has no `address`, refused for the lab "
+                              f"robot at address {addr} (a lab robot takes only a map calibrated on it: "
+                              "`hiercon calibrate --manoeuvre FILE --driver lab` writes its address)")
         try:
             m.check_for(m.robot, addr)
         except ConfigError as exc:
