@@ -87,6 +87,12 @@ class RunConfig:
         True, doc="teams: a robot whose move, completed before the other robots' moves of the same plan step, "
         "would give a letter the automaton rejects waits until they have moved (the realised word is "
         "interleaved; e.g. G !(a_1 & a_2) then holds at every instant)")
+    team_execution: Literal["lockstep", "async"] = field(
+        "lockstep", doc="teams: 'lockstep' = the team advances when every robot has completed its move; "
+        "'async' = each robot follows its own cell sequence and waits only at the plan's coupling points "
+        "(hiercon_mj.planning.coupling: barriers where phi needs the team's configuration jointly) and where "
+        "another robot must pass a cell first; a plan whose coupling check fails runs in lock-step (the reason "
+        "is in the summary's metrics.team_execution)")
     brake_on_stray: bool = field(
         True, doc="a robot whose estimate enters an uncommanded cell brakes to rest where it is until the replan "
         "at the next period boundary (false: it keeps tracking the stale reference until then)")

@@ -128,3 +128,98 @@ def hold_decisions(
         if cur is not None:
             released.update(seen[seen.index(cur):])
     return set(waiting) - released, released
+
+
+class AsyncPlanExecutor(PlanExecutor):
+    """Asynchronous execution of one plan: every robot walks its own cell sequence (see
+    :mod:`hiercon_mj.planning.coupling` for the barriers and the condition under which φ still holds).
+
+    Robot r has its own step counter ``c_r`` (steps completed since the plan's start); its command is
+    ``(cell(r, c_r), cell(r, c_r + 1))`` with ``cell(r, j)`` robot r's cell in the configuration ``j``
+    steps along the lasso. r may start its step ``j = c_r`` (:meth:`waits` is None) when
+
+    * **barrier**: ``j``'s plan index is a barrier → every robot has completed ``j`` steps (``min c = j``);
+    * **cell order**: the step enters X = ``cell(r, j + 1)`` ≠ ``cell(r, j)`` → no other robot q that is
+      behind (``c_q < j``) is in X at any plan time in ``[c_q, j]`` (q is in X now, or will be before r's
+      plan time). Robots enter a cell in plan-time order, so a robot never enters a cell another occupies
+      or is entering (a robot that is behind has priority); a robot at the same step that is in X leaves it
+      in this step (the plan has no two robots in one cell), and the exclusion holds
+      (:func:`hold_decisions`) keep r out until it has, releasing a rotation as in lock-step. The robot
+      furthest behind is never precedence-held, so the team cannot deadlock on these waits.
+
+    The team attributes of :class:`PlanExecutor` describe the robot furthest behind: :attr:`index` is the
+    plan index of ``min c``, :attr:`steps_taken` is ``min c``, and a lap is counted when ``min c`` arrives at
+    the suffix's last configuration (a barrier, so the whole team is there).
+
+    Args:
+        team_prefix, team_suffix, robots: as :class:`PlanExecutor`.
+        barriers: plan indices where the team synchronises (0 and the last index are added).
+    """
+
+    def __init__(self, team_prefix: Sequence[Sequence[str]], team_suffix: Sequence[Sequence[str]],
+                 robots: Sequence[str], barriers: set[int] | frozenset[int]) -> None:
+        super().__init__(team_prefix, team_suffix, robots)
+        bad = sorted(b for b in barriers if not 0 <= b < len(self.seq))
+        if bad:
+            raise ValueError(f"barriers {bad} are not plan indices 0..{len(self.seq) - 1}")
+        self.barriers = frozenset(barriers) | {0, len(self.seq) - 1}
+        self.counters = {r: 0 for r in self.robots}
+        self._col = {r: i for i, r in enumerate(self.robots)}
+
+    @classmethod
+    def from_plan_async(cls, plan: Any, robots: Sequence[str], start: Sequence[str] | None,
+                        barriers: set[int] | frozenset[int]) -> AsyncPlanExecutor:
+        """As :meth:`PlanExecutor.from_plan`, with the coupling's barriers (indices of the same sequence)."""
+        base = PlanExecutor.from_plan(plan, robots, start)
+        return cls(base.prefix, base.suffix, robots, barriers)
+
+    def position(self, j: int) -> int:
+        """Plan index after ``j`` steps from the start."""
+        n = len(self.seq)
+        p = len(self.prefix)
+        return j if j < n else p + (j - p) % (n - p)
+
+    def cell(self, robot: str, j: int) -> str:
+        """Robot's cell ``j`` steps along the lasso."""
+        return self.seq[self.position(j)][self._col[robot]]
+
+    def command(self, robot: str) -> tuple[str, str]:
+        """(source, target) of the robot's current step."""
+        j = self.counters[robot]
+        return self.cell(robot, j), self.cell(robot, j + 1)
+
+    def commands(self) -> dict[str, tuple[str, str]]:
+        return {r: self.command(r) for r in self.robots}
+
+    def waits(self, robot: str) -> str | None:
+        """Why ``robot`` may not start its current step now (``"barrier"`` or ``"cell"``), None if it may."""
+        j = self.counters[robot]
+        if self.position(j) in self.barriers and min(self.counters.values()) < j:
+            return "barrier"
+        src, dst = self.command(robot)
+        if src == dst:
+            return None
+        for q, cq in self.counters.items():
+            # a robot at the same step that is in dst now leaves it in this step: the exclusion holds
+            # (hold_decisions) keep this robot out until it has, as in lock-step
+            if q != robot and cq < j and any(self.cell(q, i) == dst for i in range(cq, j + 1)):
+                return "cell"
+        return None
+
+    def advance_robot(self, robot: str) -> tuple[bool, bool]:
+        """``robot`` completed its step: ``(the team's furthest-behind step advanced, a lap completed)``."""
+        low = min(self.counters.values())
+        self.counters[robot] += 1
+        new_low = min(self.counters.values())
+        lap = False
+        for j in range(low + 1, new_low + 1):
+            self.index = self.position(j)
+            self.steps_taken += 1
+            if self.index == len(self.seq) - 1:
+                self.laps += 1
+                lap = True
+        return new_low > low, lap
+
+    def advance(self) -> bool:
+        """Not used asynchronously: robots advance one by one (:meth:`advance_robot`)."""
+        raise TypeError("AsyncPlanExecutor advances per robot: use advance_robot(robot)")

@@ -276,7 +276,9 @@ class Hierarchy:
                             exclusive_cells=exp.run.exclusive_cells, max_replans=exp.run.max_replans,
                             transition_timeout=exp.run.transition_timeout, start=start_condition(exp),
                             enforce_start=exp.run.start_assumption, start_wait=exp.run.start_wait,
-                            order_moves=exp.run.order_moves)
+                            order_moves=exp.run.order_moves, team_execution=exp.run.team_execution,
+                            formula=exp.spec.formula or None,
+                            labels={c.name: c.label for c in self.ws.cells})
         cmds = self.top.commands()
         for i, name in enumerate(self.names):
             cell = start_cells[i]
@@ -360,10 +362,16 @@ class Hierarchy:
         deviations = top.deviations(stacks)
         if deviations:
             self._replan(t, "; ".join(deviations))
-        advanced = top.advance_if_complete(stacks)
-        if advanced is not None:
-            self._advance(t, *advanced)
+        if top.asynchronous:
+            changed, team_step, lap = top.advance_async(stacks)
+            if changed:
+                self._advance_robots(t, changed, team_step, lap)
+        else:
+            advanced = top.advance_if_complete(stacks)
+            if advanced is not None:
+                self._advance(t, *advanced)
         self._apply_holds(t)
+        top.account(stacks)
         failures = self._solve_all(t)
         if failures:
             self._replan(t, "MPC infeasible: " + "; ".join(failures))
@@ -390,6 +398,14 @@ class Hierarchy:
         self.notify.step(t, self.top, lap)
         for s in self.stacks.values():
             self._command(t, s, commands[s.name], "completed")
+        self.top.step_started = t
+
+    def _advance_robots(self, t: float, commands: dict[str, tuple[str, str]], team_step: bool, lap: bool) -> None:
+        """Asynchronous execution: the robots that completed their steps get their next commands."""
+        if team_step:
+            self.notify.step(t, self.top, lap)
+        for name, command in commands.items():
+            self._command(t, self.stacks[name], command, "completed")
         self.top.step_started = t
 
     def _command(self, t: float, s: RobotStack, command: tuple[str, str], ended: str | None) -> None:

@@ -203,6 +203,13 @@ class Recorder(RunObserver):
         self.record.deadlocks_released = run.top.deadlocks_released if run.top is not None else 0
         self.record.settle_holds = run.top.settle_holds if run.top is not None else 0
         self.record.order_holds = run.top.order_holds if run.top is not None else 0
+        if run.top is not None:
+            top = run.top
+            self.record.idle_fraction = top.idle_fraction()
+            self.record.team_execution = {
+                "requested": top.team_execution, "asynchronous": top.asynchronous,
+                "couplings": [c.to_json() for c in top.couplings],
+                "precedence_holds": dict(top.precedence_holds)}
         self.record.stray_brakes = sum(s.brakes for s in run.stacks.values())
         self.record.rest_holds = sum(s.rest_holds for s in run.stacks.values())
         for s in run.stacks.values():

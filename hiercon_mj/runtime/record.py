@@ -114,6 +114,10 @@ class RunRecord:
     order_holds: int = 0  # robot-periods held so that the interleaved word keeps the automaton's run alive
     stray_brakes: int = 0  # strays that braked a robot until the replan (run.brake_on_stray)
     rest_holds: int = 0  # hold periods in which a slow x_m was braked to rest
+    #: robot → fraction of middle-layer periods it was not executing a move
+    idle_fraction: dict[str, float] = dataclasses.field(default_factory=dict)
+    #: run.team_execution, per plan its coupling (barriers, or why lock-step), the precedence holds
+    team_execution: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @classmethod
     def for_robots(cls, names: list[str] | tuple[str, ...]) -> RunRecord:

@@ -19,7 +19,9 @@
               wall_s, sim_s, rtf (sim_s / wall_s), build_s {...}, estimate_error_max_m (estimate vs
               truth), pose_dropouts, singular_steps,
               holds, deadlocks_released, settle_holds (robot-periods held for A1.start), order_holds,
-              stray_brakes, rest_holds,
+              stray_brakes, rest_holds, idle_fraction (mean over robots of the fraction of middle-layer
+              periods a robot was not executing a move), idle_fraction_robots, team_execution
+              (run.team_execution, the coupling of each plan, precedence holds by kind),
               monitor_source ("truth" | "estimate")}
     plan: the initial plan (robots' prefix/suffix, cost), plans_used
 """
@@ -325,6 +327,9 @@ def build_summary(outcome: Outcome, components: Components, *, driver_name: str,
             "stray_brakes": rec.stray_brakes,
             "rest_holds": rec.rest_holds,
             "lap_times_s": rec.lap_times,
+            "idle_fraction": _f(np.mean(list(rec.idle_fraction.values()))) if rec.idle_fraction else None,
+            "idle_fraction_robots": dict(rec.idle_fraction),
+            "team_execution": dict(rec.team_execution),
             "monitor_source": "truth" if outcome.truth else "estimate",
         },
         "rates": outcome.rates.to_json(),

@@ -19,6 +19,12 @@ The planner gives a lasso of team configurations; :class:`TopLayer` walks it (a
 * **order holds** (``run.order_moves``): a step that moves several robots is realised one cell change at a
   time; a robot whose move, completed before the others', would give the automaton a letter it rejects
   from the history states waits until they have moved (so a mutual exclusion holds at every instant);
+* **asynchronous execution** (``run.team_execution = "async"``): each robot walks its own cell sequence
+  (:class:`~hiercon_mj.runtime.executor.AsyncPlanExecutor`) and waits only at the plan's coupling points
+  (barriers, :func:`~hiercon_mj.planning.coupling.coupling_points`) and where another robot must pass a
+  cell first (plan-time order of cell entries): such a robot is *precedence-held* in its cell. A plan whose
+  coupling check fails runs in lock-step (the reason is kept in :attr:`TopLayer.couplings`); so does a
+  replanned one whose check fails, for the rest of the run;
 * **replanning** (:meth:`TopLayer.replan`): from the team's actual (estimated) cells and the Büchi states
   consistent with the history (the automaton is run on every change of the estimated team configuration,
   :meth:`TopLayer.observe_cells`). No plan → :class:`StopRunError` with verdict ``"no_plan"``.
@@ -35,7 +41,11 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from hiercon_mj.errors import PlanningError
-from hiercon_mj.runtime.executor import PlanExecutor, hold_decisions
+from hiercon_mj.planning.coupling import Coupling, coupling_points
+from hiercon_mj.runtime.executor import AsyncPlanExecutor, PlanExecutor, hold_decisions
+
+#: values of ``run.team_execution``
+TEAM_EXECUTION = ("lockstep", "async")
 
 Transition = tuple[str, str]
 
@@ -92,12 +102,20 @@ class TopLayer:
         start_wait: settle holds [periods] one move may take before it starts anyway.
         order_moves: hold a robot whose move, completed first, would give a letter the automaton rejects
             (:meth:`_order_holds`).
+        team_execution: ``"lockstep"`` or ``"async"`` (module doc).
+        formula: φ's text (the coupling check; None: lock-step).
+        labels: cell → label (None: unlabelled); needed for ``"async"``.
     """
 
     def __init__(self, planner: Any, plan: Any, robots: Sequence[str], start_cells: Sequence[str], *,
                  cells: Any, completion_margin: float, exclusive_cells: bool, max_replans: int,
                  transition_timeout: float, start: Any = None, enforce_start: bool = True,
-                 start_wait: int = 5, order_moves: bool = True) -> None:
+                 start_wait: int = 5, order_moves: bool = True, team_execution: str = "lockstep",
+                 formula: str | None = None, labels: Mapping[str, str | None] | None = None) -> None:
+        if team_execution not in TEAM_EXECUTION:
+            raise ValueError(f"`team_execution` must be one of {list(TEAM_EXECUTION)}, got {team_execution!r}")
+        if team_execution == "async" and labels is None:
+            raise ValueError("team_execution = 'async' needs the cells' `labels`")
         self.planner = planner
         self.plan = plan
         self.robots = tuple(robots)
@@ -113,7 +131,15 @@ class TopLayer:
         self.order_moves = bool(order_moves)
         self.order_holds = 0  # robot-periods held so that the realised word keeps the automaton's run alive
         self.order_released = 0  # steps whose moves no order could serialise
-        self.executor = PlanExecutor.from_plan(plan, self.robots, tuple(start_cells))
+        self.team_execution = team_execution
+        self.formula = formula
+        self.labels = dict(labels) if labels is not None else {}
+        #: per plan of the run, its coupling (async requested) — the reason where lock-step was kept
+        self.couplings: list[Coupling] = []
+        self.precedence_holds = {"barrier": 0, "cell": 0}  # robot-periods held by the async precedences
+        self.periods = 0
+        self.busy_periods = {r: 0 for r in self.robots}  # periods each robot was executing a move
+        self.executor = self._executor(plan, tuple(start_cells))
         self.automaton = getattr(planner, "automaton", None)
         self.history_states: set[int] = set()
         self.replans = 0
@@ -125,6 +151,35 @@ class TopLayer:
         self._last_cells: tuple[str | None, ...] | None = None
 
     # -- bookkeeping ------------------------------------------------------------------------------------
+    def _executor(self, plan: Any, start: tuple[str | None, ...]) -> PlanExecutor:
+        """The executor of ``plan``: asynchronous when requested and the coupling check passes."""
+        ex = PlanExecutor.from_plan(plan, self.robots, start)  # type: ignore[arg-type]
+        if self.team_execution != "async":
+            return ex
+        cp = coupling_points(ex.prefix, ex.suffix, self.formula, self.labels)
+        self.couplings.append(cp)
+        if cp.mode != "async":
+            return ex
+        return AsyncPlanExecutor(ex.prefix, ex.suffix, self.robots, cp.barriers)
+
+    @property
+    def asynchronous(self) -> bool:
+        """Whether the current plan runs asynchronously."""
+        return isinstance(self.executor, AsyncPlanExecutor)
+
+    def idle_fraction(self) -> dict[str, float]:
+        """robot → the fraction of middle-layer periods it was not executing a move (held, staying, or
+        waiting for the team after completing its move)."""
+        n = max(self.periods, 1)
+        return {r: 1.0 - b / n for r, b in self.busy_periods.items()}
+
+    def account(self, stacks: Mapping[str, Any]) -> None:
+        """Count this period: a robot is busy when its effective transition is a move it has not completed."""
+        self.periods += 1
+        for s in stacks.values():
+            if s.effective[0] != s.effective[1] and not self.complete(s):
+                self.busy_periods[s.name] += 1
+
     @property
     def laps(self) -> int:
         """Laps completed over every plan of the run."""
@@ -172,10 +227,7 @@ class TopLayer:
 
     def complete(self, stack: Any) -> bool:
         """Whether ``stack`` has completed its command: x_m ∈ C_pj and the estimate ≥ m deep in p_j."""
-        cj = stack.command[1]
-        if not self.cells.in_invariant(cj, stack.mid):
-            return False
-        return self.cells.depth(stack.est[:2], cj) >= self.margin - 1e-12
+        return self._deep_in(stack, stack.command[1])
 
     def advance_if_complete(self, stacks: Mapping[str, Any]) -> tuple[dict[str, Transition], bool] | None:
         """Advance the plan when every robot has completed: ``(new commands, lap completed)``, else None."""
@@ -183,6 +235,40 @@ class TopLayer:
             return None
         lap = self.executor.advance()
         return self.executor.commands(), lap
+
+    def advance_async(self, stacks: Mapping[str, Any]) -> tuple[dict[str, Transition], bool, bool]:
+        """Asynchronous execution: advance every robot that completed its step (a stay completes at once
+        when the robot may start it and is deep in its cell; a robot may pass several stays).
+
+        Returns:
+            ``(robot → new command, the team's furthest-behind step advanced, a lap completed)``.
+        """
+        ex = self.executor
+        if not isinstance(ex, AsyncPlanExecutor):
+            raise TypeError("advance_async needs an asynchronous plan (use advance_if_complete)")
+        changed: dict[str, Transition] = {}
+        team_step = lap = False
+        progress = True
+        while progress:
+            progress = False
+            for name in self.robots:
+                s = stacks[name]
+                src, dst = ex.command(name)
+                if src == dst:
+                    if ex.waits(name) is not None or not self._deep_in(s, src):
+                        continue
+                elif name in changed or s.holding or not self.complete(s):
+                    continue  # a move completes once it was under way
+                step, lapped = ex.advance_robot(name)
+                changed[name] = ex.command(name)
+                team_step |= step
+                lap |= lapped
+                progress = True
+        return changed, team_step, lap
+
+    def _deep_in(self, stack: Any, cell: str) -> bool:
+        """x_m ∈ C_p of ``cell`` and the estimate ≥ m deep in it (the completion test, for any cell)."""
+        return self.cells.in_invariant(cell, stack.mid) and self.cells.depth(stack.est[:2], cell) >= self.margin - 1e-12
 
     def holds(self, stacks: Mapping[str, Any], t: float = 0.0) -> HoldDecision:
         """The transition each robot's middle layer is asked now: mutual exclusion (``run.exclusive_cells``),
@@ -196,6 +282,15 @@ class TopLayer:
                                             {s.name: s.cell_est for s in stacks.values()}, moving)
             if released:
                 self.deadlocks_released += 1
+        ex = self.executor
+        if isinstance(ex, AsyncPlanExecutor):
+            for s in stacks.values():
+                if s.command[0] == s.command[1] or (s.effective == s.command and s.n > 0):
+                    continue  # a stay, or a move under way: never turned back
+                why = ex.waits(s.name)
+                if why is not None and s.name not in released:
+                    hold.add(s.name)
+                    self.precedence_holds[why] += 1
         hold |= self._order_holds(stacks, hold)
         starts: dict[str, Any] = {}
         settling = []
@@ -297,5 +392,5 @@ class TopLayer:
         self._laps_before += self.executor.laps
         self._steps_before += self.executor.steps_taken
         self.plan = plan
-        self.executor = PlanExecutor.from_plan(plan, self.robots, cells)  # type: ignore[arg-type]
+        self.executor = self._executor(plan, cells)
         return Replan(plan, cells, self.executor.commands())  # type: ignore[arg-type]
