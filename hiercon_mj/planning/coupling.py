@@ -40,6 +40,8 @@ Cell exclusion is not a barrier: the runtime orders entries into a cell by plan 
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import math
 import re
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -50,6 +52,9 @@ from spot import buddy
 _INDEXED = re.compile(r"^(?P<label>[a-z][a-z0-9]*)_(?P<index>[0-9]+)$")
 
 Config = tuple[str, ...]
+
+#: a segment with at most this many position vectors is modelled exactly (else by its product set)
+EXACT_STATES = 4096
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,6 +126,10 @@ class _Letters:
                     c = c & (var if x == lab else buddy.bdd_not(var))
             self._cubes[key] = c
         return c
+
+    def relevant(self, i: int, lab: str | None) -> str | None:
+        """``lab`` if φ can see it for robot i (``lab_i`` or team-level ``lab`` is a proposition), else None."""
+        return lab if lab is not None and ((i, lab) in self.indexed or lab in self.team) else None
 
     def of(self, per_robot: Sequence[set[str | None]]) -> Any:
         """The BDD of every letter in which robot i's label is one of ``per_robot[i]`` (None: unlabelled)."""
@@ -211,8 +220,11 @@ def _sound(seq: list[Config], p: int, barriers: list[int], letters: _Letters, la
            neg: spot.twa_graph) -> bool:
     """Whether no word of the asynchronous system with these barriers satisfies ¬φ (module doc).
 
-    States: 0 the start; per barrier b (the k-th), ``1 + 2 k`` after its letter and ``2 + 2 k`` inside the segment
-    that follows it. Edges into a suffix barrier carry the acceptance mark (Büchi: every infinite execution
+    One state per barrier (the team there jointly, after its letter) and a start state. A segment whose
+    interleavings number at most :data:`EXACT_STATES` (per robot its labels along the segment, repeats
+    merged: the lattice of position vectors) is modelled exactly — every robot passes each of its labels in
+    order, one robot's label changing per letter; a larger one by the product set with a self-loop (a
+    superset). Edges into a suffix barrier carry the acceptance mark (Büchi: every infinite execution
     passes the suffix's barriers infinitely often)."""
     length = len(seq)
     n = len(seq[0])
@@ -220,32 +232,73 @@ def _sound(seq: list[Config], p: int, barriers: list[int], letters: _Letters, la
     for ap in neg.ap():
         sysa.register_ap(ap)
     sysa.set_buchi()
-    sysa.new_states(1 + 2 * len(barriers))
-    slot = {b: k for k, b in enumerate(barriers)}
+    at = {b: sysa.new_state() for b in [-1, *barriers]}
+    cache: dict[tuple[str | None, ...], Any] = {}
+
+    def letter(labs: tuple[str | None, ...]) -> Any:
+        if labs not in cache:
+            cache[labs] = letters.of([{x} for x in labs])
+        return cache[labs]
 
     def nxt(k: int) -> int:
         return k + 1 if k + 1 < length else p
 
-    def exact(k: int) -> Any:
-        return letters.of([{labels[seq[k][i]]} for i in range(n)])
+    def projected(k: int) -> tuple[str | None, ...]:
+        return tuple(letters.relevant(i, labels[seq[k][i]]) for i in range(n))
 
-    sysa.set_init_state(0)
-    sysa.new_edge(0, 1 + 2 * slot[0], exact(0), [0] if p <= 0 else [])
+    sysa.set_init_state(at[-1])
+    sysa.new_edge(at[-1], at[0], letter(projected(0)), [0] if p <= 0 else [])
     for b in barriers:
         # the next barrier along the walk (after the last one, the first of the suffix)
         k, segment = b, [b]
         while True:
             k = nxt(k)
             segment.append(k)
-            if k in slot:
+            if k in at:
                 break
         b2 = k
-        labs = [{labels[seq[j][i]] for j in segment} for i in range(n)]
-        s_letters = letters.of(labs)
-        at, inside, to = 1 + 2 * slot[b], 2 + 2 * slot[b], 1 + 2 * slot[b2]
         mark = [0] if b2 >= p else []
-        sysa.new_edge(at, inside, s_letters)
+        word = [projected(j) for j in segment]
+        tracks = []
+        for i in range(n):
+            track = [word[0][i]]
+            for w in word[1:]:
+                if w[i] != track[-1]:
+                    track.append(w[i])
+            tracks.append(track)
+        size = math.prod(len(tr) for tr in tracks)
+        if size <= EXACT_STATES:
+            _lattice(sysa, tracks, at[b], at[b2], letter, mark)
+            continue
+        s_letters = letters.of([set(tr) for tr in tracks])
+        inside = sysa.new_state()
+        sysa.new_edge(at[b], inside, s_letters)
         sysa.new_edge(inside, inside, s_letters)
-        sysa.new_edge(inside, to, exact(b2), mark)
-        sysa.new_edge(at, to, exact(b2), mark)
+        sysa.new_edge(inside, at[b2], letter(word[-1]), mark)
+        sysa.new_edge(at[b], at[b2], letter(word[-1]), mark)
     return not sysa.intersects(neg)
+
+
+def _lattice(sysa: spot.twa_graph, tracks: list[list[str | None]], start: int, end: int, letter: Any,
+             mark: list[int]) -> None:
+    """The exact interleavings of one segment: states are position vectors (robot i at ``tracks[i][v_i]``),
+    from all zeros (``start``) to all last (``end``); each edge advances one robot and reads the letter of
+    the vector it enters."""
+    shape = [len(tr) for tr in tracks]
+    last = tuple(m - 1 for m in shape)
+    origin = tuple(0 for _ in shape)
+    if origin == last:  # nobody's label changes: the barrier's letter repeats (a stutter)
+        sysa.new_edge(start, end, letter(tuple(tr[0] for tr in tracks)), mark)
+        return
+    ids: dict[tuple[int, ...], int] = {origin: start, last: end}
+    for v in itertools.product(*(range(m) for m in shape)):
+        if v not in ids:
+            ids[v] = sysa.new_state()
+    for v, src in ids.items():
+        if v == last:
+            continue
+        for i, m in enumerate(shape):
+            if v[i] + 1 < m:
+                w = (*v[:i], v[i] + 1, *v[i + 1:])
+                labs = tuple(tracks[r][w[r]] for r in range(len(tracks)))
+                sysa.new_edge(src, ids[w], letter(labs), mark if w == last else [])
