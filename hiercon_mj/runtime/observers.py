@@ -209,7 +209,7 @@ class Recorder(RunObserver):
             self.record.team_execution = {
                 "requested": top.team_execution, "asynchronous": top.asynchronous,
                 "couplings": [c.to_json() for c in top.couplings],
-                "precedence_holds": dict(top.precedence_holds)}
+                "precedence_holds": dict(top.precedence_holds), "wait_periods": dict(top.wait_periods)}
         self.record.stray_brakes = sum(s.brakes for s in run.stacks.values())
         self.record.rest_holds = sum(s.rest_holds for s in run.stacks.values())
         for s in run.stacks.values():

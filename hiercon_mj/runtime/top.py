@@ -136,7 +136,8 @@ class TopLayer:
         self.labels = dict(labels) if labels is not None else {}
         #: per plan of the run, its coupling (async requested) — the reason where lock-step was kept
         self.couplings: list[Coupling] = []
-        self.precedence_holds = {"barrier": 0, "cell": 0}  # robot-periods held by the async precedences
+        self.precedence_holds = {"barrier": 0, "cell": 0}  # robot-periods a move was held by the precedences
+        self.wait_periods = {"barrier": 0, "cell": 0}  # robot-periods a robot waited (a move or a stay)
         self.periods = 0
         self.busy_periods = {r: 0 for r in self.robots}  # periods each robot was executing a move
         self.executor = self._executor(plan, tuple(start_cells))
@@ -176,9 +177,14 @@ class TopLayer:
     def account(self, stacks: Mapping[str, Any]) -> None:
         """Count this period: a robot is busy when its effective transition is a move it has not completed."""
         self.periods += 1
+        ex = self.executor
         for s in stacks.values():
             if s.effective[0] != s.effective[1] and not self.complete(s):
                 self.busy_periods[s.name] += 1
+            elif isinstance(ex, AsyncPlanExecutor):
+                why = ex.waits(s.name)
+                if why is not None:
+                    self.wait_periods[why] += 1
 
     @property
     def laps(self) -> int:
