@@ -118,3 +118,37 @@ def test_coupled_pair_waits_at_the_coupling_point_and_meets() -> None:
     first_in = {n: next(t for t, c in record.robots[n].cells if c == cell)
                 for n, cell in (("elisa1", "c14"), ("elisa2", "c24"))}
     assert first_in["elisa2"] < first_in["elisa1"] - T
+
+
+@pytest.mark.slow
+def test_replan_after_a_push_continues_asynchronously() -> None:
+    """A robot pushed into an uncommanded cell mid-run: the top layer replans from the team's actual
+    (asynchronous) cells and automaton states, the new plan gets its own coupling check and the run
+    completes its lap asynchronously, cells exclusive at every instant."""
+    exp = _exp("G F a_1 & G F c_2", SERIAL_LABELS, "async")
+    pushed: dict[str, str] = {}
+
+    def push(h) -> None:
+        s = h.robots["elisa1"]
+        here = h.ws.cell(s.cell_true or s.command[0])
+        for c in h.ws.cells:
+            far = abs(c.center[0] - here.center[0]) + abs(c.center[1] - here.center[1])
+            others = {o.cell_true for o in h.robots.values() if o.name != "elisa1"}
+            if c.name in s.command or c.name in others or abs(far - 0.25) > 1e-9:
+                continue
+            x, y = 0.6 * c.center + 0.4 * here.center
+            pushed["into"] = c.name
+            h.driver.set_pose("elisa1", (float(x), float(y), float(s.est[2])))
+            return
+        raise AssertionError("no free neighbouring cell to push into")
+
+    res = run_experiment(exp, out_dir=None, events=[(4.0, push)], figures=False, status=lambda line: None)
+    s = res.summary
+    assert pushed, "the push did not happen"
+    assert s["verdict"] == "completed", s["message"]
+    assert s["spec_satisfied"] is True, s["spec_detail"]
+    assert len(s["replans"]) >= 1
+    te = s["metrics"]["team_execution"]
+    assert len(te["couplings"]) == 1 + len(s["replans"])  # every plan of the run was checked
+    assert te["asynchronous"] is True
+    _exclusive_at_every_instant(res.outcome.record)
