@@ -23,8 +23,10 @@ The planner gives a lasso of team configurations; :class:`TopLayer` walks it (a
   (:class:`~hiercon_mj.runtime.executor.AsyncPlanExecutor`) and waits only at the plan's coupling points
   (barriers, :func:`~hiercon_mj.planning.coupling.coupling_points`) and where another robot must pass a
   cell first (plan-time order of cell entries): such a robot is *precedence-held* in its cell. A plan whose
-  coupling check fails runs in lock-step (the reason is kept in :attr:`TopLayer.couplings`); so does a
-  replanned one whose check fails, for the rest of the run;
+  coupling check fails runs in lock-step (the reason is kept in :attr:`TopLayer.couplings`). A replan
+  starts from the team's actual cells wherever each robot is along its own sequence (the new plan's
+  prefix begins there) and the automaton states of the realised, interleaved word; the new plan gets its
+  own coupling check (lock-step while that plan lasts if it fails);
 * **replanning** (:meth:`TopLayer.replan`): from the team's actual (estimated) cells and the Büchi states
   consistent with the history (the automaton is run on every change of the estimated team configuration,
   :meth:`TopLayer.observe_cells`). No plan → :class:`StopRunError` with verdict ``"no_plan"``.
