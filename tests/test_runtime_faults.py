@@ -102,6 +102,15 @@ def test_a_push_into_another_cell_replans_once_and_the_reference_restarts(tmp_pa
     s = res.summary
     assert len(s["replans"]) == 1, s["replans"]
     assert s["verdict"] == "completed" and s["laps_completed"] == 1
+    # the fault this test names happened: the robot braked in the pushed cell (run.brake_on_stray), so at the
+    # replan x_m was re-initialised there: the mid-level signal has a second piece from the replan on
+    import pandas as pd
+
+    mid = pd.read_parquet(tmp_path / "run" / "mid.parquet")
+    mid = mid[mid["robot"] == "elisa1"]
+    assert s["metrics"]["stray_brakes"] > 0
+    assert set(mid["piece"]) == {0, 1}, sorted(set(mid["piece"]))
+    assert float(mid[mid["piece"] == 1]["t"].min()) == pytest.approx(float(s["replans"][0]["t"]))
     run = read_run(tmp_path / "run")
     ref = run.robot("elisa1", "reference")
     speed = np.hypot(np.asarray(ref["vx"], dtype=float), np.asarray(ref["vy"], dtype=float))
