@@ -29,6 +29,9 @@ ROOT = Path(__file__).resolve().parents[1]
 DELTA, CELL = 0.01, 0.25  # thesis_ch7's δ and cell size [m]
 DANGER = ("c22", "c33")  # thesis_ch7's d cells
 T_PUSH = 13.0
+#: The unbraked push: at 13.0 s the unbraked robot happens to be back in C_p of its cell by the replan (x_m
+#: stays valid, no re-initialisation); at 12.0 s it is not, so the re-initialisation really happens (asserted).
+T_PUSH_UNBRAKED = 12.0
 
 
 def _box_depth(xy: np.ndarray, name: str) -> float:
@@ -43,9 +46,9 @@ def _cell_of(xy: np.ndarray) -> str:
 
 
 @functools.cache
-def _pushed_run(**run: object):
-    """thesis_ch7 on the ideal driver, one lap, elisa1 pushed at T_PUSH into a free neighbouring cell (cached:
-    two tests read each run)."""
+def _pushed_run(t_push: float = T_PUSH, **run: object):
+    """thesis_ch7 on the ideal driver, one lap, elisa1 pushed at ``t_push`` [s] into a free neighbouring cell
+    (cached: two tests read each run)."""
     exp = with_run_options(load_experiment(ROOT / "experiments" / "thesis_ch7.toml"), driver="ideal", laps=1)
     exp = exp.replace(run=dataclasses.replace(exp.run, status_period=0.0, **run))
     info: dict[str, object] = {}
@@ -63,7 +66,7 @@ def _pushed_run(**run: object):
             return
         raise AssertionError("no neighbouring cell to push into")
 
-    res = run_experiment(exp, out_dir=None, events=[(T_PUSH, push)], figures=False, status=lambda line: None)
+    res = run_experiment(exp, out_dir=None, events=[(t_push, push)], figures=False, status=lambda line: None)
     return res, info
 
 
@@ -96,13 +99,13 @@ def test_a_push_that_forces_reinit_brakes_and_restarts_inside_the_cell() -> None
 def test_without_braking_the_pushed_robot_chases_the_stale_reference_out_of_the_cell() -> None:
     """The planted old behaviour: it leaves the cell it was pushed into before the replan (so the replan
     starts from another cell than the one the stray named)."""
-    res, info = _pushed_run(brake_on_stray=False, reinit_depth_fraction=0.0)
+    res, info = _pushed_run(T_PUSH_UNBRAKED, brake_on_stray=False, reinit_depth_fraction=0.0)
     assert len(res.summary["replans"]) == 1 and info["into"] in res.summary["replans"][0]["reason"]
     assert res.summary["metrics"]["stray_brakes"] == 0
     s = res.summary
     a = res.outcome.record.robots["elisa1"].arrays()
     t_r = float(s["replans"][0]["t"])
-    sel = (a["plant_t"] > T_PUSH + 0.02) & (a["plant_t"] < t_r)
+    sel = (a["plant_t"] > T_PUSH_UNBRAKED + 0.02) & (a["plant_t"] < t_r)
     assert len({_cell_of(p) for p in a["plant_xy"][sel]}) > 1
 
 
@@ -160,7 +163,7 @@ def test_the_unbraked_push_reinitialises_at_the_replan_and_the_reference_jumps_t
     """Without braking the robot chases its stale reference back into c_i before the replan; x_m (moving too
     fast for C_p there) is still re-initialised, and the reference jumps from the stale prediction to the new
     x_m at t_r (a restart, no handover from the old curve)."""
-    res, info = _pushed_run(brake_on_stray=False, reinit_depth_fraction=0.0)
+    res, info = _pushed_run(T_PUSH_UNBRAKED, brake_on_stray=False, reinit_depth_fraction=0.0)
     x_new = _assert_reinit_at_the_replan(res, info)
     a = res.outcome.record.robots["elisa1"].arrays()
     t_r = float(res.summary["replans"][0]["t"])

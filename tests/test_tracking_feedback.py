@@ -44,9 +44,11 @@ def test_P_solves_the_lyapunov_equation_with_python_controls_convention():
     c = (b + 0.5) / kd
     a = kp * c + kd * b
     np.testing.assert_allclose(P, np.kron(np.array([[a, b], [b, c]]), eye), rtol=1e-12)
-    # python-control's lyap(A, Q) is A X + X Aᵀ + Q = 0: without the transpose the answer would differ
+    # python-control's lyap(A, Q) is A X + X Aᵀ + Q = 0: with Aᵀ it is the same P (an independent solver),
+    # without the transpose the answer would differ
     import control
 
+    np.testing.assert_allclose(control.lyap(A.T, np.eye(4)), P, rtol=1e-10, atol=1e-12)
     wrong = control.lyap(A, np.eye(4))
     assert np.abs(A.T @ wrong + wrong @ A + np.eye(4)).max() > 0.1
 

@@ -60,20 +60,24 @@ from hiercon_mj.tracking.unicycle import UnicycleCommand, UnicycleState
 
 
 def lyapunov_matrix(kp: float, kd: float) -> np.ndarray:
-    """``P (4, 4)`` with ``AᵀP + PA = -I`` for ``A = [[0, I], [-kp I, -kd I]]`` (python-control ``lyap``).
+    """``P (4, 4)`` with ``AᵀP + PA = -I`` for ``A = [[0, I], [-kp I, -kd I]]`` (SciPy's Bartels–Stewart
+    ``solve_continuous_lyapunov``, the solver python-control's ``lyap`` wraps without slycot).
 
-    ``control.lyap(A, Q)`` solves ``A X + X Aᵀ + Q = 0``; passing ``Aᵀ`` gives the equation above.
+    ``solve_continuous_lyapunov(a, q)`` solves ``a X + X aᴴ = q``; ``a = Aᵀ``, ``q = −I`` gives the equation
+    above. SciPy, not python-control, at run time: importing python-control pulls in matplotlib.pyplot
+    (~1.3 s), and a Ctrl-C landing inside that import left it half-initialised for the run's summary
+    (``tests/test_e2e_sigint.py``); the tests check P against the closed form and against python-control.
 
     Raises:
         ValueError: non-positive gains (A would not be Hurwitz and P not positive definite).
     """
     if not (kp > 0 and kd > 0):
         raise ValueError(f"`kp` and `kd` must be positive, got kp={kp!r}, kd={kd!r}")
-    import control  # here, not at module level: python-control imports matplotlib.pyplot (~1.3 s)
+    from scipy.linalg import solve_continuous_lyapunov
 
     eye = np.eye(2)
     A = np.block([[np.zeros((2, 2)), eye], [-kp * eye, -kd * eye]])
-    P = np.asarray(control.lyap(A.T, np.eye(4)), dtype=float)
+    P = np.asarray(solve_continuous_lyapunov(A.T, -np.eye(4)), dtype=float)
     return 0.5 * (P + P.T)
 
 
