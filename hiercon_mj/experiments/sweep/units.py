@@ -69,7 +69,14 @@ _FIXED_COLUMNS: dict[str, Column] = {
                                          "deadlocks_released", "settle_holds", "order_holds", "stray_brakes",
                                          "rest_holds")},
     "step.heading_rate": _F["rad/s"],
+    # asynchronous team execution (hiercon_mj.runtime.top): idle shares, the mode, its holds and waits
+    "metrics.idle_fraction": _F["1"], "metrics.team_execution.requested": TEXT,
+    "metrics.team_execution.asynchronous": _FLAG,
+    **{f"metrics.team_execution.{k}.{w}": _COUNT for k in ("precedence_holds", "wait_periods")
+       for w in ("barrier", "cell")},
 }
+#: Column prefixes whose last part is a robot's name: the unit is the prefix's.
+_PER_ROBOT_COLUMNS: dict[str, Column] = {"metrics.idle_fraction_robots.": _F["1"]}
 
 #: ``trials.parquet`` of a tuning study (one row per finished trial), besides its ``param.*`` columns.
 TRIALS_COLUMNS: dict[str, Column] = {
@@ -207,6 +214,9 @@ def column_spec(column: str, params: Mapping[str, Column] | None = None,
         return None if t is None else Column(t, parameter_unit(key) or "")
     if column in _FIXED_COLUMNS:
         return _FIXED_COLUMNS[column]
+    for prefix, spec in _PER_ROBOT_COLUMNS.items():
+        if column.startswith(prefix):
+            return spec
     last = column.rsplit(".", 1)[-1]
     if column.startswith("contracts."):
         if last == "holds":
