@@ -975,6 +975,24 @@ ANCHOR_FACTOR = 1.0
 ANCHOR_BATCH_CELLS = 1 << 23
 
 
+
+def _descend(neighbours: Callable[[ProductProblem, int], list[tuple[int, int]]], problem: ProductProblem,
+             dist: np.ndarray, M: int, p: int, L: int, Q: int, what: str) -> list[int]:
+    """Walk down the layered BFS distances ``dist (L, Q, T)`` from (mask ``M``, state ``p``) to distance 0:
+    each step takes the first (sorted) marked neighbour ``(p2, m)`` and mask ``M0`` with ``M0 | m == M`` one
+    layer lower. Returns the states entered, in order (the last is the layer-0 state)."""
+    out: list[int] = []
+    want = int(dist[M, p % Q, p // Q])
+    while want > 0:
+        found = next(((M0, p2) for p2, m in sorted(neighbours(problem, p)) for M0 in range(L)
+                      if M0 | m == M and dist[M0, p2 % Q, p2 // Q] == want - 1), None)
+        if found is None:  # pragma: no cover - BFS layers guarantee a neighbour
+            raise RuntimeError(f"broken {what} BFS layers")
+        M, p = found
+        out.append(p)
+        want -= 1
+    return out
+
 def _tensor_anchored(
     problem: ProductProblem, mv: TensorMoves, out: list[list[tuple[int, int, np.ndarray]]], anchors: np.ndarray,
     d0f: np.ndarray, n_states: int, n_edges: int, *, ub: float = np.inf,
@@ -1098,41 +1116,10 @@ def _tensor_anchored(
     # the split: M1 (walk x -> h) and M2 ⊇ full \ M1 (walk h -> x), least sum, lowest masks on ties
     pairs = [(Bn[M1, qx, tx] + Dn[M2, qx, tx], M1, M2) for M1 in range(L) for M2 in range(L) if full == M1 | M2]
     _, M1, M2 = min(pairs)
-    # walk x -> h along the backward distances (down to (0, h))
-    part1: list[int] = []
-    M, p, want = M1, x, int(db1[M1, qx, tx])
-    while want > 0:
-        part1.append(p)
-        found = None
-        for p2, m in sorted(_marked_successors(problem, p)):
-            for M0 in range(L):
-                if M0 | m == M and db1[M0, p2 % Q, p2 // Q] == want - 1:
-                    found = (M0, p2)
-                    break
-            if found is not None:
-                break
-        if found is None:  # pragma: no cover - BFS layers guarantee a successor
-            raise RuntimeError("broken backward BFS layers")
-        M, p = found
-        want -= 1
-    # walk h -> x back along the forward distances from (M2, x) to (0, h)
-    part2: list[int] = []
-    M, p, want = M2, x, int(df1[M2, qx, tx])
-    while want > 0:
-        found = None
-        for p0, m in sorted(_marked_predecessors(problem, p)):
-            for M0 in range(L):
-                if M0 | m == M and df1[M0, p0 % Q, p0 // Q] == want - 1:
-                    found = (M0, p0)
-                    break
-            if found is not None:
-                break
-        if found is None:  # pragma: no cover - BFS layers guarantee a predecessor
-            raise RuntimeError("broken forward BFS layers")
-        M, p = found
-        part2.append(p)
-        want -= 1
-    part2.reverse()  # h, ..., the state before x
+    # walk x -> h along the backward distances (down to (0, h)); then h -> x back along the forward ones
+    down = _descend(_marked_successors, problem, db1, M1, x, L, Q, "backward")
+    part1 = [x, *down][:len(down)]  # x, ..., the state before h (empty when x is h)
+    part2 = _descend(_marked_predecessors, problem, df1, M2, x, L, Q, "forward")[::-1]  # h, ..., before x
     prefix = _walk_back(problem, d0f, x)
     sol = _finish(problem, prefix, part1 + part2, n_states, n_edges, len(aidx), "tensor")
     sol.costs = (d0.T.ravel(), np.maximum(lb_cycle, 1.0).T.ravel())  # flat t · Q + q, for the lap search
