@@ -240,10 +240,6 @@ def move_features(log: Any, robot: str, t: float, *, period: float) -> dict[str,
     return out
 
 
-#: x_m faster than this [m/s] at a move's start is a moving hand-over (the stack's SLOW_SPEED).
-MOVING_SPEED = 0.02
-
-
 def classify(features: Mapping[str, Any], *, v_min: float, max_turn: float = math.radians(30.0)) -> str:
     """The mechanism class of a contract failure from its :func:`move_features` (module docstring);
     ``max_turn`` [rad] is the run's ``run.handover_max_turn_deg``."""
@@ -253,8 +249,10 @@ def classify(features: Mapping[str, Any], *, v_min: float, max_turn: float = mat
         return "mpc_infeasible"
     if features.get("replan_in_move"):
         return "reinit_after_replan"
+    from hiercon_mj.runtime.stack import RobotStack  # x_m faster than its slow speed: a moving hand-over
+
     xm = features.get("xm_speed_m_s")
-    if xm is not None and xm > MOVING_SPEED + 1e-9:
+    if xm is not None and xm > RobotStack.SLOW_SPEED + 1e-9:
         turn = features.get("turn_rad")
         return "moving_turn" if turn is not None and turn > max_turn else "moving_handover"
     speed = features.get("plant_speed_m_s")
